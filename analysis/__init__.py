@@ -1,0 +1,1 @@
+"""prvbench analysis room."""

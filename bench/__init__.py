@@ -1,0 +1,1 @@
+"""prvbench bench room."""

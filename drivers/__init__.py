@@ -1,0 +1,1 @@
+"""prvbench drivers room."""

@@ -1,0 +1,1 @@
+"""prvbench recordings room."""

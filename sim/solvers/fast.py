@@ -1,0 +1,112 @@
+"""Fast fixed-step solver: the two-stage Rosenbrock-W method ROS2 (Verwer et al. 1999).
+
+Why this scheme: it is linearly implicit (one LU of W = I - gamma h J per Jacobian
+refresh, no Newton iteration), L-stable for the stiff parts (bulk modulus over cm3
+volumes, penalty contacts) and second order for *any* W, so the Jacobian can be
+refreshed only every few steps while staying accurate. Step size and Jacobian refresh
+are tied to the global step index, so chunked advance equals one long advance.
+The whole loop runs compiled (numba): per step two right-hand sides and two
+triangular solves, about a microsecond.
+
+    W k1 = f(t_n, y_n) + gamma h f_t
+    W k2 = f(t_n + h, y_n + h k1) - 2 k1 - gamma h f_t
+    y_{n+1} = y_n + 3/2 h k1 + 1/2 h k2,    gamma = 1 + 1/sqrt(2)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sim import circuit as c
+from sim.solvers.base import Samples, Solver
+from sim.solvers.linalg import lu_factor, lu_solve
+
+GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+@njit(cache=True)
+def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: int,
+              h: float, p: np.ndarray, u: np.ndarray, jac_every: int,
+              w: np.ndarray, piv: np.ndarray, jac: np.ndarray, scale: np.ndarray,
+              out_y: np.ndarray, out_aux: np.ndarray) -> None:
+    n = y.shape[0]
+    f0 = np.empty(n)
+    f1 = np.empty(n)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    y1 = np.empty(n)
+    aux = np.empty(c.N_AUX)
+    gh = GAMMA * h
+    step = step0
+    for s in range(n_samples):
+        for _j in range(n_sub):
+            t = t_start + step * h
+            c.rhs(t, y, p, u, f0, aux)
+            if step % jac_every == 0:
+                c.jacobian(t, y, p, u, f0, jac, scale)
+                for i in range(n):
+                    for k in range(n):
+                        w[i, k] = -gh * jac[i, k]
+                    w[i, i] += 1.0
+                lu_factor(w, piv)
+            # Explicit time dependence: only q_d(t) in the cylinder equation (eq. 5).
+            ft = -c.node_modulus(y[c.P2V], p[c.K_OIL]) / p[c.V2V] * c.dq_demand_dt(t, u)
+            for i in range(n):
+                k1[i] = f0[i]
+            k1[c.P2V] += gh * ft
+            lu_solve(w, piv, k1)
+            for i in range(n):
+                y1[i] = y[i] + h * k1[i]
+            c.rhs(t + h, y1, p, u, f1, aux)
+            for i in range(n):
+                k2[i] = f1[i] - 2.0 * k1[i]
+            k2[c.P2V] -= gh * ft
+            lu_solve(w, piv, k2)
+            for i in range(n):
+                y[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
+            step += 1
+        c.rhs(t_start + step * h, y, p, u, f0, aux)
+        for i in range(n):
+            out_y[s, i] = y[i]
+        for i in range(c.N_AUX):
+            out_aux[s, i] = aux[i]
+
+
+class FastSolver(Solver):
+    """ROS2 at a fixed internal step of ``1 / (rate_hz * substeps)``.
+
+    ``substeps`` internal steps per output sample (default: as many as keep the step at
+    or below ``max_step`` s); ``jac_every`` steps between Jacobian refreshes.
+    """
+
+    def __init__(self, p: np.ndarray, y0: np.ndarray, u: np.ndarray, t_start: float,
+                 rate_hz: float, max_step: float = 50e-6, substeps: int | None = None,
+                 jac_every: int = 4):
+        super().__init__(p, y0, u, t_start, rate_hz)
+        if substeps is None:
+            substeps = max(1, math.ceil(1.0 / (rate_hz * max_step) - 1e-9))
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        if jac_every < 1:
+            raise ValueError(f"jac_every must be >= 1, got {jac_every}")
+        self.substeps = int(substeps)
+        self.h = 1.0 / (rate_hz * self.substeps)
+        self.jac_every = int(jac_every)
+        self._w = np.eye(c.N_STATE)
+        self._piv = np.zeros(c.N_STATE, dtype=np.int64)
+        self._jac = np.zeros((c.N_STATE, c.N_STATE))
+        self._scale = c.STATE_SCALE.copy()
+
+    def _advance_impl(self, n_samples: int) -> Samples:
+        out_y = np.empty((n_samples, c.N_STATE))
+        out_aux = np.empty((n_samples, c.N_AUX))
+        step0 = self.k * self.substeps
+        if n_samples:
+            _ros2_run(self.y, self.t_start, step0, n_samples, self.substeps, self.h, self.p,
+                      self.u, self.jac_every, self._w, self._piv, self._jac, self._scale,
+                      out_y, out_aux)
+        idx = np.arange(self.k + 1, self.k + 1 + n_samples, dtype=np.int64)
+        return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)
