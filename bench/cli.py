@@ -1,0 +1,33 @@
+"""The ``prvbench`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from bench import cli_simulate
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="prvbench",
+        description="Fig.2 three-way pressure reducing valve test bench: digital twin, "
+                    "rig driver, recordings and reports.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    cli_simulate.add_commands(sub)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("prvbench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""``prvbench simulate`` and ``prvbench fit-paper``: the twin from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
+from sim.acceptance import case_features, headline_rows, informational_rows
+from sim.features import knock_features
+
+PAPER_REF = {  # the paper's values for the reference case (MODEL-NOTES.md)
+    "p2v_before_bar": "20", "p2v_max_bar": "60", "p2v_final_bar": "30",
+    "settled_s": "~0.035", "t_x_zero_s": "0.008", "t_relief_end_s": "0.0225",
+    "x_max_mm": "~0.35", "p1_before_bar": "80", "p1_final_bar": "88",
+    "p1_swing_bar": "~10",
+}
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser("simulate", help="simulate one knock of the Fig.2 bench with the twin",
+                       description="Simulate one knock; prints the headline quantities "
+                                   "beside the paper's values.")
+    s.add_argument("--volume", type=float, metavar="CM3", help="cylinder volume V (105)")
+    s.add_argument("--flow", type=float, metavar="LPM", help="q20 before the knock (10)")
+    s.add_argument("--p1-constant", action="store_true", help="hold p1 at p10 (Fig.5)")
+    s.add_argument("--two-way", action="store_true",
+                   help="two-way PRV with a throttle to tank (section 4)")
+    s.add_argument("--duration", type=float, default=0.2, metavar="S",
+                   help="time simulated after the knock (default 0.2 s)")
+    s.add_argument("--pre", type=float, default=0.01, metavar="S",
+                   help="time simulated before the knock (default 0.01 s)")
+    s.add_argument("--rate", type=float, default=10_000.0, metavar="HZ",
+                   help="output sample rate (default 10000)")
+    s.add_argument("--solver", choices=("fast", "reference"), default="fast")
+    s.add_argument("--params", type=Path, metavar="TOML", help="parameter file")
+    s.add_argument("--csv", type=Path, metavar="FILE", help="write the time series")
+    s.add_argument("--paper", action="store_true",
+                   help="print the whole H1-H13 table; exit 1 if a row fails")
+    s.set_defaults(func=run_simulate)
+
+    f = sub.add_parser("fit-paper", help="fit open twin parameters to the paper's table",
+                       description="Calibrate the parameters the paper leaves open against "
+                                   "H1-H13 and write them with source 'fitted'.")
+    f.add_argument("--params", type=Path, metavar="TOML",
+                   help="start from this file (default: the shipped one)")
+    f.add_argument("-o", "--output", type=Path, metavar="TOML",
+                   help="write here (default: overwrite --params / the shipped file)")
+    f.add_argument("--max-nfev", type=int, default=200)
+    f.set_defaults(func=run_fit_paper)
+
+
+def _console() -> Console:
+    """A console wide enough for the H table even when piped (CI logs, notes)."""
+    return Console(width=max(Console().width, 132))
+
+
+def _err(msg: str) -> int:
+    print(f"prvbench: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    console = _console()
+    try:
+        params = load_parameters(args.params)
+        if args.paper:
+            return _print_paper_table(console, params, args.solver)
+        if args.duration <= 0:
+            return _err(f"--duration must be > 0 s, got {args.duration}")
+        case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p1_constant=args.p1_constant,
+                    two_way=args.two_way)
+        r = simulate(case, params, duration_s=args.duration, pre_s=args.pre,
+                     rate_hz=args.rate, solver=args.solver)
+    except (ParameterError, SteadyStateError, ValueError) as e:
+        return _err(str(e))
+    f = knock_features(r.t_s, r["p1_bar"], r["p2v_bar"], r["x_mm"],
+                       params.si("prv.l0") * 1e3)
+    t = Table(title=f"prvbench simulate: {case.label()} ({args.solver} solver)")
+    for col in ("quantity", "twin", "unit", "paper (V=105, q20=10)"):
+        t.add_column(col)
+    units = {"_bar": "bar", "_s": "s", "_mm": "mm"}
+    for k, v in f.items():
+        unit = next(u for s, u in units.items() if k.endswith(s))
+        t.add_row(k, f"{v:.4g}", unit, PAPER_REF.get(k, ""))
+    console.print(t)
+    ss = r.steady
+    console.print(f"operating point: q_rv = {ss.q_rv * 6e4:.3f} l/min, q2 = {ss.q2 * 6e4:.3f} "
+                  f"l/min, pump balance error {ss.balance_error:.1e}")
+    if args.csv:
+        try:
+            r.write_csv(args.csv)
+        except OSError as e:
+            return _err(f"{args.csv}: cannot write CSV ({e.strerror})")
+        console.print(f"wrote {args.csv} ({len(r.t_s)} rows at {args.rate:g} S/s)")
+    return 0
+
+
+def _print_paper_table(console: Console, params, solver: str) -> int:
+    feats = case_features(params, solver=solver)
+    rows = headline_rows(feats)
+    t = Table(title=f"Twin vs paper: headline table H1-H13 ({solver} solver)")
+    for col in ("id", "case", "quantity", "twin", "paper", "accepted", "unit", "result"):
+        t.add_column(col)
+    for r in rows:
+        t.add_row(r.id, r.case, r.quantity, r.shown(), r.paper, r.band, r.unit,
+                  "[green]pass[/]" if r.passed else "[red]FAIL[/]")
+    console.print(t)
+    for name, text in informational_rows(feats):
+        console.print(f"{name}: {text}")
+    failed = [r.id for r in rows if not r.passed]
+    console.print(f"{len(rows) - len(failed)}/{len(rows)} rows pass"
+                  + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+def run_fit_paper(args: argparse.Namespace) -> int:
+    from sim.fit_paper import fit_paper, write_fitted
+    from sim.parameters import default_parameter_path
+
+    src = args.params or default_parameter_path()
+    out = args.output or src
+    try:
+        params = load_parameters(src)
+    except ParameterError as e:
+        return _err(str(e))
+    fit = fit_paper(params, max_nfev=args.max_nfev)
+    if out != src:
+        Path(out).write_text(Path(src).read_text(encoding="utf-8"), encoding="utf-8")
+    write_fitted(out, params, fit, command="prvbench fit-paper")
+    console = _console()
+    t = Table(title=f"fit-paper: {fit.nfev} evaluations, cost {fit.cost:.4g} ({fit.message})")
+    for col in ("parameter", "value", "unit"):
+        t.add_column(col)
+    for name, si in fit.values.items():
+        unit = params[name].unit
+        t.add_row(name, f"{si / params[name].value * params[name].file_value:.6g}", unit)
+    console.print(t)
+    console.print("residuals (half-bands): " + ", ".join(
+        f"{k} {v:+.2f}" for k, v in fit.residuals.items()))
+    console.print(f"wrote {out}")
+    return 0
