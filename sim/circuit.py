@@ -17,6 +17,7 @@ How regime changes, edges and seats are handled (no chatter, no stall):
     can only push): no impact events, a bounded Jacobian; penetration is microns.
   * The directional-valve ramp q_d(t) (eq. 5) has kinks at known times; the reference
     solver stops at them, the fixed-step solver takes its analytic time derivative.
+    q_d is the ramp times the flow regulator's pressure factor (1 above dp_regulator).
   * Cavitation: below 0 bar (gauge) a node's effective bulk modulus falls smoothly to
     zero at the vapour pressure (-0.9 bar gauge), so a pressure cannot fall through
     vacuum (the tank line rings when the A->T edge closes). Nothing is clamped: the twin
@@ -47,8 +48,8 @@ AUX_NAMES = ("q1", "q3", "q_rv", "q_d")
  KQ1, KJ1, KQ2, KJ2, X_STOP,
  A_RV, KQ_RV, K_RV, X_PRE_RV, M_RV, B_RV, K_CONTACT, B_CONTACT,
  R_AL, R_AM, L_A, R_TL, R_TM, L_T,
- TWO_WAY, R_THROTTLE, P1_CONST) = range(39)
-N_PARAM = 39
+ TWO_WAY, R_THROTTLE, P1_CONST, DP_REGULATOR) = range(40)
+N_PARAM = 40
 
 # --- input vector indices (may change between chunks) -----------------------------
 # q_d(t) = QD_FROM + (QD_TO - QD_FROM) * clip((t - T_CHANGE) / T1_RAMP, 0, 1)
@@ -94,6 +95,15 @@ def dq_demand_dt(t: float, u: np.ndarray) -> float:
 
 P_VAPOUR = -0.9e5  # Pa gauge
 P_GAS = 0.0        # Pa gauge: below this, released air softens the oil
+K_FLOOR = 0.05     # a node in vacuum keeps some stiffness, so it cannot swallow flow unboundedly
+
+
+@njit(cache=True, inline="always")
+def regulator_factor(p2v: float, dp_min: float, dp_lam: float) -> float:
+    """Flow regulator 4: it holds its set flow while its pressure drop exceeds dp_min and
+    acts as an orifice below, so a drained cylinder cannot be pumped below vacuum."""
+    f = reg_root(p2v, dp_lam) / np.sqrt(dp_min)
+    return f if f < 1.0 else 1.0
 
 
 @njit(cache=True, inline="always")
@@ -102,9 +112,9 @@ def node_modulus(p: float, k_oil: float) -> float:
     if p >= P_GAS:
         return k_oil
     if p <= P_VAPOUR:
-        return 0.0
+        return K_FLOOR * k_oil
     s = (p - P_VAPOUR) / (P_GAS - P_VAPOUR)
-    return k_oil * s * s
+    return k_oil * max(s * s, K_FLOOR)
 
 
 @njit(cache=True)
@@ -156,7 +166,7 @@ def rhs(t: float, y: np.ndarray, p: np.ndarray, u: np.ndarray,
             f_seat = 0.0
     f_rv = p[A_RV] * p1 - p[K_RV] * (p[X_PRE_RV] + xrv) - p[B_RV] * vrv + f_seat
 
-    qd = q_demand(t, u)
+    qd = q_demand(t, u) * regulator_factor(p2v, p[DP_REGULATOR], dpl)
     q_thr = 0.0
     if p[TWO_WAY] != 0.0:
         q_thr = p2v / p[R_THROTTLE]               # section 4: throttle to tank

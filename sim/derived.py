@@ -74,6 +74,7 @@ class Derived:
     two_way: bool
     r_throttle: float
     p1_constant: bool
+    dp_regulator: float  # flow regulator 4's minimum pressure drop, Pa
     p10: float
     p20: float
     q20: float
@@ -124,6 +125,7 @@ class Derived:
         p[c.TWO_WAY] = 1.0 if self.two_way else 0.0
         p[c.R_THROTTLE] = self.r_throttle
         p[c.P1_CONST] = 1.0 if self.p1_constant else 0.0
+        p[c.DP_REGULATOR] = self.dp_regulator
         return p
 
 
@@ -214,6 +216,7 @@ def derive(params: Parameters, case: Case | None = None) -> Derived:
         k_contact=g("contact.k"), b_contact=g("contact.b"),
         r_al=r_al, r_am=r_am, L_a=L_a, r_tl=r_tl, r_tm=r_tm, L_t=L_t,
         two_way=case.two_way, r_throttle=r_thr, p1_constant=case.p1_constant,
+        dp_regulator=g("load.dp_regulator"),
         p10=p10, p20=p20, q20=q20, t1=t1,
     )
 

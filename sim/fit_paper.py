@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from sim.acceptance import case_features, headline_rows
+from sim.acceptance import case_features
 from sim.parameters import ParameterError, Parameters
 from sim.units import UNITS
 

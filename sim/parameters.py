@@ -78,6 +78,7 @@ SCHEMA: dict[str, Spec] = {
     "load.V": Spec("m3", 1e-6, 1e-2),
     "load.t1": Spec("s", 1e-4, 1.0),
     "load.r_throttle": Spec("Pa s/m3", 1e9, 1e16),
+    "load.dp_regulator": Spec("Pa", 0.1e5, 50e5),
 }
 
 # Sections of the file that are not parameters (provenance of the fit).

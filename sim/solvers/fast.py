@@ -6,7 +6,13 @@ volumes, penalty contacts) and second order for *any* W, so the Jacobian can be
 refreshed only every few steps while staying accurate. Step size and Jacobian refresh
 are tied to the global step index, so chunked advance equals one long advance.
 The whole loop runs compiled (numba): per step two right-hand sides and two
-triangular solves, about a microsecond.
+triangular solves, about half a microsecond.
+
+Accuracy envelope: validated against the Radau reference on the knock transients
+(tests/test_solvers.py, tests/benchmarks/twin.py). Violent cavitation (the directional
+valve reopened within a few ms, draining V to vacuum) changes the effective bulk
+modulus twentyfold within one step; the solver stays bounded there but does not follow
+the reference closely. Reopen the valve over tens of ms (``set_valve(..., t_ramp=)``).
 
     W k1 = f(t_n, y_n) + gamma h f_t
     W k2 = f(t_n + h, y_n + h k1) - 2 k1 - gamma h f_t
@@ -25,6 +31,7 @@ from sim.solvers.base import Samples, Solver
 from sim.solvers.linalg import lu_factor, lu_solve
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+CAVITATION_WATCH_PA = 2e5
 
 
 @njit(cache=True)
@@ -45,7 +52,10 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
         for _j in range(n_sub):
             t = t_start + step * h
             c.rhs(t, y, p, u, f0, aux)
-            if step % jac_every == 0:
+            # Refresh J every jac_every steps, and every step while a main node is near
+            # cavitation, where the effective bulk modulus changes by orders of magnitude.
+            low = min(y[c.P1], min(y[c.P2], y[c.P2V])) < CAVITATION_WATCH_PA
+            if low or step % jac_every == 0:
                 c.jacobian(t, y, p, u, f0, jac, scale)
                 for i in range(n):
                     for k in range(n):
@@ -53,7 +63,8 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
                     w[i, i] += 1.0
                 lu_factor(w, piv)
             # Explicit time dependence: only q_d(t) in the cylinder equation (eq. 5).
-            ft = -c.node_modulus(y[c.P2V], p[c.K_OIL]) / p[c.V2V] * c.dq_demand_dt(t, u)
+            ft = (-c.node_modulus(y[c.P2V], p[c.K_OIL]) / p[c.V2V] * c.dq_demand_dt(t, u)
+                  * c.regulator_factor(y[c.P2V], p[c.DP_REGULATOR], p[c.DP_LAM]))
             for i in range(n):
                 k1[i] = f0[i]
             k1[c.P2V] += gh * ft
@@ -84,7 +95,7 @@ class FastSolver(Solver):
 
     def __init__(self, p: np.ndarray, y0: np.ndarray, u: np.ndarray, t_start: float,
                  rate_hz: float, max_step: float = 50e-6, substeps: int | None = None,
-                 jac_every: int = 4):
+                 jac_every: int = 16):
         super().__init__(p, y0, u, t_start, rate_hz)
         if substeps is None:
             substeps = max(1, math.ceil(1.0 / (rate_hz * max_step) - 1e-9))
