@@ -81,7 +81,7 @@ def test_overrides_validate_and_mark_source(params):
     p2 = params.with_values(fluid__K=1.2e9)
     assert p2.si("fluid.K") == 1.2e9 and p2["fluid.K"].source == "override"
     assert params.si("fluid.K") != 1.2e9  # the original is untouched
-    with pytest.raises(ParameterError, match="fluid.K: .* outside"):
+    with pytest.raises(ParameterError, match=r"fluid\.K: .* outside"):
         params.with_values(fluid__K=9e9)
-    with pytest.raises(ParameterError, match="nope.x: unknown parameter"):
+    with pytest.raises(ParameterError, match=r"nope\.x: unknown parameter"):
         params.with_values(nope__x=1.0)

@@ -68,9 +68,8 @@ def test_repeated_knocks_return_to_the_operating_point(params):
     accurately (see sim/solvers/fast.py)."""
     s = _solver(params, rate=2000.0)
     peaks = []
-    for k in range(3):
-        t0 = s.t
-        s.set_valve(0.0, t0 + 0.001, t_ramp=params.si("load.t1"))   # the knock
+    for _ in range(3):
+        s.knock(s.t + 0.001)
         out = s.advance(400)           # 0.2 s closed
         peaks.append(out.y[:, c.P2V].max())
         s.set_valve(10e-3 / 60, s.t + 0.001, t_ramp=0.05)

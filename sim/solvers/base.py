@@ -53,6 +53,7 @@ class Solver(ABC):
         self.t_start = float(t_start)
         self.rate_hz = float(rate_hz)
         self.k = 0  # samples produced so far; current time is t_start + k / rate
+        self.t1 = float(self.u[c.U_T1])  # the directional valve's closing time (knock)
 
     @property
     def t(self) -> float:
@@ -62,7 +63,8 @@ class Solver(ABC):
         self.u[c.U_Q0] = q0
 
     def set_valve(self, q_target: float, t_change: float, t_ramp: float | None = None) -> None:
-        """Ramp the directional valve's flow to ``q_target`` over t1 from ``t_change``.
+        """Ramp the directional valve's flow to ``q_target`` from ``t_change``, over
+        ``t_ramp`` (default: the case's closing time t1).
 
         ``t_change`` must not lie before the current time (the past is already computed).
         """
@@ -73,12 +75,14 @@ class Solver(ABC):
         self.u[c.U_QD_FROM] = now
         self.u[c.U_QD_TO] = q_target
         self.u[c.U_T_CHANGE] = t_change
-        if t_ramp is not None:
-            self.u[c.U_T1] = t_ramp
+        ramp = self.t1 if t_ramp is None else float(t_ramp)
+        if not ramp > 0:
+            raise ValueError(f"t_ramp must be > 0 s, got {t_ramp!r}")
+        self.u[c.U_T1] = ramp
 
     def knock(self, t_knock: float) -> None:
-        """Close the directional valve (eq. 5 ramp to zero) starting at ``t_knock``."""
-        self.set_valve(0.0, t_knock)
+        """Close the directional valve (eq. 5 ramp to zero over t1) from ``t_knock``."""
+        self.set_valve(0.0, t_knock, t_ramp=self.t1)
 
     def current_demand(self, t: float) -> float:
         s = (t - self.u[c.U_T_CHANGE]) / self.u[c.U_T1]
