@@ -30,7 +30,7 @@ def transient(solver_cls, p, y0, u) -> tuple[float, np.ndarray]:
     s = solver_cls(p, y0, u, -PRE, RATE)
     s.knock(0.0)
     t = time.perf_counter()
-    out = s.advance(int(round((PRE + POST) * RATE)))
+    out = s.advance(round((PRE + POST) * RATE))
     return time.perf_counter() - t, out.y
 
 
