@@ -27,6 +27,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "beside the paper's values.")
     s.add_argument("--volume", type=float, metavar="CM3", help="cylinder volume V (105)")
     s.add_argument("--flow", type=float, metavar="LPM", help="q20 before the knock (10)")
+    s.add_argument("--p10", type=float, metavar="BAR", help="relief setting p10 (80)")
+    s.add_argument("--p20", type=float, metavar="BAR", help="PRV setting p20 (20)")
+    s.add_argument("--t1", type=float, metavar="MS", help="valve closing time t1 (3 ms)")
     s.add_argument("--p1-constant", action="store_true", help="hold p1 at p10 (Fig.5)")
     s.add_argument("--two-way", action="store_true",
                    help="two-way PRV with a throttle to tank (section 4)")
@@ -72,7 +75,8 @@ def run_simulate(args: argparse.Namespace) -> int:
             return _print_paper_table(console, params, args.solver)
         if args.duration <= 0:
             return _err(f"--duration must be > 0 s, got {args.duration}")
-        case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p1_constant=args.p1_constant,
+        case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p10_bar=args.p10,
+                    p20_bar=args.p20, t1_ms=args.t1, p1_constant=args.p1_constant,
                     two_way=args.two_way)
         r = simulate(case, params, duration_s=args.duration, pre_s=args.pre,
                      rate_hz=args.rate, solver=args.solver)

@@ -60,7 +60,7 @@ N_INPUT = 5
 @njit(cache=True, inline="always")
 def reg_root(dp: float, dp_lam: float) -> float:
     """sqrt(|dp|) sign(dp), laminar-regularised below dp_lam."""
-    return dp / (dp * dp + dp_lam * dp_lam) ** 0.25
+    return dp / np.sqrt(np.sqrt(dp * dp + dp_lam * dp_lam))
 
 
 @njit(cache=True, inline="always")
