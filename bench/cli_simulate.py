@@ -42,6 +42,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--solver", choices=("fast", "reference"), default="fast")
     s.add_argument("--params", type=Path, metavar="TOML", help="parameter file")
     s.add_argument("--csv", type=Path, metavar="FILE", help="write the time series")
+    s.add_argument("--mcap", type=Path, metavar="FILE",
+                   help="write a prvbench recording of the simulated run")
     s.add_argument("--paper", action="store_true",
                    help="print the whole H1-H13 table; exit 1 if a row fails")
     s.set_defaults(func=run_simulate)
@@ -101,6 +103,15 @@ def run_simulate(args: argparse.Namespace) -> int:
         except OSError as e:
             return _err(f"{args.csv}: cannot write CSV ({e.strerror})")
         console.print(f"wrote {args.csv} ({len(r.t_s)} rows at {args.rate:g} S/s)")
+    if args.mcap:
+        from bench.sim_recording import write_sim_recording
+        from recordings import RecordingError
+
+        try:
+            write_sim_recording(r, args.mcap)
+        except RecordingError as e:
+            return _err(str(e))
+        console.print(f"wrote {args.mcap}")
     return 0
 
 

@@ -1,0 +1,140 @@
+"""``prvbench recordings ...`` and ``prvbench replay``: look after recordings."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from recordings import RecordingError, check, recover
+from recordings import open as open_recording
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("recordings", help="inspect, check, recover and export recordings")
+    rs = r.add_subparsers(dest="rec_command", required=True, metavar="ACTION")
+    i = rs.add_parser("info", help="topics, durations, counts, metadata summary")
+    i.add_argument("file", type=Path)
+    i.set_defaults(func=run_info)
+    c = rs.add_parser("check", help="say whether a file is complete; exit 1 if not")
+    c.add_argument("file", type=Path)
+    c.set_defaults(func=run_check)
+    v = rs.add_parser("recover", help="write every complete chunk of a cut-off file")
+    v.add_argument("file", type=Path)
+    v.add_argument("-o", "--output", type=Path, required=True)
+    v.set_defaults(func=run_recover)
+    e = rs.add_parser("export", help="tables as csv/parquet; CAN frames as .asc/.blf")
+    e.add_argument("file", type=Path)
+    e.add_argument("--format", choices=("csv", "parquet"), default="csv")
+    e.add_argument("-o", "--output", type=Path, help="output folder (default: beside FILE)")
+    e.add_argument("--can", type=Path, metavar="ASC_OR_BLF", help="also write CAN frames")
+    e.set_defaults(func=run_export)
+
+    p = sub.add_parser("replay", help="convert a recording to Rerun (.rrd) and/or serve it")
+    p.add_argument("file", type=Path)
+    p.add_argument("-o", "--output", type=Path, metavar="OUT.rrd")
+    p.add_argument("--serve", action="store_true",
+                   help="serve the web viewer on 127.0.0.1 (Ctrl-C to stop)")
+    p.add_argument("--web-port", type=int, default=9090)
+    p.set_defaults(func=run_replay)
+
+
+def _err(msg: str) -> int:
+    print(f"prvbench: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run_info(args: argparse.Namespace) -> int:
+    try:
+        rec = open_recording(args.file)
+        counts = rec.message_counts()
+        chans = rec.channels
+        t = Table(title=f"{args.file}")
+        for col in ("topic", "messages", "samples", "rate (Hz)", "unit", "duration (s)"):
+            t.add_column(col)
+        for topic in sorted(counts):
+            ch = chans.get(topic.lstrip("/"))
+            if ch is not None:
+                dur = len(ch) / ch.rate_hz
+                t.add_row(topic, str(counts[topic]), str(len(ch)), f"{ch.rate_hz:g}", ch.unit,
+                          f"{dur:.3f}")
+            else:
+                t.add_row(topic, str(counts[topic]), "", "", "", "")
+        console = Console(width=max(Console().width, 120))
+        console.print(t)
+        console.print(f"events: {len(rec.events)} "
+                      f"({', '.join(sorted({e.kind for e in rec.events})) or 'none'}); "
+                      f"CAN frames: {len(rec.can_frames)}")
+        for name, md in rec.metadata.items():
+            keys = ", ".join(f"{k}={v}" if isinstance(v, str | int | float) and
+                             len(str(v)) < 40 else k for k, v in md.items())
+            console.print(f"metadata {name}: {keys}")
+    except RecordingError as e:
+        return _err(str(e))
+    return 0
+
+
+def run_check(args: argparse.Namespace) -> int:
+    try:
+        rep = check(args.file)
+    except RecordingError as e:
+        return _err(str(e))
+    print(rep.text())
+    return 0 if rep.complete else 1
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    try:
+        rep = recover(args.file, args.output)
+        n = len(open_recording(args.output).channels)
+    except RecordingError as e:
+        return _err(str(e))
+    print(f"recovered {rep.chunks} complete chunks ({rep.messages} messages, {n} channels) "
+          f"from {args.file} into {args.output}")
+    for p in rep.problems:
+        print(f"  - {p}")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from recordings.export import export_can, export_tables
+
+    try:
+        rec = open_recording(args.file)
+        out = args.output or args.file.parent
+        for path in export_tables(rec, args.format, out):
+            print(f"wrote {path}")
+        if args.can:
+            print(f"wrote {export_can(rec, args.can)} CAN frames to {args.can}")
+    except RecordingError as e:
+        return _err(str(e))
+    except OSError as e:
+        return _err(f"cannot write export ({e})")
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from recordings.rerun_export import serve, to_rrd
+
+    try:
+        rec = open_recording(args.file)
+        out = args.output or args.file.with_suffix(".rrd")
+        t = time.perf_counter()
+        to_rrd(rec, out)
+        print(f"wrote {out} ({time.perf_counter() - t:.2f} s)")
+        if args.serve:
+            proc = serve(out, web_port=args.web_port)
+            print(f"serving the Rerun web viewer on http://127.0.0.1:{args.web_port} "
+                  "(127.0.0.1 only; Ctrl-C to stop)")
+            try:
+                proc.wait()
+            except KeyboardInterrupt:
+                proc.terminate()
+                proc.wait(timeout=10)
+    except RecordingError as e:
+        return _err(str(e))
+    return 0

@@ -1,0 +1,80 @@
+"""File exports of a recording: CSV or Parquet tables, CAN frames to .asc / .blf."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import can
+import numpy as np
+
+from recordings.errors import RecordingError
+from recordings.reader import Recording
+
+
+def _groups(rec: Recording) -> dict[float, dict[str, object]]:
+    """Channels grouped by sample rate: one table per rate, outer-joined on index."""
+    groups: dict[float, dict[str, object]] = {}
+    for key, ch in rec.channels.items():
+        groups.setdefault(ch.rate_hz, {})[key.replace("/", "_")] = ch
+    return groups
+
+
+def _table(chans: dict) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    idx = np.unique(np.concatenate([c.index for c in chans.values()]))
+    cols = {}
+    for name, c in chans.items():
+        col = np.full(len(idx), np.nan)
+        col[np.searchsorted(idx, c.index)] = c.values
+        cols[name] = col
+    return idx, cols
+
+
+def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
+    """Write one table per sample rate (``<stem>_<rate>Hz.csv|parquet``); columns carry
+    their source and unit in the name (``daq_p1_bar``), time is ``t_s``."""
+    if fmt not in ("csv", "parquet"):
+        raise RecordingError(f"export format must be csv or parquet, got {fmt!r}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for rate, chans in _groups(rec).items():
+        idx, cols = _table(chans)
+        path = out_dir / f"{rec.path.stem}_{rate:g}Hz.{fmt}"
+        t = idx / rate
+        if fmt == "csv":
+            with path.open("w", newline="", encoding="utf-8") as fh:
+                w = csv.writer(fh)
+                w.writerow(["sample_index", "t_s", *cols])
+                data = np.column_stack([t, *cols.values()])
+                for i, row in zip(idx, data, strict=True):
+                    w.writerow([int(i), f"{row[0]:.9f}", *(f"{v:.7g}" for v in row[1:])])
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.table({"sample_index": idx, "t_s": t, **cols})
+            units = {k.replace("/", "_"): c.unit for k, c in rec.channels.items()}
+            table = table.replace_schema_metadata({
+                "prvbench.units": str(units), "prvbench.rate_hz": repr(rate)})
+            pq.write_table(table, path)
+        written.append(path)
+    return written
+
+
+def export_can(rec: Recording, out: str | Path) -> int:
+    """Write the recorded CAN frames with python-can's .asc or .blf writer."""
+    out = Path(out)
+    frames = rec.can_frames
+    if out.suffix.lower() not in (".asc", ".blf"):
+        raise RecordingError(f"{out}: CAN export needs a .asc or .blf file name")
+    writer = can.ASCWriter(out) if out.suffix.lower() == ".asc" else can.BLFWriter(out)
+    try:
+        for f in frames:
+            data = bytes(f["data"])[: int(f["dlc"])]
+            writer.on_message_received(can.Message(
+                timestamp=float(f["t_s"]), arbitration_id=int(f["arbitration_id"]),
+                is_extended_id=bool(f["is_extended_id"]), data=data, is_rx=bool(f["rx"])))
+    finally:
+        writer.stop()
+    return len(frames)

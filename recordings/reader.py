@@ -1,0 +1,252 @@
+"""Reading prvbench recordings: numpy arrays per channel, events, metadata, CAN frames.
+
+``open(path)`` reads only the summary; channels are decoded on first use, and
+``read_window(t0, t1)`` decodes only the chunks that overlap the window (through the
+file's chunk index), never the whole file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from recordings import schemas as sc
+from recordings.encoding import decode_block
+from recordings.errors import RecordingError
+from recordings.writer import MAX_BLOCK_S
+
+CAN_DTYPE = np.dtype([("t_s", "f8"), ("arbitration_id", "u4"), ("is_extended_id", "?"),
+                      ("dlc", "u1"), ("data", "S64"), ("rx", "?"), ("decoded", "?")])
+
+
+@dataclass
+class Channel:
+    """One channel's samples: time from the sample clock (index / rate), in s."""
+
+    name: str
+    source: str
+    unit: str
+    rate_hz: float
+    index: np.ndarray     # int64 sample indices
+    values: np.ndarray    # float64, in ``unit``
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.index / self.rate_hz
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
+@dataclass
+class Event:
+    kind: str
+    t_s: float
+    message: str = ""
+    sample_index: int | None = None
+    data: dict = field(default_factory=dict)
+
+
+def _wrap(path: Path, what: str, e: Exception) -> RecordingError:
+    return RecordingError(f"{path}: {what}: {type(e).__name__}: {e}")
+
+
+class Recording:
+    """An open recording. Use :func:`open`."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        try:
+            size = self.path.stat().st_size
+        except OSError as e:
+            raise RecordingError(f"{self.path}: cannot open recording ({e.strerror})") from None
+        if size == 0:
+            raise RecordingError(f"{self.path}: empty file, not an MCAP recording")
+        self._fh = self.path.open("rb")
+        try:
+            head = self._fh.read(8)
+            if head != b"\x89MCAP0\r\n":
+                raise RecordingError(f"{self.path}: not an MCAP file (bad magic bytes)")
+            self._fh.seek(0)
+            self._reader = make_reader(self._fh)
+            self.header = self._reader.get_header()
+            summary = self._reader.get_summary()
+        except RecordingError:
+            self._fh.close()
+            raise
+        except (McapError, Exception) as e:
+            self._fh.close()
+            raise RecordingError(
+                f"{self.path}: incomplete or damaged MCAP ({type(e).__name__}: {e}); "
+                f"try `prvbench recordings check {self.path}` and `recover`") from None
+        if summary is None:
+            self._fh.close()
+            raise RecordingError(f"{self.path}: no summary (the writer did not finish); "
+                                 f"run `prvbench recordings recover {self.path} -o OUT`")
+        self.summary = summary
+        self.topics = {ch.topic: ch for ch in summary.channels.values()}
+        if self.header.profile != sc.PROFILE and not any(
+                t.startswith(("/daq/", "/twin/")) for t in self.topics):
+            self._fh.close()
+            raise RecordingError(f"{self.path}: MCAP file without prvbench topics "
+                                 f"(profile {self.header.profile!r}); not a prvbench recording")
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- summary-level facts ----------------------------------------------------------
+    @property
+    def start_time_ns(self) -> int:
+        return int(self.metadata.get("prvbench.recording", {}).get("start_time_ns", 0))
+
+    @property
+    def sample_topics(self) -> list[str]:
+        return [t for t, ch in self.topics.items()
+                if ch.metadata.get("source") in sc.SAMPLE_SOURCES]
+
+    def message_counts(self) -> dict[str, int]:
+        st = self.summary.statistics
+        counts = st.channel_message_counts if st else {}
+        return {ch.topic: int(counts.get(cid, 0)) for cid, ch in self.summary.channels.items()}
+
+    @cached_property
+    def metadata(self) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        try:
+            for m in self._reader.iter_metadata():
+                out[m.name] = {k: _maybe_json(v) for k, v in m.metadata.items()}
+        except Exception as e:
+            raise _wrap(self.path, "cannot read metadata", e) from None
+        return out
+
+    # -- messages ---------------------------------------------------------------------
+    def _iter(self, topics: list[str], t0_s: float | None = None, t1_s: float | None = None):
+        kw: dict[str, int] = {}
+        if t0_s is not None:
+            kw["start_time"] = max(0, self.start_time_ns + int((t0_s - MAX_BLOCK_S) * 1e9))
+        if t1_s is not None:
+            kw["end_time"] = self.start_time_ns + int(t1_s * 1e9) + 1
+        try:
+            yield from self._reader.iter_messages(topics=topics, **kw)
+        except RecordingError:
+            raise
+        except Exception as e:
+            raise _wrap(self.path, "cannot read messages", e) from None
+
+    def _channels(self, topics: list[str], t0_s: float | None = None,
+                  t1_s: float | None = None) -> dict[str, Channel]:
+        parts: dict[str, list[tuple[int, np.ndarray]]] = {t: [] for t in topics}
+        for _schema, ch, msg in self._iter(topics, t0_s, t1_s):
+            try:
+                fields, values = decode_block(msg.data)
+            except RecordingError as e:
+                raise RecordingError(f"{self.path}: {ch.topic} at log time {msg.log_time}: "
+                                     f"{e}") from None
+            parts[ch.topic].append((fields["first_index"], values))
+        out = {}
+        for topic, blocks in parts.items():
+            meta = self.topics[topic].metadata
+            rate = float(meta.get("rate_hz", "nan"))
+            blocks.sort(key=lambda b: b[0])
+            if blocks:
+                idx = np.concatenate([np.arange(f, f + len(v), dtype=np.int64)
+                                      for f, v in blocks])
+                val = np.concatenate([v for _, v in blocks]).astype(np.float64)
+            else:
+                idx, val = np.empty(0, np.int64), np.empty(0)
+            if t0_s is not None or t1_s is not None:
+                t = idx / rate
+                sel = np.ones(len(t), bool)
+                if t0_s is not None:
+                    sel &= t >= t0_s
+                if t1_s is not None:
+                    sel &= t <= t1_s
+                idx, val = idx[sel], val[sel]
+            out[topic.lstrip("/")] = Channel(meta.get("name", topic), meta.get("source", ""),
+                                             meta.get("unit", ""), rate, idx, val)
+        return out
+
+    @cached_property
+    def channels(self) -> dict[str, Channel]:
+        """Every sample channel, keyed "source/name" (for example "twin/p2v_bar")."""
+        return self._channels(self.sample_topics)
+
+    def signal(self, name: str, source: str = "daq") -> Channel:
+        key = f"{source}/{name}"
+        if key not in self.channels:
+            raise RecordingError(f"{self.path}: no channel {key!r} "
+                                 f"(has {', '.join(sorted(self.channels)) or 'none'})")
+        return self.channels[key]
+
+    def read_window(self, t0_s: float, t1_s: float, names: list[str] | None = None
+                    ) -> dict[str, Channel]:
+        """Channels between t0_s and t1_s (s since acquisition start), decoding only the
+        chunks that overlap the window."""
+        topics = self.sample_topics if names is None else [f"/{n}" for n in names]
+        missing = [t for t in topics if t not in self.topics]
+        if missing:
+            raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
+        return self._channels(topics, t0_s, t1_s)
+
+    def _json_messages(self, topic: str) -> list[dict]:
+        if topic not in self.topics:
+            return []
+        out = []
+        for _s, _ch, msg in self._iter([topic]):
+            try:
+                out.append(json.loads(msg.data))
+            except ValueError as e:
+                raise RecordingError(f"{self.path}: {topic} at log time {msg.log_time}: "
+                                     f"bad JSON ({e})") from None
+        return out
+
+    @cached_property
+    def events(self) -> list[Event]:
+        return [Event(e["kind"], float(e["t_s"]), e.get("message", ""), e.get("sample_index"),
+                      e.get("data", {})) for e in self._json_messages(sc.TOPIC_EVENTS)]
+
+    @cached_property
+    def can_frames(self) -> np.ndarray:
+        rows = self._json_messages(sc.TOPIC_CAN_FRAMES)
+        arr = np.zeros(len(rows), dtype=CAN_DTYPE)
+        for i, r in enumerate(rows):
+            arr[i] = (r["t_s"], r["arbitration_id"], r.get("is_extended_id", False), r["dlc"],
+                      bytes.fromhex(r["data"]), r["direction"] == "rx", r.get("decoded", True))
+        return arr
+
+    @cached_property
+    def can_signals(self) -> list[dict]:
+        return self._json_messages(sc.TOPIC_CAN_SIGNALS)
+
+    @cached_property
+    def loop_stats(self) -> list[dict]:
+        return self._json_messages(sc.TOPIC_LOOP_STATS)
+
+    def duration_s(self) -> float:
+        ends = [c.t_s[-1] + 1.0 / c.rate_hz for c in self.channels.values() if len(c)]
+        return max(ends) if ends else 0.0
+
+
+def _maybe_json(v: str) -> Any:
+    try:
+        return json.loads(v)
+    except ValueError:
+        return v
+
+
+def open(path: str | Path) -> Recording:
+    """Open a prvbench recording; raises RecordingError with the file and the problem."""
+    return Recording(path)

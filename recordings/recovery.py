@@ -1,0 +1,147 @@
+"""Is a recording complete, and rebuilding one that was cut off.
+
+A writer that was killed leaves every chunk it closed (at most ``flush_every_s`` of data
+is lost) but no summary or footer; a copied or truncated file may end inside a chunk.
+``recover`` streams the file record by record, keeps every complete, CRC-valid chunk,
+and writes a new, finished file with the same schemas, channels and metadata.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from recordings.errors import RecordingError
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class CheckReport:
+    path: Path
+    complete: bool
+    chunks: int = 0
+    messages: int = 0
+    last_log_time_ns: int = 0
+    problems: list[str] = field(default_factory=list)
+
+    def text(self) -> str:
+        state = "complete" if self.complete else "INCOMPLETE"
+        lines = [f"{self.path}: {state}: {self.chunks} chunks, {self.messages} messages"]
+        lines += [f"  - {p}" for p in self.problems]
+        if not self.complete and self.chunks:
+            lines.append(f"  recover with: prvbench recordings recover {self.path} -o OUT.mcap")
+        return "\n".join(lines)
+
+
+def _scan(path: Path) -> tuple[list, CheckReport]:
+    """Stream every record up to the first damage; returns (records, report)."""
+    rep = CheckReport(path, complete=False)
+    records: list = []
+    with path.open("rb") as fh:
+        reader = StreamReader(fh, emit_chunks=True, validate_crcs=True)
+        it = iter(reader.records)
+        saw_footer = False
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                break
+            except (McapError, Exception) as e:
+                where = fh.tell()
+                rep.problems.append(
+                    f"stops being readable near byte {where} of {path.stat().st_size} "
+                    f"({type(e).__name__}: {str(e) or 'the file ends inside a record'})")
+                break
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception as e:
+                    rep.problems.append(f"chunk {rep.chunks + 1} is damaged ({e})")
+                    break
+                rep.chunks += 1
+                for r in inner:
+                    records.append(r)
+                    if isinstance(r, Message):
+                        rep.messages += 1
+                        rep.last_log_time_ns = max(rep.last_log_time_ns, r.log_time)
+            elif isinstance(rec, Footer):
+                saw_footer = True
+            elif isinstance(rec, Header | Schema | Channel | Message | Metadata):
+                records.append(rec)
+                if isinstance(rec, Message):
+                    rep.messages += 1
+        if saw_footer and not rep.problems:
+            rep.complete = True
+        elif not saw_footer and not rep.problems:
+            rep.problems.append("no footer: the writer did not finish (killed or crashed)")
+    return records, rep
+
+
+def _precheck(path: Path) -> None:
+    try:
+        size = path.stat().st_size
+    except OSError as e:
+        raise RecordingError(f"{path}: cannot open recording ({e.strerror})") from None
+    if size == 0:
+        raise RecordingError(f"{path}: empty file, not an MCAP recording")
+    with path.open("rb") as fh:
+        if fh.read(8) != MAGIC:
+            raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
+
+
+def check(path: str | Path) -> CheckReport:
+    """Say whether a file is complete and, if not, what is wrong."""
+    p = Path(path)
+    _precheck(p)
+    _, rep = _scan(p)
+    if rep.complete:
+        try:
+            with p.open("rb") as fh:
+                if make_reader(fh).get_summary() is None:
+                    rep.complete = False
+                    rep.problems.append("footer present but no summary section")
+        except Exception as e:
+            rep.complete = False
+            rep.problems.append(f"summary unreadable ({type(e).__name__}: {e})")
+    return rep
+
+
+def recover(path: str | Path, out: str | Path) -> CheckReport:
+    """Write to ``out`` a finished file holding every complete chunk of ``path``."""
+    src, dst = Path(path), Path(out)
+    if src.resolve() == dst.resolve():
+        raise RecordingError(f"{dst}: recover needs a different output file than its input")
+    _precheck(src)
+    records, rep = _scan(src)
+    header = next((r for r in records if isinstance(r, Header)), None)
+    if header is None:
+        raise RecordingError(f"{src}: no MCAP header record survived; nothing to recover")
+    with dst.open("wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile=header.profile, library=header.library or "prvbench recover")
+        schema_map: dict[int, int] = {}
+        chan_map: dict[int, int] = {}
+        for r in records:
+            if isinstance(r, Schema) and r.id not in schema_map:
+                schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
+            elif isinstance(r, Channel) and r.id not in chan_map:
+                chan_map[r.id] = w.register_channel(r.topic, r.message_encoding,
+                                                    schema_map.get(r.schema_id, 0),
+                                                    dict(r.metadata))
+            elif isinstance(r, Message) and r.channel_id in chan_map:
+                w.add_message(chan_map[r.channel_id], r.log_time, r.data, r.publish_time,
+                              r.sequence)
+            elif isinstance(r, Metadata):
+                w.add_metadata(r.name, dict(r.metadata))
+        w.add_metadata("prvbench.recovered", {
+            "source": str(src), "chunks_kept": str(rep.chunks),
+            "problems": "; ".join(rep.problems)})
+        w.finish()
+    return rep

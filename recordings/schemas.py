@@ -1,0 +1,81 @@
+"""Schemas of every prvbench topic, embedded in each file (see FORMAT.md).
+
+Sample blocks are protobuf (``prvbench.SampleBlock``, schema encoding ``protobuf``:
+a FileDescriptorSet), so the official MCAP readers and Foxglove decode them without
+prvbench. Everything low-rate (events, CAN frames, decoded CAN signals, loop
+statistics) is ``json`` with a ``jsonschema`` schema.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+
+from google.protobuf import descriptor_pb2
+
+PROFILE = "prvbench"
+FORMAT_VERSION = "1"
+
+SAMPLE_BLOCK = "prvbench.SampleBlock"
+EVENT = "prvbench.Event"
+CAN_FRAME = "prvbench.CanFrame"
+CAN_SIGNALS = "prvbench.CanSignals"
+LOOP_STATS = "prvbench.LoopStats"
+
+TOPIC_EVENTS = "/events"
+TOPIC_CAN_FRAMES = "/can/frames"
+TOPIC_CAN_SIGNALS = "/can/signals"
+TOPIC_LOOP_STATS = "/loop/stats"
+SAMPLE_SOURCES = ("daq", "twin", "residual")  # topic prefix of sample blocks
+
+# SampleBlock field numbers (wire format written by recordings.encoding).
+F_CHANNEL, F_UNIT, F_RATE, F_FIRST_INDEX, F_VALUES, F_SOURCE = 1, 2, 3, 4, 5, 6
+
+
+@cache
+def sample_block_descriptor() -> bytes:
+    """FileDescriptorSet of ``prvbench.SampleBlock`` (proto3; ``values`` is packed)."""
+    F = descriptor_pb2.FieldDescriptorProto
+    msg = descriptor_pb2.DescriptorProto(name="SampleBlock")
+    for name, num, typ, label in (
+        ("channel", F_CHANNEL, F.TYPE_STRING, F.LABEL_OPTIONAL),
+        ("unit", F_UNIT, F.TYPE_STRING, F.LABEL_OPTIONAL),
+        ("rate_hz", F_RATE, F.TYPE_DOUBLE, F.LABEL_OPTIONAL),
+        ("first_index", F_FIRST_INDEX, F.TYPE_UINT64, F.LABEL_OPTIONAL),
+        ("values", F_VALUES, F.TYPE_FLOAT, F.LABEL_REPEATED),
+        ("source", F_SOURCE, F.TYPE_STRING, F.LABEL_OPTIONAL),
+    ):
+        msg.field.add(name=name, number=num, type=typ, label=label, json_name=name)
+    fd = descriptor_pb2.FileDescriptorProto(
+        name="prvbench/sample_block.proto", package="prvbench", syntax="proto3",
+        message_type=[msg])
+    return descriptor_pb2.FileDescriptorSet(file=[fd]).SerializeToString()
+
+
+def _obj(props: dict, required: list[str], title: str) -> bytes:
+    return json.dumps({"$schema": "https://json-schema.org/draft/2020-12/schema",
+                       "title": title, "type": "object", "properties": props,
+                       "required": required}).encode()
+
+
+NUM = {"type": "number"}
+INT = {"type": "integer"}
+STR = {"type": "string"}
+
+JSON_SCHEMAS: dict[str, bytes] = {
+    EVENT: _obj({"kind": STR, "t_s": {**NUM, "description": "s since acquisition start"},
+                 "sample_index": INT, "message": STR, "data": {"type": "object"}},
+                ["kind", "t_s", "message"], EVENT),
+    CAN_FRAME: _obj({"t_s": {**NUM, "description": "s since acquisition start"},
+                     "arbitration_id": INT, "is_extended_id": {"type": "boolean"},
+                     "dlc": INT, "data": {**STR, "description": "payload, hex"},
+                     "direction": {"enum": ["rx", "tx"]}, "channel": STR,
+                     "decoded": {"type": "boolean"}},
+                    ["t_s", "arbitration_id", "dlc", "data", "direction"], CAN_FRAME),
+    CAN_SIGNALS: _obj({"t_s": NUM, "message": STR, "signals": {"type": "object"}},
+                      ["t_s", "message", "signals"], CAN_SIGNALS),
+    LOOP_STATS: _obj({"t_s": NUM, "chunk_period_s": NUM, "proc_p50_s": NUM,
+                      "proc_p99_s": NUM, "proc_max_s": NUM, "queue_depth": INT,
+                      "dropped_samples": INT, "twin_lag_s": NUM},
+                     ["t_s"], LOOP_STATS),
+}
