@@ -136,9 +136,9 @@ class Recording:
     def _iter(self, topics: list[str], t0_s: float | None = None, t1_s: float | None = None):
         kw: dict[str, int] = {}
         if t0_s is not None:
-            kw["start_time"] = max(0, self.start_time_ns + int((t0_s - MAX_BLOCK_S) * 1e9))
+            kw["starting_at"] = max(0, self.start_time_ns + int((t0_s - MAX_BLOCK_S) * 1e9))
         if t1_s is not None:
-            kw["end_time"] = self.start_time_ns + int(t1_s * 1e9) + 1
+            kw["ending_at"] = self.start_time_ns + int(t1_s * 1e9) + 1
         try:
             yield from self._reader.iter_messages(topics=topics, **kw)
         except RecordingError:

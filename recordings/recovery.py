@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -48,17 +47,24 @@ def _scan(path: Path) -> tuple[list, CheckReport]:
         reader = StreamReader(fh, emit_chunks=True, validate_crcs=True)
         it = iter(reader.records)
         saw_footer = False
+        size = path.stat().st_size
+        last_ok = 8  # after the magic
         while True:
             try:
                 rec = next(it)
             except StopIteration:
                 break
-            except (McapError, Exception) as e:
-                where = fh.tell()
-                rep.problems.append(
-                    f"stops being readable near byte {where} of {path.stat().st_size} "
-                    f"({type(e).__name__}: {str(e) or 'the file ends inside a record'})")
+            except Exception as e:  # mcap raises McapError and struct/zstd errors alike
+                if last_ok == size:
+                    rep.problems.append(
+                        "no footer: the writer did not finish (killed or crashed); every "
+                        f"record up to byte {size} is complete")
+                else:
+                    rep.problems.append(
+                        f"truncated or damaged after byte {last_ok} of {size} "
+                        f"({type(e).__name__}: {str(e) or 'the file ends inside a record'})")
                 break
+            last_ok = fh.tell()
             if isinstance(rec, Chunk):
                 try:
                     inner = breakup_chunk(rec, validate_crc=True)

@@ -25,7 +25,7 @@ from recordings import schemas as sc
 from recordings.encoding import encode_block, encode_block_header
 from recordings.errors import RecordingError
 
-MAX_BLOCK_S = 1.0  # blocks longer than this are split (windowed reads rely on it)
+MAX_BLOCK_S = 0.1  # blocks longer than this are split (windowed reads rely on it)
 _STOP = object()
 
 

@@ -1,0 +1,40 @@
+"""Helpers for recording tests: a known synthetic recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from recordings import Recorder
+
+RATE = 10_000.0
+N = 30_000  # 3 s
+BLOCK = 500
+
+
+def signal(name: str, n: int = N) -> np.ndarray:
+    t = np.arange(n) / RATE
+    base = {"p1_bar": 80.0, "p2v_bar": 20.0, "x_mm": -0.75, "x_rv_mm": 0.45}[name]
+    return (base + np.sin(2 * np.pi * 7 * t) * (1 + len(name))).astype(np.float32)
+
+
+def write_synthetic(path: Path, flush_every_s: float = 0.25) -> Path:
+    with Recorder(path, flush_every_s=flush_every_s) as rec:
+        rec.metadata("prvbench.run", {"case": {"volume_cm3": 105}, "operator": "test"})
+        hs = {}
+        for name, unit in (("p1_bar", "bar"), ("p2v_bar", "bar"), ("x_mm", "mm"),
+                           ("x_rv_mm", "mm")):
+            hs[name] = rec.add_channel(name, unit, RATE, "daq")
+        tw = rec.add_channel("p2v_bar", "bar", RATE, "twin")
+        for s in range(0, N, BLOCK):
+            for name, h in hs.items():
+                rec.write_block(h, s, signal(name)[s:s + BLOCK])
+            rec.write_block(tw, s, signal("p2v_bar")[s:s + BLOCK] + 0.5)
+            rec.can_frame(s / RATE, 0x180, bytes([s % 256, 1, 2, 3, 4, 5, 6, 7]), "rx")
+        rec.can_frame(1.0, 0x7FF, b"\xde\xad", "rx", decoded=False)
+        rec.can_signals(1.0, "GW_Pressures", {"p1": 80.0, "p2v": 20.0})
+        rec.event("knock_fired", 1.5, "knock", sample_index=15_000)
+        rec.event("interlock_trip", 2.5, "p2V over-pressure", cause="p2v_bar", value=99.0)
+        rec.loop_stats(2.0, chunk_period_s=0.01, proc_p99_s=0.001, dropped_samples=0)
+    return path

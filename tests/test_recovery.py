@@ -1,0 +1,118 @@
+"""Crash recovery: killed writers and truncated files keep every complete chunk."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.records import Chunk, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+import recordings
+from recordings import check, recover
+from tests.recording_helpers import write_synthetic
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory) -> tuple[Path, bytes, list[tuple[int, int]]]:
+    """A finished file, its bytes, and (end offset, messages) of every chunk."""
+    path = write_synthetic(tmp_path_factory.mktemp("src") / "full.mcap")
+    data = path.read_bytes()
+    chunks = []
+    with open(path, "rb") as fh:
+        reader = StreamReader(fh, emit_chunks=True)
+        for rec in reader.records:
+            if isinstance(rec, Chunk):
+                n = sum(isinstance(r, Message) for r in breakup_chunk(rec))
+                chunks.append((fh.tell(), n))
+    return path, data, chunks
+
+
+def test_complete_file_checks_complete(source):
+    rep = check(source[0])
+    assert rep.complete and rep.chunks == len(source[2]) and not rep.problems
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frac=st.floats(min_value=0.02, max_value=0.999))
+def test_truncation_anywhere_recovers_every_complete_chunk(tmp_path, source, frac):
+    _, data, chunks = source
+    cut = int(len(data) * frac)
+    src = tmp_path / f"cut_{cut}.mcap"
+    src.write_bytes(data[:cut])
+    rep = check(src)
+    assert not rep.complete and rep.problems
+    out = tmp_path / f"rec_{cut}.mcap"
+    recover(src, out)
+    # Chunks whose record ends before the cut (the reader position after a chunk is
+    # its end offset) must all survive.
+    expected = sum(n for end, n in chunks if end <= cut)
+    with open(out, "rb") as fh:
+        got = sum(1 for _ in __import__("mcap.reader").reader.make_reader(fh).iter_messages())
+    assert got >= expected
+    assert check(out).complete
+    rec = recordings.open(out)
+    assert rec.metadata["prvbench.recovered"]["source"] == str(src)
+
+
+WRITER = r"""
+import sys, time, numpy as np
+from recordings import Recorder
+rate, block = 10_000.0, 100      # 10 ms blocks, paced to the wall clock
+with Recorder(sys.argv[1]) as rec:
+    hs = [rec.add_channel(n, "bar", rate) for n in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")]
+    t0 = time.monotonic()
+    k = 0
+    while True:
+        for h in hs:
+            rec.write_block(h, k * block, np.full(block, k, dtype=np.float32))
+        k += 1
+        print((k * block) / rate, flush=True)   # data time queued so far, s
+        time.sleep(max(0.0, t0 + k * block / rate - time.monotonic()))
+"""
+
+
+def test_sigkill_mid_run_loses_at_most_half_a_second(tmp_path):
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE,
+                            text=True)
+    last = 0.0
+    deadline = time.monotonic() + 60
+    while last < 2.0 and time.monotonic() < deadline:
+        last = float(proc.stdout.readline())
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert last >= 2.0
+    rep = check(path)
+    assert not rep.complete and "no footer" in " ".join(rep.problems)
+    out = tmp_path / "recovered.mcap"
+    recover(path, out)
+    rec = recordings.open(out)
+    for ch in rec.channels.values():
+        kept = (ch.index[-1] + 1) / ch.rate_hz
+        assert last - kept <= 0.5, f"{ch.name}: lost {last - kept:.3f} s"
+        assert np.array_equal(np.unique(ch.index), np.arange(ch.index[-1] + 1))
+
+
+def test_cli_check_and_recover(tmp_path, source):
+    src = tmp_path / "cut.mcap"
+    src.write_bytes(source[1][: len(source[1]) * 2 // 3])
+    run = [sys.executable, "-m", "bench.cli", "recordings"]
+    r = subprocess.run([*run, "check", str(src)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "INCOMPLETE" in r.stdout and "recover" in r.stdout
+    out = tmp_path / "ok.mcap"
+    r = subprocess.run([*run, "recover", str(src), "-o", str(out)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([*run, "check", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "complete" in r.stdout
+    assert len(recordings.open(out).signal("p1_bar")) > 0
+    _ = np  # numpy used above in helpers

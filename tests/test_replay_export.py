@@ -1,0 +1,122 @@
+"""Rerun replay (.rrd checked by `rerun rrd verify`) and file exports read back."""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import recordings
+from recordings.rerun_export import rerun_cli, serve
+from tests.recording_helpers import N, write_synthetic
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory) -> Path:
+    return write_synthetic(tmp_path_factory.mktemp("rp") / "syn.mcap")
+
+
+def entity_paths(rrd: Path) -> set[str]:
+    out = subprocess.run([rerun_cli(), "rrd", "print", str(rrd)], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return set(re.findall(r"/(?:daq|twin|residual|markers|events)[A-Za-z0-9_/]*", out.stdout))
+
+
+def test_replay_writes_a_verified_rrd_with_every_signal(tmp_path, synthetic):
+    rrd = tmp_path / "syn.rrd"
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "replay", str(synthetic), "-o",
+                        str(rrd)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    v = subprocess.run([rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True,
+                       text=True, timeout=120)
+    assert v.returncode == 0, v.stderr
+    paths = entity_paths(rrd)
+    rec = recordings.open(synthetic)
+    for key in rec.channels:
+        assert f"/{key}" in paths, key
+    assert "/residual/p2v_bar" in paths       # measured minus twin, computed
+    assert "/events" in paths and "/markers/events" in paths
+
+
+def _listening(port: int) -> list[str]:
+    """Local addresses (hex, /proc/net/tcp*) listening on ``port``."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.rsplit(":", 1)
+            if int(p, 16) == port and state == "0A":
+                found.append(addr)
+    return found
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_binds_loopback_only(tmp_path, synthetic):
+    from recordings.rerun_export import to_rrd
+
+    rrd = to_rrd(recordings.open(synthetic), tmp_path / "s.rrd")
+    web, grpc = _free_port(), _free_port()
+    proc = serve(rrd, web_port=web, grpc_port=grpc)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (_listening(web) and _listening(grpc)):
+            time.sleep(0.2)
+        for port in (web, grpc):
+            addrs = _listening(port)
+            assert addrs, f"nothing listens on {port}"
+            # 0100007F = 127.0.0.1; nothing on 0.0.0.0 or [::]
+            assert all(a in ("0100007F", "0000000000000000FFFF00000100007F") for a in addrs), addrs
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+
+
+def test_export_csv_and_parquet(tmp_path, synthetic):
+    from recordings.export import export_tables
+
+    rec = recordings.open(synthetic)
+    (csv_path,) = export_tables(rec, "csv", tmp_path)
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert header[:2] == ["sample_index", "t_s"] and "daq_p2v_bar" in header
+    data = np.loadtxt(csv_path, delimiter=",", skiprows=1)
+    assert data.shape == (N, len(header))
+    col = header.index("daq_x_mm")
+    assert np.allclose(data[:, col], rec.signal("x_mm").values, atol=1e-5)
+    (pq_path,) = export_tables(rec, "parquet", tmp_path)
+    table = pq.read_table(pq_path)
+    assert np.array_equal(table.column("twin_p2v_bar").to_numpy(),
+                          rec.signal("p2v_bar", "twin").values)
+    assert b"prvbench.units" in table.schema.metadata
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_export_can_frames_read_back_by_python_can(tmp_path, synthetic, suffix):
+    from recordings.export import export_can
+
+    rec = recordings.open(synthetic)
+    out = tmp_path / f"frames{suffix}"
+    n = export_can(rec, out)
+    assert n == len(rec.can_frames)
+    back = list(can.LogReader(out))
+    assert len(back) == n
+    f = rec.can_frames
+    assert [m.arbitration_id for m in back] == list(f["arbitration_id"])
+    assert bytes(back[3].data) == bytes(f["data"][3])[: f["dlc"][3]]
