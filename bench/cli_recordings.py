@@ -118,7 +118,7 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from recordings.rerun_export import serve, to_rrd
+    from recordings.rerun_export import serve, stop_serving, to_rrd
 
     try:
         rec = open_recording(args.file)
@@ -133,8 +133,9 @@ def run_replay(args: argparse.Namespace) -> int:
             try:
                 proc.wait()
             except KeyboardInterrupt:
-                proc.terminate()
-                proc.wait(timeout=10)
+                pass
+            finally:
+                stop_serving(proc)
     except RecordingError as e:
         return _err(str(e))
     return 0

@@ -28,14 +28,24 @@ CAN_DTYPE = np.dtype([("t_s", "f8"), ("arbitration_id", "u4"), ("is_extended_id"
 
 @dataclass
 class Channel:
-    """One channel's samples: time from the sample clock (index / rate), in s."""
+    """One channel's samples: time from the sample clock (index / rate), in s.
+
+    A gap-free channel stores only its first index; ``index`` is then built on demand.
+    """
 
     name: str
     source: str
     unit: str
     rate_hz: float
-    index: np.ndarray     # int64 sample indices
-    values: np.ndarray    # float64, in ``unit``
+    values: np.ndarray                 # float64, in ``unit``
+    sample_index: np.ndarray | None = None  # int64, when the channel has gaps
+    first_index: int = 0
+
+    @property
+    def index(self) -> np.ndarray:
+        if self.sample_index is not None:
+            return self.sample_index
+        return np.arange(self.first_index, self.first_index + len(self.values), dtype=np.int64)
 
     @property
     def t_s(self) -> np.ndarray:
@@ -133,8 +143,9 @@ class Recording:
         return out
 
     # -- messages ---------------------------------------------------------------------
-    def _iter(self, topics: list[str], t0_s: float | None = None, t1_s: float | None = None):
-        kw: dict[str, int] = {}
+    def _iter(self, topics: list[str], t0_s: float | None = None, t1_s: float | None = None,
+              ordered: bool = True):
+        kw: dict[str, int | bool] = {"log_time_order": ordered}
         if t0_s is not None:
             kw["starting_at"] = max(0, self.start_time_ns + int((t0_s - MAX_BLOCK_S) * 1e9))
         if t1_s is not None:
@@ -149,7 +160,7 @@ class Recording:
     def _channels(self, topics: list[str], t0_s: float | None = None,
                   t1_s: float | None = None) -> dict[str, Channel]:
         parts: dict[str, list[tuple[int, np.ndarray]]] = {t: [] for t in topics}
-        for _schema, ch, msg in self._iter(topics, t0_s, t1_s):
+        for _schema, ch, msg in self._iter(topics, t0_s, t1_s, ordered=False):
             try:
                 fields, values = decode_block(msg.data)
             except RecordingError as e:
@@ -161,22 +172,29 @@ class Recording:
             meta = self.topics[topic].metadata
             rate = float(meta.get("rate_hz", "nan"))
             blocks.sort(key=lambda b: b[0])
+            first = blocks[0][0] if blocks else 0
+            idx = None
             if blocks:
-                idx = np.concatenate([np.arange(f, f + len(v), dtype=np.int64)
-                                      for f, v in blocks])
+                lens = np.array([len(v) for _, v in blocks])
+                starts = np.array([f for f, _ in blocks], dtype=np.int64)
                 val = np.concatenate([v for _, v in blocks]).astype(np.float64)
+                if np.any(starts[1:] != starts[:-1] + lens[:-1]):  # gaps: keep every index
+                    offs = np.arange(int(lens.sum()), dtype=np.int64) - np.repeat(
+                        np.cumsum(lens) - lens, lens)
+                    idx = np.repeat(starts, lens) + offs
             else:
-                idx, val = np.empty(0, np.int64), np.empty(0)
+                val = np.empty(0)
+            ch = Channel(meta.get("name", topic), meta.get("source", ""),
+                         meta.get("unit", ""), rate, val, idx, int(first))
             if t0_s is not None or t1_s is not None:
-                t = idx / rate
+                t = ch.t_s
                 sel = np.ones(len(t), bool)
                 if t0_s is not None:
                     sel &= t >= t0_s
                 if t1_s is not None:
                     sel &= t <= t1_s
-                idx, val = idx[sel], val[sel]
-            out[topic.lstrip("/")] = Channel(meta.get("name", topic), meta.get("source", ""),
-                                             meta.get("unit", ""), rate, idx, val)
+                ch = Channel(ch.name, ch.source, ch.unit, rate, val[sel], ch.index[sel])
+            out[topic.lstrip("/")] = ch
         return out
 
     @cached_property

@@ -3,7 +3,9 @@ signal, never per sample) and a blueprint with the bench's standard views."""
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -51,7 +53,7 @@ def residuals(channels: dict[str, Channel]) -> dict[str, Channel]:
         common, im, it = np.intersect1d(meas.index, twin.index, return_indices=True)
         if common.size:
             out[f"residual/{name}"] = Channel(name, "residual", meas.unit, meas.rate_hz,
-                                              common, meas.values[im] - twin.values[it])
+                                              meas.values[im] - twin.values[it], common)
     return out
 
 
@@ -103,7 +105,24 @@ def rerun_cli() -> str:
 
 
 def serve(rrd: str | Path, web_port: int = 9090, grpc_port: int = 9876) -> subprocess.Popen:
-    """Serve the web viewer for ``rrd`` on 127.0.0.1 only (rerun binds all by default)."""
+    """Serve the web viewer for ``rrd`` on 127.0.0.1 only (rerun binds all by default).
+
+    The viewer runs in its own process group (the `rerun` script starts the binary as a
+    child); stop it with :func:`stop_serving`, which ends the whole group."""
     return subprocess.Popen([rerun_cli(), "--serve-web", "--bind", "127.0.0.1",
                              "--port", str(grpc_port), "--web-viewer-port", str(web_port),
-                             str(rrd)])
+                             str(rrd)], start_new_session=True)
+
+
+def stop_serving(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Terminate the viewer's process group, then kill it if it lingers."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=timeout_s)
+    except ProcessLookupError:
+        pass

@@ -1,7 +1,8 @@
 """The recorder: an MCAP writer that never blocks the acquisition loop.
 
-The caller's thread only copies arrays into a queue; a background thread encodes them
-and writes zstd-compressed chunks with index and summary (the official mcap Writer).
+The caller's thread only copies arrays into a queue; a background thread coalesces
+consecutive blocks of a channel (up to MAX_BLOCK_S), encodes them and writes
+zstd-compressed chunks with index and summary (the official mcap Writer).
 A chunk is closed every ``flush_every_s`` of data time *or* of wall time, whichever
 comes first, so a killed process loses at most that much. ``close()`` (also from
 ``__exit__``, whatever the exit reason) drains the queue and writes the summary.
@@ -91,6 +92,8 @@ class Recorder:
         self._last_flush_log = self.start_time_ns
         self._last_flush_wall = time.monotonic()
         self._max_log = self.start_time_ns
+        # channel id -> (handle, first index, [arrays]) not yet encoded
+        self._coalesce: dict[int, tuple[ChannelHandle, int, list[np.ndarray], int]] = {}
         self._thread = threading.Thread(target=self._run, name="prvbench-recorder",
                                         daemon=True)
         self._thread.start()
@@ -173,6 +176,8 @@ class Recorder:
                     self._maybe_flush()
                     continue
                 if item is _STOP:
+                    with self._lock:
+                        self._emit_all()
                     break
                 self._write(item)
                 self._maybe_flush()
@@ -184,15 +189,18 @@ class Recorder:
         with self._lock:
             if kind == "block":
                 _, ch, first, v = item
-                step = max(1, int(MAX_BLOCK_S * ch.rate_hz))
-                for s in range(0, max(len(v), 1), step):
-                    part = v[s:s + step]
-                    idx = first + s
-                    t = self.start_time_ns + round(idx * 1e9 / ch.rate_hz)
-                    self._w.add_message(ch.id, t, encode_block(self._headers[ch.id], idx, part),
-                                        t)
-                    self.messages_written += 1
-                    self._max_log = max(self._max_log, t)
+                limit = max(1, int(MAX_BLOCK_S * ch.rate_hz))
+                pend = self._coalesce.get(ch.id)
+                if pend is not None and (pend[1] + pend[3] != first or pend[3] + len(v) > limit):
+                    self._emit(ch.id)
+                    pend = None
+                if pend is None:
+                    self._coalesce[ch.id] = (ch, first, [v], len(v))
+                else:
+                    pend[2].append(v)
+                    self._coalesce[ch.id] = (ch, pend[1], pend[2], pend[3] + len(v))
+                t_end = self.start_time_ns + round((first + len(v)) * 1e9 / ch.rate_hz)
+                self._max_log = max(self._max_log, t_end)
                 self.samples_written += len(v)
             elif kind == "json":
                 _, topic, t_s, data = item
@@ -203,11 +211,28 @@ class Recorder:
             elif kind == "meta":
                 self._w.add_metadata(item[1], item[2])
 
+    def _emit(self, cid: int) -> None:
+        """Encode and add the coalesced block of channel ``cid`` (split at MAX_BLOCK_S)."""
+        ch, first, parts, _n = self._coalesce.pop(cid)
+        v = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        step = max(1, int(MAX_BLOCK_S * ch.rate_hz))
+        for s in range(0, max(len(v), 1), step):
+            idx = first + s
+            t = self.start_time_ns + round(idx * 1e9 / ch.rate_hz)
+            self._w.add_message(ch.id, t, encode_block(self._headers[ch.id], idx,
+                                                       v[s:s + step]), t)
+            self.messages_written += 1
+
+    def _emit_all(self) -> None:
+        for cid in list(self._coalesce):
+            self._emit(cid)
+
     def _maybe_flush(self) -> None:
         now = time.monotonic()
         if (self._max_log - self._last_flush_log >= self.flush_every_ns
                 or now - self._last_flush_wall >= self.flush_every_ns / 1e9):
             with self._lock:
+                self._emit_all()
                 self._w.flush()
             self._fh.flush()
             self._last_flush_log = self._max_log

@@ -48,8 +48,8 @@ AUX_NAMES = ("q1", "q3", "q_rv", "q_d")
  KQ1, KJ1, KQ2, KJ2, X_STOP,
  A_RV, KQ_RV, K_RV, X_PRE_RV, M_RV, B_RV, K_CONTACT, B_CONTACT,
  R_AL, R_AM, L_A, R_TL, R_TM, L_T,
- TWO_WAY, R_THROTTLE, P1_CONST, DP_REGULATOR) = range(40)
-N_PARAM = 40
+ TWO_WAY, R_THROTTLE, P1_CONST, DP_REGULATOR, K_TANK) = range(41)
+N_PARAM = 41
 
 # --- input vector indices (may change between chunks) -----------------------------
 # q_d(t) = QD_FROM + (QD_TO - QD_FROM) * clip((t - T_CHANGE) / T1_RAMP, 0, 1)
@@ -188,7 +188,7 @@ def rhs(t: float, y: np.ndarray, p: np.ndarray, u: np.ndarray,
     # Eq. 5: V/K dp2V/dt = q - q_d (V includes half the pipe's own oil).
     dy[P2V] = node_modulus(p2v, k_oil) / p[V2V] * (qa - qd - q_thr)
     # Port T node and eq. 6: p3 = r_pT,l q + r_pT,m q|q| + L_pT dq/dt.
-    dy[P3] = node_modulus(p3, k_oil) / p[V3] * (q3 - qt)
+    dy[P3] = node_modulus(p3, p[K_TANK]) / p[V3] * (q3 - qt)   # low-pressure line: K_tank
     dy[QT] = (p3 - p[R_TL] * qt - p[R_TM] * qt * abs(qt)) / p[L_T]
 
     aux[Q1] = q1

@@ -31,6 +31,7 @@ class Derived:
     """Derived quantities (SI).  Setpoints p10, p20 and q20 are those of the case."""
 
     K: float
+    K_tank: float      # effective bulk modulus of the low-pressure tank line, Pa
     dp_lam: float
     q0: float
     V1: float
@@ -87,6 +88,7 @@ class Derived:
         """The kernel's parameter vector, with the two adjustment screws given."""
         p = np.zeros(c.N_PARAM)
         p[c.K_OIL] = self.K
+        p[c.K_TANK] = self.K_tank
         p[c.DP_LAM] = self.dp_lam
         p[c.V1] = self.V1
         p[c.V2] = self.V2
@@ -203,7 +205,7 @@ def derive(params: Parameters, case: Case | None = None) -> Derived:
     x_pre_nom = A_rv * g("relief.p10") / k_rv - h_rv_a
 
     return Derived(
-        K=K, dp_lam=dp_lam, q0=q0, V1=g("inlet.V1"),
+        K=K, K_tank=g("fluid.K_tank"), dp_lam=dp_lam, q0=q0, V1=g("inlet.V1"),
         V2=g("prv.V_A") + vol_a / 2.0, V2V=V + vol_a / 2.0, V3=g("prv.V_T") + vol_t / 2.0,
         A_k=A_k, c=c_spring, s0_nominal=s0_nom,
         m_eff=g("prv.m") + g("prv.L_d") * A_k * A_k, r_d_ak2=g("prv.r_d") * A_k * A_k,

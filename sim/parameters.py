@@ -38,6 +38,7 @@ SCHEMA: dict[str, Spec] = {
     "fluid.rho": Spec("kg/m3", 700.0, 1100.0),
     "fluid.mu": Spec("Pa s", 1e-3, 0.5),
     "fluid.K": Spec("Pa", 2e8, 2.5e9),
+    "fluid.K_tank": Spec("Pa", 1e7, 2.5e9),
     "fluid.dp_lam": Spec("Pa", 1e2, 5e5),
     "pump.q0": Spec("m3/s", 0.0, 200 / 60e3),
     "inlet.V1": Spec("m3", 1e-6, 1e-2),

@@ -45,7 +45,10 @@ def test_official_reader_decodes_every_message(synthetic):
     assert blocks[0].unit == "bar" and blocks[0].rate_hz == RATE
     values = np.concatenate([np.array(b.values, dtype=np.float32) for b in blocks])
     assert np.array_equal(values, signal("p2v_bar"))
-    assert [b.first_index for b in blocks] == list(range(0, N, BLOCK))
+    # Blocks are contiguous on the sample clock (the writer coalesces them up to 0.1 s).
+    starts = np.cumsum([0] + [len(b.values) for b in blocks[:-1]])
+    assert [b.first_index for b in blocks] == list(starts)
+    assert max(len(b.values) for b in blocks) <= 0.1 * RATE
     assert seen["/events"][0]["kind"] == "knock_fired"
     assert len(seen["/can/frames"]) == N // BLOCK + 1
 

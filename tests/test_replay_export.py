@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 
 import recordings
-from recordings.rerun_export import rerun_cli, serve
+from recordings.rerun_export import rerun_cli, serve, stop_serving
 from tests.recording_helpers import N, write_synthetic
 
 
@@ -85,8 +85,9 @@ def test_serve_binds_loopback_only(tmp_path, synthetic):
             # 0100007F = 127.0.0.1; nothing on 0.0.0.0 or [::]
             assert all(a in ("0100007F", "0000000000000000FFFF00000100007F") for a in addrs), addrs
     finally:
-        proc.terminate()
-        proc.wait(timeout=20)
+        stop_serving(proc)
+    time.sleep(0.5)
+    assert not _listening(web) and not _listening(grpc), "the viewer outlived stop_serving"
 
 
 def test_export_csv_and_parquet(tmp_path, synthetic):
