@@ -99,6 +99,17 @@ K_FLOOR = 0.05     # a node in vacuum keeps some stiffness, so it cannot swallow
 
 
 @njit(cache=True, inline="always")
+def log_modulus_slope(p: float) -> float:
+    """d ln(K_eff) / dp of :func:`node_modulus` (1/Pa): 0 outside the cavitation band."""
+    if p >= P_GAS or p <= P_VAPOUR:
+        return 0.0
+    s = (p - P_VAPOUR) / (P_GAS - P_VAPOUR)
+    if s * s <= K_FLOOR:
+        return 0.0
+    return 2.0 / (p - P_VAPOUR)
+
+
+@njit(cache=True, inline="always")
 def regulator_factor(p2v: float, dp_min: float, dp_lam: float) -> float:
     """Flow regulator 4: it holds its set flow while its pressure drop exceeds dp_min and
     acts as an orifice below, so a drained cylinder cannot be pumped below vacuum."""

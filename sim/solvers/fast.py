@@ -35,10 +35,24 @@ CAVITATION_WATCH_PA = 2e5
 
 
 @njit(cache=True)
+def _build_w(w: np.ndarray, jac: np.ndarray, gh: float, factor: float, diag: float,
+             diag_ref: float) -> None:
+    """W = I - gamma h J, with row P3 of J scaled by ``factor`` and its diagonal
+    d ln K/dp term replaced (``diag`` now, ``diag_ref`` when J was taken)."""
+    n = w.shape[0]
+    for i in range(n):
+        f = factor if i == c.P3 else 1.0
+        for k in range(n):
+            w[i, k] = -gh * jac[i, k] * f
+        w[i, i] += 1.0
+    w[c.P3, c.P3] -= gh * (diag - diag_ref * factor)
+
+
+@njit(cache=True)
 def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: int,
               h: float, p: np.ndarray, u: np.ndarray, jac_every: int,
               w: np.ndarray, piv: np.ndarray, jac: np.ndarray, scale: np.ndarray,
-              out_y: np.ndarray, out_aux: np.ndarray) -> None:
+              ref: np.ndarray, out_y: np.ndarray, out_aux: np.ndarray) -> None:
     n = y.shape[0]
     f0 = np.empty(n)
     f1 = np.empty(n)
@@ -57,10 +71,17 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
             low = min(y[c.P1], min(y[c.P2], y[c.P2V])) < CAVITATION_WATCH_PA
             if low or step % jac_every == 0:
                 c.jacobian(t, y, p, u, f0, jac, scale)
-                for i in range(n):
-                    for k in range(n):
-                        w[i, k] = -gh * jac[i, k]
-                    w[i, i] += 1.0
+                ref[0] = c.node_modulus(y[c.P3], p[c.K_TANK])
+                ref[1] = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
+                _build_w(w, jac, gh, 1.0, 0.0, ref[1])
+                lu_factor(w, piv)
+            elif y[c.P3] < c.P_GAS or ref[0] < p[c.K_TANK]:
+                # The port-T node cavitates: its row of J scales with the effective bulk
+                # modulus, which changes by orders of magnitude within a few steps. Rescale
+                # that row (and its d ln K / dp term) instead of a full refresh.
+                factor = c.node_modulus(y[c.P3], p[c.K_TANK]) / ref[0]
+                diag = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
+                _build_w(w, jac, gh, factor, diag, ref[1])
                 lu_factor(w, piv)
             # Explicit time dependence: only q_d(t) in the cylinder equation (eq. 5).
             ft = (-c.node_modulus(y[c.P2V], p[c.K_OIL]) / p[c.V2V] * c.dq_demand_dt(t, u)
@@ -110,6 +131,7 @@ class FastSolver(Solver):
         self._piv = np.zeros(c.N_STATE, dtype=np.int64)
         self._jac = np.zeros((c.N_STATE, c.N_STATE))
         self._scale = c.STATE_SCALE.copy()
+        self._ref = np.array([p[c.K_TANK], 0.0])  # modulus and d lnK/dp term at the last J
 
     def _advance_impl(self, n_samples: int) -> Samples:
         out_y = np.empty((n_samples, c.N_STATE))
@@ -118,6 +140,6 @@ class FastSolver(Solver):
         if n_samples:
             _ros2_run(self.y, self.t_start, step0, n_samples, self.substeps, self.h, self.p,
                       self.u, self.jac_every, self._w, self._piv, self._jac, self._scale,
-                      out_y, out_aux)
+                      self._ref, out_y, out_aux)
         idx = np.arange(self.k + 1, self.k + 1 + n_samples, dtype=np.int64)
         return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)

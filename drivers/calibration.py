@@ -1,0 +1,73 @@
+"""Per-sensor calibration: volts at the DAQ input to the engineering unit.
+
+Two kinds, as on a calibration certificate: ``linear`` from two points (V, unit), or
+``polynomial`` with coefficients c0 + c1 v + c2 v^2 + ... The inverse (unit -> volts),
+which the simulated rig needs to produce realistic voltages, is exact for linear and
+uses a dense monotonic table for polynomials.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Calibration:
+    coeffs: tuple[float, ...]          # eng = sum(c_i v^i)
+    unit: str
+    serial: str = ""
+    date: str = ""
+    kind: str = "linear"
+    range_v: tuple[float, float] = (-10.0, 10.0)
+    _table: tuple = field(default=(), compare=False, repr=False)
+
+    @staticmethod
+    def two_point(v1: float, e1: float, v2: float, e2: float, unit: str, serial: str = "",
+                  date: str = "", range_v: tuple[float, float] = (-10.0, 10.0)) -> Calibration:
+        if v1 == v2:
+            raise ConfigError(f"two-point calibration needs two different voltages, got {v1} V")
+        gain = (e2 - e1) / (v2 - v1)
+        return Calibration((e1 - gain * v1, gain), unit, serial, date, "linear", range_v)
+
+    @staticmethod
+    def polynomial(coeffs: tuple[float, ...], unit: str, serial: str = "", date: str = "",
+                   range_v: tuple[float, float] = (-10.0, 10.0)) -> Calibration:
+        if len(coeffs) < 2:
+            raise ConfigError("a polynomial calibration needs at least c0 and c1")
+        v = np.linspace(range_v[0], range_v[1], 4001)
+        e = np.polynomial.polynomial.polyval(v, coeffs)
+        d = np.diff(e)
+        if not (np.all(d > 0) or np.all(d < 0)):
+            raise ConfigError(f"polynomial calibration {coeffs} is not monotonic over "
+                              f"{range_v[0]} .. {range_v[1]} V")
+        return Calibration(tuple(float(c) for c in coeffs), unit, serial, date, "polynomial",
+                           range_v, (v, e))
+
+    def to_eng(self, volts: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Volts to the engineering unit (vectorised, in place if ``out`` is given)."""
+        if self.kind == "linear":
+            c0, c1 = self.coeffs
+            if out is None:
+                return c0 + c1 * volts
+            np.multiply(volts, c1, out=out)
+            out += c0
+            return out
+        res = np.polynomial.polynomial.polyval(volts, self.coeffs)
+        if out is not None:
+            out[...] = res
+            return out
+        return res
+
+    def to_volts(self, eng: np.ndarray) -> np.ndarray:
+        """Engineering unit to volts (the sensor's ideal output)."""
+        if self.kind == "linear":
+            c0, c1 = self.coeffs
+            return (np.asarray(eng) - c0) / c1
+        v, e = self._table
+        if e[0] > e[-1]:
+            return np.interp(eng, e[::-1], v[::-1])
+        return np.interp(eng, e, v)

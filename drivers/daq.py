@@ -1,0 +1,204 @@
+"""The NI-style DAQ abstraction: an analog-input task with named, calibrated channels,
+hardware-timed continuous sampling, buffered reads into preallocated arrays that carry
+the index of their first sample, and digital output lines with a safe state.
+
+A backend (python-can's BusABC pattern) subclasses :class:`DAQBackend` and writes only
+``_start_impl``, ``_read_volts_impl``, ``_write_line_impl`` and ``_close_impl``; the
+base owns scaling, overflow bookkeeping, the line log and the safe state, which the
+context manager applies on exit whatever the reason. Backends are found by name and
+imported lazily, so ``nidaqmx`` loads only when chosen.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.config import RigConfig
+from drivers.errors import ConfigError, DaqError, DaqOverflowError
+
+BACKENDS = {
+    "sim": "drivers.sim_rig:SimRigBackend",
+    "nidaqmx": "drivers.nidaqmx_backend:NidaqmxBackend",
+    "replay": "drivers.replay:ReplayBackend",
+}
+# Safe state of every digital output: knock released, dump open, pump off.
+SAFE_STATE = {"knock": False, "dump": True, "pump": False}
+
+
+@dataclass
+class Chunk:
+    """One buffered read: ``n`` samples per channel from sample index ``first_index``."""
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    rate_hz: float
+    volts: np.ndarray      # (n_channels, capacity)
+    values: np.ndarray     # (n_channels, capacity), engineering units
+    first_index: int = 0
+    n: int = 0
+
+    @staticmethod
+    def allocate(config: RigConfig, capacity: int | None = None) -> Chunk:
+        cap = capacity or config.chunk_samples
+        nch = len(config.channels)
+        return Chunk(tuple(c.name for c in config.channels),
+                     tuple(c.unit for c in config.channels), config.rate_hz,
+                     np.zeros((nch, cap)), np.zeros((nch, cap)))
+
+    @property
+    def capacity(self) -> int:
+        return self.volts.shape[1]
+
+    @property
+    def index(self) -> np.ndarray:
+        return self.first_index + np.arange(self.n, dtype=np.int64)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Sample-clock time (s since the task started)."""
+        return self.index / self.rate_hz
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.values[self.names.index(name), : self.n]
+
+    def volts_of(self, name: str) -> np.ndarray:
+        return self.volts[self.names.index(name), : self.n]
+
+
+@dataclass(frozen=True)
+class LineWrite:
+    """A digital output write, timed on the sample clock (the next sample to be read)."""
+
+    sample_index: int
+    line: str
+    state: bool
+    wall_time: float
+
+
+class DAQBackend(ABC):
+    """Public contract of every DAQ backend."""
+
+    def __init__(self, config: RigConfig):
+        self.config = config
+        self.rate_hz = config.rate_hz
+        self.buffer_samples = max(config.chunk_samples, round(config.buffer_s * config.rate_hz))
+        self.read_index = 0          # next sample index to hand out
+        self.samples_lost = 0
+        self.line_state: dict[str, bool] = dict(SAFE_STATE)
+        self.line_log: list[LineWrite] = []
+        self._running = False
+        self._failed: DaqOverflowError | None = None
+        self._closed = False
+
+    # -- lifecycle ------------------------------------------------------------------
+    def start(self) -> None:
+        if self._closed:
+            raise DaqError("the DAQ task is closed")
+        self._start_impl()
+        self._running = True
+        self.read_index = 0
+        self._failed = None
+        for line in self.config.lines:
+            self._write_line_impl(line, self.line_state[line])
+
+    def close(self) -> None:
+        """Drive every output to the safe state, then release the device (idempotent)."""
+        if self._closed:
+            return
+        try:
+            self.safe_state()
+        finally:
+            self._closed = True
+            self._running = False
+            self._close_impl()
+
+    def __enter__(self) -> DAQBackend:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- acquisition ----------------------------------------------------------------
+    def read(self, out: Chunk | None = None, n: int | None = None) -> Chunk:
+        """Read the next ``n`` samples per channel (default: a chunk) into ``out``.
+
+        Blocks until the samples exist on the hardware clock. If the reader fell behind
+        by more than the buffer, raises :class:`DaqOverflowError` with the samples
+        lost; the task must then be restarted (stale data is never returned).
+        """
+        if not self._running:
+            raise DaqError("read() before start()")
+        if self._failed is not None:
+            raise self._failed
+        out = out or Chunk.allocate(self.config, n)
+        n = n or out.capacity
+        if n > out.capacity:
+            raise ValueError(f"n={n} exceeds the chunk's capacity {out.capacity}")
+        try:
+            self._read_volts_impl(self.read_index, n, out.volts[:, :n])
+        except DaqOverflowError as e:
+            self.samples_lost += e.lost
+            self._failed = e
+            raise
+        for i, ch in enumerate(self.config.channels):
+            ch.calibration.to_eng(out.volts[i, :n], out=out.values[i, :n])
+        out.first_index = self.read_index
+        out.n = n
+        self.read_index += n
+        return out
+
+    # -- digital outputs ------------------------------------------------------------
+    def write_line(self, line: str, state: bool) -> None:
+        if line not in self.line_state:
+            raise ConfigError(f"{self.config.origin}: daq.lines: no line {line!r} "
+                              f"(known: {', '.join(self.line_state)})")
+        self.line_state[line] = bool(state)
+        self.line_log.append(LineWrite(self.read_index, line, bool(state), time.monotonic()))
+        if line in self.config.lines and not self._closed:
+            self._write_line_impl(line, bool(state))
+
+    def safe_state(self) -> None:
+        """Knock released, dump open, pump off: every line, even if one write fails."""
+        errors = []
+        for line, state in SAFE_STATE.items():
+            try:
+                self.write_line(line, state)
+            except Exception as e:  # keep going: the other outputs must still be safe
+                errors.append(f"{line}: {e}")
+        if errors:
+            raise DaqError("safe state incomplete: " + "; ".join(errors))
+
+    def is_safe(self) -> bool:
+        return all(self.line_state[k] == v for k, v in SAFE_STATE.items())
+
+    # -- hooks ----------------------------------------------------------------------
+    @abstractmethod
+    def _start_impl(self) -> None: ...
+
+    @abstractmethod
+    def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
+        """Fill ``out`` (n_channels, n) with volts of samples first_index..first_index+n-1;
+        block until they exist; raise DaqOverflowError if they were overwritten."""
+
+    @abstractmethod
+    def _write_line_impl(self, line: str, state: bool) -> None: ...
+
+    def _close_impl(self) -> None:
+        return None
+
+
+def open_daq(config: RigConfig, **kwargs) -> DAQBackend:
+    """Instantiate the backend named in the config (imported only when chosen)."""
+    try:
+        target = BACKENDS[config.backend]
+    except KeyError:
+        raise ConfigError(f"{config.origin}: daq.backend: unknown backend "
+                          f"{config.backend!r}") from None
+    mod, cls = target.split(":")
+    return getattr(importlib.import_module(mod), cls)(config, **kwargs)

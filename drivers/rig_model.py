@@ -1,0 +1,247 @@
+"""The simulated Fig.2 rig: the twin's fast solver with the rig's own "true" parameters,
+transducers with real non-idealities, the knock actuator, the pump, and faults.
+
+What is modelled and what is not:
+  * Transient physics: the twin (sim.FastSolver), with parameters perturbed from the
+    nominal file by a seeded relative spread, so a live comparison is never trivially 0.
+  * Transducers: first-order bandwidth, gain and offset error, white noise, the ADC's
+    range clipping and quantisation (default 14 bits over +-10 V, an NI USB-6009); the
+    voltages pass through the same calibration path as a real rig's.
+  * The knock actuator: the knock line starts the directional valve's closing after a
+    seeded delay and jitter.
+  * Pump start and stop are *not* simulated by the twin (a start from an empty circuit
+    cavitates, outside the fast solver's envelope): the transducers follow a first-order
+    rise to the solved operating point (tau 40 ms) and a first-order decay on stop;
+    the twin runs from the operating point once the rise has settled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from drivers.config import FaultConfig, RigConfig
+from sim import Case, FastSolver, Parameters, load_parameters, prepare
+from sim.simulate import signals_from
+
+PERTURBED = ("fluid.K", "prv.m", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b", "prv.theta2")
+RISE_TAU_S = 0.04
+RISE_SETTLE_S = 8 * RISE_TAU_S
+STOP_TAU_S = 0.1
+REOPEN_RAMP_S = 0.05
+KNOCK_HIGH_V = 5.0
+MAX_TWIN_RATE = 20_000.0
+
+
+def perturbed_parameters(params: Parameters, seed: int, spread: float) -> Parameters:
+    """The rig's "true" parameters: nominal x (1 + spread N(0,1)), seeded, clipped to 3 sigma."""
+    rng = np.random.default_rng(seed)
+    vals = {}
+    for name in PERTURBED:
+        f = 1.0 + spread * float(np.clip(rng.standard_normal(), -3, 3))
+        vals[name.replace(".", "__")] = params.si(name) * f
+    return params.with_values("rig-true", **vals)
+
+
+@dataclass
+class KnockRecord:
+    """When the knock line rose (sample index) and when the valve really started closing."""
+
+    line_index: int
+    valve_t_s: float | None   # None when the actuator did not fire (fault)
+
+
+class RigModel:
+    """Produces the rig's transducer voltages sample by sample on its own clock."""
+
+    def __init__(self, config: RigConfig, case: Case | None = None,
+                 params: Parameters | None = None):
+        self.config = config
+        self.case = case or Case()
+        self.rate = config.rate_hz
+        self.nominal = params or load_parameters()
+        self.true_params = perturbed_parameters(self.nominal, config.sim.seed,
+                                                config.sim.perturbation)
+        self.derived, self.steady, self._p, self._u = prepare(self.case, self.true_params)
+        self.decim = max(1, math.ceil(self.rate / MAX_TWIN_RATE - 1e-9))
+        self.twin_rate = self.rate / self.decim
+        self._rng = np.random.default_rng(config.sim.seed + 1000)
+        self._knock_rng = np.random.default_rng(config.sim.seed + 2000)
+        first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
+        self.op_point = {k: float(v[0]) for k, v in first.items()}
+        self.op_point["q2_lpm"] = self.derived.q20 * 6e4
+        self.mode = "idle"
+        self._mode_index = 0
+        self._from_values: dict[str, float] = {}
+        self.pump_on = False
+        self.dump = False
+        self.knock_line = False
+        self.knocks: list[KnockRecord] = []
+        self._solver: FastSolver | None = None
+        self._run_index = 0
+        self._prev: tuple[float, dict[str, float]] | None = None
+        self.last_true: dict[str, float] = self._idle_values()
+        self.chunk_true: dict[str, np.ndarray] = {}
+        nch = len(config.channels)
+        self._zi = [None] * nch
+        self._stuck: dict[str, float] = {}
+        self._lsb = [(c.max_v - c.min_v) / 2 ** config.sim.adc_bits for c in config.channels]
+
+    # -- inputs (called by the backend between reads, timed to the next sample) --------
+    def set_pump(self, on: bool, index: int) -> None:
+        if on and not self.pump_on and not self.dump:
+            self._enter("starting", index)
+        elif not on and self.pump_on:
+            self._enter("stopping", index)
+        self.pump_on = bool(on)
+
+    def set_dump(self, on: bool, index: int) -> None:
+        if on and not self.dump and self.mode in ("starting", "running"):
+            self._enter("stopping", index)
+        self.dump = bool(on)
+        if not on and self.pump_on and self.mode in ("idle", "stopping"):
+            self._enter("starting", index)
+
+    def set_knock_line(self, high: bool, index: int) -> None:
+        if high and not self.knock_line:
+            fired = not self.fault_active("knock_no_fire", index / self.rate)
+            t_valve = None
+            if fired:
+                sim = self.config.sim
+                delay = sim.knock_delay_s + sim.knock_jitter_s * float(
+                    np.clip(self._knock_rng.standard_normal(), -3, 3))
+                t_valve = index / self.rate + max(delay, 0.0)
+                if self._solver is not None:
+                    self._solver.knock(max(self._twin_time(t_valve), self._solver.t))
+            self.knocks.append(KnockRecord(index, t_valve))
+        elif not high and self.knock_line and self._solver is not None:
+            self._solver.set_valve(self.derived.q20, max(self._twin_time(index / self.rate),
+                                                         self._solver.t), t_ramp=REOPEN_RAMP_S)
+        self.knock_line = bool(high)
+
+    def _twin_time(self, t_s: float) -> float:
+        return t_s - self._run_index / self.rate
+
+    def _enter(self, mode: str, index: int) -> None:
+        self._from_values = dict(self.last_true)
+        self.mode = mode
+        self._mode_index = index
+        if mode != "running":
+            self._solver = None
+            self._prev = None
+
+    def fault_active(self, kind: str, t_s: float, channel: str = "") -> FaultConfig | None:
+        for f in self.config.sim.faults:
+            if f.kind == kind and (not channel or f.channel == channel) and \
+                    f.start_s <= t_s < f.start_s + f.duration_s:
+                return f
+        return None
+
+    # -- true signals -----------------------------------------------------------------
+    def _idle_values(self) -> dict[str, float]:
+        v = {k: 0.0 for k in self.op_point}
+        v["x_mm"] = self.op_point["x_mm"]
+        return v
+
+    def _true(self, k0: int, n: int, names: set[str]) -> dict[str, np.ndarray]:
+        idx = k0 + np.arange(n)
+        if self.mode == "starting" and (k0 - self._mode_index) / self.rate >= RISE_SETTLE_S:
+            self._enter("running", k0)
+            self._start_twin(k0)
+        if self.mode == "stopping" and (k0 - self._mode_index) / self.rate >= 8 * STOP_TAU_S:
+            self._enter("idle", k0)
+        if self.mode == "running":
+            return self._twin_signals(idx, names)
+        idle = self._idle_values()
+        out = {}
+        dt = (idx - self._mode_index) / self.rate
+        for name in names:
+            if self.mode == "idle":
+                out[name] = np.full(n, idle.get(name, 0.0))
+            elif self.mode == "starting":
+                a = self._from_values.get(name, 0.0)
+                b = self.op_point.get(name, 0.0)
+                out[name] = b + (a - b) * np.exp(-dt / RISE_TAU_S)
+            else:  # stopping
+                a = self._from_values.get(name, 0.0)
+                b = idle.get(name, 0.0)
+                out[name] = b + (a - b) * np.exp(-dt / STOP_TAU_S)
+        return out
+
+    def _start_twin(self, k0: int) -> None:
+        self._run_index = k0
+        self._solver = FastSolver(self._p, self.steady.y, self._u, 0.0, self.twin_rate)
+        self._prev = (0.0, dict(self.op_point))
+        if self.knock_line:  # valve already closed: start it closed
+            self._solver.set_valve(0.0, 0.0)
+
+    def _twin_signals(self, idx: np.ndarray, names: set[str]) -> dict[str, np.ndarray]:
+        f = (idx - self._run_index) / self.decim          # fractional twin index
+        need = math.ceil(f[-1] - 1e-9)
+        s = self._solver
+        new = s.advance(max(0, need - s.k))
+        sig = signals_from(new.y, new.aux, self._p) if len(new) else {}
+        j0, prev = self._prev
+        js = np.concatenate([[j0], new.index.astype(float)])
+        out = {}
+        for name in names:
+            vals = np.concatenate([[prev.get(name, 0.0)], sig[name]]) if len(new) else \
+                np.array([prev.get(name, 0.0)])
+            out[name] = np.interp(f, js, vals) if len(js) > 1 else np.full(len(f), vals[0])
+        if len(new):
+            self._prev = (float(new.index[-1]), {k: float(v[-1]) for k, v in sig.items()})
+            self._prev[1]["q2_lpm"] = float(sig["q2_lpm"][-1])
+        return out
+
+    # -- transducers --------------------------------------------------------------------
+    def produce(self, k0: int, n: int, out: np.ndarray) -> None:
+        """Volts of samples k0 .. k0+n-1 for every configured channel into out (nch, n)."""
+        chans = self.config.channels
+        names = {c.signal for c in chans if c.signal != "knock_line_v"}
+        names |= {"p1_bar", "p2v_bar", "p3_bar", "x_mm", "x_rv_mm", "q2_lpm"}
+        true = self._true(k0, n, names)
+        self.chunk_true = true          # the gateway samples its own values from these
+        self.last_true = {k: float(v[-1]) for k, v in true.items()}
+        for i, ch in enumerate(chans):
+            if ch.signal == "knock_line_v":
+                v = np.full(n, KNOCK_HIGH_V if self.knock_line else 0.0)
+            else:
+                x = true[ch.signal]
+                bw = ch.sensor.bandwidth_hz
+                if bw > 0:
+                    a = math.exp(-2 * math.pi * bw / self.rate)
+                    if self._zi[i] is None:
+                        self._zi[i] = np.array([x[0] * a])
+                    x, self._zi[i] = lfilter([1 - a], [1, -a], x, zi=self._zi[i])
+                v = ch.calibration.to_volts(x) * (1 + ch.sensor.gain_error) + ch.sensor.offset_v
+            if ch.sensor.noise_v > 0:
+                v = v + self._rng.normal(0.0, ch.sensor.noise_v, n)
+            v = self._apply_faults(ch, v, k0, n)
+            np.clip(v, ch.min_v, ch.max_v, out=v)
+            lsb = self._lsb[i]
+            out[i, :n] = np.round(v / lsb) * lsb
+
+    def _apply_faults(self, ch, v: np.ndarray, k0: int, n: int) -> np.ndarray:
+        faults = [f for f in self.config.sim.faults if f.channel == ch.name]
+        if not faults:
+            return v
+        t = (k0 + np.arange(n)) / self.rate
+        v = np.array(v, dtype=float)
+        for f in faults:
+            act = (t >= f.start_s) & (t < f.start_s + f.duration_s)
+            if not act.any():
+                continue
+            if f.kind == "open_wire":      # a floating input rails high
+                v[act] = ch.max_v + 0.5
+            elif f.kind == "stuck":        # frozen at the value when it stuck
+                if ch.name not in self._stuck:
+                    self._stuck[ch.name] = float(v[np.argmax(act)])
+                v[act] = self._stuck[ch.name]
+            elif f.kind == "noise_burst":
+                v[act] += self._rng.normal(0.0, f.magnitude or 0.5, int(act.sum()))
+            elif f.kind == "drift":        # magnitude in V/s
+                v[act] += (f.magnitude or 0.2) * (t[act] - f.start_s)
+        return v
