@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench import cli_recordings, cli_simulate
+from bench import cli_devices, cli_recordings, cli_simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     cli_simulate.add_commands(sub)
     cli_recordings.add_commands(sub)
+    cli_devices.add_commands(sub)
     return ap
 
 

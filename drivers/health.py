@@ -1,0 +1,109 @@
+"""Sensor and device health checks on every chunk: how each injected fault is seen.
+
+| fault          | seen as                                                              |
+| open_wire      | input at the range rail for >= 5 samples                             |
+| stuck          | raw volts exactly constant for >= 50 ms (a live input has noise)     |
+| noise_burst    | robust noise estimate (MAD of the second difference, blind to fast but |
+|                | smooth transients such as the knock itself) far above the channel's   |
+| drift          | DAQ and CAN gateway readings of the same quantity disagree          |
+| daq_overflow   | DaqOverflowError from read() with the samples lost                  |
+| can_silence    | no heartbeat within can.heartbeat_timeout_s                          |
+| can_bus_off    | heartbeat in fault state with the bus-off flag, then silence         |
+| knock_no_fire  | knock line high but p2V does not rise within the response window     |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.config import RigConfig
+from drivers.daq import Chunk
+
+RAIL_MARGIN_V = 0.05
+RAIL_SAMPLES = 5
+STUCK_HOLD_S = 0.05
+NOISE_SIGMA_V = 0.02
+DRIFT_TOLERANCE_FRACTION = 0.01    # of the input range in engineering units
+KNOCK_RISE_BAR = 5.0
+KNOCK_WINDOW_S = 0.05
+
+
+@dataclass(frozen=True)
+class HealthFault:
+    kind: str
+    channel: str
+    t_s: float
+    detail: str
+
+
+class ChannelHealth:
+    """Stateful per-channel checks (stuck needs history across chunks)."""
+
+    def __init__(self, config: RigConfig, skip: tuple[str, ...] = ("knock_line_v",)):
+        self.config = config
+        self.skip = set(skip)
+        self._stuck_since: dict[str, float | None] = {}
+        self._last_v: dict[str, float] = {}
+
+    def check(self, chunk: Chunk) -> list[HealthFault]:
+        out = []
+        t = chunk.t_s
+        for i, ch in enumerate(self.config.channels):
+            if ch.name in self.skip or chunk.n == 0:
+                continue
+            v = chunk.volts[i, : chunk.n]
+            rail = (v >= ch.max_v - RAIL_MARGIN_V) | (v <= ch.min_v + RAIL_MARGIN_V)
+            if int(rail.sum()) >= RAIL_SAMPLES:
+                out.append(HealthFault("open_wire", ch.name, float(t[np.argmax(rail)]),
+                                       f"{ch.name} at the input rail ({v[rail][0]:+.2f} V): "
+                                       "open wire or sensor supply lost"))
+                continue
+            d = np.diff(v)
+            constant = bool(np.all(d == 0)) and self._last_v.get(ch.name) == v[0]
+            self._last_v[ch.name] = float(v[-1])
+            if constant:
+                since = self._stuck_since.get(ch.name)
+                if since is None:
+                    self._stuck_since[ch.name] = since = float(t[0])
+                if t[-1] - since >= STUCK_HOLD_S:
+                    out.append(HealthFault("stuck", ch.name, since,
+                                           f"{ch.name} frozen at {v[0]:+.4f} V for "
+                                           f"{t[-1] - since:.3f} s"))
+            else:
+                self._stuck_since[ch.name] = None
+            if d.size > 4:
+                d2 = np.diff(d)
+                sigma = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0)
+                if sigma > NOISE_SIGMA_V:
+                    out.append(HealthFault("noise_burst", ch.name, float(t[0]),
+                                           f"{ch.name} noise {sigma:.3f} V rms (robust)"))
+        return out
+
+
+def cross_check(chunk: Chunk, can_values: dict[str, float | None], config: RigConfig
+                ) -> list[HealthFault]:
+    """DAQ against the gateway's redundant reading (drift, gain or offset faults)."""
+    out = []
+    for ch in config.channels:
+        ref = can_values.get(ch.name)
+        if ref is None or ch.name not in chunk.names:
+            continue
+        lo, hi = ch.calibration.to_eng(np.array([ch.min_v, ch.max_v]))
+        tol = DRIFT_TOLERANCE_FRACTION * abs(hi - lo)
+        meas = float(np.mean(chunk[ch.name][-max(1, chunk.n // 10):]))
+        if abs(meas - ref) > tol:
+            out.append(HealthFault("drift", ch.name, float(chunk.t_s[-1]),
+                                   f"{ch.name}: DAQ {meas:.3f} vs CAN {ref:.3f} {ch.unit} "
+                                   f"(tolerance {tol:.3f})"))
+    return out
+
+
+def knock_response(t_s: np.ndarray, p2v_bar: np.ndarray, t_command_s: float) -> bool:
+    """Did p2V rise by KNOCK_RISE_BAR within KNOCK_WINDOW_S of the knock command?"""
+    before = p2v_bar[(t_s < t_command_s) & (t_s >= t_command_s - 0.02)]
+    after = p2v_bar[(t_s >= t_command_s) & (t_s <= t_command_s + KNOCK_WINDOW_S)]
+    if before.size == 0 or after.size == 0:
+        return False
+    return float(after.max() - np.median(before)) >= KNOCK_RISE_BAR

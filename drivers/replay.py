@@ -1,0 +1,64 @@
+"""The ``replay`` backend: a recording fed back through the DAQ interface.
+
+The recorded engineering values are turned back into volts with each channel's
+calibration, so they pass the same scaling path as live data; real time or faster.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivers.config import RigConfig
+from drivers.daq import DAQBackend
+from drivers.errors import ConfigError, DaqError
+
+
+class EndOfRecording(DaqError):
+    """The replayed recording has no more samples."""
+
+
+class ReplayBackend(DAQBackend):
+    def __init__(self, config: RigConfig, recording: str | Path | None = None,
+                 speed: str = "max", **_ignored):
+        super().__init__(config)
+        import recordings
+
+        path = recording or config.replay_file
+        if path is None:
+            raise ConfigError(f"{config.origin}: daq.replay_file: the replay backend needs a "
+                              "recording")
+        self.recording = recordings.open(path)
+        self.speed = speed
+        self._volts = []
+        for ch in config.channels:
+            key = f"daq/{ch.name}"
+            if key not in self.recording.channels:
+                raise ConfigError(f"{path}: no channel {key!r} for rig channel {ch.name}")
+            rc = self.recording.channels[key]
+            if rc.rate_hz != config.rate_hz:
+                raise ConfigError(f"{path}: {key} was sampled at {rc.rate_hz:g} S/s, the rig "
+                                  f"config says {config.rate_hz:g}")
+            self._volts.append(ch.calibration.to_volts(rc.values))
+        self.n_samples = min(len(v) for v in self._volts)
+        self._t0 = 0.0
+
+    def _start_impl(self) -> None:
+        self._t0 = time.monotonic()
+
+    def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
+        end = first_index + n
+        if end > self.n_samples:
+            raise EndOfRecording(f"{self.recording.path}: end of recording at sample "
+                                 f"{self.n_samples}")
+        if self.speed == "realtime":
+            wait = self._t0 + end / self.rate_hz - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+        for i, v in enumerate(self._volts):
+            out[i, :n] = v[first_index:end]
+
+    def _write_line_impl(self, line: str, state: bool) -> None:
+        return None  # a recording cannot be actuated; writes stay in the line log

@@ -1,0 +1,48 @@
+"""Helpers for driver tests: a simulated rig brought up to its operating point."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from drivers.config import FaultConfig, RigConfig, load_rig_config
+from drivers.daq import Chunk
+from drivers.rig_model import RISE_SETTLE_S
+from drivers.sim_rig import SimRigBackend
+from sim import Case
+
+
+def rig_config(faults: tuple[FaultConfig, ...] = (), **sim_kw) -> RigConfig:
+    cfg = load_rig_config("sim").with_sim(speed="max", **sim_kw)
+    return replace(cfg, sim=replace(cfg.sim, faults=faults))
+
+
+def bring_up(daq: SimRigBackend) -> list[Chunk]:
+    """Pump on, dump closed, read until the rise has settled; returns the chunks read."""
+    daq.write_line("dump", False)
+    daq.write_line("pump", True)
+    chunks = []
+    n = int((RISE_SETTLE_S + 0.1) * daq.rate_hz / daq.config.chunk_samples) + 1
+    for _ in range(n):
+        chunks.append(_copy(daq.read()))
+    return chunks
+
+
+def read_for(daq: SimRigBackend, seconds: float) -> list[Chunk]:
+    n = int(round(seconds * daq.rate_hz / daq.config.chunk_samples))
+    return [_copy(daq.read()) for _ in range(n)]
+
+
+def _copy(c: Chunk) -> Chunk:
+    return Chunk(c.names, c.units, c.rate_hz, c.volts[:, : c.n].copy(), c.values[:, : c.n].copy(),
+                 c.first_index, c.n)
+
+
+def joined(chunks: list[Chunk], name: str) -> tuple[np.ndarray, np.ndarray]:
+    return (np.concatenate([c.t_s for c in chunks]), np.concatenate([c[name] for c in chunks]))
+
+
+def make_rig(case: Case | None = None, faults=(), gateway: bool = False, **sim_kw
+             ) -> SimRigBackend:
+    return SimRigBackend(rig_config(faults, **sim_kw), case=case, gateway=gateway)

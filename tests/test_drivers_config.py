@@ -1,0 +1,85 @@
+"""Calibration arithmetic and rig-config validation."""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from drivers.calibration import Calibration
+from drivers.config import load_rig_config, parse_rig_config
+from drivers.errors import ConfigError
+
+
+def test_two_point_calibration_is_exact():
+    cal = Calibration.two_point(1.0, 0.0, 9.0, 200.0, "bar")
+    assert cal.coeffs == pytest.approx((-25.0, 25.0))
+    v = np.array([1.0, 5.0, 9.0])
+    assert np.allclose(cal.to_eng(v), [0.0, 100.0, 200.0])
+    assert np.allclose(cal.to_volts(cal.to_eng(v)), v)
+    out = np.empty(3)
+    assert cal.to_eng(v, out=out) is out and np.allclose(out, [0, 100, 200])
+
+
+def test_polynomial_calibration_round_trips_and_rejects_non_monotonic():
+    cal = Calibration.polynomial((0.5, 10.0, 0.2), "bar", range_v=(0.0, 10.0))
+    v = np.linspace(0.0, 10.0, 11)
+    e = cal.to_eng(v)
+    assert np.allclose(e, 0.5 + 10.0 * v + 0.2 * v * v)
+    assert np.allclose(cal.to_volts(e), v, atol=1e-3)
+    with pytest.raises(ConfigError, match="not monotonic"):
+        Calibration.polynomial((0.0, 1.0, -1.0), "bar", range_v=(0.0, 10.0))
+
+
+def test_shipped_rigs_load():
+    sim = load_rig_config("sim")
+    assert sim.backend == "sim" and sim.chunk_samples == 100
+    assert {c.name for c in sim.channels} >= {"p1_bar", "p2v_bar", "x_mm", "x_rv_mm",
+                                              "knock_line_v"}
+    assert sim.can is not None and sim.can.dbc.name == "fig2_gateway.dbc"
+    ni = load_rig_config("ni")
+    assert ni.backend == "nidaqmx" and ni.can.interface == "socketcan"
+
+
+def shipped() -> dict:
+    p = resources.files("drivers") / "data" / "sim_rig.toml"
+    return tomllib.loads(p.read_text())
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    (lambda d: d["daq"].update(backend="labview"), "daq.backend: must be one of"),
+    (lambda d: d["daq"].update(rate_hz=0), "daq.rate_hz: 0 outside"),
+    (lambda d: d["daq"].update(chunk_s=2.0), "daq.chunk_s: must be > 0 and below"),
+    (lambda d: d["daq"]["lines"].update(horn="Dev1/port0/line7"), "daq.lines.horn: unknown line"),
+    (lambda d: d["daq"]["channels"][1].update(terminal="SINGLE"),
+     "daq.channels[1] (p2v_bar).terminal"),
+    (lambda d: d["daq"]["channels"][0]["calibration"].update(points=[[1, 2]]),
+     "daq.channels[0] (p1_bar).calibration.points"),
+    (lambda d: d["daq"]["channels"][0]["calibration"].update(kind="spline"),
+     "calibration.kind: must be 'linear' or 'polynomial'"),
+    (lambda d: d["daq"]["channels"][2].update(name="p1_bar"), "duplicate channel name"),
+    (lambda d: d["can"]["map"].update(p1_bar="NoDot"), "can.map.p1_bar: expected"),
+    (lambda d: d["can"].update(dbc="missing.dbc"), "can.dbc: file"),
+    (lambda d: d["sim"].update(faults=[{"kind": "gremlins", "start_s": 1}]),
+     "sim.faults[0].kind"),
+    (lambda d: d["sim"].update(faults=[{"kind": "stuck", "start_s": 1, "channel": "nope"}]),
+     "sim.faults[0].channel: stuck needs one of the channels"),
+    (lambda d: d["sim"].update(speed="warp"), "sim.speed"),
+])
+def test_bad_rig_configs_name_file_key_and_reason(edit, expected):
+    data = shipped()
+    edit(data)
+    with pytest.raises(ConfigError) as e:
+        parse_rig_config(data, "rig.toml")
+    assert str(e.value).startswith("rig.toml: ") and expected in str(e.value)
+
+
+def test_unreadable_and_invalid_files(tmp_path):
+    with pytest.raises(ConfigError, match=r"nope\.toml: cannot read rig config"):
+        load_rig_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[daq\n")
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
+        load_rig_config(bad)

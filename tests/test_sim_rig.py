@@ -1,0 +1,165 @@
+"""The simulated rig as a DAQ backend: operating point, scaling, knock, safe state,
+overflow, and every injected fault detected."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from drivers.config import FaultConfig
+from drivers.daq import SAFE_STATE, open_daq
+from drivers.errors import DaqError, DaqOverflowError
+from drivers.health import ChannelHealth, cross_check, knock_response
+from sim import Case, simulate
+from tests.rig_helpers import bring_up, joined, make_rig, read_for, rig_config
+
+
+def test_rig_reaches_the_operating_point_through_the_scaling_path():
+    with make_rig() as daq:
+        chunks = bring_up(daq)
+        last = chunks[-1]
+        assert last["p1_bar"].mean() == pytest.approx(80.0, abs=1.0)
+        assert last["p2v_bar"].mean() == pytest.approx(20.0, abs=0.5)
+        assert last["x_mm"].mean() == pytest.approx(-0.75, abs=0.03)
+        # Volts are ADC codes: 14 bits over +-10 V, inside the range.
+        lsb = 20.0 / 2**14
+        v = last.volts[:, : last.n]
+        assert np.allclose(v / lsb, np.round(v / lsb), atol=1e-6)
+        assert v.min() >= -10.0 and v.max() <= 10.0
+        # Sample-clock time: consecutive chunks tile the index without gaps.
+        idx = np.concatenate([c.index for c in chunks])
+        assert np.array_equal(idx, np.arange(idx.size))
+
+
+def test_knock_response_matches_the_twin_and_is_timed_to_one_sample():
+    with make_rig() as daq:
+        pre = bring_up(daq)
+        k_cmd = daq.read_index
+        daq.write_line("knock", True)
+        post = read_for(daq, 0.15)
+    t, p2v = joined(post, "p2v_bar")
+    _, line = joined(post, "knock_line_v")
+    rec = daq.model.knocks[-1]
+    assert rec.line_index == k_cmd
+    first_high = int(np.flatnonzero(line > 2.5)[0])
+    assert post[0].first_index + first_high == k_cmd           # the knock line, to the sample
+    delay = rec.valve_t_s - k_cmd / daq.rate_hz
+    assert 0.0008 < delay < 0.0022                              # seeded delay + jitter
+    tk = rec.valve_t_s
+    twin = simulate(Case(), duration_s=0.12, rate_hz=daq.rate_hz)  # nominal parameters
+    meas_peak = p2v.max()
+    assert twin["p2v_bar"].max() == pytest.approx(meas_peak, abs=4.0)
+    t_peak_meas = t[np.argmax(p2v)] - tk
+    t_peak_twin = twin.t_s[np.argmax(twin["p2v_bar"])]
+    assert abs(t_peak_meas - t_peak_twin) < 0.003
+    assert knock_response(*joined(pre + post, "p2v_bar"), k_cmd / daq.rate_hz)
+    # The rig's own true parameters differ from the twin's (seeded perturbation).
+    assert daq.model.true_params.si("fluid.K") != daq.model.nominal.si("fluid.K")
+
+
+def test_outputs_go_safe_on_close_even_after_a_consumer_crash():
+    daq = make_rig()
+    with pytest.raises(RuntimeError, match="consumer"), daq:
+        bring_up(daq)
+        daq.write_line("knock", True)
+        assert not daq.is_safe()
+        raise RuntimeError("consumer crashed")
+    assert daq.is_safe()
+    assert daq.line_state == SAFE_STATE
+    last = {w.line: w.state for w in daq.line_log}
+    assert last == SAFE_STATE
+
+
+def test_reading_too_late_overflows_and_never_returns_stale_data():
+    cfg = rig_config()
+    from dataclasses import replace
+    cfg = replace(cfg, buffer_s=0.05, sim=replace(cfg.sim, speed="realtime"))
+    daq = open_daq(cfg, gateway=False)
+    with daq:
+        daq.read()
+        time.sleep(0.2)                       # 0.2 s late with a 0.05 s buffer
+        with pytest.raises(DaqOverflowError) as e:
+            daq.read()
+        assert 0.1 * daq.rate_hz < e.value.lost < 0.25 * daq.rate_hz
+        assert "samples per channel lost" in str(e.value)
+        with pytest.raises(DaqOverflowError):
+            daq.read()                        # the task must be restarted
+        assert daq.samples_lost == e.value.lost
+    with pytest.raises(DaqError, match="read\\(\\) before start"):
+        make_rig().read()
+
+
+def run_with(faults, seconds=0.6, knock_at=None, gateway=False):
+    daq = make_rig(faults=tuple(faults), gateway=gateway)
+    health = ChannelHealth(daq.config)
+    found, chunks = [], []
+    with daq:
+        chunks += bring_up(daq)
+        for _ in range(int(seconds * daq.rate_hz / daq.config.chunk_samples)):
+            if knock_at is not None and daq.read_index >= knock_at * daq.rate_hz and \
+                    not daq.line_state["knock"]:
+                daq.write_line("knock", True)
+            c = daq.read()
+            found += health.check(c)
+            chunks.append(c)
+    return daq, found
+
+
+def test_clean_run_has_no_health_faults():
+    _, found = run_with([], knock_at=0.5)
+    assert found == []
+
+
+@pytest.mark.parametrize(("kind", "channel", "magnitude"), [
+    ("open_wire", "p2v_bar", 0.0), ("stuck", "x_mm", 0.0), ("noise_burst", "p1_bar", 0.5),
+])
+def test_channel_faults_are_detected(kind, channel, magnitude):
+    f = FaultConfig(kind, start_s=0.5, duration_s=0.2, channel=channel, magnitude=magnitude)
+    _, found = run_with([f])
+    hits = [h for h in found if h.kind == kind and h.channel == channel]
+    assert hits, f"{kind} on {channel} not detected: {found}"
+    assert 0.5 <= hits[0].t_s < 0.75
+    assert all(h.channel == channel for h in found)    # nothing else flagged
+
+
+def test_drift_is_detected_against_the_gateway():
+    from drivers.can_gateway import CanGateway
+
+    f = FaultConfig("drift", start_s=0.45, channel="p1_bar", magnitude=2.0)  # 2 V/s = 50 bar/s
+    daq = make_rig(faults=(f,), gateway=True)
+    gw = CanGateway(daq.config.can, daq.config.origin)
+    drift = []
+    with daq, gw:
+        bring_up(daq)
+        for _ in range(40):
+            c = daq.read()
+            time.sleep(0.002)      # let the reader thread take the chunk's frames
+            vals = {n: gw.value(n) for n in ("p1_bar", "p2v_bar", "x_mm")}
+            drift += cross_check(c, vals, daq.config)
+    assert drift and drift[0].channel == "p1_bar" and drift[0].t_s > 0.45
+    assert all(d.channel == "p1_bar" for d in drift)
+
+
+def test_injected_daq_overflow_raises_with_lost_samples():
+    f = FaultConfig("daq_overflow", start_s=0.4, magnitude=1234)
+    daq = make_rig(faults=(f,))
+    with daq, pytest.raises(DaqOverflowError) as e:
+        bring_up(daq)
+    assert e.value.lost == 1234 and daq.samples_lost == 1234
+
+
+def test_knock_actuator_that_does_not_fire_is_detected():
+    f = FaultConfig("knock_no_fire", start_s=0.0)
+    daq = make_rig(faults=(f,))
+    with daq:
+        pre = bring_up(daq)
+        k = daq.read_index
+        daq.write_line("knock", True)
+        post = read_for(daq, 0.08)
+    t, p2v = joined(pre + post, "p2v_bar")
+    _, line = joined(post, "knock_line_v")
+    assert line.max() > 4.5                       # the command went out ...
+    assert daq.model.knocks[-1].valve_t_s is None   # ... the valve never moved
+    assert not knock_response(t, p2v, k / daq.rate_hz)
