@@ -66,6 +66,7 @@ class GatewayState:
     heartbeat_t_s: float | None = None
     gateway_state: int | None = None
     error_flags: int = 0
+    error_flags_seen: int = 0     # latched OR of every heartbeat's flags since start
     ack: dict[str, int] = field(default_factory=dict)
 
 
@@ -181,6 +182,7 @@ class CanGateway:
             st.heartbeat_t_s = t
             st.gateway_state = int(sig["State"])
             st.error_flags = int(sig["ErrorFlags"])
+            st.error_flags_seen |= st.error_flags
             if st.gateway_state == 2:
                 self.counters.gateway_faults += 1
             self._in_timeout = False

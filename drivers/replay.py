@@ -16,7 +16,7 @@ from drivers.daq import DAQBackend
 from drivers.errors import ConfigError, DaqError
 
 
-class EndOfRecording(DaqError):
+class EndOfRecordingError(DaqError):
     """The replayed recording has no more samples."""
 
 
@@ -51,7 +51,7 @@ class ReplayBackend(DAQBackend):
     def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
         end = first_index + n
         if end > self.n_samples:
-            raise EndOfRecording(f"{self.recording.path}: end of recording at sample "
+            raise EndOfRecordingError(f"{self.recording.path}: end of recording at sample "
                                  f"{self.n_samples}")
         if self.speed == "realtime":
             wait = self._t0 + end / self.rate_hz - time.monotonic()

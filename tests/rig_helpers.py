@@ -30,7 +30,7 @@ def bring_up(daq: SimRigBackend) -> list[Chunk]:
 
 
 def read_for(daq: SimRigBackend, seconds: float) -> list[Chunk]:
-    n = int(round(seconds * daq.rate_hz / daq.config.chunk_samples))
+    n = round(seconds * daq.rate_hz / daq.config.chunk_samples)
     return [_copy(daq.read()) for _ in range(n)]
 
 

@@ -1,0 +1,193 @@
+"""The CAN gateway with python-can's virtual bus and the real DBC (cantools)."""
+
+from __future__ import annotations
+
+import time
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.can_gateway import CanGateway, play_log
+from drivers.config import FaultConfig, load_rig_config
+from tests.rig_helpers import bring_up, read_for
+
+
+def wait_for(pred, timeout=3.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+def fresh_channel(name: str):
+    from dataclasses import replace
+
+    cfg = load_rig_config("sim")
+    return replace(cfg, can=replace(cfg.can, channel=name))
+
+
+def test_live_frames_decode_to_the_rigs_values():
+    cfg = fresh_channel("t_live")
+    from drivers.sim_rig import SimRigBackend
+
+    daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
+    gw = CanGateway(cfg.can, cfg.origin)
+    with daq, gw:
+        bring_up(daq)
+        read_for(daq, 0.2)
+        assert wait_for(lambda: gw.counters.frames >= 0.6 * 2020 * 0.6)
+        truth = daq.model.last_true
+        assert wait_for(lambda: abs(gw.value("p1_bar") - truth["p1_bar"]) < 0.02)
+        assert gw.value("p2v_bar") == pytest.approx(truth["p2v_bar"], abs=0.02)
+        assert gw.value("x_mm") == pytest.approx(truth["x_mm"], abs=2e-4)
+        assert gw.state.gateway_state == 1
+        assert gw.check_heartbeat(daq.read_index / daq.rate_hz)
+        c = gw.counters
+        assert c.decoded == c.frames and c.counter_gaps == 0 and c.unknown_ids == 0
+        frames = gw.drain_frames()
+        assert len(frames) == c.frames and all(f.direction == "rx" for f in frames)
+
+
+def test_commands_drive_the_rig_and_are_acknowledged():
+    cfg = fresh_channel("t_cmd")
+    from drivers.sim_rig import SimRigBackend
+
+    daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
+    gw = CanGateway(cfg.can, cfg.origin)
+    with daq, gw:
+        daq.write_line("dump", False)
+        gw.command(0.0, pump=True, dump=False)
+        for _ in range(50):
+            daq.read()
+            time.sleep(0.001)
+        assert daq.model.mode in ("starting", "running")
+        assert wait_for(lambda: gw.state.ack.get("PumpEnable") == 1)
+        assert gw.counters.sent == 1
+        tx = [f for f in gw.drain_frames() if f.direction == "tx"]
+        assert tx and tx[0].arbitration_id == 0x200
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8)),
+                min_size=1, max_size=40))
+def test_bad_frames_are_counted_never_fatal(frames):
+    cfg = load_rig_config("sim")
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_fuzz"))
+    for fid, data in frames:
+        gw.handle(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                              timestamp=1.0))
+    c = gw.counters
+    assert c.frames == len(frames)
+    assert c.decoded + c.unknown_ids + c.wrong_dlc + c.decode_errors == c.frames
+    known = {0x80: 3, 0x180: 7, 0x181: 5, 0x182: 5, 0x200: 1, 0x201: 1}
+    assert c.unknown_ids == sum(fid not in known for fid, _ in frames)
+    assert c.wrong_dlc == sum(fid in known and len(d) != known[fid] for fid, d in frames)
+    assert len(gw.drain_frames()) == len(frames)         # every raw frame kept
+    gw.bus.shutdown()
+
+
+def test_reader_thread_survives_receive_errors_and_garbage():
+    class FlakyBus(can.BusABC):
+        def __init__(self):
+            super().__init__(channel="flaky")
+            self.n = 0
+
+        def _recv_internal(self, timeout):
+            self.n += 1
+            if self.n % 3 == 0:
+                raise can.CanOperationError("driver hiccup")
+            return can.Message(arbitration_id=0x555 + self.n % 2, data=b"\xff" * (self.n % 9),
+                               timestamp=float(self.n)), False
+
+        def send(self, msg, timeout=None):
+            pass
+
+    cfg = load_rig_config("sim")
+    gw = CanGateway(cfg.can, cfg.origin, bus=FlakyBus())
+    gw.start()
+    try:
+        assert wait_for(lambda: gw.counters.receive_errors >= 20 and gw.counters.frames >= 40)
+        assert gw._thread.is_alive()
+    finally:
+        gw.stop()
+
+
+def test_alive_counter_gaps_and_heartbeat_timeout():
+    cfg = load_rig_config("sim")
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_gap"))
+    msg = gw.db.get_message_by_name("GW_Pressures")
+    for i in (0, 1, 2, 5, 6):             # 3 and 4 lost
+        gw.handle(can.Message(arbitration_id=0x180, data=msg.encode(
+            {"p1": 80, "p2V": 20, "p3": 0, "AliveCounter": i % 16}), timestamp=i * 1e-3,
+            is_extended_id=False))
+    assert gw.counters.counter_gaps == 1
+    hb = gw.db.get_message_by_name("GW_Heartbeat")
+    gw.handle(can.Message(arbitration_id=0x80, data=hb.encode(
+        {"State": 1, "ErrorFlags": 0, "AliveCounter": 0}), timestamp=1.0,
+        is_extended_id=False))
+    assert gw.check_heartbeat(1.2)
+    assert not gw.check_heartbeat(1.5) and not gw.check_heartbeat(1.6)
+    assert gw.counters.heartbeat_timeouts == 1          # one outage, counted once
+    gw.bus.shutdown()
+
+
+@pytest.mark.parametrize("kind", ["can_silence", "can_bus_off"])
+def test_gateway_faults_are_detected(kind):
+    cfg = fresh_channel(f"t_{kind}")
+    from dataclasses import replace
+
+    from drivers.sim_rig import SimRigBackend
+
+    cfg = replace(cfg, sim=replace(cfg.sim, speed="max",
+                                   faults=(FaultConfig(kind, start_s=0.5, duration_s=0.5),)))
+    daq = SimRigBackend(cfg, gateway=True)
+    gw = CanGateway(cfg.can, cfg.origin)
+    alive = []
+    with daq, gw:
+        bring_up(daq)
+        for _ in range(60):
+            c = daq.read()
+            time.sleep(0.002)
+            alive.append((c.t_s[-1], gw.check_heartbeat(c.t_s[-1])))
+    lost = [t for t, ok in alive if not ok]
+    assert lost and 0.5 < lost[0] < 0.5 + cfg.can.heartbeat_timeout_s + 0.05
+    assert gw.counters.heartbeat_timeouts == 1
+    if kind == "can_bus_off":
+        assert gw.counters.gateway_faults == 1 and gw.state.error_flags_seen & 1  # bus-off bit
+
+
+def test_a_log_file_drives_the_gateway_as_live_frames_do(tmp_path):
+    cfg = fresh_channel("t_log_src")
+    from drivers.sim_rig import SimRigBackend
+
+    daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
+    live = CanGateway(cfg.can, cfg.origin)
+    with daq, live:
+        bring_up(daq)
+        daq.write_line("knock", True)
+        read_for(daq, 0.1)
+        time.sleep(0.2)
+    frames = live.drain_frames()
+    log = tmp_path / "gateway.asc"
+    w = can.ASCWriter(log)
+    for f in frames:
+        w.on_message_received(can.Message(timestamp=f.t_s, arbitration_id=f.arbitration_id,
+                                          data=f.data, is_extended_id=False))
+    w.stop()
+    replay_cfg = fresh_channel("t_log_dst").can
+    gw = CanGateway(replay_cfg, cfg.origin)
+    with gw:
+        sent = play_log(str(log), replay_cfg)
+        assert wait_for(lambda: gw.counters.frames == sent)
+    assert sent == len(frames)
+    a, b = live.counters.as_dict(), gw.counters.as_dict()
+    for k in ("frames", "decoded", "unknown_ids", "wrong_dlc", "decode_errors", "counter_gaps"):
+        assert a[k] == b[k], k
+    for ch in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm"):
+        assert gw.value(ch) == pytest.approx(live.value(ch), abs=0.011)
+    _ = np
