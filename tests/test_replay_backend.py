@@ -1,0 +1,57 @@
+"""The replay backend feeds a recording back through the same DAQ interface."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drivers.daq import open_daq
+from drivers.errors import ConfigError
+from drivers.replay import EndOfRecordingError
+from recordings import Recorder
+from tests.rig_helpers import bring_up, make_rig, read_for
+
+
+def record_rig(path, seconds=0.3):
+    daq = make_rig()
+    with daq, Recorder(path) as rec:
+        hs = {c.name: rec.add_channel(c.name, c.unit, daq.rate_hz) for c in daq.config.channels}
+        chunks = bring_up(daq)
+        daq.write_line("knock", True)
+        chunks += read_for(daq, seconds)
+        for c in chunks:
+            for name, h in hs.items():
+                rec.write_block(h, c.first_index, c[name])
+    return daq.config, chunks
+
+
+def test_replay_returns_the_recorded_samples_through_the_scaling_path(tmp_path):
+    path = tmp_path / "rig.mcap"
+    cfg, chunks = record_rig(path)
+    rcfg = replace(cfg, backend="replay", replay_file=path)
+    daq = open_daq(rcfg, speed="max")
+    with daq:
+        got = [daq.read().values[:, : cfg.chunk_samples].copy() for _ in range(len(chunks))]
+        with pytest.raises(EndOfRecordingError, match="end of recording"):
+            daq.read()
+    want = np.concatenate([c.values[:, : c.n] for c in chunks], axis=1)
+    got = np.concatenate(got, axis=1)
+    # float32 storage: within a part in 1e6 of full scale
+    assert np.allclose(got, want, atol=3e-4)
+    assert got[1].max() > 40.0          # the knock is in it
+
+
+def test_replay_without_a_file_or_with_missing_channels(tmp_path):
+    from drivers.config import load_rig_config
+
+    cfg = load_rig_config("sim")
+    with pytest.raises(ConfigError, match="daq.replay_file"):
+        open_daq(replace(cfg, backend="replay"))
+    path = tmp_path / "few.mcap"
+    with Recorder(path) as rec:
+        h = rec.add_channel("p1_bar", "bar", cfg.rate_hz)
+        rec.write_block(h, 0, np.zeros(100))
+    with pytest.raises(ConfigError, match="no channel 'daq/p2v_bar'"):
+        open_daq(replace(cfg, backend="replay", replay_file=path))
