@@ -8,6 +8,7 @@ Only the hardware is simulated (the NI-DAQmx runtime cannot be installed here).
 from __future__ import annotations
 
 import inspect
+from typing import ClassVar
 
 import nidaqmx
 import numpy as np
@@ -58,8 +59,8 @@ class FakeTiming:
 
 
 class FakeTask:
-    instances: list[FakeTask] = []
-    overflow_at_read: int | None = None
+    instances: ClassVar[list[FakeTask]] = []
+    overflow_at_read: ClassVar[int | None] = None
 
     def __init__(self, *args, **kwargs):
         bind(RealTask.__init__, *args, **kwargs)

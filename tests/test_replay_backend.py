@@ -47,7 +47,7 @@ def test_replay_without_a_file_or_with_missing_channels(tmp_path):
     from drivers.config import load_rig_config
 
     cfg = load_rig_config("sim")
-    with pytest.raises(ConfigError, match="daq.replay_file"):
+    with pytest.raises(ConfigError, match=r"daq\.replay_file"):
         open_daq(replace(cfg, backend="replay"))
     path = tmp_path / "few.mcap"
     with Recorder(path) as rec:
