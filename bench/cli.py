@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench import cli_devices, cli_recordings, cli_simulate
+from bench import cli_devices, cli_recordings, cli_run, cli_simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -15,6 +15,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fig.2 three-way pressure reducing valve test bench: digital twin, "
                     "rig driver, recordings and reports.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    cli_run.add_commands(sub)
     cli_simulate.add_commands(sub)
     cli_recordings.add_commands(sub)
     cli_devices.add_commands(sub)

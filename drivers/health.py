@@ -100,10 +100,17 @@ def cross_check(chunk: Chunk, can_values: dict[str, float | None], config: RigCo
     return out
 
 
-def knock_response(t_s: np.ndarray, p2v_bar: np.ndarray, t_command_s: float) -> bool:
-    """Did p2V rise by KNOCK_RISE_BAR within KNOCK_WINDOW_S of the knock command?"""
-    before = p2v_bar[(t_s < t_command_s) & (t_s >= t_command_s - 0.02)]
+def knock_response(t_s: np.ndarray, p2v_bar: np.ndarray, t_command_s: float,
+                   baseline_bar: float | None = None) -> bool:
+    """Did p2V rise by KNOCK_RISE_BAR within KNOCK_WINDOW_S of the knock command?
+
+    The baseline is ``baseline_bar`` or the median of the 20 ms before the command."""
     after = p2v_bar[(t_s >= t_command_s) & (t_s <= t_command_s + KNOCK_WINDOW_S)]
-    if before.size == 0 or after.size == 0:
+    if baseline_bar is None:
+        before = p2v_bar[(t_s < t_command_s) & (t_s >= t_command_s - 0.02)]
+        if before.size == 0:
+            return False
+        baseline_bar = float(np.median(before))
+    if after.size == 0:
         return False
-    return float(after.max() - np.median(before)) >= KNOCK_RISE_BAR
+    return float(after.max() - baseline_bar) >= KNOCK_RISE_BAR

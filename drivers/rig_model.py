@@ -106,6 +106,11 @@ class RigModel:
             self._enter("starting", index)
 
     def set_knock_line(self, high: bool, index: int) -> None:
+        if high and not self.knock_line and self.mode == "starting":
+            # Knocked before the scripted rise had fully settled: hand over to the twin
+            # now (the residual rise is below the bench's steady band), so the knock acts.
+            self._enter("running", index)
+            self._start_twin(index)
         if high and not self.knock_line:
             fired = not self.fault_active("knock_no_fire", index / self.rate)
             t_valve = None

@@ -1,0 +1,105 @@
+"""``prvbench run``: a test plan on the rig, recorded, with the twin alongside."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+from bench.plan import PlanError, load_plan
+from drivers.config import load_rig_config
+from drivers.errors import ConfigError, DriverError
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("run", help="run a test plan (default: the paper's Fig.4 campaign)",
+                       description="Run a test plan on the rig: bring it up, knock, capture, "
+                                   "record, run the twin alongside, write the report.")
+    r.add_argument("plan", nargs="?", default="fig4",
+                   help="shipped plan name (fig4) or a plan TOML (default: fig4)")
+    r.add_argument("--rig", default="sim", help="shipped rig (sim, ni) or a rig TOML")
+    r.add_argument("--out", type=Path, default=Path("prvbench-out"), metavar="DIR")
+    r.add_argument("--live", nargs="?", const="serve", default=None, metavar="MODE",
+                   help="stream to Rerun: serve (web viewer on 127.0.0.1, default), spawn, "
+                        "or a rerun+http:// URL")
+    r.add_argument("--yes", action="store_true", help="confirm every operator prompt")
+    r.add_argument("--speed", choices=("realtime", "max"), default=None,
+                   help="simulated rig only: paced to the wall clock or as fast as possible")
+    r.add_argument("--no-report", action="store_true", help="skip the report")
+    r.set_defaults(func=run_cli)
+
+
+class StatusLine:
+    """Phase, case k of n, pressures and loop load, refreshed at most 10 times a second."""
+
+    def __init__(self, console: Console, n_knocks: int):
+        self.console = console
+        self.n = n_knocks
+        self.last = 0.0
+        self.live = console.is_terminal
+
+    def __call__(self, run, c) -> None:
+        now = time.monotonic()
+        if now - self.last < 0.1:
+            return
+        self.last = now
+        s = run.stats.summary()
+        done = len(run.outcomes)
+        msg = (f"case {run.case_no}/{run.n_cases} {run.pcase.id} knock {done + 1}/"
+               f"{run.pcase.repetitions} | {run.phase:<11s} | p1 {c['p1_bar'][-1]:6.2f} bar "
+               f"p2V {c['p2v_bar'][-1]:6.2f} bar | load {100 * s['utilisation_p99']:4.1f}%")
+        if self.live:
+            self.console.print(msg, end="\r", highlight=False)
+        elif run.phase != getattr(self, "_phase", None):
+            self.console.print(msg, highlight=False)
+        self._phase = run.phase
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    from bench.run import run
+
+    console = Console(width=max(Console().width, 120))
+    try:
+        plan = load_plan(args.plan)
+        rig = load_rig_config(args.rig)
+    except (PlanError, ConfigError) as e:
+        print(f"prvbench: error: {e}", file=sys.stderr)
+        return 2
+    live = None
+    if args.live:
+        from bench.live_view import LiveView
+
+        try:
+            live = LiveView(args.live)
+        except Exception as e:
+            print(f"prvbench: error: live view ({args.live}) could not start: {e}",
+                  file=sys.stderr)
+            return 2
+        console.print(f"live view: {live.url}" + (" (open http://127.0.0.1:9090)"
+                                                   if args.live == "serve" else ""))
+    console.print(f"prvbench run: plan {plan.name} ({plan.knocks()} knocks in "
+                  f"{len(plan.cases)} cases) on {rig.name} -> {args.out}")
+    t0 = time.monotonic()
+    try:
+        res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
+                  status=StatusLine(console, plan.knocks()), report=not args.no_report)
+    except (ValueError, DriverError) as e:
+        print(f"prvbench: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if live is not None:
+            live.close()
+    console.print(" " * 100, end="\r")
+    console.print(f"{res.outcome}: {res.message} ({time.monotonic() - t0:.1f} s)")
+    console.print(f"recordings: {len(res.recordings)} in {res.out_dir}")
+    if res.rrd:
+        console.print(f"rerun: {res.rrd}  (prvbench replay or: rerun {res.rrd})")
+    if res.report:
+        console.print(f"report: {res.report}")
+    if res.outcome != "done":
+        console.print("[bold]outputs are in the safe state (knock released, dump open, "
+                      "pump off)[/]")
+    return res.exit_code

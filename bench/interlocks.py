@@ -1,0 +1,81 @@
+"""Interlocks, checked on every chunk in the acquisition path.
+
+A trip names its cause in plain words; the loop then drives the safe state before the
+next read, so the outputs are safe within one chunk period of the chunk that showed
+the fault (the requirement is two).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.plan import Interlocks
+from drivers.can_gateway import CanGateway
+from drivers.config import RigConfig
+from drivers.daq import Chunk
+from drivers.health import ChannelHealth
+
+SENSOR_FAULTS = ("open_wire", "stuck")
+
+
+@dataclass(frozen=True)
+class Trip:
+    cause: str            # over_pressure | sensor_fault | heartbeat_lost | daq_overflow | ...
+    channel: str
+    value: float
+    sample_index: int
+    message: str
+
+
+class InterlockTripped(RuntimeError):
+    def __init__(self, trip: Trip):
+        self.trip = trip
+        super().__init__(trip.message)
+
+
+class InterlockMonitor:
+    def __init__(self, rig: RigConfig, limits: Interlocks, gateway: CanGateway | None):
+        self.limits = limits
+        self.gateway = gateway
+        self.health = ChannelHealth(rig)
+        self._names = {c.name for c in rig.channels}
+        self._start_t: float | None = None
+
+    def check(self, c: Chunk) -> Trip | None:
+        if c.n == 0:
+            return None
+        if self._start_t is None:
+            self._start_t = float(c.t_s[0])
+        for name, limit in (("p1_bar", self.limits.p1_max_bar),
+                            ("p2v_bar", self.limits.p2v_max_bar)):
+            if name not in self._names:
+                continue
+            v = c[name]
+            over = np.flatnonzero(v > limit)
+            if over.size:
+                i = int(over[0])
+                return Trip("over_pressure", name, float(v[i]), c.first_index + i,
+                            f"over-pressure: {name} = {v[i]:.1f} bar exceeds the interlock "
+                            f"limit {limit:g} bar at t = {c.t_s[i]:.4f} s")
+        for f in self.health.check(c):
+            if f.kind in SENSOR_FAULTS:
+                idx = int(round(f.t_s * c.rate_hz))
+                return Trip("sensor_fault", f.channel, float("nan"), idx,
+                            f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
+        if self.gateway is not None:
+            now = float(c.t_s[-1])
+            alive = self.gateway.check_heartbeat(now)
+            if not alive and now - self._start_t >= self.limits.heartbeat_grace_s:
+                hb = self.gateway.state.heartbeat_t_s
+                last = "never" if hb is None else f"{now - hb:.3f} s ago"
+                return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
+                            f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
+                            f"{self.gateway.cfg.heartbeat_timeout_s:g} s)")
+            if self.gateway.state.gateway_state == 2:
+                return Trip("gateway_fault", "can", float(self.gateway.state.error_flags),
+                            c.first_index + c.n - 1,
+                            f"CAN gateway reports a fault (error flags "
+                            f"0x{self.gateway.state.error_flags:02x})")
+        return None

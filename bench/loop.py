@@ -1,0 +1,423 @@
+"""The real-time loop of one case: bring the rig up, wait for steady state, arm, knock,
+detect it, capture, settle, release; one recording per knock.
+
+Every chunk goes through ``_step``: read, interlocks, record, twin, live view, gateway
+service, statistics. A trip, a signal, a consumer failure or any exception drives the
+safe state before anything else (the DAQ's own ``close`` does it again on the way out),
+and the open recording is finalised with the cause as an event.
+"""
+
+from __future__ import annotations
+
+import getpass
+import json
+import platform
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench.interlocks import InterlockMonitor, InterlockTripped, Trip
+from bench.live_twin import LiveTwin
+from bench.plan import Plan, PlanCase
+from bench.prompts import Prompter
+from drivers.can_gateway import CanGateway
+from drivers.config import RigConfig
+from drivers.daq import Chunk, DAQBackend, open_daq
+from drivers.errors import DaqOverflowError
+from drivers.health import knock_response
+from recordings import Recorder, RecordingError
+from sim import Parameters, load_parameters
+
+KNOCK_LINE = "knock_line_v"
+KNOCK_THRESHOLD_V = 2.5
+STATS_EVERY_S = 0.5
+
+
+class RunAborted(RuntimeError):
+    """Stopped by a signal (SIGINT/SIGTERM) or the operator."""
+
+    def __init__(self, reason: str, code: int):
+        self.code = code
+        super().__init__(reason)
+
+
+class RunFailed(RuntimeError):
+    """The procedure could not go on (no steady state, no knock, consumer failure)."""
+
+
+@dataclass
+class KnockOutcome:
+    case_id: str
+    repetition: int
+    recording: Path
+    knock_fired_index: int
+    knock_detected_s: float | None
+    settled_s: float | None
+    status: str = "ok"
+    message: str = ""
+
+
+@dataclass
+class LoopStats:
+    chunk_period_s: float
+    proc: list[float] = field(default_factory=list)
+    dropped_samples: int = 0
+    twin_lag_max_s: float = 0.0
+
+    def summary(self) -> dict:
+        p = np.array(self.proc[-2000:] or [0.0])
+        return {"chunk_period_s": self.chunk_period_s,
+                "proc_p50_s": float(np.percentile(p, 50)),
+                "proc_p99_s": float(np.percentile(p, 99)), "proc_max_s": float(p.max()),
+                "utilisation_p99": float(np.percentile(p, 99)) / self.chunk_period_s,
+                "dropped_samples": self.dropped_samples, "twin_lag_s": self.twin_lag_max_s}
+
+
+class CaseRun:
+    """One case of a plan on one rig session."""
+
+    def __init__(self, rig: RigConfig, plan: Plan, pcase: PlanCase, out_dir: Path,
+                 prompter: Prompter, *, stop_flag: list, params: Parameters | None = None,
+                 live=None, status=None, case_no: int = 1, n_cases: int = 1,
+                 gateway: bool = True):
+        self.rig = rig
+        self.plan = plan
+        self.pcase = pcase
+        self.out_dir = out_dir
+        self.prompter = prompter
+        self.stop_flag = stop_flag
+        self.params = params or load_parameters()
+        self.live = live
+        self.status = status
+        self.case_no, self.n_cases = case_no, n_cases
+        self.use_gateway = gateway and rig.can is not None
+        self.daq: DAQBackend | None = None
+        self.gw: CanGateway | None = None
+        self.rec: Recorder | None = None
+        self.twin: LiveTwin | None = None
+        self.handles: dict = {}
+        self.buf: Chunk | None = None
+        self.pre = deque()
+        self.stats = LoopStats(rig.chunk_s)
+        self.outcomes: list[KnockOutcome] = []
+        self.phase = "setup"
+        self._last_stats_t = 0.0
+        self._last_wall = None
+        self.safe_index: int | None = None
+        self.trip: Trip | None = None
+        self._watch_knock = False
+        self.t_det: float | None = None
+
+    # -- lifecycle ------------------------------------------------------------------
+    def run(self) -> list[KnockOutcome]:
+        try:
+            for text in self.pcase.prompts():
+                self.prompter.confirm(text)
+            kw = {"case": self.pcase.case(), "params": self.params} \
+                if self.rig.backend == "sim" else {}
+            if self.rig.backend == "sim":
+                kw["gateway"] = self.use_gateway
+            self.daq = open_daq(self.rig, **kw)
+            if self.use_gateway:
+                self.gw = CanGateway(self.rig.can, self.rig.origin)
+            self.monitor = InterlockMonitor(self.rig, self.plan.interlocks, self.gw)
+            with self.daq:
+                if self.gw is not None:
+                    self.gw.start()
+                self.buf = Chunk.allocate(self.rig)
+                self._bring_up()
+                for rep in range(1, self.pcase.repetitions + 1):
+                    self._repetition(rep)
+                self._go_safe("case done")
+        except BaseException as e:
+            self._go_safe(f"{type(e).__name__}: {e}")
+            self._finish_recording(e)
+            raise
+        finally:
+            if self.gw is not None:
+                self.gw.stop()
+        return self.outcomes
+
+    def _go_safe(self, why: str) -> None:
+        if self.daq is not None and not self.daq._closed:
+            try:
+                self.daq.safe_state()
+            finally:
+                if self.safe_index is None:
+                    self.safe_index = self.daq.read_index
+                self._event("safe_state", f"outputs safe: {why}", lines=dict(
+                    self.daq.line_state))
+        if self.gw is not None and self.gw.bus is not None:
+            try:
+                self.gw.command(self._now(), knock=False, pump=False, dump=True)
+            except Exception:  # the DO lines are already safe; CAN is the second path
+                pass
+
+    def _now(self) -> float:
+        return self.daq.read_index / self.rig.rate_hz if self.daq else 0.0
+
+    # -- one chunk ------------------------------------------------------------------
+    def _step(self) -> Chunk:
+        if self.stop_flag:
+            raise RunAborted(*self.stop_flag[0])
+        try:
+            c = self.daq.read(self.buf)
+        except DaqOverflowError as e:
+            self.stats.dropped_samples += e.lost
+            trip = Trip("daq_overflow", "daq", float(e.lost), self.daq.read_index, str(e))
+            self._trip(trip)
+        t0 = time.perf_counter()
+        trip = self.monitor.check(c)
+        if trip is not None:
+            self._trip(trip)
+        self._record(c)
+        self.pre.append((c.first_index, c.values[:, : c.n].copy()))
+        n_pre = max(1, int(self.plan.windows.pre_trigger_s / self.rig.chunk_s) + 1)
+        while len(self.pre) > n_pre:
+            self.pre.popleft()
+        if self._watch_knock:
+            self._detect_knock(c)
+        if self.twin is not None:
+            if self.twin.error is not None:
+                raise RunFailed(f"twin failed: {type(self.twin.error).__name__}: "
+                                f"{self.twin.error}")
+            self.twin.feed(c.first_index, {n: c[n] for n in ("p1_bar", "p2v_bar", "x_mm",
+                                                               "x_rv_mm")})
+            self.stats.twin_lag_max_s = max(self.stats.twin_lag_max_s, self.twin.lag_s)
+        if self.gw is not None:
+            self.gw.service(float(c.t_s[-1]))
+        if self.live is not None:
+            self.live.chunk(c)
+        self.stats.proc.append(time.perf_counter() - t0)
+        t_end = float(c.t_s[-1])
+        if self.rec is not None and t_end - self._last_stats_t >= STATS_EVERY_S:
+            self._last_stats_t = t_end
+            s = self.stats.summary()
+            s["queue_depth"] = self.rec.queue_depth
+            self.rec.loop_stats(t_end, **s)
+        if self.status is not None:
+            self.status(self, c)
+        return c
+
+    def _detect_knock(self, c: Chunk) -> None:
+        """Knock line edge, interpolated to a fraction of a sample; the twin gets it
+        before it is fed this chunk, so it knocks at the right time."""
+        if KNOCK_LINE not in c.names:
+            return
+        line = c[KNOCK_LINE]
+        hi = line > KNOCK_THRESHOLD_V
+        if not hi.any():
+            return
+        i = int(np.argmax(hi))
+        if i == 0:
+            t_det = float(c.t_s[0])
+        else:
+            a, b = line[i - 1], line[i]
+            t_det = float(c.t_s[i - 1] + (KNOCK_THRESHOLD_V - a) / (b - a) / self.rig.rate_hz)
+        self.t_det = t_det
+        self._watch_knock = False
+        if self.twin is not None:
+            self.twin.knock(t_det)
+        self._event("knock_detected", f"knock line edge at {t_det:.5f} s",
+                    index=int(round(t_det * self.rig.rate_hz)), t_knock_s=t_det)
+
+    def _record(self, c: Chunk) -> None:
+        if self.rec is None:
+            return
+        try:
+            for i, name in enumerate(c.names):
+                self.rec.write_block(self.handles[name], c.first_index, c.values[i, : c.n])
+            if self.gw is not None:
+                for f in self.gw.drain_frames():
+                    self.rec.can_frame(f.t_s, f.arbitration_id, f.data, f.direction,
+                                       is_extended_id=f.is_extended_id, decoded=f.decoded)
+        except RecordingError as e:
+            raise RunFailed(f"recorder failed: {e}") from None
+
+    def _trip(self, trip: Trip) -> None:
+        self._go_safe(trip.message)
+        self.trip = trip
+        if self.rec is not None:
+            self.rec.event("interlock_trip", trip.sample_index / self.rig.rate_hz, trip.message,
+                           sample_index=trip.sample_index, cause=trip.cause,
+                           channel=trip.channel, value=None if np.isnan(trip.value)
+                           else trip.value, safe_state_index=self.safe_index)
+        raise InterlockTripped(trip)
+
+    def _event(self, kind: str, message: str = "", index: int | None = None, **data) -> None:
+        if self.rec is not None and not self.rec._closed:
+            idx = self.daq.read_index if index is None else index
+            self.rec.event(kind, idx / self.rig.rate_hz, message, sample_index=idx, **data)
+
+    # -- phases ---------------------------------------------------------------------
+    def _set_phase(self, phase: str) -> None:
+        self.phase = phase
+        self._event("phase", phase, phase=phase)
+
+    def _bring_up(self) -> None:
+        self.phase = "bring-up"
+        self.daq.write_line("dump", False)
+        self.daq.write_line("pump", True)
+        if self.gw is not None:
+            self.gw.command(self._now(), pump=True, dump=False, knock=False)
+
+    def _wait_steady(self) -> None:
+        ss = self.plan.steady
+        self._set_phase("wait-steady")
+        t_start = self._now()
+        ok_since = None
+        target = {"p1_bar": self.pcase.p10_bar, "p2v_bar": self.pcase.p20_bar}
+        band = {"p1_bar": ss.band_p1_bar, "p2v_bar": ss.band_p2v_bar}
+        while True:
+            c = self._step()
+            means = {k: float(np.mean(c[k])) for k in target}
+            inside = all(abs(means[k] - target[k]) <= band[k] for k in target)
+            t = float(c.t_s[-1])
+            if inside:
+                ok_since = float(c.t_s[0]) if ok_since is None else ok_since
+                if t - ok_since >= ss.hold_s:
+                    self._event("steady", f"steady for {ss.hold_s:g} s", **means)
+                    return
+            else:
+                ok_since = None
+            if t - t_start > ss.timeout_s:
+                worst = max(target, key=lambda k: abs(means[k] - target[k]) / band[k])
+                raise RunFailed(
+                    f"no steady state within {ss.timeout_s:g} s: {worst} = {means[worst]:.2f} "
+                    f"bar, expected {target[worst]:g} +- {band[worst]:g} bar "
+                    f"(case {self.pcase.id})")
+
+    def _open_recording(self, rep: int) -> Path:
+        path = self.out_dir / f"{self.plan.name}_{self.pcase.id}_r{rep}.mcap"
+        self.rec = Recorder(path, start_time_ns=time.time_ns() - int(self._now() * 1e9))
+        self.handles = {ch.name: self.rec.add_channel(ch.name, ch.unit, self.rig.rate_hz)
+                        for ch in self.rig.channels}
+        self.rec.metadata("prvbench.run", {
+            "kind": "bench", "plan": self.plan.name, "plan_file": self.plan.origin,
+            "case": asdict(self.pcase), "case_id": self.pcase.id, "repetition": rep,
+            "rig": self.rig.name, "rig_file": self.rig.origin, "backend": self.rig.backend,
+            "rate_hz": self.rig.rate_hz, "chunk_s": self.rig.chunk_s,
+            "windows": asdict(self.plan.windows), "steady_state": asdict(self.plan.steady),
+            "interlocks": asdict(self.plan.interlocks), "tolerances": self.plan.tolerances,
+            "operator": getpass.getuser(), "host": platform.node(),
+            "knock_delay_s": self.rig.sim.knock_delay_s,
+            "calibrations": {ch.name: {"kind": ch.calibration.kind,
+                                       "coeffs": list(ch.calibration.coeffs),
+                                       "serial": ch.calibration.serial,
+                                       "date": ch.calibration.date,
+                                       "physical_channel": ch.physical_channel,
+                                       "range_v": [ch.min_v, ch.max_v],
+                                       "terminal": ch.terminal}
+                             for ch in self.rig.channels},
+        })
+        self.rec.metadata("prvbench.twin_parameters", {
+            "origin": self.params.origin, "parameters": self.params.to_table()})
+        for text, answer in self.prompter.log:
+            self._event("operator_prompt", text)
+            self._event("operator_answer", answer, prompt=text)
+        return path
+
+    def _finish_recording(self, error: BaseException | None = None) -> None:
+        if self.twin is not None:
+            self.twin.close()
+            self.twin = None
+        if self.rec is None:
+            return
+        try:
+            if error is not None and not isinstance(error, InterlockTripped):
+                kind = "abort" if isinstance(error, RunAborted | KeyboardInterrupt) else "error"
+                self._event(kind, str(error) or type(error).__name__,
+                            safe_state_index=self.safe_index)
+            s = self.stats.summary()
+            s["queue_depth"] = self.rec.queue_depth
+            self.rec.loop_stats(self._now(), **s)
+            self.rec.close()
+        except RecordingError:
+            pass
+        finally:
+            self.rec = None
+
+    def _repetition(self, rep: int) -> None:
+        w = self.plan.windows
+        path = self._open_recording(rep)
+        self._event("phase", f"case {self.pcase.id} repetition {rep}", phase="start")
+        self._wait_steady()
+        # Arm: the twin starts from the measured state before the knock.
+        self._set_phase("armed")
+        vals = np.concatenate([v for _, v in self.pre], axis=1)
+        names = self.buf.names
+        p1 = float(np.mean(vals[names.index("p1_bar")]))
+        p2v = float(np.mean(vals[names.index("p2v_bar")]))
+        self.twin = LiveTwin(self.params, self.rig.rate_hz, self.rec, self.rig.sim.knock_delay_s,
+                             sink=self.live.twin if self.live is not None else None)
+        self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
+        self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar",
+                    p1_bar=p1, p2v_bar=p2v)
+        # Fire the knock: DO line and CAN command.
+        k_fire = self.daq.read_index
+        self.daq.write_line("knock", True)
+        if self.gw is not None:
+            self.gw.command(self._now(), knock=True)
+        self._set_phase("knock")
+        self._event("knock_fired", "knock line energised", index=k_fire)
+        t_limit = k_fire / self.rig.rate_hz + w.knock_detect_timeout_s
+        chunks_t, chunks_p = [], []
+        self.t_det = None
+        self._watch_knock = True
+        while self.t_det is None:
+            c = self._step()
+            chunks_t.append(c.t_s.copy())
+            chunks_p.append(c["p2v_bar"].copy())
+            if self.t_det is None and float(c.t_s[-1]) > t_limit:
+                raise RunFailed(f"knock not detected on {KNOCK_LINE} within "
+                                f"{w.knock_detect_timeout_s:g} s of firing it")
+        t_det = self.t_det
+        self._set_phase("capture")
+        t_end = t_det + w.post_trigger_s
+        while self._now() < t_end:
+            c = self._step()
+            chunks_t.append(c.t_s.copy())
+            chunks_p.append(c["p2v_bar"].copy())
+        t = np.concatenate(chunks_t)
+        p2v_post = np.concatenate(chunks_p)
+        if not knock_response(t, p2v_post, t_det, baseline_bar=p2v):
+            self._event("fault", "knock fired but p2V did not rise: actuator did not act")
+            raise RunFailed("the knock line fired but p2V did not rise: the knock actuator "
+                            "did not act (check the actuator and its supply)")
+        settled = _settling_time(t, p2v_post, t_det, self.plan.steady.settle_band_fraction)
+        self._event("settled", "p2V settled" if settled is not None else "p2V did not settle",
+                    settled_s=settled)
+        self._set_phase("release")
+        self.daq.write_line("knock", False)
+        if self.gw is not None:
+            self.gw.command(self._now(), knock=False)
+        self.twin.release(self._now(), self.pcase.q20_lpm / 6e4)
+        self._event("released", "knock line released")
+        t_rel = self._now() + w.release_wait_s
+        while self._now() < t_rel:
+            self._step()
+        self._set_phase("finalise")
+        self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
+        self._finish_recording()
+
+
+def _settling_time(t: np.ndarray, p2v: np.ndarray, t_knock: float, frac: float) -> float | None:
+    """Time after the knock of the last sample outside +-frac of the final value."""
+    tail = p2v[t >= t[-1] - 0.02]
+    p2e = float(np.mean(tail))
+    post = t >= t_knock
+    out = np.flatnonzero(post & (np.abs(p2v - p2e) > frac * abs(p2e)))
+    if out.size == 0:
+        return 0.0
+    if t[out[-1]] >= t[-1] - 0.02:
+        return None
+    return float(t[out[-1]] - t_knock)
+
+
+def outcome_json(o: KnockOutcome) -> dict:
+    d = asdict(o)
+    d["recording"] = str(o.recording)
+    return json.loads(json.dumps(d))

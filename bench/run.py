@@ -1,0 +1,150 @@
+"""``bench.run``: a whole test plan on a rig, for the CLI, automation and notebooks.
+
+Returns where everything went and how it ended; never leaves an output energised.
+Exit codes (the CLI's): 0 done, 2 bad plan/config, 3 interlock trip, 4 procedure
+failure, 130 SIGINT, 143 SIGTERM.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from bench.interlocks import InterlockTripped
+from bench.loop import CaseRun, KnockOutcome, RunAborted, RunFailed, outcome_json
+from bench.plan import Plan, load_plan
+from bench.prompts import PromptDeclined, Prompter
+from drivers.config import RigConfig, load_rig_config
+from sim import Parameters
+
+EXIT = {"done": 0, "interlock": 3, "failed": 4, "SIGINT": 130, "SIGTERM": 143}
+
+
+@dataclass
+class RunResult:
+    outcome: str                    # done | interlock | failed | SIGINT | SIGTERM
+    message: str
+    out_dir: Path
+    recordings: list[Path] = field(default_factory=list)
+    knocks: list[KnockOutcome] = field(default_factory=list)
+    rrd: Path | None = None
+    report: Path | None = None
+    trip: dict | None = None
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT[self.outcome]
+
+
+class _Signals:
+    """SIGINT/SIGTERM set a flag the loop checks every chunk (main thread only)."""
+
+    def __init__(self, flag: list):
+        self.flag = flag
+        self.old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        name = signal.Signals(signum).name
+        if not self.flag:
+            self.flag.append((f"stopped by {name}", EXIT[name]))
+
+    def __exit__(self, *exc):
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
+
+
+def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
+        out_dir: str | Path = "prvbench-out", *, speed: str | None = None,
+        yes: bool = False, live=None, params: Parameters | None = None,
+        status=None, report: bool = True, rrd: bool = True) -> RunResult:
+    plan = plan if isinstance(plan, Plan) else load_plan(plan)
+    rig = rig if isinstance(rig, RigConfig) else load_rig_config(rig)
+    if speed is not None:
+        if speed not in ("realtime", "max"):
+            raise ValueError(f"speed must be 'realtime' or 'max', got {speed!r}")
+        if rig.backend != "sim":
+            raise ValueError("--speed applies to the simulated rig only")
+        rig = rig.with_sim(speed=speed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    auto = "yes (auto: --yes)" if yes else ("yes (auto: simulated rig)"
+                                            if rig.backend == "sim" else None)
+    result = RunResult("done", "", out)
+    flag: list = []
+    with _Signals(flag):
+        for k, pcase in enumerate(plan.cases, 1):
+            runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
+                             params=params, live=live, status=status, case_no=k,
+                             n_cases=len(plan.cases))
+            try:
+                result.knocks += runner.run()
+            except InterlockTripped as e:
+                result.outcome, result.message = "interlock", str(e)
+                result.trip = {"cause": e.trip.cause, "channel": e.trip.channel,
+                               "sample_index": e.trip.sample_index,
+                               "safe_state_index": runner.safe_index,
+                               "latency_chunks": None if runner.safe_index is None else
+                               (runner.safe_index - e.trip.sample_index) / rig.chunk_samples}
+            except RunAborted as e:
+                result.outcome = "SIGINT" if e.code == 130 else "SIGTERM"
+                result.message = str(e)
+            except (RunFailed, PromptDeclined) as e:
+                result.outcome, result.message = "failed", str(e)
+            finally:
+                result.knocks += [o for o in runner.outcomes if o not in result.knocks]
+                result.recordings = sorted({*result.recordings,
+                                            *out.glob(f"{plan.name}_{pcase.id}_r*.mcap")})
+            if result.outcome != "done":
+                break
+    if result.outcome == "done":
+        result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
+    (out / "run.json").write_text(json.dumps({
+        "outcome": result.outcome, "message": result.message, "plan": plan.name,
+        "rig": rig.name, "recordings": [str(p) for p in result.recordings],
+        "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip}, indent=2))
+    if rrd and result.recordings:
+        result.rrd = write_run_rrd(result.recordings, out / f"{plan.name}.rrd")
+    if report and result.recordings:
+        try:
+            from analysis.report import write_report
+
+            result.report = write_report(result.recordings, out / "report", plan=plan)
+        except ImportError:
+            result.report = None
+    return result
+
+
+def write_run_rrd(recordings: list[Path], out: Path) -> Path:
+    """One .rrd per recording, merged into one file for the whole run."""
+    from recordings import open as open_recording
+    from recordings.rerun_export import rerun_cli, to_rrd
+
+    parts = []
+    for p in recordings:
+        try:
+            parts.append(to_rrd(open_recording(p), p.with_suffix(".rrd")))
+        except Exception:  # a damaged recording is reported by analysis, not here
+            continue
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0]
+    with open(out, "wb") as fh:
+        r = subprocess.run([rerun_cli(), "rrd", "merge", *map(str, parts)], stdout=fh,
+                           stderr=subprocess.PIPE, timeout=600)
+    if r.returncode != 0:
+        raise RuntimeError(f"rerun rrd merge failed: {r.stderr.decode(errors='replace')}")
+    return out
+
+
+__all__ = ["RunResult", "replace", "run"]
