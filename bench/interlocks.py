@@ -25,11 +25,12 @@ class Trip:
     cause: str            # over_pressure | sensor_fault | heartbeat_lost | daq_overflow | ...
     channel: str
     value: float
-    sample_index: int
+    sample_index: int     # first sample showing the fault (onset)
     message: str
+    detected_index: int = -1   # first sample of the chunk in which the trip was decided
 
 
-class InterlockTripped(RuntimeError):
+class InterlockTripError(RuntimeError):
     def __init__(self, trip: Trip):
         self.trip = trip
         super().__init__(trip.message)
@@ -44,10 +45,24 @@ class InterlockMonitor:
         self._start_t: float | None = None
 
     def check(self, c: Chunk) -> Trip | None:
+        trip = self._check(c)
+        if trip is not None:
+            from dataclasses import replace
+
+            trip = replace(trip, detected_index=c.first_index)
+        return trip
+
+    def _check(self, c: Chunk) -> Trip | None:
         if c.n == 0:
             return None
         if self._start_t is None:
             self._start_t = float(c.t_s[0])
+        # Sensor faults first: a railed input is a broken wire, not an over-pressure.
+        for f in self.health.check(c):
+            if f.kind in SENSOR_FAULTS:
+                idx = round(f.t_s * c.rate_hz)
+                return Trip("sensor_fault", f.channel, float("nan"), idx,
+                            f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
         for name, limit in (("p1_bar", self.limits.p1_max_bar),
                             ("p2v_bar", self.limits.p2v_max_bar)):
             if name not in self._names:
@@ -59,11 +74,6 @@ class InterlockMonitor:
                 return Trip("over_pressure", name, float(v[i]), c.first_index + i,
                             f"over-pressure: {name} = {v[i]:.1f} bar exceeds the interlock "
                             f"limit {limit:g} bar at t = {c.t_s[i]:.4f} s")
-        for f in self.health.check(c):
-            if f.kind in SENSOR_FAULTS:
-                idx = int(round(f.t_s * c.rate_hz))
-                return Trip("sensor_fault", f.channel, float("nan"), idx,
-                            f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
         if self.gateway is not None:
             now = float(c.t_s[-1])
             alive = self.gateway.check_heartbeat(now)

@@ -9,6 +9,7 @@ and the open recording is finalised with the cause as an event.
 
 from __future__ import annotations
 
+import contextlib
 import getpass
 import json
 import platform
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.interlocks import InterlockMonitor, InterlockTripped, Trip
+from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import LiveTwin
 from bench.plan import Plan, PlanCase
 from bench.prompts import Prompter
@@ -36,7 +37,7 @@ KNOCK_THRESHOLD_V = 2.5
 STATS_EVERY_S = 0.5
 
 
-class RunAborted(RuntimeError):
+class RunAbortedError(RuntimeError):
     """Stopped by a signal (SIGINT/SIGTERM) or the operator."""
 
     def __init__(self, reason: str, code: int):
@@ -44,7 +45,7 @@ class RunAborted(RuntimeError):
         super().__init__(reason)
 
 
-class RunFailed(RuntimeError):
+class RunFailedError(RuntimeError):
     """The procedure could not go on (no steady state, no knock, consumer failure)."""
 
 
@@ -142,19 +143,20 @@ class CaseRun:
         return self.outcomes
 
     def _go_safe(self, why: str) -> None:
-        if self.daq is not None and not self.daq._closed:
-            try:
+        if self.daq is None:
+            return
+        try:
+            if not self.daq._closed:   # a closed DAQ already went safe in close()
                 self.daq.safe_state()
-            finally:
-                if self.safe_index is None:
-                    self.safe_index = self.daq.read_index
-                self._event("safe_state", f"outputs safe: {why}", lines=dict(
-                    self.daq.line_state))
+        finally:
+            if self.safe_index is None:
+                self.safe_index = self.daq.read_index
+            self._event("safe_state", f"outputs safe: {why}", lines=dict(
+                self.daq.line_state))
         if self.gw is not None and self.gw.bus is not None:
-            try:
+            # The DO lines are already safe; CAN is the second path and may be down.
+            with contextlib.suppress(Exception):
                 self.gw.command(self._now(), knock=False, pump=False, dump=True)
-            except Exception:  # the DO lines are already safe; CAN is the second path
-                pass
 
     def _now(self) -> float:
         return self.daq.read_index / self.rig.rate_hz if self.daq else 0.0
@@ -162,14 +164,16 @@ class CaseRun:
     # -- one chunk ------------------------------------------------------------------
     def _step(self) -> Chunk:
         if self.stop_flag:
-            raise RunAborted(*self.stop_flag[0])
+            raise RunAbortedError(*self.stop_flag[0])
         try:
             c = self.daq.read(self.buf)
         except DaqOverflowError as e:
             self.stats.dropped_samples += e.lost
-            trip = Trip("daq_overflow", "daq", float(e.lost), self.daq.read_index, str(e))
+            trip = Trip("daq_overflow", "daq", float(e.lost), self.daq.read_index, str(e),
+                        self.daq.read_index)
             self._trip(trip)
         t0 = time.perf_counter()
+        self._sync_gateway()
         trip = self.monitor.check(c)
         if trip is not None:
             self._trip(trip)
@@ -182,7 +186,7 @@ class CaseRun:
             self._detect_knock(c)
         if self.twin is not None:
             if self.twin.error is not None:
-                raise RunFailed(f"twin failed: {type(self.twin.error).__name__}: "
+                raise RunFailedError(f"twin failed: {type(self.twin.error).__name__}: "
                                 f"{self.twin.error}")
             self.twin.feed(c.first_index, {n: c[n] for n in ("p1_bar", "p2v_bar", "x_mm",
                                                                "x_rv_mm")})
@@ -201,6 +205,17 @@ class CaseRun:
         if self.status is not None:
             self.status(self, c)
         return c
+
+    def _sync_gateway(self) -> None:
+        """Simulated rig at full speed: let the CAN reader take every frame the rig sent
+        for this chunk before the interlocks look at it (in real time it keeps up by
+        itself), so heartbeat checks do not depend on thread scheduling."""
+        sim_gw = getattr(self.daq, "gateway", None)
+        if self.gw is None or sim_gw is None or getattr(self.daq, "speed", "") != "max":
+            return
+        deadline = time.monotonic() + 1.0
+        while self.gw.counters.frames < sim_gw.sent and time.monotonic() < deadline:
+            time.sleep(0.0002)
 
     def _detect_knock(self, c: Chunk) -> None:
         """Knock line edge, interpolated to a fraction of a sample; the twin gets it
@@ -222,7 +237,7 @@ class CaseRun:
         if self.twin is not None:
             self.twin.knock(t_det)
         self._event("knock_detected", f"knock line edge at {t_det:.5f} s",
-                    index=int(round(t_det * self.rig.rate_hz)), t_knock_s=t_det)
+                    index=round(t_det * self.rig.rate_hz), t_knock_s=t_det)
 
     def _record(self, c: Chunk) -> None:
         if self.rec is None:
@@ -235,7 +250,7 @@ class CaseRun:
                     self.rec.can_frame(f.t_s, f.arbitration_id, f.data, f.direction,
                                        is_extended_id=f.is_extended_id, decoded=f.decoded)
         except RecordingError as e:
-            raise RunFailed(f"recorder failed: {e}") from None
+            raise RunFailedError(f"recorder failed: {e}") from None
 
     def _trip(self, trip: Trip) -> None:
         self._go_safe(trip.message)
@@ -245,7 +260,7 @@ class CaseRun:
                            sample_index=trip.sample_index, cause=trip.cause,
                            channel=trip.channel, value=None if np.isnan(trip.value)
                            else trip.value, safe_state_index=self.safe_index)
-        raise InterlockTripped(trip)
+        raise InterlockTripError(trip)
 
     def _event(self, kind: str, message: str = "", index: int | None = None, **data) -> None:
         if self.rec is not None and not self.rec._closed:
@@ -285,7 +300,7 @@ class CaseRun:
                 ok_since = None
             if t - t_start > ss.timeout_s:
                 worst = max(target, key=lambda k: abs(means[k] - target[k]) / band[k])
-                raise RunFailed(
+                raise RunFailedError(
                     f"no steady state within {ss.timeout_s:g} s: {worst} = {means[worst]:.2f} "
                     f"bar, expected {target[worst]:g} +- {band[worst]:g} bar "
                     f"(case {self.pcase.id})")
@@ -327,8 +342,8 @@ class CaseRun:
         if self.rec is None:
             return
         try:
-            if error is not None and not isinstance(error, InterlockTripped):
-                kind = "abort" if isinstance(error, RunAborted | KeyboardInterrupt) else "error"
+            if error is not None and not isinstance(error, InterlockTripError):
+                kind = "abort" if isinstance(error, RunAbortedError | KeyboardInterrupt) else "error"
                 self._event(kind, str(error) or type(error).__name__,
                             safe_state_index=self.safe_index)
             s = self.stats.summary()
@@ -372,7 +387,7 @@ class CaseRun:
             chunks_t.append(c.t_s.copy())
             chunks_p.append(c["p2v_bar"].copy())
             if self.t_det is None and float(c.t_s[-1]) > t_limit:
-                raise RunFailed(f"knock not detected on {KNOCK_LINE} within "
+                raise RunFailedError(f"knock not detected on {KNOCK_LINE} within "
                                 f"{w.knock_detect_timeout_s:g} s of firing it")
         t_det = self.t_det
         self._set_phase("capture")
@@ -385,7 +400,7 @@ class CaseRun:
         p2v_post = np.concatenate(chunks_p)
         if not knock_response(t, p2v_post, t_det, baseline_bar=p2v):
             self._event("fault", "knock fired but p2V did not rise: actuator did not act")
-            raise RunFailed("the knock line fired but p2V did not rise: the knock actuator "
+            raise RunFailedError("the knock line fired but p2V did not rise: the knock actuator "
                             "did not act (check the actuator and its supply)")
         settled = _settling_time(t, p2v_post, t_det, self.plan.steady.settle_band_fraction)
         self._event("settled", "p2V settled" if settled is not None else "p2V did not settle",

@@ -98,7 +98,8 @@ def _section(cls, data: dict, name: str, origin: str, limits: dict):
     known = {f for f in cls.__dataclass_fields__}
     for k in tbl:
         if k not in known:
-            raise PlanError(f"{origin}: {name}.{k}: unknown key (known: {', '.join(sorted(known))})")
+            raise PlanError(
+                f"{origin}: {name}.{k}: unknown key (known: {', '.join(sorted(known))})")
     kw = {k: _num(tbl, k, origin, name, getattr(cls(), k), *limits.get(k, (None, None)))
           for k in known}
     return cls(**kw)

@@ -7,7 +7,7 @@ import sys
 from collections.abc import Callable
 
 
-class PromptDeclined(RuntimeError):
+class PromptDeclinedError(RuntimeError):
     """The operator answered no: the run stops safely."""
 
 
@@ -22,11 +22,11 @@ class Prompter:
             answer = self.auto
         else:
             if not sys.stdin or not sys.stdin.isatty():
-                raise PromptDeclined(f"operator step needs an answer but stdin is not a "
+                raise PromptDeclinedError(f"operator step needs an answer but stdin is not a "
                                      f"terminal: {text!r} (use --yes to confirm it)")
             answer = self.ask(f"{text} Done? [y/N] ").strip().lower() or "n"
         self.log.append((text, answer))
         if record is not None:
             record(text, answer)
         if not answer.startswith("y"):
-            raise PromptDeclined(f"operator declined: {text}")
+            raise PromptDeclinedError(f"operator declined: {text}")

@@ -14,10 +14,10 @@ import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from bench.interlocks import InterlockTripped
-from bench.loop import CaseRun, KnockOutcome, RunAborted, RunFailed, outcome_json
+from bench.interlocks import InterlockTripError
+from bench.loop import CaseRun, KnockOutcome, RunAbortedError, RunFailedError, outcome_json
 from bench.plan import Plan, load_plan
-from bench.prompts import PromptDeclined, Prompter
+from bench.prompts import PromptDeclinedError, Prompter
 from drivers.config import RigConfig, load_rig_config
 from sim import Parameters
 
@@ -88,17 +88,23 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
                              n_cases=len(plan.cases))
             try:
                 result.knocks += runner.run()
-            except InterlockTripped as e:
+            except InterlockTripError as e:
                 result.outcome, result.message = "interlock", str(e)
                 result.trip = {"cause": e.trip.cause, "channel": e.trip.channel,
                                "sample_index": e.trip.sample_index,
                                "safe_state_index": runner.safe_index,
+                               "detected_index": e.trip.detected_index,
+                               # outputs safe, counted from the chunk that showed the fault
                                "latency_chunks": None if runner.safe_index is None else
+                               (runner.safe_index - e.trip.detected_index) / rig.chunk_samples,
+                               # ... and from the fault's first sample (includes any hold
+                               # time a check needs, e.g. 50 ms for a stuck sensor)
+                               "onset_latency_chunks": None if runner.safe_index is None else
                                (runner.safe_index - e.trip.sample_index) / rig.chunk_samples}
-            except RunAborted as e:
+            except RunAbortedError as e:
                 result.outcome = "SIGINT" if e.code == 130 else "SIGTERM"
                 result.message = str(e)
-            except (RunFailed, PromptDeclined) as e:
+            except (RunFailedError, PromptDeclinedError) as e:
                 result.outcome, result.message = "failed", str(e)
             finally:
                 result.knocks += [o for o in runner.outcomes if o not in result.knocks]

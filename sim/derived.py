@@ -151,6 +151,7 @@ def derive(params: Parameters, case: Case | None = None) -> Derived:
 
     r_al, r_am, L_a, vol_a = _pipe(rho, mu, g("pipe_A.d"), g("pipe_A.l"), g("pipe_A.zeta"))
     r_tl, r_tm, L_t, vol_t = _pipe(rho, mu, g("pipe_T.d"), g("pipe_T.l"), g("pipe_T.zeta"))
+    r_tl += g("pipe_T.r_return")  # return filter and fittings into the tank (linear)
 
     V = case.volume_cm3 * CM3 if case.volume_cm3 is not None else g("load.V")
     q20 = case.q20_lpm * LPM if case.q20_lpm is not None else g("prv.q20")

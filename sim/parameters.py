@@ -76,6 +76,7 @@ SCHEMA: dict[str, Spec] = {
     "pipe_T.d": Spec("m", 1e-3, 50e-3),
     "pipe_T.l": Spec("m", 0.01, 20.0),
     "pipe_T.zeta": Spec("1", 0.0, 50.0),
+    "pipe_T.r_return": Spec("Pa s/m3", 0.0, 1e12),
     "load.V": Spec("m3", 1e-6, 1e-2),
     "load.t1": Spec("s", 1e-4, 1.0),
     "load.r_throttle": Spec("Pa s/m3", 1e9, 1e16),

@@ -1,0 +1,205 @@
+"""The bench: the default plan on the simulated rig, interlocks, signals, bad inputs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import recordings
+from bench.loop import CaseRun
+from bench.plan import PlanError, load_plan, parse_plan
+from bench.prompts import Prompter
+from bench.run import run
+from drivers.config import FaultConfig, load_rig_config
+from drivers.daq import SAFE_STATE
+from recordings import check
+
+
+def sim_rig(faults=(), **kw):
+    cfg = load_rig_config("sim").with_sim(speed="max", **kw)
+    return replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fig4")
+    return run("fig4", sim_rig(), out, report=False)
+
+
+def test_default_plan_runs_every_knock_and_records_it(default_run):
+    r = default_run
+    assert r.outcome == "done" and r.exit_code == 0
+    assert len(r.recordings) == 12 and len(r.knocks) == 12
+    assert {k.case_id for k in r.knocks} == {"V105_q10", "V250_q10", "V700_q10", "V105_q5"}
+    assert (r.out_dir / "run.json").exists()
+    for path in r.recordings:
+        assert check(path).complete
+        rec = recordings.open(path)
+        kinds = [e.kind for e in rec.events]
+        for k in ("operator_prompt", "operator_answer", "steady", "armed", "knock_fired",
+                  "knock_detected", "settled", "released"):
+            assert k in kinds, (path.name, k)
+        assert {"daq/p2v_bar", "twin/p2v_bar", "residual/p2v_bar", "daq/knock_line_v"} <= \
+            set(rec.channels)
+        stats = rec.loop_stats
+        assert stats and all(s["dropped_samples"] == 0 for s in stats)
+        md = rec.metadata["prvbench.run"]
+        assert md["plan"] == "fig4" and "calibrations" in md and md["operator"]
+        assert "parameters" in rec.metadata["prvbench.twin_parameters"]
+        res = rec.signal("p2v_bar", "residual").values
+        assert np.sqrt(np.mean(res**2)) < 1.0          # the twin follows the rig
+    v = {}
+    for k in r.knocks:
+        rec = recordings.open(k.recording)
+        v.setdefault(k.case_id, []).append(rec.signal("p2v_bar").values.max())
+    assert np.mean(v["V105_q10"]) > np.mean(v["V250_q10"]) > np.mean(v["V700_q10"])
+    assert np.mean(v["V105_q5"]) < np.mean(v["V105_q10"])
+    assert r.rrd is not None and r.rrd.exists()
+
+
+def test_knock_time_is_within_one_sample_of_the_rigs(tmp_path):
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=2),))
+    cr = CaseRun(sim_rig(), plan, plan.cases[0], tmp_path, Prompter("yes"), stop_flag=[])
+    out = cr.run()
+    truth = [k.line_index for k in cr.daq.model.knocks]
+    rate = cr.rig.rate_hz
+    assert len(truth) == len(out) == 2
+    for o, k_true in zip(out, truth, strict=True):
+        assert abs(o.knock_detected_s * rate - k_true) <= 1.0
+    assert cr.daq.is_safe()
+
+
+def tripped(tmp_path, faults=(), plan=None, **kw):
+    plan = plan or load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    return run(plan, sim_rig(faults, **kw), tmp_path, report=False, rrd=False)
+
+
+def assert_safe_and_recorded(r, cause, onset_chunks=2.0):
+    assert r.outcome == "interlock" and r.exit_code == 3
+    assert r.trip["cause"] == cause
+    assert r.trip["latency_chunks"] is not None and r.trip["latency_chunks"] <= 2
+    assert r.trip["onset_latency_chunks"] <= onset_chunks
+    path = r.recordings[-1]
+    assert check(path).complete
+    rec = recordings.open(path)
+    trips = [e for e in rec.events if e.kind == "interlock_trip"]
+    assert trips and trips[0].data["cause"] == cause
+    safe = [e for e in rec.events if e.kind == "safe_state"]
+    assert safe and safe[-1].data["lines"] == SAFE_STATE
+
+
+def test_over_pressure_trips(tmp_path):
+    plan = load_plan()
+    plan = replace(plan, interlocks=replace(plan.interlocks, p2v_max_bar=40.0))
+    r = tripped(tmp_path, plan=plan)
+    assert_safe_and_recorded(r, "over_pressure")
+    assert "p2v_bar" in r.message and "40 bar" in r.message
+
+
+@pytest.mark.parametrize(("kind", "channel"), [("open_wire", "p1_bar"), ("stuck", "x_mm")])
+def test_sensor_faults_trip(tmp_path, kind, channel):
+    r = tripped(tmp_path, [FaultConfig(kind, start_s=0.2, channel=channel)])
+    # a stuck input is only "stuck" after the 50 ms hold (5 chunks) plus the chunk edge
+    assert_safe_and_recorded(r, "sensor_fault", onset_chunks=2.0 if kind == "open_wire" else 7)
+    assert channel in r.message
+
+
+def test_heartbeat_loss_trips(tmp_path):
+    r = tripped(tmp_path, [FaultConfig("can_silence", start_s=0.3)])
+    # lost = no heartbeat for the 0.35 s timeout after the last one (10 Hz)
+    assert_safe_and_recorded(r, "heartbeat_lost", onset_chunks=50)
+
+
+def test_daq_overflow_trips(tmp_path):
+    r = tripped(tmp_path, [FaultConfig("daq_overflow", start_s=0.3, magnitude=500)])
+    assert_safe_and_recorded(r, "daq_overflow")
+    assert "500 samples" in r.message
+
+
+def test_knock_that_does_not_fire_fails_safely(tmp_path):
+    r = tripped(tmp_path, [FaultConfig("knock_no_fire", start_s=0.0)])
+    assert r.outcome == "failed" and r.exit_code == 4
+    assert "did not rise" in r.message
+    rec = recordings.open(r.recordings[-1])
+    assert rec.events[-1].kind in ("error", "safe_state") or any(
+        e.kind == "safe_state" for e in rec.events)
+
+
+def test_consumer_crash_leaves_outputs_safe(tmp_path, monkeypatch):
+    from bench import live_twin
+
+    def boom(self, first, meas):
+        raise RuntimeError("twin exploded")
+
+    monkeypatch.setattr(live_twin.LiveTwin, "_chunk", boom)
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    cr = CaseRun(sim_rig(), plan, plan.cases[0], tmp_path, Prompter("yes"), stop_flag=[])
+    with pytest.raises(RuntimeError, match="twin failed: RuntimeError: twin exploded"):
+        cr.run()
+    assert cr.daq.is_safe()
+    assert {w.line: w.state for w in cr.daq.line_log} == SAFE_STATE
+
+
+def test_steady_state_timeout_names_the_channel(tmp_path):
+    plan = load_plan()
+    plan = replace(plan, steady=replace(plan.steady, timeout_s=0.1))
+    r = tripped(tmp_path, plan=plan)
+    assert r.outcome == "failed"
+    assert "no steady state within 0.1 s" in r.message and "bar, expected" in r.message
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signals_leave_a_valid_recording_and_safe_outputs(tmp_path, sig):
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "realtime",
+                          "--out", str(out), "--no-report"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(out.glob("*.mcap")):
+        time.sleep(0.05)
+    time.sleep(0.6)
+    os.kill(p.pid, sig)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == (130 if sig == signal.SIGINT else 143), stdout + stderr
+    assert "safe state" in stdout
+    mcaps = sorted(out.glob("*.mcap"))
+    assert mcaps
+    for m in mcaps:
+        assert check(m).complete, m
+    rec = recordings.open(mcaps[-1])
+    kinds = [e.kind for e in rec.events]
+    assert "abort" in kinds
+    safe = [e for e in rec.events if e.kind == "safe_state"]
+    assert safe and safe[-1].data["lines"] == SAFE_STATE
+
+
+def test_bad_plans_and_rig_configs(tmp_path):
+    data = {"cases": [{"id": "a", "volume_cm3": 105, "q20_lpm": 10, "p20_bar": 90}]}
+    with pytest.raises(PlanError, match=r"cases\[0\]\.p20_bar: must be below p10_bar"):
+        parse_plan(data, "p.toml")
+    with pytest.raises(PlanError, match=r"windows\.post_trigger: unknown key"):
+        parse_plan({"cases": [{"volume_cm3": 105, "q20_lpm": 10}],
+                    "windows": {"post_trigger": 1}}, "p.toml")
+    with pytest.raises(PlanError, match="cases: at least one"):
+        parse_plan({}, "p.toml")
+    bad = tmp_path / "plan.toml"
+    bad.write_text("[[cases]]\nvolume_cm3 = 'big'\nq20_lpm = 10\n")
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "plan.toml: cases[0].volume_cm3: expected a number" in r.stderr
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[daq]\nbackend = 'sim'\n")
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", str(rig)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "rig.toml: daq.rate_hz: missing" in r.stderr
+    assert "Traceback" not in r.stderr
