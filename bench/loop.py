@@ -343,7 +343,8 @@ class CaseRun:
             return
         try:
             if error is not None and not isinstance(error, InterlockTripError):
-                kind = "abort" if isinstance(error, RunAbortedError | KeyboardInterrupt) else "error"
+                aborted = isinstance(error, RunAbortedError | KeyboardInterrupt)
+                kind = "abort" if aborted else "error"
                 self._event(kind, str(error) or type(error).__name__,
                             safe_state_index=self.safe_index)
             s = self.stats.summary()
