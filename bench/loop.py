@@ -122,6 +122,11 @@ class CaseRun:
             if self.rig.backend == "sim":
                 kw["gateway"] = self.use_gateway
             self.daq = open_daq(self.rig, **kw)
+            # Warm the twin's compiled kernels and root finder here, not at arm time on the
+            # twin thread, where the first call would hold the GIL just before the knock.
+            from sim import prepare
+
+            prepare(self.pcase.case(), self.params)
             if self.use_gateway:
                 self.gw = CanGateway(self.rig.can, self.rig.origin)
             self.monitor = InterlockMonitor(self.rig, self.plan.interlocks, self.gw)

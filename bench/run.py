@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import sys
 import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -21,6 +22,7 @@ from bench.prompts import PromptDeclinedError, Prompter
 from drivers.config import RigConfig, load_rig_config
 from sim import Parameters
 
+SWITCH_INTERVAL_S = 0.0005
 EXIT = {"done": 0, "interlock": 3, "failed": 4, "SIGINT": 130, "SIGTERM": 143}
 
 
@@ -80,6 +82,34 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
     auto = "yes (auto: --yes)" if yes else ("yes (auto: simulated rig)"
                                             if rig.backend == "sim" else None)
     result = RunResult("done", "", out)
+    # The consumers (recorder, twin, CAN reader) are Python threads: with the default
+    # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        _run_cases(plan, rig, out, auto, params, live, status, result)
+    finally:
+        sys.setswitchinterval(old_switch)
+    if result.outcome == "done":
+        result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
+    (out / "run.json").write_text(json.dumps({
+        "outcome": result.outcome, "message": result.message, "plan": plan.name,
+        "rig": rig.name, "recordings": [str(p) for p in result.recordings],
+        "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip}, indent=2))
+    if rrd and result.recordings:
+        result.rrd = write_run_rrd(result.recordings, out / f"{plan.name}.rrd")
+    if report and result.recordings:
+        try:
+            from analysis.report import write_report
+
+            result.report = write_report(result.recordings, out / "report", plan=plan)
+        except ImportError:
+            result.report = None
+    return result
+
+
+def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
+               params: Parameters | None, live, status, result: RunResult) -> None:
     flag: list = []
     with _Signals(flag):
         for k, pcase in enumerate(plan.cases, 1):
@@ -112,22 +142,6 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
                                             *out.glob(f"{plan.name}_{pcase.id}_r*.mcap")})
             if result.outcome != "done":
                 break
-    if result.outcome == "done":
-        result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
-    (out / "run.json").write_text(json.dumps({
-        "outcome": result.outcome, "message": result.message, "plan": plan.name,
-        "rig": rig.name, "recordings": [str(p) for p in result.recordings],
-        "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip}, indent=2))
-    if rrd and result.recordings:
-        result.rrd = write_run_rrd(result.recordings, out / f"{plan.name}.rrd")
-    if report and result.recordings:
-        try:
-            from analysis.report import write_report
-
-            result.report = write_report(result.recordings, out / "report", plan=plan)
-        except ImportError:
-            result.report = None
-    return result
 
 
 def write_run_rrd(recordings: list[Path], out: Path) -> Path:

@@ -3,7 +3,7 @@
 | fault          | seen as                                                              |
 | open_wire      | input at the range rail for >= 5 samples                             |
 | stuck          | raw volts exactly constant for >= 50 ms (a live input has noise)     |
-| noise_burst    | robust noise estimate (MAD of the second difference, blind to fast but |
+| noise_burst    | noise estimate from the mean |second difference| (blind to fast but   |
 |                | smooth transients such as the knock itself) far above the channel's   |
 | drift          | DAQ and CAN gateway readings of the same quantity disagree          |
 | daq_overflow   | DaqOverflowError from read() with the samples lost                  |
@@ -74,11 +74,11 @@ class ChannelHealth:
             else:
                 self._stuck_since[ch.name] = None
             if d.size > 4:
-                d2 = np.diff(d)
-                sigma = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0)
+                # white noise sigma: E|d2| = sigma sqrt(6) sqrt(2/pi)
+                sigma = float(np.mean(np.abs(np.diff(d)))) / (np.sqrt(6.0) * np.sqrt(2 / np.pi))
                 if sigma > NOISE_SIGMA_V:
                     out.append(HealthFault("noise_burst", ch.name, float(t[0]),
-                                           f"{ch.name} noise {sigma:.3f} V rms (robust)"))
+                                           f"{ch.name} noise {sigma:.3f} V rms"))
         return out
 
 

@@ -29,24 +29,18 @@ from pathlib import Path
 _here = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
 
+import importlib.util  # noqa: E402
+
 import can  # noqa: E402
 
-from drivers.calibration import Calibration  # noqa: E402
 from drivers.can_gateway import CanGateway  # noqa: E402
-from drivers.config import ChannelConfig, SensorModel, load_rig_config  # noqa: E402
+from drivers.config import load_rig_config  # noqa: E402
 from drivers.rig_model import RISE_SETTLE_S  # noqa: E402
 from drivers.sim_rig import SimRigBackend  # noqa: E402
 
-EXTRA = (("p2_bar", "bar", 250.0), ("p3_bar", "bar", 100.0), ("q2_lpm", "l/min", 100.0))
-
-
-def eight_channels(cfg):
-    chans = list(cfg.channels)
-    for i, (name, unit, fs) in enumerate(EXTRA):
-        chans.append(ChannelConfig(name, f"Dev1/ai{5 + i}", unit, -10.0, 10.0, "RSE",
-                                   Calibration.two_point(0.0, 0.0, 10.0, fs, unit),
-                                   name, SensorModel(0.001, 0.002, 0.0015, 3000.0)))
-    return replace(cfg, channels=tuple(chans))
+_spec = importlib.util.spec_from_file_location("_rigs", _here / "_rigs.py")
+_rigs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_rigs)
 
 
 def rig_factor(cfg, seconds: float, gateway: bool) -> float:
@@ -117,7 +111,7 @@ def main() -> int:
     res = {
         "sim_rig_realtime_factor_4x10k": rig_factor(base, 3.0, False),
         "sim_rig_realtime_factor_8x100k": rig_factor(
-            eight_channels(replace(base, rate_hz=100_000.0)), 2.0, False),
+            _rigs.eight_channels(base, 100_000.0), 2.0, False),
         "sim_rig_realtime_factor_4x10k_can": rig_factor(base, 3.0, True),
     }
     rate, lost = can_decode(prefill=True)
