@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -16,6 +15,7 @@ import pytest
 
 import recordings
 from recordings.rerun_export import rerun_cli, serve, stop_serving
+from tests.net_helpers import LOOPBACK, free_port, listening
 from tests.recording_helpers import N, write_synthetic
 
 
@@ -47,47 +47,25 @@ def test_replay_writes_a_verified_rrd_with_every_signal(tmp_path, synthetic):
     assert "/events" in paths and "/markers/events" in paths
 
 
-def _listening(port: int) -> list[str]:
-    """Local addresses (hex, /proc/net/tcp*) listening on ``port``."""
-    found = []
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            local, state = line.split()[1], line.split()[3]
-            addr, p = local.rsplit(":", 1)
-            if int(p, 16) == port and state == "0A":
-                found.append(addr)
-    return found
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_serve_binds_loopback_only(tmp_path, synthetic):
     from recordings.rerun_export import to_rrd
 
     rrd = to_rrd(recordings.open(synthetic), tmp_path / "s.rrd")
-    web, grpc = _free_port(), _free_port()
+    web, grpc = free_port(), free_port()
     proc = serve(rrd, web_port=web, grpc_port=grpc)
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not (_listening(web) and _listening(grpc)):
+        while time.monotonic() < deadline and not (listening(web) and listening(grpc)):
             time.sleep(0.2)
         for port in (web, grpc):
-            addrs = _listening(port)
+            addrs = listening(port)
             assert addrs, f"nothing listens on {port}"
             # 0100007F = 127.0.0.1; nothing on 0.0.0.0 or [::]
-            assert all(a in ("0100007F", "0000000000000000FFFF00000100007F") for a in addrs), addrs
+            assert all(a in LOOPBACK for a in addrs), addrs
     finally:
         stop_serving(proc)
     time.sleep(0.5)
-    assert not _listening(web) and not _listening(grpc), "the viewer outlived stop_serving"
+    assert not listening(web) and not listening(grpc), "the viewer outlived stop_serving"
 
 
 def test_export_csv_and_parquet(tmp_path, synthetic):
