@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench import cli_devices, cli_recordings, cli_run, cli_simulate
+from bench import cli_analysis, cli_devices, cli_recordings, cli_run, cli_simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_simulate.add_commands(sub)
     cli_recordings.add_commands(sub)
     cli_devices.add_commands(sub)
+    cli_analysis.add_commands(sub)
     return ap
 
 

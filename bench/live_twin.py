@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from analysis.compare import residual
 from recordings import Recorder
 from sim import Case, FastSolver, Parameters, prepare
 from sim.simulate import signals_from
@@ -126,7 +127,7 @@ class LiveTwin:
                 pred = sig[name]
                 self.recorder.write_block(self._h_twin[name], int(j[0]), pred)
                 if sel.all():
-                    res = meas[name][daq_idx - first] - pred
+                    res = residual(meas[name][daq_idx - first], pred)
                     self.recorder.write_block(self._h_res[name], int(j[0]), res)
                     if self.sink is not None:
                         self.sink(name, j / self.twin_rate, pred, res)

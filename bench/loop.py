@@ -377,6 +377,10 @@ class CaseRun:
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
         self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar",
                     p1_bar=p1, p2v_bar=p2v)
+        # Fill the pre-trigger window with the twin running beside the rig, then trigger.
+        t_fire = self._now() + w.pre_trigger_s
+        while self._now() < t_fire:
+            self._step()
         # Fire the knock: DO line and CAN command.
         k_fire = self.daq.read_index
         self.daq.write_line("knock", True)

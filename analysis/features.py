@@ -1,0 +1,112 @@
+"""Transient features of one knock, computed robustly on measured (noisy) signals.
+
+Signals are low-pass filtered with a zero-phase Butterworth before any extremum or
+crossing is taken, so a feature never rests on a single noisy sample. Times are from
+the knock (t = 0). Units are in the names.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from sim.features import crossing_time
+
+FILTER_HZ = 1000.0          # keeps the ~6 ms pressure rise, removes sensor noise
+FINAL_WINDOW_S = 0.02       # p2e, p1 after: mean over the last 20 ms of the window
+PRE_WINDOW_S = 0.02
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    name: str
+    unit: str
+    description: str
+
+
+FEATURES = (
+    FeatureSpec("p2v_before_bar", "bar", "p2V before the knock"),
+    FeatureSpec("p2v_max_bar", "bar", "p2V,max (filtered)"),
+    FeatureSpec("t_p2v_max_s", "s", "time of p2V,max"),
+    FeatureSpec("overshoot_bar", "bar", "p2V,max - p2e"),
+    FeatureSpec("p2e_bar", "bar", "final reduced pressure p2e"),
+    FeatureSpec("static_error_bar", "bar", "p2e - p20"),
+    FeatureSpec("settled_s", "s", "settling time (p2V within the band around p2e)"),
+    FeatureSpec("t_x_zero_s", "s", "x reaches 0"),
+    FeatureSpec("t_relief_start_s", "s", "relief mode (x >= l0) starts"),
+    FeatureSpec("t_relief_end_s", "s", "relief mode ends"),
+    FeatureSpec("relief_span_s", "s", "duration of relief mode"),
+    FeatureSpec("x_max_mm", "mm", "x_max in relief"),
+    FeatureSpec("p1_before_bar", "bar", "p1 before the knock"),
+    FeatureSpec("p1_after_bar", "bar", "p1 after the transient"),
+    FeatureSpec("p1_swing_bar", "bar", "p1 swing during the transient"),
+)
+UNITS = {f.name: f.unit for f in FEATURES}
+
+
+def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float = FILTER_HZ) -> np.ndarray:
+    """Zero-phase 4th-order Butterworth; returned unchanged if the rate is too low."""
+    if len(y) < 30 or cutoff_hz >= 0.45 * rate_hz:
+        return np.asarray(y, dtype=float)
+    sos = butter(4, cutoff_hz, fs=rate_hz, output="sos")
+    return sosfiltfilt(sos, np.asarray(y, dtype=float))
+
+
+def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
+                   x_mm: np.ndarray | None, *, rate_hz: float, l0_mm: float = 0.1,
+                   p20_bar: float | None = None, settle_band: float = 0.05,
+                   filtered: bool = True) -> dict[str, float]:
+    """Features of one knock; ``t_s`` is 0 at the knock. NaN where a feature is absent."""
+    f = (lambda y: lowpass(y, rate_hz)) if filtered else (lambda y: np.asarray(y, float))
+    p2v = f(p2v_bar)
+    p1 = f(p1_bar)
+    pre = (t_s < 0) & (t_s >= -PRE_WINDOW_S)
+    if not pre.any():
+        pre = t_s < 0
+    post = t_s >= 0
+    fin = t_s >= t_s[-1] - FINAL_WINDOW_S
+    out = {k.name: math.nan for k in FEATURES}
+    if not post.any():
+        return out
+    p2e = float(np.mean(p2v[fin]))
+    i_max = int(np.argmax(np.where(post, p2v, -np.inf)))
+    before = float(np.median(p2v[pre])) if pre.any() else math.nan
+    p20 = before if p20_bar is None else p20_bar
+    band = settle_band * abs(p2e)
+    outside = np.flatnonzero(post & (np.abs(p2v - p2e) > band))
+    out.update({
+        "p2v_before_bar": before, "p2v_max_bar": float(p2v[i_max]),
+        "t_p2v_max_s": float(t_s[i_max]), "overshoot_bar": float(p2v[i_max] - p2e),
+        "p2e_bar": p2e, "static_error_bar": p2e - p20,
+        "settled_s": float(t_s[outside[-1]]) if outside.size else 0.0,
+        "p1_before_bar": float(np.median(p1[pre])) if pre.any() else math.nan,
+        "p1_after_bar": float(np.mean(p1[fin])),
+        "p1_swing_bar": float(np.max(p1[post]) - np.min(p1[post])),
+    })
+    if x_mm is not None:
+        x = f(x_mm)
+        tp, xp = t_s[post], x[post]
+        start = crossing_time(tp, xp, l0_mm, rising=True)
+        end = crossing_time(tp, xp, l0_mm, rising=False, last=True)
+        out.update({
+            "t_x_zero_s": crossing_time(tp, xp, 0.0, rising=True),
+            "t_relief_start_s": start, "t_relief_end_s": end,
+            "relief_span_s": end - start if math.isfinite(start + end) else math.nan,
+            "x_max_mm": float(np.max(xp)),
+        })
+    return out
+
+
+def aggregate(rows: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Mean, standard deviation (ddof=1) and count of each feature over repetitions."""
+    out = {}
+    for spec in FEATURES:
+        v = np.array([r.get(spec.name, math.nan) for r in rows], dtype=float)
+        v = v[np.isfinite(v)]
+        out[spec.name] = {"mean": float(v.mean()) if v.size else math.nan,
+                          "std": float(v.std(ddof=1)) if v.size > 1 else math.nan,
+                          "n": int(v.size), "unit": spec.unit}
+    return out

@@ -1,0 +1,125 @@
+"""One recording, one knock: load, window on the knock, features of measurement and twin,
+comparison. Problems (no knock, truncated file, no twin) become messages, not crashes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
+from analysis.features import knock_features
+from recordings import RecordingError
+from recordings import open as open_recording
+
+WINDOW = (-0.02, 0.25)          # s around the knock
+SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
+PLOT_RATE_HZ = 5000.0
+NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state")
+
+
+@dataclass
+class KnockAnalysis:
+    path: str
+    case_id: str = ""
+    repetition: int = 0
+    case: dict = field(default_factory=dict)
+    t_knock_s: float = math.nan
+    features: dict = field(default_factory=dict)
+    twin_features: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    feature_errors: dict = field(default_factory=dict)
+    checks: dict = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)
+    traces: dict = field(default_factory=dict)        # name -> (t_rel, values), measured
+    twin_traces: dict = field(default_factory=dict)
+    twin_parameters: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems and bool(self.features)
+
+    @property
+    def passed(self) -> bool | None:
+        flags = [v["passed"] for v in (*self.feature_errors.values(), *self.checks.values())
+                 if v.get("passed") is not None]
+        return None if not flags else all(flags)
+
+
+def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    step = max(1, int(rate / PLOT_RATE_HZ))
+    return t[::step], y[::step]
+
+
+def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
+            settle_band: float = 0.05) -> KnockAnalysis:
+    """Analyse one recording; never raises for a bad file (see ``problems``)."""
+    a = KnockAnalysis(str(path))
+    try:
+        rec = open_recording(path)
+    except RecordingError as e:
+        a.problems.append(f"cannot read the recording: {e}")
+        return a
+    try:
+        md = rec.metadata.get("prvbench.run", {})
+        a.case_id = str(md.get("case_id", md.get("case_label", Path(path).stem)))
+        a.repetition = int(md.get("repetition", 0) or 0)
+        a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
+        tol = dict(md.get("tolerances", {}) or {})
+        tol.update(tolerances or {})
+        a.twin_parameters = str(rec.metadata.get("prvbench.twin_parameters", {}).get(
+            "origin", ""))
+        a.events = [{"kind": e.kind, "t_s": e.t_s, "message": e.message, "data": e.data}
+                    for e in rec.events if e.kind in NOTABLE_EVENTS]
+        det = [e for e in rec.events if e.kind == "knock_detected"] or \
+            [e for e in rec.events if e.kind == "knock_fired" and md.get("kind") == "simulation"]
+        if not det:
+            a.problems.append("no knock in this recording (no knock_detected event): "
+                              "features and comparison skipped")
+            return a
+        tk = float(det[0].data.get("t_knock_s", det[0].t_s))
+        a.t_knock_s = tk
+        win = rec.read_window(tk + WINDOW[0], tk + WINDOW[1])
+        meas = {s: win.get(f"daq/{s}") for s in SIGNALS}
+        if meas["p2v_bar"] is None or meas["p1_bar"] is None or not len(meas["p2v_bar"]):
+            a.problems.append("no measured p1/p2V channels in the knock window")
+            return a
+        rate = meas["p2v_bar"].rate_hz
+        t = meas["p2v_bar"].t_s - tk
+        l0 = 0.1
+        p20 = a.case.get("p20_bar")
+        x = meas["x_mm"].values if meas["x_mm"] is not None and len(meas["x_mm"]) == len(t) \
+            else None
+        a.features = knock_features(t, meas["p1_bar"].values, meas["p2v_bar"].values, x,
+                                    rate_hz=rate, l0_mm=l0, p20_bar=p20,
+                                    settle_band=settle_band)
+        for s, ch in meas.items():
+            if ch is not None and len(ch):
+                a.traces[s] = _decimate(ch.t_s - tk, ch.values, rate)
+        twin = {s: win.get(f"twin/{s}") for s in SIGNALS}
+        if twin["p2v_bar"] is None or not len(twin["p2v_bar"]):
+            a.problems.append("no twin signals in this recording: comparison skipped")
+            return a
+        tw_rate = twin["p2v_bar"].rate_hz
+        tt = twin["p2v_bar"].t_s - tk
+        tx = twin["x_mm"].values if twin["x_mm"] is not None else None
+        a.twin_features = knock_features(tt, twin["p1_bar"].values, twin["p2v_bar"].values,
+                                         tx, rate_hz=tw_rate, l0_mm=l0, p20_bar=p20,
+                                         settle_band=settle_band)
+        for s, ch in twin.items():
+            if ch is None or not len(ch) or meas[s] is None:
+                continue
+            tm = meas[s].t_s - tk
+            tw_t = ch.t_s - tk
+            inside = (tw_t >= tm[0]) & (tw_t <= tm[-1])
+            m_on = on_twin_clock(tm, meas[s].values, tw_t[inside])
+            a.metrics[s] = signal_metrics(m_on, ch.values[inside])
+            a.twin_traces[s] = _decimate(tw_t, ch.values, tw_rate)
+        a.feature_errors = feature_errors(a.features, a.twin_features, tol)
+        a.checks = metric_checks(a.metrics, tol)
+    finally:
+        rec.close()
+    return a

@@ -1,0 +1,91 @@
+"""``prvbench report`` and ``prvbench calibrate``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("report", help="model-vs-measurement report of recordings",
+                       description="Write OUTDIR/index.html (self-contained), "
+                                   "OUTDIR/summary.json and the figures.")
+    r.add_argument("sources", nargs="+", type=Path, metavar="RECORDING_OR_DIR")
+    r.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
+    r.add_argument("--plan", default=None, help="plan (name or TOML) for case order and "
+                                                "tolerances (default: from the recordings)")
+    r.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="analyse recordings on N local processes")
+    r.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
+                   help="analyse on an existing Dask cluster")
+    r.set_defaults(func=run_report)
+
+    c = sub.add_parser("calibrate", help="fit twin parameters to recordings",
+                       description="Fit chosen twin parameters to one or more recordings "
+                                   "(scipy.optimize.least_squares) and write a parameter "
+                                   "file with source 'fitted' and its provenance.")
+    c.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING")
+    c.add_argument("--params", default=None, metavar="NAME,...",
+                   help="parameters to fit (default: fluid.K,prv.m,prv.r_d,prv.Cd2,"
+                        "prv.V_A,relief.b)")
+    c.add_argument("--base", type=Path, default=None, metavar="TOML",
+                   help="parameter file to start from (default: the shipped one)")
+    c.add_argument("-o", "--output", type=Path, required=True, metavar="TOML")
+    c.set_defaults(func=run_calibrate)
+
+
+def _err(msg: str) -> int:
+    print(f"prvbench: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run_report(args: argparse.Namespace) -> int:
+    import json
+
+    from analysis.report import collect, write_report
+    from bench.plan import PlanError, load_plan
+
+    try:
+        plan = load_plan(args.plan) if args.plan else None
+    except PlanError as e:
+        return _err(str(e))
+    paths = collect(args.sources)
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        return _err(f"not found: {', '.join(missing)}")
+    if not paths:
+        return _err(f"no recordings (*.mcap) in {', '.join(map(str, args.sources))}")
+    index = write_report(paths, args.output, plan=plan, workers=args.workers, dask=args.dask)
+    s = json.loads((args.output / "summary.json").read_text())
+    print(f"wrote {index} ({s['n_knocks_analysed']} knocks, {len(s['cases'])} cases, "
+          f"{len(s['problems'])} problems): {'PASS' if s['overall_pass'] else 'FAIL'}")
+    return 0
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    from analysis.calibrate import DEFAULT_PARAMS, CalibrationError, calibrate, write_calibrated
+    from sim import ParameterError, load_parameters
+
+    names = tuple(args.params.split(",")) if args.params else DEFAULT_PARAMS
+    try:
+        base = load_parameters(args.base)
+        res = calibrate([str(p) for p in args.recordings], names, base)
+        write_calibrated(args.output, base, res, [str(p) for p in args.recordings])
+    except (CalibrationError, ParameterError) as e:
+        return _err(str(e))
+    t = Table(title=f"calibrate: {len(args.recordings)} recording(s), {res.nfev} evaluations, "
+                    f"rms residual {res.rms:.4g}")
+    for col in ("parameter", "estimate", "95 % interval", "unit", "start"):
+        t.add_column(col)
+    for n in names:
+        u = base[n].unit
+        f = base[n].file_value / base[n].value if base[n].value else 1.0
+        t.add_row(n, f"{res.values[n] * f:.5g}", f"+- {res.ci95[n] * f:.3g}", u,
+                  f"{base.si(n) * f:.5g}")
+    Console(width=max(Console().width, 110)).print(t)
+    print(f"wrote {args.output}")
+    return 0
