@@ -76,6 +76,7 @@ class SimConfig:
     adc_bits: int = 14
     speed: str = "realtime"       # realtime | max
     faults: tuple[FaultConfig, ...] = ()
+    perturbed: tuple[str, ...] = ()   # twin parameters the rig deviates in (default set)
 
 
 @dataclass(frozen=True)
@@ -245,7 +246,8 @@ def parse_rig_config(data: dict, origin: str, base_dir: Path | None = None) -> R
                     knock_delay_s=float(_get(s, "knock_delay_s", origin, "sim", NUM, 0.0015)),
                     knock_jitter_s=float(_get(s, "knock_jitter_s", origin, "sim", NUM, 0.0002)),
                     adc_bits=int(_get(s, "adc_bits", origin, "sim", int, 14)), speed=speed,
-                    faults=tuple(faults))
+                    faults=tuple(faults),
+                    perturbed=tuple(_get(s, "perturbed", origin, "sim", list, [])))
     replay = daq.get("replay_file")
     return RigConfig(
         name=_get(rig, "name", origin, "rig", str, Path(origin).stem), origin=origin,

@@ -11,7 +11,7 @@ What is modelled and what is not:
     seeded delay and jitter.
   * Pump start and stop are *not* simulated by the twin (a start from an empty circuit
     cavitates, outside the fast solver's envelope): the transducers follow a first-order
-    rise to the solved operating point (tau 40 ms) and a first-order decay on stop;
+    rise to the solved operating point (tau 20 ms) and a first-order decay on stop;
     the twin runs from the operating point once the rise has settled.
 """
 
@@ -28,19 +28,20 @@ from sim import Case, FastSolver, Parameters, load_parameters, prepare
 from sim.simulate import signals_from
 
 PERTURBED = ("fluid.K", "prv.m", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b", "prv.theta2")
-RISE_TAU_S = 0.04
-RISE_SETTLE_S = 8 * RISE_TAU_S
+RISE_TAU_S = 0.02
+RISE_SETTLE_S = 10 * RISE_TAU_S   # then the twin takes over (residual rise < 1e-4)
 STOP_TAU_S = 0.1
 REOPEN_RAMP_S = 0.05
 KNOCK_HIGH_V = 5.0
 MAX_TWIN_RATE = 20_000.0
 
 
-def perturbed_parameters(params: Parameters, seed: int, spread: float) -> Parameters:
+def perturbed_parameters(params: Parameters, seed: int, spread: float,
+                         names: tuple[str, ...] = PERTURBED) -> Parameters:
     """The rig's "true" parameters: nominal x (1 + spread N(0,1)), seeded, clipped to 3 sigma."""
     rng = np.random.default_rng(seed)
     vals = {}
-    for name in PERTURBED:
+    for name in names or PERTURBED:
         f = 1.0 + spread * float(np.clip(rng.standard_normal(), -3, 3))
         vals[name.replace(".", "__")] = params.si(name) * f
     return params.with_values("rig-true", **vals)
@@ -64,7 +65,7 @@ class RigModel:
         self.rate = config.rate_hz
         self.nominal = params or load_parameters()
         self.true_params = perturbed_parameters(self.nominal, config.sim.seed,
-                                                config.sim.perturbation)
+                                                config.sim.perturbation, config.sim.perturbed)
         self.derived, self.steady, self._p, self._u = prepare(self.case, self.true_params)
         self.decim = max(1, math.ceil(self.rate / MAX_TWIN_RATE - 1e-9))
         self.twin_rate = self.rate / self.decim

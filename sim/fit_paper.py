@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,8 +17,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from sim.acceptance import case_features
-from sim.parameters import ParameterError, Parameters
-from sim.units import UNITS
+from sim.parameters import ParameterError, Parameters, write_fitted_values
 
 # name -> (lower, upper) bound in SI for the fit.
 FIT_BOUNDS: dict[str, tuple[float, float]] = {
@@ -110,27 +108,9 @@ def fit_paper(params: Parameters, names: tuple[str, ...] = DEFAULT_FIT,
 
 
 def write_fitted(path: str | Path, params: Parameters, fit: FitResult, command: str) -> None:
-    """Rewrite the fitted values in ``path`` (comments kept) and its [fit] provenance."""
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    for name, si in fit.values.items():
-        unit = params[name].unit
-        value = si / UNITS[unit][1]
-        section = re.escape(f"[{name}]")
-        pat = re.compile(rf"({section}\s*\nvalue = )([^\n]+)(\nunit = [^\n]+\nsource = )"
-                         rf"\"[a-z]+\"")
-        if not pat.search(text):
-            raise ParameterError(f"{p}: {name}: block not found to write the fitted value")
-        text = pat.sub(lambda m, v=value: f'{m.group(1)}{v:.6g}{m.group(3)}"fitted"', text)
-    text = text.split("\n[fit]\n", 1)[0].rstrip() + "\n"
-    res = ", ".join(f'{k} = {v:.3f}' for k, v in fit.residuals.items())
-    text += (
-        "\n[fit]\n"
-        f'command = "{command}"\n'
-        f'date = "{_dt.date.today().isoformat()}"\n'
-        f'parameters = [{", ".join(repr(n).replace(chr(39), chr(34)) for n in fit.names)}]\n'
-        f'cost = {fit.cost:.6g}\n'
-        f'nfev = {fit.nfev}\n'
-        f"residuals_half_bands = {{ {res} }}\n"
-    )
-    p.write_text(text, encoding="utf-8")
+    """Write the fitted values into ``path`` with their provenance (see
+    :func:`sim.parameters.write_fitted_values`)."""
+    write_fitted_values(path, params, fit.values, {
+        "command": command, "date": _dt.date.today().isoformat(),
+        "parameters": list(fit.names), "cost": fit.cost, "nfev": fit.nfev,
+        "residuals_half_bands": {k: round(v, 3) for k, v in fit.residuals.items()}})

@@ -140,6 +140,43 @@ class Parameters(Mapping[str, Parameter]):
         ]
 
 
+def _toml_value(v) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return f"{v:.6g}" if isinstance(v, float) else str(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def write_fitted_values(path: str | Path, params: Parameters, values_si: dict[str, float],
+                        provenance: dict) -> None:
+    """Rewrite ``path`` (a copy of a parameter file) with ``values_si`` marked "fitted",
+    comments kept, and a ``[fit]`` table holding ``provenance`` (command, date, ...)."""
+    import re
+
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    for name, si in values_si.items():
+        unit = params[name].unit
+        value = si / UNITS[unit][1]
+        section = re.escape(f"[{name}]")
+        pat = re.compile(rf"({section}\s*\nvalue = )([^\n]+)(\nunit = [^\n]+\nsource = )"
+                         rf"\"[a-z]+\"")
+        if not pat.search(text):
+            raise ParameterError(f"{p}: {name}: block not found to write the fitted value")
+        text = pat.sub(lambda m, v=value: f'{m.group(1)}{v:.6g}{m.group(3)}"fitted"', text)
+    text = text.split("\n[fit]\n", 1)[0].rstrip() + "\n\n[fit]\n"
+    text += "".join(f"{k} = {_toml_value(v)}\n" for k, v in provenance.items())
+    p.write_text(text, encoding="utf-8")
+    load_parameters(p)  # what was written must load
+
+
 def default_parameter_path() -> Path:
     return Path(str(resources.files("sim") / "data" / "fig2_parameters.toml"))
 
