@@ -18,7 +18,7 @@ from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
 
-from analysis.features import FEATURES, UNITS, aggregate
+from analysis.features import FEATURES, aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
 

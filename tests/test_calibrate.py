@@ -1,0 +1,73 @@
+"""Calibration recovers the simulated rig's known true parameters within its intervals."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+from analysis.calibrate import DEFAULT_PARAMS, CalibrationError, calibrate
+from bench.plan import load_plan
+from bench.run import run
+from drivers.config import SensorModel, load_rig_config
+from drivers.rig_model import perturbed_parameters
+from sim import load_parameters
+
+SEED, SPREAD = 3, 0.05
+
+
+@pytest.fixture(scope="module")
+def rig_recordings(tmp_path_factory):
+    """One knock at each Fig.4 volume from a rig that deviates in the fitted parameters;
+    its transducers add noise and ADC quantisation (gain, offset and bandwidth errors
+    would bias any fit that does not model them: left out here on purpose)."""
+    rig = load_rig_config("sim").with_sim(speed="max", perturbed=DEFAULT_PARAMS,
+                                          perturbation=SPREAD, seed=SEED)
+    rig = replace(rig, channels=tuple(replace(c, sensor=SensorModel(noise_v=c.sensor.noise_v))
+                                      for c in rig.channels))
+    plan = load_plan()
+    plan = replace(plan, cases=tuple(replace(c, repetitions=1) for c in plan.cases[:3]))
+    out = tmp_path_factory.mktemp("cal")
+    r = run(plan, rig, out, report=False, rrd=False)
+    assert r.outcome == "done"
+    return [str(p) for p in r.recordings]
+
+
+def test_true_parameters_are_inside_the_reported_intervals(rig_recordings):
+    res = calibrate(rig_recordings, DEFAULT_PARAMS)
+    true = perturbed_parameters(load_parameters(), SEED, SPREAD, DEFAULT_PARAMS)
+    nominal = load_parameters()
+    for n in DEFAULT_PARAMS:
+        err = abs(res.values[n] - true.si(n))
+        assert err <= res.ci95[n], f"{n}: fit {res.values[n]:.5g}, true {true.si(n):.5g}, " \
+                                   f"95 % interval +-{res.ci95[n]:.3g}"
+    # The intervals are informative: narrower than the rig's deviation from nominal.
+    for n in ("fluid.K", "prv.r_d", "prv.Cd2"):
+        assert res.ci95[n] < abs(true.si(n) - nominal.si(n)), n
+    assert all(0.0008 < d < 0.0022 for d in res.delays_s.values())   # actuator delays
+
+
+def test_cli_writes_a_fitted_parameter_file_with_provenance(rig_recordings, tmp_path):
+    out = tmp_path / "fitted.toml"
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "calibrate", *rig_recordings,
+                        "--params", "fluid.K,prv.Cd2", "-o", str(out)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "fluid.K" in r.stdout and "95 % interval" in r.stdout
+    p = load_parameters(out)
+    assert p["fluid.K"].source == "fitted" and p["prv.Cd2"].source == "fitted"
+    fit = p.meta["fit"]
+    assert fit["command"] == "prvbench calibrate" and fit["recordings"] == rig_recordings
+    assert set(fit["parameters"]) == {"fluid.K", "prv.Cd2"}
+
+
+def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
+    from tests.recording_helpers import write_synthetic
+
+    f = write_synthetic(tmp_path / "noknock.mcap")
+    with pytest.raises(CalibrationError, match="noknock.mcap: no knock_detected"):
+        calibrate([str(f)])
+    with pytest.raises(CalibrationError, match="prv.nope: unknown parameter"):
+        calibrate(rig_recordings[:1], ("prv.nope",))

@@ -1,0 +1,146 @@
+"""Reports: every case, figure and table row; summary.json; bad inputs; parallel and
+Dask; and the page as a person sees it, rendered in headless Chromium."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.features import FEATURES
+from analysis.report import write_report
+from bench.run import run
+from drivers.config import load_rig_config
+from recordings import Recorder
+
+
+@pytest.fixture(scope="module")
+def fig4_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fig4r")
+    r = run("fig4", load_rig_config("sim").with_sim(speed="max"), out, rrd=False)
+    assert r.outcome == "done" and r.report is not None
+    return r
+
+
+def test_run_ends_with_a_complete_report(fig4_run):
+    index = fig4_run.report
+    page = index.read_text()
+    s = json.loads((index.parent / "summary.json").read_text())
+    assert set(s) >= {"generated", "software_version", "plan", "overall_pass", "cases",
+                      "recordings", "figures", "problems", "events", "calibration",
+                      "twin_parameters", "tolerances"}
+    assert list(s["cases"]) == ["V105_q10", "V250_q10", "V700_q10", "V105_q5"]
+    assert s["n_knocks_analysed"] == 12 and s["problems"] == []
+    assert s["overall_pass"] is True
+    for cid, c in s["cases"].items():
+        assert f'id="case-{cid}"' in page
+        assert c["repetitions"] == 3 and c["passed"] is True
+        assert (index.parent / c["figure"]).exists()
+        assert c["comparison"]["p2v_max_bar"]["tolerance"] == 5.0
+    assert s["cases"]["V105_q10"]["comparison"]["p2v_max_bar"]["paper"] == 60.0
+    assert s["cases"]["V105_q5"]["comparison"]["p2v_max_bar"]["paper"] == 42.0
+    for spec in FEATURES:                                  # every table row, every case
+        assert page.count(f"<code>{spec.name}</code>") == 4
+    assert page.count("data:image/png;base64,") == 4 + 2   # cases + Fig.4 + Fig.6
+    assert "fig4_volumes" in page and "fig6_flow" in page
+    assert "src=\"http" not in page and "<link" not in page   # self-contained
+    figs = sorted(p.name for p in (index.parent / "figures").glob("*.png"))
+    assert "fig4_volumes.png" in figs and "fig6_flow.png" in figs and len(figs) == 6
+
+
+def _bad_recordings(tmp: Path, good: Path) -> list[Path]:
+    from tests.recording_helpers import write_synthetic
+
+    no_knock = write_synthetic(tmp / "no_knock.mcap")
+    cut = tmp / "truncated.mcap"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    no_twin = tmp / "no_twin.mcap"
+    with Recorder(no_twin) as rec:
+        rec.metadata("prvbench.run", {"case_id": "V105_q10", "repetition": 9,
+                                      "case": {"volume_cm3": 105.0, "q20_lpm": 10.0,
+                                               "p20_bar": 20.0}})
+        t = np.arange(0, 0.5, 1e-4)
+        sig = {"p1_bar": 80 + 8 * (t > 0.2), "p2v_bar": 20 + 30 * np.exp(-(t - 0.21) ** 2 /
+                                                                        1e-5) + 10 * (t > 0.2),
+               "x_mm": -0.75 + 0.75 * (t > 0.2), "x_rv_mm": 0.45 + 0 * t}
+        for name, v in sig.items():
+            rec.write_block(rec.add_channel(name, name.split("_")[-1], 1e4), 0, v)
+        rec.event("knock_detected", 0.2, "knock", sample_index=2000, t_knock_s=0.2)
+    return [no_knock, cut, no_twin]
+
+
+def test_bad_inputs_are_reported_not_fatal(tmp_path, fig4_run):
+    bad = _bad_recordings(tmp_path, fig4_run.recordings[0])
+    index = write_report([fig4_run.recordings[0], *bad], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    probs = {Path(p["recording"]).name: p["problem"] for p in s["problems"]}
+    assert "no knock" in probs["no_knock.mcap"]
+    assert "cannot read the recording" in probs["truncated.mcap"] and "recover" in \
+        probs["truncated.mcap"]
+    assert "no twin signals" in probs["no_twin.mcap"]
+    assert s["overall_pass"] is False
+    page = index.read_text()
+    for name in ("no_knock.mcap", "truncated.mcap", "no_twin.mcap"):
+        assert name in page
+
+
+def test_parallel_and_dask_give_the_same_summary(tmp_path, fig4_run):
+    from distributed import LocalCluster
+
+    recs = fig4_run.recordings[:4]
+    write_report(recs, tmp_path / "serial")
+    write_report(recs, tmp_path / "procs", workers=2)
+    with LocalCluster(protocol="tcp://", host="127.0.0.1", n_workers=1, threads_per_worker=2,
+                      processes=False,
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        write_report(recs, tmp_path / "dask", dask=cluster.scheduler_address)
+
+    def cases(d):
+        return json.loads((tmp_path / d / "summary.json").read_text())["cases"]
+
+    assert cases("serial") == cases("procs") == cases("dask")
+
+
+def test_cli_report_folder(tmp_path, fig4_run):
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(fig4_run.out_dir),
+                        "-o", str(tmp_path / "cli"), "--plan", "fig4", "--workers", "2"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "12 knocks, 4 cases, 0 problems): PASS" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(tmp_path / "none"),
+                        "-o", str(tmp_path / "x")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "not found" in r.stderr
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (.ci/run "
+                                             "installs it)")
+def test_report_renders_in_headless_chromium(tmp_path, fig4_run):
+    from PIL import Image
+
+    shot = tmp_path / "report.png"
+    r = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
+                        "--disable-quic", "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync", "--hide-scrollbars",
+                        f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,2400",
+                        f"--screenshot={shot}", fig4_run.report.as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert shot.exists(), r.stderr
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(float)
+    assert img.shape[0] == 2400 and img.shape[1] == 1200
+    # Not a blank page: text and plots give dark pixels and colour throughout.
+    dark = (img.sum(axis=2) < 300).mean()
+    assert dark > 0.005
+    top, bottom = img[:1200], img[1200:]
+    assert top.std() > 20 and bottom.std() > 20
+    green = ((img[..., 1] > 100) & (img[..., 0] < 80) & (img[..., 2] < 100)).sum()
+    assert green > 50                                     # the PASS verdict is rendered
+    shutil.copy(shot, fig4_run.report.parent / "screenshot.png")
