@@ -67,7 +67,7 @@ def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
     from tests.recording_helpers import write_synthetic
 
     f = write_synthetic(tmp_path / "noknock.mcap")
-    with pytest.raises(CalibrationError, match="noknock.mcap: no knock_detected"):
+    with pytest.raises(CalibrationError, match=r"noknock\.mcap: no knock_detected"):
         calibrate([str(f)])
-    with pytest.raises(CalibrationError, match="prv.nope: unknown parameter"):
+    with pytest.raises(CalibrationError, match=r"prv\.nope: unknown parameter"):
         calibrate(rig_recordings[:1], ("prv.nope",))
