@@ -143,7 +143,7 @@ def test_drift_is_detected_against_the_gateway():
 
 
 def test_injected_daq_overflow_raises_with_lost_samples():
-    f = FaultConfig("daq_overflow", start_s=0.4, magnitude=1234)
+    f = FaultConfig("daq_overflow", start_s=0.2, magnitude=1234)
     daq = make_rig(faults=(f,))
     with daq, pytest.raises(DaqOverflowError) as e:
         bring_up(daq)
