@@ -125,7 +125,9 @@ class CaseRun:
             # Warm the twin's compiled kernels and root finder here, not at arm time on the
             # twin thread, where the first call would hold the GIL just before the knock.
             from sim import prepare
+            from sim.solvers.fast import warm_up
 
+            warm_up()
             prepare(self.pcase.case(), self.params)
             if self.use_gateway:
                 self.gw = CanGateway(self.rig.can, self.rig.origin)

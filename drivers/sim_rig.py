@@ -24,6 +24,9 @@ class SimRigBackend(DAQBackend):
                  params: Parameters | None = None, speed: str | None = None,
                  gateway: bool = True):
         super().__init__(config)
+        from sim.solvers.fast import warm_up
+
+        warm_up()  # compile before the (simulated) hardware clock starts
         self.speed = speed or config.sim.speed
         if self.speed not in ("realtime", "max"):
             raise ValueError(f"speed must be 'realtime' or 'max', got {self.speed!r}")

@@ -143,3 +143,16 @@ class FastSolver(Solver):
                       self._ref, out_y, out_aux)
         idx = np.arange(self.k + 1, self.k + 1 + n_samples, dtype=np.int64)
         return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel of the fast solver now.
+
+    The first call in a fresh environment compiles for several seconds; a real-time
+    loop must do it before its clock starts, never inside a read."""
+    from sim.simulate import prepare
+
+    _, ss, p, u = prepare()
+    s = FastSolver(p, ss.y, u, 0.0, 10_000.0)
+    s.knock(0.0)
+    s.advance(2)
