@@ -4,12 +4,11 @@ the key and the reason."""
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 from sim import Case
+from sim.toml_files import read_toml, shipped_or_path
 
 SHIPPED = {"fig4": "fig4.toml"}
 
@@ -155,16 +154,6 @@ def parse_plan(data: dict, origin: str) -> Plan:
 
 
 def load_plan(name_or_path: str | Path = "fig4") -> Plan:
-    if isinstance(name_or_path, str) and name_or_path in SHIPPED:
-        p = Path(str(resources.files("bench") / "data" / SHIPPED[name_or_path]))
-    else:
-        p = Path(name_or_path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise PlanError(f"{p}: cannot read test plan ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise PlanError(f"{p}: not valid TOML ({e})") from None
-    return parse_plan(data, str(p))
+    """A shipped plan by name ("fig4") or a plan TOML."""
+    p = shipped_or_path(name_or_path, "bench", SHIPPED)
+    return parse_plan(read_toml(p, PlanError, "test plan"), str(p))

@@ -6,7 +6,6 @@ Every problem raises :class:`ConfigError` naming the file, the key and the reaso
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -14,6 +13,7 @@ from typing import Any
 
 from drivers.calibration import Calibration
 from drivers.errors import ConfigError
+from sim.toml_files import read_toml, shipped_or_path
 
 BACKENDS = ("sim", "nidaqmx", "replay")
 TERMINALS = ("RSE", "NRSE", "DIFF", "PSEUDO_DIFF", "DEFAULT")
@@ -258,16 +258,5 @@ def parse_rig_config(data: dict, origin: str, base_dir: Path | None = None) -> R
 
 def load_rig_config(name_or_path: str | Path = "sim") -> RigConfig:
     """A shipped rig by name ("sim", "ni") or a TOML file."""
-    if isinstance(name_or_path, str) and name_or_path in SHIPPED:
-        p = Path(str(resources.files("drivers") / "data" / SHIPPED[name_or_path]))
-    else:
-        p = Path(name_or_path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read rig config ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML ({e})") from None
-    return parse_rig_config(data, str(p), p.parent)
+    p = shipped_or_path(name_or_path, "drivers", SHIPPED)
+    return parse_rig_config(read_toml(p, ConfigError, "rig config"), str(p), p.parent)

@@ -9,12 +9,12 @@ their SI dimension and a plausible range; a file that breaks it raises
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
+from sim.toml_files import read_toml
 from sim.units import UNITS, dimension, to_si
 
 SOURCES = ("paper", "derived", "assumed", "fitted")
@@ -243,12 +243,4 @@ def parse_parameters(data: dict, origin: str) -> Parameters:
 def load_parameters(path: str | Path | None = None) -> Parameters:
     """Load and validate a parameter file (the shipped one by default)."""
     p = Path(path) if path is not None else default_parameter_path()
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ParameterError(f"{p}: cannot read parameter file ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ParameterError(f"{p}: not valid TOML ({e})") from None
-    return parse_parameters(data, str(p))
+    return parse_parameters(read_toml(p, ParameterError, "parameter file"), str(p))

@@ -1,0 +1,28 @@
+"""Reading the project's TOML files (parameters, rig configs, plans) with one error
+style: the file, then what is wrong. It lives in the lowest room so every room can use
+it; ``tomllib`` only ever parses data (no code runs)."""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+
+def shipped_or_path(name_or_path: str | Path, package: str, shipped: dict[str, str]) -> Path:
+    """A shipped file by short name (package data under ``data/``) or a user's path."""
+    if isinstance(name_or_path, str) and name_or_path in shipped:
+        return Path(str(resources.files(package) / "data" / shipped[name_or_path]))
+    return Path(name_or_path)
+
+
+def read_toml(path: Path, error: type[Exception], what: str) -> dict:
+    """Parse ``path``; an unreadable or invalid file raises ``error`` naming the file."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise error(f"{path}: cannot read {what} ({e.strerror})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{path}: not valid TOML ({e})") from None
