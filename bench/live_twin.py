@@ -51,6 +51,10 @@ class LiveTwin:
         self._thread.start()
 
     @property
+    def queue_depth(self) -> int:
+        return self._q.qsize()
+
+    @property
     def lag_s(self) -> float:
         return max(0, self.acquired_index - self.done_index) / self.rate
 

@@ -208,6 +208,7 @@ class CaseRun:
             self._last_stats_t = t_end
             s = self.stats.summary()
             s["queue_depth"] = self.rec.queue_depth
+            s["twin_queue_depth"] = self.twin.queue_depth if self.twin is not None else 0
             self.rec.loop_stats(t_end, **s)
         if self.status is not None:
             self.status(self, c)

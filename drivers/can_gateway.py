@@ -245,12 +245,15 @@ class CanGateway:
 
 def play_log(path: str, cfg: CanConfig, realtime: bool = False) -> int:
     """Play a .asc/.blf/... log (python-can LogReader + MessageSync) onto the configured
-    virtual bus, exactly as live frames arrive; returns the frames sent."""
+    virtual bus, exactly as live frames arrive; returns the frames sent.
+
+    ``realtime`` keeps the log's own timing; otherwise frames follow each other with no
+    gap (the frames keep their logged timestamps either way)."""
     bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
     n = 0
     try:
         reader = can.LogReader(path)
-        msgs = can.MessageSync(reader, timestamps=True) if realtime else reader
+        msgs = can.MessageSync(reader, timestamps=realtime, gap=0.0)
         for msg in msgs:
             bus.send(msg)
             n += 1
