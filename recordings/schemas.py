@@ -75,8 +75,8 @@ JSON_SCHEMAS: dict[str, bytes] = {
     CAN_SIGNALS: _obj({"t_s": NUM, "message": STR, "signals": {"type": "object"}},
                       ["t_s", "message", "signals"], CAN_SIGNALS),
     LOOP_STATS: _obj({"t_s": NUM, "chunk_period_s": NUM, "proc_p50_s": NUM,
-                      "proc_p99_s": NUM, "proc_max_s": NUM, "queue_depth": INT, "twin_queue_depth": INT,
-                      "utilisation_p99": NUM,
+                      "proc_p99_s": NUM, "proc_max_s": NUM, "queue_depth": INT,
+                      "twin_queue_depth": INT, "utilisation_p99": NUM,
                       "dropped_samples": INT, "twin_lag_s": NUM},
                      ["t_s"], LOOP_STATS),
 }
