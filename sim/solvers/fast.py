@@ -66,6 +66,11 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
         for _j in range(n_sub):
             t = t_start + step * h
             c.rhs(t, y, p, u, f0, aux)
+            if _j == 0 and s > 0:
+                # f0 was just evaluated at the previous sample's state: its flows are
+                # that sample's auxiliary outputs (saves one right-hand side per sample).
+                for i in range(c.N_AUX):
+                    out_aux[s - 1, i] = aux[i]
             # Refresh J every jac_every steps, and every step while a main node is near
             # cavitation, where the effective bulk modulus changes by orders of magnitude.
             low = min(y[c.P1], min(y[c.P2], y[c.P2V])) < CAVITATION_WATCH_PA
@@ -100,11 +105,12 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
             for i in range(n):
                 y[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
             step += 1
-        c.rhs(t_start + step * h, y, p, u, f0, aux)
         for i in range(n):
             out_y[s, i] = y[i]
+    if n_samples > 0:
+        c.rhs(t_start + step * h, y, p, u, f0, aux)
         for i in range(c.N_AUX):
-            out_aux[s, i] = aux[i]
+            out_aux[n_samples - 1, i] = aux[i]
 
 
 class FastSolver(Solver):
