@@ -251,12 +251,12 @@ class CaseRun:
         if self.rec is None:
             return
         try:
-            for i, name in enumerate(c.names):
-                self.rec.write_block(self.handles[name], c.first_index, c.values[i, : c.n])
+            self.rec.write_blocks([self.handles[n] for n in c.names], c.first_index,
+                                  c.values[:, : c.n])
             if self.gw is not None:
-                for f in self.gw.drain_frames():
-                    self.rec.can_frame(f.t_s, f.arbitration_id, f.data, f.direction,
-                                       is_extended_id=f.is_extended_id, decoded=f.decoded)
+                self.rec.can_frames([(f.t_s, f.arbitration_id, f.data, f.direction,
+                                      f.is_extended_id, f.decoded)
+                                     for f in self.gw.drain_frames()])
         except RecordingError as e:
             raise RunFailedError(f"recorder failed: {e}") from None
 

@@ -7,6 +7,7 @@ failure, 130 SIGINT, 143 SIGTERM.
 
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import subprocess
@@ -22,7 +23,7 @@ from bench.prompts import PromptDeclinedError, Prompter
 from drivers.config import RigConfig, load_rig_config
 from sim import Parameters
 
-SWITCH_INTERVAL_S = 0.0005
+SWITCH_INTERVAL_S = 0.0001
 EXIT = {"done": 0, "interlock": 3, "failed": 4, "SIGINT": 130, "SIGTERM": 143}
 
 
@@ -86,10 +87,19 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
     # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    # A full (generation 2) garbage collection pauses every thread for tens of ms: freeze
+    # what exists after set-up and keep full collections out of the acquisition.
+    old_gc = gc.get_threshold()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(old_gc[0], old_gc[1], 1_000_000)
     try:
         _run_cases(plan, rig, out, auto, params, live, status, result)
     finally:
         sys.setswitchinterval(old_switch)
+        gc.set_threshold(*old_gc)
+        gc.unfreeze()
+        gc.collect()
     if result.outcome == "done":
         result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
     (out / "run.json").write_text(json.dumps({

@@ -123,6 +123,23 @@ class Recorder:
         v = np.array(values, dtype=np.float32, copy=True).ravel()
         self._q.put(("block", ch, int(first_index), v))
 
+    def write_blocks(self, handles: list[ChannelHandle], first_index: int,
+                     values: np.ndarray) -> None:
+        """Queue one block per channel (rows of ``values``) as a single queue item: the
+        writer thread wakes once per acquisition chunk, not once per channel."""
+        self._check()
+        v = np.array(values, dtype=np.float32, copy=True)
+        if v.shape[0] != len(handles):
+            raise ValueError(f"values has {v.shape[0]} rows for {len(handles)} channels")
+        self._q.put(("blocks", tuple(handles), int(first_index), v))
+
+    def can_frames(self, frames: list[tuple]) -> None:
+        """Queue many CAN frames at once: (t_s, id, data, direction, is_extended, decoded)."""
+        if not frames:
+            return
+        self._check()
+        self._q.put(("frames", list(frames)))
+
     def event(self, kind: str, t_s: float, message: str = "", sample_index: int | None = None,
               **data: Any) -> None:
         rec: dict[str, Any] = {"kind": kind, "t_s": float(t_s), "message": message, "data": data}
@@ -186,6 +203,18 @@ class Recorder:
 
     def _write(self, item: tuple) -> None:
         kind = item[0]
+        if kind == "blocks":
+            _, handles, first, v = item
+            for h, row in zip(handles, v, strict=True):
+                self._write(("block", h, first, row))
+            return
+        if kind == "frames":
+            for t_s, fid, data, direction, ext, decoded in item[1]:
+                rec = {"t_s": float(t_s), "arbitration_id": int(fid),
+                       "is_extended_id": bool(ext), "dlc": len(data), "data": bytes(data).hex(),
+                       "direction": direction, "channel": "", "decoded": bool(decoded)}
+                self._write(("json", sc.TOPIC_CAN_FRAMES, float(t_s), json.dumps(rec).encode()))
+            return
         with self._lock:
             if kind == "block":
                 _, ch, first, v = item

@@ -48,7 +48,7 @@ def _build_w(w: np.ndarray, jac: np.ndarray, gh: float, factor: float, diag: flo
     w[c.P3, c.P3] -= gh * (diag - diag_ref * factor)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the live twin's thread must not hold the loop's GIL
 def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: int,
               h: float, p: np.ndarray, u: np.ndarray, jac_every: int,
               w: np.ndarray, piv: np.ndarray, jac: np.ndarray, scale: np.ndarray,

@@ -5,7 +5,8 @@
 8 channels x 100 kS/s from the simulated rig, paced to the wall clock, with the twin
 alongside, the recorder and the CAN gateway (and its simulated counterpart) running:
 dropped_samples         samples lost to DAQ overflow (must be 0)
-loop_utilisation_p99    p99 of the loop's processing time per chunk / chunk period
+loop_utilisation_p99    p99 of the loop's processing time per chunk / chunk period, over
+                        every chunk of the paced run
 twin_lag_max_s          largest lag of the twin behind the acquisition
 interlock_latency_chunks  chunks from the chunk showing an injected open wire to the
                         outputs being safe (a second, short run)
@@ -37,7 +38,8 @@ _spec.loader.exec_module(_rigs)
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--reps", type=int, default=8,
+                    help="knocks in the paced run (more chunks give a steadier p99)")
     args = ap.parse_args()
     rig = _rigs.eight_channels(load_rig_config("sim"), 100_000.0)
     rig = replace(rig, chunk_s=0.01).with_sim(speed="realtime")
@@ -48,13 +50,17 @@ def main() -> int:
         if r.outcome != "done":
             raise SystemExit(f"paced run ended {r.outcome}: {r.message}")
         stats = [s for p in r.recordings for s in recordings.open(p).loop_stats]
+        # The last record's percentiles cover every chunk of the case (up to 2000).
+        final = recordings.open(r.recordings[-1]).loop_stats[-1]
         faulted = replace(rig, sim=replace(rig.sim, faults=(
             FaultConfig("open_wire", start_s=0.6, channel="p2v_bar"),)))
         t = run(plan, faulted, Path(tmp) / "trip", report=False, rrd=False)
     res = {
         "dropped_samples": max(s["dropped_samples"] for s in stats),
-        "loop_utilisation_p99": max(s["utilisation_p99"] for s in stats),
-        "proc_p99_s": max(s["proc_p99_s"] for s in stats),
+        "loop_utilisation_p99": final["utilisation_p99"],
+        "proc_p99_s": final["proc_p99_s"],
+        "proc_p50_s": final["proc_p50_s"],
+        "proc_max_s": max(s["proc_max_s"] for s in stats),
         "twin_lag_max_s": max(s["twin_lag_s"] for s in stats),
         "interlock_latency_chunks": t.trip["latency_chunks"] if t.trip else None,
         "interlock_onset_latency_chunks": t.trip["onset_latency_chunks"] if t.trip else None,
