@@ -14,22 +14,14 @@ import json
 import math
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
 
 from analysis.features import FEATURES, aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
+from sim.paper import paper_values
 
-# The paper's values (MODEL-NOTES.md headline table) by (V cm3, q20 l/min).
-PAPER = {
-    (105.0, 10.0): {"p2v_before_bar": 20.0, "p2v_max_bar": 60.0, "p2e_bar": 30.0,
-                    "static_error_bar": 10.0, "settled_s": 0.035, "t_x_zero_s": 0.008,
-                    "t_relief_end_s": 0.0225, "x_max_mm": 0.35, "p1_before_bar": 80.0,
-                    "p1_after_bar": 88.0, "p1_swing_bar": 10.0},
-    (105.0, 5.0): {"p2v_max_bar": 42.0},
-}
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
                 "t_relief_end_s", "x_max_mm", "p1_swing_bar")
 
@@ -108,8 +100,7 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
     for cid in case_ids:
         ks = groups[cid]
         case = ks[0].case
-        key = (float(case.get("volume_cm3") or 0), float(case.get("q20_lpm") or 0))
-        paper = PAPER.get(key, {})
+        paper = paper_values(case.get("volume_cm3"), case.get("q20_lpm"))
         meas = aggregate([k.features for k in ks])
         twin = aggregate([k.twin_features for k in ks if k.twin_features])
         passed_rows = [k.passed for k in ks if k.passed is not None]
@@ -240,4 +231,4 @@ def _calibration_summary() -> str:
             f"`{fit.get('command', '?')}` on {fit.get('date', '?')}")
 
 
-__all__ = ["PAPER", "asdict", "collect", "write_report"]
+__all__ = ["collect", "write_report"]

@@ -12,13 +12,7 @@ from rich.table import Table
 from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
 from sim.acceptance import case_features, headline_rows, informational_rows
 from sim.features import knock_features
-
-PAPER_REF = {  # the paper's values for the reference case (MODEL-NOTES.md)
-    "p2v_before_bar": "20", "p2v_max_bar": "60", "p2v_final_bar": "30",
-    "settled_s": "~0.035", "t_x_zero_s": "0.008", "t_relief_end_s": "0.0225",
-    "x_max_mm": "~0.35", "p1_before_bar": "80", "p1_final_bar": "88",
-    "p1_swing_bar": "~10",
-}
+from sim.paper import REFERENCE_CASE, paper_values
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -87,12 +81,16 @@ def run_simulate(args: argparse.Namespace) -> int:
     f = knock_features(r.t_s, r["p1_bar"], r["p2v_bar"], r["x_mm"],
                        params.si("prv.l0") * 1e3)
     t = Table(title=f"prvbench simulate: {case.label()} ({args.solver} solver)")
-    for col in ("quantity", "twin", "unit", "paper (V=105, q20=10)"):
+    # The paper's values of this case, or of the reference case when it gives none.
+    ref = (case.volume_cm3 or REFERENCE_CASE[0], case.q20_lpm or REFERENCE_CASE[1])
+    ref = ref if paper_values(*ref) else REFERENCE_CASE
+    paper = paper_values(*ref)
+    for col in ("quantity", "twin", "unit", f"paper (V={ref[0]:g}, q20={ref[1]:g})"):
         t.add_column(col)
     units = {"_bar": "bar", "_s": "s", "_mm": "mm"}
     for k, v in f.items():
         unit = next(u for s, u in units.items() if k.endswith(s))
-        t.add_row(k, f"{v:.4g}", unit, PAPER_REF.get(k, ""))
+        t.add_row(k, f"{v:.4g}", unit, f"{paper[k]:g}" if k in paper else "")
     console.print(t)
     ss = r.steady
     console.print(f"operating point: q_rv = {ss.q_rv * 6e4:.3f} l/min, q2 = {ss.q2 * 6e4:.3f} "

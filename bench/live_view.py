@@ -13,7 +13,7 @@ import numpy as np
 import rerun as rr
 
 from drivers.daq import Chunk
-from recordings.rerun_export import TIMELINE, blueprint, serve, stop_serving
+from recordings.rerun_export import blueprint, send_events, send_scalars, stop_serving
 
 VIEW_RATE_HZ = 1000.0
 
@@ -47,8 +47,7 @@ class LiveView:
         self.rec.send_blueprint(blueprint())
 
     def _send(self, path: str, t: np.ndarray, v: np.ndarray) -> None:
-        self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                              columns=rr.Scalars.columns(scalars=v))
+        send_scalars(self.rec, path, t, v)
 
     def chunk(self, c: Chunk) -> None:
         step = max(1, int(c.rate_hz / VIEW_RATE_HZ))
@@ -62,8 +61,7 @@ class LiveView:
         self._send(f"/residual/{name}", t[::step], res[::step])
 
     def event(self, t_s: float, text: str) -> None:
-        self.rec.send_columns("/events", indexes=[rr.TimeColumn(TIMELINE, duration=[t_s])],
-                              columns=rr.TextLog.columns(text=[text]))
+        send_events(self.rec, [t_s], [text])
 
     def close(self) -> None:
         try:
@@ -85,4 +83,4 @@ def serve_empty(web_port: int, grpc_port: int):
                             start_new_session=True)
 
 
-__all__ = ["LiveView", "serve"]
+__all__ = ["LiveView"]

@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import threading
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.interlocks import InterlockTripError
@@ -177,4 +177,4 @@ def write_run_rrd(recordings: list[Path], out: Path) -> Path:
     return out
 
 
-__all__ = ["RunResult", "replace", "run"]
+__all__ = ["RunResult", "run", "write_run_rrd"]

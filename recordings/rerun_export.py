@@ -57,9 +57,17 @@ def residuals(channels: dict[str, Channel]) -> dict[str, Channel]:
     return out
 
 
-def _send(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
+def send_scalars(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray
+                 ) -> None:
+    """One signal as one columnar send on the sample-clock timeline (never per sample)."""
     rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
                      columns=rr.Scalars.columns(scalars=values))
+
+
+def send_events(rec: rr.RecordingStream, t_s, text, level=None) -> None:
+    """Events as a text log on the same timeline."""
+    rec.send_columns("/events", indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
+                     columns=rr.TextLog.columns(text=text, level=level))
 
 
 def to_rrd(recording: Recording, out: str | Path) -> Path:
@@ -74,7 +82,7 @@ def to_rrd(recording: Recording, out: str | Path) -> Path:
     rec.save(out, default_blueprint=blueprint())
     for key, ch in chans.items():
         if len(ch):
-            _send(rec, f"/{key}", ch.t_s, ch.values)
+            send_scalars(rec, f"/{key}", ch.t_s, ch.values)
         unit = ch.unit
         rec.log(f"/{key}", rr.SeriesLines(names=f"{ch.source} {ch.name} [{unit}]"),
                 static=True)
@@ -84,12 +92,11 @@ def to_rrd(recording: Recording, out: str | Path) -> Path:
         text = [f"{e.kind}: {e.message}" if e.message else e.kind for e in ev]
         level = ["WARN" if e.kind in ("interlock_trip", "abort", "fault") else "INFO"
                  for e in ev]
-        rec.send_columns("/events", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                         columns=rr.TextLog.columns(text=text, level=level))
+        send_events(rec, t, text, level)
         ref = chans.get("daq/p2v_bar") or chans.get("twin/p2v_bar")
         if ref is not None and len(ref):
             y = np.interp(t, ref.t_s, ref.values)
-            _send(rec, "/markers/events", t, y)
+            send_scalars(rec, "/markers/events", t, y)
             rec.log("/markers/events", rr.SeriesPoints(names="events", marker_sizes=6.0),
                     static=True)
     rec.flush()

@@ -138,7 +138,7 @@ class Recorder:
         if not frames:
             return
         self._check()
-        self._q.put(("frames", list(frames)))
+        self._q.put(("frames", [(*f, "") for f in frames]))
 
     def event(self, kind: str, t_s: float, message: str = "", sample_index: int | None = None,
               **data: Any) -> None:
@@ -150,11 +150,9 @@ class Recorder:
     def can_frame(self, t_s: float, arbitration_id: int, data: bytes, direction: str = "rx",
                   *, is_extended_id: bool = False, channel: str = "", decoded: bool = True
                   ) -> None:
-        self._json(sc.TOPIC_CAN_FRAMES, t_s, {
-            "t_s": float(t_s), "arbitration_id": int(arbitration_id),
-            "is_extended_id": bool(is_extended_id), "dlc": len(data),
-            "data": bytes(data).hex(), "direction": direction, "channel": channel,
-            "decoded": bool(decoded)})
+        self._check()
+        self._q.put(("frames", [(t_s, arbitration_id, data, direction, is_extended_id,
+                                 decoded, channel)]))
 
     def can_signals(self, t_s: float, message: str, signals: dict[str, float]) -> None:
         self._json(sc.TOPIC_CAN_SIGNALS, t_s, {"t_s": float(t_s), "message": message,
@@ -209,10 +207,10 @@ class Recorder:
                 self._write(("block", h, first, row))
             return
         if kind == "frames":
-            for t_s, fid, data, direction, ext, decoded in item[1]:
+            for t_s, fid, data, direction, ext, decoded, channel in item[1]:
                 rec = {"t_s": float(t_s), "arbitration_id": int(fid),
                        "is_extended_id": bool(ext), "dlc": len(data), "data": bytes(data).hex(),
-                       "direction": direction, "channel": "", "decoded": bool(decoded)}
+                       "direction": direction, "channel": channel, "decoded": bool(decoded)}
                 self._write(("json", sc.TOPIC_CAN_FRAMES, float(t_s), json.dumps(rec).encode()))
             return
         with self._lock:

@@ -1,0 +1,22 @@
+"""The paper's headline values (MODEL-NOTES.md's table) by case, in feature names with
+units: one home for the numbers that the CLI, the acceptance table's cases and the
+reports show beside the twin's and the rig's."""
+
+from __future__ import annotations
+
+# (V cm3, q20 l/min) -> feature -> value
+PAPER_VALUES: dict[tuple[float, float], dict[str, float]] = {
+    (105.0, 10.0): {"p2v_before_bar": 20.0, "p2v_max_bar": 60.0, "p2e_bar": 30.0,
+                    "p2v_final_bar": 30.0, "static_error_bar": 10.0, "settled_s": 0.035,
+                    "t_x_zero_s": 0.008, "t_relief_end_s": 0.0225, "x_max_mm": 0.35,
+                    "p1_before_bar": 80.0, "p1_after_bar": 88.0, "p1_final_bar": 88.0,
+                    "p1_swing_bar": 10.0},
+    (105.0, 5.0): {"p2v_max_bar": 42.0},
+}
+REFERENCE_CASE = (105.0, 10.0)
+
+
+def paper_values(volume_cm3: float | None, q20_lpm: float | None) -> dict[str, float]:
+    """The paper's values for a case (empty if the paper gives none for it)."""
+    key = (float(volume_cm3 or REFERENCE_CASE[0]), float(q20_lpm or REFERENCE_CASE[1]))
+    return PAPER_VALUES.get(key, {})
