@@ -106,7 +106,6 @@ class CaseRun:
         self.outcomes: list[KnockOutcome] = []
         self.phase = "setup"
         self._last_stats_t = 0.0
-        self._last_wall = None
         self.safe_index: int | None = None
         self.trip: Trip | None = None
         self._watch_knock = False
@@ -117,10 +116,10 @@ class CaseRun:
         try:
             for text in self.pcase.prompts():
                 self.prompter.confirm(text)
-            kw = {"case": self.pcase.case(), "params": self.params} \
-                if self.rig.backend == "sim" else {}
-            if self.rig.backend == "sim":
-                kw["gateway"] = self.use_gateway
+            kw = {}
+            if self.rig.backend == "sim":  # the simulated rig plays this case
+                kw = {"case": self.pcase.case(), "params": self.params,
+                      "gateway": self.use_gateway}
             self.daq = open_daq(self.rig, **kw)
             # Warm the twin's compiled kernels and root finder here, not at arm time on the
             # twin thread, where the first call would hold the GIL just before the knock.
@@ -153,7 +152,7 @@ class CaseRun:
         if self.daq is None:
             return
         try:
-            if not self.daq._closed:   # a closed DAQ already went safe in close()
+            if not self.daq.closed:   # a closed DAQ already went safe in close()
                 self.daq.safe_state()
         finally:
             if self.safe_index is None:
@@ -271,7 +270,7 @@ class CaseRun:
         raise InterlockTripError(trip)
 
     def _event(self, kind: str, message: str = "", index: int | None = None, **data) -> None:
-        if self.rec is not None and not self.rec._closed:
+        if self.rec is not None and not self.rec.closed:
             idx = self.daq.read_index if index is None else index
             self.rec.event(kind, idx / self.rig.rate_hz, message, sample_index=idx, **data)
 

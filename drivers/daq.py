@@ -96,6 +96,10 @@ class DAQBackend(ABC):
         self._closed = False
 
     # -- lifecycle ------------------------------------------------------------------
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def start(self) -> None:
         if self._closed:
             raise DaqError("the DAQ task is closed")

@@ -168,6 +168,10 @@ class Recorder:
         self._q.put(("meta", name, flat))
 
     @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
     def queue_depth(self) -> int:
         return self._q.qsize()
 
