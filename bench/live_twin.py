@@ -26,7 +26,7 @@ MAX_TWIN_RATE = 10_000.0
 
 class LiveTwin:
     def __init__(self, params: Parameters, daq_rate_hz: float, recorder: Recorder,
-                 knock_delay_s: float, sink: Callable[[str, np.ndarray, np.ndarray], None]
+                 knock_delay_s: float, sink: Callable[[str, np.ndarray, np.ndarray, np.ndarray], None]
                  | None = None):
         self.params = params
         self.rate = daq_rate_hz
@@ -127,14 +127,16 @@ class LiveTwin:
             j = self._j0 + out.index              # global twin indices
             daq_idx = j * self.decim
             sel = (daq_idx >= first) & (daq_idx < end)
-            for name in TWIN_SIGNALS:
-                pred = sig[name]
-                self.recorder.write_block(self._h_twin[name], int(j[0]), pred)
-                if sel.all():
-                    res = residual(meas[name][daq_idx - first], pred)
-                    self.recorder.write_block(self._h_res[name], int(j[0]), res)
-                    if self.sink is not None:
-                        self.sink(name, j / self.twin_rate, pred, res)
+            names = list(TWIN_SIGNALS)
+            pred = np.vstack([sig[n] for n in names])
+            # one queue item per kind and chunk (see Recorder.write_blocks)
+            self.recorder.write_blocks([self._h_twin[n] for n in names], int(j[0]), pred)
+            if sel.all():
+                res = np.vstack([residual(meas[n][daq_idx - first], sig[n]) for n in names])
+                self.recorder.write_blocks([self._h_res[n] for n in names], int(j[0]), res)
+                if self.sink is not None:
+                    for i, n in enumerate(names):
+                        self.sink(n, j / self.twin_rate, pred[i], res[i])
         self.done_index = end
         self.max_lag_s = max(self.max_lag_s, self.lag_s)
 
