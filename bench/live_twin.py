@@ -21,13 +21,14 @@ from sim import Case, FastSolver, Parameters, prepare
 from sim.simulate import signals_from
 
 TWIN_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
+# sink(signal, t_s, prediction, residual): the live view
+TwinSink = Callable[[str, np.ndarray, np.ndarray, np.ndarray], None]
 MAX_TWIN_RATE = 10_000.0
 
 
 class LiveTwin:
     def __init__(self, params: Parameters, daq_rate_hz: float, recorder: Recorder,
-                 knock_delay_s: float, sink: Callable[[str, np.ndarray, np.ndarray, np.ndarray], None]
-                 | None = None):
+                 knock_delay_s: float, sink: TwinSink | None = None):
         self.params = params
         self.rate = daq_rate_hz
         self.decim = max(1, math.ceil(daq_rate_hz / MAX_TWIN_RATE - 1e-9))
