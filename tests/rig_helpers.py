@@ -46,3 +46,13 @@ def joined(chunks: list[Chunk], name: str) -> tuple[np.ndarray, np.ndarray]:
 def make_rig(case: Case | None = None, faults=(), gateway: bool = False, **sim_kw
              ) -> SimRigBackend:
     return SimRigBackend(rig_config(faults, **sim_kw), case=case, gateway=gateway)
+
+
+def sync_gateway(gw, daq, timeout: float = 5.0) -> None:
+    """Wait until the bench-side gateway has received every frame the simulated gateway
+    sent (at full speed the rig outruns the reader thread; the loop does the same)."""
+    import time
+
+    end = time.monotonic() + timeout
+    while gw.counters.frames < daq.gateway.sent and time.monotonic() < end:
+        time.sleep(0.0005)

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from drivers.can_gateway import CanGateway, play_log
 from drivers.config import FaultConfig, load_rig_config
-from tests.rig_helpers import bring_up, read_for
+from tests.rig_helpers import bring_up, read_for, sync_gateway
 
 
 def wait_for(pred, timeout=3.0):
@@ -152,7 +152,7 @@ def test_gateway_faults_are_detected(kind):
         bring_up(daq)
         for _ in range(60):
             c = daq.read()
-            time.sleep(0.002)
+            sync_gateway(gw, daq)
             alive.append((c.t_s[-1], gw.check_heartbeat(c.t_s[-1])))
     lost = [t for t, ok in alive if not ok]
     assert lost and 0.5 < lost[0] < 0.5 + cfg.can.heartbeat_timeout_s + 0.05

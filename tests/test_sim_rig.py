@@ -13,7 +13,7 @@ from drivers.daq import SAFE_STATE, open_daq
 from drivers.errors import DaqError, DaqOverflowError
 from drivers.health import ChannelHealth, cross_check, knock_response
 from sim import Case, simulate
-from tests.rig_helpers import bring_up, joined, make_rig, read_for, rig_config
+from tests.rig_helpers import bring_up, joined, make_rig, read_for, rig_config, sync_gateway
 
 
 def test_rig_reaches_the_operating_point_through_the_scaling_path():
@@ -135,7 +135,7 @@ def test_drift_is_detected_against_the_gateway():
         bring_up(daq)
         for _ in range(40):
             c = daq.read()
-            time.sleep(0.002)      # let the reader thread take the chunk's frames
+            sync_gateway(gw, daq)  # the reader has taken this chunk's frames
             vals = {n: gw.value(n) for n in ("p1_bar", "p2v_bar", "x_mm")}
             drift += cross_check(c, vals, daq.config)
     assert drift and drift[0].channel == "p1_bar" and drift[0].t_s > 0.45
