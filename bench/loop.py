@@ -256,6 +256,7 @@ class CaseRun:
                 self.rec.can_frames([(f.t_s, f.arbitration_id, f.data, f.direction,
                                       f.is_extended_id, f.decoded)
                                      for f in self.gw.drain_frames()])
+                self.rec.can_signals_many(self.gw.drain_decoded())
         except RecordingError as e:
             raise RunFailedError(f"recorder failed: {e}") from None
 

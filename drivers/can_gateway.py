@@ -97,6 +97,7 @@ class CanGateway:
         self.state = GatewayState()
         self._alive: dict[int, int] = {}
         self._frames: deque[RawFrame] = deque(maxlen=max_frames)
+        self._decoded: deque[tuple[float, str, dict]] = deque(maxlen=max_frames)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -171,6 +172,7 @@ class CanGateway:
                                          data, "rx", ok))
 
     def _on_decoded(self, fid: int, name: str, sig: dict, t: float) -> None:
+        self._decoded.append((t, name, sig))  # numbers only: decoded with decode_choices off
         if "AliveCounter" in sig:
             cnt = int(sig["AliveCounter"])
             prev = self._alive.get(fid)
@@ -206,6 +208,14 @@ class CanGateway:
         with self._lock:
             out = list(self._frames)
             self._frames.clear()
+        return out
+
+    def drain_decoded(self) -> list[tuple[float, str, dict]]:
+        """Every decoded frame's signals (t_s, message, {signal: value}) since the last
+        drain (for the recording's /can/signals)."""
+        with self._lock:
+            out = list(self._decoded)
+            self._decoded.clear()
         return out
 
     def value(self, channel: str) -> float | None:

@@ -238,16 +238,27 @@ class Recording:
 
     @cached_property
     def can_frames(self) -> np.ndarray:
-        rows = self._json_messages(sc.TOPIC_CAN_FRAMES)
-        arr = np.zeros(len(rows), dtype=CAN_DTYPE)
-        for i, r in enumerate(rows):
-            arr[i] = (r["t_s"], r["arbitration_id"], r.get("is_extended_id", False), r["dlc"],
-                      bytes.fromhex(r["data"]), r["direction"] == "rx", r.get("decoded", True))
-        return arr
+        """Every raw CAN frame, in time order (structured array, CAN_DTYPE)."""
+        rows = []
+        for b in self._json_messages(sc.TOPIC_CAN_FRAMES):
+            n = len(b["t_s"])
+            ext = b.get("is_extended_id", [False] * n)
+            dec = b.get("decoded", [True] * n)
+            rows += [(b["t_s"][i], b["arbitration_id"][i], ext[i], b["dlc"][i],
+                      bytes.fromhex(b["data"][i]), b["direction"][i] == "rx", dec[i])
+                     for i in range(n)]
+        arr = np.array(rows, dtype=CAN_DTYPE) if rows else np.zeros(0, dtype=CAN_DTYPE)
+        return arr[np.argsort(arr["t_s"], kind="stable")]
 
     @cached_property
     def can_signals(self) -> list[dict]:
-        return self._json_messages(sc.TOPIC_CAN_SIGNALS)
+        """Decoded CAN frames, one dict each: t_s, message, signals."""
+        out = []
+        for blk in self._json_messages(sc.TOPIC_CAN_SIGNALS):
+            out += [{"t_s": t, "message": m, "signals": s}
+                    for t, m, s in zip(blk["t_s"], blk["message"], blk["signals"], strict=True)]
+        out.sort(key=lambda d: d["t_s"])
+        return out
 
     @cached_property
     def loop_stats(self) -> list[dict]:

@@ -18,8 +18,8 @@ FORMAT_VERSION = "1"
 
 SAMPLE_BLOCK = "prvbench.SampleBlock"
 EVENT = "prvbench.Event"
-CAN_FRAME = "prvbench.CanFrame"
-CAN_SIGNALS = "prvbench.CanSignals"
+CAN_FRAME = "prvbench.CanFrameBlock"
+CAN_SIGNALS = "prvbench.CanSignalBlock"
 LOOP_STATS = "prvbench.LoopStats"
 
 TOPIC_EVENTS = "/events"
@@ -66,13 +66,19 @@ JSON_SCHEMAS: dict[str, bytes] = {
     EVENT: _obj({"kind": STR, "t_s": {**NUM, "description": "s since acquisition start"},
                  "sample_index": INT, "message": STR, "data": {"type": "object"}},
                 ["kind", "t_s", "message"], EVENT),
-    CAN_FRAME: _obj({"t_s": {**NUM, "description": "s since acquisition start"},
-                     "arbitration_id": INT, "is_extended_id": {"type": "boolean"},
-                     "dlc": INT, "data": {**STR, "description": "payload, hex"},
-                     "direction": {"enum": ["rx", "tx"]}, "channel": STR,
-                     "decoded": {"type": "boolean"}},
+    CAN_FRAME: _obj({"t_s": {"type": "array", "items": NUM,
+                             "description": "s since acquisition start"},
+                     "arbitration_id": {"type": "array", "items": INT},
+                     "is_extended_id": {"type": "array", "items": {"type": "boolean"}},
+                     "dlc": {"type": "array", "items": INT},
+                     "data": {"type": "array", "items": STR, "description": "payloads, hex"},
+                     "direction": {"type": "array", "items": {"enum": ["rx", "tx"]}},
+                     "channel": {"type": "array", "items": STR},
+                     "decoded": {"type": "array", "items": {"type": "boolean"}}},
                     ["t_s", "arbitration_id", "dlc", "data", "direction"], CAN_FRAME),
-    CAN_SIGNALS: _obj({"t_s": NUM, "message": STR, "signals": {"type": "object"}},
+    CAN_SIGNALS: _obj({"t_s": {"type": "array", "items": NUM},
+                       "message": {"type": "array", "items": STR},
+                       "signals": {"type": "array", "items": {"type": "object"}}},
                       ["t_s", "message", "signals"], CAN_SIGNALS),
     LOOP_STATS: _obj({"t_s": NUM, "chunk_period_s": NUM, "proc_p50_s": NUM,
                       "proc_p99_s": NUM, "proc_max_s": NUM, "queue_depth": INT,

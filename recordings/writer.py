@@ -134,7 +134,8 @@ class Recorder:
         self._q.put(("blocks", tuple(handles), int(first_index), v))
 
     def can_frames(self, frames: list[tuple]) -> None:
-        """Queue many CAN frames at once: (t_s, id, data, direction, is_extended, decoded)."""
+        """Many CAN frames as one block message: (t_s, id, data, direction, is_extended,
+        decoded) each (the bench calls it once per chunk)."""
         if not frames:
             return
         self._check()
@@ -155,8 +156,15 @@ class Recorder:
                                  decoded, channel)]))
 
     def can_signals(self, t_s: float, message: str, signals: dict[str, float]) -> None:
-        self._json(sc.TOPIC_CAN_SIGNALS, t_s, {"t_s": float(t_s), "message": message,
-                                              "signals": signals})
+        self.can_signals_many([(t_s, message, signals)])
+
+    def can_signals_many(self, rows: list[tuple[float, str, dict]]) -> None:
+        """Decoded CAN signals of many frames, (t_s, message, signals) each, written as one
+        block message (the bench calls it once per chunk)."""
+        if not rows:
+            return
+        self._check()
+        self._q.put(("signals", list(rows)))
 
     def loop_stats(self, t_s: float, **fields: float) -> None:
         self._json(sc.TOPIC_LOOP_STATS, t_s, {"t_s": float(t_s), **fields})
@@ -210,12 +218,23 @@ class Recorder:
             for h, row in zip(handles, v, strict=True):
                 self._write(("block", h, first, row))
             return
-        if kind == "frames":
-            for t_s, fid, data, direction, ext, decoded, channel in item[1]:
-                rec = {"t_s": float(t_s), "arbitration_id": int(fid),
-                       "is_extended_id": bool(ext), "dlc": len(data), "data": bytes(data).hex(),
-                       "direction": direction, "channel": channel, "decoded": bool(decoded)}
-                self._write(("json", sc.TOPIC_CAN_FRAMES, float(t_s), json.dumps(rec).encode()))
+        if kind == "signals":   # one block message per call: decoded frames arrive at kHz
+            rows = item[1]
+            rec = {"t_s": [float(r[0]) for r in rows], "message": [r[1] for r in rows],
+                   "signals": [r[2] for r in rows]}
+            self._write(("json", sc.TOPIC_CAN_SIGNALS, float(rows[0][0]),
+                         json.dumps(rec).encode()))
+            return
+        if kind == "frames":    # one block message per call: frames arrive at kHz
+            rows = item[1]
+            rec = {"t_s": [float(r[0]) for r in rows],
+                   "arbitration_id": [int(r[1]) for r in rows],
+                   "is_extended_id": [bool(r[4]) for r in rows],
+                   "dlc": [len(r[2]) for r in rows], "data": [bytes(r[2]).hex() for r in rows],
+                   "direction": [r[3] for r in rows], "channel": [r[6] for r in rows],
+                   "decoded": [bool(r[5]) for r in rows]}
+            self._write(("json", sc.TOPIC_CAN_FRAMES, float(rows[0][0]),
+                         json.dumps(rec).encode()))
             return
         with self._lock:
             if kind == "block":

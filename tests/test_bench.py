@@ -48,6 +48,12 @@ def test_default_plan_runs_every_knock_and_records_it(default_run):
             assert k in kinds, (path.name, k)
         assert {"daq/p2v_bar", "twin/p2v_bar", "residual/p2v_bar", "daq/knock_line_v"} <= \
             set(rec.channels)
+        frames, decoded = rec.can_frames, rec.can_signals
+        assert len(frames) > 100 and len(decoded) > 100
+        assert {"GW_Pressures", "GW_Displacements", "GW_Heartbeat"} <= \
+            {d["message"] for d in decoded}
+        tx = frames[~frames["rx"]]
+        assert len(tx) and set(tx["arbitration_id"]) == {0x200}    # BENCH_Command
         stats = rec.loop_stats
         assert stats and all(s["dropped_samples"] == 0 for s in stats)
         md = rec.metadata["prvbench.run"]
