@@ -78,16 +78,20 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
                 c.jacobian(t, y, p, u, f0, jac, scale)
                 ref[0] = c.node_modulus(y[c.P3], p[c.K_TANK])
                 ref[1] = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
+                ref[2] = ref[0]
                 _build_w(w, jac, gh, 1.0, 0.0, ref[1])
                 lu_factor(w, piv)
             elif y[c.P3] < c.P_GAS or ref[0] < p[c.K_TANK]:
                 # The port-T node cavitates: its row of J scales with the effective bulk
                 # modulus, which changes by orders of magnitude within a few steps. Rescale
-                # that row (and its d ln K / dp term) instead of a full refresh.
-                factor = c.node_modulus(y[c.P3], p[c.K_TANK]) / ref[0]
-                diag = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
-                _build_w(w, jac, gh, factor, diag, ref[1])
-                lu_factor(w, piv)
+                # that row (and its d ln K / dp term) instead of a full refresh, whenever
+                # the modulus moved by more than 10 % since W was last factored.
+                k_now = c.node_modulus(y[c.P3], p[c.K_TANK])
+                if abs(k_now - ref[2]) > 0.1 * ref[2]:
+                    diag = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
+                    _build_w(w, jac, gh, k_now / ref[0], diag, ref[1])
+                    lu_factor(w, piv)
+                    ref[2] = k_now
             # Explicit time dependence: only q_d(t) in the cylinder equation (eq. 5).
             ft = (-c.node_modulus(y[c.P2V], p[c.K_OIL]) / p[c.V2V] * c.dq_demand_dt(t, u)
                   * c.regulator_factor(y[c.P2V], p[c.DP_REGULATOR], p[c.DP_LAM]))
@@ -137,7 +141,8 @@ class FastSolver(Solver):
         self._piv = np.zeros(c.N_STATE, dtype=np.int64)
         self._jac = np.zeros((c.N_STATE, c.N_STATE))
         self._scale = c.STATE_SCALE.copy()
-        self._ref = np.array([p[c.K_TANK], 0.0])  # modulus and d lnK/dp term at the last J
+        # port-T modulus and d lnK/dp term at the last J, modulus at the last factorisation
+        self._ref = np.array([p[c.K_TANK], 0.0, p[c.K_TANK]])
 
     def _advance_impl(self, n_samples: int) -> Samples:
         out_y = np.empty((n_samples, c.N_STATE))
