@@ -126,7 +126,7 @@ class FastSolver(Solver):
 
     def __init__(self, p: np.ndarray, y0: np.ndarray, u: np.ndarray, t_start: float,
                  rate_hz: float, max_step: float = 50e-6, substeps: int | None = None,
-                 jac_every: int = 16):
+                 jac_every: int = 32):
         super().__init__(p, y0, u, t_start, rate_hz)
         if substeps is None:
             substeps = max(1, math.ceil(1.0 / (rate_hz * max_step) - 1e-9))
