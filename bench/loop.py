@@ -104,6 +104,7 @@ class CaseRun:
         self.pre = deque()
         self.stats = LoopStats(rig.chunk_s)
         self.outcomes: list[KnockOutcome] = []
+        self.recordings: list[Path] = []   # every file this run opened, finished or not
         self.phase = "setup"
         self._last_stats_t = 0.0
         self.safe_index: int | None = None
@@ -316,6 +317,7 @@ class CaseRun:
     def _open_recording(self, rep: int) -> Path:
         path = self.out_dir / f"{self.plan.name}_{self.pcase.id}_r{rep}.mcap"
         self.rec = Recorder(path, start_time_ns=time.time_ns() - int(self._now() * 1e9))
+        self.recordings.append(path)
         self.handles = {ch.name: self.rec.add_channel(ch.name, ch.unit, self.rig.rate_hz)
                         for ch in self.rig.channels}
         self.rec.metadata("prvbench.run", {

@@ -148,8 +148,9 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                 result.outcome, result.message = "failed", str(e)
             finally:
                 result.knocks += [o for o in runner.outcomes if o not in result.knocks]
-                result.recordings = sorted({*result.recordings,
-                                            *out.glob(f"{plan.name}_{pcase.id}_r*.mcap")})
+                # only this run's files: an output folder may hold older runs
+                result.recordings += [p for p in runner.recordings
+                                      if p not in result.recordings]
             if result.outcome != "done":
                 break
 

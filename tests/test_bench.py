@@ -70,6 +70,15 @@ def test_default_plan_runs_every_knock_and_records_it(default_run):
     assert r.rrd is not None and r.rrd.exists()
 
 
+def test_a_rerun_into_the_same_folder_reports_only_its_own_recordings(tmp_path):
+    plan = load_plan()
+    two = replace(plan, cases=(replace(plan.cases[0], repetitions=2),))
+    one = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    assert len(run(two, sim_rig(), tmp_path, report=False, rrd=False).recordings) == 2
+    r = run(one, sim_rig(), tmp_path, report=False, rrd=False)
+    assert [p.name for p in r.recordings] == ["fig4_V105_q10_r1.mcap"]
+
+
 def test_knock_time_is_within_one_sample_of_the_rigs(tmp_path):
     plan = load_plan()
     plan = replace(plan, cases=(replace(plan.cases[0], repetitions=2),))
