@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from rich.console import Console
 from rich.table import Table
+
+from bench.cli_common import error, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -38,11 +38,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_calibrate)
 
 
-def _err(msg: str) -> int:
-    print(f"prvbench: error: {msg}", file=sys.stderr)
-    return 2
-
-
 def run_report(args: argparse.Namespace) -> int:
     import json
 
@@ -52,13 +47,13 @@ def run_report(args: argparse.Namespace) -> int:
     try:
         plan = load_plan(args.plan) if args.plan else None
     except PlanError as e:
-        return _err(str(e))
+        return error(str(e))
     paths = collect(args.sources)
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
-        return _err(f"not found: {', '.join(missing)}")
+        return error(f"not found: {', '.join(missing)}")
     if not paths:
-        return _err(f"no recordings (*.mcap) in {', '.join(map(str, args.sources))}")
+        return error(f"no recordings (*.mcap) in {', '.join(map(str, args.sources))}")
     index = write_report(paths, args.output, plan=plan, workers=args.workers, dask=args.dask)
     s = json.loads((args.output / "summary.json").read_text())
     print(f"wrote {index} ({s['n_knocks_analysed']} knocks, {len(s['cases'])} cases, "
@@ -76,7 +71,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         res = calibrate([str(p) for p in args.recordings], names, base)
         write_calibrated(args.output, base, res, [str(p) for p in args.recordings])
     except (CalibrationError, ParameterError) as e:
-        return _err(str(e))
+        return error(str(e))
     t = Table(title=f"calibrate: {len(args.recordings)} recording(s), {res.nfev} evaluations, "
                     f"rms residual {res.rms:.4g}")
     for col in ("parameter", "estimate", "95 % interval", "unit", "start"):
@@ -86,6 +81,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
         f = base[n].file_value / base[n].value if base[n].value else 1.0
         t.add_row(n, f"{res.values[n] * f:.5g}", f"+- {res.ci95[n] * f:.3g}", u,
                   f"{base.si(n) * f:.5g}")
-    Console(width=max(Console().width, 110)).print(t)
+    wide_console(110).print(t)
     print(f"wrote {args.output}")
     return 0

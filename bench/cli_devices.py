@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rich.console import Console
 from rich.table import Table
 
+from bench.cli_common import error, wide_console
 from drivers.config import load_rig_config
 from drivers.devices import check_all
 from drivers.errors import ConfigError
@@ -24,8 +24,7 @@ def run_devices(args: argparse.Namespace) -> int:
     try:
         cfg = load_rig_config(args.rig)
     except ConfigError as e:
-        print(f"prvbench: error: {e}", file=sys.stderr)
-        return 2
+        return error(str(e))
     checks = check_all(cfg)
     t = Table(title=f"prvbench devices: {cfg.name} ({cfg.origin})")
     for col in ("part", "status", "detail"):
@@ -33,7 +32,7 @@ def run_devices(args: argparse.Namespace) -> int:
     for c in checks:
         status = "info" if c.info else ("[green]ok[/]" if c.ok else "[red]UNUSABLE[/]")
         t.add_row(c.part, status, c.detail)
-    Console(width=max(Console().width, 140)).print(t)
+    wide_console(140).print(t)
     bad = [c.part for c in checks if not c.ok]
     if bad:
         print(f"unusable: {', '.join(bad)}", file=sys.stderr)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-from rich.console import Console
 from rich.table import Table
 
+from bench.cli_common import error, wide_console
 from recordings import RecordingError, check, recover
 from recordings import open as open_recording
 
@@ -43,11 +42,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_replay)
 
 
-def _err(msg: str) -> int:
-    print(f"prvbench: error: {msg}", file=sys.stderr)
-    return 2
-
-
 def run_info(args: argparse.Namespace) -> int:
     try:
         rec = open_recording(args.file)
@@ -64,7 +58,7 @@ def run_info(args: argparse.Namespace) -> int:
                           f"{dur:.3f}")
             else:
                 t.add_row(topic, str(counts[topic]), "", "", "", "")
-        console = Console(width=max(Console().width, 120))
+        console = wide_console(120)
         console.print(t)
         console.print(f"events: {len(rec.events)} "
                       f"({', '.join(sorted({e.kind for e in rec.events})) or 'none'}); "
@@ -74,7 +68,7 @@ def run_info(args: argparse.Namespace) -> int:
                              len(str(v)) < 40 else k for k, v in md.items())
             console.print(f"metadata {name}: {keys}")
     except RecordingError as e:
-        return _err(str(e))
+        return error(str(e))
     return 0
 
 
@@ -82,7 +76,7 @@ def run_check(args: argparse.Namespace) -> int:
     try:
         rep = check(args.file)
     except RecordingError as e:
-        return _err(str(e))
+        return error(str(e))
     print(rep.text())
     return 0 if rep.complete else 1
 
@@ -92,7 +86,7 @@ def run_recover(args: argparse.Namespace) -> int:
         rep = recover(args.file, args.output)
         n = len(open_recording(args.output).channels)
     except RecordingError as e:
-        return _err(str(e))
+        return error(str(e))
     print(f"recovered {rep.chunks} complete chunks ({rep.messages} messages, {n} channels) "
           f"from {args.file} into {args.output}")
     for p in rep.problems:
@@ -111,9 +105,9 @@ def run_export(args: argparse.Namespace) -> int:
         if args.can:
             print(f"wrote {export_can(rec, args.can)} CAN frames to {args.can}")
     except RecordingError as e:
-        return _err(str(e))
+        return error(str(e))
     except OSError as e:
-        return _err(f"cannot write export ({e})")
+        return error(f"cannot write export ({e})")
     return 0
 
 
@@ -137,5 +131,5 @@ def run_replay(args: argparse.Namespace) -> int:
             finally:
                 stop_serving(proc)
     except RecordingError as e:
-        return _err(str(e))
+        return error(str(e))
     return 0

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 from rich.console import Console
 
+from bench.cli_common import error, wide_console
 from bench.plan import PlanError, load_plan
 from drivers.config import load_rig_config
 from drivers.errors import ConfigError, DriverError
@@ -61,13 +61,12 @@ class StatusLine:
 def run_cli(args: argparse.Namespace) -> int:
     from bench.run import run
 
-    console = Console(width=max(Console().width, 120))
+    console = wide_console(120)
     try:
         plan = load_plan(args.plan)
         rig = load_rig_config(args.rig)
     except (PlanError, ConfigError) as e:
-        print(f"prvbench: error: {e}", file=sys.stderr)
-        return 2
+        return error(str(e))
     live = None
     if args.live:
         from bench.live_view import LiveView
@@ -75,9 +74,7 @@ def run_cli(args: argparse.Namespace) -> int:
         try:
             live = LiveView(args.live)
         except Exception as e:
-            print(f"prvbench: error: live view ({args.live}) could not start: {e}",
-                  file=sys.stderr)
-            return 2
+            return error(f"live view ({args.live}) could not start: {e}")
         console.print(f"live view: {live.url}" + (" (open http://127.0.0.1:9090)"
                                                    if args.live == "serve" else ""))
     console.print(f"prvbench run: plan {plan.name} ({plan.knocks()} knocks in "
@@ -87,8 +84,7 @@ def run_cli(args: argparse.Namespace) -> int:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report)
     except (ValueError, DriverError) as e:
-        print(f"prvbench: error: {e}", file=sys.stderr)
-        return 2
+        return error(str(e))
     finally:
         if live is not None:
             live.close()

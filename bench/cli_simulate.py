@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
+from bench.cli_common import error, wide_console
 from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
 from sim.acceptance import case_features, headline_rows, informational_rows
 from sim.features import knock_features
@@ -53,31 +53,21 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.set_defaults(func=run_fit_paper)
 
 
-def _console() -> Console:
-    """A console wide enough for the H table even when piped (CI logs, notes)."""
-    return Console(width=max(Console().width, 132))
-
-
-def _err(msg: str) -> int:
-    print(f"prvbench: error: {msg}", file=sys.stderr)
-    return 2
-
-
 def run_simulate(args: argparse.Namespace) -> int:
-    console = _console()
+    console = wide_console(132)
     try:
         params = load_parameters(args.params)
         if args.paper:
             return _print_paper_table(console, params, args.solver)
         if args.duration <= 0:
-            return _err(f"--duration must be > 0 s, got {args.duration}")
+            return error(f"--duration must be > 0 s, got {args.duration}")
         case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p10_bar=args.p10,
                     p20_bar=args.p20, t1_ms=args.t1, p1_constant=args.p1_constant,
                     two_way=args.two_way)
         r = simulate(case, params, duration_s=args.duration, pre_s=args.pre,
                      rate_hz=args.rate, solver=args.solver)
     except (ParameterError, SteadyStateError, ValueError) as e:
-        return _err(str(e))
+        return error(str(e))
     f = knock_features(r.t_s, r["p1_bar"], r["p2v_bar"], r["x_mm"],
                        params.si("prv.l0") * 1e3)
     t = Table(title=f"prvbench simulate: {case.label()} ({args.solver} solver)")
@@ -99,7 +89,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         try:
             r.write_csv(args.csv)
         except OSError as e:
-            return _err(f"{args.csv}: cannot write CSV ({e.strerror})")
+            return error(f"{args.csv}: cannot write CSV ({e.strerror})")
         console.print(f"wrote {args.csv} ({len(r.t_s)} rows at {args.rate:g} S/s)")
     if args.mcap:
         from bench.sim_recording import write_sim_recording
@@ -108,7 +98,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         try:
             write_sim_recording(r, args.mcap)
         except RecordingError as e:
-            return _err(str(e))
+            return error(str(e))
         console.print(f"wrote {args.mcap}")
     return 0
 
@@ -140,12 +130,12 @@ def run_fit_paper(args: argparse.Namespace) -> int:
     try:
         params = load_parameters(src)
     except ParameterError as e:
-        return _err(str(e))
+        return error(str(e))
     fit = fit_paper(params, max_nfev=args.max_nfev)
     if out != src:
         Path(out).write_text(Path(src).read_text(encoding="utf-8"), encoding="utf-8")
     write_fitted(out, params, fit, command="prvbench fit-paper")
-    console = _console()
+    console = wide_console(132)
     t = Table(title=f"fit-paper: {fit.nfev} evaluations, cost {fit.cost:.4g} ({fit.message})")
     for col in ("parameter", "value", "unit"):
         t.add_column(col)
