@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 
 from recordings import schemas as sc
 from recordings.encoding import decode_block
-from recordings.errors import RecordingError
+from recordings.errors import RecordingError, require_mcap_file
 from recordings.writer import MAX_BLOCK_S
 
 CAN_DTYPE = np.dtype([("t_s", "f8"), ("arbitration_id", "u4"), ("is_extended_id", "?"),
@@ -73,18 +73,9 @@ class Recording:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        try:
-            size = self.path.stat().st_size
-        except OSError as e:
-            raise RecordingError(f"{self.path}: cannot open recording ({e.strerror})") from None
-        if size == 0:
-            raise RecordingError(f"{self.path}: empty file, not an MCAP recording")
+        require_mcap_file(self.path)
         self._fh = self.path.open("rb")
         try:
-            head = self._fh.read(8)
-            if head != b"\x89MCAP0\r\n":
-                raise RecordingError(f"{self.path}: not an MCAP file (bad magic bytes)")
-            self._fh.seek(0)
             self._reader = make_reader(self._fh)
             self.header = self._reader.get_header()
             summary = self._reader.get_summary()

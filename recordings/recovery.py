@@ -16,9 +16,7 @@ from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Sche
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from recordings.errors import RecordingError
-
-MAGIC = b"\x89MCAP0\r\n"
+from recordings.errors import RecordingError, require_mcap_file
 
 
 @dataclass
@@ -90,22 +88,10 @@ def _scan(path: Path) -> tuple[list, CheckReport]:
     return records, rep
 
 
-def _precheck(path: Path) -> None:
-    try:
-        size = path.stat().st_size
-    except OSError as e:
-        raise RecordingError(f"{path}: cannot open recording ({e.strerror})") from None
-    if size == 0:
-        raise RecordingError(f"{path}: empty file, not an MCAP recording")
-    with path.open("rb") as fh:
-        if fh.read(8) != MAGIC:
-            raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
-
-
 def check(path: str | Path) -> CheckReport:
     """Say whether a file is complete and, if not, what is wrong."""
     p = Path(path)
-    _precheck(p)
+    require_mcap_file(p)
     _, rep = _scan(p)
     if rep.complete:
         try:
@@ -124,7 +110,7 @@ def recover(path: str | Path, out: str | Path) -> CheckReport:
     src, dst = Path(path), Path(out)
     if src.resolve() == dst.resolve():
         raise RecordingError(f"{dst}: recover needs a different output file than its input")
-    _precheck(src)
+    require_mcap_file(src)
     records, rep = _scan(src)
     header = next((r for r in records if isinstance(r, Header)), None)
     if header is None:
