@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from recordings import schemas as sc
@@ -79,10 +78,7 @@ class Recording:
             self._reader = make_reader(self._fh)
             self.header = self._reader.get_header()
             summary = self._reader.get_summary()
-        except RecordingError:
-            self._fh.close()
-            raise
-        except (McapError, Exception) as e:
+        except Exception as e:  # McapError, struct and zstd errors alike: one message
             self._fh.close()
             raise RecordingError(
                 f"{self.path}: incomplete or damaged MCAP ({type(e).__name__}: {e}); "
