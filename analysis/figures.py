@@ -27,26 +27,20 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
     """p2V and p1 (top), x and x_rv (bottom): repetitions overlaid, twin dashed."""
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8.5, 6.2), sharex=True)
     ax1b = ax1.twinx()
+    # signal, axis, measured colour, twin colour, twin line width
+    lines = (("p2v_bar", ax1, COLORS[0], "k", 1.0), ("p1_bar", ax1b, COLORS[1], "grey", 1.0),
+             ("x_mm", ax2, COLORS[2], "k", 0.8), ("x_rv_mm", ax2, COLORS[3], "k", 0.8))
     for i, k in enumerate(knocks):
-        lab = f"rep {k.repetition}"
-        for name, ax, color in (("p2v_bar", ax1, COLORS[0]), ("p1_bar", ax1b, COLORS[1])):
+        for name, ax, color, twin_color, twin_lw in lines:
+            short = name.rsplit("_", 1)[0]
             if name in k.traces:
                 t, y = k.traces[name]
                 ax.plot(t * 1e3, y, color=color, lw=1.0, alpha=0.85,
-                        label=f"{name[:-4]} measured, {lab}" if i == 0 else None)
+                        label=f"{short} measured" if i == 0 else None)
             if name in k.twin_traces:
                 t, y = k.twin_traces[name]
-                ax.plot(t * 1e3, y, color="k" if name == "p2v_bar" else "grey", lw=1.0,
-                        ls="--", label=f"{name[:-4]} twin" if i == 0 else None)
-        for name, color in (("x_mm", COLORS[2]), ("x_rv_mm", COLORS[3])):
-            if name in k.traces:
-                t, y = k.traces[name]
-                ax2.plot(t * 1e3, y, color=color, lw=1.0, alpha=0.85,
-                         label=f"{name[:-3]} measured" if i == 0 else None)
-            if name in k.twin_traces:
-                t, y = k.twin_traces[name]
-                ax2.plot(t * 1e3, y, color="k", lw=0.8, ls="--",
-                         label=f"{name[:-3]} twin" if i == 0 else None)
+                ax.plot(t * 1e3, y, color=twin_color, lw=twin_lw, ls="--",
+                        label=f"{short} twin" if i == 0 else None)
     ax1.set_ylabel("p2V (bar)")
     ax1b.set_ylabel("p1 (bar)")
     ax2.set_ylabel("x, x_rv (mm)")

@@ -149,20 +149,19 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
             + "".join(rows) + "</table></section>")
 
     cross = []
-    vol = {cid: ks for cid, ks in groups.items()
-           if float(ks[0].case.get("q20_lpm") or 0) == 10.0}
-    if len(vol) >= 2:
-        f = overlay_figure(vol, "Fig.4: p2V after the knock for each volume V (q20 = 10 l/min)",
-                           figs / "fig4_volumes.png",
-                           label=lambda cid, ks: f"V = {ks[0].case.get('volume_cm3'):g} cm3")
-        cross.append(("fig4_volumes", f))
-    flow = {cid: ks for cid, ks in groups.items()
-            if float(ks[0].case.get("volume_cm3") or 0) == 105.0}
-    if len(flow) >= 2:
-        f = overlay_figure(flow, "Fig.6: p2V at q20 = 10 and 5 l/min (V = 105 cm3)",
-                           figs / "fig6_flow.png",
-                           label=lambda cid, ks: f"q20 = {ks[0].case.get('q20_lpm'):g} l/min")
-        cross.append(("fig6_flow", f))
+    # Fig.4: every volume at q20 = 10 l/min; Fig.6: both flows at V = 105 cm3.
+    for name, key, value, title, label in (
+            ("fig4_volumes", "q20_lpm", 10.0,
+             "Fig.4: p2V after the knock for each volume V (q20 = 10 l/min)",
+             lambda ks: f"V = {ks[0].case.get('volume_cm3'):g} cm3"),
+            ("fig6_flow", "volume_cm3", 105.0, "Fig.6: p2V at q20 = 10 and 5 l/min (V = 105 cm3)",
+             lambda ks: f"q20 = {ks[0].case.get('q20_lpm'):g} l/min")):
+        sel = {cid: ks for cid, ks in groups.items()
+               if float(ks[0].case.get(key) or 0) == value}
+        if len(sel) >= 2:
+            f = overlay_figure(sel, title, figs / f"{name}.png",
+                               label=lambda cid, ks, lab=label: lab(ks))
+            cross.append((name, f))
 
     flags = [c["passed"] for c in cases_json.values() if c["passed"] is not None]
     overall = bool(flags) and all(flags) and not problems
