@@ -18,7 +18,7 @@ import numpy as np
 from analysis.compare import residual
 from recordings import Recorder
 from sim import Case, FastSolver, Parameters, prepare
-from sim.simulate import signals_from
+from sim.simulate import SIGNALS, signals_from
 
 TWIN_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
 # sink(signal, t_s, prediction, residual): the live view
@@ -45,9 +45,9 @@ class LiveTwin:
         self.max_lag_s = 0.0
         self.knock_t_s: float | None = None
         self._thread = threading.Thread(target=self._run, name="prvbench-twin", daemon=True)
-        self._h_twin = {s: recorder.add_channel(s, _unit(s), self.twin_rate, "twin")
+        self._h_twin = {s: recorder.add_channel(s, SIGNALS[s], self.twin_rate, "twin")
                         for s in TWIN_SIGNALS}
-        self._h_res = {s: recorder.add_channel(s, _unit(s), self.twin_rate, "residual")
+        self._h_res = {s: recorder.add_channel(s, SIGNALS[s], self.twin_rate, "residual")
                        for s in TWIN_SIGNALS}
         self._thread.start()
 
@@ -141,6 +141,3 @@ class LiveTwin:
         self.done_index = end
         self.max_lag_s = max(self.max_lag_s, self.lag_s)
 
-
-def _unit(name: str) -> str:
-    return "bar" if name.endswith("_bar") else "mm"

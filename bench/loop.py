@@ -218,12 +218,8 @@ class CaseRun:
         """Simulated rig at full speed: let the CAN reader take every frame the rig sent
         for this chunk before the interlocks look at it (in real time it keeps up by
         itself), so heartbeat checks do not depend on thread scheduling."""
-        sim_gw = getattr(self.daq, "gateway", None)
-        if self.gw is None or sim_gw is None or getattr(self.daq, "speed", "") != "max":
-            return
-        deadline = time.monotonic() + 1.0
-        while self.gw.counters.frames < sim_gw.sent and time.monotonic() < deadline:
-            time.sleep(0.0002)
+        if self.gw is not None and getattr(self.daq, "speed", "") == "max":
+            self.daq.wait_for_reader(lambda: self.gw.counters.frames)
 
     def _detect_knock(self, c: Chunk) -> None:
         """Knock line edge, interpolated to a fraction of a sample; the twin gets it

@@ -81,6 +81,16 @@ class SimRigBackend(DAQBackend):
         elif line == "dump":
             self.model.set_dump(state, k)
 
+    def wait_for_reader(self, frames_received, timeout_s: float = 1.0) -> None:
+        """Block until a bench-side reader has counted every frame the simulated gateway
+        sent (``frames_received()`` returns its count). At full speed the rig outruns
+        the reader thread; waiting here makes CAN checks independent of scheduling."""
+        if self.gateway is None:
+            return
+        deadline = time.monotonic() + timeout_s
+        while frames_received() < self.gateway.sent and time.monotonic() < deadline:
+            time.sleep(0.0002)
+
     def _close_impl(self) -> None:
         if self.gateway is not None:
             self.gateway.stop()

@@ -49,10 +49,5 @@ def make_rig(case: Case | None = None, faults=(), gateway: bool = False, **sim_k
 
 
 def sync_gateway(gw, daq, timeout: float = 5.0) -> None:
-    """Wait until the bench-side gateway has received every frame the simulated gateway
-    sent (at full speed the rig outruns the reader thread; the loop does the same)."""
-    import time
-
-    end = time.monotonic() + timeout
-    while gw.counters.frames < daq.gateway.sent and time.monotonic() < end:
-        time.sleep(0.0005)
+    """The reader has taken every frame the simulated gateway sent (as the loop waits)."""
+    daq.wait_for_reader(lambda: gw.counters.frames, timeout)
