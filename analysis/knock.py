@@ -49,6 +49,19 @@ class KnockAnalysis:
         return None if not flags else all(flags)
 
 
+def _overlap_mm(twin_md: dict) -> float:
+    """The PRV overlap l0 (mm) that defines relief mode: from the twin parameters the
+    recording carries, else the shipped parameter file."""
+    for p in twin_md.get("parameters", []) or []:
+        if p.get("name") == "prv.l0":
+            from sim.units import UNITS
+
+            return float(p["value"]) * UNITS[p["unit"]][1] * 1e3
+    from sim import load_parameters
+
+    return load_parameters().si("prv.l0") * 1e3
+
+
 def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
     step = max(1, int(rate / PLOT_RATE_HZ))
     return t[::step], y[::step]
@@ -89,7 +102,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             return a
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
-        l0 = 0.1
+        l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))
         p20 = a.case.get("p20_bar")
         x = meas["x_mm"].values if meas["x_mm"] is not None and len(meas["x_mm"]) == len(t) \
             else None

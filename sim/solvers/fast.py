@@ -156,14 +156,22 @@ class FastSolver(Solver):
         return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)
 
 
+_warm = False
+
+
 def warm_up() -> None:
-    """Compile (or load from numba's cache) every kernel of the fast solver now.
+    """Compile (or load from numba's cache) every kernel of the fast solver now, once
+    per process.
 
     The first call in a fresh environment compiles for several seconds; a real-time
     loop must do it before its clock starts, never inside a read."""
+    global _warm
+    if _warm:
+        return
     from sim.simulate import prepare
 
     _, ss, p, u = prepare()
     s = FastSolver(p, ss.y, u, 0.0, 10_000.0)
     s.knock(0.0)
     s.advance(2)
+    _warm = True
