@@ -167,17 +167,19 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
             rows[k].append(np.arange(off, off + len(tg.t)))
             off += len(tg.t)
     fisher = np.zeros((len(sol.x), len(sol.x)))
+    n_corr = max(1.0, MODEL_CORR_S * targets[0].rate_hz)
     infl = []
+    by_sig = {}
     for k, parts in rows.items():
         idx = np.concatenate(parts)
         raw = r[idx] * SCALES[k]
-        n_corr = max(1.0, MODEL_CORR_S * targets[0].rate_hz)
+        by_sig[k] = float(np.sqrt(np.mean(raw * raw)))
         var = float(np.mean(raw * raw)) + MODEL_FLOOR[k] ** 2 * n_corr
         Jr = J[idx] * SCALES[k]
         fisher += Jr.T @ Jr / var
         rho = []
         for part in parts:
-            seg = r[part] * SCALES[k]
+            seg = r[part]
             if seg.std() > 0:
                 rho.append(float(np.corrcoef(seg[:-1], seg[1:])[0, 1]))
         rho_k = float(np.clip(np.mean(rho) if rho else 0.0, 0.0, 0.99))
@@ -190,14 +192,6 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
     sd_z = np.sqrt(np.clip(np.diag(cov), 0, None))
     vals = v0 * np.exp(sol.x[: len(names)])
     std = vals * sd_z[: len(names)]
-    by_sig = {}
-    off = 0
-    acc = {k: [] for k in SCALES}
-    for tg in targets:
-        for k in SCALES:
-            acc[k].append(r[off:off + len(tg.t)] * SCALES[k])
-            off += len(tg.t)
-    by_sig = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in acc.items()}
     return CalibrationResult(
         names=tuple(names), values=dict(zip(names, vals.tolist(), strict=True)),
         std=dict(zip(names, std.tolist(), strict=True)),
