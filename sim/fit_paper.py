@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from sim.acceptance import case_features
+from sim.acceptance import case_features, headline_rows
 from sim.parameters import ParameterError, Parameters, write_fitted_values
 
 # name -> (lower, upper) bound in SI for the fit.
@@ -50,23 +50,22 @@ class FitResult:
 
 
 def paper_residuals(feats: dict[str, dict]) -> dict[str, float]:
-    """(twin - paper) / half-band per row; H10 as a hinge on the ordering."""
+    """(twin - band centre) / half-band per row of the acceptance table (one source of
+    the bands); H8 steers p1's final value, H10 is a hinge on the volume ordering."""
+    rows = {r.id: r for r in headline_rows(feats)}
     f = feats["ref"]
     p105, p250, p700 = (feats[k]["p2v_max_bar"] for k in ("ref", "V250", "V700"))
-    return {
-        "H2": (f["p2v_max_bar"] - 60.0) / 5.0,
-        "H3": (f["p2v_final_bar"] - 30.0) / 1.0,
-        "H4": (f["settled_s"] - 0.035) / 0.010,
-        "H5": (f["t_x_zero_s"] - 0.008) / 0.002,
-        "H6": (f["t_relief_end_s"] - 0.0225) / 0.005,
-        "H7": (f["x_max_mm"] - 0.35) / 0.07,
-        "H8": (f["p1_final_bar"] - 88.0) / 2.0,
-        "H9": (f["p1_swing_bar"] - 10.0) / 4.0,
-        "H10": max(0.0, p250 - p105 + 2.0) / 2.0 + max(0.0, p700 - p250 + 2.0) / 2.0,
-        "H11": (feats["p1const"]["p2v_max_bar"] - f["p2v_max_bar"]) / 3.0,
-        "H12": (feats["q5"]["p2v_max_bar"] - 42.0) / 4.0,
-        "H13": (feats["estimate"]["t10_s"] - 0.95) / 0.10,
-    }
+
+    def centred(rid: str) -> float:
+        r = rows[rid]
+        return (r.twin - (r.lo + r.hi) / 2) / ((r.hi - r.lo) / 2)
+
+    out = {rid: centred(rid) for rid in ("H2", "H3", "H4", "H5", "H6", "H7")}
+    out["H8"] = (f["p1_final_bar"] - 88.0) / 2.0
+    out["H9"] = centred("H9")
+    out["H10"] = max(0.0, p250 - p105 + 2.0) / 2.0 + max(0.0, p700 - p250 + 2.0) / 2.0
+    out.update({rid: centred(rid) for rid in ("H11", "H12", "H13")})
+    return out
 
 
 def fit_paper(params: Parameters, names: tuple[str, ...] = DEFAULT_FIT,
