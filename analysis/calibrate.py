@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from prvbench.errors import PrvbenchError
 from recordings import RecordingError
 from recordings import open as open_recording
 from sim import Case, FastSolver, Parameters, prepare
@@ -38,7 +39,7 @@ MODEL_FLOOR = {"p2v_bar": 0.03, "p1_bar": 0.01, "x_mm": 0.0005}
 MODEL_CORR_S = 0.01
 
 
-class CalibrationError(ValueError):
+class CalibrationError(PrvbenchError, ValueError):
     """Recordings or parameters unusable for calibration (names the file or parameter)."""
 
 

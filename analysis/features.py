@@ -8,43 +8,18 @@ the knock (t = 0). Units are in the names.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from analysis.feature_specs import FEATURES, UNITS, FeatureSpec
 from sim.features import crossing_time
 
 FILTER_HZ = 1000.0          # keeps the ~6 ms pressure rise, removes sensor noise
 FINAL_WINDOW_S = 0.02       # p2e, p1 after: mean over the last 20 ms of the window
 PRE_WINDOW_S = 0.02
 
-
-@dataclass(frozen=True)
-class FeatureSpec:
-    name: str
-    unit: str
-    description: str
-
-
-FEATURES = (
-    FeatureSpec("p2v_before_bar", "bar", "p2V before the knock"),
-    FeatureSpec("p2v_max_bar", "bar", "p2V,max (filtered)"),
-    FeatureSpec("t_p2v_max_s", "s", "time of p2V,max"),
-    FeatureSpec("overshoot_bar", "bar", "p2V,max - p2e"),
-    FeatureSpec("p2e_bar", "bar", "final reduced pressure p2e"),
-    FeatureSpec("static_error_bar", "bar", "p2e - p20"),
-    FeatureSpec("settled_s", "s", "settling time (p2V within the band around p2e)"),
-    FeatureSpec("t_x_zero_s", "s", "x reaches 0"),
-    FeatureSpec("t_relief_start_s", "s", "relief mode (x >= l0) starts"),
-    FeatureSpec("t_relief_end_s", "s", "relief mode ends"),
-    FeatureSpec("relief_span_s", "s", "duration of relief mode"),
-    FeatureSpec("x_max_mm", "mm", "x_max in relief"),
-    FeatureSpec("p1_before_bar", "bar", "p1 before the knock"),
-    FeatureSpec("p1_after_bar", "bar", "p1 after the transient"),
-    FeatureSpec("p1_swing_bar", "bar", "p1 swing during the transient"),
-)
-UNITS = {f.name: f.unit for f in FEATURES}
+__all__ = ["FEATURES", "UNITS", "FeatureSpec", "aggregate", "knock_features", "lowpass"]
 
 
 def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float = FILTER_HZ) -> np.ndarray:

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
+from analysis.feature_specs import COMPARED_SIGNALS
 from analysis.features import knock_features
 from recordings import RecordingError
 from recordings import open as open_recording
 
 WINDOW = (-0.02, 0.25)          # s around the knock
-SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
+SIGNALS = COMPARED_SIGNALS
 PLOT_RATE_HZ = 5000.0
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state")
 

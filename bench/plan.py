@@ -1,32 +1,44 @@
 """Test plans (TOML): cases, trigger windows, steady-state criteria, interlock limits and
-report tolerances. ``load_plan("fig4")`` is the shipped default; errors name the file,
-the key and the reason."""
+report tolerances, validated against one declared schema (``prvbench.schema``).
+
+``load_plan("fig4")`` is the shipped default. Unknown tables and keys, wrong types,
+non-finite numbers and values outside the declared ranges are errors naming the file,
+the key path and the reason; nothing is silently defaulted.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from sim import Case
-from sim.toml_files import read_toml, shipped_or_path
+from analysis.feature_specs import TOLERANCE_NAMES, UNITS
+from prvbench.errors import PrvbenchError
+from prvbench.files import read_toml, shipped_or_path
+from prvbench.schema import Text, integer, number, schema, validate
 
 SHIPPED = {"fig4": "fig4.toml"}
 
 
-class PlanError(ValueError):
+class PlanError(PrvbenchError, ValueError):
     """A test plan is invalid; the message names file, key and reason."""
 
 
-@dataclass(frozen=True)
+@schema
 class PlanCase:
-    id: str
-    volume_cm3: float
-    q20_lpm: float
-    p10_bar: float
-    p20_bar: float
-    repetitions: int
+    """One case of a plan: the circuit's set-up and how often it is knocked."""
 
-    def case(self) -> Case:
+    id: Text
+    volume_cm3: number(10.0, 5000.0)
+    q20_lpm: number(0.5, 40.0)
+    p10_bar: number(10.0, 300.0) = 80.0
+    p20_bar: number(2.0, 200.0) = 20.0
+    repetitions: integer(1, 100) = 1
+
+    def case(self):
+        from sim import Case
+
         return Case(volume_cm3=self.volume_cm3, q20_lpm=self.q20_lpm, p10_bar=self.p10_bar,
                     p20_bar=self.p20_bar)
 
@@ -38,28 +50,64 @@ class PlanCase:
                 f"to p20 = {self.p20_bar:g} bar."]
 
 
-@dataclass(frozen=True)
+@schema
+class CaseDefaults:
+    """[defaults]: values every case takes unless it gives its own."""
+
+    volume_cm3: number(10.0, 5000.0) | None = None
+    q20_lpm: number(0.5, 40.0) | None = None
+    p10_bar: number(10.0, 300.0) | None = None
+    p20_bar: number(2.0, 200.0) | None = None
+    repetitions: integer(1, 100) | None = None
+
+
+@schema
 class Windows:
-    pre_trigger_s: float = 0.05
-    post_trigger_s: float = 0.25
-    knock_detect_timeout_s: float = 0.1
-    release_wait_s: float = 0.3
+    pre_trigger_s: number(0.005, 5.0) = 0.05
+    post_trigger_s: number(0.05, 30.0) = 0.25
+    knock_detect_timeout_s: number(0.005, 5.0) = 0.1
+    release_wait_s: number(0.0, 30.0) = 0.3
 
 
-@dataclass(frozen=True)
+@schema
 class SteadyState:
-    band_p1_bar: float = 1.5
-    band_p2v_bar: float = 0.7
-    hold_s: float = 0.1
-    timeout_s: float = 10.0
-    settle_band_fraction: float = 0.05
+    band_p1_bar: number(0.01, 50.0) = 1.5
+    band_p2v_bar: number(0.01, 50.0) = 0.7
+    hold_s: number(0.0, 60.0) = 0.1
+    timeout_s: number(0.1, 3600.0) = 10.0
+    settle_band_fraction: number(0.001, 0.5) = 0.05
 
 
-@dataclass(frozen=True)
+@schema
 class Interlocks:
-    p1_max_bar: float = 120.0
-    p2v_max_bar: float = 90.0
-    heartbeat_grace_s: float = 0.5
+    p1_max_bar: number(1.0, 400.0) = 120.0
+    p2v_max_bar: number(1.0, 400.0) = 90.0
+    heartbeat_grace_s: number(0.0, 60.0) = 0.5
+
+
+# [report]: tolerance of measured vs twin per feature (or rmse_<signal>), each > 0.
+Tolerances = schema(type("Tolerances", (), {
+    "__annotations__": {n: number(0.0, 1e6, above=True) | None for n in TOLERANCE_NAMES},
+    **dict.fromkeys(TOLERANCE_NAMES)}))
+
+
+@schema
+class PlanMeta:
+    name: Text | None = None
+    description: Text = ""
+
+
+@schema
+class PlanFile:
+    """The whole plan file; ``cases`` are validated one by one after [defaults] apply."""
+
+    plan: PlanMeta = field(default_factory=PlanMeta)
+    defaults: CaseDefaults = field(default_factory=CaseDefaults)
+    cases: list[dict[str, Any]] | None = None
+    windows: Windows = field(default_factory=Windows)
+    steady_state: SteadyState = field(default_factory=SteadyState)
+    interlocks: Interlocks = field(default_factory=Interlocks)
+    report: Tolerances = field(default_factory=Tolerances)
 
 
 @dataclass(frozen=True)
@@ -76,84 +124,72 @@ class Plan:
     def knocks(self) -> int:
         return sum(c.repetitions for c in self.cases)
 
-
-def _num(tbl: dict, key: str, origin: str, where: str, default=..., lo=None, hi=None) -> float:
-    if key not in tbl:
-        if default is ...:
-            raise PlanError(f"{origin}: {where}.{key}: missing")
-        return default
-    v = tbl[key]
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise PlanError(f"{origin}: {where}.{key}: expected a number, got {v!r}")
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise PlanError(f"{origin}: {where}.{key}: {v:g} outside {lo:g} .. {hi:g}")
-    return float(v)
-
-
-def _section(cls, data: dict, name: str, origin: str, limits: dict):
-    tbl = data.get(name, {})
-    if not isinstance(tbl, dict):
-        raise PlanError(f"{origin}: {name}: expected a table")
-    known = {f for f in cls.__dataclass_fields__}
-    for k in tbl:
-        if k not in known:
-            raise PlanError(
-                f"{origin}: {name}.{k}: unknown key (known: {', '.join(sorted(known))})")
-    kw = {k: _num(tbl, k, origin, name, getattr(cls(), k), *limits.get(k, (None, None)))
-          for k in known}
-    return cls(**kw)
+    def describe(self) -> list[str]:
+        """The resolved plan in lines a technician reads (``prvbench plan check``)."""
+        w, s, i = self.windows, self.steady, self.interlocks
+        out = [f"plan {self.name} ({self.origin}): {self.knocks()} knocks in "
+               f"{len(self.cases)} cases" + (f" - {self.description}" if self.description
+                                              else "")]
+        out += [f"  case {c.id}: V = {c.volume_cm3:g} cm3, q20 = {c.q20_lpm:g} l/min, "
+                f"p10 = {c.p10_bar:g} bar, p20 = {c.p20_bar:g} bar, {c.repetitions} knock(s)"
+                for c in self.cases]
+        out.append(f"  windows: {w.pre_trigger_s:g} s before, {w.post_trigger_s:g} s after "
+                   f"the knock; knock detected within {w.knock_detect_timeout_s:g} s; "
+                   f"{w.release_wait_s:g} s after release")
+        out.append(f"  steady: |p1 - p10| <= {s.band_p1_bar:g} bar and |p2V - p20| <= "
+                   f"{s.band_p2v_bar:g} bar for {s.hold_s:g} s (timeout {s.timeout_s:g} s); "
+                   f"settled within {100 * s.settle_band_fraction:g} % of p2e")
+        out.append(f"  interlocks: p1 <= {i.p1_max_bar:g} bar, p2V <= {i.p2v_max_bar:g} bar, "
+                   f"CAN heartbeat checked after {i.heartbeat_grace_s:g} s")
+        tol = ", ".join(f"{k} {v:g} {_tol_unit(k)}" for k, v in self.tolerances.items())
+        out.append(f"  tolerances (measured vs twin): {tol or 'none'}")
+        return out
 
 
-def parse_plan(data: dict, origin: str) -> Plan:
-    meta = data.get("plan", {})
-    defaults = data.get("defaults", {})
-    raw = data.get("cases")
-    if not isinstance(raw, list) or not raw:
+def _tol_unit(name: str) -> str:
+    return UNITS.get(name) or name.rsplit("_", 1)[-1]
+
+
+def parse_plan(data: Any, origin: str) -> Plan:
+    f = validate(PlanFile, data, origin, PlanError)
+    if not f.cases:
         raise PlanError(f"{origin}: cases: at least one [[cases]] entry is needed")
-    cases = []
-    ids = set()
-    for i, c in enumerate(raw):
-        where = f"cases[{i}]"
-        if not isinstance(c, dict):
-            raise PlanError(f"{origin}: {where}: expected a table")
-        merged = {**defaults, **c}
-        cid = str(merged.get("id", f"case{i + 1}"))
-        if cid in ids:
-            raise PlanError(f"{origin}: {where}.id: duplicate case id {cid!r}")
-        ids.add(cid)
-        unknown = set(c) - {"id", "volume_cm3", "q20_lpm", "p10_bar", "p20_bar", "repetitions"}
-        if unknown:
-            raise PlanError(f"{origin}: {where}: unknown key(s) {', '.join(sorted(unknown))}")
-        reps = merged.get("repetitions", 1)
-        if isinstance(reps, bool) or not isinstance(reps, int) or not 1 <= reps <= 100:
-            raise PlanError(f"{origin}: {where}.repetitions: expected an integer 1 .. 100, "
-                            f"got {reps!r}")
-        cases.append(PlanCase(
-            cid, _num(merged, "volume_cm3", origin, where, lo=10, hi=5000),
-            _num(merged, "q20_lpm", origin, where, lo=0.5, hi=40),
-            _num(merged, "p10_bar", origin, where, 80.0, lo=10, hi=300),
-            _num(merged, "p20_bar", origin, where, 20.0, lo=2, hi=200), reps))
-        if cases[-1].p20_bar >= cases[-1].p10_bar:
-            raise PlanError(f"{origin}: {where}.p20_bar: must be below p10_bar")
-    windows = _section(Windows, data, "windows", origin, {
-        "pre_trigger_s": (0.005, 5), "post_trigger_s": (0.05, 30),
-        "knock_detect_timeout_s": (0.005, 5), "release_wait_s": (0, 30)})
-    steady = _section(SteadyState, data, "steady_state", origin, {
-        "band_p1_bar": (0.01, 50), "band_p2v_bar": (0.01, 50), "hold_s": (0, 60),
-        "timeout_s": (0.1, 3600), "settle_band_fraction": (0.001, 0.5)})
-    inter = _section(Interlocks, data, "interlocks", origin, {
-        "p1_max_bar": (1, 400), "p2v_max_bar": (1, 400), "heartbeat_grace_s": (0, 60)})
-    tol = data.get("report", {})
-    if not isinstance(tol, dict) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and v > 0
-            for v in tol.values()):
-        raise PlanError(f"{origin}: report: expected positive numbers per feature")
-    return Plan(str(meta.get("name", Path(origin).stem)), origin,
-                str(meta.get("description", "")), tuple(cases), windows, steady, inter,
-                {k: float(v) for k, v in tol.items()})
+    defaults = {k: v for k, v in dataclasses.asdict(f.defaults).items() if v is not None}
+    cases: list[PlanCase] = []
+    for i, raw in enumerate(f.cases):
+        where = f"{origin}: cases[{i}]"
+        c = validate(PlanCase, {"id": f"case{i + 1}", **defaults, **raw}, origin, PlanError,
+                     prefix=("cases", i))
+        if any(c.id == o.id for o in cases):
+            raise PlanError(f"{where}.id: duplicate case id {c.id!r}")
+        if c.p20_bar >= c.p10_bar:
+            raise PlanError(f"{where}.p20_bar: must be below p10_bar ({c.p10_bar:g} bar), "
+                            f"got {c.p20_bar:g}")
+        if f.interlocks.p1_max_bar <= c.p10_bar + f.steady_state.band_p1_bar:
+            raise PlanError(f"{origin}: interlocks.p1_max_bar: {f.interlocks.p1_max_bar:g} bar "
+                            f"would trip at case {c.id}'s steady p1 ({c.p10_bar:g} bar)")
+        if f.interlocks.p2v_max_bar <= c.p20_bar + f.steady_state.band_p2v_bar:
+            raise PlanError(f"{origin}: interlocks.p2v_max_bar: {f.interlocks.p2v_max_bar:g} "
+                            f"bar would trip at case {c.id}'s steady p2V ({c.p20_bar:g} bar)")
+        cases.append(c)
+    tol = {k: v for k, v in dataclasses.asdict(f.report).items() if v is not None}
+    return Plan(f.plan.name or Path(origin).stem, origin, f.plan.description, tuple(cases),
+                f.windows, f.steady_state, f.interlocks, tol)
 
 
 def load_plan(name_or_path: str | Path = "fig4") -> Plan:
-    """A shipped plan by name ("fig4") or a plan TOML."""
+    """A shipped plan by name ("fig4") or a plan TOML; raises :class:`PlanError`."""
     p = shipped_or_path(name_or_path, "bench", SHIPPED)
+    if p.is_dir():
+        raise PlanError(f"{p}: is a folder; expected a plan TOML or a shipped plan name "
+                        f"({', '.join(SHIPPED)})")
     return parse_plan(read_toml(p, PlanError, "test plan"), str(p))
+
+
+def shipped_plans() -> list[Plan]:
+    """Every plan shipped with prvbench (``prvbench plan list``)."""
+    return [load_plan(n) for n in SHIPPED]
+
+
+__all__ = ["Interlocks", "Plan", "PlanCase", "PlanError", "SteadyState", "Windows",
+           "load_plan", "parse_plan", "shipped_plans"]

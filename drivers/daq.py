@@ -11,21 +11,16 @@ imported lazily, so ``nidaqmx`` loads only when chosen.
 
 from __future__ import annotations
 
-import importlib
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.backends import BACKENDS
 from drivers.config import RigConfig
 from drivers.errors import ConfigError, DaqError, DaqOverflowError
 
-BACKENDS = {
-    "sim": "drivers.sim_rig:SimRigBackend",
-    "nidaqmx": "drivers.nidaqmx_backend:NidaqmxBackend",
-    "replay": "drivers.replay:ReplayBackend",
-}
 # Safe state of every digital output: knock released, dump open, pump off.
 SAFE_STATE = {"knock": False, "dump": True, "pump": False}
 
@@ -200,9 +195,8 @@ class DAQBackend(ABC):
 def open_daq(config: RigConfig, **kwargs) -> DAQBackend:
     """Instantiate the backend named in the config (imported only when chosen)."""
     try:
-        target = BACKENDS[config.backend]
+        entry = BACKENDS[config.backend]
     except KeyError:
         raise ConfigError(f"{config.origin}: daq.backend: unknown backend "
-                          f"{config.backend!r}") from None
-    mod, cls = target.split(":")
-    return getattr(importlib.import_module(mod), cls)(config, **kwargs)
+                          f"{config.backend!r} (known: {', '.join(BACKENDS)})") from None
+    return entry.load()(config, **kwargs)

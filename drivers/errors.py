@@ -1,7 +1,9 @@
 """The drivers room's error hierarchy (after python-can's CanInitializationError/...)."""
 
+from prvbench.errors import PrvbenchError
 
-class DriverError(Exception):
+
+class DriverError(PrvbenchError):
     """Base of every drivers error."""
 
 

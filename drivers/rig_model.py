@@ -141,8 +141,7 @@ class RigModel:
 
     def fault_active(self, kind: str, t_s: float, channel: str = "") -> FaultConfig | None:
         for f in self.config.sim.faults:
-            if f.kind == kind and (not channel or f.channel == channel) and \
-                    f.start_s <= t_s < f.start_s + f.duration_s:
+            if f.kind == kind and (not channel or f.channel == channel) and f.active(t_s):
                 return f
         return None
 
@@ -237,7 +236,7 @@ class RigModel:
         t = (k0 + np.arange(n)) / self.rate
         v = np.array(v, dtype=float)
         for f in faults:
-            act = (t >= f.start_s) & (t < f.start_s + f.duration_s)
+            act = (t >= f.start_s) & (t < f.end_s)
             if not act.any():
                 continue
             if f.kind == "open_wire":      # a floating input rails high

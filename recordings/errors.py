@@ -2,15 +2,20 @@
 
 from pathlib import Path
 
+from prvbench.errors import PrvbenchError
+
 MAGIC = b"\x89MCAP0\r\n"
 
 
-class RecordingError(Exception):
+class RecordingError(PrvbenchError):
     """A recording cannot be read or written; the message names the file and the problem."""
 
 
 def require_mcap_file(path: Path) -> None:
     """The file exists, is not empty and starts with the MCAP magic, or RecordingError."""
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a folder; expected an .mcap recording (prvbench "
+                             "report takes a folder of recordings)")
     try:
         size = path.stat().st_size
     except OSError as e:

@@ -13,14 +13,17 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
-from sim.toml_files import read_toml
+from prvbench.errors import PrvbenchError
+from prvbench.files import read_toml
+from prvbench.schema import Text, number, schema, unknown_key, validate
 from sim.units import UNITS, dimension, to_si
 
 SOURCES = ("paper", "derived", "assumed", "fitted")
 
 
-class ParameterError(ValueError):
+class ParameterError(PrvbenchError, ValueError):
     """A parameter file or override is invalid; the message names file, key and reason."""
 
 
@@ -85,6 +88,16 @@ SCHEMA: dict[str, Spec] = {
 
 # Sections of the file that are not parameters (provenance of the fit).
 META_SECTIONS = ("fit",)
+
+
+@schema
+class Entry:
+    """One parameter's table in the file; the range check is SI, per :data:`SCHEMA`."""
+
+    value: number(-1e30, 1e30)
+    unit: Text
+    source: Literal[SOURCES]
+    note: Text = ""
 
 
 @dataclass(frozen=True)
@@ -204,23 +217,16 @@ def parse_parameters(data: dict, origin: str) -> Parameters:
             continue
         if not isinstance(body, dict):
             raise ParameterError(f"{origin}: {section}: expected a table of parameters")
-        for pname, entry in body.items():
+        for pname, raw in body.items():
             key = f"{section}.{pname}"
             if key not in SCHEMA:
-                raise ParameterError(f"{origin}: {key}: unknown parameter")
-            if not isinstance(entry, dict):
+                raise ParameterError(f"{origin}: {key}: unknown parameter; "
+                                     f"{unknown_key(key, tuple(SCHEMA))}")
+            if not isinstance(raw, dict):
                 raise ParameterError(
                     f"{origin}: {key}: expected a table with value, unit, source")
-            missing = [f for f in ("value", "unit", "source") if f not in entry]
-            if missing:
-                raise ParameterError(f"{origin}: {key}: missing {', '.join(missing)}")
-            extra = set(entry) - {"value", "unit", "source", "note"}
-            if extra:
-                raise ParameterError(
-                    f"{origin}: {key}: unknown field(s) {', '.join(sorted(extra))}")
-            value, unit, source = entry["value"], entry["unit"], entry["source"]
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ParameterError(f"{origin}: {key}: value must be a number, got {value!r}")
+            entry = validate(Entry, raw, origin, ParameterError, prefix=(section, pname))
+            value, unit, source = entry.value, entry.unit, entry.source
             if unit not in UNITS:
                 raise ParameterError(f"{origin}: {key}: unknown unit {unit!r}")
             if dimension(unit) != SCHEMA[key].dim:
@@ -228,12 +234,9 @@ def parse_parameters(data: dict, origin: str) -> Parameters:
                 raise ParameterError(
                     f"{origin}: {key}: unit {unit!r} has the wrong dimension, "
                     f"expected one of {', '.join(allowed)}")
-            if source not in SOURCES:
-                raise ParameterError(
-                    f"{origin}: {key}: source {source!r} must be one of {', '.join(SOURCES)}")
             items[key] = _validated(origin, Parameter(
                 key, to_si(float(value), unit), unit, float(value), source,
-                str(entry.get("note", ""))))
+                entry.note))
     missing = [k for k in SCHEMA if k not in items]
     if missing:
         raise ParameterError(f"{origin}: missing parameter(s): {', '.join(missing)}")

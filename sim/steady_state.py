@@ -13,13 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import root
 
+from prvbench.errors import PrvbenchError
 from sim import circuit as c
 from sim.derived import Derived, reg_root
 
 NEVER = 1e30  # change time of an input that has not changed
 
 
-class SteadyStateError(RuntimeError):
+class SteadyStateError(PrvbenchError, RuntimeError):
     """No operating point satisfies the case's set points."""
 
 

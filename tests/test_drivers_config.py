@@ -49,24 +49,26 @@ def shipped() -> dict:
 
 
 @pytest.mark.parametrize(("edit", "expected"), [
-    (lambda d: d["daq"].update(backend="labview"), "daq.backend: must be one of"),
-    (lambda d: d["daq"].update(rate_hz=0), "daq.rate_hz: 0 outside"),
-    (lambda d: d["daq"].update(chunk_s=2.0), "daq.chunk_s: must be > 0 and below"),
-    (lambda d: d["daq"]["lines"].update(horn="Dev1/port0/line7"), "daq.lines.horn: unknown line"),
+    (lambda d: d["daq"].update(backend="labview"),
+     "daq.backend: must be one of sim, nidaqmx, replay, got 'labview'"),
+    (lambda d: d["daq"].update(rate_hz=0), "daq.rate_hz: must be >= 1, got 0"),
+    (lambda d: d["daq"].update(chunk_s=2.0), "daq.chunk_s: must be below daq.buffer_s"),
+    (lambda d: d["daq"]["lines"].update(horn="Dev1/port0/line7"), "daq.lines.horn: unknown key"),
     (lambda d: d["daq"]["channels"][1].update(terminal="SINGLE"),
-     "daq.channels[1] (p2v_bar).terminal"),
+     "daq.channels[1].terminal: must be one of RSE"),
     (lambda d: d["daq"]["channels"][0]["calibration"].update(points=[[1, 2]]),
-     "daq.channels[0] (p1_bar).calibration.points"),
+     "daq.channels[0].calibration.points: expected at least 2"),
     (lambda d: d["daq"]["channels"][0]["calibration"].update(kind="spline"),
-     "calibration.kind: must be 'linear' or 'polynomial'"),
+     "calibration.kind: must be one of linear, polynomial, got 'spline'"),
     (lambda d: d["daq"]["channels"][2].update(name="p1_bar"), "duplicate channel name"),
     (lambda d: d["can"]["map"].update(p1_bar="NoDot"), "can.map.p1_bar: expected"),
     (lambda d: d["can"].update(dbc="missing.dbc"), "can.dbc: file"),
     (lambda d: d["sim"].update(faults=[{"kind": "gremlins", "start_s": 1}]),
-     "sim.faults[0].kind"),
+     "sim.faults[0].kind: must be one of open_wire"),
     (lambda d: d["sim"].update(faults=[{"kind": "stuck", "start_s": 1, "channel": "nope"}]),
      "sim.faults[0].channel: stuck needs one of the channels"),
-    (lambda d: d["sim"].update(speed="warp"), "sim.speed"),
+    (lambda d: d["sim"].update(speed="warp"),
+     "sim.speed: must be one of realtime, max, got 'warp'"),
 ])
 def test_bad_rig_configs_name_file_key_and_reason(edit, expected):
     data = shipped()

@@ -48,15 +48,18 @@ def test_units_convert_to_si(params):
     [
         (lambda d: d["prv"].update(bogus={"value": 1, "unit": "1", "source": "paper"}),
          "prv.bogus: unknown parameter"),
-        (lambda d: d["prv"]["c"].pop("unit"), "prv.c: missing unit"),
+        (lambda d: d["prv"]["c"].pop("unit"), "prv.c.unit: missing (required)"),
         (lambda d: d["prv"]["c"].update(unit="bar"), "prv.c: unit 'bar' has the wrong dimension"),
         (lambda d: d["prv"]["c"].update(unit="furlong"), "prv.c: unknown unit 'furlong'"),
         (lambda d: d["prv"]["c"].update(value=-5.0), "prv.c: -5 N/mm is outside"),
-        (lambda d: d["prv"]["c"].update(value="stiff"), "prv.c: value must be a number"),
-        (lambda d: d["prv"]["c"].update(source="guessed"), "prv.c: source 'guessed'"),
-        (lambda d: d["prv"]["c"].update(colour="red"), "prv.c: unknown field(s) colour"),
+        (lambda d: d["prv"]["c"].update(value="stiff"),
+         "prv.c.value: expected a number, got str 'stiff'"),
+        (lambda d: d["prv"]["c"].update(source="guessed"),
+         "prv.c.source: must be one of paper, derived, assumed, fitted, got 'guessed'"),
+        (lambda d: d["prv"]["c"].update(colour="red"), "prv.c.colour: unknown key"),
         (lambda d: d["prv"].pop("c"), "missing parameter(s): prv.c"),
-        (lambda d: d["fluid"]["K"].update(value=float("nan")), "fluid.K: value must be a finite"),
+        (lambda d: d["fluid"]["K"].update(value=float("nan")),
+         "fluid.K.value: must be a finite number, got nan"),
     ],
 )
 def test_bad_entries_name_file_key_and_reason(edit, expected):

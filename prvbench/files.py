@@ -1,6 +1,5 @@
 """Reading the project's TOML files (parameters, rig configs, plans) with one error
-style: the file, then what is wrong. It lives in the lowest room so every room can use
-it; ``tomllib`` only ever parses data (no code runs)."""
+style: the file, then what is wrong. ``tomllib`` only ever parses data (no code runs)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,22 @@
+"""The project's error base class (python-can's CanError pattern).
+
+Every mistake a user can make (a bad plan, rig config or parameter file, a damaged
+recording, an unwritable output) raises a subclass of :class:`PrvbenchError` whose
+message names the file, the key or frame, and the reason. The CLI catches this one
+class in one place and prints it without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class PrvbenchError(Exception):
+    """Base of every prvbench error a user can cause; ``exit_code`` is the CLI's."""
+
+    exit_code = 2
+
+
+class OutputError(PrvbenchError):
+    """An output file or folder cannot be written (checked before long work starts)."""
+
+
+__all__ = ["OutputError", "PrvbenchError"]
