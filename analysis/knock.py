@@ -12,6 +12,7 @@ import numpy as np
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.feature_specs import COMPARED_SIGNALS
 from analysis.features import knock_features
+from analysis.verdict import Judgement, knock_verdict
 from recordings import RecordingError
 from recordings import open as open_recording
 
@@ -38,10 +39,18 @@ class KnockAnalysis:
     traces: dict = field(default_factory=dict)        # name -> (t_rel, values), measured
     twin_traces: dict = field(default_factory=dict)
     twin_parameters: str = ""
+    twin_parameters_hash: str = ""
+    end: dict | None = None            # metadata prvbench.end: how the recording ended
+    planned: dict[str, int] = field(default_factory=dict)   # case id -> repetitions
+    tolerances: dict[str, float] = field(default_factory=dict)  # those applied
 
     @property
     def ok(self) -> bool:
         return not self.problems and bool(self.features)
+
+    @property
+    def judgement(self) -> Judgement:
+        return knock_verdict(self.end, self.problems, {**self.feature_errors, **self.checks})
 
     @property
     def passed(self) -> bool | None:
@@ -61,6 +70,18 @@ def _overlap_mm(twin_md: dict) -> float:
     from sim import load_parameters
 
     return load_parameters().si("prv.l0") * 1e3
+
+
+def _content_hash(parameters) -> str:
+    """Short hash of the twin parameters' content (names, values, units), so a report
+    names a parameter set without an install path."""
+    import hashlib
+    import json
+
+    if not parameters:
+        return ""
+    text = json.dumps([[p.get("name"), p.get("value"), p.get("unit")] for p in parameters])
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,8 +105,15 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
         tol = dict(md.get("tolerances", {}) or {})
         tol.update(tolerances or {})
-        a.twin_parameters = str(rec.metadata.get("prvbench.twin_parameters", {}).get(
-            "origin", ""))
+        a.tolerances = tol
+        tw = rec.metadata.get("prvbench.twin_parameters", {})
+        a.twin_parameters = Path(str(tw.get("origin", ""))).name
+        a.twin_parameters_hash = _content_hash(tw.get("parameters"))
+        end = rec.metadata.get("prvbench.end")
+        a.end = end if isinstance(end, dict) else None
+        planned = md.get("planned_cases")
+        if isinstance(planned, dict):
+            a.planned = {str(k): int(v) for k, v in planned.items()}
         a.events = [{"kind": e.kind, "t_s": e.t_s, "message": e.message, "data": e.data}
                     for e in rec.events if e.kind in NOTABLE_EVENTS]
         det = [e for e in rec.events if e.kind == "knock_detected"] or \
@@ -134,6 +162,8 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             a.twin_traces[s] = _decimate(tw_t, ch.values, tw_rate)
         a.feature_errors = feature_errors(a.features, a.twin_features, tol)
         a.checks = metric_checks(a.metrics, tol)
+    except RecordingError as e:
+        a.problems.append(f"cannot read the recording: {e}")
     finally:
         rec.close()
     return a

@@ -1,6 +1,12 @@
 """Automated model-vs-measurement reports: ``index.html`` (self-contained, figures
 embedded), ``summary.json`` for automation, and the figures as files.
 
+The verdict (``analysis.verdict``) heads both: PASS only when every planned knock ran
+to completion and met the plan's measured-vs-twin tolerances. The planned knocks come
+from the plan given, else from the run record (``run.json``) in a source folder, else
+from the recordings' own metadata, so a run an interlock stopped is reported as such
+even when only its recordings are at hand.
+
 Recordings are analysed in parallel on local processes (``workers``) or on an existing
 Dask cluster (``dask="tcp://host:port"``).
 """
@@ -10,6 +16,7 @@ from __future__ import annotations
 import base64
 import datetime as dt
 import html
+import itertools
 import json
 import math
 from collections.abc import Iterable
@@ -17,13 +24,19 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from analysis.features import FEATURES, aggregate
+from analysis.feature_specs import FEATURES, UNITS
+from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
-from sim.paper import paper_values
+from analysis.verdict import MEANING, Judgement, Verdict, judge, run_end
+from prvbench.errors import PrvbenchError
+from prvbench.files import ensure_writable_dir
+from sim.paper import paper_note, paper_values
 
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
                 "t_relief_end_s", "x_max_mm", "p1_swing_bar")
+RUN_RECORD = "run.json"
+DASK_CONNECT_TIMEOUT_S = 8.0
 
 
 def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
@@ -35,12 +48,40 @@ def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
     return out
 
 
+def run_record(sources: Iterable[str | Path] | str | Path) -> dict | None:
+    """The run record (run.json) of the first source folder that has one."""
+    items = [sources] if isinstance(sources, str | Path) else list(sources)
+    for s in items:
+        p = Path(s) / RUN_RECORD
+        if Path(s).is_dir() and p.is_file():
+            try:
+                data = json.loads(p.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue
+            if isinstance(data, dict):
+                return data
+    return None
+
+
+class DaskUnavailableError(PrvbenchError):
+    """The Dask scheduler named by ``--dask`` cannot be reached."""
+
+
 def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 1,
                 dask: str | None = None) -> list[KnockAnalysis]:
     if dask:
-        from distributed import Client
-
-        with Client(dask) as client:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise DaskUnavailableError("--dask needs dask.distributed: pip install "
+                                       "'prvbench[dask]'") from None
+        try:
+            client = Client(dask, timeout=DASK_CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as e:
+            raise DaskUnavailableError(
+                f"cannot reach the Dask scheduler at {dask} within "
+                f"{DASK_CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
+        with client:
             futs = client.map(analyse, [str(p) for p in paths], tolerances=tolerances,
                               pure=False)
             return client.gather(futs)
@@ -61,9 +102,10 @@ def _fmt(v, unit: str = "") -> str:
     return html.escape(str(v))
 
 
-def _img(path: Path) -> str:
+def _img(path: Path, alt: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
+    return (f'<img alt="{html.escape(alt)}" title="{html.escape(path.stem)}" '
+            f'src="data:image/png;base64,{data}">')
 
 
 def _jsonable(x):
@@ -76,22 +118,62 @@ def _jsonable(x):
     return x
 
 
+def _badge(v: Verdict | None) -> str:
+    if v is None:
+        return "&ndash;"
+    cls = "pass" if v is Verdict.PASS else "fail"
+    return f'<span class="{cls}">{v.value}</span>'
+
+
+def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[str, int] | None:
+    if plan is not None:
+        return {c.id: c.repetitions for c in plan.cases}
+    if record and isinstance(record.get("planned"), dict):
+        return {str(k): int(v) for k, v in record["planned"].items()}
+    return next((a.planned for a in results if a.planned), None)
+
+
+def _tolerance_table(tol: dict) -> str:
+    if not tol:
+        return "<p>none: no knock can PASS without a tolerance</p>"
+    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v, UNITS.get(k, ''))}"
+                   f"{'' if k in UNITS else ' ' + html.escape(k.rsplit('_', 1)[-1])}</td></tr>"
+                   for k, v in tol.items())
+    return ("<table class=\"tolerances\"><tr><th>quantity</th><th>tolerance "
+            f"(|measured &minus; twin|)</th></tr>{rows}</table>")
+
+
 def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
-                 dask: str | None = None, tolerances: dict | None = None) -> Path:
-    out = Path(out_dir)
-    figs = out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
+                 dask: str | None = None, tolerances: dict | None = None,
+                 end: Judgement | None = None) -> Path:
+    """Analyse ``sources`` (files or folders), write the report, return index.html.
+
+    ``end`` says how the run ended when the caller knows (bench.run); otherwise the run
+    record in a source folder says it."""
+    out = ensure_writable_dir(Path(out_dir))
+    figs = ensure_writable_dir(out / "figures")
     paths = collect(sources)
+    record = run_record(sources)
     tol = dict(plan.tolerances) if plan is not None else {}
+    if not tol and record and isinstance(record.get("tolerances"), dict):
+        tol = dict(record["tolerances"])
     tol.update(tolerances or {})
     results = analyse_all(paths, tol or None, workers=workers, dask=dask)
-    order = [c.id for c in plan.cases] if plan is not None else []
+    if not tol:   # the recordings' own (the plan they were run with)
+        tol = next((a.tolerances for a in results if a.tolerances), {})
+    if end is None and record and isinstance(record.get("end"), dict):
+        end = run_end(str(record["end"].get("status", "")), str(record["end"].get("cause", "")))
+    planned = _planned(plan, record, results)
+    verdict, case_verdicts = judge(results, planned, end)
+    order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
     groups: dict[str, list[KnockAnalysis]] = {}
     for a in sorted(results, key=lambda a: (a.case_id, a.repetition)):
-        if a.ok:
+        if a.features:
             groups.setdefault(a.case_id, []).append(a)
-    case_ids = [c for c in order if c in groups] + sorted(set(groups) - set(order))
+    case_ids = list(dict.fromkeys([c for c in order if c in groups] + sorted(groups)))
     problems = [{"recording": a.path, "problem": p} for a in results for p in a.problems]
+    problems += [{"recording": a.path, "problem": f"ended early: {a.end.get('cause')}"}
+                 for a in results if a.end and a.end.get("status") not in (None, "complete")]
     events = [{"recording": a.path, **e} for a in results for e in a.events
               if e["kind"] != "safe_state"]
 
@@ -100,11 +182,11 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
     for cid in case_ids:
         ks = groups[cid]
         case = ks[0].case
+        cv = case_verdicts.get(cid)
         paper = paper_values(case.get("volume_cm3"), case.get("q20_lpm"))
+        notes = paper_note(case.get("volume_cm3"), case.get("q20_lpm"))
         meas = aggregate([k.features for k in ks])
         twin = aggregate([k.twin_features for k in ks if k.twin_features])
-        passed_rows = [k.passed for k in ks if k.passed is not None]
-        case_pass = None if not passed_rows else all(passed_rows)
         fig = case_figure(cid, ks, figs / f"case_{cid}.png")
         cmp = {}
         for name in CMP_FEATURES:
@@ -120,7 +202,9 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
                            "twin_features": twin, "comparison": cmp,
                            "rmse": {s: (sum(v) / len(v) if v else None)
                                     for s, v in rmse.items()},
-                           "passed": case_pass, "figure": f"figures/{fig.name}"}
+                           "verdict": cv.verdict.value if cv else None,
+                           "verdict_cause": cv.cause if cv else "",
+                           "passed": bool(cv and cv.passed), "figure": f"figures/{fig.name}"}
         rows = []
         for spec in FEATURES:
             m = meas[spec.name]
@@ -129,23 +213,25 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
             mark = {True: '<td class="pass">pass</td>', False: '<td class="fail">FAIL</td>',
                     None: "<td>&ndash;</td>"}[flag]
             std = "" if not math.isfinite(m["std"]) else f" &plusmn; {_fmt(m['std'], spec.unit)}"
+            ref = _fmt(paper.get(spec.name), spec.unit) if spec.name in paper else \
+                html.escape(notes.get(spec.name, "")) or "&ndash;"
             rows.append(
                 f"<tr><td>{html.escape(spec.description)}</td><td><code>{spec.name}</code></td>"
                 f"<td>{_fmt(m['mean'], spec.unit)}{std}</td>"
                 f"<td>{_fmt(twin.get(spec.name, {}).get('mean'), spec.unit)}</td>"
-                f"<td>{_fmt(tol.get(spec.name), spec.unit)}</td>{mark}"
-                f"<td>{_fmt(paper.get(spec.name), spec.unit)}</td></tr>")
-        rm = ", ".join(f"{s}: {_fmt(v, s.split('_')[-1] if s != 'p2v_bar' else 'bar')}"
+                f"<td>{_fmt(tol.get(spec.name), spec.unit)}</td>{mark}<td>{ref}</td></tr>")
+        rm = ", ".join(f"{s.rsplit('_', 1)[0]} {_fmt(v, s.rsplit('_', 1)[-1])}"
                        for s, v in cases_json[cid]["rmse"].items() if v is not None)
-        verdict = {True: '<span class="pass">PASS</span>', False: '<span class="fail">FAIL'
-                   '</span>', None: "&ndash;"}[case_pass]
         sections.append(
-            f'<section class="case" id="case-{html.escape(cid)}"><h2>Case {html.escape(cid)} '
-            f"&mdash; V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
-            f"{len(ks)} knock(s): {verdict}</h2>{_img(fig)}"
-            f"<p>RMSE measured vs twin: {rm}</p>"
+            f'<section class="case" id="case-{html.escape(cid)}"><h2>Case {html.escape(cid)}: '
+            f"V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
+            f"{len(ks)} knock(s) {_badge(cv.verdict if cv else None)}</h2>"
+            f"<p class=\"cause\">{html.escape(cv.line()) if cv else ''}</p>"
+            f"{_img(fig, f'Case {cid}: measured and twin traces')}"
+            f"<p>RMSE measured vs twin: {rm or '&ndash;'}</p>"
             "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
-            "<th>twin</th><th>tolerance</th><th>result</th><th>paper</th></tr>"
+            "<th>twin</th><th>tolerance (measured vs twin)</th><th>result</th>"
+            "<th>paper (reference value, not a pass criterion)</th></tr>"
             + "".join(rows) + "</table></section>")
 
     cross = []
@@ -154,64 +240,82 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
             ("fig4_volumes", "q20_lpm", 10.0,
              "Fig.4: p2V after the knock for each volume V (q20 = 10 l/min)",
              lambda ks: f"V = {ks[0].case.get('volume_cm3'):g} cm3"),
-            ("fig6_flow", "volume_cm3", 105.0, "Fig.6: p2V at q20 = 10 and 5 l/min (V = 105 cm3)",
+            ("fig6_flow", "volume_cm3", 105.0,
+             "Fig.6: p2V after the knock at q20 = 10 and 5 l/min (V = 105 cm3)",
              lambda ks: f"q20 = {ks[0].case.get('q20_lpm'):g} l/min")):
         sel = {cid: ks for cid, ks in groups.items()
                if float(ks[0].case.get(key) or 0) == value}
         if len(sel) >= 2:
             f = overlay_figure(sel, title, figs / f"{name}.png",
                                label=lambda cid, ks, lab=label: lab(ks))
-            cross.append((name, f))
+            cross.append((name, title, f, _cross_reference(name, sel)))
 
-    flags = [c["passed"] for c in cases_json.values() if c["passed"] is not None]
-    overall = bool(flags) and all(flags) and not problems
-    from recordings.writer import software_version
+    from prvbench import version
 
+    twin_sets = sorted({f"{a.twin_parameters} (content {a.twin_parameters_hash})"
+                        for a in results if a.twin_parameters})
     meta = {"generated": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-            "software_version": software_version(),
-            "plan": None if plan is None else {"name": plan.name, "file": plan.origin},
-            "twin_parameters": sorted({a.twin_parameters for a in results if a.twin_parameters}),
-            "calibration": _calibration_summary(),
+            "software_version": version(),
+            "plan": None if plan is None else {"name": plan.name, "file": Path(plan.origin).name},
+            "twin_parameters": twin_sets, "calibration": _calibration_summary(),
             "tolerances": tol}
-    summary = {**meta, "overall_pass": overall, "n_recordings": len(paths),
+    summary = {**meta, "verdict": verdict.verdict.value, "verdict_cause": verdict.cause,
+               "verdict_meaning": MEANING, "overall_pass": verdict.passed,
+               "knocks_done": verdict.done, "knocks_planned": verdict.planned,
+               "n_recordings": len(paths),
                "n_knocks_analysed": sum(len(v) for v in groups.values()),
                "cases": cases_json,
                "recordings": [{"path": a.path, "case_id": a.case_id,
-                               "repetition": a.repetition, "passed": a.passed,
+                               "repetition": a.repetition, "passed": a.judgement.passed,
+                               "verdict": a.judgement.verdict.value,
+                               "verdict_cause": a.judgement.cause,
+                               "ended": (a.end or {}).get("status"),
                                "problems": a.problems} for a in results],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "events": events}
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
 
+    case_rows = "".join(
+        f"<tr><td>{html.escape(cid)}</td><td>{j.done}/{j.planned}</td><td>{_badge(j.verdict)}"
+        f"</td><td>{html.escape(j.cause) or '&ndash;'}</td></tr>"
+        for cid, j in case_verdicts.items())
     prob_html = "".join(f"<li><code>{html.escape(Path(p['recording']).name)}</code>: "
                         f"{html.escape(p['problem'])}</li>" for p in problems) or \
         "<li>none</li>"
     ev_html = "".join(f"<li><code>{html.escape(Path(e['recording']).name)}</code> "
                       f"t = {e['t_s']:.4f} s <b>{html.escape(e['kind'])}</b>: "
                       f"{html.escape(e['message'])}</li>" for e in events) or "<li>none</li>"
-    cross_html = "".join(f'<section><h2>{html.escape(n)}</h2>{_img(f)}</section>'
-                         for n, f in cross)
-    verdict = '<span class="pass">PASS</span>' if overall else '<span class="fail">FAIL</span>'
-    cal = meta["calibration"]
+    cross_html = "".join(f'<section id="{n}"><h2>{html.escape(title)}</h2>{_img(f, title)}'
+                         f"<p>{html.escape(ref)}</p></section>" for n, title, f, ref in cross)
     page = f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
-<title>prvbench report</title><style>
-body{{font-family:system-ui,sans-serif;margin:2em;max-width:70em;color:#222}}
-table{{border-collapse:collapse;font-size:0.9em;margin:0.5em 0}}
-td,th{{border:1px solid #ccc;padding:0.25em 0.6em;text-align:left}}
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>prvbench report: {verdict.verdict.value}</title><style>
+body{{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:62em;padding:0 1em;
+color:#222;font-size:16px;line-height:1.4}}
+table{{border-collapse:collapse;font-size:0.95em;margin:0.5em 0}}
+td,th{{border:1px solid #ccc;padding:0.3em 0.6em;text-align:left;vertical-align:top}}
 th{{background:#f0f0f0}} .pass{{color:#1a7f37;font-weight:bold}}
-.fail{{color:#c0261d;font-weight:bold}} img{{max-width:100%;border:1px solid #ddd}}
+.fail{{color:#c0261d;font-weight:bold}} img{{width:100%;height:auto;border:1px solid #ddd}}
 section{{margin-bottom:2em}} code{{font-size:0.9em}}
+.verdict{{font-size:1.3em;padding:0.5em 0.8em;border-radius:4px;
+background:{'#e8f5ec' if verdict.passed else '#fbeaea'}}}
+.meaning{{color:#555}}
 </style></head><body>
-<h1>prvbench report: model vs measurement {verdict}</h1>
+<h1>prvbench report: model vs measurement {_badge(verdict.verdict)}</h1>
+<p class="verdict">{html.escape(verdict.line())}</p>
+<p class="meaning">{html.escape(MEANING)}</p>
 <p>{summary['n_recordings']} recording(s), {summary['n_knocks_analysed']} knock(s) analysed,
 {len(case_ids)} case(s). Plan: {html.escape(str((meta['plan'] or {}).get('name', '-')))}.
 Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])}.</p>
-<h2>Metadata</h2><ul>
-<li>twin parameters: {html.escape(', '.join(meta['twin_parameters']) or '-')}</li>
-<li>calibration used: {html.escape(cal)}</li>
-<li>tolerances: {html.escape(json.dumps(tol))}</li></ul>
+<h2>Verdict by case</h2>
+<table class="cases"><tr><th>case</th><th>knocks run / planned</th><th>verdict</th>
+<th>cause</th></tr>{case_rows}</table>
 <h2>Problems</h2><ul class="problems">{prob_html}</ul>
 <h2>Faults and interlock events</h2><ul class="events">{ev_html}</ul>
+<h2>Tolerances of the plan</h2>{_tolerance_table(tol)}
+<h2>Twin and calibration</h2><ul>
+<li>twin parameters: {html.escape(', '.join(twin_sets) or '-')}</li>
+<li>calibration used: {html.escape(meta['calibration'])}</li></ul>
 {cross_html}
 {''.join(sections)}
 </body></html>"""
@@ -220,14 +324,35 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
     return index
 
 
+def _cross_reference(name: str, sel: dict[str, list[KnockAnalysis]]) -> str:
+    """The paper's statement for a cross-case figure, and what was measured."""
+    def peak(ks):
+        v = [k.features.get("p2v_max_bar", math.nan) for k in ks]
+        v = [x for x in v if math.isfinite(x)]
+        return sum(v) / len(v) if v else math.nan
+
+    if name == "fig4_volumes":
+        order = sorted(sel.values(), key=lambda ks: float(ks[0].case.get("volume_cm3") or 0))
+        peaks = [peak(ks) for ks in order]
+        falling = all(a > b for a, b in itertools.pairwise(peaks))
+        shown = " > ".join(f"{p:.1f}" for p in peaks)
+        return (f"Paper (reference): the peak p2V,max falls as V grows (60 bar at V = 105 "
+                f"cm3). Measured peaks by rising V: {shown} bar "
+                f"({'falling, as in the paper' if falling else 'NOT falling with V'}).")
+    peaks = {float(ks[0].case.get("q20_lpm") or 0): peak(ks) for ks in sel.values()}
+    shown = ", ".join(f"q20 = {q:g} l/min: {p:.1f} bar" for q, p in sorted(peaks.items()))
+    return (f"Paper (reference): p2V,max = 60 bar at q20 = 10 l/min and 42 bar at 5 l/min. "
+            f"Measured: {shown}.")
+
+
 def _calibration_summary() -> str:
     from sim import load_parameters
 
     p = load_parameters()
     fit = p.meta.get("fit", {})
     fitted = [n for n, v in p.items() if v.source == "fitted"]
-    return (f"{p.origin}: {len(fitted)} fitted parameters ({', '.join(fitted)}) by "
+    return (f"{Path(p.origin).name}: {len(fitted)} fitted parameters ({', '.join(fitted)}) by "
             f"`{fit.get('command', '?')}` on {fit.get('date', '?')}")
 
 
-__all__ = ["collect", "write_report"]
+__all__ = ["collect", "run_record", "write_report"]

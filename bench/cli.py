@@ -1,4 +1,8 @@
-"""The ``prvbench`` command line."""
+"""The ``prvbench`` command line.
+
+Every user mistake raises a :class:`prvbench.errors.PrvbenchError` naming the file,
+key or frame; :func:`main` catches that one class and prints it without a traceback.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench import cli_analysis, cli_devices, cli_recordings, cli_run, cli_simulate
+from bench import cli_analysis, cli_devices, cli_plan, cli_recordings, cli_run, cli_simulate
+from bench.cli_common import error
+from prvbench import version
+from prvbench.errors import PrvbenchError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,8 +21,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="prvbench",
         description="Fig.2 three-way pressure reducing valve test bench: digital twin, "
                     "rig driver, recordings and reports.")
+    ap.add_argument("--version", action="version", version=f"prvbench {version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     cli_run.add_commands(sub)
+    cli_plan.add_commands(sub)
     cli_simulate.add_commands(sub)
     cli_recordings.add_commands(sub)
     cli_devices.add_commands(sub)
@@ -28,6 +37,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except PrvbenchError as e:
+        return error(str(e), e.exit_code)
     except KeyboardInterrupt:
         print("prvbench: interrupted", file=sys.stderr)
         return 130

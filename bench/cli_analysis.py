@@ -7,7 +7,7 @@ from pathlib import Path
 
 from rich.table import Table
 
-from bench.cli_common import error, wide_console
+from bench.cli_common import add_output, error, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +15,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                        description="Write OUTDIR/index.html (self-contained), "
                                    "OUTDIR/summary.json and the figures.")
     r.add_argument("sources", nargs="+", type=Path, metavar="RECORDING_OR_DIR")
-    r.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
+    add_output(r, "OUTDIR", "report folder (index.html, summary.json, figures/)",
+               required=True)
     r.add_argument("--plan", default=None, help="plan (name or TOML) for case order and "
                                                 "tolerances (default: from the recordings)")
     r.add_argument("--workers", type=int, default=1, metavar="N",
@@ -34,44 +35,54 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "prv.V_A,relief.b)")
     c.add_argument("--base", type=Path, default=None, metavar="TOML",
                    help="parameter file to start from (default: the shipped one)")
-    c.add_argument("-o", "--output", type=Path, required=True, metavar="TOML")
+    add_output(c, "TOML", "parameter file to write", required=True)
     c.set_defaults(func=run_calibrate)
 
 
 def run_report(args: argparse.Namespace) -> int:
+    """Exit 0 only for a PASS verdict (1 otherwise), so automation can gate on it."""
     import json
 
     from analysis.report import collect, write_report
-    from bench.plan import PlanError, load_plan
+    from bench.plan import load_plan
+    from prvbench.files import ensure_writable_dir
 
-    try:
-        plan = load_plan(args.plan) if args.plan else None
-    except PlanError as e:
-        return error(str(e))
+    plan = load_plan(args.plan) if args.plan else None
     paths = collect(args.sources)
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         return error(f"not found: {', '.join(missing)}")
     if not paths:
         return error(f"no recordings (*.mcap) in {', '.join(map(str, args.sources))}")
-    index = write_report(paths, args.output, plan=plan, workers=args.workers, dask=args.dask)
-    s = json.loads((args.output / "summary.json").read_text())
+    ensure_writable_dir(args.out)
+    index = write_report(args.sources, args.out, plan=plan, workers=args.workers,
+                         dask=args.dask)
+    s = json.loads((args.out / "summary.json").read_text())
     print(f"wrote {index} ({s['n_knocks_analysed']} knocks, {len(s['cases'])} cases, "
-          f"{len(s['problems'])} problems): {'PASS' if s['overall_pass'] else 'FAIL'}")
-    return 0
+          f"{len(s['problems'])} problems)")
+    for p in s["problems"]:
+        print(f"  problem: {Path(p['recording']).name}: {p['problem']}")
+    done = f"{s['knocks_done']}/{s['knocks_planned']} knocks"
+    print(f"verdict: {s['verdict']}: {done}" + (f"; {s['verdict_cause']}"
+                                                 if s["verdict_cause"] else ""))
+    return 0 if s["verdict"] == "PASS" else 1
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from analysis.calibrate import DEFAULT_PARAMS, CalibrationError, calibrate, write_calibrated
-    from sim import ParameterError, load_parameters
+    from analysis.calibrate import DEFAULT_PARAMS, calibrate, write_calibrated
+    from prvbench.files import ensure_writable_dir
+    from recordings.errors import require_mcap_file
+    from sim import load_parameters
 
     names = tuple(args.params.split(",")) if args.params else DEFAULT_PARAMS
-    try:
-        base = load_parameters(args.base)
-        res = calibrate([str(p) for p in args.recordings], names, base)
-        write_calibrated(args.output, base, res, [str(p) for p in args.recordings])
-    except (CalibrationError, ParameterError) as e:
-        return error(str(e))
+    base = load_parameters(args.base)
+    for p in args.recordings:
+        require_mcap_file(p)
+    if args.out.is_dir():
+        return error(f"{args.out}: is a folder; -o names the parameter file to write")
+    ensure_writable_dir(args.out.parent if str(args.out.parent) else Path("."))
+    res = calibrate([str(p) for p in args.recordings], names, base)
+    write_calibrated(args.out, base, res, [str(p) for p in args.recordings])
     t = Table(title=f"calibrate: {len(args.recordings)} recording(s), {res.nfev} evaluations, "
                     f"rms residual {res.rms:.4g}")
     for col in ("parameter", "estimate", "95 % interval", "unit", "start"):
@@ -82,5 +93,5 @@ def run_calibrate(args: argparse.Namespace) -> int:
         t.add_row(n, f"{res.values[n] * f:.5g}", f"+- {res.ci95[n] * f:.3g}", u,
                   f"{base.si(n) * f:.5g}")
     wide_console(110).print(t)
-    print(f"wrote {args.output}")
+    print(f"wrote {args.out}")
     return 0

@@ -1,20 +1,33 @@
-"""What every ``prvbench`` subcommand shares: the error line and a wide console."""
+"""What every ``prvbench`` subcommand shares: the error line, a wide console and the
+one spelling of the output option."""
 
 from __future__ import annotations
 
+import argparse
 import sys
+from pathlib import Path
 
 from rich.console import Console
 
 EXIT_USAGE = 2
 
 
-def error(msg: str) -> int:
-    """Print ``prvbench: error: msg`` to stderr; returns the exit code for bad input."""
-    print(f"prvbench: error: {msg}", file=sys.stderr)
-    return EXIT_USAGE
+def error(msg: str, code: int = EXIT_USAGE) -> int:
+    """Print ``prvbench: error: msg`` to stderr; returns the exit code (bad input: 2)."""
+    lines = str(msg).splitlines() or [""]
+    print(f"prvbench: error: {lines[0]}", file=sys.stderr)
+    for line in lines[1:]:
+        print(f"prvbench: error: {line}", file=sys.stderr)
+    return code
 
 
 def wide_console(min_width: int = 120) -> Console:
     """A console wide enough for the tables even when piped (CI logs, notes)."""
     return Console(width=max(Console().width, min_width))
+
+
+def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,
+               required: bool = False, default: Path | None = None) -> None:
+    """``-o/--out`` on every command that writes (``--output`` kept as an alias)."""
+    p.add_argument("-o", "--out", "--output", dest="out", type=Path, metavar=metavar,
+                   required=required, default=default, help=help)

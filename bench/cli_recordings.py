@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
 from rich.table import Table
 
-from bench.cli_common import error, wide_console
+from bench.cli_common import add_output, error, wide_console
 from recordings import RecordingError, check, recover
 from recordings import open as open_recording
 
@@ -24,18 +25,18 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_check)
     v = rs.add_parser("recover", help="write every complete chunk of a cut-off file")
     v.add_argument("file", type=Path)
-    v.add_argument("-o", "--output", type=Path, required=True)
+    add_output(v, "OUT.mcap", "the recovered recording to write", required=True)
     v.set_defaults(func=run_recover)
     e = rs.add_parser("export", help="tables as csv/parquet; CAN frames as .asc/.blf")
     e.add_argument("file", type=Path)
     e.add_argument("--format", choices=("csv", "parquet"), default="csv")
-    e.add_argument("-o", "--output", type=Path, help="output folder (default: beside FILE)")
+    add_output(e, "DIR", "output folder (default: beside FILE)")
     e.add_argument("--can", type=Path, metavar="ASC_OR_BLF", help="also write CAN frames")
     e.set_defaults(func=run_export)
 
     p = sub.add_parser("replay", help="convert a recording to Rerun (.rrd) and/or serve it")
     p.add_argument("file", type=Path)
-    p.add_argument("-o", "--output", type=Path, metavar="OUT.rrd")
+    add_output(p, "OUT.rrd", "the .rrd to write (default: beside FILE)")
     p.add_argument("--serve", action="store_true",
                    help="serve the web viewer on 127.0.0.1 (Ctrl-C to stop)")
     p.add_argument("--web-port", type=int, default=9090)
@@ -62,7 +63,8 @@ def run_info(args: argparse.Namespace) -> int:
         console.print(t)
         console.print(f"events: {len(rec.events)} "
                       f"({', '.join(sorted({e.kind for e in rec.events})) or 'none'}); "
-                      f"CAN frames: {len(rec.can_frames)}")
+                      f"CAN frames: {len(rec.can_frames)} raw, {len(rec.can_signals)} decoded; "
+                      f"loop statistics: {len(rec.loop_stats)}")
         for name, md in rec.metadata.items():
             keys = ", ".join(f"{k}={v}" if isinstance(v, str | int | float) and
                              len(str(v)) < 40 else k for k, v in md.items())
@@ -83,12 +85,13 @@ def run_check(args: argparse.Namespace) -> int:
 
 def run_recover(args: argparse.Namespace) -> int:
     try:
-        rep = recover(args.file, args.output)
-        n = len(open_recording(args.output).channels)
+        _writable_file(args.out)
+        rep = recover(args.file, args.out)
+        n = len(open_recording(args.out).channels)
     except RecordingError as e:
         return error(str(e))
     print(f"recovered {rep.chunks} complete chunks ({rep.messages} messages, {n} channels) "
-          f"from {args.file} into {args.output}")
+          f"from {args.file} into {args.out}")
     for p in rep.problems:
         print(f"  - {p}")
     return 0
@@ -99,7 +102,7 @@ def run_export(args: argparse.Namespace) -> int:
 
     try:
         rec = open_recording(args.file)
-        out = args.output or args.file.parent
+        out = args.out or args.file.parent
         for path in export_tables(rec, args.format, out):
             print(f"wrote {path}")
         if args.can:
@@ -116,7 +119,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
     try:
         rec = open_recording(args.file)
-        out = args.output or args.file.with_suffix(".rrd")
+        out = args.out or args.file.with_suffix(".rrd")
+        _writable_file(out)
         t = time.perf_counter()
         to_rrd(rec, out)
         print(f"wrote {out} ({time.perf_counter() - t:.2f} s)")
@@ -133,3 +137,15 @@ def run_replay(args: argparse.Namespace) -> int:
     except RecordingError as e:
         return error(str(e))
     return 0
+
+
+def _writable_file(path: Path) -> None:
+    """Refuse an output that cannot be written before any work (OutputError)."""
+    from prvbench.errors import OutputError
+    from prvbench.files import ensure_writable_dir
+
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; expected the name of a file to write")
+    ensure_writable_dir(path.parent if str(path.parent) else Path("."))
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{path}: exists and is not writable")

@@ -8,20 +8,21 @@ from pathlib import Path
 
 from rich.console import Console
 
-from bench.cli_common import error, wide_console
-from bench.plan import PlanError, load_plan
-from drivers.config import load_rig_config
-from drivers.errors import ConfigError, DriverError
+from bench.cli_common import add_output, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run a test plan (default: the paper's Fig.4 campaign)",
                        description="Run a test plan on the rig: bring it up, knock, capture, "
-                                   "record, run the twin alongside, write the report.")
+                                   "record, run the twin alongside, write the report. Ends "
+                                   "with the verdict (PASS only when every planned knock ran "
+                                   "and met its tolerances).")
     r.add_argument("plan", nargs="?", default="fig4",
                    help="shipped plan name (fig4) or a plan TOML (default: fig4)")
     r.add_argument("--rig", default="sim", help="shipped rig (sim, ni) or a rig TOML")
-    r.add_argument("--out", type=Path, default=Path("prvbench-out"), metavar="DIR")
+    add_output(r, "DIR", "output folder (default: prvbench-out)", default=Path("prvbench-out"))
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier run in the output folder (else it is refused)")
     r.add_argument("--live", nargs="?", const="serve", default=None, metavar="MODE",
                    help="stream to Rerun: serve (web viewer on 127.0.0.1, default), spawn, "
                         "or a rerun+http:// URL")
@@ -59,37 +60,38 @@ class StatusLine:
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    from bench.run import run
+    from bench.plan import load_plan
+    from bench.run import prepare_output, run
+    from drivers.config import load_rig_config
 
     console = wide_console(120)
-    try:
-        plan = load_plan(args.plan)
-        rig = load_rig_config(args.rig)
-    except (PlanError, ConfigError) as e:
-        return error(str(e))
+    # Everything a user can get wrong is checked before any hardware or operator step.
+    plan = load_plan(args.plan)
+    rig = load_rig_config(args.rig)
+    prepare_output(args.out, args.overwrite)
     live = None
     if args.live:
         from bench.live_view import LiveView
 
-        try:
-            live = LiveView(args.live)
-        except Exception as e:
-            return error(f"live view ({args.live}) could not start: {e}")
-        console.print(f"live view: {live.url}" + (" (open http://127.0.0.1:9090)"
-                                                   if args.live == "serve" else ""))
+        live = LiveView(args.live)
+        console.print(f"live view: {live.link}")
     console.print(f"prvbench run: plan {plan.name} ({plan.knocks()} knocks in "
                   f"{len(plan.cases)} cases) on {rig.name} -> {args.out}")
     t0 = time.monotonic()
     try:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
-                  status=StatusLine(console, plan.knocks()), report=not args.no_report)
-    except (ValueError, DriverError) as e:
-        return error(str(e))
+                  status=StatusLine(console, plan.knocks()), report=not args.no_report,
+                  overwrite=True)
     finally:
         if live is not None:
             live.close()
     console.print(" " * 100, end="\r")
-    console.print(f"{res.outcome}: {res.message} ({time.monotonic() - t0:.1f} s)")
+    took = f"({time.monotonic() - t0:.1f} s)"
+    console.print(f"done: {res.message} {took}" if res.outcome == "done" else
+                  f"stopped ({res.outcome}) after {len(res.knocks)} complete knocks {took}",
+                  highlight=False)
+    for w in res.warnings:
+        console.print(f"[yellow]warning:[/] {w}", highlight=False)
     console.print(f"recordings: {len(res.recordings)} in {res.out_dir}")
     if res.rrd:
         console.print(f"rerun: {res.rrd}  (prvbench replay or: rerun {res.rrd})")
@@ -98,4 +100,6 @@ def run_cli(args: argparse.Namespace) -> int:
     if res.outcome != "done":
         console.print("[bold]outputs are in the safe state (knock released, dump open, "
                       "pump off)[/]")
+    colour = "green" if res.verdict.passed else "red"
+    console.print(f"[bold {colour}]verdict: {res.verdict.line()}[/]", highlight=False)
     return res.exit_code

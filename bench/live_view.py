@@ -38,12 +38,15 @@ class LiveView:
             _wait_port(grpc_port)
             self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
             self.rec.connect_grpc(self.url)
+            self.link = viewer_link(web_port, self.url)
         elif mode == "spawn":
             self.rec.spawn()
             self.url = "spawned viewer"
+            self.link = "a native Rerun viewer window"
         else:
             self.url = mode
             self.rec.connect_grpc(mode)
+            self.link = mode
         self.rec.send_blueprint(blueprint())
 
     def _send(self, path: str, t: np.ndarray, v: np.ndarray) -> None:
@@ -70,6 +73,14 @@ class LiveView:
         finally:
             if self.proc is not None:
                 stop_serving(self.proc)
+
+
+def viewer_link(web_port: int, grpc_url: str) -> str:
+    """The web viewer's address with the data source in it: the bare address opens
+    Rerun's welcome page, not the stream."""
+    from urllib.parse import quote
+
+    return f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}"
 
 
 def serve_empty(web_port: int, grpc_port: int):

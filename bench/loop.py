@@ -23,7 +23,7 @@ import numpy as np
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import LiveTwin
 from bench.plan import Plan, PlanCase
-from bench.prompts import Prompter
+from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
 from drivers.config import RigConfig
 from drivers.daq import Chunk, DAQBackend, open_daq
@@ -47,6 +47,23 @@ class RunAbortedError(RuntimeError):
 
 class RunFailedError(RuntimeError):
     """The procedure could not go on (no steady state, no knock, consumer failure)."""
+
+
+def end_status(error: BaseException | None) -> tuple[str, str]:
+    """(status, cause) of a case, recording or run that ended with ``error`` (None: it
+    completed). Status is one of analysis.verdict.END_VERDICT's keys."""
+    if error is None:
+        return "complete", ""
+    if isinstance(error, InterlockTripError):
+        t = error.trip
+        return "interlock", f"interlock {t.cause} on {t.channel}: {t.message}"
+    if isinstance(error, RunAbortedError | KeyboardInterrupt):
+        return "aborted", str(error) or "interrupted (Ctrl-C)"
+    if isinstance(error, PromptDeclinedError):
+        return "aborted", f"operator abort: {error}"
+    if isinstance(error, RunFailedError):
+        return "failed", f"procedure failure: {error}"
+    return "failed", f"{type(error).__name__}: {error}"
 
 
 @dataclass
@@ -104,6 +121,7 @@ class CaseRun:
         self.pre = deque()
         self.stats = LoopStats(rig.chunk_s)
         self.outcomes: list[KnockOutcome] = []
+        self.warnings: list[str] = []
         self.recordings: list[Path] = []   # every file this run opened, finished or not
         self.phase = "setup"
         self._last_stats_t = 0.0
@@ -142,6 +160,7 @@ class CaseRun:
                 self._go_safe("case done")
         except BaseException as e:
             self._go_safe(f"{type(e).__name__}: {e}")
+            self._report_unfired_faults()
             self._finish_recording(e)
             raise
         finally:
@@ -324,6 +343,8 @@ class CaseRun:
             "windows": asdict(self.plan.windows), "steady_state": asdict(self.plan.steady),
             "interlocks": asdict(self.plan.interlocks), "tolerances": self.plan.tolerances,
             "operator": getpass.getuser(), "host": platform.node(),
+            "planned_knocks": self.plan.knocks(),
+            "planned_cases": {c.id: c.repetitions for c in self.plan.cases},
             "knock_delay_s": self.rig.sim.knock_delay_s,
             "calibrations": {ch.name: {"kind": ch.calibration.kind,
                                        "coeffs": list(ch.calibration.coeffs),
@@ -348,11 +369,14 @@ class CaseRun:
         if self.rec is None:
             return
         try:
+            status, cause = end_status(error)
             if error is not None and not isinstance(error, InterlockTripError):
-                aborted = isinstance(error, RunAbortedError | KeyboardInterrupt)
-                kind = "abort" if aborted else "error"
-                self._event(kind, str(error) or type(error).__name__,
+                self._event("abort" if status == "aborted" else "error", cause,
                             safe_state_index=self.safe_index)
+            # how this recording ended: analysis never calls an early end PASS
+            self.rec.metadata("prvbench.end", {
+                "status": status, "cause": cause, "ended_s": self._now(),
+                "trip": None if self.trip is None else _finite(asdict(self.trip))})
             s = self.stats.summary()
             s["queue_depth"] = self.rec.queue_depth
             self.rec.loop_stats(self._now(), **s)
@@ -427,7 +451,19 @@ class CaseRun:
             self._step()
         self._set_phase("finalise")
         self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
+        if rep == self.pcase.repetitions:
+            self._report_unfired_faults()
         self._finish_recording()
+
+    def _report_unfired_faults(self) -> None:
+        """An injected fault that never acted is said so: a test of an interlock whose
+        fault never came must not read as a pass of that interlock."""
+        if self.daq is None:
+            return
+        for text in self.daq.faults_not_fired():
+            msg = f"case {self.pcase.id}: injected fault {text}"
+            self.warnings.append(msg)
+            self._event("fault_not_fired", msg)
 
 
 def _settling_time(t: np.ndarray, p2v: np.ndarray, t_knock: float, frac: float) -> float | None:
@@ -441,6 +477,11 @@ def _settling_time(t: np.ndarray, p2v: np.ndarray, t_knock: float, frac: float) 
     if t[out[-1]] >= t[-1] - 0.02:
         return None
     return float(t[out[-1]] - t_knock)
+
+
+def _finite(d: dict) -> dict:
+    """NaN and inf become None (recordings hold strict JSON)."""
+    return {k: None if isinstance(v, float) and not np.isfinite(v) else v for k, v in d.items()}
 
 
 def outcome_json(o: KnockOutcome) -> dict:

@@ -1,35 +1,56 @@
 """``bench.run``: a whole test plan on a rig, for the CLI, automation and notebooks.
 
-Returns where everything went and how it ended; never leaves an output energised.
-Exit codes (the CLI's): 0 done, 2 bad plan/config, 3 interlock trip, 4 procedure
-failure, 130 SIGINT, 143 SIGTERM.
+Returns where everything went, how it ended and its verdict (``analysis.verdict``:
+PASS only when every planned knock ran to completion and met its tolerances). A trip,
+a failure, an operator abort or a signal drives the outputs to the rig's safe state;
+what that state holds on the hardware is the wiring's job (README, "Wiring the rig
+safely").
+
+Exit codes (the CLI's): 0 PASS, 1 every knock ran but the verdict is not PASS, 2 bad
+plan/config/output, 3 interlock trip, 4 procedure failure or operator abort, 129 SIGHUP,
+130 SIGINT, 143 SIGTERM.
 """
 
 from __future__ import annotations
 
 import gc
 import json
+import shutil
 import signal
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from analysis.verdict import Judgement, Verdict, judge, run_end
 from bench.interlocks import InterlockTripError
-from bench.loop import CaseRun, KnockOutcome, RunAbortedError, RunFailedError, outcome_json
+from bench.loop import (
+    CaseRun,
+    KnockOutcome,
+    RunAbortedError,
+    RunFailedError,
+    end_status,
+    outcome_json,
+)
 from bench.plan import Plan, load_plan
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.config import RigConfig, load_rig_config
+from drivers.errors import ConfigError
+from prvbench.errors import OutputError
 from sim import Parameters
 
 SWITCH_INTERVAL_S = 0.0001
-EXIT = {"done": 0, "interlock": 3, "failed": 4, "SIGINT": 130, "SIGTERM": 143}
+EXIT = {"done": 0, "interlock": 3, "failed": 4, "SIGHUP": 129, "SIGINT": 130,
+        "SIGTERM": 143}
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+RUN_FILES = ("run.json", "*.mcap", "*.rrd", "report")
 
 
 @dataclass
 class RunResult:
-    outcome: str                    # done | interlock | failed | SIGINT | SIGTERM
+    outcome: str                    # done | interlock | failed | SIGINT | SIGTERM | SIGHUP
     message: str
     out_dir: Path
     recordings: list[Path] = field(default_factory=list)
@@ -37,14 +58,22 @@ class RunResult:
     rrd: Path | None = None
     report: Path | None = None
     trip: dict | None = None
+    end_status: str = "complete"    # analysis.verdict.END_VERDICT key
+    verdict: Judgement = field(default_factory=lambda: Judgement(Verdict.INCOMPLETE,
+                                                                 "not judged yet"))
+    cases: dict[str, Judgement] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def exit_code(self) -> int:
+        if self.outcome == "done":
+            return 0 if self.verdict.passed else 1
         return EXIT[self.outcome]
 
 
 class _Signals:
-    """SIGINT/SIGTERM set a flag the loop checks every chunk (main thread only)."""
+    """SIGINT/SIGTERM/SIGHUP set a flag the loop checks every chunk (main thread only):
+    a closed terminal or SSH session stops the run safely, like Ctrl-C."""
 
     def __init__(self, flag: list):
         self.flag = flag
@@ -52,8 +81,10 @@ class _Signals:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self.old[sig] = signal.signal(sig, self._handle)
+            for name in STOP_SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self.old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum, frame):
@@ -66,23 +97,44 @@ class _Signals:
             signal.signal(sig, h)
 
 
+def prepare_output(out: Path, overwrite: bool) -> Path:
+    """The run's folder: refused if it holds an earlier run, unless ``overwrite`` (which
+    removes that run's files: run.json, recordings, .rrd files, report/)."""
+    earlier = [p for pat in RUN_FILES for p in out.glob(pat)] if out.is_dir() else []
+    if earlier and not overwrite:
+        n = sum(1 for p in earlier if p.suffix == ".mcap")
+        raise OutputError(f"{out}: holds an earlier run ({n} recordings"
+                          f"{', run.json' if (out / 'run.json').exists() else ''}); choose "
+                          "another --out or give --overwrite to replace it")
+    for p in earlier:
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+    from prvbench.files import ensure_writable_dir
+
+    return ensure_writable_dir(out)
+
+
 def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         out_dir: str | Path = "prvbench-out", *, speed: str | None = None,
         yes: bool = False, live=None, params: Parameters | None = None,
-        status=None, report: bool = True, rrd: bool = True) -> RunResult:
+        status=None, report: bool = True, rrd: bool = True,
+        overwrite: bool = False) -> RunResult:
     plan = plan if isinstance(plan, Plan) else load_plan(plan)
     rig = rig if isinstance(rig, RigConfig) else load_rig_config(rig)
     if speed is not None:
         if speed not in ("realtime", "max"):
-            raise ValueError(f"speed must be 'realtime' or 'max', got {speed!r}")
+            raise ConfigError(f"speed must be 'realtime' or 'max', got {speed!r}")
         if rig.backend != "sim":
-            raise ValueError("--speed applies to the simulated rig only")
+            raise ConfigError(f"{rig.origin}: --speed applies to the simulated rig only "
+                              f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output(Path(out_dir), overwrite)
     auto = "yes (auto: --yes)" if yes else ("yes (auto: simulated rig)"
                                             if rig.backend == "sim" else None)
     result = RunResult("done", "", out)
+    started = time.time()
     # The consumers (recorder, twin, CAN reader) are Python threads: with the default
     # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
     old_switch = sys.getswitchinterval()
@@ -102,20 +154,39 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         gc.collect()
     if result.outcome == "done":
         result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
-    (out / "run.json").write_text(json.dumps({
-        "outcome": result.outcome, "message": result.message, "plan": plan.name,
-        "rig": rig.name, "recordings": [str(p) for p in result.recordings],
-        "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip}, indent=2))
+    _judge(plan, result)
+    _write_run_record(plan, rig, result, started)
     if rrd and result.recordings:
         result.rrd = write_run_rrd(result.recordings, out / f"{plan.name}.rrd")
     if report and result.recordings:
-        try:
-            from analysis.report import write_report
+        from analysis.report import write_report
 
-            result.report = write_report(result.recordings, out / "report", plan=plan)
-        except ImportError:
-            result.report = None
+        result.report = write_report(result.recordings, out / "report", plan=plan,
+                                     end=run_end(result.end_status, result.message))
     return result
+
+
+def _judge(plan: Plan, result: RunResult) -> None:
+    """The run's verdict from its recordings (tolerances included, report or not)."""
+    from analysis.knock import analyse
+
+    knocks = [analyse(p, plan.tolerances) for p in result.recordings]
+    result.verdict, result.cases = judge(knocks, {c.id: c.repetitions for c in plan.cases},
+                                         run_end(result.end_status, result.message))
+
+
+def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> None:
+    (result.out_dir / "run.json").write_text(json.dumps({
+        "verdict": result.verdict.as_dict(),
+        "cases": {cid: j.as_dict() for cid, j in result.cases.items()},
+        "outcome": result.outcome, "message": result.message,
+        "end": {"status": result.end_status, "cause": result.message},
+        "exit_code": result.exit_code, "plan": plan.name, "plan_file": plan.origin,
+        "planned": {c.id: c.repetitions for c in plan.cases}, "tolerances": plan.tolerances,
+        "rig": rig.name, "started": started, "ended": time.time(),
+        "recordings": [str(p) for p in result.recordings],
+        "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
+        "warnings": result.warnings}, indent=2))
 
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
@@ -129,7 +200,7 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
             try:
                 result.knocks += runner.run()
             except InterlockTripError as e:
-                result.outcome, result.message = "interlock", str(e)
+                result.outcome, result.message = "interlock", end_status(e)[1]
                 result.trip = {"cause": e.trip.cause, "channel": e.trip.channel,
                                "sample_index": e.trip.sample_index,
                                "safe_state_index": runner.safe_index,
@@ -141,16 +212,18 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                                # time a check needs, e.g. 50 ms for a stuck sensor)
                                "onset_latency_chunks": None if runner.safe_index is None else
                                (runner.safe_index - e.trip.sample_index) / rig.chunk_samples}
+                result.end_status = "interlock"
             except RunAbortedError as e:
-                result.outcome = "SIGINT" if e.code == 130 else "SIGTERM"
-                result.message = str(e)
+                result.outcome = {v: k for k, v in EXIT.items()}.get(e.code, "SIGTERM")
+                result.end_status, result.message = end_status(e)
             except (RunFailedError, PromptDeclinedError) as e:
-                result.outcome, result.message = "failed", str(e)
+                result.outcome = "failed"
+                result.end_status, result.message = end_status(e)
             finally:
                 result.knocks += [o for o in runner.outcomes if o not in result.knocks]
-                # only this run's files: an output folder may hold older runs
                 result.recordings += [p for p in runner.recordings
                                       if p not in result.recordings]
+                result.warnings += runner.warnings
             if result.outcome != "done":
                 break
 
@@ -178,4 +251,4 @@ def write_run_rrd(recordings: list[Path], out: Path) -> Path:
     return out
 
 
-__all__ = ["RunResult", "run", "write_run_rrd"]
+__all__ = ["RunResult", "prepare_output", "run", "write_run_rrd"]

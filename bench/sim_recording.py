@@ -42,4 +42,6 @@ def write_sim_recording(r: SimResult, path: str | Path, operator: str | None = N
                 rec.write_block(h, s, r[name][s:s + BLOCK])
         rec.event("phase", (n - 1) / r.rate_hz, "simulation end", sample_index=n - 1,
                   phase="done")
+        rec.metadata("prvbench.end", {"status": "complete", "cause": "",
+                                      "ended_s": (n - 1) / r.rate_hz})
     return path

@@ -176,6 +176,11 @@ class DAQBackend(ABC):
     def is_safe(self) -> bool:
         return all(self.line_state[k] == v for k, v in SAFE_STATE.items())
 
+    # -- optional hooks (no-op defaults; the loop never asks which backend it has) ------
+    def faults_not_fired(self) -> list[str]:
+        """Injected faults configured for this backend that never acted (simulated rig)."""
+        return []
+
     # -- hooks ----------------------------------------------------------------------
     @abstractmethod
     def _start_impl(self) -> None: ...

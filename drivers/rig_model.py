@@ -89,6 +89,7 @@ class RigModel:
         nch = len(config.channels)
         self._zi = [None] * nch
         self._stuck: dict[str, float] = {}
+        self.faults_fired: set[int] = set()
         self._lsb = [(c.max_v - c.min_v) / 2 ** config.sim.adc_bits for c in config.channels]
 
     # -- inputs (called by the backend between reads, timed to the next sample) --------
@@ -140,10 +141,16 @@ class RigModel:
             self._prev = None
 
     def fault_active(self, kind: str, t_s: float, channel: str = "") -> FaultConfig | None:
-        for f in self.config.sim.faults:
+        for i, f in enumerate(self.config.sim.faults):
             if f.kind == kind and (not channel or f.channel == channel) and f.active(t_s):
+                self.faults_fired.add(i)
                 return f
         return None
+
+    def faults_not_fired(self) -> list[FaultConfig]:
+        """Configured faults that never acted (their start lay after the case ended, or
+        the condition they act on never came)."""
+        return [f for i, f in enumerate(self.config.sim.faults) if i not in self.faults_fired]
 
     # -- true signals -----------------------------------------------------------------
     def _idle_values(self) -> dict[str, float]:
@@ -230,15 +237,16 @@ class RigModel:
             out[i, :n] = np.round(v / lsb) * lsb
 
     def _apply_faults(self, ch, v: np.ndarray, k0: int, n: int) -> np.ndarray:
-        faults = [f for f in self.config.sim.faults if f.channel == ch.name]
+        faults = [(i, f) for i, f in enumerate(self.config.sim.faults) if f.channel == ch.name]
         if not faults:
             return v
         t = (k0 + np.arange(n)) / self.rate
         v = np.array(v, dtype=float)
-        for f in faults:
+        for i, f in faults:
             act = (t >= f.start_s) & (t < f.end_s)
             if not act.any():
                 continue
+            self.faults_fired.add(i)
             if f.kind == "open_wire":      # a floating input rails high
                 v[act] = ch.max_v + 0.5
             elif f.kind == "stuck":        # frozen at the value when it stuck

@@ -81,6 +81,12 @@ class SimRigBackend(DAQBackend):
         elif line == "dump":
             self.model.set_dump(state, k)
 
+    def faults_not_fired(self) -> list[str]:
+        end = self.read_index / self.rate_hz
+        return [f"{f.kind}{' on ' + f.channel if f.channel else ''} at start_s = "
+                f"{f.start_s:g} s never acted (the case ended at {end:.2f} s)"
+                for f in self.model.faults_not_fired()]
+
     def wait_for_reader(self, frames_received, timeout_s: float = 1.0) -> None:
         """Block until a bench-side reader has counted every frame the simulated gateway
         sent (``frames_received()`` returns its count). At full speed the rig outruns

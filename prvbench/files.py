@@ -7,6 +7,8 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
+from prvbench.errors import OutputError
+
 
 def shipped_or_path(name_or_path: str | Path, package: str, shipped: dict[str, str]) -> Path:
     """A shipped file by short name (package data under ``data/``) or a user's path."""
@@ -25,3 +27,16 @@ def read_toml(path: Path, error: type[Exception], what: str) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise error(f"{path}: not valid TOML ({e})") from None
+
+
+def ensure_writable_dir(path: Path) -> Path:
+    """Create ``path`` (and parents) and check a file can be written there, before any
+    long work starts; raises :class:`OutputError` naming it."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".prvbench-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(f"{path}: cannot write output here ({e.strerror or e})") from None
+    return path

@@ -58,8 +58,17 @@ def _read_varint(buf: memoryview, i: int) -> tuple[int, int]:
         shift += 7
 
 
+def _text(seg: memoryview, name: str) -> str:
+    try:
+        return bytes(seg).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise RecordingError(f"the {name} field of a sample block is not UTF-8 ({e})") from None
+
+
 def decode_block(data: bytes) -> tuple[dict, np.ndarray]:
-    """(fields, float32 values) of a SampleBlock; tolerant of field order and unknown fields."""
+    """(fields, float32 values) of a SampleBlock; tolerant of field order and unknown fields.
+    Anything malformed (truncated, a values field that is not whole float32s, text that is
+    not UTF-8) raises RecordingError."""
     buf = memoryview(data)
     i = 0
     fields: dict = {"channel": "", "unit": "", "rate_hz": 0.0, "first_index": 0, "source": ""}
@@ -73,6 +82,8 @@ def decode_block(data: bytes) -> tuple[dict, np.ndarray]:
             if field == F_FIRST_INDEX:
                 fields["first_index"] = v
         elif wire == 1:
+            if i + 8 > len(buf):
+                raise RecordingError("truncated fixed64 field in a sample block")
             if field == F_RATE:
                 fields["rate_hz"] = struct.unpack_from("<d", buf, i)[0]
             i += 8
@@ -83,14 +94,19 @@ def decode_block(data: bytes) -> tuple[dict, np.ndarray]:
                 raise RecordingError("truncated field in a sample block")
             i += n
             if field == F_VALUES:
+                if n % 4:
+                    raise RecordingError(f"sample block values of {n} bytes are not whole "
+                                         "float32 samples (4 bytes each)")
                 chunks.append(np.frombuffer(seg, dtype="<f4"))
             elif field == F_CHANNEL:
-                fields["channel"] = bytes(seg).decode()
+                fields["channel"] = _text(seg, "channel")
             elif field == F_UNIT:
-                fields["unit"] = bytes(seg).decode()
+                fields["unit"] = _text(seg, "unit")
             elif field == F_SOURCE:
-                fields["source"] = bytes(seg).decode()
+                fields["source"] = _text(seg, "source")
         elif wire == 5:
+            if i + 4 > len(buf):
+                raise RecordingError("truncated fixed32 field in a sample block")
             if field == F_VALUES:
                 chunks.append(np.frombuffer(buf[i:i + 4], dtype="<f4"))
             i += 4

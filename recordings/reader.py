@@ -7,7 +7,10 @@ file's chunk index), never the whole file.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
+import struct
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -19,6 +22,7 @@ from mcap.reader import make_reader
 from recordings import schemas as sc
 from recordings.encoding import decode_block
 from recordings.errors import RecordingError, require_mcap_file
+from recordings.integrity import verify
 from recordings.writer import MAX_BLOCK_S
 
 CAN_DTYPE = np.dtype([("t_s", "f8"), ("arbitration_id", "u4"), ("is_extended_id", "?"),
@@ -73,9 +77,12 @@ class Recording:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         require_mcap_file(self.path)
+        self.integrity = verify(self.path)   # altered bytes never read as data
         self._fh = self.path.open("rb")
         try:
-            self._reader = make_reader(self._fh)
+            # chunk CRCs checked again on every read (the only check for files whose
+            # writer left the data-section CRC out)
+            self._reader = make_reader(self._fh, validate_crcs=True)
             self.header = self._reader.get_header()
             summary = self._reader.get_summary()
         except Exception as e:  # McapError, struct and zstd errors alike: one message
@@ -105,9 +112,23 @@ class Recording:
         self.close()
 
     # -- summary-level facts ----------------------------------------------------------
-    @property
+    @cached_property
     def start_time_ns(self) -> int:
-        return int(self.metadata.get("prvbench.recording", {}).get("start_time_ns", 0))
+        raw = self.metadata.get("prvbench.recording", {}).get("start_time_ns", 0)
+        with self._malformed("metadata prvbench.recording", "start_time_ns"):
+            return int(raw)
+
+    @contextlib.contextmanager
+    def _malformed(self, where: str, what: str):
+        """Any error decoding a payload becomes a RecordingError naming where it is."""
+        try:
+            yield
+        except RecordingError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError,
+                UnicodeDecodeError, struct.error, OverflowError) as e:
+            raise RecordingError(f"{self.path}: {where}: malformed {what} "
+                                 f"({type(e).__name__}: {e})") from None
 
     @property
     def sample_topics(self) -> list[str]:
@@ -157,7 +178,10 @@ class Recording:
         out = {}
         for topic, blocks in parts.items():
             meta = self.topics[topic].metadata
-            rate = float(meta.get("rate_hz", "nan"))
+            with self._malformed(f"channel {topic}", "rate_hz in its channel metadata"):
+                rate = float(meta.get("rate_hz", "nan"))
+                if not (math.isfinite(rate) and rate > 0):
+                    raise ValueError(f"rate_hz must be a finite number > 0, got {rate!r}")
             blocks.sort(key=lambda b: b[0])
             first = blocks[0][0] if blocks else 0
             idx = None
@@ -206,44 +230,35 @@ class Recording:
             raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
         return self._channels(topics, t0_s, t1_s)
 
-    def _json_messages(self, topic: str) -> list[dict]:
+    def _json_messages(self, topic: str, build=None) -> list:
+        """Every message of a JSON topic, each turned into a row by ``build`` (default:
+        the object itself); a malformed payload raises RecordingError naming it."""
         if topic not in self.topics:
             return []
         out = []
         for _s, _ch, msg in self._iter([topic]):
-            try:
-                out.append(json.loads(msg.data))
-            except ValueError as e:
-                raise RecordingError(f"{self.path}: {topic} at log time {msg.log_time}: "
-                                     f"bad JSON ({e})") from None
+            with self._malformed(f"{topic} message at log time {msg.log_time}", "payload"):
+                obj = json.loads(msg.data)
+                if not isinstance(obj, dict):
+                    raise TypeError(f"expected a JSON object, got {type(obj).__name__}")
+                out.append(obj if build is None else build(obj))
         return out
 
     @cached_property
     def events(self) -> list[Event]:
-        return [Event(e["kind"], float(e["t_s"]), e.get("message", ""), e.get("sample_index"),
-                      e.get("data", {})) for e in self._json_messages(sc.TOPIC_EVENTS)]
+        return self._json_messages(sc.TOPIC_EVENTS, _event)
 
     @cached_property
     def can_frames(self) -> np.ndarray:
         """Every raw CAN frame, in time order (structured array, CAN_DTYPE)."""
-        rows = []
-        for b in self._json_messages(sc.TOPIC_CAN_FRAMES):
-            n = len(b["t_s"])
-            ext = b.get("is_extended_id", [False] * n)
-            dec = b.get("decoded", [True] * n)
-            rows += [(b["t_s"][i], b["arbitration_id"][i], ext[i], b["dlc"][i],
-                      bytes.fromhex(b["data"][i]), b["direction"][i] == "rx", dec[i])
-                     for i in range(n)]
+        rows = [r for blk in self._json_messages(sc.TOPIC_CAN_FRAMES, _frames) for r in blk]
         arr = np.array(rows, dtype=CAN_DTYPE) if rows else np.zeros(0, dtype=CAN_DTYPE)
         return arr[np.argsort(arr["t_s"], kind="stable")]
 
     @cached_property
     def can_signals(self) -> list[dict]:
         """Decoded CAN frames, one dict each: t_s, message, signals."""
-        out = []
-        for blk in self._json_messages(sc.TOPIC_CAN_SIGNALS):
-            out += [{"t_s": t, "message": m, "signals": s}
-                    for t, m, s in zip(blk["t_s"], blk["message"], blk["signals"], strict=True)]
+        out = [r for blk in self._json_messages(sc.TOPIC_CAN_SIGNALS, _signals) for r in blk]
         out.sort(key=lambda d: d["t_s"])
         return out
 
@@ -254,6 +269,64 @@ class Recording:
     def duration_s(self) -> float:
         ends = [c.t_s[-1] + 1.0 / c.rate_hz for c in self.channels.values() if len(c)]
         return max(ends) if ends else 0.0
+
+
+def _number(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{what} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _columns(b: dict, names: tuple[str, ...], optional: dict[str, Any]) -> dict[str, list]:
+    """Parallel arrays of a block message, all of one length (optional ones filled)."""
+    cols = {k: b[k] for k in names}
+    n = len(cols[names[0]])
+    for k, fill in optional.items():
+        cols[k] = b.get(k, [fill] * n)
+    for k, v in cols.items():
+        if not isinstance(v, list) or len(v) != n:
+            raise ValueError(f"{k!r} must be a list of {n} values like {names[0]!r}")
+    return cols
+
+
+def _event(e: dict) -> Event:
+    if not isinstance(e["kind"], str):
+        raise TypeError(f"kind must be a string, got {e['kind']!r}")
+    idx = e.get("sample_index")
+    if idx is not None and (isinstance(idx, bool) or not isinstance(idx, int)):
+        raise TypeError(f"sample_index must be an integer, got {idx!r}")
+    data = e.get("data", {})
+    if not isinstance(data, dict):
+        raise TypeError(f"data must be an object, got {data!r}")
+    return Event(e["kind"], _number(e["t_s"], "t_s"), str(e.get("message", "")), idx, data)
+
+
+def _frames(b: dict) -> list[tuple]:
+    c = _columns(b, ("t_s", "arbitration_id", "dlc", "data", "direction"),
+                 {"is_extended_id": False, "decoded": True})
+    rows = []
+    for i in range(len(c["t_s"])):
+        data = bytes.fromhex(c["data"][i])
+        if c["direction"][i] not in ("rx", "tx"):
+            raise ValueError(f"direction must be rx or tx, got {c['direction'][i]!r}")
+        if len(data) > 64 or int(c["dlc"][i]) != len(data):
+            raise ValueError(f"frame {i}: dlc {c['dlc'][i]!r} does not match {len(data)} "
+                             "data bytes")
+        rows.append((_number(c["t_s"][i], "t_s"), int(c["arbitration_id"][i]),
+                     bool(c["is_extended_id"][i]), len(data), data, c["direction"][i] == "rx",
+                     bool(c["decoded"][i])))
+    return rows
+
+
+def _signals(b: dict) -> list[dict]:
+    c = _columns(b, ("t_s", "message", "signals"), {})
+    out = []
+    for t, m, s in zip(c["t_s"], c["message"], c["signals"], strict=True):
+        if not isinstance(m, str) or not isinstance(s, dict):
+            raise TypeError(f"message must be a string and signals an object, got {m!r}, "
+                            f"{s!r}")
+        out.append({"t_s": _number(t, "t_s"), "message": m, "signals": s})
+    return out
 
 
 def _maybe_json(v: str) -> Any:

@@ -17,6 +17,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError, require_mcap_file
+from recordings.integrity import CRC_MARK
 
 
 @dataclass
@@ -116,8 +117,8 @@ def recover(path: str | Path, out: str | Path) -> CheckReport:
     if header is None:
         raise RecordingError(f"{src}: no MCAP header record survived; nothing to recover")
     with dst.open("wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD)
-        w.start(profile=header.profile, library=header.library or "prvbench recover")
+        w = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        w.start(profile=header.profile, library=f"prvbench recover {CRC_MARK}")
         schema_map: dict[int, int] = {}
         chan_map: dict[int, int] = {}
         for r in records:

@@ -14,7 +14,7 @@ from functools import cache
 from google.protobuf import descriptor_pb2
 
 PROFILE = "prvbench"
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"   # 2: data-section and summary CRCs always written
 
 SAMPLE_BLOCK = "prvbench.SampleBlock"
 EVENT = "prvbench.Event"

@@ -25,6 +25,7 @@ from mcap.writer import CompressionType, Writer
 from recordings import schemas as sc
 from recordings.encoding import encode_block, encode_block_header
 from recordings.errors import RecordingError
+from recordings.integrity import CRC_MARK
 
 MAX_BLOCK_S = 0.1  # blocks longer than this are split (windowed reads rely on it)
 _STOP = object()
@@ -65,8 +66,9 @@ class Recorder:
             raise RecordingError(f"{self.path}: cannot create recording ({e.strerror})") from None
         self.start_time_ns = int(time.time_ns() if start_time_ns is None else start_time_ns)
         self.flush_every_ns = int(flush_every_s * 1e9)
-        self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._w.start(profile=sc.PROFILE, library=f"prvbench {software_version()}")
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                        enable_data_crcs=True)   # the reader verifies every byte
+        self._w.start(profile=sc.PROFILE, library=f"prvbench {software_version()} {CRC_MARK}")
         self._block_schema = self._w.register_schema(
             sc.SAMPLE_BLOCK, "protobuf", sc.sample_block_descriptor())
         self._json_schemas = {name: self._w.register_schema(name, "jsonschema", data)

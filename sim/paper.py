@@ -14,9 +14,20 @@ PAPER_VALUES: dict[tuple[float, float], dict[str, float]] = {
     (105.0, 5.0): {"p2v_max_bar": 42.0},
 }
 REFERENCE_CASE = (105.0, 10.0)
+# What the paper says without a number (Fig.4: the peak falls as V grows).
+PAPER_NOTES: dict[tuple[float, float], dict[str, str]] = {
+    (250.0, 10.0): {"p2v_max_bar": "below the V = 105 cm3 peak (Fig.4: falls with V)"},
+    (700.0, 10.0): {"p2v_max_bar": "below the V = 250 cm3 peak (Fig.4: falls with V)"},
+}
 
 
 def paper_values(volume_cm3: float | None, q20_lpm: float | None) -> dict[str, float]:
     """The paper's values for a case (empty if the paper gives none for it)."""
     key = (float(volume_cm3 or REFERENCE_CASE[0]), float(q20_lpm or REFERENCE_CASE[1]))
     return PAPER_VALUES.get(key, {})
+
+
+def paper_note(volume_cm3: float | None, q20_lpm: float | None) -> dict[str, str]:
+    """The paper's statements without a number for a case (empty if none)."""
+    key = (float(volume_cm3 or REFERENCE_CASE[0]), float(q20_lpm or REFERENCE_CASE[1]))
+    return PAPER_NOTES.get(key, {})

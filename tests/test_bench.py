@@ -19,6 +19,7 @@ from bench.prompts import Prompter
 from bench.run import run
 from drivers.config import FaultConfig, load_rig_config
 from drivers.daq import SAFE_STATE
+from prvbench.errors import OutputError
 from recordings import check
 
 
@@ -70,13 +71,18 @@ def test_default_plan_runs_every_knock_and_records_it(default_run):
     assert r.rrd is not None and r.rrd.exists()
 
 
-def test_a_rerun_into_the_same_folder_reports_only_its_own_recordings(tmp_path):
+def test_an_earlier_run_is_refused_unless_overwrite_replaces_it(tmp_path):
     plan = load_plan()
     two = replace(plan, cases=(replace(plan.cases[0], repetitions=2),))
     one = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
     assert len(run(two, sim_rig(), tmp_path, report=False, rrd=False).recordings) == 2
-    r = run(one, sim_rig(), tmp_path, report=False, rrd=False)
+    with pytest.raises(OutputError, match=r"holds an earlier run \(2 recordings, run\.json\); "
+                                          r"choose another --out or give --overwrite"):
+        run(one, sim_rig(), tmp_path, report=False, rrd=False)
+    assert len(list(tmp_path.glob("*.mcap"))) == 2      # nothing touched
+    r = run(one, sim_rig(), tmp_path, report=False, rrd=False, overwrite=True)
     assert [p.name for p in r.recordings] == ["fig4_V105_q10_r1.mcap"]
+    assert sorted(p.name for p in tmp_path.glob("*.mcap")) == ["fig4_V105_q10_r1.mcap"]
 
 
 def test_knock_time_is_within_one_sample_of_the_rigs(tmp_path):

@@ -112,7 +112,8 @@ def test_cli_report_folder(tmp_path, fig4_run):
                         "-o", str(tmp_path / "cli"), "--plan", "fig4", "--workers", "2"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert "12 knocks, 4 cases, 0 problems): PASS" in r.stdout
+    assert "12 knocks, 4 cases, 0 problems)" in r.stdout
+    assert "verdict: PASS: 12/12 knocks" in r.stdout
     r = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(tmp_path / "none"),
                         "-o", str(tmp_path / "x")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "not found" in r.stderr

@@ -1,0 +1,162 @@
+"""Verdicts: the one definition of PASS for a knock, a case and a run.
+
+PASS means every planned knock ran to completion and every measured-vs-twin tolerance
+of the plan that applies to it was evaluated and met. Anything else is not PASS:
+
+| verdict    | when                                                                     |
+| ABORTED    | stopped by a signal (SIGINT, SIGTERM, SIGHUP) or by the operator           |
+| INCOMPLETE | stopped by an interlock or a procedure failure, a recording that ended     |
+|            | early or cannot be read, or fewer knocks than planned                      |
+| FAIL       | every planned knock ran, but a tolerance failed, could not be evaluated,   |
+|            | or the analysis found a problem (no knock, no twin)                        |
+| PASS       | none of the above                                                          |
+
+A worse verdict always wins when knocks are combined into a case and cases into a run.
+Each verdict carries its cause in words (the interlock's kind and channel, the signal,
+the failed tolerance), so a technician never has to guess why a run is not PASS.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from enum import StrEnum
+
+
+class Verdict(StrEnum):
+    PASS = "PASS"
+    FAIL = "FAIL"
+    INCOMPLETE = "INCOMPLETE"
+    ABORTED = "ABORTED"
+
+    @property
+    def rank(self) -> int:
+        return list(Verdict).index(self)
+
+
+MEANING = ("PASS means every planned knock ran to completion and met every measured-vs-"
+           "twin tolerance of the plan; a run stopped early (interlock, procedure failure, "
+           "operator or signal) is never PASS. The paper's values are shown for reference, "
+           "not as a pass criterion.")
+
+# how a recording or a run ended (metadata prvbench.end "status") -> verdict
+END_VERDICT = {"complete": None, "interlock": Verdict.INCOMPLETE,
+               "failed": Verdict.INCOMPLETE, "aborted": Verdict.ABORTED}
+
+
+@dataclass(frozen=True)
+class Judgement:
+    verdict: Verdict
+    cause: str = ""
+    done: int = 0          # knocks that ran to completion
+    planned: int = 0
+
+    @property
+    def passed(self) -> bool:
+        return self.verdict is Verdict.PASS
+
+    def line(self) -> str:
+        """``PASS: 12/12 knocks`` or ``INCOMPLETE: 2/12 knocks: interlock ...``."""
+        count = f"{self.done}/{self.planned} knocks" if self.planned else f"{self.done} knocks"
+        return f"{self.verdict.value}: {count}" + (f"; {self.cause}" if self.cause else "")
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["verdict"] = self.verdict.value
+        return d
+
+
+def worst(judgements: list[Judgement]) -> Judgement | None:
+    """The worst of several (the first of equals keeps its cause)."""
+    out = None
+    for j in judgements:
+        if out is None or j.verdict.rank > out.verdict.rank:
+            out = j
+    return out
+
+
+def tolerance_failures(checks: dict[str, dict]) -> list[str]:
+    """'name: error e > tolerance t' for each failed check (feature errors and rmse)."""
+    out = []
+    for name, c in checks.items():
+        if c.get("passed") is False:
+            err = c.get("error", c.get("value"))
+            out.append(f"{name} {'error ' if 'error' in c else ''}{_num(err)} exceeds "
+                       f"{_num(c.get('tolerance'))}")
+    return out
+
+
+def _num(v) -> str:
+    return "nan" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4g}"
+
+
+def knock_verdict(end: dict | None, problems: list[str], checks: dict[str, dict]) -> Judgement:
+    """One recording's knock: how the recording ended, what analysis found, the checks."""
+    end = end or {}
+    status = end.get("status")
+    if status is None:
+        return Judgement(Verdict.INCOMPLETE, problems[0] if problems else
+                         "the recording has no end record (it did not finish, or it "
+                         "predates verdicts)")
+    bad_end = END_VERDICT.get(status, Verdict.INCOMPLETE)
+    if bad_end is not None:
+        return Judgement(bad_end, f"recording ended early: {end.get('cause') or status}")
+    if problems:
+        return Judgement(Verdict.FAIL, problems[0], 1)
+    evaluated = [c for c in checks.values() if c.get("passed") is not None]
+    if not evaluated:
+        return Judgement(Verdict.FAIL, "no tolerance could be evaluated", 1)
+    failed = tolerance_failures(checks)
+    if failed:
+        return Judgement(Verdict.FAIL, "tolerance failed: " + "; ".join(failed), 1)
+    return Judgement(Verdict.PASS, "", 1)
+
+
+def combine(label: str, parts: list[tuple[str, Judgement]], planned: int,
+            end: Judgement | None = None) -> Judgement:
+    """A case (from its knocks) or a run (from its cases). The worst verdict wins; its
+    first cause is kept, in this order: how the run itself ended (``end``, which applies
+    even when no recording carries it), the parts, then knocks that never ran."""
+    done = sum(j.done for _, j in parts)
+    found: list[tuple[str, Verdict]] = []
+    if end is not None and not end.passed:
+        found.append((end.cause, end.verdict))
+    found += [(f"{name}: {j.cause}" if name else j.cause, j.verdict)
+              for name, j in parts if not j.passed]
+    if done < planned:
+        found.append((f"{planned - done} of {planned} planned knocks of {label} did not run",
+                      Verdict.INCOMPLETE))
+    if not found:
+        return Judgement(Verdict.PASS, "", done, planned)
+    v = max((verdict for _, verdict in found), key=lambda x: x.rank)
+    return Judgement(v, next(c for c, vv in found if vv is v), done, planned)
+
+
+def run_end(status: str, cause: str = "") -> Judgement | None:
+    """How a whole run ended (bench.run's outcome) as a judgement, or None if complete."""
+    v = END_VERDICT.get(status, Verdict.INCOMPLETE)
+    return None if v is None else Judgement(v, cause or status)
+
+
+__all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "judge", "knock_verdict",
+           "run_end", "tolerance_failures", "worst"]
+
+
+def judge(knocks: list, planned: dict[str, int] | None = None,
+          end: Judgement | None = None) -> tuple[Judgement, dict[str, Judgement]]:
+    """(run, {case id: case}) from analysed knocks (anything with ``case_id``,
+    ``repetition`` and ``judgement``). ``planned`` maps case id to repetitions (None:
+    what is present); ``end`` is how the run itself ended."""
+    by_case: dict[str, list] = {}
+    for k in knocks:
+        by_case.setdefault(k.case_id, []).append(k)
+    plan = dict(planned or {})
+    for cid, ks in by_case.items():
+        plan.setdefault(cid, len(ks))
+    cases = {cid: combine(f"case {cid}", [(f"r{k.repetition}", k.judgement) for k in
+                                          sorted(by_case.get(cid, []),
+                                                 key=lambda k: k.repetition)], reps)
+             for cid, reps in plan.items()}
+    run = combine("the plan", [(f"case {cid}", j) for cid, j in cases.items()],
+                  sum(plan.values()), end)
+    return run, cases

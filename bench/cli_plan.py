@@ -1,0 +1,45 @@
+"""``prvbench plan check`` and ``prvbench plan list``: test plans before a run."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="check a test plan, list the shipped plans")
+    ps = p.add_subparsers(dest="plan_command", required=True, metavar="ACTION")
+    c = ps.add_parser("check", help="validate a plan (and a rig config); print it resolved",
+                      description="Validate PLAN (and --rig) against their schemas and print "
+                                  "the resolved plan: cases, knocks, limits, tolerances. "
+                                  "Exit 2 with every problem named if either is invalid.")
+    c.add_argument("plan", help="shipped plan name or a plan TOML")
+    c.add_argument("--rig", default=None, help="also validate this rig (sim, ni or a TOML)")
+    c.set_defaults(func=run_check)
+    ls = ps.add_parser("list", help="the plans shipped with prvbench, a line each")
+    ls.set_defaults(func=run_list)
+
+
+def run_check(args: argparse.Namespace) -> int:
+    from bench.plan import load_plan
+
+    plan = load_plan(args.plan)
+    for line in plan.describe():
+        print(line)
+    if args.rig:
+        from drivers.config import load_rig_config
+
+        rig = load_rig_config(args.rig)
+        print(f"rig {rig.name} ({rig.origin}): backend {rig.backend}, "
+              f"{len(rig.channels)} channels at {rig.rate_hz:g} S/s, chunk {rig.chunk_s:g} s, "
+              f"CAN {rig.can.interface + ':' + str(rig.can.channel) if rig.can else 'none'}")
+    print("ok")
+    return 0
+
+
+def run_list(args: argparse.Namespace) -> int:
+    from bench.plan import SHIPPED, load_plan
+
+    for name in SHIPPED:
+        p = load_plan(name)
+        print(f"{name:10s} {p.knocks():3d} knocks in {len(p.cases)} cases  {p.description}")
+    return 0
