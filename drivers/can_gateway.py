@@ -70,6 +70,19 @@ class GatewayState:
     ack: dict[str, int] = field(default_factory=dict)
 
 
+def _in_range(msg, values: dict) -> bool:
+    """Every decoded value inside the [min|max] range the DBC declares for its signal (a
+    heartbeat State of 7 in a 0..2 signal is corruption, not a gateway state)."""
+    for s in msg.signals:
+        v = values.get(s.name)
+        if v is None:
+            continue
+        lo, hi = s.minimum, s.maximum
+        if (lo is not None and v < lo - 1e-9) or (hi is not None and v > hi + 1e-9):
+            return False
+    return True
+
+
 def open_bus(cfg: CanConfig) -> can.BusABC:
     kw: dict[str, Any] = {"interface": cfg.interface, "channel": cfg.channel}
     if cfg.interface != "virtual":
@@ -161,18 +174,21 @@ class CanGateway:
         else:
             try:
                 sig = m.decode(data, decode_choices=False)
-                ok = True
+                ok = _in_range(m, sig)
             except Exception:
+                ok = False
+            if not ok:     # undecodable, or a value outside the DBC's range: not state
                 c.decode_errors += 1
+        t = float(msg.timestamp)
+        with self._lock:   # the recorder drains from another thread
+            self._frames.append(RawFrame(t, fid, bool(msg.is_extended_id), data, "rx", ok))
+            if ok:   # numbers only: decoded with decode_choices off
+                self._decoded.append((t, m.name, sig))
         if ok:
             c.decoded += 1
-            self._on_decoded(fid, m.name, sig, float(msg.timestamp))
-        with self._lock:
-            self._frames.append(RawFrame(float(msg.timestamp), fid, bool(msg.is_extended_id),
-                                         data, "rx", ok))
+            self._on_decoded(fid, m.name, sig, t)
 
     def _on_decoded(self, fid: int, name: str, sig: dict, t: float) -> None:
-        self._decoded.append((t, name, sig))  # numbers only: decoded with decode_choices off
         if "AliveCounter" in sig:
             cnt = int(sig["AliveCounter"])
             prev = self._alive.get(fid)

@@ -191,3 +191,62 @@ def test_a_log_file_drives_the_gateway_as_live_frames_do(tmp_path):
     for ch in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm"):
         assert gw.value(ch) == pytest.approx(live.value(ch), abs=0.011)
     _ = np
+
+
+def test_no_decoded_row_is_lost_while_the_recorder_drains_under_load():
+    """The reader appends and the recorder drains on two threads, at the GIL switch
+    interval the bench runs with: every frame and every decoded row arrives once."""
+    import sys
+    import threading
+
+    from bench.run import SWITCH_INTERVAL_S
+
+    cfg = fresh_channel("t_lock")
+    gw = CanGateway(cfg.can, cfg.origin)
+    msg = gw.db.get_message_by_name("GW_Pressures")
+    frames = [can.Message(arbitration_id=msg.frame_id, is_extended_id=False, timestamp=i,
+                          data=msg.encode({"p1": 80.0, "p2V": 20.0, "p3": 1.0,
+                                           "AliveCounter": i % 16}))
+              for i in range(200_000)]
+    drained_rows, drained_frames = [], []
+    done = threading.Event()
+
+    def drain():
+        while not done.is_set():
+            drained_rows.extend(gw.drain_decoded())
+            drained_frames.extend(gw.drain_frames())
+        drained_rows.extend(gw.drain_decoded())
+        drained_frames.extend(gw.drain_frames())
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        t = threading.Thread(target=drain)
+        t.start()
+        for f in frames:
+            gw.handle(f)
+        done.set()
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert len(drained_rows) == len(drained_frames) == 200_000
+    assert [r[0] for r in drained_rows] == [float(i) for i in range(200_000)]
+
+
+def test_values_outside_the_dbc_range_are_decode_errors_not_state():
+    cfg = fresh_channel("t_range")
+    gw = CanGateway(cfg.can, cfg.origin)
+    hb = gw.db.get_message_by_name("GW_Heartbeat")
+    good = can.Message(arbitration_id=hb.frame_id, is_extended_id=False, timestamp=1.0,
+                       data=hb.encode({"State": 1, "ErrorFlags": 0, "AliveCounter": 0}))
+    gw.handle(good)
+    assert gw.state.gateway_state == 1 and gw.counters.decode_errors == 0
+    bad = can.Message(arbitration_id=hb.frame_id, is_extended_id=False, timestamp=2.0,
+                      data=bytes([7, 0, 1]))           # State = 7, DBC range 0..2
+    gw.handle(bad)
+    assert gw.counters.decode_errors == 1 and gw.counters.decoded == 1
+    assert gw.state.gateway_state == 1               # not taken as a gateway state
+    assert gw.state.heartbeat_t_s == 1.0             # and no heartbeat refresh either
+    frames = gw.drain_frames()
+    assert [f.decoded for f in frames] == [True, False]
+    assert len(gw.drain_decoded()) == 1
