@@ -1,5 +1,10 @@
 """Report figures (matplotlib, Agg): Fig.4-style traces per case, the Fig.4 overlay of
-the three volumes and the Fig.6 flow comparison. Units on every axis."""
+the three volumes and the Fig.6 flow comparison. Units on every axis.
+
+Drawn for a page about 60 em wide: 1000 px figures at 11-12 pt, each quantity on its
+own panel (p2V, p1, spool displacements), measured in colour and the twin as a black
+dashed line drawn on top, so it stays visible where the two agree.
+"""
 
 from __future__ import annotations
 
@@ -14,45 +19,50 @@ import numpy as np
 from analysis.knock import KnockAnalysis
 
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
+DPI = 100
+FONT = {"font.size": 11, "axes.titlesize": 12, "axes.labelsize": 11, "legend.fontsize": 10,
+        "xtick.labelsize": 10, "ytick.labelsize": 10}
+TWIN_STYLE = {"color": "black", "ls": (0, (4, 2)), "lw": 1.4, "zorder": 5}
+# signal, label (one spelling: p2V), panel, colour
+SIGNALS = (("p2v_bar", "p2V", 0, COLORS[0]), ("p1_bar", "p1", 1, COLORS[1]),
+           ("x_mm", "x (PRV spool)", 2, COLORS[2]), ("x_rv_mm", "x_rv (relief valve)", 2,
+                                                     COLORS[3]))
+PANELS = ("p2V (bar)", "p1 (bar)", "displacement (mm)")
 
 
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
 
 def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
-    """p2V and p1 (top), x and x_rv (bottom): repetitions overlaid, twin dashed."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8.5, 6.2), sharex=True)
-    ax1b = ax1.twinx()
-    # signal, axis, measured colour, twin colour, twin line width
-    lines = (("p2v_bar", ax1, COLORS[0], "k", 1.0), ("p1_bar", ax1b, COLORS[1], "grey", 1.0),
-             ("x_mm", ax2, COLORS[2], "k", 0.8), ("x_rv_mm", ax2, COLORS[3], "k", 0.8))
-    for i, k in enumerate(knocks):
-        for name, ax, color, twin_color, twin_lw in lines:
-            short = name.rsplit("_", 1)[0]
-            if name in k.traces:
-                t, y = k.traces[name]
-                ax.plot(t * 1e3, y, color=color, lw=1.0, alpha=0.85,
-                        label=f"{short} measured" if i == 0 else None)
-            if name in k.twin_traces:
-                t, y = k.twin_traces[name]
-                ax.plot(t * 1e3, y, color=twin_color, lw=twin_lw, ls="--",
-                        label=f"{short} twin" if i == 0 else None)
-    ax1.set_ylabel("p2V (bar)")
-    ax1b.set_ylabel("p1 (bar)")
-    ax2.set_ylabel("x, x_rv (mm)")
-    ax2.set_xlabel("t from the knock (ms)")
-    ax1.set_title(f"{case_id}: {len(knocks)} knock(s), measured vs twin")
-    h1, l1 = ax1.get_legend_handles_labels()
-    h2, l2 = ax1b.get_legend_handles_labels()
-    ax1.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
-    ax2.legend(fontsize=7, loc="upper right")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3)
-    return _save(fig, path)
+    """p2V, p1 and the spool displacements on three panels: repetitions overlaid,
+    the twin dashed on top."""
+    with plt.rc_context(FONT):
+        fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True,
+                                 gridspec_kw={"height_ratios": [3, 2, 2]},
+                                 layout="constrained")
+        for i, k in enumerate(knocks):
+            for name, label, panel, color in SIGNALS:
+                ax = axes[panel]
+                if name in k.traces:
+                    t, y = k.traces[name]
+                    ax.plot(t * 1e3, y, color=color, lw=1.2, alpha=0.8,
+                            label=f"{label} measured" if i == 0 else None)
+                if name in k.twin_traces:
+                    t, y = k.twin_traces[name]
+                    style = dict(TWIN_STYLE, color="black" if name != "x_rv_mm" else "dimgrey")
+                    ax.plot(t * 1e3, y, **style, label=f"{label} twin" if i == 0 else None)
+        for ax, ylabel in zip(axes, PANELS, strict=True):
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(loc="upper right", ncols=2)
+        axes[-1].set_xlabel("t from the knock (ms)")
+        axes[0].set_title(f"Case {case_id}: {len(knocks)} knock(s), measured (colour) vs "
+                          "twin (black dashed)")
+        return _save(fig, path)
 
 
 def _mean_trace(knocks: list[KnockAnalysis], name: str, twin: bool = False):
@@ -66,18 +76,21 @@ def _mean_trace(knocks: list[KnockAnalysis], name: str, twin: bool = False):
 
 def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Path,
                    label=lambda cid, ks: cid) -> Path:
-    fig, ax = plt.subplots(figsize=(8.5, 4.2))
-    for i, (cid, ks) in enumerate(groups.items()):
-        m = _mean_trace(ks, "p2v_bar")
-        tw = _mean_trace(ks, "p2v_bar", twin=True)
-        c = COLORS[i % len(COLORS)]
-        if m is not None:
-            ax.plot(m[0] * 1e3, m[1], color=c, lw=1.3, label=f"{label(cid, ks)} measured")
-        if tw is not None:
-            ax.plot(tw[0] * 1e3, tw[1], color=c, lw=1.0, ls="--", label=f"{label(cid, ks)} twin")
-    ax.set_xlabel("t from the knock (ms)")
-    ax.set_ylabel("p2V (bar)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    """Mean p2V of each case, measured solid and twin dashed in the same colour."""
+    with plt.rc_context(FONT):
+        fig, ax = plt.subplots(figsize=(10, 5), layout="constrained")
+        for i, (cid, ks) in enumerate(groups.items()):
+            m = _mean_trace(ks, "p2v_bar")
+            tw = _mean_trace(ks, "p2v_bar", twin=True)
+            c = COLORS[i % len(COLORS)]
+            if m is not None:
+                ax.plot(m[0] * 1e3, m[1], color=c, lw=1.6, label=f"{label(cid, ks)} measured")
+            if tw is not None:
+                ax.plot(tw[0] * 1e3, tw[1], color=c, lw=1.4, ls=(0, (4, 2)), zorder=5,
+                        label=f"{label(cid, ks)} twin")
+        ax.set_xlabel("t from the knock (ms)")
+        ax.set_ylabel("p2V (bar)")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(ncols=2)
+        return _save(fig, path)

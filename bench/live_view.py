@@ -6,47 +6,70 @@ keeps them all."""
 
 from __future__ import annotations
 
+import os
 import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
 import rerun as rr
 
 from drivers.daq import Chunk
+from prvbench.errors import PrvbenchError
 from recordings.rerun_export import blueprint, send_events, send_scalars, stop_serving
 
 VIEW_RATE_HZ = 1000.0
 
 
-def _wait_port(port: int, timeout: float = 20.0) -> None:
+class LiveViewError(PrvbenchError):
+    """The live viewer cannot start (no display, no viewer binary, port in use)."""
+
+
+def _wait_port(port: int, proc: subprocess.Popen | None = None, timeout: float = 20.0) -> None:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
+        if proc is not None and proc.poll() is not None:
+            raise LiveViewError(f"the Rerun viewer exited at start (code {proc.returncode})")
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.1)
-    raise RuntimeError(f"the Rerun viewer did not come up on 127.0.0.1:{port}")
+    raise LiveViewError(f"the Rerun viewer did not come up on 127.0.0.1:{port}")
+
+
+def has_display() -> bool:
+    """A native viewer needs a window system (X11 or Wayland on Linux)."""
+    if sys.platform != "linux":
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 class LiveView:
+    FLUSH_TIMEOUT_S = 2.0   # a viewer that stopped reading never holds the run's exit
+
     def __init__(self, mode: str = "serve", web_port: int = 9090, grpc_port: int = 9876):
         self.mode = mode
-        self.proc = None
+        self.proc: subprocess.Popen | None = None
         self.rec = rr.RecordingStream("prvbench-live")
         if mode == "serve":
             self.proc = serve_empty(web_port, grpc_port)
-            _wait_port(grpc_port)
+            _wait_port(grpc_port, self.proc)
             self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-            self.rec.connect_grpc(self.url)
             self.link = viewer_link(web_port, self.url)
         elif mode == "spawn":
-            self.rec.spawn()
-            self.url = "spawned viewer"
-            self.link = "a native Rerun viewer window"
+            if not has_display():
+                raise LiveViewError("--live spawn needs a display for the native viewer and "
+                                    "none is set (DISPLAY/WAYLAND_DISPLAY); use --live serve "
+                                    "for a web viewer on 127.0.0.1")
+            self.proc = spawn_viewer(grpc_port)
+            _wait_port(grpc_port, self.proc)
+            self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+            self.link = f"a native Rerun viewer window ({self.url})"
         else:
             self.url = mode
-            self.rec.connect_grpc(mode)
             self.link = mode
+        self.rec.connect_grpc(self.url)
         self.rec.send_blueprint(blueprint())
 
     def _send(self, path: str, t: np.ndarray, v: np.ndarray) -> None:
@@ -68,10 +91,10 @@ class LiveView:
 
     def close(self) -> None:
         try:
-            self.rec.flush()
+            self.rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
             self.rec.disconnect()
         finally:
-            if self.proc is not None:
+            if self.proc is not None and self.mode == "serve":
                 stop_serving(self.proc)
 
 
@@ -83,10 +106,17 @@ def viewer_link(web_port: int, grpc_url: str) -> str:
     return f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}"
 
 
+def spawn_viewer(grpc_port: int) -> subprocess.Popen:
+    """The native viewer, listening on 127.0.0.1 only, detached: it outlives the run."""
+    from recordings.rerun_export import rerun_cli
+
+    return subprocess.Popen([rerun_cli(), "--bind", "127.0.0.1", "--port", str(grpc_port)],
+                            start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+
+
 def serve_empty(web_port: int, grpc_port: int):
     """A viewer server with no file, waiting for the live stream (127.0.0.1 only)."""
-    import subprocess
-
     from recordings.rerun_export import rerun_cli
 
     return subprocess.Popen([rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--port",
@@ -94,4 +124,4 @@ def serve_empty(web_port: int, grpc_port: int):
                             start_new_session=True)
 
 
-__all__ = ["LiveView"]
+__all__ = ["LiveView", "LiveViewError"]

@@ -105,9 +105,13 @@ def to_rrd(recording: Recording, out: str | Path) -> Path:
 
 
 def rerun_cli() -> str:
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    if not Path(exe).exists():
-        raise RecordingError("the `rerun` viewer binary (from rerun-sdk) was not found")
+    """The `rerun` viewer installed beside this Python (the venv's, even when the venv is
+    not on PATH), else the one on PATH."""
+    beside = Path(sys.executable).with_name("rerun")
+    exe = str(beside) if beside.exists() else shutil.which("rerun")
+    if not exe or not Path(exe).exists():
+        raise RecordingError(f"the `rerun` viewer (from rerun-sdk) was found neither beside "
+                             f"{sys.executable} nor on PATH: pip install rerun-sdk")
     return exe
 
 
