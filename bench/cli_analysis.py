@@ -70,7 +70,7 @@ def run_report(args: argparse.Namespace) -> int:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     from analysis.calibrate import DEFAULT_PARAMS, calibrate, write_calibrated
-    from prvbench.files import ensure_writable_dir
+    from prvbench.files import ensure_writable_file
     from recordings.errors import require_mcap_file
     from sim import load_parameters
 
@@ -78,9 +78,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     base = load_parameters(args.base)
     for p in args.recordings:
         require_mcap_file(p)
-    if args.out.is_dir():
-        return error(f"{args.out}: is a folder; -o names the parameter file to write")
-    ensure_writable_dir(args.out.parent if str(args.out.parent) else Path("."))
+    ensure_writable_file(args.out)
     res = calibrate([str(p) for p in args.recordings], names, base)
     write_calibrated(args.out, base, res, [str(p) for p in args.recordings])
     t = Table(title=f"calibrate: {len(args.recordings)} recording(s), {res.nfev} evaluations, "

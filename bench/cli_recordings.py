@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 from rich.table import Table
 
 from bench.cli_common import add_output, error, wide_console
+from prvbench.files import ensure_writable_dir, ensure_writable_file
 from recordings import RecordingError, check, recover
 from recordings import open as open_recording
 
@@ -85,7 +85,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 def run_recover(args: argparse.Namespace) -> int:
     try:
-        _writable_file(args.out)
+        ensure_writable_file(args.out)
         rep = recover(args.file, args.out)
         n = len(open_recording(args.out).channels)
     except RecordingError as e:
@@ -102,7 +102,9 @@ def run_export(args: argparse.Namespace) -> int:
 
     try:
         rec = open_recording(args.file)
-        out = args.out or args.file.parent
+        out = ensure_writable_dir(args.out or args.file.parent)
+        if args.can:
+            ensure_writable_file(args.can)
         for path in export_tables(rec, args.format, out):
             print(f"wrote {path}")
         if args.can:
@@ -120,7 +122,7 @@ def run_replay(args: argparse.Namespace) -> int:
     try:
         rec = open_recording(args.file)
         out = args.out or args.file.with_suffix(".rrd")
-        _writable_file(out)
+        ensure_writable_file(out)
         t = time.perf_counter()
         to_rrd(rec, out)
         print(f"wrote {out} ({time.perf_counter() - t:.2f} s)")
@@ -138,14 +140,3 @@ def run_replay(args: argparse.Namespace) -> int:
         return error(str(e))
     return 0
 
-
-def _writable_file(path: Path) -> None:
-    """Refuse an output that cannot be written before any work (OutputError)."""
-    from prvbench.errors import OutputError
-    from prvbench.files import ensure_writable_dir
-
-    if path.is_dir():
-        raise OutputError(f"{path}: is a folder; expected the name of a file to write")
-    ensure_writable_dir(path.parent if str(path.parent) else Path("."))
-    if path.exists() and not os.access(path, os.W_OK):
-        raise OutputError(f"{path}: exists and is not writable")

@@ -50,6 +50,7 @@ class LiveView:
 
     def __init__(self, mode: str = "serve", web_port: int = 9090, grpc_port: int = 9876):
         self.mode = mode
+        self.flush_error = ""
         self.proc: subprocess.Popen | None = None
         self.rec = rr.RecordingStream("prvbench-live")
         if mode == "serve":
@@ -90,8 +91,13 @@ class LiveView:
         send_events(self.rec, [t_s], [text])
 
     def close(self) -> None:
+        """Flush for at most FLUSH_TIMEOUT_S (rerun then gives up a dead connection
+        within its own 5 s): a viewer that is gone costs the run seconds, never its exit."""
         try:
-            self.rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
+            try:
+                self.rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
+            except RuntimeError as e:     # "Flush timed out": the viewer is not reading
+                self.flush_error = str(e)
             self.rec.disconnect()
         finally:
             if self.proc is not None and self.mode == "serve":

@@ -150,16 +150,37 @@ def _tol_unit(name: str) -> str:
     return UNITS.get(name) or name.rsplit("_", 1)[-1]
 
 
+def _cases(data: Any, defaults: dict, origin: str) -> tuple[list[PlanCase], list[str]]:
+    """Each [[cases]] entry with [defaults] applied; every problem of every case."""
+    raw = data.get("cases") if isinstance(data, dict) else None
+    out, errors = [], []
+    for i, c in enumerate(raw if isinstance(raw, list) else []):
+        if not isinstance(c, dict):
+            continue      # reported by the file's own schema
+        try:
+            out.append(validate(PlanCase, {"id": f"case{i + 1}", **defaults, **c}, origin,
+                                PlanError, prefix=("cases", i)))
+        except PlanError as e:
+            errors.append(str(e))
+    return out, errors
+
+
 def parse_plan(data: Any, origin: str) -> Plan:
-    f = validate(PlanFile, data, origin, PlanError)
+    try:
+        f = validate(PlanFile, data, origin, PlanError)
+    except PlanError as e:   # report the cases' problems too: every error at once
+        raw = data.get("defaults") if isinstance(data, dict) else None
+        _, more = _cases(data, raw if isinstance(raw, dict) else {}, origin)
+        raise PlanError("\n".join(dict.fromkeys([str(e), *more]))) from None
     if not f.cases:
         raise PlanError(f"{origin}: cases: at least one [[cases]] entry is needed")
     defaults = {k: v for k, v in dataclasses.asdict(f.defaults).items() if v is not None}
+    validated, errors = _cases(data, defaults, origin)
+    if errors:
+        raise PlanError("\n".join(errors))
     cases: list[PlanCase] = []
-    for i, raw in enumerate(f.cases):
+    for i, c in enumerate(validated):
         where = f"{origin}: cases[{i}]"
-        c = validate(PlanCase, {"id": f"case{i + 1}", **defaults, **raw}, origin, PlanError,
-                     prefix=("cases", i))
         if any(c.id == o.id for o in cases):
             raise PlanError(f"{where}.id: duplicate case id {c.id!r}")
         if c.p20_bar >= c.p10_bar:

@@ -3,6 +3,7 @@ style: the file, then what is wrong. ``tomllib`` only ever parses data (no code 
 
 from __future__ import annotations
 
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -39,4 +40,19 @@ def ensure_writable_dir(path: Path) -> Path:
         probe.unlink()
     except OSError as e:
         raise OutputError(f"{path}: cannot write output here ({e.strerror or e})") from None
+    return path
+
+
+def ensure_writable_file(path: Path) -> Path:
+    """Check that the file ``path`` can be written (its folder created, the file not a
+    folder or read-only) before any long work; :class:`OutputError` names the file."""
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; expected the name of a file to write")
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        ensure_writable_dir(parent)
+    except OutputError as e:
+        raise OutputError(f"{path}: cannot be written ({e})") from None
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{path}: exists and is not writable")
     return path

@@ -153,17 +153,27 @@ def _reason(err: dict, tp: Any, loc: tuple) -> str:
     return f"{msg}, got {_short(value)}"
 
 
-def _clean(loc: tuple) -> tuple:
-    # pydantic tags union members and validators into the location
-    return tuple(k for k in loc if not (isinstance(k, str) and (
-        "[" in k or k.startswith("function-") or k in ("list", "dict", "str", "float",
-                                                        "int", "bool"))))
+def _clean(loc: tuple, tp: Any, keep_last: bool) -> tuple:
+    """The location as key path: pydantic also puts union members' tags ('str',
+    'constrained-int', ...) into it; a step that is not a key of the table reached so far
+    is such a tag. An unknown key (``keep_last``) is the last step and always kept."""
+    out: list = []
+    for i, k in enumerate(loc):
+        if keep_last and i == len(loc) - 1:
+            out.append(k)
+            break
+        nxt = _child(tp, k)
+        if nxt is None:
+            continue
+        out.append(k)
+        tp = nxt
+    return tuple(out)
 
 
 def messages(e: ValidationError, tp: Any, origin: str, prefix: tuple = ()) -> list[str]:
     out = []
     for err in e.errors():
-        loc = _clean(tuple(err["loc"]))
+        loc = _clean(tuple(err["loc"]), tp, err["type"] in _EXTRA)
         out.append(f"{origin}: {key_path(prefix + loc)}: {_reason(err, tp, loc)}")
     return list(dict.fromkeys(out))
 

@@ -1,0 +1,141 @@
+"""No traceback from any user mistake: folders for files, unwritable outputs (refused
+before long work), an unreachable Dask scheduler, a missing display or viewer; plus
+--version, plan list/check and one spelling of the output option."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.net_helpers import free_port
+
+
+def cli(*args: str, timeout: float = 120, env: dict | None = None
+        ) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "one.mcap"
+    r = cli("simulate", "--mcap", str(out), "--duration", "0.05")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture
+def blocked(tmp_path) -> Path:
+    """An output path that cannot be created, even as root: its parent is a file."""
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    return f / "out"
+
+
+def assert_user_error(r: subprocess.CompletedProcess, *needles: str) -> None:
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and r.stderr.startswith("prvbench: error: ")
+    for n in needles:
+        assert n in r.stderr, (n, r.stderr)
+
+
+def test_version_and_plan_list():
+    r = cli("--version")
+    assert r.returncode == 0 and r.stdout.startswith("prvbench ")
+    r = cli("plan", "list")
+    assert r.returncode == 0 and r.stdout.startswith("fig4") and "12 knocks in 4 cases" in \
+        r.stdout
+
+
+def test_plan_check_prints_the_resolved_plan_or_every_problem(tmp_path):
+    r = cli("plan", "check", "fig4", "--rig", "sim")
+    assert r.returncode == 0, r.stderr
+    for text in ("plan fig4", "12 knocks in 4 cases", "case V700_q10: V = 700 cm3",
+                 "interlocks: p1 <= 120 bar, p2V <= 90 bar", "tolerances (measured vs twin)",
+                 "rig Fig.2 bench, simulated", "ok"):
+        assert text in r.stdout, text
+    bad = tmp_path / "plan.toml"
+    bad.write_text("[interlock]\np1_max_bar = 100\n[[cases]]\nvolume_cm3 = 105\n"
+                   "q20_lpm = 10\nrepetitionz = 3\n")
+    r = cli("plan", "check", str(bad))
+    assert_user_error(r, f"{bad}: interlock: unknown key; did you mean 'interlocks'?",
+                      f"{bad}: cases[0].repetitionz: unknown key; did you mean 'repetitions'?")
+
+
+@pytest.mark.parametrize("args", [("report", "{rec}", "-o", "{out}"),
+                                  ("report", "{rec}", "--out", "{out}"),
+                                  ("replay", "{rec}", "--output", "{out}"),
+                                  ("calibrate", "{rec}", "-o", "{out}"),
+                                  ("recordings", "recover", "{rec}", "-o", "{out}"),
+                                  ("recordings", "export", "{rec}", "-o", "{out}")])
+def test_unwritable_outputs_are_refused_before_work(recording, blocked, args):
+    argv = [a.format(rec=recording, out=blocked) for a in args]
+    t = time.monotonic()
+    r = cli(*argv)
+    assert_user_error(r, str(blocked))
+    assert time.monotonic() - t < 30
+
+
+def test_a_folder_given_for_a_recording_is_named(tmp_path):
+    for argv in (["calibrate", str(tmp_path), "-o", str(tmp_path / "p.toml")],
+                 ["recordings", "export", str(tmp_path)]):
+        assert_user_error(cli(*argv), "is a folder")
+
+
+def test_an_unreachable_dask_scheduler_is_a_message_within_10_s(recording, tmp_path):
+    t = time.monotonic()
+    r = cli("report", str(recording), "-o", str(tmp_path / "rep"), "--dask",
+            f"tcp://127.0.0.1:{free_port()}", timeout=60)
+    took = time.monotonic() - t
+    assert_user_error(r, "cannot reach the Dask scheduler at tcp://127.0.0.1:")
+    assert took < 15, took   # 8 s connect timeout plus interpreter start-up
+
+
+def test_live_spawn_without_a_display_is_refused_at_once(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = cli("run", "--live", "spawn", "--out", str(tmp_path / "o"), env=env, timeout=60)
+    assert_user_error(r, "--live spawn needs a display", "use --live serve")
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").glob("*.mcap"))
+
+
+def test_the_viewer_is_found_beside_python_without_the_venv_on_path(monkeypatch):
+    from recordings.rerun_export import rerun_cli
+
+    monkeypatch.setenv("PATH", "/nonexistent")
+    exe = Path(rerun_cli())
+    assert exe.parent == Path(sys.executable).parent and exe.exists()
+
+
+def test_a_live_viewer_that_is_gone_never_holds_the_run(tmp_path):
+    """Streaming to an address nobody serves: the run finishes and exits promptly."""
+    from dataclasses import replace
+
+    from bench.live_view import LiveView
+    from bench.plan import load_plan
+    from bench.run import run
+    from drivers.config import load_rig_config
+
+    live = LiveView(f"rerun+http://127.0.0.1:{free_port()}/proxy")
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path, live=live,
+            report=False, rrd=False)
+    t = time.monotonic()
+    live.close()
+    assert r.outcome == "done" and time.monotonic() - t < LiveView.FLUSH_TIMEOUT_S + 8
+    assert "timed out" in live.flush_error
+
+
+def test_run_refuses_an_earlier_run_folder_on_the_cli(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.json").write_text("{}")
+    (out / "fig4_V105_q10_r1.mcap").write_bytes(b"x")
+    r = cli("run", "--out", str(out), "--speed", "max")
+    assert_user_error(r, "holds an earlier run (1 recordings, run.json)", "--overwrite")
+    assert (out / "fig4_V105_q10_r1.mcap").read_bytes() == b"x"

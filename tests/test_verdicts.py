@@ -1,0 +1,180 @@
+"""No false PASS: a run an interlock, a failure, the operator or a signal stopped is never
+PASS, in the run result, run.json, the recordings, the report, summary.json and the
+exit codes; and the verdict rules themselves."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+import recordings
+from analysis.report import write_report
+from analysis.verdict import Judgement, Verdict, combine, knock_verdict
+from bench.plan import load_plan
+from bench.run import run
+from drivers.config import FaultConfig, load_rig_config
+
+
+def sim_rig(faults=(), **kw):
+    cfg = load_rig_config("sim").with_sim(speed="max", **kw)
+    return replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
+
+
+def two_cases(reps: int = 2):
+    plan = load_plan()
+    return replace(plan, cases=tuple(replace(c, repetitions=reps) for c in plan.cases[:2]))
+
+
+@pytest.fixture(scope="module")
+def tripped(tmp_path_factory):
+    """The issue's scenario: an open wire on p2v_bar 1 s into each case (the rig's clock
+    restarts per case), so the first case's second knock trips."""
+    out = tmp_path_factory.mktemp("tripped")
+    r = run(two_cases(), sim_rig([FaultConfig("open_wire", start_s=1.0, channel="p2v_bar")]),
+            out, rrd=False)
+    return r
+
+
+def test_a_tripped_run_is_incomplete_everywhere(tripped):
+    r = tripped
+    assert r.outcome == "interlock" and r.exit_code == 3
+    assert r.verdict.verdict is Verdict.INCOMPLETE and not r.verdict.passed
+    assert r.verdict.done == 1 and r.verdict.planned == 4
+    assert "interlock sensor_fault on p2v_bar" in r.verdict.cause
+    assert r.verdict.line().startswith("INCOMPLETE: 1/4 knocks; interlock sensor_fault")
+    assert r.cases["V105_q10"].verdict is Verdict.INCOMPLETE
+    assert r.cases["V250_q10"].verdict is Verdict.INCOMPLETE and r.cases["V250_q10"].done == 0
+    rec = json.loads((r.out_dir / "run.json").read_text())
+    assert rec["verdict"]["verdict"] == "INCOMPLETE" and rec["exit_code"] == 3
+    assert rec["end"]["status"] == "interlock"
+    # the tripped recording says it ended early; the complete one says complete
+    ends = [recordings.open(p).metadata["prvbench.end"] for p in r.recordings]
+    assert [e["status"] for e in ends] == ["complete", "interlock"]
+    assert ends[1]["trip"]["channel"] == "p2v_bar"
+
+
+def test_a_tripped_runs_report_is_not_pass(tripped):
+    s = json.loads((tripped.report.parent / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE" and s["overall_pass"] is False
+    assert s["knocks_done"] == 1 and s["knocks_planned"] == 4
+    by_name = {r["path"].rsplit("/", 1)[-1]: r for r in s["recordings"]}
+    assert by_name["fig4_V105_q10_r1.mcap"]["verdict"] == "PASS"
+    assert by_name["fig4_V105_q10_r2.mcap"]["verdict"] == "INCOMPLETE"
+    assert by_name["fig4_V105_q10_r2.mcap"]["ended"] == "interlock"
+    assert any("ended early: interlock sensor_fault" in p["problem"] for p in s["problems"])
+    page = tripped.report.read_text()
+    assert "<title>prvbench report: INCOMPLETE</title>" in page
+    assert "INCOMPLETE: 1/4 knocks; interlock sensor_fault on p2v_bar" in page
+    assert "PASS means every planned knock ran to completion" in page
+    assert "Problems</h2><ul class=\"problems\"><li>none" not in page
+
+
+def test_a_report_of_the_recordings_alone_still_knows_the_plan(tmp_path, tripped):
+    """No plan and no run.json given: the recordings' own metadata says 4 were planned."""
+    index = write_report(tripped.recordings, tmp_path / "rep")
+    s = json.loads((index.parent / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE" and s["knocks_planned"] == 4
+
+
+def test_cli_report_exits_1_and_prints_the_verdict_and_each_problem(tmp_path, tripped):
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(tripped.out_dir),
+                        "-o", str(tmp_path / "cli")], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 1, r.stderr
+    assert "verdict: INCOMPLETE: 1/4 knocks; interlock sensor_fault on p2v_bar" in r.stdout
+    assert "problem: fig4_V105_q10_r2.mcap: ended early: interlock sensor_fault" in r.stdout
+
+
+def test_cli_run_ends_with_the_verdict_line(tmp_path):
+    rig = tmp_path / "rig.toml"
+    src = (load_rig_config("sim").origin)
+    text = open(src).read().replace(
+        "faults = []", 'faults = [{kind = "open_wire", start_s = 1.0, channel = "p2v_bar"}]')
+    rig.write_text(text.replace('speed = "realtime"', 'speed = "max"'))
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", str(rig),
+                        "--out", str(tmp_path / "out"), "--no-report"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 3, r.stdout + r.stderr
+    last = r.stdout.strip().splitlines()[-2:]
+    assert "verdict: INCOMPLETE: 1/12 knocks; interlock sensor_fault on p2v_bar" in \
+        " ".join(last)
+
+
+def test_a_failed_tolerance_is_fail_with_exit_1(tmp_path):
+    plan = two_cases(1)
+    plan = replace(plan, tolerances={**plan.tolerances, "p2v_max_bar": 1e-6})
+    r = run(plan, sim_rig(), tmp_path, report=False, rrd=False)
+    assert r.outcome == "done" and r.exit_code == 1
+    assert r.verdict.verdict is Verdict.FAIL and r.verdict.done == 2
+    assert "tolerance failed: p2v_max_bar error" in r.verdict.cause
+
+
+def test_no_tolerance_at_all_is_not_pass(tmp_path):
+    plan = replace(two_cases(1), cases=two_cases(1).cases[:1], tolerances={})
+    r = run(plan, sim_rig(), tmp_path, report=False, rrd=False)
+    assert r.verdict.verdict is Verdict.FAIL and "no tolerance could be evaluated" in \
+        r.verdict.cause
+
+
+def test_an_operator_abort_is_aborted(tmp_path, monkeypatch):
+    from bench import prompts
+
+    monkeypatch.setattr(prompts.sys.stdin, "isatty", lambda: True, raising=False)
+    rig = replace(sim_rig(), backend="sim")
+    plan = replace(two_cases(1), cases=two_cases(1).cases[:1])
+    import bench.run as br
+
+    class No(prompts.Prompter):
+        def __init__(self, auto=None):
+            super().__init__(None, ask=lambda q: "n")
+
+    monkeypatch.setattr(br, "Prompter", No)
+    r = run(plan, rig, tmp_path, report=False, rrd=False)
+    assert r.exit_code == 4 and r.verdict.verdict is Verdict.ABORTED
+    assert "operator abort" in r.verdict.cause and r.verdict.done == 0
+
+
+def test_a_fault_that_never_acts_is_warned_and_recorded(tmp_path):
+    plan = replace(two_cases(1), cases=two_cases(1).cases[:1])
+    r = run(plan, sim_rig([FaultConfig("open_wire", start_s=500.0, channel="p1_bar")]),
+            tmp_path, report=False, rrd=False)
+    assert r.outcome == "done"
+    assert len(r.warnings) == 1 and "open_wire on p1_bar at start_s = 500 s never acted" in \
+        r.warnings[0]
+    ev = [e for e in recordings.open(r.recordings[-1]).events if e.kind == "fault_not_fired"]
+    assert ev and "never acted" in ev[0].message
+    assert json.loads((tmp_path / "run.json").read_text())["warnings"] == r.warnings
+
+
+# -- the rules -------------------------------------------------------------------------
+OK_CHECK = {"p2v_max_bar": {"error": 0.1, "tolerance": 5.0, "passed": True}}
+
+
+def test_knock_verdict_rules():
+    done = {"status": "complete"}
+    assert knock_verdict(done, [], OK_CHECK).verdict is Verdict.PASS
+    assert knock_verdict(None, [], OK_CHECK).verdict is Verdict.INCOMPLETE
+    assert knock_verdict({"status": "interlock", "cause": "x"}, [], OK_CHECK).verdict is \
+        Verdict.INCOMPLETE
+    assert knock_verdict({"status": "aborted"}, [], OK_CHECK).verdict is Verdict.ABORTED
+    assert knock_verdict(done, ["no twin"], OK_CHECK).verdict is Verdict.FAIL
+    assert knock_verdict(done, [], {"a": {"passed": None}}).verdict is Verdict.FAIL
+    bad = {"p2v_max_bar": {"error": 6.0, "tolerance": 5.0, "passed": False}}
+    j = knock_verdict(done, [], bad)
+    assert j.verdict is Verdict.FAIL and "p2v_max_bar error 6 exceeds 5" in j.cause
+
+
+def test_worse_verdicts_win_and_missing_knocks_are_incomplete():
+    p, f = Judgement(Verdict.PASS, "", 1), Judgement(Verdict.FAIL, "tol", 1)
+    assert combine("c", [("r1", p), ("r2", p)], 2).verdict is Verdict.PASS
+    assert combine("c", [("r1", p), ("r2", f)], 2).verdict is Verdict.FAIL
+    j = combine("c", [("r1", p)], 2)
+    assert j.verdict is Verdict.INCOMPLETE and "1 of 2 planned knocks of c did not run" in \
+        j.cause
+    a = Judgement(Verdict.ABORTED, "stopped by SIGTERM")
+    j = combine("c", [("r1", p), ("r2", f)], 3, end=a)
+    assert j.verdict is Verdict.ABORTED and j.cause == "stopped by SIGTERM"
