@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -91,8 +92,7 @@ def test_cli_report_exits_1_and_prints_the_verdict_and_each_problem(tmp_path, tr
 
 def test_cli_run_ends_with_the_verdict_line(tmp_path):
     rig = tmp_path / "rig.toml"
-    src = (load_rig_config("sim").origin)
-    text = open(src).read().replace(
+    text = Path(load_rig_config("sim").origin).read_text().replace(
         "faults = []", 'faults = [{kind = "open_wire", start_s = 1.0, channel = "p2v_bar"}]')
     rig.write_text(text.replace('speed = "realtime"', 'speed = "max"'))
     r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", str(rig),
