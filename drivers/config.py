@@ -19,6 +19,7 @@ from pydantic import Field
 from drivers.backends import BACKENDS
 from drivers.calibration import Calibration
 from drivers.errors import ConfigError
+from drivers.products import PRODUCTS, check_rig, product
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Flag, Text, integer, number, schema, unknown_key, validate
 
@@ -30,6 +31,7 @@ FAULT_KINDS = {"open_wire": True, "stuck": True, "noise_burst": True, "drift": T
 CHANNEL_FAULTS = tuple(k for k, on_channel in FAULT_KINDS.items() if on_channel)
 LINES = ("knock", "dump", "pump")
 SHIPPED = {"sim": "sim_rig.toml", "ni": "ni_rig.toml"}
+PRODUCT_NEEDED = ("sim", "nidaqmx")    # backends that stand for a real device
 Volts = number(-100.0, 100.0)
 EngValue = number(-1e9, 1e9)
 
@@ -116,7 +118,7 @@ class SimConfig:
     perturbation: number(0.0, 0.5) = 0.03
     knock_delay_s: number(0.0, 1.0) = 0.0015
     knock_jitter_s: number(0.0, 0.1) = 0.0002
-    adc_bits: integer(8, 24) = 14
+    adc_bits: integer(8, 24) | None = None     # None: the product's resolution
     speed: Literal["realtime", "max"] = "realtime"
     faults: tuple[FaultConfig, ...] = ()
     perturbed: tuple[Text, ...] = ()   # twin parameters the rig deviates in (default set)
@@ -127,6 +129,7 @@ class DaqSpec:
     backend: Literal[tuple(BACKENDS)]
     rate_hz: number(1.0, 2e6)
     channels: list[ChannelSpec]
+    product: Text | None = None        # e.g. "USB-6009": checked against drivers.products
     device: Text = "Dev1"
     chunk_s: number(0.0, 10.0, above=True) = 0.01
     buffer_s: number(0.0, 3600.0, above=True) = 1.0
@@ -174,6 +177,7 @@ class RigConfig:
     can: CanConfig | None
     sim: SimConfig
     replay_file: Path | None = None
+    product: str | None = None
 
     @property
     def chunk_samples(self) -> int:
@@ -237,6 +241,12 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
             raise ConfigError(f"{origin}: daq.channels[{i}].name: duplicate channel name "
                               f"{spec.name!r}")
         chans.append(_channel(spec, i, origin))
+    if daq.product is None and daq.backend in PRODUCT_NEEDED:
+        raise ConfigError(f"{origin}: daq.product: missing (the {daq.backend} backend needs "
+                          f"the device's product to check what it can do; one of "
+                          f"{', '.join(PRODUCTS)})")
+    if daq.product is not None:
+        check_rig(origin, product(daq.product, origin), daq.rate_hz, chans)
     names = [c.name for c in chans]
     for i, fault in enumerate(f.sim.faults):
         if FAULT_KINDS[fault.kind] and fault.channel not in names:
@@ -254,7 +264,7 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         name=f.rig.name or Path(origin).stem, origin=origin, backend=daq.backend,
         device=daq.device, rate_hz=daq.rate_hz, chunk_s=daq.chunk_s, buffer_s=daq.buffer_s,
         channels=tuple(chans), lines=dict(daq.lines), can=can, sim=f.sim,
-        replay_file=Path(daq.replay_file) if daq.replay_file else None)
+        replay_file=Path(daq.replay_file) if daq.replay_file else None, product=daq.product)
 
 
 def load_rig_config(name_or_path: str | Path = "sim") -> RigConfig:

@@ -5,8 +5,9 @@ What is modelled and what is not:
   * Transient physics: the twin (sim.FastSolver), with parameters perturbed from the
     nominal file by a seeded relative spread, so a live comparison is never trivially 0.
   * Transducers: first-order bandwidth, gain and offset error, white noise, the ADC's
-    range clipping and quantisation (default 14 bits over +-10 V, an NI USB-6009); the
-    voltages pass through the same calibration path as a real rig's.
+    range clipping and quantisation at the declared product's resolution (USB-6009:
+    13 bits over +-10 V in RSE); the voltages pass through the same calibration path as
+    a real rig's.
   * The knock actuator: the knock line starts the directional valve's closing after a
     seeded delay and jitter.
   * Pump start and stop are *not* simulated by the twin (a start from an empty circuit
@@ -34,6 +35,17 @@ STOP_TAU_S = 0.1
 REOPEN_RAMP_S = 0.05
 KNOCK_HIGH_V = 5.0
 MAX_TWIN_RATE = 20_000.0
+
+
+def adc_bits(config: RigConfig, ch) -> int:
+    """The ADC resolution of a channel: ``sim.adc_bits`` if set, else the product's."""
+    if config.sim.adc_bits is not None:
+        return config.sim.adc_bits
+    if config.product is None:
+        return 16
+    from drivers.products import PRODUCTS, resolution_bits
+
+    return resolution_bits(PRODUCTS[config.product], ch.terminal)
 
 
 def perturbed_parameters(params: Parameters, seed: int, spread: float,
@@ -90,7 +102,7 @@ class RigModel:
         self._zi = [None] * nch
         self._stuck: dict[str, float] = {}
         self.faults_fired: set[int] = set()
-        self._lsb = [(c.max_v - c.min_v) / 2 ** config.sim.adc_bits for c in config.channels]
+        self._lsb = [(c.max_v - c.min_v) / 2 ** adc_bits(config, c) for c in config.channels]
 
     # -- inputs (called by the backend between reads, timed to the next sample) --------
     def set_pump(self, on: bool, index: int) -> None:

@@ -24,6 +24,11 @@ class SimRigBackend(DAQBackend):
                  params: Parameters | None = None, speed: str | None = None,
                  gateway: bool = True):
         super().__init__(config)
+        if config.product is not None:     # what NI-DAQmx would refuse at task start
+            from drivers.products import check_rig, product
+
+            check_rig(config.origin, product(config.product, config.origin), config.rate_hz,
+                      config.channels)
         from sim.solvers.fast import warm_up
 
         warm_up()  # compile before the (simulated) hardware clock starts

@@ -35,7 +35,7 @@ def test_polynomial_calibration_round_trips_and_rejects_non_monotonic():
 
 def test_shipped_rigs_load():
     sim = load_rig_config("sim")
-    assert sim.backend == "sim" and sim.chunk_samples == 100
+    assert sim.backend == "sim" and sim.chunk_samples == 96 and sim.product == "USB-6009"
     assert {c.name for c in sim.channels} >= {"p1_bar", "p2v_bar", "x_mm", "x_rv_mm",
                                               "knock_line_v"}
     assert sim.can is not None and sim.can.dbc.name == "fig2_gateway.dbc"
@@ -85,3 +85,38 @@ def test_unreadable_and_invalid_files(tmp_path):
     bad.write_text("[daq\n")
     with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
         load_rig_config(bad)
+
+
+def test_the_shipped_ni_rig_is_feasible_on_a_usb_6009():
+    ni = load_rig_config("ni")
+    assert ni.product == "USB-6009" and len(ni.channels) == 5 and ni.rate_hz <= 9600
+    assert {c.terminal for c in ni.channels} == {"RSE"}
+    assert all((c.min_v, c.max_v) == (-10.0, 10.0) for c in ni.channels)
+    from drivers.products import PRODUCTS, resolution_bits
+
+    assert resolution_bits(PRODUCTS["USB-6009"], "RSE") == 13
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    # the case: 8 x 100 kS/s on a USB-6009
+    (lambda d: (d["daq"].update(rate_hz=100_000.0),
+                d["daq"]["channels"].extend([dict(d["daq"]["channels"][0], name=f"e{i}")
+                                             for i in range(3)])),
+     "daq.rate_hz: 8 channels x 100000 S/s = 800000 S/s exceeds the USB-6009: 48000 S/s "
+     "aggregate (one multiplexed ADC), so at most 6000 S/s per channel for 8 channels"),
+    (lambda d: d["daq"].update(rate_hz=10_000.0),
+     "daq.rate_hz: 5 channels x 10000 S/s = 50000 S/s exceeds the USB-6009: 48000"),
+    (lambda d: d["daq"]["channels"][0].update(terminal="NRSE"),
+     "daq.channels[0].terminal: the USB-6009 has no NRSE mode (it has RSE, DIFF)"),
+    (lambda d: d["daq"]["channels"][1].update(min_v=-5.0, max_v=5.0),
+     "daq.channels[1].min_v/max_v: -5 .. 5 V is not a USB-6009 RSE range (+-10 V)"),
+    (lambda d: d["daq"].update(product="USB-6008x"),
+     "daq.product: 'USB-6008x' is not in the capability table"),
+    (lambda d: d["daq"].pop("product"), "daq.product: missing (the sim backend needs"),
+])
+def test_device_limits_of_the_declared_product(edit, expected):
+    data = shipped()
+    edit(data)
+    with pytest.raises(ConfigError) as e:
+        parse_rig_config(data, "rig.toml")
+    assert str(e.value).startswith("rig.toml: ") and expected in str(e.value), str(e.value)

@@ -44,7 +44,8 @@ def test_tasks_channels_timing_and_reads_map_onto_nidaqmx(monkeypatch):
         assert np.allclose(c["p1_bar"], 25.0 * (1.0 + 0.001 * (np.arange(c.n) % 100)))
         c = daq.read(c, n=10)  # a partial read into the chunk: a non-contiguous view
         assert c.first_index == cfg.chunk_samples and c.n == 10
-        assert np.allclose(c.volts[0, :10], 1.0 + 0.001 * (np.arange(100, 110) % 100))
+        n0 = cfg.chunk_samples
+        assert np.allclose(c.volts[0, :10], 1.0 + 0.001 * (np.arange(n0, n0 + 10) % 100))
         daq.write_line("knock", True)
         assert do.writes[-1] == [True, True, False]     # knock, dump (still safe), pump
     assert do.writes[-1] == [SAFE_STATE[k] for k in cfg.lines]
