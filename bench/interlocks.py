@@ -22,7 +22,9 @@ SENSOR_FAULTS = ("open_wire", "stuck")
 
 @dataclass(frozen=True)
 class Trip:
-    cause: str            # over_pressure | sensor_fault | heartbeat_lost | daq_overflow | ...
+    cause: str            # over_pressure | sensor_fault | heartbeat_lost | daq_overflow |
+    #                       gateway_fault | can_bus_off | can_error_passive | can_receive |
+    #                       can_send
     channel: str
     value: float
     sample_index: int     # first sample showing the fault (onset)
@@ -75,11 +77,16 @@ class InterlockMonitor:
                             f"over-pressure: {name} = {v[i]:.1f} bar exceeds the interlock "
                             f"limit {limit:g} bar at t = {c.t_s[i]:.4f} s")
         if self.gateway is not None:
+            health = self.gateway.health()
+            if health.problem is not None:
+                return Trip(health.cause, "can", float("nan"), c.first_index + c.n - 1,
+                            f"CAN: {health.problem}")
             now = float(c.t_s[-1])
-            alive = self.gateway.check_heartbeat(now)
+            host_now = self.gateway.clock()   # heartbeats are compared on arrival time
+            alive = self.gateway.check_heartbeat(host_now)
             if not alive and now - self._start_t >= self.limits.heartbeat_grace_s:
                 hb = self.gateway.state.heartbeat_t_s
-                last = "never" if hb is None else f"{now - hb:.3f} s ago"
+                last = "never" if hb is None else f"{host_now - hb:.3f} s ago"
                 return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
                             f"{self.gateway.cfg.heartbeat_timeout_s:g} s)")

@@ -25,6 +25,7 @@ from bench.live_twin import LiveTwin
 from bench.plan import Plan, PlanCase
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
+from drivers.clock import ClockMap
 from drivers.config import RigConfig
 from drivers.daq import Chunk, DAQBackend, open_daq
 from drivers.errors import DaqOverflowError
@@ -34,6 +35,7 @@ from sim import Parameters, load_parameters
 
 KNOCK_LINE = "knock_line_v"
 KNOCK_THRESHOLD_V = 2.5
+KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5
 
 
@@ -128,18 +130,22 @@ class CaseRun:
         self.safe_index: int | None = None
         self.trip: Trip | None = None
         self._watch_knock = False
+        self._watch_release = False
+        self._k_release = 0
+        self._armed = False
+        self._k_fire = 0
+        self._last_line: tuple[int, float] | None = None   # knock line's previous sample
         self.t_det: float | None = None
+        self.clock_map: ClockMap | None = None
 
     # -- lifecycle ------------------------------------------------------------------
     def run(self) -> list[KnockOutcome]:
         try:
             for text in self.pcase.prompts():
                 self.prompter.confirm(text)
-            kw = {}
-            if self.rig.backend == "sim":  # the simulated rig plays this case
-                kw = {"case": self.pcase.case(), "params": self.params,
-                      "gateway": self.use_gateway}
-            self.daq = open_daq(self.rig, **kw)
+            self.daq = open_daq(self.rig)
+            self.daq.configure_case(self.pcase.case(), self.params)
+            self.clock_map = ClockMap(self.daq.rate_hz)
             # Warm the twin's compiled kernels and root finder here, not at arm time on the
             # twin thread, where the first call would hold the GIL just before the knock.
             from sim import prepare
@@ -148,7 +154,8 @@ class CaseRun:
             warm_up()
             prepare(self.pcase.case(), self.params)
             if self.use_gateway:
-                self.gw = CanGateway(self.rig.can, self.rig.origin)
+                self.gw = CanGateway(self.rig.can, self.rig.origin, bus=self.daq.can_bus(),
+                                     clock=self.daq.host_time, own_bus=True)
             self.monitor = InterlockMonitor(self.rig, self.plan.interlocks, self.gw)
             with self.daq:
                 if self.gw is not None:
@@ -182,10 +189,10 @@ class CaseRun:
         if self.gw is not None and self.gw.bus is not None:
             # The DO lines are already safe; CAN is the second path and may be down.
             with contextlib.suppress(Exception):
-                self.gw.command(self._now(), knock=False, pump=False, dump=True)
+                self.gw.command(knock=False, pump=False, dump=True)
 
     def _now(self) -> float:
-        return self.daq.read_index / self.rig.rate_hz if self.daq else 0.0
+        return self.daq.read_index / self.daq.rate_hz if self.daq else 0.0
 
     # -- one chunk ------------------------------------------------------------------
     def _step(self) -> Chunk:
@@ -199,7 +206,10 @@ class CaseRun:
                         self.daq.read_index)
             self._trip(trip)
         t0 = time.perf_counter()
-        self._sync_gateway()
+        self.clock_map.update(self.daq.host_time(), c.first_index + c.n)
+        self.daq.toggle_watchdog()
+        if self.gw is not None:
+            self.daq.sync(lambda: self.gw.counters.frames)
         trip = self.monitor.check(c)
         if trip is not None:
             self._trip(trip)
@@ -208,8 +218,14 @@ class CaseRun:
         n_pre = max(1, int(self.plan.windows.pre_trigger_s / self.rig.chunk_s) + 1)
         while len(self.pre) > n_pre:
             self.pre.popleft()
+        if self._armed:
+            self._check_knock_line_low(c)
         if self._watch_knock:
             self._detect_knock(c)
+        if self._watch_release:
+            self._detect_release(c)
+        if KNOCK_LINE in c.names and c.n:
+            self._last_line = (c.first_index + c.n - 1, float(c[KNOCK_LINE][-1]))
         if self.twin is not None:
             if self.twin.error is not None:
                 raise RunFailedError(f"twin failed: {type(self.twin.error).__name__}: "
@@ -218,7 +234,7 @@ class CaseRun:
                                                                "x_rv_mm")})
             self.stats.twin_lag_max_s = max(self.stats.twin_lag_max_s, self.twin.lag_s)
         if self.gw is not None:
-            self.gw.service(float(c.t_s[-1]))
+            self.gw.service()
         if self.live is not None:
             self.live.chunk(c)
         self.stats.proc.append(time.perf_counter() - t0)
@@ -233,34 +249,71 @@ class CaseRun:
             self.status(self, c)
         return c
 
-    def _sync_gateway(self) -> None:
-        """Simulated rig at full speed: let the CAN reader take every frame the rig sent
-        for this chunk before the interlocks look at it (in real time it keeps up by
-        itself), so heartbeat checks do not depend on thread scheduling."""
-        if self.gw is not None and getattr(self.daq, "speed", "") == "max":
-            self.daq.wait_for_reader(lambda: self.gw.counters.frames)
-
-    def _detect_knock(self, c: Chunk) -> None:
-        """Knock line edge, interpolated to a fraction of a sample; the twin gets it
-        before it is fed this chunk, so it knocks at the right time."""
+    def _check_knock_line_low(self, c: Chunk) -> None:
+        """Armed, the knock has not been fired: its loop-back must read low, else an edge
+        would be taken for the knock (a stuck output or miswired loop-back)."""
         if KNOCK_LINE not in c.names:
             return
+        v = float(np.max(c[KNOCK_LINE]))
+        if v > KNOCK_THRESHOLD_V:
+            raise RunFailedError(f"the knock line {KNOCK_LINE} reads {v:.2f} V while armed, "
+                                 "before the knock was fired: the knock output is stuck on "
+                                 "or its loop-back is miswired (case "
+                                 f"{self.pcase.id})")
+
+    def _edge(self, c: Chunk, rising: bool, from_index: int) -> float | None:
+        """Time of the knock line's edge in ``c``, interpolated to a fraction of a sample,
+        searched only from ``from_index`` (the sample the hardware had reached when the
+        line was written: the loop-back cannot move before the command)."""
         line = c[KNOCK_LINE]
-        hi = line > KNOCK_THRESHOLD_V
-        if not hi.any():
-            return
-        i = int(np.argmax(hi))
-        if i == 0:
-            t_det = float(c.t_s[0])
+        past = (line > KNOCK_THRESHOLD_V) if rising else (line < KNOCK_THRESHOLD_V)
+        hit = past & (c.index >= from_index)
+        if not hit.any():
+            return None
+        i = int(np.argmax(hit))
+        b = float(line[i])
+        if i > 0:
+            a = float(line[i - 1])
+        elif self._last_line is not None and self._last_line[0] == c.first_index - 1:
+            a = self._last_line[1]          # the edge straddles two chunks
         else:
-            a, b = line[i - 1], line[i]
-            t_det = float(c.t_s[i - 1] + (KNOCK_THRESHOLD_V - a) / (b - a) / self.rig.rate_hz)
+            a = 0.0 if rising else KNOCK_HIGH_V   # nothing before it: the edge is here
+        if (a > KNOCK_THRESHOLD_V) == rising:
+            raise RunFailedError(f"the knock line {KNOCK_LINE} was already "
+                                 f"{'high' if rising else 'low'} when it was commanded at "
+                                 f"sample {from_index}: another source drives it or the "
+                                 "loop-back is miswired")
+        frac = (b - KNOCK_THRESHOLD_V) / (b - a)
+        return float(c.t_s[i] - frac / self.daq.rate_hz)
+
+    def _detect_knock(self, c: Chunk) -> None:
+        """The knock line's rising edge; the twin gets it before it is fed this chunk, so
+        it knocks at the right time."""
+        if KNOCK_LINE not in c.names:
+            return
+        t_det = self._edge(c, True, self._k_fire)
+        if t_det is None:
+            return
         self.t_det = t_det
         self._watch_knock = False
         if self.twin is not None:
             self.twin.knock(t_det)
         self._event("knock_detected", f"knock line edge at {t_det:.5f} s",
-                    index=round(t_det * self.rig.rate_hz), t_knock_s=t_det)
+                    index=round(t_det * self.daq.rate_hz), t_knock_s=t_det)
+
+    def _detect_release(self, c: Chunk) -> None:
+        """The falling edge: the directional valve starts to reopen (the twin follows)."""
+        if KNOCK_LINE not in c.names:
+            self._watch_release = False
+            return
+        t = self._edge(c, False, self._k_release)
+        if t is None:
+            return
+        self._watch_release = False
+        if self.twin is not None:
+            self.twin.release(t, self.pcase.q20_lpm / 6e4)
+        self._event("released", f"knock line released at {t:.5f} s",
+                    index=round(t * self.daq.rate_hz), t_release_s=t)
 
     def _record(self, c: Chunk) -> None:
         if self.rec is None:
@@ -268,11 +321,14 @@ class CaseRun:
         try:
             self.rec.write_blocks([self.handles[n] for n in c.names], c.first_index,
                                   c.values[:, : c.n])
-            if self.gw is not None:
-                self.rec.can_frames([(f.t_s, f.arbitration_id, f.data, f.direction,
-                                      f.is_extended_id, f.decoded)
+            if self.gw is not None:   # host arrival times onto the sample clock
+                m = self.clock_map.to_sample
+                self.rec.can_frames([(m(f.host_t_s), f.arbitration_id, f.data, f.direction,
+                                      f.is_extended_id, f.decoded, f.interface_t_s,
+                                      f.error_frame)
                                      for f in self.gw.drain_frames()])
-                self.rec.can_signals_many(self.gw.drain_decoded())
+                self.rec.can_signals_many([(m(t), name, sig) for t, name, sig in
+                                           self.gw.drain_decoded()])
         except RecordingError as e:
             raise RunFailedError(f"recorder failed: {e}") from None
 
@@ -280,7 +336,7 @@ class CaseRun:
         self._go_safe(trip.message)
         self.trip = trip
         if self.rec is not None:
-            self.rec.event("interlock_trip", trip.sample_index / self.rig.rate_hz, trip.message,
+            self.rec.event("interlock_trip", trip.sample_index / self.daq.rate_hz, trip.message,
                            sample_index=trip.sample_index, cause=trip.cause,
                            channel=trip.channel, value=None if np.isnan(trip.value)
                            else trip.value, safe_state_index=self.safe_index)
@@ -289,7 +345,7 @@ class CaseRun:
     def _event(self, kind: str, message: str = "", index: int | None = None, **data) -> None:
         if self.rec is not None and not self.rec.closed:
             idx = self.daq.read_index if index is None else index
-            self.rec.event(kind, idx / self.rig.rate_hz, message, sample_index=idx, **data)
+            self.rec.event(kind, idx / self.daq.rate_hz, message, sample_index=idx, **data)
 
     # -- phases ---------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:
@@ -298,10 +354,15 @@ class CaseRun:
 
     def _bring_up(self) -> None:
         self.phase = "bring-up"
+        for line in self.rig.energised_in_safe_state():
+            msg = (f"daq.lines.{line}: the safe state energises this output; a dead process "
+                   "or an unplugged USB leaves it as it was (README, 'Wiring the rig safely')")
+            if msg not in self.warnings:
+                self.warnings.append(msg)
         self.daq.write_line("dump", False)
         self.daq.write_line("pump", True)
         if self.gw is not None:
-            self.gw.command(self._now(), pump=True, dump=False, knock=False)
+            self.gw.command(pump=True, dump=False, knock=False)
 
     def _wait_steady(self) -> None:
         ss = self.plan.steady
@@ -333,19 +394,20 @@ class CaseRun:
         path = self.out_dir / f"{self.plan.name}_{self.pcase.id}_r{rep}.mcap"
         self.rec = Recorder(path, start_time_ns=time.time_ns() - int(self._now() * 1e9))
         self.recordings.append(path)
-        self.handles = {ch.name: self.rec.add_channel(ch.name, ch.unit, self.rig.rate_hz)
+        self.handles = {ch.name: self.rec.add_channel(ch.name, ch.unit, self.daq.rate_hz)
                         for ch in self.rig.channels}
         self.rec.metadata("prvbench.run", {
             "kind": "bench", "plan": self.plan.name, "plan_file": self.plan.origin,
             "case": asdict(self.pcase), "case_id": self.pcase.id, "repetition": rep,
             "rig": self.rig.name, "rig_file": self.rig.origin, "backend": self.rig.backend,
-            "rate_hz": self.rig.rate_hz, "chunk_s": self.rig.chunk_s,
+            "rate_hz": self.daq.rate_hz, "chunk_s": self.rig.chunk_s,
+            "product": self.rig.product,
             "windows": asdict(self.plan.windows), "steady_state": asdict(self.plan.steady),
             "interlocks": asdict(self.plan.interlocks), "tolerances": self.plan.tolerances,
             "operator": getpass.getuser(), "host": platform.node(),
             "planned_knocks": self.plan.knocks(),
             "planned_cases": {c.id: c.repetitions for c in self.plan.cases},
-            "knock_delay_s": self.rig.sim.knock_delay_s,
+            "knock_delay_s": self.rig.knock_delay_s,
             "calibrations": {ch.name: {"kind": ch.calibration.kind,
                                        "coeffs": list(ch.calibration.coeffs),
                                        "serial": ch.calibration.serial,
@@ -374,6 +436,11 @@ class CaseRun:
                 self._event("abort" if status == "aborted" else "error", cause,
                             safe_state_index=self.safe_index)
             # how this recording ended: analysis never calls an early end PASS
+            self.rec.metadata("prvbench.clock", {
+                "sample_clock": "DAQ sample index / rate_hz (the recording's time base)",
+                "can_t_s": "host arrival time mapped onto the sample clock",
+                "can_interface_timestamp": "the CAN interface's own timestamp, as given",
+                **self.clock_map.as_dict()})
             self.rec.metadata("prvbench.end", {
                 "status": status, "cause": cause, "ended_s": self._now(),
                 "trip": None if self.trip is None else _finite(asdict(self.trip))})
@@ -397,23 +464,27 @@ class CaseRun:
         names = self.buf.names
         p1 = float(np.mean(vals[names.index("p1_bar")]))
         p2v = float(np.mean(vals[names.index("p2v_bar")]))
-        self.twin = LiveTwin(self.params, self.rig.rate_hz, self.rec, self.rig.sim.knock_delay_s,
+        self.twin = LiveTwin(self.params, self.daq.rate_hz, self.rec, self.rig.knock_delay_s,
                              sink=self.live.twin if self.live is not None else None)
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
         self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar",
                     p1_bar=p1, p2v_bar=p2v)
         # Fill the pre-trigger window with the twin running beside the rig, then trigger.
         t_fire = self._now() + w.pre_trigger_s
+        self._armed = True
         while self._now() < t_fire:
             self._step()
-        # Fire the knock: DO line and CAN command.
-        k_fire = self.daq.read_index
-        self.daq.write_line("knock", True)
+        self._armed = False
+        # Fire the knock: DO line and CAN command. Where the command is on the sample
+        # clock is where the hardware was when it was written, not the next sample read.
+        fire = self.daq.write_line("knock", True)
+        k_fire = self._k_fire = max(fire.hw_index, fire.sample_index)
         if self.gw is not None:
-            self.gw.command(self._now(), knock=True)
+            self.gw.command(knock=True)
         self._set_phase("knock")
-        self._event("knock_fired", "knock line energised", index=k_fire)
-        t_limit = k_fire / self.rig.rate_hz + w.knock_detect_timeout_s
+        self._event("knock_fired", "knock line commanded", index=k_fire,
+                    read_index=fire.sample_index, hardware_index=fire.hw_index)
+        t_limit = k_fire / self.daq.rate_hz + w.knock_detect_timeout_s
         chunks_t, chunks_p = [], []
         self.t_det = None
         self._watch_knock = True
@@ -441,14 +512,19 @@ class CaseRun:
         self._event("settled", "p2V settled" if settled is not None else "p2V did not settle",
                     settled_s=settled)
         self._set_phase("release")
-        self.daq.write_line("knock", False)
+        rel = self.daq.write_line("knock", False)
+        self._k_release = max(rel.hw_index, rel.sample_index)
         if self.gw is not None:
-            self.gw.command(self._now(), knock=False)
-        self.twin.release(self._now(), self.pcase.q20_lpm / 6e4)
-        self._event("released", "knock line released")
+            self.gw.command(knock=False)
+        if KNOCK_LINE not in self.buf.names:   # no loop-back: the command is all we know
+            self.twin.release(self._k_release / self.daq.rate_hz, self.pcase.q20_lpm / 6e4)
+            self._event("released", "knock line released (no loop-back to time it)")
+        else:
+            self._watch_release = True       # the twin reopens at the loop-back's edge
         t_rel = self._now() + w.release_wait_s
         while self._now() < t_rel:
             self._step()
+        self._watch_release = False
         self._set_phase("finalise")
         self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
         if rep == self.pcase.repetitions:

@@ -2,6 +2,18 @@
 mapped to bench channels, a background reader that never dies on a bad frame, fault
 counters, every raw frame kept for the recording, and the BENCH_Command sender.
 
+Time: each frame keeps its interface timestamp (python-can's ``msg.timestamp``: epoch
+on socketcan, an adapter clock elsewhere) as data, and is stamped with its arrival on
+the host's monotonic clock (``clock``). Heartbeat and silence checks compare arrival
+times with the same clock, never an interface timestamp with anything else; the loop
+places frames on the DAQ sample clock through ``drivers.clock.ClockMap``.
+
+Faults are counted, never raised out of the loop: a failed send is retried briefly and
+counted (the interlocks trip after ``can.max_send_failures`` in a row); error frames are
+counted apart from unknown ids and classified (SocketCAN's error-frame encoding,
+linux/can/error.h); the adapter's own state (python-can ``bus.state``) and runs of
+receive errors reach the interlocks through :meth:`CanGateway.health`.
+
 python-can's Notifier thread stops on a receive exception; this reader is its own
 thread and guards every receive and every decode, counting what went wrong instead.
 """
@@ -11,6 +23,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,18 +36,27 @@ from drivers.errors import CanGatewayError
 HEARTBEAT = "GW_Heartbeat"
 COMMAND = "BENCH_Command"
 ALIVE_SIGNALS = ("AliveCounter",)
+SEND_TIMEOUT_S = 0.005
+SEND_ATTEMPTS = 3
+# SocketCAN error frames (linux/can/error.h): class bits in the id, details in data
+CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x004, 0x040, 0x100
+CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_TX_PASSIVE = 0x10, 0x20
+CAN_ERR_CRTL_RX_WARNING, CAN_ERR_CRTL_TX_WARNING = 0x04, 0x08
+BUS_STATES = ("active", "error_passive", "bus_off")
 
 
 @dataclass
 class RawFrame:
     """A frame as received (or sent), kept whether or not it decoded."""
 
-    t_s: float
+    host_t_s: float                # arrival (or send) on the host's monotonic clock
     arbitration_id: int
     is_extended_id: bool
     data: bytes
     direction: str
     decoded: bool
+    interface_t_s: float | None = None   # the interface's own timestamp (python-can)
+    error_frame: bool = False
 
 
 @dataclass
@@ -47,8 +69,14 @@ class CanCounters:
     counter_gaps: int = 0
     heartbeat_timeouts: int = 0
     receive_errors: int = 0
+    consecutive_receive_errors: int = 0
     gateway_faults: int = 0
+    error_frames: int = 0
+    bus_off_events: int = 0
+    error_passive_events: int = 0
     sent: int = 0
+    send_failures: int = 0
+    consecutive_send_failures: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -57,17 +85,42 @@ class CanCounters:
 @dataclass
 class Latest:
     value: float
-    t_s: float
+    host_t_s: float
 
 
 @dataclass
 class GatewayState:
     values: dict[str, Latest] = field(default_factory=dict)   # bench channel -> latest
-    heartbeat_t_s: float | None = None
+    heartbeat_t_s: float | None = None     # arrival of the last heartbeat (host clock)
     gateway_state: int | None = None
     error_flags: int = 0
     error_flags_seen: int = 0     # latched OR of every heartbeat's flags since start
     ack: dict[str, int] = field(default_factory=dict)
+    bus_state: str = "active"     # the bench adapter: active | error_passive | bus_off
+    last_receive_error: str = ""
+    last_send_error: str = ""
+
+
+@dataclass(frozen=True)
+class CanHealth:
+    """What the interlocks need to know about the bench's own CAN path."""
+
+    problem: str | None        # None: healthy
+    cause: str = ""            # can_bus_off | can_error_passive | can_receive | can_send
+
+
+def classify_error_frame(msg: can.Message) -> str:
+    """'bus_off', 'error_passive', 'error_warning' or 'other' (SocketCAN encoding)."""
+    cls = msg.arbitration_id
+    d = bytes(msg.data)
+    if cls & CAN_ERR_BUSOFF:
+        return "bus_off"
+    if cls & CAN_ERR_CRTL and len(d) > 1:
+        if d[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
+            return "error_passive"
+        if d[1] & (CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING):
+            return "error_warning"
+    return "other"
 
 
 def _in_range(msg, values: dict) -> bool:
@@ -83,12 +136,21 @@ def _in_range(msg, values: dict) -> bool:
     return True
 
 
-def open_bus(cfg: CanConfig) -> can.BusABC:
-    kw: dict[str, Any] = {"interface": cfg.interface, "channel": cfg.channel}
-    if cfg.interface != "virtual":
+def bus_kwargs(cfg: CanConfig) -> dict[str, Any]:
+    """The arguments of ``can.Bus``: interface, channel, bitrate, receive_own_messages and
+    the ``[can.bus]`` table passed through unchanged (fd, data_bitrate, app_name, serial,
+    tty_baudrate, index, ... as the interface documents them)."""
+    kw: dict[str, Any] = {"interface": cfg.interface, "channel": cfg.channel,
+                          "receive_own_messages": cfg.receive_own_messages}
+    if cfg.interface not in ("virtual", "socketcan"):   # socketcan: set with `ip link`
         kw["bitrate"] = cfg.bitrate
+    kw.update(cfg.bus)
+    return kw
+
+
+def open_bus(cfg: CanConfig) -> can.BusABC:
     try:
-        return can.Bus(**kw)
+        return can.Bus(**bus_kwargs(cfg))
     except Exception as e:
         raise CanGatewayError(f"CAN interface {cfg.interface!r} channel {cfg.channel!r} "
                               f"cannot be opened: {type(e).__name__}: {e}") from None
@@ -96,8 +158,10 @@ def open_bus(cfg: CanConfig) -> can.BusABC:
 
 class CanGateway:
     def __init__(self, cfg: CanConfig, origin: str = "rig config",
-                 bus: can.BusABC | None = None, max_frames: int = 2_000_000):
+                 bus: can.BusABC | None = None, max_frames: int = 2_000_000,
+                 clock: Callable[[], float] = time.monotonic, own_bus: bool = False):
         self.cfg = cfg
+        self.clock = clock
         self.db = load_dbc(cfg.dbc)
         self.mapping = check_map(self.db, cfg.map, origin)
         self._by_id = {m.frame_id: m for m in self.db.messages}
@@ -105,7 +169,7 @@ class CanGateway:
         for chan, (fid, sig) in self.mapping.items():
             self._map_by_id.setdefault(fid, []).append((chan, sig))
         self.bus = bus
-        self._own_bus = bus is None
+        self._own_bus = bus is None or own_bus    # shut down on stop
         self.counters = CanCounters()
         self.state = GatewayState()
         self._alive: dict[int, int] = {}
@@ -145,28 +209,40 @@ class CanGateway:
 
     # -- receiving ------------------------------------------------------------------
     def _run(self) -> None:
+        c = self.counters
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.02)
-            except Exception:            # a driver error must not end the reader
-                self.counters.receive_errors += 1
+            except Exception as e:       # a driver error must not end the reader
+                c.receive_errors += 1
+                c.consecutive_receive_errors += 1
+                self.state.last_receive_error = f"{type(e).__name__}: {e}"
                 time.sleep(0.01)
                 continue
+            c.consecutive_receive_errors = 0
             if msg is None:
                 continue
             try:
                 self.handle(msg)
             except Exception:            # never die on a frame, whatever is in it
-                self.counters.decode_errors += 1
+                c.decode_errors += 1
 
     def handle(self, msg: can.Message) -> None:
         """Decode one frame, update values and counters, keep the raw frame."""
         c = self.counters
+        arrival = self.clock()
         c.frames += 1
         data = bytes(msg.data)
         fid = msg.arbitration_id
+        iface_t = float(msg.timestamp) if msg.timestamp else None
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
+            with self._lock:
+                self._frames.append(RawFrame(arrival, fid, bool(msg.is_extended_id), data,
+                                             "rx", False, iface_t, True))
+            return
         ok = False
-        m = self._by_id.get(fid) if not msg.is_extended_id and not msg.is_error_frame else None
+        m = self._by_id.get(fid) if not msg.is_extended_id else None
         if m is None:
             c.unknown_ids += 1
         elif len(data) != m.length:
@@ -179,14 +255,28 @@ class CanGateway:
                 ok = False
             if not ok:     # undecodable, or a value outside the DBC's range: not state
                 c.decode_errors += 1
-        t = float(msg.timestamp)
         with self._lock:   # the recorder drains from another thread
-            self._frames.append(RawFrame(t, fid, bool(msg.is_extended_id), data, "rx", ok))
+            self._frames.append(RawFrame(arrival, fid, bool(msg.is_extended_id), data, "rx",
+                                         ok, iface_t))
             if ok:   # numbers only: decoded with decode_choices off
-                self._decoded.append((t, m.name, sig))
+                self._decoded.append((arrival, m.name, sig))
         if ok:
             c.decoded += 1
-            self._on_decoded(fid, m.name, sig, t)
+            self._on_decoded(fid, m.name, sig, arrival)
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        c = self.counters
+        c.error_frames += 1
+        kind = classify_error_frame(msg)
+        if kind == "bus_off":
+            c.bus_off_events += 1
+            self.state.bus_state = "bus_off"
+        elif kind == "error_passive":
+            c.error_passive_events += 1
+            if self.state.bus_state != "bus_off":
+                self.state.bus_state = "error_passive"
+        elif msg.arbitration_id & CAN_ERR_RESTARTED:
+            self.state.bus_state = "active"
 
     def _on_decoded(self, fid: int, name: str, sig: dict, t: float) -> None:
         if "AliveCounter" in sig:
@@ -209,15 +299,48 @@ class CanGateway:
         for chan, s in self._map_by_id.get(fid, ()):
             st.values[chan] = Latest(float(sig[s]), t)
 
-    def check_heartbeat(self, now_s: float) -> bool:
-        """True if a heartbeat arrived within the timeout before ``now_s`` (the frames'
-        clock); counts each outage once."""
+    def check_heartbeat(self, now_s: float | None = None) -> bool:
+        """True if a heartbeat *arrived* within the timeout before ``now_s`` (host
+        monotonic clock; default: now); counts each outage once."""
+        now = self.clock() if now_s is None else now_s
         hb = self.state.heartbeat_t_s
-        alive = hb is not None and now_s - hb <= self.cfg.heartbeat_timeout_s
+        alive = hb is not None and now - hb <= self.cfg.heartbeat_timeout_s
         if not alive and hb is not None and not self._in_timeout:
             self.counters.heartbeat_timeouts += 1
             self._in_timeout = True
         return alive
+
+    def health(self) -> CanHealth:
+        """The bench adapter's own state: bus-off or error-passive (from error frames or
+        the interface's state), runs of receive errors or of failed sends."""
+        c, st = self.counters, self.state
+        adapter = self._adapter_state()
+        if BUS_STATES.index(adapter) > BUS_STATES.index(st.bus_state):
+            st.bus_state = adapter       # only worse: error frames may know more
+        if st.bus_state == "bus_off":
+            return CanHealth("the bench's CAN adapter is bus-off (error frames: "
+                             f"{c.error_frames})", "can_bus_off")
+        if st.bus_state == "error_passive":
+            return CanHealth("the bench's CAN adapter is error-passive (error frames: "
+                             f"{c.error_frames})", "can_error_passive")
+        if c.consecutive_receive_errors >= self.cfg.max_receive_errors:
+            return CanHealth(f"{c.consecutive_receive_errors} CAN receive errors in a row "
+                             f"(adapter unplugged or down?): {st.last_receive_error}",
+                             "can_receive")
+        if c.consecutive_send_failures >= self.cfg.max_send_failures:
+            return CanHealth(f"{c.consecutive_send_failures} CAN sends failed in a row: "
+                             f"{st.last_send_error}", "can_send")
+        return CanHealth(None)
+
+    def _adapter_state(self) -> str:
+        if self.bus is None:
+            return "active"
+        try:
+            s = self.bus.state
+        except (NotImplementedError, AttributeError, can.CanError, OSError):
+            return "active"   # the interface cannot say; error frames still can
+        return {can.BusState.ERROR: "bus_off", can.BusState.PASSIVE: "error_passive"}.get(
+            s, "active")
 
     def drain_frames(self) -> list[RawFrame]:
         """Every frame since the last drain (for the recording)."""
@@ -227,8 +350,8 @@ class CanGateway:
         return out
 
     def drain_decoded(self) -> list[tuple[float, str, dict]]:
-        """Every decoded frame's signals (t_s, message, {signal: value}) since the last
-        drain (for the recording's /can/signals)."""
+        """Every decoded frame's signals (host arrival time, message, {signal: value})
+        since the last drain (for the recording's /can/signals)."""
         with self._lock:
             out = list(self._decoded)
             self._decoded.clear()
@@ -239,34 +362,47 @@ class CanGateway:
         return None if v is None else v.value
 
     # -- sending --------------------------------------------------------------------
-    def command(self, now_s: float, *, knock: bool | None = None, pump: bool | None = None,
-                dump: bool | None = None) -> None:
-        """Change BENCH_Command bits and send it now (on change)."""
+    def command(self, *, knock: bool | None = None, pump: bool | None = None,
+                dump: bool | None = None) -> bool:
+        """Change BENCH_Command bits and send it now; False if the send failed."""
         for key, val in (("KnockRequest", knock), ("PumpEnable", pump), ("Dump", dump)):
             if val is not None:
                 self._cmd[key] = int(bool(val))
-        self._send_command(now_s)
+        return self._send_command()
 
-    def service(self, now_s: float) -> None:
-        """Send the periodic BENCH_Command (10 Hz) when due; call once per chunk."""
-        if self._last_cmd_t is None or now_s - self._last_cmd_t >= 0.1:
-            self._send_command(now_s)
+    def service(self) -> None:
+        """Send the periodic BENCH_Command (10 Hz of host time) when due; once per chunk."""
+        now = self.clock()
+        if self._last_cmd_t is None or now - self._last_cmd_t >= 0.1:
+            self._send_command()
 
-    def _send_command(self, now_s: float) -> None:
+    def _send_command(self) -> bool:
+        """Send with a short timeout, retried; a failure is counted, never raised (the
+        interlocks act on a run of them)."""
         self._cmd["Counter"] = (self._cmd["Counter"] + 1) % 16
         data = self._cmd_msg.encode(self._cmd)
+        now = self.clock()
         frame = can.Message(arbitration_id=self._cmd_msg.frame_id, is_extended_id=False,
-                            data=data, timestamp=now_s)
-        try:
-            self.bus.send(frame)
-        except Exception as e:
-            raise CanGatewayError(f"cannot send {COMMAND} on {self.cfg.interface}:"
-                                  f"{self.cfg.channel}: {type(e).__name__}: {e}") from None
-        self.counters.sent += 1
-        self._last_cmd_t = now_s
+                            data=data, timestamp=now)
+        c = self.counters
+        self._last_cmd_t = now
+        for attempt in range(SEND_ATTEMPTS):
+            try:
+                self.bus.send(frame, timeout=SEND_TIMEOUT_S)
+                break
+            except Exception as e:       # can.CanOperationError, OSError: buffer full
+                self.state.last_send_error = f"{type(e).__name__}: {e}"
+                if attempt == SEND_ATTEMPTS - 1:
+                    c.send_failures += 1
+                    c.consecutive_send_failures += 1
+                    return False
+                time.sleep(SEND_TIMEOUT_S)
+        c.sent += 1
+        c.consecutive_send_failures = 0
         with self._lock:
-            self._frames.append(RawFrame(now_s, frame.arbitration_id, False, bytes(data), "tx",
-                                         True))
+            self._frames.append(RawFrame(now, frame.arbitration_id, False, bytes(data), "tx",
+                                         True, now))
+        return True
 
 
 def play_log(path: str, cfg: CanConfig, realtime: bool = False) -> int:

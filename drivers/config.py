@@ -19,17 +19,17 @@ from pydantic import Field
 from drivers.backends import BACKENDS
 from drivers.calibration import Calibration
 from drivers.errors import ConfigError
+from drivers.fault_kinds import FAULT_KINDS
 from drivers.products import PRODUCTS, check_rig, product
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Flag, Text, integer, number, schema, unknown_key, validate
 
 TERMINALS = ("RSE", "NRSE", "DIFF", "PSEUDO_DIFF", "DEFAULT")
-# fault kind -> does it act on one channel
-FAULT_KINDS = {"open_wire": True, "stuck": True, "noise_burst": True, "drift": True,
-               "daq_overflow": False, "can_silence": False, "can_bus_off": False,
-               "knock_no_fire": False}
-CHANNEL_FAULTS = tuple(k for k, on_channel in FAULT_KINDS.items() if on_channel)
-LINES = ("knock", "dump", "pump")
+CHANNEL_FAULTS = tuple(k for k, kind in FAULT_KINDS.items() if kind.on_channel)
+LINES = ("knock", "dump", "pump", "watchdog")
+# The bench's safe state, in logical terms: knock released, dump open, pump off. What
+# each means at the terminal is the line's polarity (LineSpec).
+SAFE_STATE = {"knock": False, "dump": True, "pump": False}
 SHIPPED = {"sim": "sim_rig.toml", "ni": "ni_rig.toml"}
 PRODUCT_NEEDED = ("sim", "nidaqmx")    # backends that stand for a real device
 Volts = number(-100.0, 100.0)
@@ -110,6 +110,27 @@ class CanConfig:
     map: dict[Text, Text] = field(default_factory=dict)   # bench channel -> "Message.Signal"
     heartbeat_timeout_s: number(0.01, 60.0) = 0.35
     receive_own_messages: Flag = False
+    max_send_failures: integer(1, 1000) = 5       # in a row, then the interlocks trip
+    max_receive_errors: integer(1, 10000) = 10    # in a row (10 ms apart), then trip
+    # [can.bus]: passed to can.Bus unchanged (fd, data_bitrate, app_name, serial, ...)
+    bus: dict[Text, Text | Flag | integer(-2**31, 2**63) | number(-1e12, 1e12)] = field(
+        default_factory=dict)
+
+
+@schema
+class LineSpec:
+    """One digital output (``[daq.lines] dump = { line = "Dev1/port0/line1", ... }``).
+
+    ``safe`` says whether the load (solenoid, contactor, relay) is energised in the
+    bench's safe state; "de-energised" is fail-safe: a dead process, an unplugged USB
+    cable or a power cut leaves it safe (README, "Wiring the rig safely").
+    ``active_low``: the driver energises the load when the line is low (a sinking
+    driver; a USB-6009's lines float high through pull-ups at power-up, so only
+    active-low loads stay de-energised then)."""
+
+    line: Text
+    active_low: Flag = False
+    safe: Literal["de-energised", "energised"] = "de-energised"
 
 
 @schema
@@ -120,6 +141,10 @@ class SimConfig:
     knock_jitter_s: number(0.0, 0.1) = 0.0002
     adc_bits: integer(8, 24) | None = None     # None: the product's resolution
     speed: Literal["realtime", "max"] = "realtime"
+    do_latency_s: number(0.0, 1.0) | None = None   # software-timed DO; None: the product's
+    do_jitter_s: number(0.0, 0.1) = 0.001
+    can_clock_offset_s: number(-1e6, 1e6) = 0.137  # gateway adapter clock vs host epoch
+    can_clock_drift_ppm: number(-1000.0, 1000.0) = 30.0
     faults: tuple[FaultConfig, ...] = ()
     perturbed: tuple[Text, ...] = ()   # twin parameters the rig deviates in (default set)
 
@@ -133,13 +158,16 @@ class DaqSpec:
     device: Text = "Dev1"
     chunk_s: number(0.0, 10.0, above=True) = 0.01
     buffer_s: number(0.0, 3600.0, above=True) = 1.0
-    lines: dict[Text, Text] = field(default_factory=dict)
+    lines: dict[Text, Text | LineSpec] = field(default_factory=dict)
     replay_file: Text | None = None
 
 
 @schema
 class RigMeta:
     name: Text | None = None
+    # nominal actuator delay from the knock line to the valve starting to close: the
+    # twin's, on every rig (the simulated rig's true delay is sim.knock_delay_s)
+    knock_delay_s: number(0.0, 1.0) = 0.0015
 
 
 @schema
@@ -173,11 +201,12 @@ class RigConfig:
     chunk_s: float
     buffer_s: float
     channels: tuple[ChannelConfig, ...]
-    lines: dict[str, str]
+    lines: dict[str, LineSpec]
     can: CanConfig | None
     sim: SimConfig
     replay_file: Path | None = None
     product: str | None = None
+    knock_delay_s: float = 0.0015
 
     @property
     def chunk_samples(self) -> int:
@@ -188,6 +217,18 @@ class RigConfig:
             if c.name == name:
                 return c
         raise KeyError(name)
+
+    def level(self, name: str, state: bool) -> bool:
+        """The electrical level to write so that line ``name`` is in logical ``state``."""
+        spec = self.lines[name]
+        if name == "watchdog":
+            return state
+        energised = (state == SAFE_STATE[name]) == (spec.safe == "energised")
+        return energised != spec.active_low
+
+    def energised_in_safe_state(self) -> list[str]:
+        """Lines whose load the safe state energises (not fail-safe)."""
+        return [n for n, s in self.lines.items() if n != "watchdog" and s.safe == "energised"]
 
     def with_sim(self, **kw: Any) -> RigConfig:
         return replace(self, sim=replace(self.sim, **kw))
@@ -230,9 +271,13 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
     if not daq.chunk_s < daq.buffer_s:
         raise ConfigError(f"{origin}: daq.chunk_s: must be below daq.buffer_s "
                           f"({daq.buffer_s:g} s), got {daq.chunk_s:g}")
-    for k in daq.lines:
+    lines: dict[str, LineSpec] = {}
+    for k, v in daq.lines.items():
         if k not in LINES:
             raise ConfigError(f"{origin}: daq.lines.{k}: {unknown_key(k, LINES)}")
+        # a bare line name is the unchanged old form: active high, load energised when on
+        lines[k] = v if isinstance(v, LineSpec) else LineSpec(
+            v, False, "energised" if SAFE_STATE.get(k) else "de-energised")
     if not daq.channels:
         raise ConfigError(f"{origin}: daq.channels: at least one channel is needed")
     chans: list[ChannelConfig] = []
@@ -249,7 +294,7 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         check_rig(origin, product(daq.product, origin), daq.rate_hz, chans)
     names = [c.name for c in chans]
     for i, fault in enumerate(f.sim.faults):
-        if FAULT_KINDS[fault.kind] and fault.channel not in names:
+        if FAULT_KINDS[fault.kind].on_channel and fault.channel not in names:
             raise ConfigError(f"{origin}: sim.faults[{i}].channel: {fault.kind} needs one of "
                               f"the channels ({', '.join(names)}), got {fault.channel!r}")
     if f.sim.perturbed:
@@ -263,8 +308,9 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
     return RigConfig(
         name=f.rig.name or Path(origin).stem, origin=origin, backend=daq.backend,
         device=daq.device, rate_hz=daq.rate_hz, chunk_s=daq.chunk_s, buffer_s=daq.buffer_s,
-        channels=tuple(chans), lines=dict(daq.lines), can=can, sim=f.sim,
-        replay_file=Path(daq.replay_file) if daq.replay_file else None, product=daq.product)
+        channels=tuple(chans), lines=lines, can=can, sim=f.sim,
+        replay_file=Path(daq.replay_file) if daq.replay_file else None, product=daq.product,
+        knock_delay_s=f.rig.knock_delay_s)
 
 
 def load_rig_config(name_or_path: str | Path = "sim") -> RigConfig:
@@ -276,5 +322,6 @@ def load_rig_config(name_or_path: str | Path = "sim") -> RigConfig:
     return parse_rig_config(read_toml(p, ConfigError, "rig config"), str(p), p.parent)
 
 
-__all__ = ["CanConfig", "ChannelConfig", "ConfigError", "FaultConfig", "RigConfig",
+__all__ = ["SAFE_STATE", "CanConfig", "ChannelConfig", "ConfigError", "FaultConfig",
+           "LineSpec", "RigConfig",
            "SensorModel", "SimConfig", "load_rig_config", "parse_rig_config"]

@@ -18,11 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.backends import BACKENDS
-from drivers.config import RigConfig
+from drivers.config import SAFE_STATE, RigConfig
 from drivers.errors import ConfigError, DaqError, DaqOverflowError
-
-# Safe state of every digital output: knock released, dump open, pump off.
-SAFE_STATE = {"knock": False, "dump": True, "pump": False}
 
 
 @dataclass
@@ -67,12 +64,15 @@ class Chunk:
 
 @dataclass(frozen=True)
 class LineWrite:
-    """A digital output write, timed on the sample clock (the next sample to be read)."""
+    """A digital output write: the next sample the loop will read, and the sample the
+    hardware had acquired when the write was issued (``hw_index``: where the command
+    really is on the sample clock; a software-timed output acts a little after it)."""
 
     sample_index: int
     line: str
     state: bool
     wall_time: float
+    hw_index: int = -1
 
 
 class DAQBackend(ABC):
@@ -86,6 +86,7 @@ class DAQBackend(ABC):
         self.samples_lost = 0
         self.line_state: dict[str, bool] = dict(SAFE_STATE)
         self.line_log: list[LineWrite] = []
+        self._watchdog = False
         self._running = False
         self._failed: DaqOverflowError | None = None
         self._closed = False
@@ -99,11 +100,12 @@ class DAQBackend(ABC):
         if self._closed:
             raise DaqError("the DAQ task is closed")
         self._start_impl()
-        self._running = True
         self.read_index = 0
         self._failed = None
-        for line in self.config.lines:
-            self._write_line_impl(line, self.line_state[line])
+        for line in self.config.lines:   # the safe state, before the clock counts
+            if line in self.line_state:
+                self._write_line_impl(line, self.line_state[line], 0)
+        self._running = True
 
     def close(self) -> None:
         """Drive every output to the safe state, then release the device (idempotent)."""
@@ -149,18 +151,32 @@ class DAQBackend(ABC):
             ch.calibration.to_eng(out.volts[i, :n], out=out.values[i, :n])
         out.first_index = self.read_index
         out.n = n
+        out.rate_hz = self.rate_hz          # the device's actual (coerced) rate
         self.read_index += n
         return out
 
     # -- digital outputs ------------------------------------------------------------
-    def write_line(self, line: str, state: bool) -> None:
+    def write_line(self, line: str, state: bool) -> LineWrite:
+        """Command a line (logical state; its polarity is the config's). Returns the
+        write with the hardware's sample index at the time it was issued."""
         if line not in self.line_state:
             raise ConfigError(f"{self.config.origin}: daq.lines: no line {line!r} "
                               f"(known: {', '.join(self.line_state)})")
         self.line_state[line] = bool(state)
-        self.line_log.append(LineWrite(self.read_index, line, bool(state), time.monotonic()))
+        hw = self.hardware_index() if self._running else self.read_index
+        w = LineWrite(self.read_index, line, bool(state), time.monotonic(), hw)
+        self.line_log.append(w)
         if line in self.config.lines and not self._closed:
-            self._write_line_impl(line, bool(state))
+            self._write_line_impl(line, bool(state), hw)
+        return w
+
+    def toggle_watchdog(self) -> None:
+        """Flip the watchdog output (once per chunk): an external retriggerable watchdog
+        relay drops the pump contactor and opens the dump valve when it stops toggling,
+        the only guard against a dead or hung process (README, "Wiring the rig safely")."""
+        if "watchdog" in self.config.lines and not self._closed:
+            self._watchdog = not self._watchdog
+            self._write_line_impl("watchdog", self._watchdog, self.read_index)
 
     def safe_state(self) -> None:
         """Knock released, dump open, pump off: every line, even if one write fails."""
@@ -177,9 +193,37 @@ class DAQBackend(ABC):
         return all(self.line_state[k] == v for k, v in SAFE_STATE.items())
 
     # -- optional hooks (no-op defaults; the loop never asks which backend it has) ------
+    def configure_case(self, case, params=None) -> None:
+        """Told the case before start (the simulated rig plays it; hardware ignores it)."""
+        return None
+
+    def host_time(self) -> float:
+        """The host's monotonic clock, on which CAN arrival times are taken."""
+        return time.monotonic()
+
+    def hardware_index(self) -> int:
+        """Samples the device has acquired by now (at least what was read)."""
+        return self.read_index
+
+    def can_bus(self):
+        """A CAN bus the backend provides (the simulated rig's adapter), or None to open
+        the configured interface."""
+        return None
+
+    def sync(self, frames_received) -> None:
+        """Wait for consumers the backend outruns (the simulated rig at full speed)."""
+        return None
+
     def faults_not_fired(self) -> list[str]:
         """Injected faults configured for this backend that never acted (simulated rig)."""
         return []
+
+    @classmethod
+    def probe(cls, config: RigConfig):
+        """Is this backend usable here? A ``drivers.devices.DeviceCheck``."""
+        from drivers.devices import DeviceCheck
+
+        return DeviceCheck(f"daq: {config.backend}", True, "no check for this backend")
 
     # -- hooks ----------------------------------------------------------------------
     @abstractmethod
@@ -191,7 +235,9 @@ class DAQBackend(ABC):
         block until they exist; raise DaqOverflowError if they were overwritten."""
 
     @abstractmethod
-    def _write_line_impl(self, line: str, state: bool) -> None: ...
+    def _write_line_impl(self, line: str, state: bool, hw_index: int) -> None:
+        """Drive ``line`` to logical ``state`` (``self.config.level`` gives the electrical
+        level); ``hw_index`` is the hardware's sample when the write was issued."""
 
     def _close_impl(self) -> None:
         return None

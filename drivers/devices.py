@@ -1,9 +1,11 @@
-"""Checks behind ``prvbench devices``: is each configured backend usable here?"""
+"""Checks behind ``prvbench devices`` and the preflight of ``prvbench run``: is each
+configured part usable here, and is it the device the config declares?"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from drivers.backends import BACKENDS
 from drivers.config import RigConfig
 from drivers.errors import DriverError
 
@@ -16,44 +18,50 @@ class DeviceCheck:
     info: bool = False   # informational row: never makes the check fail
 
 
-def check_nidaqmx(config: RigConfig | None = None) -> DeviceCheck:
-    from drivers.nidaqmx_backend import RUNTIME_HINT, import_nidaqmx
+def check_nidaqmx(config: RigConfig | None = None, verify: bool = True) -> DeviceCheck:
+    """The runtime, the device by name, its product type against ``daq.product``, and
+    (``verify``) the configured tasks verified by DAQmx without starting them."""
+    from drivers.nidaqmx_backend import RUNTIME_HINT, NidaqmxBackend, import_nidaqmx
 
     try:
         nx = import_nidaqmx()
     except DriverError as e:
         return DeviceCheck("daq: nidaqmx", False, str(e))
     try:
-        names = [d.name for d in nx.system.System.local().devices]
+        devices = {d.name: d for d in nx.system.System.local().devices}
     except nx.errors.Error as e:  # DaqNotFoundError derives from Error, not DaqError
         return DeviceCheck("daq: nidaqmx", False,
                            f"NI-DAQmx runtime not usable here ({type(e).__name__}: {e}); "
                            + RUNTIME_HINT)
-    if config is not None and config.device not in names:
+    if config is None:
+        return DeviceCheck("daq: nidaqmx", True, f"devices: {', '.join(devices) or 'none'}")
+    dev = devices.get(config.device)
+    if dev is None:
         return DeviceCheck("daq: nidaqmx", False, f"device {config.device!r} not found "
-                                                  f"(present: {', '.join(names) or 'none'})")
-    return DeviceCheck("daq: nidaqmx", True, f"devices: {', '.join(names) or 'none'}")
+                                                  f"(present: {', '.join(devices) or 'none'})")
+    try:
+        product = str(dev.product_type)
+    except nx.errors.Error as e:
+        return DeviceCheck("daq: nidaqmx", False, f"{config.device}: product type unreadable "
+                                                  f"({e})")
+    if config.product is not None and product != config.product:
+        return DeviceCheck("daq: nidaqmx", False,
+                           f"{config.origin}: daq.product: the config says {config.product} "
+                           f"but {config.device} is a {product}")
+    if verify:
+        try:
+            NidaqmxBackend(config).verify()
+        except DriverError as e:
+            return DeviceCheck("daq: nidaqmx", False, str(e))
+    return DeviceCheck("daq: nidaqmx", True, f"{config.device} is a {product}; "
+                                             + ("tasks verified" if verify else "found"))
 
 
 def check_daq(config: RigConfig) -> DeviceCheck:
-    if config.backend == "nidaqmx":
-        return check_nidaqmx(config)
+    """The configured backend's own probe (the registry's, one per backend)."""
     try:
-        if config.backend == "sim":
-            from drivers.sim_rig import SimRigBackend
-
-            d = SimRigBackend(config, speed="max", gateway=False)
-            with d:
-                c = d.read()
-            return DeviceCheck("daq: sim", True,
-                               f"simulated rig, {len(c.names)} channels at {config.rate_hz:g} "
-                               f"S/s; operating point p1 {d.model.op_point['p1_bar']:.1f} bar, "
-                               f"p2V {d.model.op_point['p2v_bar']:.1f} bar")
-        from drivers.replay import ReplayBackend
-
-        r = ReplayBackend(config)
-        return DeviceCheck("daq: replay", True, f"{r.recording.path}: {r.n_samples} samples")
-    except Exception as e:
+        return BACKENDS[config.backend].load().probe(config)
+    except Exception as e:   # a probe reports, it never raises
         return DeviceCheck(f"daq: {config.backend}", False, f"{type(e).__name__}: {e}")
 
 
@@ -82,11 +90,30 @@ def check_can(config: RigConfig) -> list[DeviceCheck]:
     return out
 
 
+def check_outputs(config: RigConfig) -> list[DeviceCheck]:
+    """Informational: lines the safe state energises (not fail-safe), the watchdog."""
+    out = []
+    bad = config.energised_in_safe_state()
+    if bad:
+        out.append(DeviceCheck("outputs", True, f"the safe state ENERGISES {', '.join(bad)}: "
+                               "a dead process or unplugged USB leaves it as it was; wire it "
+                               "de-energise-to-safe (README, 'Wiring the rig safely')",
+                               info=True))
+    if "watchdog" not in config.lines:
+        out.append(DeviceCheck("outputs", True, "no watchdog output: nothing outside the PC "
+                               "notices a hung or killed process", info=True))
+    return out
+
+
 def check_all(config: RigConfig) -> list[DeviceCheck]:
-    checks = [check_daq(config), *check_can(config)]
+    checks = [check_daq(config), *check_can(config), *check_outputs(config)]
     if config.backend != "nidaqmx":  # say what a real rig would need, without failing
         ni = check_nidaqmx()
         checks.append(DeviceCheck("daq: nidaqmx (not configured)", True,
                                   ("usable: " if ni.ok else "not usable here: ") + ni.detail,
                                   info=True))
     return checks
+
+
+__all__ = ["DeviceCheck", "check_all", "check_can", "check_daq", "check_nidaqmx",
+           "check_outputs"]

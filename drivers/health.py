@@ -1,15 +1,8 @@
 """Sensor and device health checks on every chunk: how each injected fault is seen.
 
-| fault          | seen as                                                              |
-| open_wire      | input at the range rail for >= 5 samples                             |
-| stuck          | raw volts exactly constant for >= 50 ms (a live input has noise)     |
-| noise_burst    | noise estimate from the mean |second difference| (blind to fast but   |
-|                | smooth transients such as the knock itself) far above the channel's   |
-| drift          | DAQ and CAN gateway readings of the same quantity disagree          |
-| daq_overflow   | DaqOverflowError from read() with the samples lost                  |
-| can_silence    | no heartbeat within can.heartbeat_timeout_s                          |
-| can_bus_off    | heartbeat in fault state with the bus-off flag, then silence         |
-| knock_no_fire  | knock line high but p2V does not rise within the response window     |
+The table of fault kinds, what each acts on and how it is seen, is
+``drivers.fault_kinds.FAULT_KINDS``; this module holds the per-chunk checks of the
+transducer faults (rail, stuck, noise, drift) and of the knock's response.
 """
 
 from __future__ import annotations

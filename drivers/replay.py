@@ -45,6 +45,13 @@ class ReplayBackend(DAQBackend):
         self.n_samples = min(len(v) for v in self._volts)
         self._t0 = 0.0
 
+    @classmethod
+    def probe(cls, config: RigConfig):
+        from drivers.devices import DeviceCheck
+
+        r = cls(config)
+        return DeviceCheck("daq: replay", True, f"{r.recording.path}: {r.n_samples} samples")
+
     def _start_impl(self) -> None:
         self._t0 = time.monotonic()
 
@@ -60,5 +67,5 @@ class ReplayBackend(DAQBackend):
         for i, v in enumerate(self._volts):
             out[i, :n] = v[first_index:end]
 
-    def _write_line_impl(self, line: str, state: bool) -> None:
+    def _write_line_impl(self, line: str, state: bool, hw_index: int) -> None:
         return None  # a recording cannot be actuated; writes stay in the line log

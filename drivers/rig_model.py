@@ -18,6 +18,7 @@ What is modelled and what is not:
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 
@@ -102,9 +103,26 @@ class RigModel:
         self._zi = [None] * nch
         self._stuck: dict[str, float] = {}
         self.faults_fired: set[int] = set()
+        self._pending: list[tuple[int, int, str, bool]] = []
+        self._seq = 0
         self._lsb = [(c.max_v - c.min_v) / 2 ** adc_bits(config, c) for c in config.channels]
 
-    # -- inputs (called by the backend between reads, timed to the next sample) --------
+    # -- inputs: scheduled at the sample where they take effect ------------------------
+    def schedule(self, line: str, state: bool, index: int) -> None:
+        """An output change that reaches the rig at sample ``index`` (DO latency applied
+        by the caller); applied in sample order while producing."""
+        self._seq += 1
+        heapq.heappush(self._pending, (int(index), self._seq, line, bool(state)))
+
+    def _apply_due(self, index: int) -> None:
+        setter = {"knock": self.set_knock_line, "pump": self.set_pump, "dump": self.set_dump}
+        while self._pending and self._pending[0][0] <= index:
+            _, _, line, state = heapq.heappop(self._pending)
+            setter[line](state, index)   # a change due before this sample acts now
+
+    def _next_event(self, after: int) -> int | None:
+        return self._pending[0][0] if self._pending and self._pending[0][0] > after else None
+
     def set_pump(self, on: bool, index: int) -> None:
         if on and not self.pump_on and not self.dump:
             self._enter("starting", index)
@@ -226,12 +244,24 @@ class RigModel:
         chans = self.config.channels
         names = {c.signal for c in chans if c.signal != "knock_line_v"}
         names |= {"p1_bar", "p2v_bar", "p3_bar", "x_mm", "x_rv_mm", "q2_lpm"}
-        true = self._true(k0, n, names)
+        parts: list[dict[str, np.ndarray]] = []
+        line = np.zeros(n)
+        a, end = k0, k0 + n
+        while a < end:   # segments between output changes, each applied at its sample
+            self._apply_due(a)
+            nxt = self._next_event(a)
+            b = end if nxt is None else min(nxt, end)
+            seg = self._true(a, b - a, names)
+            parts.append(seg)
+            line[a - k0:b - k0] = KNOCK_HIGH_V if self.knock_line else 0.0
+            self.last_true = {k: float(v[-1]) for k, v in seg.items()}
+            a = b
+        true = parts[0] if len(parts) == 1 else {
+            k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         self.chunk_true = true          # the gateway samples its own values from these
-        self.last_true = {k: float(v[-1]) for k, v in true.items()}
         for i, ch in enumerate(chans):
             if ch.signal == "knock_line_v":
-                v = np.full(n, KNOCK_HIGH_V if self.knock_line else 0.0)
+                v = line.copy()
             else:
                 x = true[ch.signal]
                 bw = ch.sensor.bandwidth_hz

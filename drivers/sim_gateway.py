@@ -1,18 +1,31 @@
 """The reference gateway's counterpart on python-can's virtual bus, fed by the rig model.
 
 It sends what the real gateway sends (fig2_gateway.dbc): heartbeat and aux at 10 Hz,
-pressures and displacements at 1 kHz, each with its alive counter, stamped on the rig's
-sample clock; it obeys BENCH_Command (pump, dump, knock) and echoes it in
-GW_CommandAck. Faults: ``can_silence`` (nothing sent), ``can_bus_off`` (a last
-heartbeat in fault state with the bus-off flag, then nothing).
+pressures and displacements at 1 kHz, each with its alive counter. Like a real
+interface, it stamps frames on its own clock, not on the DAQ's: epoch seconds of the
+host's clock with an offset and a slow drift (``sim.can_clock_offset_s``,
+``sim.can_clock_drift_ppm``), and a frame goes out after the samples it carries exist
+(up to a chunk of bus and gateway latency). It obeys BENCH_Command (pump, dump, knock)
+and echoes it in GW_CommandAck. Faults: ``can_silence`` (nothing sent), ``can_bus_off``
+(a last heartbeat in fault state with the bus-off flag, then nothing), and the error
+frames a controller reports on ``can_error_passive`` / ``can_adapter_bus_off``.
 """
 
 from __future__ import annotations
+
+import time
+from collections.abc import Callable
 
 import can
 import numpy as np
 
 from drivers.can_codec import load_dbc
+from drivers.can_gateway import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_CRTL,
+    CAN_ERR_CRTL_RX_PASSIVE,
+    CAN_ERR_CRTL_TX_PASSIVE,
+)
 from drivers.config import RigConfig
 from drivers.errors import CanGatewayError
 from drivers.rig_model import RigModel
@@ -22,7 +35,8 @@ SLOW_HZ = 10.0
 
 
 class SimGateway:
-    def __init__(self, config: RigConfig, model: RigModel):
+    def __init__(self, config: RigConfig, model: RigModel,
+                 host_time: Callable[[], float] = time.monotonic):
         if config.can is None:
             raise CanGatewayError(f"{config.origin}: no [can] section for the gateway")
         if config.can.interface != "virtual":
@@ -39,7 +53,17 @@ class SimGateway:
         self._next_slow = 0
         self.sent = 0
         self._bus_off_sent = False
+        self._error_frames_sent: set[str] = set()
         self.oil_temp_degc = 42.0
+        self.host_time = host_time
+        # the adapter's clock: epoch seconds, offset and drifting against the host
+        self._epoch = time.time() - time.monotonic() + config.sim.can_clock_offset_s
+        self._drift = config.sim.can_clock_drift_ppm * 1e-6
+
+    def adapter_time(self) -> float:
+        """The interface's timestamp now (what python-can puts in msg.timestamp)."""
+        h = self.host_time()
+        return self._epoch + h * (1.0 + self._drift)
 
     def start(self) -> None:
         self.bus = can.Bus(interface="virtual", channel=self.config.can.channel,
@@ -67,13 +91,14 @@ class SimGateway:
             self._apply(cmd, k0)
 
     def _apply(self, cmd: dict, k: int) -> None:
+        """Pump and dump follow the CAN command too (the second path to the safe state);
+        the knock actuator hangs on the DAQ's DO line only, whose loop-back times it, so
+        a KnockRequest is acknowledged, not acted on: one edge, one time."""
         m = self.model
         if int(cmd["Dump"]) != self._cmd["Dump"]:
-            m.set_dump(bool(cmd["Dump"]), k)
+            m.schedule("dump", bool(cmd["Dump"]), k)
         if int(cmd["PumpEnable"]) != self._cmd["PumpEnable"]:
-            m.set_pump(bool(cmd["PumpEnable"]), k)
-        if int(cmd["KnockRequest"]) != self._cmd["KnockRequest"]:
-            m.set_knock_line(bool(cmd["KnockRequest"]), k)
+            m.schedule("pump", bool(cmd["PumpEnable"]), k)
         self._cmd = {k2: int(v) for k2, v in cmd.items()}
         self._send("GW_CommandAck", dict(self._cmd), k / self.rate)
 
@@ -103,13 +128,30 @@ class SimGateway:
     def _send_raw(self, name: str, data: dict, t: float) -> None:
         msg = self.db.get_message_by_name(name)
         frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=False,
-                            data=msg.encode(data, strict=False), timestamp=t)
+                            data=msg.encode(data, strict=False),
+                            timestamp=self.adapter_time())
         self.bus.send(frame)
         self.sent += 1
+
+    def _error_frames(self, t: float) -> None:
+        """What the bench's controller reports when the bus goes bad (SocketCAN's
+        error-frame encoding), once per fault."""
+        for kind, can_id, d1 in (
+                ("can_error_passive", CAN_ERR_CRTL,
+                 CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE),
+                ("can_adapter_bus_off", CAN_ERR_BUSOFF, 0)):
+            if kind not in self._error_frames_sent and self.model.fault_active(kind, t):
+                self._error_frames_sent.add(kind)
+                self.bus.send(can.Message(arbitration_id=can_id, is_error_frame=True,
+                                          is_extended_id=False,
+                                          data=bytes([0, d1, 0, 0, 0, 0, 0, 0]),
+                                          timestamp=self.adapter_time()))
+                self.sent += 1
 
     def after_chunk(self, k0: int, n: int) -> None:
         if self.bus is None:
             return
+        self._error_frames((k0 + n) / self.rate)
         true = self.model.chunk_true
         step_fast = self.rate / FAST_HZ
         step_slow = self.rate / SLOW_HZ

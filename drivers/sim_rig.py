@@ -1,14 +1,32 @@
-"""The ``sim`` DAQ backend: the simulated rig behind the NI-style interface.
+"""The ``sim`` DAQ backend: the simulated rig behind the NI-style interface, as awkward
+as the hardware it stands for.
 
-Paced to the wall clock (samples exist when their time has come; reading later than
-the buffer raises an overflow exactly as hardware does) or as fast as possible
-(``speed="max"``: tests and ``--speed max``). Every output write is recorded in the
-base class's line log, so tests assert on the safe state without hardware.
+- Clocks: paced to the wall clock (samples exist when their time has come) or as fast
+  as possible (``speed="max"``: tests and ``--speed max``), where the host's monotonic
+  clock is simulated too (:meth:`host_time` advances with the acquisition, plus the USB
+  transfer latency), so every time-based check behaves as in real time.
+- Overflow: DAQmx's default "do not overwrite": when the buffer fills the acquisition
+  stops, the read fails with the exact count of samples the hardware could not take,
+  and the task must be restarted. ``daq_fifo_overflow`` raises the device-FIFO error a
+  USB device gives (-200361).
+- Outputs: DO writes are software-timed as on a USB-6009: they take effect at the
+  hardware's current sample plus a latency with jitter (``sim.do_latency_s``,
+  ``sim.do_jitter_s``; default the product's), not at the next sample the loop reads; at
+  full speed the hardware also runs ahead of the reader by a seeded lag of up to two
+  chunks, as a loaded host does.
+- CAN: the gateway counterpart stamps frames on an adapter clock (epoch seconds, offset
+  and drift) and the bench's adapter (:class:`drivers.sim_adapter.SimAdapterBus`) has
+  the faults a real one has.
+- Device limits of the declared product are enforced at construction, as NI-DAQmx
+  refuses a task it cannot run.
+Every output write is recorded in the base class's line log, so tests assert on the
+safe state without hardware.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -17,6 +35,9 @@ from drivers.daq import DAQBackend
 from drivers.errors import DaqOverflowError
 from drivers.rig_model import RigModel
 from sim import Case, Parameters
+
+USB_LATENCY_S = 0.001     # a chunk reaches the host this long after its last sample
+FIFO_OVERFLOW = -200361   # DAQmxErrors.DEVICE_FIFO_OVERFLOW (onboard memory overflow)
 
 
 class SimRigBackend(DAQBackend):
@@ -27,25 +48,96 @@ class SimRigBackend(DAQBackend):
         if config.product is not None:     # what NI-DAQmx would refuse at task start
             from drivers.products import check_rig, product
 
-            check_rig(config.origin, product(config.product, config.origin), config.rate_hz,
-                      config.channels)
+            self.product = product(config.product, config.origin)
+            check_rig(config.origin, self.product, config.rate_hz, config.channels)
+        else:
+            self.product = None
         from sim.solvers.fast import warm_up
 
         warm_up()  # compile before the (simulated) hardware clock starts
         self.speed = speed or config.sim.speed
         if self.speed not in ("realtime", "max"):
             raise ValueError(f"speed must be 'realtime' or 'max', got {self.speed!r}")
-        self.model = RigModel(config, case, params)
+        self._want_gateway = gateway
         self._t0 = 0.0
+        self._host0 = time.monotonic()
+        self._produced = 0
+        self._io_rng = np.random.default_rng(config.sim.seed + 3000)
+        self._lag = 0
+        self._last_do = 0          # USB transfers arrive in order
         self.gateway = None
-        if gateway and config.can is not None:
+        self.configure_case(case, params)
+
+    # -- optional hooks of DAQBackend ------------------------------------------------
+    @classmethod
+    def probe(cls, config: RigConfig):
+        from drivers.devices import DeviceCheck
+
+        d = cls(config, speed="max", gateway=False)
+        with d:
+            c = d.read()
+        return DeviceCheck("daq: sim", True,
+                           f"simulated {config.product or 'DAQ'}, {len(c.names)} channels at "
+                           f"{config.rate_hz:g} S/s; operating point p1 "
+                           f"{d.model.op_point['p1_bar']:.1f} bar, p2V "
+                           f"{d.model.op_point['p2v_bar']:.1f} bar")
+
+    def configure_case(self, case: Case | None, params: Parameters | None = None) -> None:
+        """Play ``case`` with the rig's own true parameters (before start)."""
+        self.model = RigModel(self.config, case, params)
+        if self.gateway is not None:
+            self.gateway.model = self.model
+        elif self._want_gateway and self.config.can is not None:
             from drivers.sim_gateway import SimGateway
 
-            self.gateway = SimGateway(config, self.model)
-        self._overflow_done = False
+            self.gateway = SimGateway(self.config, self.model, self.host_time)
 
+    def host_time(self) -> float:
+        """The host's monotonic clock; simulated at full speed (the acquisition's time
+        plus the transfer latency), so heartbeats and timeouts are on one time base."""
+        if self.speed == "realtime":
+            return time.monotonic()
+        return self._host0 + self._produced / self.rate_hz + USB_LATENCY_S
+
+    def hardware_index(self) -> int:
+        """Samples the device has acquired now: ahead of what the loop has read (in real
+        time by the wall clock, at full speed by a seeded loop lag)."""
+        if self.speed == "realtime":
+            return max(self.read_index, int((time.monotonic() - self._t0) * self.rate_hz))
+        return self.read_index + self._lag
+
+    def can_bus(self):
+        """The bench's CAN adapter, with the adapter faults of ``[[sim.faults]]``."""
+        if self.config.can is None:
+            return None
+        from drivers.sim_adapter import SimAdapterBus
+
+        return SimAdapterBus(self.config.can, lambda kind: self.model.fault_active(
+            kind, self._produced / self.rate_hz))
+
+    def sync(self, frames_received: Callable[[], int], timeout_s: float = 1.0) -> None:
+        """At full speed, wait until the bench's reader has taken every frame the
+        gateway counterpart sent (in real time it keeps up by itself), so CAN checks do
+        not depend on thread scheduling."""
+        if self.gateway is None or self.speed != "max":
+            return
+        deadline = time.monotonic() + timeout_s
+        while frames_received() < self.gateway.sent and time.monotonic() < deadline:
+            time.sleep(0.0002)
+
+    wait_for_reader = sync      # the name the driver tests use
+
+    def faults_not_fired(self) -> list[str]:
+        end = self.read_index / self.rate_hz
+        return [f"{f.kind}{' on ' + f.channel if f.channel else ''} at start_s = "
+                f"{f.start_s:g} s never acted (the case ended at {end:.2f} s)"
+                for f in self.model.faults_not_fired()]
+
+    # -- the DAQBackend hooks --------------------------------------------------------
     def _start_impl(self) -> None:
         self._t0 = time.monotonic()
+        self._host0 = self._t0
+        self._produced = 0
         if self.gateway is not None:
             self.gateway.start()
 
@@ -56,51 +148,55 @@ class SimRigBackend(DAQBackend):
         return int((time.monotonic() - self._t0) * self.rate_hz)
 
     def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
-        f = self.model.fault_active("daq_overflow", first_index / self.rate_hz)
-        if f is not None and not self._overflow_done:
-            self._overflow_done = True
+        t = first_index / self.rate_hz
+        f = self.model.fault_active("daq_overflow", t)
+        if f is not None:
             lost = int(f.magnitude) or self.buffer_samples
-            raise DaqOverflowError(lost, f"DAQ buffer overflow (injected): {lost} samples "
-                                         "per channel lost; the task must be restarted")
+            raise DaqOverflowError(lost, f"DAQ buffer overflow (injected): the acquisition "
+                                         f"stopped, {lost} samples per channel lost; the "
+                                         "task must be restarted")
+        f = self.model.fault_active("daq_fifo_overflow", t)
+        if f is not None:
+            lost = int(f.magnitude) or 1
+            raise DaqOverflowError(lost, f"device FIFO overflow (DAQmx error {FIFO_OVERFLOW},"
+                                         " injected): the device could not move samples to "
+                                         "the host in time; the task must be restarted")
         end = first_index + n
         if self.speed == "realtime":
             while True:
                 avail = self.available()
                 if avail - first_index > self.buffer_samples:
-                    raise DaqOverflowError(avail - first_index - self.buffer_samples)
+                    # do not overwrite: the device stopped when the buffer filled
+                    stopped_at = first_index + self.buffer_samples
+                    raise DaqOverflowError(
+                        avail - stopped_at, f"DAQ buffer overflow: the buffer of "
+                        f"{self.buffer_samples} samples filled at sample {stopped_at} and the "
+                        f"acquisition stopped; {avail - stopped_at} samples per channel "
+                        "lost (read too late); the task must be restarted")
                 if avail >= end:
                     break
                 time.sleep(min(0.002, (end - avail) / self.rate_hz))
         if self.gateway is not None:
             self.gateway.before_chunk(first_index)
         self.model.produce(first_index, n, out)
+        self._produced = end
+        # at full speed, how far the (simulated) hardware runs ahead of this read
+        self._lag = int(self._io_rng.integers(0, 2 * self.config.chunk_samples))
         if self.gateway is not None:
             self.gateway.after_chunk(first_index, n)
 
-    def _write_line_impl(self, line: str, state: bool) -> None:
-        k = self.read_index
-        if line == "knock":
-            self.model.set_knock_line(state, k)
-        elif line == "pump":
-            self.model.set_pump(state, k)
-        elif line == "dump":
-            self.model.set_dump(state, k)
-
-    def faults_not_fired(self) -> list[str]:
-        end = self.read_index / self.rate_hz
-        return [f"{f.kind}{' on ' + f.channel if f.channel else ''} at start_s = "
-                f"{f.start_s:g} s never acted (the case ended at {end:.2f} s)"
-                for f in self.model.faults_not_fired()]
-
-    def wait_for_reader(self, frames_received, timeout_s: float = 1.0) -> None:
-        """Block until a bench-side reader has counted every frame the simulated gateway
-        sent (``frames_received()`` returns its count). At full speed the rig outruns
-        the reader thread; waiting here makes CAN checks independent of scheduling."""
-        if self.gateway is None:
-            return
-        deadline = time.monotonic() + timeout_s
-        while frames_received() < self.gateway.sent and time.monotonic() < deadline:
-            time.sleep(0.0002)
+    def _write_line_impl(self, line: str, state: bool, hw_index: int) -> None:
+        """Software-timed: the line changes at the hardware's sample when the write was
+        issued plus the USB latency and its jitter."""
+        sim = self.config.sim
+        latency = sim.do_latency_s if sim.do_latency_s is not None else (
+            self.product.do_latency_s if self.product is not None else 0.0)
+        jitter = sim.do_jitter_s * float(self._io_rng.random())
+        k = max(hw_index + round((latency + jitter) * self.rate_hz), self._last_do) \
+            if self._running else 0      # written before the acquisition started
+        self._last_do = k
+        if line in ("knock", "pump", "dump"):
+            self.model.schedule(line, state, k)
 
     def _close_impl(self) -> None:
         if self.gateway is not None:

@@ -26,7 +26,8 @@ from recordings.integrity import verify
 from recordings.writer import MAX_BLOCK_S
 
 CAN_DTYPE = np.dtype([("t_s", "f8"), ("arbitration_id", "u4"), ("is_extended_id", "?"),
-                      ("dlc", "u1"), ("data", "S64"), ("rx", "?"), ("decoded", "?")])
+                      ("dlc", "u1"), ("data", "S64"), ("rx", "?"), ("decoded", "?"),
+                      ("interface_timestamp", "f8"), ("error_frame", "?")])
 
 
 @dataclass
@@ -303,7 +304,8 @@ def _event(e: dict) -> Event:
 
 def _frames(b: dict) -> list[tuple]:
     c = _columns(b, ("t_s", "arbitration_id", "dlc", "data", "direction"),
-                 {"is_extended_id": False, "decoded": True})
+                 {"is_extended_id": False, "decoded": True, "interface_timestamp": None,
+                  "error_frame": False})
     rows = []
     for i in range(len(c["t_s"])):
         data = bytes.fromhex(c["data"][i])
@@ -312,9 +314,12 @@ def _frames(b: dict) -> list[tuple]:
         if len(data) > 64 or int(c["dlc"][i]) != len(data):
             raise ValueError(f"frame {i}: dlc {c['dlc'][i]!r} does not match {len(data)} "
                              "data bytes")
+        iface = c["interface_timestamp"][i]
         rows.append((_number(c["t_s"][i], "t_s"), int(c["arbitration_id"][i]),
                      bool(c["is_extended_id"][i]), len(data), data, c["direction"][i] == "rx",
-                     bool(c["decoded"][i])))
+                     bool(c["decoded"][i]),
+                     math.nan if iface is None else _number(iface, "interface_timestamp"),
+                     bool(c["error_frame"][i])))
     return rows
 
 

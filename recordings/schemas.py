@@ -67,14 +67,20 @@ JSON_SCHEMAS: dict[str, bytes] = {
                  "sample_index": INT, "message": STR, "data": {"type": "object"}},
                 ["kind", "t_s", "message"], EVENT),
     CAN_FRAME: _obj({"t_s": {"type": "array", "items": NUM,
-                             "description": "s since acquisition start"},
+                             "description": "s on the DAQ sample clock (host arrival time "
+                                            "mapped, see metadata prvbench.clock)"},
                      "arbitration_id": {"type": "array", "items": INT},
                      "is_extended_id": {"type": "array", "items": {"type": "boolean"}},
                      "dlc": {"type": "array", "items": INT},
                      "data": {"type": "array", "items": STR, "description": "payloads, hex"},
                      "direction": {"type": "array", "items": {"enum": ["rx", "tx"]}},
                      "channel": {"type": "array", "items": STR},
-                     "decoded": {"type": "array", "items": {"type": "boolean"}}},
+                     "decoded": {"type": "array", "items": {"type": "boolean"}},
+                     "interface_timestamp": {
+                         "type": "array", "items": {"type": ["number", "null"]},
+                         "description": "the CAN interface's own timestamp (python-can "
+                                        "msg.timestamp: epoch or adapter clock), as given"},
+                     "error_frame": {"type": "array", "items": {"type": "boolean"}}},
                     ["t_s", "arbitration_id", "dlc", "data", "direction"], CAN_FRAME),
     CAN_SIGNALS: _obj({"t_s": {"type": "array", "items": NUM},
                        "message": {"type": "array", "items": STR},

@@ -43,6 +43,12 @@ class ChannelHandle:
     source: str
 
 
+def _frame_row(f: tuple) -> tuple:
+    """(t_s, id, data, direction, ext, decoded, interface_timestamp, error_frame, channel)"""
+    f = tuple(f)
+    return (*f[:6], f[6] if len(f) > 6 else None, bool(f[7]) if len(f) > 7 else False, "")
+
+
 def software_version() -> str:
     try:
         from importlib.metadata import version
@@ -137,11 +143,12 @@ class Recorder:
 
     def can_frames(self, frames: list[tuple]) -> None:
         """Many CAN frames as one block message: (t_s, id, data, direction, is_extended,
-        decoded) each (the bench calls it once per chunk)."""
+        decoded[, interface_timestamp[, error_frame]]) each (the bench calls it once per
+        chunk)."""
         if not frames:
             return
         self._check()
-        self._q.put(("frames", [(*f, "") for f in frames]))
+        self._q.put(("frames", [_frame_row(f) for f in frames]))
 
     def event(self, kind: str, t_s: float, message: str = "", sample_index: int | None = None,
               **data: Any) -> None:
@@ -155,7 +162,7 @@ class Recorder:
                   ) -> None:
         self._check()
         self._q.put(("frames", [(t_s, arbitration_id, data, direction, is_extended_id,
-                                 decoded, channel)]))
+                                 decoded, None, False, channel)]))
 
     def can_signals(self, t_s: float, message: str, signals: dict[str, float]) -> None:
         self.can_signals_many([(t_s, message, signals)])
@@ -233,8 +240,11 @@ class Recorder:
                    "arbitration_id": [int(r[1]) for r in rows],
                    "is_extended_id": [bool(r[4]) for r in rows],
                    "dlc": [len(r[2]) for r in rows], "data": [bytes(r[2]).hex() for r in rows],
-                   "direction": [r[3] for r in rows], "channel": [r[6] for r in rows],
-                   "decoded": [bool(r[5]) for r in rows]}
+                   "direction": [r[3] for r in rows], "channel": [r[8] for r in rows],
+                   "decoded": [bool(r[5]) for r in rows],
+                   "interface_timestamp": [None if r[6] is None else float(r[6])
+                                           for r in rows],
+                   "error_frame": [bool(r[7]) for r in rows]}
             self._write(("json", sc.TOPIC_CAN_FRAMES, float(rows[0][0]),
                          json.dumps(rec).encode()))
             return

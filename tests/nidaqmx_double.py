@@ -2,12 +2,18 @@
 
 Every call is bound against ``inspect.signature`` of the real nidaqmx method, so a
 backend call with a wrong name, argument or keyword fails here as it would on a rig.
-Only the hardware is simulated (the NI-DAQmx runtime cannot be installed here).
+Only the hardware is simulated (the NI-DAQmx runtime cannot be installed here), with
+what a USB-6009 does that a kind double would hide: a coerced sample rate (12 MHz
+timebase divided by an integer) and buffer size read back, "do not overwrite" overflow
+(the acquisition stops and the acquired count with it), a device FIFO overflow
+(-200361), an AI task that fails to start or to stop, a product type, and
+``TaskMode.TASK_VERIFY``. Every call is logged in order (``CALLS``).
 """
 
 from __future__ import annotations
 
 import inspect
+import time
 from typing import ClassVar
 
 import nidaqmx
@@ -18,6 +24,8 @@ from nidaqmx.task.collections._ai_channel_collection import AIChannelCollection
 from nidaqmx.task.collections._do_channel_collection import DOChannelCollection
 
 RealTask = nidaqmx.Task          # the real class, kept before install() patches the module
+TIMEBASE_HZ = 12e6              # USB-6009: rates are the timebase over an integer
+CALLS: list[tuple] = []         # (task name, call) in order
 
 
 def bind(real, *args, **kwargs) -> inspect.BoundArguments:
@@ -27,8 +35,15 @@ def bind(real, *args, **kwargs) -> inspect.BoundArguments:
 
 
 class FakeInStream:
-    def __init__(self):
+    def __init__(self, task):
+        self.task = task
         self.total_samp_per_chan_acquired = 0
+
+    @property
+    def input_buf_size(self):
+        # DAQmx rounds the buffer up (to a multiple of 512 samples here)
+        req = int(self.task.timing_args.get("samps_per_chan", 1000))
+        return -(-req // 512) * 512
 
 
 class FakeAI:
@@ -56,11 +71,20 @@ class FakeTiming:
     def cfg_samp_clk_timing(self, *args, **kwargs):
         b = bind(Timing.cfg_samp_clk_timing, *args, **kwargs)
         self.task.timing_args = dict(b.arguments)
+        CALLS.append((self.task.name, "cfg_samp_clk_timing"))
+
+    @property
+    def samp_clk_rate(self):
+        rate = float(self.task.timing_args["rate"])
+        return TIMEBASE_HZ / round(TIMEBASE_HZ / rate)   # coerced, as the device does
 
 
 class FakeTask:
     instances: ClassVar[list[FakeTask]] = []
     overflow_at_read: ClassVar[int | None] = None
+    overflow_code: ClassVar[int] = -200279
+    fail_ai_start: ClassVar[bool] = False
+    fail_ai_stop: ClassVar[bool] = False
 
     def __init__(self, *args, **kwargs):
         bind(RealTask.__init__, *args, **kwargs)
@@ -72,23 +96,42 @@ class FakeTask:
         self.ai_channels = FakeAI(self)
         self.do_channels = FakeDO(self)
         self.timing = FakeTiming(self)
-        self.in_stream = FakeInStream()
+        self.in_stream = FakeInStream(self)
         self.started = self.stopped = self.closed = False
         self.reads = 0
+        self.controls: list = []
+        self.t_start = 0.0
         FakeTask.instances.append(self)
+        CALLS.append((self.name, "Task"))
 
     def start(self):
+        CALLS.append((self.name, "start"))
+        if self.ai and FakeTask.fail_ai_start:
+            raise nidaqmx.errors.DaqError("Device cannot be configured for input or output "
+                                          "because lines and/or terminals on this device "
+                                          "are in use by another task.", -50103)
         self.started = True
+        self.t_start = time.monotonic()
 
     def stop(self):
+        CALLS.append((self.name, "stop"))
+        if self.ai and FakeTask.fail_ai_stop:
+            raise nidaqmx.errors.DaqError("Device not present (USB unplugged).", -201003)
         self.stopped = True
 
     def close(self):
+        CALLS.append((self.name, "close"))
         self.closed = True
+
+    def control(self, *args, **kwargs):
+        b = bind(RealTask.control, *args, **kwargs)
+        self.controls.append(b.arguments["action"])
+        CALLS.append((self.name, f"control {b.arguments['action'].name}"))
 
     def write(self, *args, **kwargs):
         b = bind(RealTask.write, *args, **kwargs)
         self.writes.append(b.arguments["data"])
+        CALLS.append((self.name, "write"))
 
 
 class FakeReader:
@@ -106,10 +149,16 @@ class FakeReader:
             raise TypeError("read_many_sample needs a C-contiguous float64 (channels, n) array")
         t = self.task
         t.reads += 1
+        CALLS.append((t.name, f"read {kwargs.get('timeout')}"))
         if FakeTask.overflow_at_read is not None and t.reads == FakeTask.overflow_at_read:
-            t.in_stream.total_samp_per_chan_acquired += 5 * n + 12_000
-            raise nidaqmx.errors.DaqReadError("Attempted to read samples that are no longer "
-                                              "available.", -200279, 0)
+            # do not overwrite: the device stopped when its buffer filled
+            t.in_stream.total_samp_per_chan_acquired += t.in_stream.input_buf_size
+            msg = ("The application is not able to keep up with the hardware acquisition."
+                   if FakeTask.overflow_code == -200279 else
+                   "Onboard device memory overflow. Because of system and/or bus-bandwidth "
+                   "limitations, the driver could not read data from the device fast "
+                   "enough to keep up with the device throughput.")
+            raise nidaqmx.errors.DaqReadError(msg, FakeTask.overflow_code, 0)
         start = t.in_stream.total_samp_per_chan_acquired
         idx = start + np.arange(n)
         for i in range(len(t.ai)):
@@ -118,8 +167,27 @@ class FakeReader:
         return n
 
 
-def install(monkeypatch) -> None:
+class FakeDevice:
+    def __init__(self, name: str, product_type: str):
+        self.name = name
+        self.product_type = product_type
+
+
+class FakeSystem:
+    devices: ClassVar[list[FakeDevice]] = []
+
+    @classmethod
+    def local(cls):
+        return cls()
+
+
+def install(monkeypatch, product_type: str = "USB-6009") -> None:
     FakeTask.instances = []
     FakeTask.overflow_at_read = None
+    FakeTask.overflow_code = -200279
+    FakeTask.fail_ai_start = FakeTask.fail_ai_stop = False
+    FakeSystem.devices = [FakeDevice("Dev1", product_type)]
+    CALLS.clear()
     monkeypatch.setattr(nidaqmx, "Task", FakeTask)
     monkeypatch.setattr(nidaqmx.stream_readers, "AnalogMultiChannelReader", FakeReader)
+    monkeypatch.setattr(nidaqmx.system.System, "local", FakeSystem.local)

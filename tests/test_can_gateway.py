@@ -36,7 +36,7 @@ def test_live_frames_decode_to_the_rigs_values():
     from drivers.sim_rig import SimRigBackend
 
     daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
-    gw = CanGateway(cfg.can, cfg.origin)
+    gw = CanGateway(cfg.can, cfg.origin, clock=daq.host_time)
     with daq, gw:
         bring_up(daq)
         read_for(daq, 0.2)
@@ -46,7 +46,7 @@ def test_live_frames_decode_to_the_rigs_values():
         assert gw.value("p2v_bar") == pytest.approx(truth["p2v_bar"], abs=0.02)
         assert gw.value("x_mm") == pytest.approx(truth["x_mm"], abs=2e-4)
         assert gw.state.gateway_state == 1
-        assert gw.check_heartbeat(daq.read_index / daq.rate_hz)
+        assert gw.check_heartbeat()
         c = gw.counters
         assert c.decoded == c.frames and c.counter_gaps == 0 and c.unknown_ids == 0
         frames = gw.drain_frames()
@@ -61,7 +61,7 @@ def test_commands_drive_the_rig_and_are_acknowledged():
     gw = CanGateway(cfg.can, cfg.origin)
     with daq, gw:
         daq.write_line("dump", False)
-        gw.command(0.0, pump=True, dump=False)
+        gw.command(pump=True, dump=False)
         for _ in range(50):
             daq.read()
             time.sleep(0.001)
@@ -119,7 +119,9 @@ def test_reader_thread_survives_receive_errors_and_garbage():
 
 def test_alive_counter_gaps_and_heartbeat_timeout():
     cfg = load_rig_config("sim")
-    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_gap"))
+    now = [0.0]                       # the host's monotonic clock, stepped by the test
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_gap"),
+                    clock=lambda: now[0])
     msg = gw.db.get_message_by_name("GW_Pressures")
     for i in (0, 1, 2, 5, 6):             # 3 and 4 lost
         gw.handle(can.Message(arbitration_id=0x180, data=msg.encode(
@@ -127,9 +129,10 @@ def test_alive_counter_gaps_and_heartbeat_timeout():
             is_extended_id=False))
     assert gw.counters.counter_gaps == 1
     hb = gw.db.get_message_by_name("GW_Heartbeat")
+    now[0] = 1.0
     gw.handle(can.Message(arbitration_id=0x80, data=hb.encode(
-        {"State": 1, "ErrorFlags": 0, "AliveCounter": 0}), timestamp=1.0,
-        is_extended_id=False))
+        {"State": 1, "ErrorFlags": 0, "AliveCounter": 0}), timestamp=1.7e9,
+        is_extended_id=False))          # an epoch-stamped frame, as socketcan gives
     assert gw.check_heartbeat(1.2)
     assert not gw.check_heartbeat(1.5) and not gw.check_heartbeat(1.6)
     assert gw.counters.heartbeat_timeouts == 1          # one outage, counted once
@@ -146,14 +149,14 @@ def test_gateway_faults_are_detected(kind):
     cfg = replace(cfg, sim=replace(cfg.sim, speed="max",
                                    faults=(FaultConfig(kind, start_s=0.5, duration_s=0.5),)))
     daq = SimRigBackend(cfg, gateway=True)
-    gw = CanGateway(cfg.can, cfg.origin)
+    gw = CanGateway(cfg.can, cfg.origin, clock=daq.host_time)
     alive = []
     with daq, gw:
         bring_up(daq)
         for _ in range(60):
             c = daq.read()
             sync_gateway(gw, daq)
-            alive.append((c.t_s[-1], gw.check_heartbeat(c.t_s[-1])))
+            alive.append((c.t_s[-1], gw.check_heartbeat()))
     lost = [t for t, ok in alive if not ok]
     assert lost and 0.5 < lost[0] < 0.5 + cfg.can.heartbeat_timeout_s + 0.05
     assert gw.counters.heartbeat_timeouts == 1
@@ -176,7 +179,8 @@ def test_a_log_file_drives_the_gateway_as_live_frames_do(tmp_path):
     log = tmp_path / "gateway.asc"
     w = can.ASCWriter(log)
     for f in frames:
-        w.on_message_received(can.Message(timestamp=f.t_s, arbitration_id=f.arbitration_id,
+        w.on_message_received(can.Message(timestamp=f.interface_t_s,
+                                          arbitration_id=f.arbitration_id,
                                           data=f.data, is_extended_id=False))
     w.stop()
     replay_cfg = fresh_channel("t_log_dst").can
@@ -196,13 +200,15 @@ def test_a_log_file_drives_the_gateway_as_live_frames_do(tmp_path):
 def test_no_decoded_row_is_lost_while_the_recorder_drains_under_load():
     """The reader appends and the recorder drains on two threads, at the GIL switch
     interval the bench runs with: every frame and every decoded row arrives once."""
+    import itertools
     import sys
     import threading
 
     from bench.run import SWITCH_INTERVAL_S
 
     cfg = fresh_channel("t_lock")
-    gw = CanGateway(cfg.can, cfg.origin)
+    ticks = itertools.count()              # arrival times 0, 1, 2, ... in handle order
+    gw = CanGateway(cfg.can, cfg.origin, clock=lambda: float(next(ticks)))
     msg = gw.db.get_message_by_name("GW_Pressures")
     frames = [can.Message(arbitration_id=msg.frame_id, is_extended_id=False, timestamp=i,
                           data=msg.encode({"p1": 80.0, "p2V": 20.0, "p3": 1.0,
@@ -235,7 +241,8 @@ def test_no_decoded_row_is_lost_while_the_recorder_drains_under_load():
 
 def test_values_outside_the_dbc_range_are_decode_errors_not_state():
     cfg = fresh_channel("t_range")
-    gw = CanGateway(cfg.can, cfg.origin)
+    now = [1.0]
+    gw = CanGateway(cfg.can, cfg.origin, clock=lambda: now[0])
     hb = gw.db.get_message_by_name("GW_Heartbeat")
     good = can.Message(arbitration_id=hb.frame_id, is_extended_id=False, timestamp=1.0,
                        data=hb.encode({"State": 1, "ErrorFlags": 0, "AliveCounter": 0}))
@@ -243,6 +250,7 @@ def test_values_outside_the_dbc_range_are_decode_errors_not_state():
     assert gw.state.gateway_state == 1 and gw.counters.decode_errors == 0
     bad = can.Message(arbitration_id=hb.frame_id, is_extended_id=False, timestamp=2.0,
                       data=bytes([7, 0, 1]))           # State = 7, DBC range 0..2
+    now[0] = 2.0
     gw.handle(bad)
     assert gw.counters.decode_errors == 1 and gw.counters.decoded == 1
     assert gw.state.gateway_state == 1               # not taken as a gateway state

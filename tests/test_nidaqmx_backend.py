@@ -10,7 +10,7 @@ import pytest
 
 from drivers.config import load_rig_config
 from drivers.daq import SAFE_STATE, open_daq
-from drivers.errors import DaqNotAvailableError, DaqOverflowError
+from drivers.errors import DaqError, DaqNotAvailableError, DaqOverflowError
 
 nidaqmx = pytest.importorskip("nidaqmx")
 
@@ -29,14 +29,14 @@ def test_tasks_channels_timing_and_reads_map_onto_nidaqmx(monkeypatch):
     cfg = load_rig_config("ni")
     daq = open_daq(cfg)
     with daq:
-        ai, do = dbl.FakeTask.instances
+        do, ai = dbl.FakeTask.instances       # the outputs' task first
         assert [a["physical_channel"] for a in ai.ai] == [c.physical_channel
                                                           for c in cfg.channels]
         assert ai.ai[0]["terminal_config"] == nidaqmx.constants.TerminalConfiguration.RSE
         assert ai.ai[1]["min_val"] == -10.0 and ai.ai[1]["max_val"] == 10.0
         assert ai.timing_args["sample_mode"] == nidaqmx.constants.AcquisitionType.CONTINUOUS
         assert ai.timing_args["rate"] == cfg.rate_hz
-        assert [d["lines"] for d in do.do] == list(cfg.lines.values())
+        assert [d["lines"] for d in do.do] == [s.line for s in cfg.lines.values()]
         assert ai.started and do.started
         c = daq.read()
         assert c.first_index == 0 and c.n == cfg.chunk_samples
@@ -47,8 +47,11 @@ def test_tasks_channels_timing_and_reads_map_onto_nidaqmx(monkeypatch):
         n0 = cfg.chunk_samples
         assert np.allclose(c.volts[0, :10], 1.0 + 0.001 * (np.arange(n0, n0 + 10) % 100))
         daq.write_line("knock", True)
-        assert do.writes[-1] == [True, True, False]     # knock, dump (still safe), pump
-    assert do.writes[-1] == [SAFE_STATE[k] for k in cfg.lines]
+        # electrical levels, active-low loads: knock energised = low; dump (still open:
+        # de-energised) and pump (off) high; the watchdog as last toggled
+        assert do.writes[-1][:3] == [False, True, True]
+    safe = [cfg.level(k, SAFE_STATE[k]) for k in cfg.lines if k != "watchdog"]
+    assert do.writes[-1][:3] == safe == [True, True, True]     # all de-energised
     assert ai.closed and do.closed
 
 
@@ -74,3 +77,104 @@ def test_devices_reports_the_missing_runtime_and_exits_non_zero():
                         text=True, timeout=120)
     assert ok.returncode == 0, ok.stdout + ok.stderr
     assert "simulated rig" in ok.stdout
+
+
+def test_outputs_are_safe_before_the_ai_task_exists_and_after_a_failed_start(monkeypatch):
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    dbl.FakeTask.fail_ai_start = True
+    daq = open_daq(load_rig_config("ni"))
+    with pytest.raises(DaqError, match="could not start the task on Dev1") as e:
+        daq.start()
+    assert not isinstance(e.value, nidaqmx.errors.DaqError)
+    calls = dbl.CALLS
+    first_ai = calls.index(("prvbench_ai", "Task"))
+    assert calls.index(("prvbench_do", "start")) < first_ai
+    assert calls.index(("prvbench_do", "write")) < first_ai      # safe levels first
+    do, ai = dbl.FakeTask.instances
+    assert ai.closed and do.closed
+    after_fail = calls[calls.index(("prvbench_ai", "start")):]
+    assert ("prvbench_do", "write") in after_fail                # written safe again
+
+
+def test_the_do_task_is_closed_even_when_ai_stop_raises(monkeypatch):
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    daq = open_daq(load_rig_config("ni"))
+    daq.start()
+    daq.read()
+    dbl.FakeTask.fail_ai_stop = True
+    with pytest.raises(DaqError, match="NI-DAQmx close: stop: Device not present") as e:
+        daq.close()
+    assert not isinstance(e.value, nidaqmx.errors.DaqError)
+    do, ai = dbl.FakeTask.instances
+    assert ai.closed and do.stopped and do.closed
+    assert daq.is_safe()
+
+
+def test_coerced_rate_and_buffer_are_read_back_and_used(monkeypatch):
+    from dataclasses import replace
+
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    cfg = replace(load_rig_config("ni"), rate_hz=9_000.0 + 1 / 3)   # not a divisor rate
+    daq = open_daq(cfg)
+    with daq:
+        ai = dbl.FakeTask.instances[1]
+        assert daq.rate_hz == ai.timing.samp_clk_rate != cfg.rate_hz
+        assert daq.buffer_samples == ai.in_stream.input_buf_size >= round(cfg.buffer_s *
+                                                                          cfg.rate_hz)
+        c = daq.read()
+        assert c.rate_hz == daq.rate_hz and c.t_s[1] == pytest.approx(1 / daq.rate_hz)
+
+
+def test_reads_wait_a_few_chunks_at_most(monkeypatch):
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    cfg = load_rig_config("ni")
+    with open_daq(cfg) as daq:
+        daq.read()
+    timeouts = [float(c.split()[1]) for _, c in dbl.CALLS if c.startswith("read")]
+    assert timeouts and all(t <= max(0.1, 5 * cfg.chunk_s) + 1e-9 for t in timeouts)
+
+
+@pytest.mark.parametrize("code", [-200279, -200361])
+def test_overflow_counts_the_samples_the_stopped_acquisition_missed(monkeypatch, code):
+    import time
+
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    dbl.FakeTask.overflow_at_read = 3
+    dbl.FakeTask.overflow_code = code
+    daq = open_daq(load_rig_config("ni"))
+    with daq:
+        daq.read()
+        daq.read()
+        time.sleep(0.3)
+        with pytest.raises(DaqOverflowError) as e:
+            daq.read()
+    acquired = 2 * daq.config.chunk_samples + dbl.FakeTask.instances[1].in_stream.input_buf_size
+    expected_lost = 0.3 * daq.rate_hz - acquired
+    assert e.value.lost >= max(1, 0.5 * expected_lost)
+    assert ("FIFO" in str(e.value)) == (code == -200361)
+
+
+def test_probe_reads_the_product_type_and_verifies_the_task(monkeypatch):
+    from drivers.devices import check_nidaqmx
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch, product_type="USB-6001")
+    bad = check_nidaqmx(load_rig_config("ni"))
+    assert not bad.ok and "daq.product: the config says USB-6009 but Dev1 is a USB-6001" in \
+        bad.detail
+    dbl.install(monkeypatch, product_type="USB-6009")
+    ok = check_nidaqmx(load_rig_config("ni"))
+    assert ok.ok and "tasks verified" in ok.detail
+    modes = [m for t in dbl.FakeTask.instances for m in t.controls]
+    assert modes == [nidaqmx.constants.TaskMode.TASK_VERIFY] * 2
+    assert all(t.closed and not t.started for t in dbl.FakeTask.instances)

@@ -36,13 +36,17 @@ def test_rig_reaches_the_operating_point_through_the_scaling_path():
 def test_knock_response_matches_the_twin_and_is_timed_to_one_sample():
     with make_rig() as daq:
         pre = bring_up(daq)
-        k_cmd = daq.read_index
-        daq.write_line("knock", True)
+        w = daq.write_line("knock", True)
         post = read_for(daq, 0.15)
     t, p2v = joined(post, "p2v_bar")
     _, line = joined(post, "knock_line_v")
     rec = daq.model.knocks[-1]
-    assert rec.line_index == k_cmd
+    # software-timed DO: the line moves after the hardware's sample at the write plus the
+    # USB latency (2 ms on a USB-6009) and up to 1 ms of jitter, not at the next read
+    assert w.hw_index >= w.sample_index
+    lat = rec.line_index - w.hw_index
+    assert 0.002 * daq.rate_hz - 1 <= lat <= 0.003 * daq.rate_hz + 1
+    k_cmd = rec.line_index
     first_high = int(np.flatnonzero(line > 2.5)[0])
     assert post[0].first_index + first_high == k_cmd           # the knock line, to the sample
     delay = rec.valve_t_s - k_cmd / daq.rate_hz
