@@ -61,7 +61,7 @@ class StatusLine:
 
 def run_cli(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
-    from bench.run import prepare_output, run
+    from bench.run import preflight, prepare_output, run
     from drivers.config import load_rig_config
 
     console = wide_console(120)
@@ -69,6 +69,7 @@ def run_cli(args: argparse.Namespace) -> int:
     plan = load_plan(args.plan)
     rig = load_rig_config(args.rig)
     prepare_output(args.out, args.overwrite)
+    console.print(f"preflight: {preflight(rig)}", highlight=False)
     live = None
     if args.live:
         from bench.live_view import LiveView
@@ -81,7 +82,7 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report,
-                  overwrite=True)
+                  overwrite=True, check=False)
     finally:
         if live is not None:
             live.close()

@@ -38,7 +38,7 @@ from bench.plan import Plan, load_plan
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
-from prvbench.errors import OutputError
+from prvbench.errors import OutputError, PrvbenchError
 from sim import Parameters
 
 SWITCH_INTERVAL_S = 0.0001
@@ -97,6 +97,22 @@ class _Signals:
             signal.signal(sig, h)
 
 
+class PreflightError(PrvbenchError):
+    """The rig cannot run (backend missing, wrong device, task refused): found before
+    any operator prompt or output."""
+
+
+def preflight(rig: RigConfig) -> str:
+    """The configured backend's own probe (on hardware: the runtime, the device's product
+    type against ``daq.product`` and the tasks verified by DAQmx), before any prompt."""
+    from drivers.devices import check_daq
+
+    c = check_daq(rig)
+    if not c.ok:
+        raise PreflightError(f"{rig.origin}: the rig is not ready: {c.detail}")
+    return c.detail
+
+
 def prepare_output(out: Path, overwrite: bool) -> Path:
     """The run's folder: refused if it holds an earlier run, unless ``overwrite`` (which
     removes that run's files: run.json, recordings, .rrd files, report/)."""
@@ -120,7 +136,9 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         out_dir: str | Path = "prvbench-out", *, speed: str | None = None,
         yes: bool = False, live=None, params: Parameters | None = None,
         status=None, report: bool = True, rrd: bool = True,
-        overwrite: bool = False) -> RunResult:
+        overwrite: bool = False, check: bool = True) -> RunResult:
+    """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: run the rig's preflight
+    first (the CLI does it itself, before its first prompt)."""
     plan = plan if isinstance(plan, Plan) else load_plan(plan)
     rig = rig if isinstance(rig, RigConfig) else load_rig_config(rig)
     if speed is not None:
@@ -131,6 +149,8 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
     out = prepare_output(Path(out_dir), overwrite)
+    if check:
+        preflight(rig)
     auto = "yes (auto: --yes)" if yes else ("yes (auto: simulated rig)"
                                             if rig.backend == "sim" else None)
     result = RunResult("done", "", out)
@@ -251,4 +271,5 @@ def write_run_rrd(recordings: list[Path], out: Path) -> Path:
     return out
 
 
-__all__ = ["RunResult", "prepare_output", "run", "write_run_rrd"]
+__all__ = ["PreflightError", "RunResult", "preflight", "prepare_output", "run",
+           "write_run_rrd"]

@@ -25,7 +25,8 @@ WINDOW_S = 1.0         # one envelope point per second of sample time
 class ClockMap:
     rate_hz: float
     reads: int = 0
-    _buckets: dict[int, float] = field(default_factory=dict)   # second -> min(host - t)
+    # second -> (t, host - t) of the lowest point seen in that second
+    _buckets: dict[int, tuple[float, float]] = field(default_factory=dict)
     a: float = math.nan        # host time of sample 0 (s, host monotonic clock)
     b: float = 0.0             # drift (relative): host runs 1 + b times the sample clock
 
@@ -34,17 +35,17 @@ class ClockMap:
         t = next_index / self.rate_hz
         d = host_s - t
         k = int(t // WINDOW_S)
-        if d < self._buckets.get(k, math.inf):
-            self._buckets[k] = d
+        if d < self._buckets.get(k, (0.0, math.inf))[1]:
+            self._buckets[k] = (t, d)
             self._fit()
         self.reads += 1
 
     def _fit(self) -> None:
-        pts = sorted(self._buckets.items())
+        pts = [v for _, v in sorted(self._buckets.items())]
         if len(pts) < 3:     # an offset only until three seconds are seen
             self.a, self.b = min(d for _, d in pts), 0.0
             return
-        ts = [(k + 0.5) * WINDOW_S for k, _ in pts]
+        ts = [t for t, _ in pts]
         ds = [d for _, d in pts]
         n = len(ts)
         mt, md = sum(ts) / n, sum(ds) / n

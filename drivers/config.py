@@ -145,6 +145,7 @@ class SimConfig:
     do_jitter_s: number(0.0, 0.1) = 0.001
     can_clock_offset_s: number(-1e6, 1e6) = 0.137  # gateway adapter clock vs host epoch
     can_clock_drift_ppm: number(-1000.0, 1000.0) = 30.0
+    daq_clock_drift_ppm: number(-1000.0, 1000.0) = 40.0   # the DAQ crystal vs the host
     faults: tuple[FaultConfig, ...] = ()
     perturbed: tuple[Text, ...] = ()   # twin parameters the rig deviates in (default set)
 

@@ -87,6 +87,7 @@ class DAQBackend(ABC):
         self.line_state: dict[str, bool] = dict(SAFE_STATE)
         self.line_log: list[LineWrite] = []
         self._watchdog = False
+        self.watchdog_toggles = 0
         self._running = False
         self._failed: DaqOverflowError | None = None
         self._closed = False
@@ -176,6 +177,7 @@ class DAQBackend(ABC):
         the only guard against a dead or hung process (README, "Wiring the rig safely")."""
         if "watchdog" in self.config.lines and not self._closed:
             self._watchdog = not self._watchdog
+            self.watchdog_toggles += 1
             self._write_line_impl("watchdog", self._watchdog, self.read_index)
 
     def safe_state(self) -> None:

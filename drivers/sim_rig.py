@@ -4,7 +4,9 @@ as the hardware it stands for.
 - Clocks: paced to the wall clock (samples exist when their time has come) or as fast
   as possible (``speed="max"``: tests and ``--speed max``), where the host's monotonic
   clock is simulated too (:meth:`host_time` advances with the acquisition, plus the USB
-  transfer latency), so every time-based check behaves as in real time.
+  transfer latency), so every time-based check behaves as in real time. The DAQ's
+  sample clock drifts against the host's (``sim.daq_clock_drift_ppm``), as a crystal
+  does.
 - Overflow: DAQmx's default "do not overwrite": when the buffer fills the acquisition
   stops, the read fails with the exact count of samples the hardware could not take,
   and the task must be restarted. ``daq_fifo_overflow`` raises the device-FIFO error a
@@ -65,6 +67,8 @@ class SimRigBackend(DAQBackend):
         self._io_rng = np.random.default_rng(config.sim.seed + 3000)
         self._lag = 0
         self._last_do = 0          # USB transfers arrive in order
+        # the DAQ's crystal is off from the host's clock by a few tens of ppm
+        self._clock_hz = self.rate_hz * (1.0 + config.sim.daq_clock_drift_ppm * 1e-6)
         self.gateway = None
         self.configure_case(case, params)
 
@@ -97,13 +101,13 @@ class SimRigBackend(DAQBackend):
         plus the transfer latency), so heartbeats and timeouts are on one time base."""
         if self.speed == "realtime":
             return time.monotonic()
-        return self._host0 + self._produced / self.rate_hz + USB_LATENCY_S
+        return self._host0 + self._produced / self._clock_hz + USB_LATENCY_S
 
     def hardware_index(self) -> int:
         """Samples the device has acquired now: ahead of what the loop has read (in real
         time by the wall clock, at full speed by a seeded loop lag)."""
         if self.speed == "realtime":
-            return max(self.read_index, int((time.monotonic() - self._t0) * self.rate_hz))
+            return max(self.read_index, int((time.monotonic() - self._t0) * self._clock_hz))
         return self.read_index + self._lag
 
     def can_bus(self):
@@ -145,7 +149,7 @@ class SimRigBackend(DAQBackend):
         """Samples acquired so far on the (simulated) hardware clock."""
         if self.speed == "max":
             return self.read_index + self.buffer_samples
-        return int((time.monotonic() - self._t0) * self.rate_hz)
+        return int((time.monotonic() - self._t0) * self._clock_hz)
 
     def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
         t = first_index / self.rate_hz

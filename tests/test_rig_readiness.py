@@ -1,0 +1,258 @@
+"""Ready for a real rig, against a simulated rig as awkward as hardware: one time base
+(host-stamped CAN, clock mapping), knock timing under DO latency and jitter, CAN faults
+of the bench's own adapter, fail-safe outputs and the watchdog, SIGHUP, preflight."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+import recordings
+from bench.loop import CaseRun
+from bench.plan import load_plan
+from bench.prompts import Prompter
+from bench.run import run
+from drivers.can_gateway import CanGateway, bus_kwargs
+from drivers.config import SAFE_STATE, FaultConfig, load_rig_config
+
+
+def sim_rig(faults=(), channel: str | None = None, **kw):
+    cfg = load_rig_config("sim").with_sim(speed="max", **kw)
+    cfg = replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
+    if channel:
+        cfg = replace(cfg, can=replace(cfg.can, channel=channel))
+    return cfg
+
+
+def one_case(reps: int = 1, **windows):
+    plan = load_plan()
+    return replace(plan, cases=(replace(plan.cases[0], repetitions=reps),),
+                   windows=replace(plan.windows, **windows))
+
+
+# -- one time base -----------------------------------------------------------------------
+def test_a_host_stamped_heartbeat_is_judged_by_its_arrival():
+    """The old bug: after one epoch-stamped heartbeat, check_heartbeat(3600.0) was True."""
+    cfg = load_rig_config("sim")
+    now = [100.0]
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_ep"),
+                    clock=lambda: now[0])
+    hb = gw.db.get_message_by_name("GW_Heartbeat")
+    gw.handle(can.Message(arbitration_id=hb.frame_id, is_extended_id=False,
+                          timestamp=time.time(), data=hb.encode(
+                              {"State": 1, "ErrorFlags": 0, "AliveCounter": 0})))
+    assert gw.check_heartbeat(100.1)
+    assert not gw.check_heartbeat(100.0 + 3600.0)
+    assert not gw.check_heartbeat(3600.0 + time.time())
+    gw.bus.shutdown()
+
+
+@pytest.fixture(scope="module")
+def knock_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("one")
+    r = run(one_case(4), sim_rig(channel="t_onerun"), out, report=False, rrd=False)
+    assert r.outcome == "done", r.message
+    return r
+
+
+def test_frames_keep_their_interface_timestamp_and_get_sample_clock_time(knock_run):
+    rec = recordings.open(knock_run.recordings[0])
+    f = rec.can_frames
+    rx = f[f["rx"]]
+    assert len(rx) > 1000
+    # the interface stamps epoch seconds (with the adapter's offset); t_s is the DAQ's
+    assert np.all(rx["interface_timestamp"] > 1.6e9)
+    assert rx["t_s"].min() >= 0.0 and rx["t_s"].max() <= rec.duration_s() + 0.05
+    # the map is learnt over the case: the last recording has seen every read of it
+    clock = recordings.open(knock_run.recordings[-1]).metadata["prvbench.clock"]
+    assert clock["host_at_sample0_s"] is not None and clock["reads"] > 300
+    # the simulated DAQ crystal runs 40 ppm fast against the host: the map finds it
+    assert clock["drift_ppm"] == pytest.approx(-40.0, abs=5.0)
+
+
+def test_can_and_daq_views_of_p2v_line_up_within_one_chunk(knock_run):
+    rec = recordings.open(knock_run.recordings[0])
+    knock = next(e for e in rec.events if e.kind == "knock_detected").data["t_knock_s"]
+    daq = rec.signal("p2v_bar")
+    rows = [(s["t_s"], s["signals"]["p2V"]) for s in rec.can_signals
+            if s["message"] == "GW_Pressures"]
+    t_can, p_can = np.array(rows).T
+
+    def crossing(t, p):
+        sel = t > knock
+        return float(t[sel][np.argmax(p[sel] > 40.0)])
+
+    chunk = load_rig_config("sim").chunk_s
+    assert abs(crossing(t_can, p_can) - crossing(daq.t_s, daq.values)) <= chunk
+
+
+def test_silence_of_host_stamped_frames_trips_within_timeout_plus_a_chunk(tmp_path):
+    r = run(one_case(1), sim_rig([FaultConfig("can_silence", start_s=0.3)], "t_sil"),
+            tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "heartbeat_lost"
+    rec = recordings.open(r.recordings[-1])
+    hb_id = 0x80
+    f = rec.can_frames
+    last_hb = float(f["t_s"][(f["arbitration_id"] == hb_id) & f["rx"]].max())
+    cfg = load_rig_config("sim")
+    t_trip = r.trip["detected_index"] / cfg.rate_hz + cfg.chunk_s     # end of that chunk
+    assert t_trip - last_hb <= cfg.can.heartbeat_timeout_s + cfg.chunk_s + 1e-6
+    assert t_trip - last_hb > cfg.can.heartbeat_timeout_s
+
+
+# -- knock timing from the hardware ------------------------------------------------------
+def test_knock_detection_is_within_one_sample_over_30_knocks(tmp_path):
+    """DO latency (2 ms) and jitter (1 ms) on, and the hardware running ahead of the loop:
+    every detected knock is within one sample of the rig's true loop-back edge."""
+    plan = one_case(30, post_trigger_s=0.06, release_wait_s=0.12, pre_trigger_s=0.02)
+    plan = replace(plan, steady=replace(plan.steady, hold_s=0.03))
+    cr = CaseRun(sim_rig(channel="t_30"), plan, plan.cases[0], tmp_path, Prompter("yes"),
+                 stop_flag=[])
+    out = cr.run()
+    truth = [k.line_index for k in cr.daq.model.knocks]
+    fires = [w for w in cr.daq.line_log if w.line == "knock" and w.state]
+    assert len(out) == len(truth) == 30
+    err = [o.knock_detected_s * cr.daq.rate_hz - k for o, k in zip(out, truth, strict=True)]
+    assert max(abs(e) for e in err) <= 1.0
+    # the command and the edge are apart by the software-timed latency, never zero
+    lat = [k - w.hw_index for k, w in zip(truth, fires, strict=True)]
+    assert min(lat) >= 0.002 * cr.daq.rate_hz - 1 and max(lat) <= 0.003 * cr.daq.rate_hz + 1
+    assert any(w.hw_index > w.sample_index for w in fires)     # the hardware was ahead
+    np.save(tmp_path / "err.npy", np.array(err))
+
+
+def test_a_knock_line_high_while_armed_is_a_procedure_failure(tmp_path, monkeypatch):
+    from drivers import rig_model
+
+    def stuck_high(self, ch, v, k0, n):      # the loop-back reads high whatever is commanded
+        return np.full(n, 5.0) if ch.name == "knock_line_v" else v
+
+    monkeypatch.setattr(rig_model.RigModel, "_apply_faults", stuck_high)
+    r = run(one_case(1), sim_rig(channel="t_stuck"), tmp_path, report=False, rrd=False)
+    assert r.outcome == "failed" and r.exit_code == 4
+    assert "knock line knock_line_v reads 5.00 V while armed" in r.message
+    assert r.verdict.verdict.value == "INCOMPLETE"
+
+
+# -- the bench's own CAN path ------------------------------------------------------------
+@pytest.mark.parametrize(("kind", "cause", "text"), [
+    ("can_tx_full", "can_send", "CAN sends failed in a row: CanOperationError"),
+    ("can_adapter_bus_off", "can_bus_off", "adapter is bus-off"),
+    ("can_error_passive", "can_error_passive", "adapter is error-passive"),
+    ("can_unplugged", "can_receive", "CAN receive errors in a row"),
+])
+def test_adapter_faults_trip_an_interlock_never_an_exception(tmp_path, kind, cause, text):
+    r = run(one_case(1), sim_rig([FaultConfig(kind, start_s=0.2)], f"t_{kind}"), tmp_path,
+            report=False, rrd=False)
+    assert r.outcome == "interlock" and r.exit_code == 3, r.message
+    assert r.trip["cause"] == cause and text in r.message
+    assert (tmp_path / "run.json").exists()
+    rec = recordings.open(r.recordings[-1])
+    assert rec.metadata["prvbench.end"]["status"] == "interlock"
+
+
+def test_error_frames_are_counted_apart_from_unknown_ids():
+    cfg = load_rig_config("sim")
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_ef"))
+    gw.handle(can.Message(arbitration_id=0x004, is_error_frame=True,
+                          data=bytes([0, 0x10, 0, 0, 0, 0, 0, 0])))
+    assert gw.counters.error_frames == 1 and gw.counters.unknown_ids == 0
+    assert gw.health().cause == "can_error_passive"
+    gw.handle(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+    assert gw.counters.bus_off_events == 1 and gw.health().cause == "can_bus_off"
+    frames = gw.drain_frames()
+    assert [f.error_frame for f in frames] == [True, True]
+    gw.bus.shutdown()
+
+
+def test_can_bus_table_and_receive_own_messages_reach_can_bus(tmp_path):
+    from drivers.config import parse_rig_config
+    from tests.test_strict_inputs import RIG, edited
+
+    d = edited(RIG, lambda d: d["can"].update(
+        interface="pcan", channel="PCAN_USBBUS1", receive_own_messages=True,
+        bus={"fd": True, "data_bitrate": 2_000_000, "app_name": "prvbench"}))
+    cfg = parse_rig_config(d, "r.toml")
+    kw = bus_kwargs(cfg.can)
+    assert kw == {"interface": "pcan", "channel": "PCAN_USBBUS1", "bitrate": 500_000,
+                  "receive_own_messages": True, "fd": True, "data_bitrate": 2_000_000,
+                  "app_name": "prvbench"}
+    sock = bus_kwargs(replace(cfg.can, interface="socketcan", bus={}))
+    assert "bitrate" not in sock        # set with `ip link set can0 type can bitrate ...`
+
+
+# -- outputs ----------------------------------------------------------------------------
+def test_the_shipped_rigs_are_fail_safe_and_toggle_a_watchdog(knock_run):
+    for name in ("sim", "ni"):
+        cfg = load_rig_config(name)
+        assert cfg.energised_in_safe_state() == []
+        assert "watchdog" in cfg.lines
+        # active-low loads: the safe state is all lines high, as a USB-6009 powers up
+        assert [cfg.level(k, SAFE_STATE[k]) for k in SAFE_STATE] == [True, True, True]
+        assert cfg.level("knock", True) is False and cfg.level("dump", False) is False
+
+
+def test_a_bare_line_keeps_its_old_meaning_and_is_warned(tmp_path):
+    from drivers.config import parse_rig_config
+    from tests.test_strict_inputs import RIG, edited
+
+    d = edited(RIG, lambda d: d["daq"].update(lines={"knock": "Dev1/port0/line0",
+                                                     "dump": "Dev1/port0/line1",
+                                                     "pump": "Dev1/port0/line2"}))
+    cfg = parse_rig_config(d, "r.toml")
+    assert cfg.energised_in_safe_state() == ["dump"] and cfg.level("dump", True) is True
+    r = run(one_case(1), replace(cfg, can=replace(cfg.can, channel="t_bare")).with_sim(
+        speed="max"), tmp_path, report=False, rrd=False)
+    assert any("daq.lines.dump: the safe state energises this output" in w
+               for w in r.warnings)
+
+
+def test_watchdog_toggles_every_chunk(tmp_path):
+    plan = one_case(1)
+    cr = CaseRun(sim_rig(channel="t_wd"), plan, plan.cases[0], tmp_path, Prompter("yes"),
+                 stop_flag=[])
+    cr.run()
+    chunks = cr.daq.read_index // cr.rig.chunk_samples
+    assert cr.daq.watchdog_toggles == chunks
+
+
+def test_a_device_fifo_overflow_trips(tmp_path):
+    r = run(one_case(1), sim_rig([FaultConfig("daq_fifo_overflow", start_s=0.4)], "t_fifo"),
+            tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "daq_overflow"
+    assert "-200361" in r.message
+
+
+def test_sighup_stops_like_sigterm_with_exit_129(tmp_path):
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "realtime",
+                          "--out", str(out), "--no-report"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(out.glob("*.mcap")):
+        time.sleep(0.05)
+    time.sleep(0.6)
+    os.kill(p.pid, signal.SIGHUP)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 129, stdout + stderr
+    assert "verdict: ABORTED" in stdout and "stopped by SIGHUP" in stdout
+    rec = recordings.open(sorted(out.glob("*.mcap"))[-1])
+    assert any(e.kind == "abort" and "SIGHUP" in e.message for e in rec.events)
+    safe = [e for e in rec.events if e.kind == "safe_state"]
+    assert safe and safe[-1].data["lines"] == SAFE_STATE
+
+
+def test_a_real_rig_without_its_runtime_stops_before_any_prompt(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", "ni", "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=60,
+                       stdin=subprocess.DEVNULL)
+    assert r.returncode == 2 and "the rig is not ready: NI-DAQmx runtime" in r.stderr
+    assert "Install the" not in r.stdout + r.stderr       # no operator step was asked
