@@ -26,7 +26,7 @@ from sim.fit_paper import FIT_BOUNDS
 from sim.parameters import write_fitted_values
 from sim.simulate import signals_from
 
-DEFAULT_PARAMS = ("fluid.K", "prv.m", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b")
+DEFAULT_PARAMS = ("fluid.K", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b")
 GRID_HZ = 10000.0   # every sample of a 10 kS/s rig; higher rates are decimated
 WINDOW = (-0.005, 0.10)
 SCALES = {"p2v_bar": 1.0, "p1_bar": 1.0, "x_mm": 0.01}     # residual units

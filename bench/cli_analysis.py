@@ -31,7 +31,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "file with source 'fitted' and its provenance.")
     c.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING")
     c.add_argument("--params", default=None, metavar="NAME,...",
-                   help="parameters to fit (default: fluid.K,prv.m,prv.r_d,prv.Cd2,"
+                   help="parameters to fit (default: fluid.K,prv.r_d,prv.Cd2,"
                         "prv.V_A,relief.b)")
     c.add_argument("--base", type=Path, default=None, metavar="TOML",
                    help="parameter file to start from (default: the shipped one)")

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from bench.cli_common import error, wide_console
+from bench.cli_common import add_output, error, wide_console
 from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
 from sim.acceptance import case_features, headline_rows, informational_rows
 from sim.features import knock_features
@@ -47,9 +48,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "H1-H13 and write them with source 'fitted'.")
     f.add_argument("--params", type=Path, metavar="TOML",
                    help="start from this file (default: the shipped one)")
-    f.add_argument("-o", "--output", type=Path, metavar="TOML",
-                   help="write here (default: overwrite --params / the shipped file)")
-    f.add_argument("--max-nfev", type=int, default=200)
+    add_output(f, "TOML", "write here (default: overwrite --params / the shipped file)")
+    f.add_argument("--iterations", type=int, default=None, metavar="N",
+                   help="differential-evolution generations (default: the committed fit's)")
+    f.add_argument("--no-fit", action="store_true",
+                   help="only print the identifiability of the file's fitted parameters")
     f.set_defaults(func=run_fit_paper)
 
 
@@ -113,7 +116,7 @@ def _print_paper_table(console: Console, params, solver: str) -> int:
         t.add_row(r.id, r.case, r.quantity, r.shown(), r.paper, r.band, r.unit,
                   "[green]pass[/]" if r.passed else "[red]FAIL[/]")
     console.print(t)
-    for name, text in informational_rows(feats):
+    for name, text in informational_rows(feats, params):
         console.print(f"{name}: {text}")
     failed = [r.id for r in rows if not r.passed]
     console.print(f"{len(rows) - len(failed)}/{len(rows)} rows pass"
@@ -122,28 +125,55 @@ def _print_paper_table(console: Console, params, solver: str) -> int:
 
 
 def run_fit_paper(args: argparse.Namespace) -> int:
-    from sim.fit_paper import fit_paper, write_fitted
+    from sim.fit_paper import DE_ITERATIONS, fit_paper, write_fitted
     from sim.parameters import default_parameter_path
 
     src = args.params or default_parameter_path()
-    out = args.output or src
-    try:
-        params = load_parameters(src)
-    except ParameterError as e:
-        return error(str(e))
-    fit = fit_paper(params, max_nfev=args.max_nfev)
-    if out != src:
-        Path(out).write_text(Path(src).read_text(encoding="utf-8"), encoding="utf-8")
-    write_fitted(out, params, fit, command="prvbench fit-paper")
+    out = args.out or src
+    params = load_parameters(src)
     console = wide_console(132)
-    t = Table(title=f"fit-paper: {fit.nfev} evaluations, cost {fit.cost:.4g} ({fit.message})")
-    for col in ("parameter", "value", "unit"):
-        t.add_column(col)
-    for name, si in fit.values.items():
-        unit = params[name].unit
-        t.add_row(name, f"{si / params[name].value * params[name].file_value:.6g}", unit)
-    console.print(t)
-    console.print("residuals (half-bands): " + ", ".join(
-        f"{k} {v:+.2f}" for k, v in fit.residuals.items()))
-    console.print(f"wrote {out}")
+    if not args.no_fit:
+        fit = fit_paper(params, iterations=args.iterations or DE_ITERATIONS)
+        if out != src:
+            Path(out).write_text(Path(src).read_text(encoding="utf-8"), encoding="utf-8")
+        write_fitted(out, params, fit, command="prvbench fit-paper")
+        console.print(f"fit-paper: {fit.nfev} evaluations, cost {fit.cost:.4g} "
+                      f"({fit.message})")
+        console.print("residuals (half-bands; goal |r| <= 0.5): " + ", ".join(
+            f"{k} {v:+.2f}" for k, v in fit.residuals.items()))
+        params = load_parameters(out)
+        names = fit.names
+    else:
+        names = tuple(params.meta.get("fit", {}).get("parameters", ()))
+    _print_identifiability(console, params, names)
+    if not args.no_fit:
+        console.print(f"wrote {out}")
     return 0
+
+
+def _print_identifiability(console: Console, params, names: tuple[str, ...]) -> None:
+    from sim.fit_paper import identifiability
+
+    idf = identifiability(params, names)
+    t = Table(title="fitted parameters: estimate, 95 % interval (from the Jacobian at the "
+                    "optimum, residual sigma = half a half-band) and correlations")
+    for col in ("parameter", "estimate", "95 % interval", "unit", *[
+            f"r({i + 1})" for i in range(len(names))]):
+        t.add_column(col)
+    for i, n in enumerate(names):
+        f = params[n].file_value / params[n].value if params[n].value else 1.0
+        ci = idf.ci95[n]
+        shown = "not identified" if not np.isfinite(ci) else f"+- {ci * f:.3g}"
+        t.add_row(f"({i + 1}) {n}", f"{idf.values[n] * f:.5g}", shown, params[n].unit,
+                  *[f"{idf.correlation[i, j]:+.2f}" for j in range(len(names))])
+    console.print(t)
+    fixed = [n for n, p in params.items() if n in ("prv.m", "prv.theta2")]
+    console.print("fixed, not fitted (the table cannot identify them): " + ", ".join(
+        f"{n} = {params[n].file_value:g} {params[n].unit} ({params[n].source})"
+        for n in fixed))
+    if idf.unidentified:
+        console.print("not identified by the table: " + ", ".join(idf.unidentified))
+    else:
+        console.print("every fitted parameter is identified by the table (smallest "
+                      f"singular value {idf.singular_values[-1]:.3g}, largest "
+                      f"{idf.singular_values[0]:.3g})")

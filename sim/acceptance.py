@@ -110,15 +110,42 @@ def headline_rows(feats: dict[str, dict]) -> list[Row]:
     ]
 
 
-def informational_rows(feats: dict[str, dict]) -> list[tuple[str, str]]:
-    """What the full circuit says beside the paper's estimates (no pass/fail)."""
+def two_way_compliance(params: Parameters) -> dict[str, float]:
+    """Compliances (m3/Pa) the two-way circuit's decay discharges through the throttle:
+    the cylinder V (the only one section 4's estimate keeps), the outlet pipe's oil, the
+    port-A body volume, and the spool's spring, which a pressure change displaces
+    (A_k^2 / c)."""
+    from sim.derived import derive
+
+    d = derive(params, CASES["twoway"])
+    K = params.si("fluid.K")
+    return {"V": params.si("load.V") / K,
+            "pipe oil": (d.V2 + d.V2V - params.si("load.V") - params.si("prv.V_A")) / K,
+            "port A": params.si("prv.V_A") / K,
+            "spool spring": params.si("prv.d_k") ** 4 * (math.pi / 4) ** 2
+            / params.si("prv.c")}
+
+
+def informational_rows(feats: dict[str, dict], params: Parameters | None = None
+                       ) -> list[tuple[str, str]]:
+    """What the full circuit says beside the paper's estimates (no pass/fail), with the
+    quantified reason the two differ."""
     rows = []
     if "twoway" in feats:
         tw = feats["twoway"]
-        rows.append(("H13 full circuit",
-                     f"simulated two-way decay tau*ln(63/30) = {tw['decay_s']:.3g} s "
-                     f"(peak {tw['p2v_max_bar']:.1f} bar): also compresses the pipe and "
-                     "port oil and the spool's displacement, which the estimate leaves out"))
+        text = (f"simulated two-way decay tau*ln(63/30) = {tw['decay_s']:.3g} s (peak "
+                f"{tw['p2v_max_bar']:.1f} bar)")
+        if params is not None:
+            c = two_way_compliance(params)
+            r, ln = params.si("load.r_throttle"), math.log(63.0 / 30.0)
+            parts = ", ".join(f"{k} {v:.2e}" for k, v in c.items())
+            text += (f". The throttle discharges every compliance, in m3/Pa: {parts}; "
+                     f"r ln(63/30) sum = {r * ln * sum(c.values()):.3g} s, of which the "
+                     f"estimate's V alone is {r * ln * c['V']:.3g} s. The spool's spring "
+                     f"alone (A_k^2/c, independent of K) gives {r * ln * c['spool spring']:.3g}"
+                     " s: no bulk modulus lets the full circuit reach the paper's 0.95 s, "
+                     "which is an estimate over V only")
+        rows.append(("H13 full circuit", text))
     return rows
 
 

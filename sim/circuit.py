@@ -18,10 +18,12 @@ How regime changes, edges and seats are handled (no chatter, no stall):
   * The directional-valve ramp q_d(t) (eq. 5) has kinks at known times; the reference
     solver stops at them, the fixed-step solver takes its analytic time derivative.
     q_d is the ramp times the flow regulator's pressure factor (1 above dp_regulator).
-  * Cavitation: below 0 bar (gauge) a node's effective bulk modulus falls smoothly to
-    zero at the vapour pressure (-0.9 bar gauge), so a pressure cannot fall through
-    vacuum (the tank line rings when the A->T edge closes). Nothing is clamped: the twin
-    reports each pressure's minimum so a user sees when this law was active.
+  * Cavitation: below 0 bar (gauge) a node's effective bulk modulus falls smoothly
+    (as s^2) to a floor at the vapour pressure (-0.95 bar gauge), and below it decays
+    exponentially (scale 0.01 bar), so a pressure cannot fall through vacuum: the vapour
+    cavity absorbs the outflow (the tank line rings when the A->T edge closes). No
+    pressure goes below -1.0 bar gauge (tested in every Fig.4/Fig.6 case); nothing is
+    clamped, and the twin reports each pressure's minimum.
 """
 
 from __future__ import annotations
@@ -93,19 +95,21 @@ def dq_demand_dt(t: float, u: np.ndarray) -> float:
     return (u[U_QD_TO] - u[U_QD_FROM]) / u[U_T1]
 
 
-P_VAPOUR = -0.9e5  # Pa gauge
+P_VAPOUR = -0.95e5  # Pa gauge
 P_GAS = 0.0        # Pa gauge: below this, released air softens the oil
-K_FLOOR = 0.05     # a node in vacuum keeps some stiffness, so it cannot swallow flow unboundedly
+K_FLOOR = 0.05     # stiffness left at the vapour pressure ...
+VAPOUR_SCALE = 5e3  # ... and its exponential decay below it, Pa (a vapour cavity)
+# where the s^2 law meets the floor: s^2 = K_FLOOR
+P_V_FLOOR = P_VAPOUR + (P_GAS - P_VAPOUR) * K_FLOOR ** 0.5
 
 
 @njit(cache=True, inline="always")
 def log_modulus_slope(p: float) -> float:
     """d ln(K_eff) / dp of :func:`node_modulus` (1/Pa): 0 outside the cavitation band."""
-    if p >= P_GAS or p <= P_VAPOUR:
+    if p >= P_GAS:
         return 0.0
-    s = (p - P_VAPOUR) / (P_GAS - P_VAPOUR)
-    if s * s <= K_FLOOR:
-        return 0.0
+    if p <= P_V_FLOOR:
+        return 1.0 / VAPOUR_SCALE
     return 2.0 / (p - P_VAPOUR)
 
 
@@ -122,10 +126,10 @@ def node_modulus(p: float, k_oil: float) -> float:
     """Effective bulk modulus of a node: K above P_GAS, falling as s^2 to 0 at P_VAPOUR."""
     if p >= P_GAS:
         return k_oil
-    if p <= P_VAPOUR:
-        return K_FLOOR * k_oil
+    if p <= P_V_FLOOR:
+        return K_FLOOR * k_oil * np.exp((p - P_V_FLOOR) / VAPOUR_SCALE)
     s = (p - P_VAPOUR) / (P_GAS - P_VAPOUR)
-    return k_oil * max(s * s, K_FLOOR)
+    return k_oil * s * s
 
 
 @njit(cache=True)
@@ -163,8 +167,10 @@ def rhs(t: float, y: np.ndarray, p: np.ndarray, u: np.ndarray,
         f_stop = -p[K_CONTACT] * (x - p[X_STOP]) - p[B_CONTACT] * v
         if f_stop > 0.0:
             f_stop = 0.0
-    # Eq. 2 with p_a = p2 - r_d A_k v - L_d A_k a (L_d A_k^2 folded into M_EFF), N.
-    f_spool = (p[A_K] * p2 - p[R_D_AK2] * v - p[C_SPRING] * (p[S0] + x)
+    # Eq. 2 with p_a = p2 - r_d A_k v - L_d A_k a (L_d A_k^2 folded into M_EFF), N. The
+    # spring chamber of this direct-operated valve drains to port T (Fig.1a): its
+    # pressure p3 acts on the spool's spring end, A_k p_spring = A_k p3.
+    f_spool = (p[A_K] * (p2 - p3) - p[R_D_AK2] * v - p[C_SPRING] * (p[S0] + x)
                + fj1 - fj2 + f_stop)
 
     # Relief valve 1 (ref. [5]): poppet on a seat, opening = x_rv, flow to tank.

@@ -9,6 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 SETTLE_BAND_BAR = 1.5  # MODEL-NOTES: settled = last time |p2V - p2e| > 1.5 bar
+# Hysteresis of the settling criterion, as a fraction of the band: an excursion counts
+# only beyond (1 + h) band, and settling is the return inside (1 - h) band after the last
+# one, so a refill overshoot grazing the band's edge cannot flip the time by a whole
+# oscillation (the knife edge of H4).
+SETTLE_HYSTERESIS = 0.2
 
 
 def crossing_time(t: np.ndarray, y: np.ndarray, level: float, rising: bool = True,
@@ -27,6 +32,35 @@ def crossing_time(t: np.ndarray, y: np.ndarray, level: float, rising: bool = Tru
     return float(t[i] + frac * (t[i + 1] - t[i]))
 
 
+def settling_time(t_s: np.ndarray, y: np.ndarray, final: float, band: float,
+                  hysteresis: float = SETTLE_HYSTERESIS) -> float:
+    """Time after t = 0 from which ``y`` stays near ``final``, with hysteresis: after the
+    last sample beyond (1 + h) band, the first one inside (1 - h) band (0.0 if never
+    out; nan if it never returns)."""
+    post = t_s >= 0
+    err = np.abs(y - final)
+    out = np.flatnonzero(post & (err > band * (1 + hysteresis)))
+    if out.size == 0:
+        return 0.0
+    back = np.flatnonzero(err[out[-1]:] < band * (1 - hysteresis))
+    if back.size == 0:
+        return float("nan")
+    return float(t_s[out[-1] + back[0]])
+
+
+def relief_episode(t_s: np.ndarray, x: np.ndarray, l0: float) -> tuple[float, float]:
+    """(start, end) of the first relief episode (x >= l0) after t = 0: the first upward
+    crossing of l0 and the first downward one after it (a later creep back into relief
+    is a second episode, not a moved end: the knife edge of H6)."""
+    post = t_s >= 0
+    tp, xp = t_s[post], x[post]
+    start = crossing_time(tp, xp, l0, rising=True)
+    if not np.isfinite(start):
+        return float("nan"), float("nan")
+    after = tp >= start
+    return start, crossing_time(tp[after], xp[after], l0, rising=False)
+
+
 def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
                    x_mm: np.ndarray, l0_mm: float, final_window_s: float = 0.01) -> dict:
     """p2V before/max/final, settling, spool timings, p1 before/final/swing."""
@@ -35,9 +69,9 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
     fin = t_s >= t_s[-1] - final_window_s
     p2e = float(np.mean(p2v_bar[fin]))
     i_max = int(np.argmax(np.where(post, p2v_bar, -np.inf)))
-    out = np.flatnonzero(post & (np.abs(p2v_bar - p2e) > SETTLE_BAND_BAR))
-    settled = float(t_s[out[-1]]) if out.size else 0.0
+    settled = settling_time(t_s, p2v_bar, p2e, SETTLE_BAND_BAR)
     tp, xp = t_s[post], x_mm[post]
+    _, relief_end = relief_episode(t_s, x_mm, l0_mm)
     return {
         "p2v_before_bar": float(np.mean(p2v_bar[pre])) if pre.any() else float(p2v_bar[0]),
         "p2v_max_bar": float(p2v_bar[i_max]),
@@ -45,7 +79,7 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
         "p2v_final_bar": p2e,
         "settled_s": settled,
         "t_x_zero_s": crossing_time(tp, xp, 0.0, rising=True),
-        "t_relief_end_s": crossing_time(tp, xp, l0_mm, rising=False, last=True),
+        "t_relief_end_s": relief_end,
         "x_max_mm": float(np.max(xp)),
         "p1_before_bar": float(np.mean(p1_bar[pre])) if pre.any() else float(p1_bar[0]),
         "p1_final_bar": float(np.mean(p1_bar[fin])),
