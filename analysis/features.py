@@ -13,7 +13,7 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from analysis.feature_specs import FEATURES, UNITS, FeatureSpec
-from sim.features import crossing_time
+from sim.features import crossing_time, relief_episode, settling_time
 
 FILTER_HZ = 1000.0          # keeps the ~6 ms pressure rise, removes sensor noise
 FINAL_WINDOW_S = 0.02       # p2e, p1 after: mean over the last 20 ms of the window
@@ -51,12 +51,12 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
     before = float(np.median(p2v[pre])) if pre.any() else math.nan
     p20 = before if p20_bar is None else p20_bar
     band = settle_band * abs(p2e)
-    outside = np.flatnonzero(post & (np.abs(p2v - p2e) > band))
     out.update({
         "p2v_before_bar": before, "p2v_max_bar": float(p2v[i_max]),
         "t_p2v_max_s": float(t_s[i_max]), "overshoot_bar": float(p2v[i_max] - p2e),
         "p2e_bar": p2e, "static_error_bar": p2e - p20,
-        "settled_s": float(t_s[outside[-1]]) if outside.size else 0.0,
+        # the twin's own definition, with hysteresis (no jump on a grazing overshoot)
+        "settled_s": settling_time(t_s, p2v, p2e, band),
         "p1_before_bar": float(np.median(p1[pre])) if pre.any() else math.nan,
         "p1_after_bar": float(np.mean(p1[fin])),
         "p1_swing_bar": float(np.max(p1[post]) - np.min(p1[post])),
@@ -64,8 +64,7 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
     if x_mm is not None:
         x = f(x_mm)
         tp, xp = t_s[post], x[post]
-        start = crossing_time(tp, xp, l0_mm, rising=True)
-        end = crossing_time(tp, xp, l0_mm, rising=False, last=True)
+        start, end = relief_episode(t_s, x, l0_mm)     # the first relief episode
         out.update({
             "t_x_zero_s": crossing_time(tp, xp, 0.0, rising=True),
             "t_relief_start_s": start, "t_relief_end_s": end,

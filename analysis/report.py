@@ -222,13 +222,20 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
                 f"<td>{_fmt(tol.get(spec.name), spec.unit)}</td>{mark}<td>{ref}</td></tr>")
         rm = ", ".join(f"{s.rsplit('_', 1)[0]} {_fmt(v, s.rsplit('_', 1)[-1])}"
                        for s, v in cases_json[cid]["rmse"].items() if v is not None)
+        pk = cmp["p2v_max_bar"]
+        peak_err = (pk["measured_mean"] - pk["twin_mean"]) if pk["twin_mean"] is not None \
+            else None
+        cases_json[cid]["model_error"] = {"p2v_rmse_bar": cases_json[cid]["rmse"]["p2v_bar"],
+                                          "p2v_peak_error_bar": peak_err}
         sections.append(
             f'<section class="case" id="case-{html.escape(cid)}"><h2>Case {html.escape(cid)}: '
             f"V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
             f"{len(ks)} knock(s) {_badge(cv.verdict if cv else None)}</h2>"
             f"<p class=\"cause\">{html.escape(cv.line()) if cv else ''}</p>"
             f"{_img(fig, f'Case {cid}: measured and twin traces')}"
-            f"<p>RMSE measured vs twin: {rm or '&ndash;'}</p>"
+            f"<p>Model error (measured &minus; twin): p2V RMSE "
+            f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
+            f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"
             "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
             "<th>twin</th><th>tolerance (measured vs twin)</th><th>result</th>"
             "<th>paper (reference value, not a pass criterion)</th></tr>"

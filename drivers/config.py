@@ -43,7 +43,9 @@ class SensorModel:
     gain_error: number(-0.5, 0.5) = 0.0      # relative
     offset_v: number(-10.0, 10.0) = 0.0      # V
     noise_v: number(0.0, 5.0) = 0.0          # V rms
-    bandwidth_hz: number(0.0, 1e6) = 0.0     # first-order; 0 = ideal
+    bandwidth_hz: number(0.0, 1e6) = 0.0     # 0 = ideal
+    order: integer(1, 2) = 1                  # 1: first order; 2: natural freq, damping
+    damping: number(0.05, 2.0) = 0.7          # second order only
 
 
 @schema
@@ -148,6 +150,9 @@ class SimConfig:
     daq_clock_drift_ppm: number(-1000.0, 1000.0) = 40.0   # the DAQ crystal vs the host
     faults: tuple[FaultConfig, ...] = ()
     perturbed: tuple[Text, ...] = ()   # twin parameters the rig deviates in (default set)
+    world: Literal["rig", "twin"] = "rig"    # rig: effects the twin lacks (drivers.rig_model)
+    oil_temp_degc: number(5.0, 90.0) = 42.0
+    valve_serial: Text = "R900-0001"          # seeds the valve's scatter
 
 
 @schema

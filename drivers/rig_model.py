@@ -1,10 +1,18 @@
-"""The simulated Fig.2 rig: the twin's fast solver with the rig's own "true" parameters,
+"""The simulated Fig.2 rig: the twin's fast solver with the rig's own "true" physics,
 transducers with real non-idealities, the knock actuator, the pump, and faults.
 
 What is modelled and what is not:
-  * Transient physics: the twin (sim.FastSolver), with parameters perturbed from the
-    nominal file by a seeded relative spread, so a live comparison is never trivially 0.
-  * Transducers: first-order bandwidth, gain and offset error, white noise, the ADC's
+  * Transient physics: the twin's circuit with the rig's own "true" parameters: the
+    nominal file perturbed by a seeded relative spread (unknown deviations), and, with
+    ``sim.world = "rig"`` (the default), effects the twin does not have at all, each of a
+    plausible magnitude (:data:`RIG_WORLD`): spool friction (Coulomb and viscous),
+    entrained air, the oil's temperature (ISO VG 46 viscosity at ``sim.oil_temp_degc``,
+    so the damping orifice and the pipes drift with it; the gateway reports it), and
+    valve-to-valve scatter of the notch geometry and the spring rate, seeded by the
+    valve's serial (``sim.valve_serial``). ``world = "twin"`` leaves them out: a rig whose
+    structure matches the twin's, for calibration tests.
+  * Transducers: first- or second-order dynamics (a pressure transducer's resonance,
+    an LVDT's demodulation filter), gain and offset error, white noise, the ADC's
     range clipping and quantisation at the declared product's resolution (USB-6009:
     13 bits over +-10 V in RSE); the voltages pass through the same calibration path as
     a real rig's.
@@ -20,10 +28,11 @@ from __future__ import annotations
 
 import heapq
 import math
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.signal import bilinear, lfilter, lfilter_zi
 
 from drivers.config import FaultConfig, RigConfig
 from sim import Case, FastSolver, Parameters, load_parameters, prepare
@@ -38,6 +47,19 @@ KNOCK_HIGH_V = 5.0
 MAX_TWIN_RATE = 20_000.0
 
 
+def transducer_filter(sensor, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete (b, a) of a transducer: first order at ``bandwidth_hz``, or second order
+    with natural frequency ``bandwidth_hz`` and ``damping`` (bilinear, pre-warped)."""
+    f = sensor.bandwidth_hz
+    if f <= 0:
+        return np.array([1.0]), np.array([1.0])
+    if sensor.order == 1:
+        a = math.exp(-2 * math.pi * f / rate_hz)
+        return np.array([1 - a]), np.array([1.0, -a])
+    w = 2 * rate_hz * math.tan(math.pi * min(f, 0.45 * rate_hz) / rate_hz)
+    return bilinear([w * w], [1.0, 2 * sensor.damping * w, w * w], fs=rate_hz)
+
+
 def adc_bits(config: RigConfig, ch) -> int:
     """The ADC resolution of a channel: ``sim.adc_bits`` if set, else the product's."""
     if config.sim.adc_bits is not None:
@@ -47,6 +69,35 @@ def adc_bits(config: RigConfig, ch) -> int:
     from drivers.products import PRODUCTS, resolution_bits
 
     return resolution_bits(PRODUCTS[config.product], ch.terminal)
+
+
+# What the rig has that the twin leaves out, with plausible magnitudes (sim.world = "rig").
+RIG_WORLD = {
+    "prv.F_coulomb": 1.0,          # N: a 10 mm spool in clean oil, 0.5-3 N
+    "prv.b_friction": 7.5,         # N s/m at 40 C: clearance film mu pi d L / h, 30 mm, 5 um
+    "fluid.air_fraction": 0.002,   # well-deaerated hydraulic oil, 0.1-1 %
+}
+SCATTER = {"prv.a": 0.03, "prv.b": 0.03, "prv.c": 0.02}   # valve to valve, relative sd
+VISCOUS = ("fluid.mu", "prv.r_d", "prv.b_friction")     # scale with the oil's viscosity
+
+
+def true_world(params: Parameters, config: RigConfig) -> Parameters:
+    """The rig's true parameters: seeded deviations, then (world "rig") the effects the
+    twin does not have, the valve's own scatter and the oil's temperature."""
+    sim = config.sim
+    p = perturbed_parameters(params, sim.seed, sim.perturbation, sim.perturbed)
+    if sim.world != "rig":
+        return p
+    from sim.fluid import viscosity_ratio
+
+    rng = np.random.default_rng(zlib.crc32(sim.valve_serial.encode()))
+    vals = {name: value for name, value in RIG_WORLD.items()}
+    for name, sd in SCATTER.items():
+        vals[name] = p.si(name) * (1.0 + sd * float(np.clip(rng.standard_normal(), -3, 3)))
+    ratio = viscosity_ratio(sim.oil_temp_degc)
+    for name in VISCOUS:
+        vals[name] = vals.get(name, p.si(name)) * ratio
+    return p.with_values("rig-true", **{k.replace(".", "__"): v for k, v in vals.items()})
 
 
 def perturbed_parameters(params: Parameters, seed: int, spread: float,
@@ -77,13 +128,15 @@ class RigModel:
         self.case = case or Case()
         self.rate = config.rate_hz
         self.nominal = params or load_parameters()
-        self.true_params = perturbed_parameters(self.nominal, config.sim.seed,
-                                                config.sim.perturbation, config.sim.perturbed)
+        self.true_params = true_world(self.nominal, config)
         self.derived, self.steady, self._p, self._u = prepare(self.case, self.true_params)
         self.decim = max(1, math.ceil(self.rate / MAX_TWIN_RATE - 1e-9))
         self.twin_rate = self.rate / self.decim
-        self._rng = np.random.default_rng(config.sim.seed + 1000)
-        self._knock_rng = np.random.default_rng(config.sim.seed + 2000)
+        # noise and actuator jitter independent per case (and per repetition: the draws
+        # go on), so two recordings never share a noise draw
+        case_key = zlib.crc32(repr(self.case).encode())
+        self._rng = np.random.default_rng([config.sim.seed, 1000, case_key])
+        self._knock_rng = np.random.default_rng([config.sim.seed, 2000, case_key])
         first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
         self.op_point = {k: float(v[0]) for k, v in first.items()}
         self.op_point["q2_lpm"] = self.derived.q20 * 6e4
@@ -101,6 +154,7 @@ class RigModel:
         self.chunk_true: dict[str, np.ndarray] = {}
         nch = len(config.channels)
         self._zi = [None] * nch
+        self._filters = [transducer_filter(c.sensor, self.rate) for c in config.channels]
         self._stuck: dict[str, float] = {}
         self.faults_fired: set[int] = set()
         self._pending: list[tuple[int, int, str, bool]] = []
@@ -264,12 +318,11 @@ class RigModel:
                 v = line.copy()
             else:
                 x = true[ch.signal]
-                bw = ch.sensor.bandwidth_hz
-                if bw > 0:
-                    a = math.exp(-2 * math.pi * bw / self.rate)
+                if ch.sensor.bandwidth_hz > 0:
+                    b, a = self._filters[i]
                     if self._zi[i] is None:
-                        self._zi[i] = np.array([x[0] * a])
-                    x, self._zi[i] = lfilter([1 - a], [1, -a], x, zi=self._zi[i])
+                        self._zi[i] = lfilter_zi(b, a) * x[0]
+                    x, self._zi[i] = lfilter(b, a, x, zi=self._zi[i])
                 v = ch.calibration.to_volts(x) * (1 + ch.sensor.gain_error) + ch.sensor.offset_v
             if ch.sensor.noise_v > 0:
                 v = v + self._rng.normal(0.0, ch.sensor.noise_v, n)

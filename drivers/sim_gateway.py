@@ -54,7 +54,7 @@ class SimGateway:
         self.sent = 0
         self._bus_off_sent = False
         self._error_frames_sent: set[str] = set()
-        self.oil_temp_degc = 42.0
+        self.oil_temp_degc = config.sim.oil_temp_degc
         self.host_time = host_time
         # the adapter's clock: epoch seconds, offset and drifting against the host
         self._epoch = time.time() - time.monotonic() + config.sim.can_clock_offset_s

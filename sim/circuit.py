@@ -50,8 +50,11 @@ AUX_NAMES = ("q1", "q3", "q_rv", "q_d")
  KQ1, KJ1, KQ2, KJ2, X_STOP,
  A_RV, KQ_RV, K_RV, X_PRE_RV, M_RV, B_RV, K_CONTACT, B_CONTACT,
  R_AL, R_AM, L_A, R_TL, R_TM, L_T,
- TWO_WAY, R_THROTTLE, P1_CONST, DP_REGULATOR, K_TANK) = range(41)
-N_PARAM = 41
+ TWO_WAY, R_THROTTLE, P1_CONST, DP_REGULATOR, K_TANK,
+ F_COULOMB, B_FRICTION, AIR) = range(44)
+N_PARAM = 44
+V_STICK = 5e-3      # m/s: Coulomb friction is smoothed as F_c tanh(v / V_STICK)
+P_ATM = 1.0e5       # Pa absolute at 0 bar gauge
 
 # --- input vector indices (may change between chunks) -----------------------------
 # q_d(t) = QD_FROM + (QD_TO - QD_FROM) * clip((t - T_CHANGE) / T1_RAMP, 0, 1)
@@ -122,6 +125,16 @@ def regulator_factor(p2v: float, dp_min: float, dp_lam: float) -> float:
 
 
 @njit(cache=True, inline="always")
+def with_air(p: float, k_oil: float, air: float) -> float:
+    """Bulk modulus of oil carrying entrained air: volume fraction ``air`` at 0 bar gauge,
+    compressed isothermally (1/K_eff = 1/K + air p_atm / (p + p_atm)^2); 0: the oil's K."""
+    if air <= 0.0:
+        return k_oil
+    pa = (p if p > 0.0 else 0.0) + P_ATM
+    return 1.0 / (1.0 / k_oil + air * P_ATM / (pa * pa))
+
+
+@njit(cache=True, inline="always")
 def node_modulus(p: float, k_oil: float) -> float:
     """Effective bulk modulus of a node: K above P_GAS, falling as s^2 to 0 at P_VAPOUR."""
     if p >= P_GAS:
@@ -171,7 +184,9 @@ def rhs(t: float, y: np.ndarray, p: np.ndarray, u: np.ndarray,
     # spring chamber of this direct-operated valve drains to port T (Fig.1a): its
     # pressure p3 acts on the spool's spring end, A_k p_spring = A_k p3.
     f_spool = (p[A_K] * (p2 - p3) - p[R_D_AK2] * v - p[C_SPRING] * (p[S0] + x)
-               + fj1 - fj2 + f_stop)
+               + fj1 - fj2 + f_stop
+               # spool friction, neglected by the paper (F_f) and the twin (zero there)
+               - p[B_FRICTION] * v - p[F_COULOMB] * np.tanh(v / V_STICK))
 
     # Relief valve 1 (ref. [5]): poppet on a seat, opening = x_rv, flow to tank.
     hrv = xrv if xrv > 0.0 else 0.0
@@ -193,17 +208,19 @@ def rhs(t: float, y: np.ndarray, p: np.ndarray, u: np.ndarray,
         dy[XRV] = 0.0
         dy[VRV] = 0.0
     else:
-        dy[P1] = node_modulus(p1, k_oil) / p[V1] * (u[U_Q0] - qrv - q1)          # inlet volume V1
+        dy[P1] = node_modulus(p1, with_air(p1, k_oil, p[AIR])) / p[V1] * (
+            u[U_Q0] - qrv - q1)                                                  # inlet volume V1
         dy[XRV] = vrv
         dy[VRV] = f_rv / p[M_RV]
     dy[X] = v
     dy[V] = f_spool / p[M_EFF]
     # Port A node: V2/K dp2/dt = q1 - q3 - A_k dx/dt - q_a (eq. 1's q2 = q1 - q3 - A_k x').
-    dy[P2] = node_modulus(p2, k_oil) / p[V2] * (q1 - q3 - p[A_K] * v - qa)
+    dy[P2] = node_modulus(p2, with_air(p2, k_oil, p[AIR])) / p[V2] * (
+        q1 - q3 - p[A_K] * v - qa)
     # Eq. 4: L_p dq/dt = p2 - p2V - r_pl q - r_pm q|q|.
     dy[QA] = (p2 - p2v - p[R_AL] * qa - p[R_AM] * qa * abs(qa)) / p[L_A]
     # Eq. 5: V/K dp2V/dt = q - q_d (V includes half the pipe's own oil).
-    dy[P2V] = node_modulus(p2v, k_oil) / p[V2V] * (qa - qd - q_thr)
+    dy[P2V] = node_modulus(p2v, with_air(p2v, k_oil, p[AIR])) / p[V2V] * (qa - qd - q_thr)
     # Port T node and eq. 6: p3 = r_pT,l q + r_pT,m q|q| + L_pT dq/dt.
     dy[P3] = node_modulus(p3, p[K_TANK]) / p[V3] * (q3 - qt)   # low-pressure line: K_tank
     dy[QT] = (p3 - p[R_TL] * qt - p[R_TM] * qt * abs(qt)) / p[L_T]

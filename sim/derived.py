@@ -80,6 +80,9 @@ class Derived:
     p20: float
     q20: float
     t1: float
+    F_coulomb: float = 0.0   # spool friction (the twin's are zero: the paper neglects F_f)
+    b_friction: float = 0.0
+    air: float = 0.0         # entrained air, volume fraction at 0 bar gauge
 
     def as_dict(self) -> dict[str, float]:
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
@@ -89,6 +92,9 @@ class Derived:
         p = np.zeros(c.N_PARAM)
         p[c.K_OIL] = self.K
         p[c.K_TANK] = self.K_tank
+        p[c.F_COULOMB] = self.F_coulomb
+        p[c.B_FRICTION] = self.b_friction
+        p[c.AIR] = self.air
         p[c.DP_LAM] = self.dp_lam
         p[c.V1] = self.V1
         p[c.V2] = self.V2
@@ -220,7 +226,8 @@ def derive(params: Parameters, case: Case | None = None) -> Derived:
         r_al=r_al, r_am=r_am, L_a=L_a, r_tl=r_tl, r_tm=r_tm, L_t=L_t,
         two_way=case.two_way, r_throttle=r_thr, p1_constant=case.p1_constant,
         dp_regulator=g("load.dp_regulator"),
-        p10=p10, p20=p20, q20=q20, t1=t1,
+        p10=p10, p20=p20, q20=q20, t1=t1, F_coulomb=g("prv.F_coulomb"),
+        b_friction=g("prv.b_friction"), air=g("fluid.air_fraction"),
     )
 
 

@@ -84,6 +84,9 @@ SCHEMA: dict[str, Spec] = {
     "load.t1": Spec("s", 1e-4, 1.0),
     "load.r_throttle": Spec("Pa s/m3", 1e9, 1e16),
     "load.dp_regulator": Spec("Pa", 0.1e5, 50e5),
+    "prv.F_coulomb": Spec("N", 0.0, 50.0),
+    "prv.b_friction": Spec("N s/m", 0.0, 1e4),
+    "fluid.air_fraction": Spec("1", 0.0, 0.1),
 }
 
 # Sections of the file that are not parameters (provenance of the fit).

@@ -24,6 +24,7 @@ UNITS: dict[str, tuple[str, float]] = {
     "g": ("kg", 1e-3),
     "kg/m3": ("kg/m3", 1.0),
     "Pa s": ("Pa s", 1.0),
+    "N": ("N", 1.0),
     "N/m": ("N/m", 1.0),
     "N/mm": ("N/m", 1e3),
     "N s/m": ("N s/m", 1.0),

@@ -20,11 +20,13 @@ SEED, SPREAD = 3, 0.05
 
 @pytest.fixture(scope="module")
 def rig_recordings(tmp_path_factory):
-    """One knock at each Fig.4 volume from a rig that deviates in the fitted parameters;
+    """One knock at each Fig.4 volume from a rig whose structure matches the twin's
+    (world "twin": no friction, air, temperature or scatter) but that deviates in the
+    fitted parameters;
     its transducers add noise and ADC quantisation (gain, offset and bandwidth errors
     would bias any fit that does not model them: left out here on purpose)."""
     rig = load_rig_config("sim").with_sim(speed="max", perturbed=DEFAULT_PARAMS,
-                                          perturbation=SPREAD, seed=SEED)
+                                          perturbation=SPREAD, seed=SEED, world="twin")
     rig = replace(rig, channels=tuple(replace(c, sensor=SensorModel(noise_v=c.sensor.noise_v))
                                       for c in rig.channels))
     plan = load_plan()

@@ -167,3 +167,46 @@ def test_knock_actuator_that_does_not_fire_is_detected():
     assert line.max() > 4.5                       # the command went out ...
     assert daq.model.knocks[-1].valve_t_s is None   # ... the valve never moved
     assert not knock_response(t, p2v, k / daq.rate_hz)
+
+
+def test_the_rig_is_a_different_world_from_the_twin():
+    from drivers.rig_model import RIG_WORLD, true_world
+    from sim import load_parameters
+
+    nominal = load_parameters()
+    cfg = rig_config()
+    rig = true_world(nominal, cfg)
+    for name, _value in RIG_WORLD.items():
+        assert nominal.si(name) == 0.0 and rig.si(name) > 0.0, name
+    assert rig.si("fluid.mu") < nominal.si("fluid.mu")          # 42 C oil is thinner
+    # the valve's own scatter follows its serial, reproducibly
+    other = true_world(nominal, cfg.with_sim(valve_serial="R900-0002"))
+    assert rig.si("prv.c") != other.si("prv.c")
+    assert rig.si("prv.c") == true_world(nominal, cfg).si("prv.c")
+    same = true_world(nominal, cfg.with_sim(world="twin"))
+    assert all(same.si(n) == 0.0 for n in RIG_WORLD)
+
+
+def test_second_order_transducers_ring_and_lag_like_real_ones():
+    from scipy.signal import lfilter
+
+    from drivers.config import SensorModel
+    from drivers.rig_model import transducer_filter
+
+    b, a = transducer_filter(SensorModel(bandwidth_hz=4000.0, order=2, damping=0.5), 9600.0)
+    step = lfilter(b, a, np.ones(200))
+    assert step[-1] == pytest.approx(1.0, abs=1e-6)
+    assert 1.05 < step.max() < 1.25                 # underdamped: ~16 % overshoot
+    b1, a1 = transducer_filter(SensorModel(bandwidth_hz=4000.0), 9600.0)
+    assert lfilter(b1, a1, np.ones(200)).max() <= 1.0 + 1e-9
+
+
+def test_noise_is_independent_per_case():
+    from sim import Case
+
+    one = make_rig(case=Case(volume_cm3=105, q20_lpm=10))
+    two = make_rig(case=Case(volume_cm3=250, q20_lpm=10))
+    with one, two:
+        a = one.read().volts[0].copy()
+        b = two.read().volts[0].copy()
+    assert not np.array_equal(a, b)
