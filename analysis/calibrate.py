@@ -37,6 +37,8 @@ MODEL_FLOOR = {"p2v_bar": 0.03, "p1_bar": 0.01, "x_mm": 0.0005}
 # ... and it is not white: it is correlated over the transient's time scale, so it
 # counts once per MODEL_CORR_S of data, not once per sample.
 MODEL_CORR_S = 0.01
+# A residual this many times the measurement noise is structure, not noise.
+MODEL_ERROR_RATIO = 3.0
 
 
 class CalibrationError(PrvbenchError, ValueError):
@@ -65,6 +67,12 @@ class CalibrationResult:
     message: str
     inflation: float = 1.0
     residual_by_signal: dict[str, float] = field(default_factory=dict)
+    noise_by_signal: dict[str, float] = field(default_factory=dict)
+    model_error: str = ""          # non-empty: the twin does not explain the recordings
+
+    @property
+    def explained(self) -> bool:
+        return not self.model_error
 
 
 def load_target(path: str) -> Target:
@@ -186,6 +194,19 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
         rho_k = float(np.clip(np.mean(rho) if rho else 0.0, 0.0, 0.99))
         infl.append((1 + rho_k) / (1 - rho_k))
     inflation = float(max(infl))
+    # Measurement noise from the flat pre-knock window (the first 4 ms: before the
+    # knock moves anything): a residual far above it is structure the twin lacks.
+    noise = {}
+    for k in SCALES:
+        seg = [tg.meas[k][tg.t < -0.001] for tg in targets]
+        noise[k] = float(np.sqrt(np.mean([np.var(s) for s in seg if s.size > 3] or [0.0])))
+    worse = [k for k in ("p2v_bar", "p1_bar") if by_sig[k] > MODEL_ERROR_RATIO *
+             max(noise[k], MODEL_FLOOR[k])]
+    model_error = "" if not worse else (
+        "the twin does not explain these recordings: " + "; ".join(
+            f"{k} residual {by_sig[k]:.3g} vs noise {noise[k]:.3g}" for k in worse)
+        + ": the fitted values absorb model error and their intervals do not bound the "
+          "truth")
     try:
         cov = np.linalg.inv(fisher) * inflation
     except np.linalg.LinAlgError:
@@ -200,7 +221,8 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
         delays_s={tg.path: float(sol.x[len(names) + i] * 1e-3)
                   for i, tg in enumerate(targets)},
         rms=float(np.sqrt(np.mean(r * r))), nfev=int(sol.nfev), message=str(sol.message),
-        inflation=inflation, residual_by_signal=by_sig)
+        inflation=inflation, residual_by_signal=by_sig, noise_by_signal=noise,
+        model_error=model_error)
 
 
 def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings: list[str]

@@ -18,6 +18,10 @@ from sim.features import crossing_time, relief_episode, settling_time
 FILTER_HZ = 1000.0          # keeps the ~6 ms pressure rise, removes sensor noise
 FINAL_WINDOW_S = 0.02       # p2e, p1 after: mean over the last 20 ms of the window
 PRE_WINDOW_S = 0.02
+# p1's swing is an extreme-to-extreme of a slow transient (~10 bar over ~20 ms): taken on
+# p1 averaged over this window as well (a moving average never overshoots the signal,
+# unlike a sharper low-pass), so sensor noise does not add its own peak-to-peak to it
+P1_SWING_AVERAGE_S = 0.002
 
 __all__ = ["FEATURES", "UNITS", "FeatureSpec", "aggregate", "knock_features", "lowpass"]
 
@@ -59,7 +63,7 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
         "settled_s": settling_time(t_s, p2v, p2e, band),
         "p1_before_bar": float(np.median(p1[pre])) if pre.any() else math.nan,
         "p1_after_bar": float(np.mean(p1[fin])),
-        "p1_swing_bar": float(np.max(p1[post]) - np.min(p1[post])),
+        "p1_swing_bar": _swing(p1, post, rate_hz, filtered),
     })
     if x_mm is not None:
         x = f(x_mm)
@@ -72,6 +76,14 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
             "x_max_mm": float(np.max(xp)),
         })
     return out
+
+
+def _swing(p1: np.ndarray, post: np.ndarray, rate_hz: float, filtered: bool) -> float:
+    n = round(P1_SWING_AVERAGE_S * rate_hz)
+    if filtered and n > 1 and len(p1) > 3 * n:
+        p1 = np.convolve(np.pad(p1, (n // 2, n - 1 - n // 2), mode="edge"),
+                         np.full(n, 1.0 / n), mode="valid")
+    return float(np.max(p1[post]) - np.min(p1[post]))
 
 
 def aggregate(rows: list[dict[str, float]]) -> dict[str, dict[str, float]]:

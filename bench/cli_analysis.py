@@ -91,5 +91,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
         t.add_row(n, f"{res.values[n] * f:.5g}", f"+- {res.ci95[n] * f:.3g}", u,
                   f"{base.si(n) * f:.5g}")
     wide_console(110).print(t)
+    print("residual rms (noise rms) by signal: " + ", ".join(
+        f"{k} {v:.3g} ({res.noise_by_signal.get(k, float('nan')):.3g})"
+        for k, v in res.residual_by_signal.items()))
+    if res.model_error:
+        print(f"warning: {res.model_error}")
     print(f"wrote {args.out}")
     return 0

@@ -49,6 +49,19 @@ def test_true_parameters_are_inside_the_reported_intervals(rig_recordings):
     for n in ("fluid.K", "prv.r_d", "prv.Cd2"):
         assert res.ci95[n] < abs(true.si(n) - nominal.si(n)), n
     assert all(0.0008 < d < 0.0022 for d in res.delays_s.values())   # actuator delays
+    assert res.explained, res.model_error          # the structure matches: no flag
+
+
+def test_a_rig_the_twin_cannot_explain_is_flagged(tmp_path):
+    """The default simulated rig (friction, air, oil temperature, scatter, transducer
+    dynamics): calibration says the twin does not explain everything."""
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path, report=False,
+            rrd=False)
+    res = calibrate([str(p) for p in r.recordings], ("fluid.K", "prv.r_d"))
+    assert not res.explained and "does not explain these recordings" in res.model_error
+    assert res.residual_by_signal["p2v_bar"] > 3 * res.noise_by_signal["p2v_bar"]
 
 
 def test_cli_writes_a_fitted_parameter_file_with_provenance(rig_recordings, tmp_path):
