@@ -170,7 +170,10 @@ def parse_plan(data: Any, origin: str) -> Plan:
         f = validate(PlanFile, data, origin, PlanError)
     except PlanError as e:   # report the cases' problems too: every error at once
         raw = data.get("defaults") if isinstance(data, dict) else None
-        _, more = _cases(data, raw if isinstance(raw, dict) else {}, origin)
+        known = {f.name for f in dataclasses.fields(CaseDefaults)}
+        defaults = {k: v for k, v in raw.items() if k in known} if isinstance(raw, dict) \
+            else {}                      # a default's own problem is reported once
+        _, more = _cases(data, defaults, origin)
         raise PlanError("\n".join(dict.fromkeys([str(e), *more]))) from None
     if not f.cases:
         raise PlanError(f"{origin}: cases: at least one [[cases]] entry is needed")

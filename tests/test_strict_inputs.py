@@ -255,3 +255,10 @@ def test_fuzz_rig_loader(data):
     assert all(math.isfinite(c.min_v) and c.min_v < c.max_v for c in rig.channels)
     assert all(all(math.isfinite(x) for x in c.calibration.coeffs) for c in rig.channels)
     assert 0 < rig.chunk_s < rig.buffer_s
+
+
+def test_a_misspelt_default_is_reported_once_not_per_case():
+    with pytest.raises(PlanError) as e:
+        parse_plan(edited(PLAN, lambda d: rename(d["defaults"], "repetitions",
+                                                 "repetitionz")), "p.toml")
+    assert str(e.value).count("repetitionz") == 1
