@@ -183,10 +183,10 @@ def rhs(t: float, y: np.ndarray, p: np.ndarray, u: np.ndarray,
     # Eq. 2 with p_a = p2 - r_d A_k v - L_d A_k a (L_d A_k^2 folded into M_EFF), N. The
     # spring chamber of this direct-operated valve drains to port T (Fig.1a): its
     # pressure p3 acts on the spool's spring end, A_k p_spring = A_k p3.
-    f_spool = (p[A_K] * (p2 - p3) - p[R_D_AK2] * v - p[C_SPRING] * (p[S0] + x)
-               + fj1 - fj2 + f_stop
-               # spool friction, neglected by the paper (F_f) and the twin (zero there)
-               - p[B_FRICTION] * v - p[F_COULOMB] * np.tanh(v / V_STICK))
+    f_spool = (p[A_K] * (p2 - p3) - (p[R_D_AK2] + p[B_FRICTION]) * v
+               - p[C_SPRING] * (p[S0] + x) + fj1 - fj2 + f_stop)
+    if p[F_COULOMB] != 0.0:   # spool friction: the paper (F_f) and the twin neglect it
+        f_spool -= p[F_COULOMB] * np.tanh(v / V_STICK)
 
     # Relief valve 1 (ref. [5]): poppet on a seat, opening = x_rv, flow to tank.
     hrv = xrv if xrv > 0.0 else 0.0

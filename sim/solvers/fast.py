@@ -5,8 +5,9 @@ refresh, no Newton iteration), L-stable for the stiff parts (bulk modulus over c
 volumes, penalty contacts) and second order for *any* W, so the Jacobian can be
 refreshed only every few steps while staying accurate. Step size and Jacobian refresh
 are tied to the global step index, so chunked advance equals one long advance.
-The whole loop runs compiled (numba): per step two right-hand sides and two
-triangular solves, about half a microsecond.
+The whole loop runs compiled (numba): per step two right-hand sides and two products
+with W's inverse, which is kept from each factorisation (a matrix-vector product is
+cheaper than two triangular solves with pivoting).
 
 Accuracy envelope: validated against the Radau reference on the knock transients
 (tests/test_solvers.py, tests/benchmarks/twin.py). Violent cavitation (the directional
@@ -28,7 +29,7 @@ from numba import njit
 
 from sim import circuit as c
 from sim.solvers.base import Samples, Solver
-from sim.solvers.linalg import lu_factor, lu_solve
+from sim.solvers.linalg import lu_factor, lu_inverse, mat_vec
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 CAVITATION_WATCH_PA = 2e5
@@ -52,13 +53,15 @@ def _build_w(w: np.ndarray, jac: np.ndarray, gh: float, factor: float, diag: flo
 def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: int,
               h: float, p: np.ndarray, u: np.ndarray, jac_every: int,
               w: np.ndarray, piv: np.ndarray, jac: np.ndarray, scale: np.ndarray,
-              ref: np.ndarray, out_y: np.ndarray, out_aux: np.ndarray) -> None:
+              ref: np.ndarray, winv: np.ndarray, out_y: np.ndarray,
+              out_aux: np.ndarray) -> None:
     n = y.shape[0]
     f0 = np.empty(n)
     f1 = np.empty(n)
     k1 = np.empty(n)
     k2 = np.empty(n)
     y1 = np.empty(n)
+    tmp = np.empty(n)
     aux = np.empty(c.N_AUX)
     gh = GAMMA * h
     step = step0
@@ -81,6 +84,7 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
                 ref[2] = ref[0]
                 _build_w(w, jac, gh, 1.0, 0.0, ref[1])
                 lu_factor(w, piv)
+                lu_inverse(w, piv, winv)
             elif y[c.P3] < c.P_GAS or ref[0] < p[c.K_TANK]:
                 # The port-T node cavitates: its row of J scales with the effective bulk
                 # modulus, which changes by orders of magnitude within a few steps. Rescale
@@ -91,6 +95,7 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
                     diag = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
                     _build_w(w, jac, gh, k_now / ref[0], diag, ref[1])
                     lu_factor(w, piv)
+                    lu_inverse(w, piv, winv)
                     ref[2] = k_now
             # Explicit time dependence: only q_d(t) in the cylinder equation (eq. 5).
             ft = (-c.node_modulus(y[c.P2V], p[c.K_OIL]) / p[c.V2V] * c.dq_demand_dt(t, u)
@@ -98,14 +103,18 @@ def _ros2_run(y: np.ndarray, t_start: float, step0: int, n_samples: int, n_sub: 
             for i in range(n):
                 k1[i] = f0[i]
             k1[c.P2V] += gh * ft
-            lu_solve(w, piv, k1)
+            mat_vec(winv, k1, tmp)          # k1 <- W^-1 k1
+            for i in range(n):
+                k1[i] = tmp[i]
             for i in range(n):
                 y1[i] = y[i] + h * k1[i]
             c.rhs(t + h, y1, p, u, f1, aux)
             for i in range(n):
                 k2[i] = f1[i] - 2.0 * k1[i]
             k2[c.P2V] -= gh * ft
-            lu_solve(w, piv, k2)
+            mat_vec(winv, k2, tmp)
+            for i in range(n):
+                k2[i] = tmp[i]
             for i in range(n):
                 y[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
             step += 1
@@ -125,7 +134,7 @@ class FastSolver(Solver):
     """
 
     def __init__(self, p: np.ndarray, y0: np.ndarray, u: np.ndarray, t_start: float,
-                 rate_hz: float, max_step: float = 50e-6, substeps: int | None = None,
+                 rate_hz: float, max_step: float = 55e-6, substeps: int | None = None,
                  jac_every: int = 32):
         super().__init__(p, y0, u, t_start, rate_hz)
         if substeps is None:
@@ -143,6 +152,7 @@ class FastSolver(Solver):
         self._scale = c.STATE_SCALE.copy()
         # port-T modulus and d lnK/dp term at the last J, modulus at the last factorisation
         self._ref = np.array([p[c.K_TANK], 0.0, p[c.K_TANK]])
+        self._winv = np.eye(c.N_STATE)     # W^-1, kept from each factorisation
 
     def _advance_impl(self, n_samples: int) -> Samples:
         out_y = np.empty((n_samples, c.N_STATE))
@@ -151,7 +161,7 @@ class FastSolver(Solver):
         if n_samples:
             _ros2_run(self.y, self.t_start, step0, n_samples, self.substeps, self.h, self.p,
                       self.u, self.jac_every, self._w, self._piv, self._jac, self._scale,
-                      self._ref, out_y, out_aux)
+                      self._ref, self._winv, out_y, out_aux)
         idx = np.arange(self.k + 1, self.k + 1 + n_samples, dtype=np.int64)
         return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)
 

@@ -56,3 +56,29 @@ def lu_solve(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
         for j in range(i + 1, n):
             s -= lu[i, j] * b[j]
         b[i] = s / lu[i, i]
+
+
+@njit(cache=True)
+def lu_inverse(lu: np.ndarray, piv: np.ndarray, inv: np.ndarray) -> None:
+    """inv <- A^-1 from the factors (once per refactorisation): each later solve is then
+    one matrix-vector product, cheaper than two triangular solves with pivoting."""
+    n = lu.shape[0]
+    e = np.empty(n)
+    for j in range(n):
+        for i in range(n):
+            e[i] = 0.0
+        e[j] = 1.0
+        lu_solve(lu, piv, e)
+        for i in range(n):
+            inv[i, j] = e[i]
+
+
+@njit(cache=True, inline="always")
+def mat_vec(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """out <- a x (out must not alias x)."""
+    n = a.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += a[i, j] * x[j]
+        out[i] = s
