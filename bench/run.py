@@ -36,6 +36,7 @@ from bench.loop import (
 )
 from bench.plan import Plan, load_plan
 from bench.prompts import PromptDeclinedError, Prompter
+from drivers.backends import BACKENDS
 from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
 from prvbench.errors import OutputError, PrvbenchError
@@ -144,15 +145,15 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
     if speed is not None:
         if speed not in ("realtime", "max"):
             raise ConfigError(f"speed must be 'realtime' or 'max', got {speed!r}")
-        if rig.backend != "sim":
+        if BACKENDS[rig.backend].physical:
             raise ConfigError(f"{rig.origin}: --speed applies to the simulated rig only "
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
     out = prepare_output(Path(out_dir), overwrite)
     if check:
         preflight(rig)
-    auto = "yes (auto: --yes)" if yes else ("yes (auto: simulated rig)"
-                                            if rig.backend == "sim" else None)
+    auto = "yes (auto: --yes)" if yes else (
+        None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
     result = RunResult("done", "", out)
     started = time.time()
     # The consumers (recorder, twin, CAN reader) are Python threads: with the default

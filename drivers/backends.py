@@ -14,6 +14,7 @@ from dataclasses import dataclass
 class BackendEntry:
     target: str          # "module:Class"
     description: str
+    physical: bool = True    # a real rig: its operator steps need a person, no --speed
 
     def load(self) -> type:
         mod, cls = self.target.split(":")
@@ -22,7 +23,7 @@ class BackendEntry:
 
 BACKENDS: dict[str, BackendEntry] = {
     "sim": BackendEntry("drivers.sim_rig:SimRigBackend",
-                        "simulated Fig.2 rig (the twin behind an NI-style DAQ)"),
+                        "simulated Fig.2 rig (the twin behind an NI-style DAQ)", physical=False),
     "nidaqmx": BackendEntry("drivers.nidaqmx_backend:NidaqmxBackend",
                             "NI hardware through NI-DAQmx (extra `ni`)"),
     "replay": BackendEntry("drivers.replay:ReplayBackend",
