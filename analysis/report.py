@@ -145,11 +145,12 @@ def _tolerance_table(tol: dict) -> str:
 
 def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
                  dask: str | None = None, tolerances: dict | None = None,
-                 end: Judgement | None = None) -> Path:
+                 end: Judgement | None = None, history=None) -> Path:
     """Analyse ``sources`` (files or folders), write the report, return index.html.
 
     ``end`` says how the run ended when the caller knows (bench.run); otherwise the run
-    record in a source folder says it."""
+    record in a source folder says it. ``history``: (catalogue, valve serial, run uid)
+    adds the valve's history section."""
     out = ensure_writable_dir(Path(out_dir))
     figs = ensure_writable_dir(out / "figures")
     paths = collect(sources)
@@ -280,6 +281,13 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
                                "problems": a.problems} for a in results],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "events": events}
+    history_html = ""
+    if history is not None:
+        from analysis.history import history_section
+
+        cat, serial, run_uid = history
+        history_html, summary["history"] = history_section(cat, serial, run_uid, figs)
+        summary["figures"] = [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))]
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
 
     case_rows = "".join(
@@ -324,6 +332,7 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 <li>twin parameters: {html.escape(', '.join(twin_sets) or '-')}</li>
 <li>calibration used: {html.escape(meta['calibration'])}</li></ul>
 {cross_html}
+{history_html}
 {''.join(sections)}
 </body></html>"""
     index = out / "index.html"

@@ -10,7 +10,15 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench import cli_analysis, cli_devices, cli_plan, cli_recordings, cli_run, cli_simulate
+from bench import (
+    cli_analysis,
+    cli_catalogue,
+    cli_devices,
+    cli_plan,
+    cli_recordings,
+    cli_run,
+    cli_simulate,
+)
 from bench.cli_common import error
 from prvbench import version
 from prvbench.errors import PrvbenchError
@@ -29,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_recordings.add_commands(sub)
     cli_devices.add_commands(sub)
     cli_analysis.add_commands(sub)
+    cli_catalogue.add_commands(sub)
     return ap
 
 

@@ -35,6 +35,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "prv.V_A,relief.b)")
     c.add_argument("--base", type=Path, default=None, metavar="TOML",
                    help="parameter file to start from (default: the shipped one)")
+    from bench.cli_catalogue import add_catalogue_option
+
+    add_catalogue_option(c)
+    c.add_argument("--valve", metavar="SERIAL",
+                   help="valve the calibration belongs to (for --catalogue; default: the "
+                        "recordings' own)")
     add_output(c, "TOML", "parameter file to write", required=True)
     c.set_defaults(func=run_calibrate)
 
@@ -81,6 +87,17 @@ def run_calibrate(args: argparse.Namespace) -> int:
     ensure_writable_file(args.out)
     res = calibrate([str(p) for p in args.recordings], names, base)
     write_calibrated(args.out, base, res, [str(p) for p in args.recordings])
+    if args.catalogue is not None or args.valve:
+        from bench.cli_catalogue import open_catalogue
+        from recordings import open as open_recording
+
+        serial = args.valve or open_recording(args.recordings[0]).metadata.get(
+            "prvbench.run", {}).get("valve", {}).get("serial", "")
+        with open_catalogue(args.catalogue) as cat:
+            cat.add_calibration(serial, res, [str(p) for p in args.recordings],
+                                {n: base[n].unit for n in names})
+            print(f"catalogued the calibration of valve {serial or '-'} in "
+                  f"{cat.display_url}")
     t = Table(title=f"calibrate: {len(args.recordings)} recording(s), {res.nfev} evaluations, "
                     f"rms residual {res.rms:.4g}")
     for col in ("parameter", "estimate", "95 % interval", "unit", "start"):

@@ -30,6 +30,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--speed", choices=("realtime", "max"), default=None,
                    help="simulated rig only: paced to the wall clock or as fast as possible")
     r.add_argument("--no-report", action="store_true", help="skip the report")
+    r.add_argument("--valve", metavar="SERIAL",
+                   help="serial number of the valve under test (asked when omitted on a "
+                        "real rig at a terminal; the simulated rig's default otherwise)")
+    r.add_argument("--valve-type", metavar="TYPE", help="its type (default: the plan's)")
+    from bench.cli_catalogue import add_catalogue_option
+
+    add_catalogue_option(r)
+    r.add_argument("--no-catalogue", action="store_true",
+                   help="do not write the run to the catalogue")
     r.set_defaults(func=run_cli)
 
 
@@ -70,6 +79,8 @@ def run_cli(args: argparse.Namespace) -> int:
     rig = load_rig_config(args.rig)
     prepare_output(args.out, args.overwrite)
     console.print(f"preflight: {preflight(rig)}", highlight=False)
+    serial = args.valve or _ask_valve(rig)
+    catalogue = False if args.no_catalogue else _catalogue_url(args.catalogue)
     live = None
     if args.live:
         from bench.live_view import LiveView
@@ -82,7 +93,8 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report,
-                  overwrite=True, check=False)
+                  overwrite=True, check=False, valve=(serial or "", args.valve_type),
+                  catalogue=catalogue)
     finally:
         if live is not None:
             live.close()
@@ -101,6 +113,27 @@ def run_cli(args: argparse.Namespace) -> int:
     if res.outcome != "done":
         console.print("[bold]outputs are in the safe state (knock released, dump open, "
                       "pump off)[/]")
+    if res.catalogue:
+        console.print(f"catalogue: {res.catalogue} (valve {res.valve[0] or '-'})",
+                      highlight=False)
     colour = "green" if res.verdict.passed else "red"
     console.print(f"[bold {colour}]verdict: {res.verdict.line()}[/]", highlight=False)
     return res.exit_code
+
+
+def _ask_valve(rig) -> str:
+    """The operator names the valve on a real rig at a terminal; elsewhere: none (the
+    simulated rig uses its own)."""
+    import sys
+
+    from drivers.backends import BACKENDS
+
+    if not BACKENDS[rig.backend].physical or not sys.stdin or not sys.stdin.isatty():
+        return ""
+    return input("Serial number of the valve under test (blank: not recorded): ").strip()
+
+
+def _catalogue_url(text: str | None) -> str | None:
+    if text and "://" not in text:
+        return f"sqlite:///{Path(text).expanduser().resolve()}"
+    return text

@@ -102,7 +102,7 @@ class CaseRun:
     def __init__(self, rig: RigConfig, plan: Plan, pcase: PlanCase, out_dir: Path,
                  prompter: Prompter, *, stop_flag: list, params: Parameters | None = None,
                  live=None, status=None, case_no: int = 1, n_cases: int = 1,
-                 gateway: bool = True):
+                 gateway: bool = True, run_uid: str = "", valve: tuple[str, str] = ("", "")):
         self.rig = rig
         self.plan = plan
         self.pcase = pcase
@@ -113,6 +113,8 @@ class CaseRun:
         self.live = live
         self.status = status
         self.case_no, self.n_cases = case_no, n_cases
+        self.run_uid = run_uid
+        self.valve = valve                 # (serial, type) of the valve under test
         self.use_gateway = gateway and rig.can is not None
         self.daq: DAQBackend | None = None
         self.gw: CanGateway | None = None
@@ -405,6 +407,8 @@ class CaseRun:
             "windows": asdict(self.plan.windows), "steady_state": asdict(self.plan.steady),
             "interlocks": asdict(self.plan.interlocks), "tolerances": self.plan.tolerances,
             "operator": getpass.getuser(), "host": platform.node(),
+            "run_uid": self.run_uid,
+            "valve": {"serial": self.valve[0], "type": self.valve[1]},
             "planned_knocks": self.plan.knocks(),
             "planned_cases": {c.id: c.repetitions for c in self.plan.cases},
             "knock_delay_s": self.rig.knock_delay_s,

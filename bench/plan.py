@@ -95,6 +95,7 @@ Tolerances = schema(type("Tolerances", (), {
 class PlanMeta:
     name: Text | None = None
     description: Text = ""
+    valve_type: Text = "NG6 three-way PRV"    # of the valve under test, unless --valve-type
 
 
 @schema
@@ -120,6 +121,7 @@ class Plan:
     steady: SteadyState
     interlocks: Interlocks
     tolerances: dict[str, float] = field(default_factory=dict)
+    valve_type: str = "NG6 three-way PRV"
 
     def knocks(self) -> int:
         return sum(c.repetitions for c in self.cases)
@@ -198,7 +200,7 @@ def parse_plan(data: Any, origin: str) -> Plan:
         cases.append(c)
     tol = {k: v for k, v in dataclasses.asdict(f.report).items() if v is not None}
     return Plan(f.plan.name or Path(origin).stem, origin, f.plan.description, tuple(cases),
-                f.windows, f.steady_state, f.interlocks, tol)
+                f.windows, f.steady_state, f.interlocks, tol, f.plan.valve_type)
 
 
 def load_plan(name_or_path: str | Path = "fig4") -> Plan:

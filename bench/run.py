@@ -64,6 +64,9 @@ class RunResult:
                                                                  "not judged yet"))
     cases: dict[str, Judgement] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    run_uid: str = ""
+    valve: tuple[str, str] = ("", "")
+    catalogue: str | None = None      # where the run was catalogued (None: not)
 
     @property
     def exit_code(self) -> int:
@@ -137,9 +140,13 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         out_dir: str | Path = "prvbench-out", *, speed: str | None = None,
         yes: bool = False, live=None, params: Parameters | None = None,
         status=None, report: bool = True, rrd: bool = True,
-        overwrite: bool = False, check: bool = True) -> RunResult:
+        overwrite: bool = False, check: bool = True,
+        valve: tuple[str, str | None] | None = None,
+        catalogue: str | bool | None = None) -> RunResult:
     """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: run the rig's preflight
-    first (the CLI does it itself, before its first prompt)."""
+    first (the CLI does it itself, before its first prompt). ``valve``: (serial, type)
+    of the valve under test (type default: the plan's). ``catalogue``: its URL (None:
+    PRVBENCH_CATALOGUE or the user's data folder; False: none)."""
     plan = plan if isinstance(plan, Plan) else load_plan(plan)
     rig = rig if isinstance(rig, RigConfig) else load_rig_config(rig)
     if speed is not None:
@@ -150,12 +157,21 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
     out = prepare_output(Path(out_dir), overwrite)
+    serial, vtype = valve or ("", None)
+    vtype = vtype or plan.valve_type
+    if serial and not BACKENDS[rig.backend].physical:
+        rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
+    serial = serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
     if check:
         preflight(rig)
     auto = "yes (auto: --yes)" if yes else (
         None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
-    result = RunResult("done", "", out)
+    from analysis.catalogue import new_run_uid
+
+    result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype))
     started = time.time()
+    opened = _catalogue_start(catalogue, plan, rig, result, started)
+    cat, run_id = opened if opened is not None else (None, 0)
     # The consumers (recorder, twin, CAN reader) are Python threads: with the default
     # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
     old_switch = sys.getswitchinterval()
@@ -175,29 +191,80 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         gc.collect()
     if result.outcome == "done":
         result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
-    _judge(plan, result)
+    knocks = _judge(plan, result)
     _write_run_record(plan, rig, result, started)
+    if cat is not None:
+        _catalogue_finish(cat, run_id, result, knocks, started)
     if rrd and result.recordings:
         result.rrd = write_run_rrd(result.recordings, out / f"{plan.name}.rrd")
     if report and result.recordings:
         from analysis.report import write_report
 
         result.report = write_report(result.recordings, out / "report", plan=plan,
-                                     end=run_end(result.end_status, result.message))
+                                     end=run_end(result.end_status, result.message),
+                                     history=(cat, serial, result.run_uid)
+                                     if cat is not None and serial else None)
+    if cat is not None:
+        cat.close()
     return result
 
 
-def _judge(plan: Plan, result: RunResult) -> None:
+def _judge(plan: Plan, result: RunResult) -> list:
     """The run's verdict from its recordings (tolerances included, report or not)."""
     from analysis.knock import analyse
 
     knocks = [analyse(p, plan.tolerances) for p in result.recordings]
     result.verdict, result.cases = judge(knocks, {c.id: c.repetitions for c in plan.cases},
                                          run_end(result.end_status, result.message))
+    return knocks
+
+
+def _catalogue_start(url, plan: Plan, rig: RigConfig, result: RunResult, started: float):
+    """The run enters the catalogue as "running" before its first knock (a killed run
+    stays listed as incomplete). A catalogue that cannot be reached never stops a run:
+    it is a warning, and `prvbench catalogue ingest` adds the run later."""
+    if url is False:
+        return None
+    import getpass
+
+    from analysis.catalogue import Catalogue, RunInfo
+    from prvbench import version
+
+    try:
+        cat = Catalogue(url or None)
+        run_id = cat.start_run(RunInfo(
+            result.run_uid, plan.name, rig.name, getpass.getuser(), result.valve[0],
+            result.valve[1], version(), started, out_dir=str(result.out_dir),
+            knocks_planned=plan.knocks()))
+    except Exception as e:   # the catalogue is a copy: the files are the run
+        result.warnings.append(f"catalogue not written ({type(e).__name__}: {e}); add the "
+                               f"run later with `prvbench catalogue ingest {result.out_dir}`")
+        return None
+    result.catalogue = cat.display_url
+    return cat, run_id
+
+
+def _catalogue_finish(cat, run_id: int, result: RunResult, knocks: list,
+                      started: float) -> None:
+    from analysis.catalogue import RunInfo
+
+    try:
+        for a in knocks:
+            cat.add_knock(run_id, a, started, result.valve[0])
+        v = result.verdict
+        cat.finish_run(run_id, RunInfo(result.run_uid, ended=time.time(),
+                                       verdict=v.verdict.value, cause=v.cause,
+                                       knocks_done=v.done, knocks_planned=v.planned))
+    except Exception as e:   # see _catalogue_start
+        result.warnings.append(f"catalogue not completed ({type(e).__name__}: {e}); add "
+                               f"the run with `prvbench catalogue ingest {result.out_dir}`")
+        result.catalogue = None
 
 
 def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> None:
     (result.out_dir / "run.json").write_text(json.dumps({
+        "run_uid": result.run_uid,
+        "valve": {"serial": result.valve[0], "type": result.valve[1]},
         "verdict": result.verdict.as_dict(),
         "cases": {cid: j.as_dict() for cid, j in result.cases.items()},
         "outcome": result.outcome, "message": result.message,
@@ -217,7 +284,8 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
         for k, pcase in enumerate(plan.cases, 1):
             runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
                              params=params, live=live, status=status, case_no=k,
-                             n_cases=len(plan.cases))
+                             n_cases=len(plan.cases), run_uid=result.run_uid,
+                             valve=result.valve)
             try:
                 result.knocks += runner.run()
             except InterlockTripError as e:

@@ -153,6 +153,11 @@ class SimConfig:
     world: Literal["rig", "twin"] = "rig"    # rig: effects the twin lacks (drivers.rig_model)
     oil_temp_degc: number(5.0, 90.0) = 42.0
     valve_serial: Text = "R900-0001"          # seeds the valve's scatter
+    # [sim.true_parameters]: the rig's true value of a twin parameter as a factor on the
+    # twin's (e.g. "prv.r_d" = 0.85: 15 % less damping); replaces the seeded deviation
+    # and the scatter of the parameters it names. A series of runs with a slowly
+    # changing factor is a worn valve.
+    true_parameters: dict[Text, number(0.01, 100.0)] = field(default_factory=dict)
 
 
 @schema
@@ -303,12 +308,16 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         if FAULT_KINDS[fault.kind].on_channel and fault.channel not in names:
             raise ConfigError(f"{origin}: sim.faults[{i}].channel: {fault.kind} needs one of "
                               f"the channels ({', '.join(names)}), got {fault.channel!r}")
-    if f.sim.perturbed:
+    if f.sim.perturbed or f.sim.true_parameters:
         from sim.parameters import SCHEMA
 
         for i, name in enumerate(f.sim.perturbed):
             if name not in SCHEMA:
                 raise ConfigError(f"{origin}: sim.perturbed[{i}]: {name!r} is not a twin "
+                                  f"parameter; {unknown_key(name, tuple(SCHEMA))}")
+        for name in f.sim.true_parameters:
+            if name not in SCHEMA:
+                raise ConfigError(f"{origin}: sim.true_parameters.{name}: not a twin "
                                   f"parameter; {unknown_key(name, tuple(SCHEMA))}")
     can = None if f.can is None else _resolve_dbc(f.can, origin, base_dir)
     return RigConfig(

@@ -27,6 +27,7 @@ What is modelled and what is not:
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import zlib
 from dataclasses import dataclass
@@ -71,6 +72,7 @@ def adc_bits(config: RigConfig, ch) -> int:
     return resolution_bits(PRODUCTS[config.product], ch.terminal)
 
 
+_INSTANCES = itertools.count()
 # What the rig has that the twin leaves out, with plausible magnitudes (sim.world = "rig").
 RIG_WORLD = {
     "prv.F_coulomb": 1.0,          # N: a 10 mm spool in clean oil, 0.5-3 N
@@ -86,8 +88,15 @@ def true_world(params: Parameters, config: RigConfig) -> Parameters:
     twin does not have, the valve's own scatter and the oil's temperature."""
     sim = config.sim
     p = perturbed_parameters(params, sim.seed, sim.perturbation, sim.perturbed)
-    if sim.world != "rig":
-        return p
+    if sim.true_parameters:      # a named true value replaces the seeded deviation
+        p = p.with_values("rig-true", **{
+            k.replace(".", "__"): params.si(k) * f for k, f in sim.true_parameters.items()})
+    if sim.world == "rig":       # scatter and temperature act on top, as on a real valve
+        p = _rig_effects(p, sim)
+    return p
+
+
+def _rig_effects(p: Parameters, sim) -> Parameters:
     from sim.fluid import viscosity_ratio
 
     rng = np.random.default_rng(zlib.crc32(sim.valve_serial.encode()))
@@ -135,8 +144,9 @@ class RigModel:
         # noise and actuator jitter independent per case (and per repetition: the draws
         # go on), so two recordings never share a noise draw
         case_key = zlib.crc32(repr(self.case).encode())
-        self._rng = np.random.default_rng([config.sim.seed, 1000, case_key])
-        self._knock_rng = np.random.default_rng([config.sim.seed, 2000, case_key])
+        k = next(_INSTANCES)     # and per run: a rerun of a case is not the same draw
+        self._rng = np.random.default_rng([config.sim.seed, 1000, case_key, k])
+        self._knock_rng = np.random.default_rng([config.sim.seed, 2000, case_key, k])
         first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
         self.op_point = {k: float(v[0]) for k, v in first.items()}
         self.op_point["q2_lpm"] = self.derived.q20 * 6e4

@@ -7,6 +7,24 @@ import pytest
 from sim import load_parameters, simulate
 
 
+@pytest.fixture(scope="session", autouse=True)
+def catalogue_in_a_temporary_folder(tmp_path_factory):
+    """Runs write the catalogue of a temporary data folder, never the user's own; the
+    variables reach the CLI subprocesses too."""
+    import os
+
+    d = tmp_path_factory.mktemp("xdg")
+    old = {k: os.environ.get(k) for k in ("XDG_DATA_HOME", "PRVBENCH_CATALOGUE")}
+    os.environ["XDG_DATA_HOME"] = str(d)
+    os.environ.pop("PRVBENCH_CATALOGUE", None)
+    yield d
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 @pytest.fixture(scope="session")
 def params():
     return load_parameters()

@@ -52,11 +52,15 @@ def test_run_ends_with_a_complete_report(fig4_run):
     assert s["cases"]["V105_q5"]["comparison"]["p2v_max_bar"]["paper"] == 42.0
     for spec in FEATURES:                                  # every table row, every case
         assert page.count(f"<code>{spec.name}</code>") == 4
-    assert page.count("data:image/png;base64,") == 4 + 2   # cases + Fig.4 + Fig.6
+    # cases + Fig.4 + Fig.6 + the valve's history (the run was catalogued)
+    assert page.count("data:image/png;base64,") == 4 + 2 + 1
     assert "fig4_volumes" in page and "fig6_flow" in page
+    assert '<section id="history"><h2>History of valve R900-0001</h2>' in page
+    assert s["history"]["valve"] == "R900-0001" and "V105_q10/p2v_max_bar" in \
+        s["history"]["features"]
     assert "src=\"http" not in page and "<link" not in page   # self-contained
     figs = sorted(p.name for p in (index.parent / "figures").glob("*.png"))
-    assert "fig4_volumes.png" in figs and "fig6_flow.png" in figs and len(figs) == 6
+    assert "fig4_volumes.png" in figs and "fig6_flow.png" in figs and len(figs) == 7
 
 
 def _bad_recordings(tmp: Path, good: Path) -> list[Path]:

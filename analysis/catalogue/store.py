@@ -1,0 +1,441 @@
+"""The run catalogue: every run, knock, feature and event, kept across runs.
+
+SQLite by default (a file in the user's data folder), PostgreSQL for a lab's shared
+catalogue (``postgresql://...``, extra ``prvbench[postgres]``: psycopg 3), one schema for
+both (SQLAlchemy 2 Core), migrated by Alembic. Writes are transactions: a run is
+inserted as "running" when it starts and completed when it ends, so a killed run stays
+listed as incomplete and never half-written; SQLite runs in WAL mode with a busy
+timeout, so two `prvbench run` processes can write one catalogue at once.
+A recording is identified by its content hash: ingesting it twice adds nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+import uuid
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from prvbench.errors import PrvbenchError
+
+ENV = "PRVBENCH_CATALOGUE"
+FILE_NAME = "catalogue.sqlite"
+HEADLINE = ("p2v_max_bar", "p2e_bar", "settled_s", "t_x_zero_s", "relief_span_s")
+
+
+class CatalogueError(PrvbenchError):
+    """The catalogue cannot be opened, is from a newer prvbench, or a query is wrong."""
+
+
+def data_dir() -> Path:
+    """The user's data folder for prvbench (XDG_DATA_HOME honoured)."""
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "prvbench"
+
+
+def default_url() -> str:
+    """``--catalogue`` default: PRVBENCH_CATALOGUE, else the SQLite file in data_dir()."""
+    env = os.environ.get(ENV)
+    if env:
+        return env if "://" in env else f"sqlite:///{Path(env).expanduser().resolve()}"
+    return f"sqlite:///{data_dir() / FILE_NAME}"
+
+
+def file_hash(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _num(v: Any) -> float | None:
+    """Finite floats only (SQLite cannot hold NaN)."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+@dataclass
+class RunInfo:
+    """What the catalogue keeps of a run (from bench.run or a run.json)."""
+
+    run_uid: str
+    plan: str = ""
+    rig: str = ""
+    operator: str = ""
+    valve_serial: str = ""
+    valve_type: str = ""
+    software_version: str = ""
+    started: float | None = None
+    ended: float | None = None
+    verdict: str | None = None
+    cause: str = ""
+    knocks_done: int | None = None
+    knocks_planned: int | None = None
+    out_dir: str = ""
+
+
+class Catalogue:
+    def __init__(self, url: str | None = None):
+        try:
+            import sqlalchemy as sa
+        except ImportError:
+            raise CatalogueError("the catalogue needs SQLAlchemy: pip install prvbench") \
+                from None
+        self.url = url or default_url()
+        self.sa = sa
+        kw: dict[str, Any] = {}
+        if self.url.startswith("sqlite"):
+            path = self.url.split("///", 1)[-1]
+            if path and path != ":memory:":
+                try:
+                    Path(path).parent.mkdir(parents=True, exist_ok=True)
+                except OSError as e:
+                    raise CatalogueError(f"{path}: cannot create the catalogue's folder "
+                                         f"({e.strerror})") from None
+            kw["connect_args"] = {"timeout": 60}
+        elif self.url.startswith(("postgresql", "postgres")):
+            if self.url.startswith("postgresql://") or self.url.startswith("postgres://"):
+                self.url = "postgresql+psycopg://" + self.url.split("://", 1)[1]
+            try:
+                import psycopg  # noqa: F401
+            except ImportError:
+                raise CatalogueError("a postgresql:// catalogue needs psycopg 3: pip install "
+                                     "'prvbench[postgres]'") from None
+        try:
+            self.engine = sa.create_engine(self.url, future=True, **kw)
+        except Exception as e:
+            raise CatalogueError(f"catalogue {self.url}: {type(e).__name__}: {e}") from None
+        if self.engine.dialect.name == "sqlite":
+            @sa.event.listens_for(self.engine, "connect")
+            def _pragmas(dbapi_conn, _record):   # WAL: concurrent readers and a writer
+                cur = dbapi_conn.cursor()
+                cur.execute("PRAGMA journal_mode=WAL")
+                cur.execute("PRAGMA busy_timeout=60000")
+                cur.execute("PRAGMA foreign_keys=ON")
+                cur.close()
+        self.migrate()
+
+    # -- schema ---------------------------------------------------------------------
+    def _alembic(self):
+        from alembic.config import Config
+
+        cfg = Config()
+        cfg.set_main_option("script_location", str(Path(__file__).parent / "migrations"))
+        return cfg
+
+    def migrate(self) -> None:
+        """Bring the schema to this prvbench's head; refuse a newer one."""
+        from alembic import command
+        from alembic.runtime.migration import MigrationContext
+        from alembic.script import ScriptDirectory
+
+        cfg = self._alembic()
+        script = ScriptDirectory.from_config(cfg)
+        head = script.get_current_head()
+        for attempt in range(5):      # two processes may create it at the same moment
+            try:
+                with self.engine.begin() as conn:
+                    current = MigrationContext.configure(conn).get_current_revision()
+                    if current is not None and current not in {
+                            r.revision for r in script.walk_revisions()}:
+                        raise CatalogueError(
+                            f"catalogue {self.display_url}: schema revision {current!r} is "
+                            f"newer than this prvbench knows (head {head!r}): upgrade "
+                            "prvbench to use it; nothing was changed")
+                    if current != head:
+                        cfg.attributes["connection"] = conn
+                        command.upgrade(cfg, "head")
+                return
+            except CatalogueError:
+                raise
+            except self.sa.exc.OperationalError as e:
+                if attempt == 4:
+                    raise CatalogueError(f"catalogue {self.display_url}: {e.orig}") from None
+                time.sleep(0.2 * (attempt + 1))
+            except self.sa.exc.IntegrityError:
+                time.sleep(0.2 * (attempt + 1))     # the other process created it
+
+    @property
+    def display_url(self) -> str:
+        return self.engine.url.render_as_string(hide_password=True)
+
+    def schema_version(self) -> int:
+        from analysis.catalogue.schema import meta
+
+        with self.engine.connect() as conn:
+            v = conn.execute(self.sa.select(meta.c.value).where(
+                meta.c.key == "schema_version")).scalar()
+        return int(v or 0)
+
+    # -- writing --------------------------------------------------------------------
+    def _valve(self, conn, serial: str, valve_type: str, when: float) -> None:
+        from analysis.catalogue.schema import valves
+
+        if not serial:
+            return
+        row = conn.execute(self.sa.select(valves.c.serial).where(
+            valves.c.serial == serial)).first()
+        if row is None:
+            conn.execute(valves.insert().values(serial=serial,
+                                                valve_type=valve_type or "unknown",
+                                                first_seen=when))
+
+    def _twin(self, conn, origin: str, table: list | None) -> str | None:
+        from analysis.catalogue.schema import twin_parameters
+
+        if not table:
+            return None
+        h = hashlib.sha256(json.dumps(table, sort_keys=True).encode()).hexdigest()[:32]
+        if conn.execute(self.sa.select(twin_parameters.c.hash).where(
+                twin_parameters.c.hash == h)).first() is None:
+            conn.execute(twin_parameters.insert().values(hash=h, origin=origin,
+                                                         content=table))
+        return h
+
+    def start_run(self, info: RunInfo) -> int:
+        """Insert the run as "running" (a killed run stays listed as incomplete)."""
+        from analysis.catalogue.schema import runs
+
+        with self.engine.begin() as conn:
+            self._valve(conn, info.valve_serial, info.valve_type, info.started or time.time())
+            row = conn.execute(self.sa.select(runs.c.id).where(
+                runs.c.run_uid == info.run_uid)).first()
+            if row is not None:
+                return int(row[0])
+            res = conn.execute(runs.insert().values(
+                run_uid=info.run_uid, plan=info.plan, rig=info.rig, operator=info.operator,
+                valve_serial=info.valve_serial or None,
+                software_version=info.software_version, started=info.started,
+                status="running", out_dir=info.out_dir,
+                knocks_planned=info.knocks_planned))
+            return int(res.inserted_primary_key[0])
+
+    def finish_run(self, run_id: int, info: RunInfo) -> None:
+        from analysis.catalogue.schema import runs
+
+        with self.engine.begin() as conn:
+            conn.execute(runs.update().where(runs.c.id == run_id).values(
+                status="complete", ended=info.ended, verdict=info.verdict,
+                cause=info.cause, knocks_done=info.knocks_done,
+                knocks_planned=info.knocks_planned))
+
+    def add_knock(self, run_id: int, analysis, started: float | None = None,
+                  valve_serial: str = "", digest: str | None = None) -> bool:
+        """One analysed recording (analysis.knock.KnockAnalysis); False if its content
+        is already in the catalogue."""
+        from analysis.catalogue.schema import events, features, knocks
+
+        digest = digest or file_hash(analysis.path)
+        j = analysis.judgement
+        with self.engine.begin() as conn:
+            if conn.execute(self.sa.select(knocks.c.id).where(
+                    knocks.c.recording_hash == digest)).first() is not None:
+                return False
+            res = conn.execute(knocks.insert().values(
+                run_id=run_id, recording_path=str(Path(analysis.path).resolve()),
+                recording_hash=digest, valve_serial=valve_serial or None,
+                case_id=analysis.case_id or "?", repetition=int(analysis.repetition),
+                started=started, verdict=j.verdict.value, cause=j.cause,
+                metrics=json.loads(json.dumps(analysis.metrics, default=_num),
+                                   parse_constant=lambda _c: None)))
+            kid = int(res.inserted_primary_key[0])
+            rows = [{"knock_id": kid, "name": name, "measured": _num(v),
+                     "twin": _num(analysis.twin_features.get(name)),
+                     "error": _num(analysis.feature_errors.get(name, {}).get("error"))}
+                    for name, v in analysis.features.items()]
+            if rows:
+                conn.execute(features.insert(), rows)
+            ev = [{"run_id": run_id, "knock_id": kid, "kind": e["kind"],
+                   "t_s": _num(e.get("t_s")), "message": e.get("message", "")}
+                  for e in analysis.events]
+            if ev:
+                conn.execute(events.insert(), ev)
+        return True
+
+    def add_calibration(self, valve_serial: str, res, recordings: list[str],
+                        units: dict[str, str]) -> None:
+        from analysis.catalogue.schema import calibrations
+
+        now = time.time()
+        with self.engine.begin() as conn:
+            conn.execute(calibrations.insert(), [
+                {"valve_serial": valve_serial or None, "created": now,
+                 "recordings": list(recordings), "parameter": n,
+                 "value": float(res.values[n]), "ci95": _num(res.ci95[n]),
+                 "unit": units.get(n, ""), "explained": bool(res.explained)}
+                for n in res.names])
+
+    # -- ingesting recordings -------------------------------------------------------
+    def ingest(self, sources: Iterable[str | Path]) -> tuple[int, int]:
+        """Recordings (files or run folders) into the catalogue; (added, already there)."""
+        from analysis.knock import analyse
+        from analysis.report import collect, run_record
+        from recordings import RecordingError
+        from recordings import open as open_recording
+
+        added = skipped = 0
+        runs_by_uid: dict[str, int] = {}
+        for src in sources:
+            record = run_record([src]) if Path(src).is_dir() else run_record(
+                [Path(src).parent])
+            for path in collect([src]):
+                digest = file_hash(path)
+                if self._has(digest):
+                    skipped += 1
+                    continue
+                try:
+                    with open_recording(path) as rec:
+                        md = rec.metadata.get("prvbench.run", {})
+                        tw = rec.metadata.get("prvbench.twin_parameters", {})
+                        start = rec.start_time_ns / 1e9
+                except RecordingError:
+                    md, tw, start = {}, {}, None
+                info = _run_info(md, record, path)
+                if info.run_uid not in runs_by_uid:
+                    runs_by_uid[info.run_uid] = self._ingested_run(info, tw)
+                a = analyse(path, md.get("tolerances") or None)
+                if self.add_knock(runs_by_uid[info.run_uid], a, start, info.valve_serial,
+                                  digest):
+                    added += 1
+                else:
+                    skipped += 1
+        return added, skipped
+
+    def _has(self, digest: str) -> bool:
+        from analysis.catalogue.schema import knocks
+
+        with self.engine.connect() as conn:
+            return conn.execute(self.sa.select(knocks.c.id).where(
+                knocks.c.recording_hash == digest)).first() is not None
+
+    def _ingested_run(self, info: RunInfo, tw: dict) -> int:
+        from analysis.catalogue.schema import runs
+
+        run_id = self.start_run(info)
+        with self.engine.begin() as conn:
+            h = self._twin(conn, str(tw.get("origin", "")), tw.get("parameters"))
+            values = {"twin_parameters_hash": h}
+            if info.verdict is not None:     # a run record says how the run ended
+                values.update(status="complete", ended=info.ended, verdict=info.verdict,
+                              cause=info.cause, knocks_done=info.knocks_done)
+            conn.execute(runs.update().where(runs.c.id == run_id).values(**values))
+        return run_id
+
+    # -- queries --------------------------------------------------------------------
+    def runs(self, valve: str | None = None, since: float | None = None) -> list[dict]:
+        from analysis.catalogue.schema import runs
+
+        q = self.sa.select(runs).order_by(runs.c.started, runs.c.id)
+        if valve:
+            q = q.where(runs.c.valve_serial == valve)
+        if since is not None:
+            q = q.where(runs.c.started >= since)
+        with self.engine.connect() as conn:
+            out = [dict(r._mapping) for r in conn.execute(q)]
+        for r in out:       # never-finished runs read as what they are
+            if r["status"] != "complete":
+                r["verdict"] = r["verdict"] or "INCOMPLETE"
+                r["cause"] = r["cause"] or "the run did not finish (killed or crashed)"
+        return out
+
+    def knocks(self, valve: str, case: str | None = None,
+               names: Iterable[str] | None = None) -> list[dict]:
+        """One row per knock of ``valve``: run, case, repetition, verdict and the chosen
+        features (default: the headline ones), measured."""
+        from analysis.catalogue.schema import features, knocks, runs
+
+        names = tuple(names or HEADLINE)
+        sa = self.sa
+        q = (sa.select(knocks.c.id, runs.c.run_uid, runs.c.started.label("run_started"),
+                       knocks.c.case_id, knocks.c.repetition, knocks.c.verdict,
+                       knocks.c.recording_path)
+             .join(runs, runs.c.id == knocks.c.run_id)
+             .where(knocks.c.valve_serial == valve)
+             .order_by(knocks.c.started, knocks.c.id))
+        if case:
+            q = q.where(knocks.c.case_id == case)
+        with self.engine.connect() as conn:
+            rows = [dict(r._mapping) for r in conn.execute(q)]
+            if not rows:
+                return []
+            ids = [r["id"] for r in rows]
+            vals: dict[int, dict[str, float | None]] = {}
+            fq = sa.select(features.c.knock_id, features.c.name, features.c.measured).where(
+                features.c.name.in_(names))
+            fq = fq.where(features.c.knock_id.in_(ids)) if len(ids) < 5000 else fq.join(
+                knocks, knocks.c.id == features.c.knock_id).where(
+                    knocks.c.valve_serial == valve)
+            for kid, name, v in conn.execute(fq):
+                vals.setdefault(kid, {})[name] = v
+        for r in rows:
+            f = vals.get(r.pop("id"), {})
+            for n in names:
+                r[n] = f.get(n)
+        return rows
+
+    def valves(self) -> list[dict]:
+        from analysis.catalogue.schema import runs, valves
+
+        sa = self.sa
+        with self.engine.connect() as conn:
+            vs = [dict(r._mapping) for r in conn.execute(
+                sa.select(valves).order_by(valves.c.serial))]
+            counts = dict(conn.execute(sa.select(runs.c.valve_serial, sa.func.count())
+                                       .group_by(runs.c.valve_serial)).all())
+            last = {}
+            for serial, verdict, status in conn.execute(
+                    sa.select(runs.c.valve_serial, runs.c.verdict, runs.c.status)
+                    .order_by(runs.c.started, runs.c.id)):
+                last[serial] = verdict if status == "complete" else "INCOMPLETE"
+        for v in vs:
+            v["runs"] = int(counts.get(v["serial"], 0))
+            v["last_verdict"] = last.get(v["serial"])
+        return vs
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> Catalogue:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
+    """The run a recording belongs to: its run_uid, else its run folder's record, else a
+    run per folder (recordings from before run ids)."""
+    rec = record or {}
+    uid = md.get("run_uid") or rec.get("run_uid") or "folder-" + hashlib.sha256(
+        str(Path(path).resolve().parent).encode()).hexdigest()[:16]
+    verdict = rec.get("verdict", {}) if isinstance(rec.get("verdict"), dict) else {}
+    valve = md.get("valve", {}) if isinstance(md.get("valve"), dict) else {}
+    return RunInfo(
+        run_uid=str(uid), plan=str(md.get("plan") or rec.get("plan", "")),
+        rig=str(md.get("rig") or rec.get("rig", "")), operator=str(md.get("operator", "")),
+        valve_serial=str(valve.get("serial") or rec.get("valve", {}).get("serial", "")
+                         if isinstance(rec.get("valve", {}), dict) else ""),
+        valve_type=str(valve.get("type", "")),
+        software_version=str(md.get("software_version", "")),
+        started=_num(rec.get("started")), ended=_num(rec.get("ended")),
+        verdict=verdict.get("verdict"), cause=str(verdict.get("cause", "")),
+        knocks_done=verdict.get("done"), knocks_planned=verdict.get("planned")
+        or md.get("planned_knocks"), out_dir=str(Path(path).resolve().parent))
+
+
+def new_run_uid() -> str:
+    return uuid.uuid4().hex
+
+
+__all__ = ["Catalogue", "CatalogueError", "RunInfo", "data_dir", "default_url", "file_hash",
+           "new_run_uid"]

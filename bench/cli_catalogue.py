@@ -1,0 +1,188 @@
+"""``prvbench catalogue ...``: the run catalogue and per-valve history."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import io
+import json
+import sys
+from pathlib import Path
+
+from rich.table import Table
+
+from bench.cli_common import wide_console
+
+
+def add_catalogue_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--catalogue", default=None, metavar="URL",
+                   help="catalogue: a sqlite:/// or postgresql:// URL or a file (default: "
+                        "PRVBENCH_CATALOGUE, else the user's data folder; see `prvbench "
+                        "catalogue where`)")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser("catalogue", help="the run catalogue: runs, knocks, valves, drift")
+    cs = c.add_subparsers(dest="cat_command", required=True, metavar="ACTION")
+
+    w = cs.add_parser("where", help="print where the catalogue is")
+    add_catalogue_option(w)
+    w.set_defaults(func=run_where)
+
+    i = cs.add_parser("ingest", help="add recordings (files or run folders); idempotent")
+    i.add_argument("sources", nargs="+", type=Path, metavar="DIR_OR_FILE")
+    add_catalogue_option(i)
+    i.set_defaults(func=run_ingest)
+
+    for name, helptext, func in (("runs", "runs, oldest first", run_runs),
+                                 ("knocks", "a valve's knocks with their features",
+                                  run_knocks),
+                                 ("valves", "every valve: type, runs, last verdict, drift",
+                                  run_valves)):
+        q = cs.add_parser(name, help=helptext)
+        add_catalogue_option(q)
+        fmt = q.add_mutually_exclusive_group()
+        fmt.add_argument("--json", action="store_true", help="JSON on stdout")
+        fmt.add_argument("--csv", action="store_true", help="CSV on stdout")
+        if name in ("runs", "knocks"):
+            q.add_argument("--valve", required=name == "knocks", metavar="SERIAL")
+        if name == "runs":
+            q.add_argument("--since", type=_date, metavar="DATE",
+                           help="runs started on or after (YYYY-MM-DD)")
+        if name == "knocks":
+            q.add_argument("--case", metavar="ID")
+            q.add_argument("--feature", nargs="+", metavar="NAME",
+                           help="features to show (default: the headline ones)")
+        q.set_defaults(func=func)
+
+    d = cs.add_parser("drift", help="control charts per valve; exit 1 if a valve drifts")
+    d.add_argument("--valve", metavar="SERIAL")
+    d.add_argument("--baseline", type=int, default=5, metavar="N",
+                   help="runs that set each chart's centre and sigma (default 5)")
+    d.add_argument("--population", action="store_true",
+                   help="limits from every valve of the type (first N runs each)")
+    add_catalogue_option(d)
+    fmt = d.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true")
+    fmt.add_argument("--csv", action="store_true")
+    d.set_defaults(func=run_drift)
+
+
+def _date(text: str) -> float:
+    try:
+        return dt.datetime.fromisoformat(text).replace(tzinfo=dt.UTC).timestamp() if \
+            "T" in text else dt.datetime.strptime(text, "%Y-%m-%d").replace(
+                tzinfo=dt.UTC).timestamp()
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a date (YYYY-MM-DD): {text!r}") from None
+
+
+def open_catalogue(url: str | None):
+    from analysis.catalogue import Catalogue
+
+    if url and "://" not in url:
+        url = f"sqlite:///{Path(url).expanduser().resolve()}"
+    return Catalogue(url)
+
+
+def _emit(args, rows: list[dict], columns: list[str], title: str) -> None:
+    if args.json:
+        print(json.dumps(rows, indent=2, default=str))
+        return
+    if args.csv:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+        sys.stdout.write(buf.getvalue())
+        return
+    t = Table(title=title)
+    for c in columns:
+        t.add_column(c)
+    for r in rows:
+        t.add_row(*[_cell(r.get(c)) for c in columns])
+    wide_console(140).print(t)
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.5g}"
+    return str(v)
+
+
+def _when(ts: float | None) -> str:
+    return "" if ts is None else dt.datetime.fromtimestamp(ts, dt.UTC).isoformat(
+        timespec="seconds")
+
+
+def run_where(args) -> int:
+    from analysis.catalogue import default_url
+
+    print(args.catalogue or default_url())
+    return 0
+
+
+def run_ingest(args) -> int:
+    cat = open_catalogue(args.catalogue)
+    added, skipped = cat.ingest(args.sources)
+    print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")
+    return 0
+
+
+def run_runs(args) -> int:
+    cat = open_catalogue(args.catalogue)
+    rows = cat.runs(args.valve, args.since)
+    for r in rows:
+        r["started_utc"] = _when(r["started"])
+    _emit(args, rows, ["run_uid", "started_utc", "plan", "valve_serial", "operator",
+                       "status", "verdict", "knocks_done", "knocks_planned", "cause"],
+          f"runs in {cat.display_url}")
+    return 0
+
+
+def run_knocks(args) -> int:
+    from analysis.catalogue.store import HEADLINE
+
+    cat = open_catalogue(args.catalogue)
+    names = args.feature or list(HEADLINE)
+    rows = cat.knocks(args.valve, args.case, names)
+    _emit(args, rows, ["run_uid", "case_id", "repetition", "verdict", *names],
+          f"knocks of valve {args.valve}")
+    return 0
+
+
+def run_valves(args) -> int:
+    from analysis.catalogue.drift import drift
+
+    cat = open_catalogue(args.catalogue)
+    rows = cat.valves()
+    signals, _ = drift(cat)
+    drifting = {s.valve for s in signals}
+    for r in rows:
+        r["drift"] = "DRIFT" if r["serial"] in drifting else "no"
+    _emit(args, rows, ["serial", "valve_type", "runs", "last_verdict", "drift"],
+          f"valves in {cat.display_url}")
+    return 0
+
+
+def run_drift(args) -> int:
+    """Exit 1 if any valve drifts (automation can gate on it)."""
+    from analysis.catalogue.drift import drift
+
+    cat = open_catalogue(args.catalogue)
+    signals, charts = drift(cat, args.valve, args.baseline, args.population)
+    rows = [s.__dict__ for s in signals]
+    if args.json or args.csv:
+        _emit(args, rows, ["valve", "case_id", "feature", "rule", "run_index", "run_uid",
+                           "value", "centre", "sigma"], "drift")
+    else:
+        print(f"{len(charts)} control charts ({args.baseline}-run baseline"
+              f"{', type population' if args.population else ''}) in {cat.display_url}")
+        for s in signals:
+            print(f"DRIFT {s.line()}")
+        if not signals:
+            print("no drift")
+    return 1 if signals else 0

@@ -1,0 +1,246 @@
+"""The run catalogue on real databases: SQLite always, PostgreSQL in a throwaway cluster
+bound to 127.0.0.1; idempotent ingest, queries, concurrent writers, a killed run, the
+schema version, and drift on a simulated worn valve."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from analysis.catalogue import Catalogue, CatalogueError
+from analysis.catalogue.drift import drift
+from bench.plan import load_plan
+from bench.run import run
+from drivers.config import load_rig_config
+from tests.net_helpers import free_port
+
+
+def short_plan(reps: int = 1):
+    plan = load_plan()
+    return replace(plan, cases=(replace(plan.cases[0], repetitions=reps),))
+
+
+def sim(**kw):
+    return load_rig_config("sim").with_sim(speed="max", **kw)
+
+
+def cli(*args, env=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture
+def sqlite_url(tmp_path):
+    return f"sqlite:///{tmp_path / 'cat.sqlite'}"
+
+
+# -- a real PostgreSQL server -------------------------------------------------------------
+def _pg_bin() -> Path | None:
+    for d in sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True):
+        if (d / "initdb").exists() and (d / "pg_ctl").exists():
+            return d
+    found = shutil.which("pg_ctl")
+    return Path(found).parent if found else None
+
+
+@pytest.fixture(scope="module")
+def postgres_url(tmp_path_factory):
+    """A throwaway PostgreSQL cluster (Debian's package: initdb + pg_ctl) listening on
+    127.0.0.1 only, on a free port; run as the postgres user when the tests run as root
+    (initdb refuses root). Skipped, saying so, only where no binaries can be had."""
+    bindir = _pg_bin()
+    if bindir is None:
+        pytest.skip("no PostgreSQL binaries (apt-get install postgresql; .ci/run does)")
+    import tempfile
+
+    # not under pytest's root-only temporary folder: the server's user must reach it
+    base = Path(tempfile.mkdtemp(prefix="prvbench-pg-"))
+    data, sock = base / "data", base / "sock"
+    sock.mkdir()
+    as_user: list[str] = []
+    if os.geteuid() == 0:
+        shutil.chown(base, "postgres")
+        shutil.chown(sock, "postgres")
+        as_user = ["runuser", "-u", "postgres", "--"]
+    port = free_port()
+    subprocess.run([*as_user, str(bindir / "initdb"), "-D", str(data), "--auth=trust",
+                    "-U", "postgres", "--no-sync"], check=True, capture_output=True)
+    opts = f"-c listen_addresses=127.0.0.1 -p {port} -k {sock} -c fsync=off"
+    subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-o", opts, "-w",
+                    "-l", str(base / "log"), "start"], check=True, capture_output=True)
+    try:
+        yield f"postgresql://postgres@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate",
+                        "stop"], capture_output=True)
+        shutil.rmtree(base, ignore_errors=True)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request, tmp_path):
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'cat.sqlite'}"
+    pg = request.getfixturevalue("postgres_url")
+    with Catalogue(pg) as cat:               # a fresh schema per test
+        from analysis.catalogue.schema import metadata
+
+        metadata.drop_all(cat.engine)
+        with cat.engine.begin() as conn:
+            conn.exec_driver_sql("DROP TABLE IF EXISTS alembic_version")
+    return pg
+
+
+def test_postgres_listens_on_loopback_only(postgres_url):
+    from tests.net_helpers import LOOPBACK, listening
+
+    port = int(postgres_url.rsplit(":", 1)[1].split("/")[0])
+    addrs = listening(port)
+    assert addrs and all(a in LOOPBACK for a in addrs)
+
+
+# -- writing and reading ------------------------------------------------------------------
+def test_a_run_writes_its_valve_runs_knocks_features_and_events(url, tmp_path):
+    r = run(short_plan(2), sim(), tmp_path / "a", report=False, rrd=False, catalogue=url,
+            valve=("R900-0001", "NG6 3-way PRV"))
+    assert r.outcome == "done"
+    with Catalogue(url) as cat:
+        runs = cat.runs()
+        assert len(runs) == 1 and runs[0]["status"] == "complete"
+        assert runs[0]["verdict"] == r.verdict.verdict.value
+        assert runs[0]["valve_serial"] == "R900-0001" and runs[0]["knocks_done"] == 2
+        ks = cat.knocks("R900-0001")
+        assert len(ks) == 2 and all(k["p2v_max_bar"] > 40 for k in ks)
+        valves = cat.valves()
+        assert valves[0]["serial"] == "R900-0001" and valves[0]["runs"] == 1
+        assert valves[0]["valve_type"] == "NG6 3-way PRV"
+    # ingesting the same recordings again adds nothing: a recording is its content hash
+    rc = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
+    assert rc.returncode == 0 and "ingested 0 knock(s)" in rc.stdout and "2 already" in \
+        rc.stdout
+
+
+def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
+    run(short_plan(2), sim(), tmp_path / "a", report=False, rrd=False, catalogue=False,
+        valve=("V-7", "NG6"))
+    r1 = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
+    r2 = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
+    assert "ingested 2 knock(s)" in r1.stdout and "ingested 0 knock(s)" in r2.stdout
+    j = json.loads(cli("catalogue", "knocks", "--valve", "V-7", "--json", "--catalogue",
+                       url).stdout)
+    assert len(j) == 2 and {k["case_id"] for k in j} == {"V105_q10"}
+    csv = cli("catalogue", "runs", "--valve", "V-7", "--csv", "--catalogue", url).stdout
+    assert csv.splitlines()[0].startswith("run_uid,started_utc,plan,valve_serial")
+    assert len(csv.splitlines()) == 2
+    v = json.loads(cli("catalogue", "valves", "--json", "--catalogue", url).stdout)
+    assert v[0]["serial"] == "V-7" and v[0]["drift"] == "no"
+    feats = cli("catalogue", "knocks", "--valve", "V-7", "--feature", "x_max_mm",
+                "--catalogue", url)
+    assert feats.returncode == 0 and "x_max_mm" in feats.stdout
+
+
+def test_where_honours_the_environment(tmp_path):
+    env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "xdg")}
+    env.pop("PRVBENCH_CATALOGUE", None)
+    r = cli("catalogue", "where", env=env)
+    assert r.stdout.strip() == f"sqlite:///{tmp_path / 'xdg' / 'prvbench' / 'catalogue.sqlite'}"
+    env["PRVBENCH_CATALOGUE"] = "postgresql://lab.example/prvbench"
+    assert cli("catalogue", "where", env=env).stdout.strip() == \
+        "postgresql://lab.example/prvbench"
+
+
+def test_a_catalogue_from_a_newer_prvbench_is_refused(sqlite_url):
+    with Catalogue(sqlite_url) as cat, cat.engine.begin() as conn:
+        conn.exec_driver_sql("UPDATE alembic_version SET version_num = '0099'")
+    with pytest.raises(CatalogueError, match="schema revision '0099' is newer than this "
+                                             "prvbench knows"):
+        Catalogue(sqlite_url)
+
+
+def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
+    url = f"sqlite:///{tmp_path / 'shared.sqlite'}"
+    procs = [subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "max",
+                               "--no-report", "--out", str(tmp_path / f"r{i}"),
+                               "--valve", f"P-{i}", "--catalogue", url],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, out + err
+    with Catalogue(url) as cat:
+        runs = cat.runs()
+        assert sorted(r["valve_serial"] for r in runs) == ["P-0", "P-1"]
+        assert all(r["status"] == "complete" and r["knocks_done"] == 12 for r in runs)
+        assert len(cat.knocks("P-0")) == len(cat.knocks("P-1")) == 12
+
+
+def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
+    url = f"sqlite:///{tmp_path / 'k.sqlite'}"
+    out = tmp_path / "killed"
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "realtime",
+                          "--no-report", "--out", str(out), "--valve", "K-1",
+                          "--catalogue", url], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(list(out.glob("*.mcap"))) < 2:
+        time.sleep(0.05)
+    os.kill(p.pid, signal.SIGKILL)
+    p.communicate(timeout=30)
+    r = cli("catalogue", "runs", "--json", "--catalogue", url)
+    rows = json.loads(r.stdout)
+    assert len(rows) == 1 and rows[0]["status"] == "running"
+    assert rows[0]["verdict"] == "INCOMPLETE" and "did not finish" in rows[0]["cause"]
+
+
+# -- drift and wear -----------------------------------------------------------------------
+def _series(url: str, base: Path, serial: str, factors: list[float]) -> None:
+    plan = short_plan(1)
+    for i, f in enumerate(factors):
+        rig = sim(valve_serial=serial, true_parameters={"prv.r_d": f})
+        r = run(plan, rig, base / f"{serial}_{i}", report=False, rrd=False, catalogue=url,
+                valve=(serial, "NG6 3-way PRV"))
+        assert r.outcome == "done", r.message
+
+
+@pytest.fixture(scope="module")
+def wear_catalogue(tmp_path_factory):
+    """A worn valve (damping orifice opening up: r_d falls 3 % a run after run 6) and a
+    valve that does not change over 20 runs, on the simulated rig."""
+    base = tmp_path_factory.mktemp("wear")
+    url = f"sqlite:///{base / 'wear.sqlite'}"
+    _series(url, base, "WORN-1", [1.0] * 6 + [1.0 - 0.03 * k for k in range(1, 7)])
+    _series(url, base, "STEADY-1", [1.0] * 20)
+    return url
+
+
+def test_drift_flags_a_worn_valve_soon_after_the_change(wear_catalogue):
+    with Catalogue(wear_catalogue) as cat:
+        signals, _charts = drift(cat, "WORN-1")
+    assert signals, "the worn valve was not flagged"
+    first = min(s.run_index for s in signals)
+    assert 7 <= first <= 9                    # within 3 runs of the change (run 7)
+    assert "p2v_max_bar" in {s.feature for s in signals}
+
+
+def test_drift_does_not_flag_an_unchanged_valve(wear_catalogue):
+    with Catalogue(wear_catalogue) as cat:
+        signals, charts = drift(cat, "STEADY-1")
+    steady = [k for k in charts if k[0] == "STEADY-1"]
+    assert len(steady) == 5 and not signals   # 5 charts x 15 tested runs: no false alarm
+
+
+def test_cli_drift_exits_1_and_names_the_run(wear_catalogue):
+    r = cli("catalogue", "drift", "--catalogue", wear_catalogue)
+    assert r.returncode == 1 and "DRIFT WORN-1 V105_q10 p2v_max_bar" in r.stdout
+    assert "STEADY-1" not in r.stdout
+    r = cli("catalogue", "valves", "--json", "--catalogue", wear_catalogue)
+    flags = {v["serial"]: v["drift"] for v in json.loads(r.stdout)}
+    assert flags == {"WORN-1": "DRIFT", "STEADY-1": "no"}
