@@ -19,7 +19,8 @@ from recordings import open as open_recording
 WINDOW = (-0.02, 0.25)          # s around the knock
 SIGNALS = COMPARED_SIGNALS
 PLOT_RATE_HZ = 5000.0
-NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state")
+NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
+                  "prediction_override", "fault_not_fired")
 
 
 @dataclass
@@ -43,6 +44,7 @@ class KnockAnalysis:
     end: dict | None = None            # metadata prvbench.end: how the recording ended
     planned: dict[str, int] = field(default_factory=dict)   # case id -> repetitions
     tolerances: dict[str, float] = field(default_factory=dict)  # those applied
+    prediction: dict = field(default_factory=dict)  # the twin's, before the knock
 
     @property
     def ok(self) -> bool:
@@ -116,6 +118,9 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             a.planned = {str(k): int(v) for k, v in planned.items()}
         a.events = [{"kind": e.kind, "t_s": e.t_s, "message": e.message, "data": e.data}
                     for e in rec.events if e.kind in NOTABLE_EVENTS]
+        for e in rec.events:      # the predictive interlock: predicted, then measured
+            if e.kind in ("prediction", "prediction_check", "refused"):
+                a.prediction.update(e.data)
         det = [e for e in rec.events if e.kind == "knock_detected"] or \
             [e for e in rec.events if e.kind == "knock_fired" and md.get("kind") == "simulation"]
         if not det:

@@ -281,6 +281,26 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
                                "problems": a.problems} for a in results],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "events": events}
+    preds = [{"recording": Path(a.path).name, "case_id": a.case_id,
+              "repetition": a.repetition, **{k: a.prediction.get(k) for k in (
+                  "p2v_max_bar", "measured_p2v_max_bar", "error_bar", "wall_s")},
+              "refused": a.judgement.verdict is Verdict.REFUSED}
+             for a in sorted(results, key=lambda a: (a.case_id, a.repetition))
+             if a.prediction]
+    summary["predictions"] = preds
+    errs = [p["error_bar"] for p in preds if p["error_bar"] is not None]
+    pred_html = "" if not preds else (
+        "<h2>The twin ahead of the rig: predicted before each knock</h2>"
+        f"<p>Prediction error of p2V,max (measured &minus; predicted) over {len(errs)} "
+        f"knock(s): mean {_fmt(float(sum(errs) / len(errs)) if errs else None, 'bar')}, "
+        f"largest {_fmt(max(errs, key=abs) if errs else None, 'bar')}.</p>"
+        "<table><tr><th>recording</th><th>predicted p2V,max</th><th>measured</th>"
+        "<th>error</th><th>prediction took</th></tr>" + "".join(
+            f"<tr><td><code>{html.escape(p['recording'])}</code></td>"
+            f"<td>{_fmt(p['p2v_max_bar'], 'bar')}</td>"
+            f"<td>{'REFUSED' if p['refused'] else _fmt(p['measured_p2v_max_bar'], 'bar')}"
+            f"</td><td>{_fmt(p['error_bar'], 'bar')}</td><td>{_fmt(p['wall_s'], 's')}</td>"
+            "</tr>" for p in preds) + "</table>")
     history_html = ""
     if history is not None:
         from analysis.history import history_section
@@ -332,6 +352,7 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 <li>twin parameters: {html.escape(', '.join(twin_sets) or '-')}</li>
 <li>calibration used: {html.escape(meta['calibration'])}</li></ul>
 {cross_html}
+{pred_html}
 {history_html}
 {''.join(sections)}
 </body></html>"""

@@ -7,6 +7,8 @@ of the plan that applies to it was evaluated and met. Anything else is not PASS:
 | ABORTED    | stopped by a signal (SIGINT, SIGTERM, SIGHUP) or by the operator           |
 | INCOMPLETE | stopped by an interlock or a procedure failure, a recording that ended     |
 |            | early or cannot be read, or fewer knocks than planned                      |
+| REFUSED    | the predictive interlock did not fire a knock: the twin's predicted peak   |
+|            | plus its margin exceeded what the clamped part or the cylinder can take    |
 | FAIL       | every planned knock ran, but a tolerance failed, could not be evaluated,   |
 |            | or the analysis found a problem (no knock, no twin)                        |
 | PASS       | none of the above                                                          |
@@ -26,6 +28,7 @@ from enum import StrEnum
 class Verdict(StrEnum):
     PASS = "PASS"
     FAIL = "FAIL"
+    REFUSED = "REFUSED"        # the predictive interlock did not fire the knock
     INCOMPLETE = "INCOMPLETE"
     ABORTED = "ABORTED"
 
@@ -41,7 +44,8 @@ MEANING = ("PASS means every planned knock ran to completion and met every measu
 
 # how a recording or a run ended (metadata prvbench.end "status") -> verdict
 END_VERDICT = {"complete": None, "interlock": Verdict.INCOMPLETE,
-               "failed": Verdict.INCOMPLETE, "aborted": Verdict.ABORTED}
+               "failed": Verdict.INCOMPLETE, "aborted": Verdict.ABORTED,
+               "refused": Verdict.REFUSED}
 
 
 @dataclass(frozen=True)
@@ -113,18 +117,20 @@ def knock_verdict(end: dict | None, problems: list[str], checks: dict[str, dict]
 
 
 def combine(label: str, parts: list[tuple[str, Judgement]], planned: int,
-            end: Judgement | None = None) -> Judgement:
+            end: Judgement | None = None, accounted: int = 0) -> Judgement:
     """A case (from its knocks) or a run (from its cases). The worst verdict wins; its
     first cause is kept, in this order: how the run itself ended (``end``, which applies
-    even when no recording carries it), the parts, then knocks that never ran."""
+    even when no recording carries it), the parts, then knocks that never ran (less
+    ``accounted``: those a part already explains, e.g. a refused case's)."""
     done = sum(j.done for _, j in parts)
     found: list[tuple[str, Verdict]] = []
     if end is not None and not end.passed:
         found.append((end.cause, end.verdict))
     found += [(f"{name}: {j.cause}" if name else j.cause, j.verdict)
               for name, j in parts if not j.passed]
-    if done < planned:
-        found.append((f"{planned - done} of {planned} planned knocks of {label} did not run",
+    if done + accounted < planned:
+        found.append((f"{planned - done - accounted} of {planned} planned knocks of {label} "
+                       "did not run",
                       Verdict.INCOMPLETE))
     if not found:
         return Judgement(Verdict.PASS, "", done, planned)
@@ -143,20 +149,30 @@ __all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "judge",
 
 
 def judge(knocks: list, planned: dict[str, int] | None = None,
-          end: Judgement | None = None) -> tuple[Judgement, dict[str, Judgement]]:
+          end: Judgement | None = None, refused: dict[str, str] | None = None
+          ) -> tuple[Judgement, dict[str, Judgement]]:
     """(run, {case id: case}) from analysed knocks (anything with ``case_id``,
     ``repetition`` and ``judgement``). ``planned`` maps case id to repetitions (None:
-    what is present); ``end`` is how the run itself ended."""
+    what is present); ``end`` is how the run itself ended; ``refused`` maps the cases the
+    predictive interlock refused to its cause."""
+    refused = refused or {}
     by_case: dict[str, list] = {}
     for k in knocks:
         by_case.setdefault(k.case_id, []).append(k)
     plan = dict(planned or {})
     for cid, ks in by_case.items():
         plan.setdefault(cid, len(ks))
-    cases = {cid: combine(f"case {cid}", [(f"r{k.repetition}", k.judgement) for k in
-                                          sorted(by_case.get(cid, []),
-                                                 key=lambda k: k.repetition)], reps)
-             for cid, reps in plan.items()}
+    cases = {}
+    for cid, reps in plan.items():
+        parts = [(f"r{k.repetition}", k.judgement)
+                 for k in sorted(by_case.get(cid, []), key=lambda k: k.repetition)]
+        done = sum(j.done for _, j in parts)
+        if cid in refused:       # its knocks were not fired, and that is its verdict
+            cases[cid] = combine(f"case {cid}", parts, reps,
+                                 Judgement(Verdict.REFUSED, refused[cid]), reps - done)
+        else:
+            cases[cid] = combine(f"case {cid}", parts, reps)
+    accounted = sum(plan[c] - cases[c].done for c in refused if c in cases)
     run = combine("the plan", [(f"case {cid}", j) for cid, j in cases.items()],
-                  sum(plan.values()), end)
+                  sum(plan.values()), end, accounted)
     return run, cases

@@ -37,6 +37,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from bench.cli_catalogue import add_catalogue_option
 
     add_catalogue_option(r)
+    r.add_argument("--force", action="store_true",
+                   help="fire a knock the predictive interlock refuses, after the operator "
+                        "confirms (recorded)")
     r.add_argument("--no-catalogue", action="store_true",
                    help="do not write the run to the catalogue")
     r.set_defaults(func=run_cli)
@@ -67,6 +70,12 @@ class StatusLine:
             self.console.print(msg, highlight=False)
         self._phase = run.phase
 
+    def note(self, text: str) -> None:
+        """A line that stays (the twin's prediction before a knock, the check after)."""
+        if self.live:
+            self.console.print(" " * 110, end="\r")
+        self.console.print(text, highlight=False)
+
 
 def run_cli(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
@@ -94,7 +103,7 @@ def run_cli(args: argparse.Namespace) -> int:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
-                  catalogue=catalogue)
+                  catalogue=catalogue, force=args.force)
     finally:
         if live is not None:
             live.close()

@@ -51,6 +51,15 @@ class RunFailedError(RuntimeError):
     """The procedure could not go on (no steady state, no knock, consumer failure)."""
 
 
+class CaseRefusedError(RuntimeError):
+    """The predictive interlock did not fire the knock: the twin's predicted peak plus
+    its margin exceeds what the plan says the clamped part or the cylinder can take."""
+
+    def __init__(self, message: str, prediction):
+        self.prediction = prediction
+        super().__init__(message)
+
+
 def end_status(error: BaseException | None) -> tuple[str, str]:
     """(status, cause) of a case, recording or run that ended with ``error`` (None: it
     completed). Status is one of analysis.verdict.END_VERDICT's keys."""
@@ -63,6 +72,8 @@ def end_status(error: BaseException | None) -> tuple[str, str]:
         return "aborted", str(error) or "interrupted (Ctrl-C)"
     if isinstance(error, PromptDeclinedError):
         return "aborted", f"operator abort: {error}"
+    if isinstance(error, CaseRefusedError):
+        return "refused", str(error)
     if isinstance(error, RunFailedError):
         return "failed", f"procedure failure: {error}"
     return "failed", f"{type(error).__name__}: {error}"
@@ -102,7 +113,8 @@ class CaseRun:
     def __init__(self, rig: RigConfig, plan: Plan, pcase: PlanCase, out_dir: Path,
                  prompter: Prompter, *, stop_flag: list, params: Parameters | None = None,
                  live=None, status=None, case_no: int = 1, n_cases: int = 1,
-                 gateway: bool = True, run_uid: str = "", valve: tuple[str, str] = ("", "")):
+                 gateway: bool = True, run_uid: str = "", valve: tuple[str, str] = ("", ""),
+                 force: bool = False):
         self.rig = rig
         self.plan = plan
         self.pcase = pcase
@@ -115,6 +127,8 @@ class CaseRun:
         self.case_no, self.n_cases = case_no, n_cases
         self.run_uid = run_uid
         self.valve = valve                 # (serial, type) of the valve under test
+        self.force = force                 # fire a refused knock after the operator confirms
+        self.prediction = None
         self.use_gateway = gateway and rig.can is not None
         self.daq: DAQBackend | None = None
         self.gw: CanGateway | None = None
@@ -436,7 +450,7 @@ class CaseRun:
             return
         try:
             status, cause = end_status(error)
-            if error is not None and not isinstance(error, InterlockTripError):
+            if status in ("aborted", "failed"):    # trips and refusals have their event
                 self._event("abort" if status == "aborted" else "error", cause,
                             safe_state_index=self.safe_index)
             # how this recording ended: analysis never calls an early end PASS
@@ -473,6 +487,7 @@ class CaseRun:
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
         self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar",
                     p1_bar=p1, p2v_bar=p2v)
+        self._predict(p1, p2v)
         # Fill the pre-trigger window with the twin running beside the rig, then trigger.
         t_fire = self._now() + w.pre_trigger_s
         self._armed = True
@@ -508,6 +523,7 @@ class CaseRun:
             chunks_p.append(c["p2v_bar"].copy())
         t = np.concatenate(chunks_t)
         p2v_post = np.concatenate(chunks_p)
+        self._check_prediction(t, p2v_post, t_det)
         if not knock_response(t, p2v_post, t_det, baseline_bar=p2v):
             self._event("fault", "knock fired but p2V did not rise: actuator did not act")
             raise RunFailedError("the knock line fired but p2V did not rise: the knock actuator "
@@ -534,6 +550,59 @@ class CaseRun:
         if rep == self.pcase.repetitions:
             self._report_unfired_faults()
         self._finish_recording()
+
+    def _note(self, text: str) -> None:
+        """A line for the operator (terminal) and the live view."""
+        note = getattr(self.status, "note", None)
+        if note is not None:
+            note(text)
+        if self.live is not None:
+            self.live.event(self._now(), text)
+
+    def _predict(self, p1: float, p2v: float) -> None:
+        """The twin ahead of the rig: predict this knock from the measured state; refuse
+        it (CaseRefusedError) if a peak plus the margin exceeds the plan's limit, unless
+        --force and the operator confirms."""
+        from sim.predict import predict
+
+        lim = self.plan.interlocks
+        pred = predict(self.pcase.case(), self.params, p1, p2v, self.rig.knock_delay_s)
+        self.prediction = pred
+        self._event("prediction", pred.line(), **pred.as_dict())
+        self._note(f"{self.pcase.id}: {pred.line()} ({1e3 * pred.wall_s:.1f} ms)")
+        m = lim.prediction_margin_bar
+        over = [f"{name} limit {limit:g} bar" for name, value, limit in (
+            ("p2V", pred.p2v_max_bar, lim.p2v_peak_limit_bar),
+            ("p1", pred.p1_max_bar, lim.p1_peak_limit_bar))
+            if limit is not None and value + m > limit]
+        if not over:
+            return
+        msg = (f"knock refused: {pred.line()}; with the {m:g} bar margin that exceeds the "
+               f"{' and the '.join(over)} (case {self.pcase.id})")
+        if self.force:
+            self.prompter.confirm(f"{msg}. Fire it anyway (--force)?", record=self._answer)
+            self._event("prediction_override", f"operator fired a refused knock: {msg}")
+            return
+        self._event("refused", msg, **pred.as_dict())
+        raise CaseRefusedError(msg, pred)
+
+    def _answer(self, text: str, answer: str) -> None:
+        self._event("operator_prompt", text)
+        self._event("operator_answer", answer, prompt=text)
+
+    def _check_prediction(self, t: np.ndarray, p2v: np.ndarray, t_det: float) -> None:
+        """After the knock: measured against predicted, kept so the margin can be tuned."""
+        if self.prediction is None:
+            return
+        post = t >= t_det
+        measured = float(np.max(p2v[post])) if post.any() else float("nan")
+        err = measured - self.prediction.p2v_max_bar
+        self._event("prediction_check", f"p2V,max measured {measured:.2f} bar vs predicted "
+                    f"{self.prediction.p2v_max_bar:.2f} bar ({err:+.2f} bar)",
+                    measured_p2v_max_bar=measured,
+                    predicted_p2v_max_bar=self.prediction.p2v_max_bar, error_bar=err)
+        self._note(f"{self.pcase.id}: measured p2V,max {measured:.1f} bar vs predicted "
+                   f"{self.prediction.p2v_max_bar:.1f} bar ({err:+.1f} bar)")
 
     def _report_unfired_faults(self) -> None:
         """An injected fault that never acted is said so: a test of an interlock whose

@@ -83,6 +83,14 @@ class Interlocks:
     p1_max_bar: number(1.0, 400.0) = 120.0
     p2v_max_bar: number(1.0, 400.0) = 90.0
     heartbeat_grace_s: number(0.0, 60.0) = 0.5
+    # Predictive interlock: what the clamped part and the cylinder can take. Before each
+    # knock the twin predicts its peaks from the measured state; a knock whose predicted
+    # peak plus the margin exceeds a limit is not fired (the case is REFUSED).
+    p2v_peak_limit_bar: number(1.0, 400.0) | None = None
+    p1_peak_limit_bar: number(1.0, 400.0) | None = None
+    # the twin's known peak error (the default run's p2V,max error on the simulated rig
+    # is <= 1 bar: twice that)
+    prediction_margin_bar: number(0.0, 100.0) = 2.0
 
 
 # [report]: tolerance of measured vs twin per feature (or rmse_<signal>), each > 0.
@@ -197,6 +205,12 @@ def parse_plan(data: Any, origin: str) -> Plan:
         if f.interlocks.p2v_max_bar <= c.p20_bar + f.steady_state.band_p2v_bar:
             raise PlanError(f"{origin}: interlocks.p2v_max_bar: {f.interlocks.p2v_max_bar:g} "
                             f"bar would trip at case {c.id}'s steady p2V ({c.p20_bar:g} bar)")
+        for key, steady in (("p2v_peak_limit_bar", c.p20_bar), ("p1_peak_limit_bar",
+                                                                 c.p10_bar)):
+            limit = getattr(f.interlocks, key)
+            if limit is not None and limit <= steady:
+                raise PlanError(f"{origin}: interlocks.{key}: {limit:g} bar is below case "
+                                f"{c.id}'s steady pressure ({steady:g} bar)")
         cases.append(c)
     tol = {k: v for k, v in dataclasses.asdict(f.report).items() if v is not None}
     return Plan(f.plan.name or Path(origin).stem, origin, f.plan.description, tuple(cases),

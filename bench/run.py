@@ -27,6 +27,7 @@ from pathlib import Path
 from analysis.verdict import Judgement, Verdict, judge, run_end
 from bench.interlocks import InterlockTripError
 from bench.loop import (
+    CaseRefusedError,
     CaseRun,
     KnockOutcome,
     RunAbortedError,
@@ -43,15 +44,15 @@ from prvbench.errors import OutputError, PrvbenchError
 from sim import Parameters
 
 SWITCH_INTERVAL_S = 0.0001
-EXIT = {"done": 0, "interlock": 3, "failed": 4, "SIGHUP": 129, "SIGINT": 130,
-        "SIGTERM": 143}
+EXIT = {"done": 0, "interlock": 3, "refused": 3, "failed": 4, "SIGHUP": 129,
+        "SIGINT": 130, "SIGTERM": 143}
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 RUN_FILES = ("run.json", "*.mcap", "*.rrd", "report")
 
 
 @dataclass
 class RunResult:
-    outcome: str                    # done | interlock | failed | SIGINT | SIGTERM | SIGHUP
+    outcome: str     # done | interlock | refused | failed | SIGINT | SIGTERM | SIGHUP
     message: str
     out_dir: Path
     recordings: list[Path] = field(default_factory=list)
@@ -66,6 +67,7 @@ class RunResult:
     warnings: list[str] = field(default_factory=list)
     run_uid: str = ""
     valve: tuple[str, str] = ("", "")
+    refused: dict[str, str] = field(default_factory=dict)   # case -> why
     catalogue: str | None = None      # where the run was catalogued (None: not)
 
     @property
@@ -142,7 +144,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         status=None, report: bool = True, rrd: bool = True,
         overwrite: bool = False, check: bool = True,
         valve: tuple[str, str | None] | None = None,
-        catalogue: str | bool | None = None) -> RunResult:
+        catalogue: str | bool | None = None, force: bool = False) -> RunResult:
     """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: run the rig's preflight
     first (the CLI does it itself, before its first prompt). ``valve``: (serial, type)
     of the valve under test (type default: the plan's). ``catalogue``: its URL (None:
@@ -183,7 +185,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
     gc.freeze()
     gc.set_threshold(old_gc[0], old_gc[1], 1_000_000)
     try:
-        _run_cases(plan, rig, out, auto, params, live, status, result)
+        _run_cases(plan, rig, out, auto, params, live, status, result, force)
     finally:
         sys.setswitchinterval(old_switch)
         gc.set_threshold(*old_gc)
@@ -191,6 +193,9 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         gc.collect()
     if result.outcome == "done":
         result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
+        if result.refused:        # the run went on, but it is not PASS: exit 3
+            result.outcome = "refused"
+            result.message += "; refused: " + "; ".join(result.refused.values())
     knocks = _judge(plan, result)
     _write_run_record(plan, rig, result, started)
     if cat is not None:
@@ -215,7 +220,8 @@ def _judge(plan: Plan, result: RunResult) -> list:
 
     knocks = [analyse(p, plan.tolerances) for p in result.recordings]
     result.verdict, result.cases = judge(knocks, {c.id: c.repetitions for c in plan.cases},
-                                         run_end(result.end_status, result.message))
+                                         run_end(result.end_status, result.message),
+                                         result.refused)
     return knocks
 
 
@@ -274,20 +280,23 @@ def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: fl
         "rig": rig.name, "started": started, "ended": time.time(),
         "recordings": [str(p) for p in result.recordings],
         "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
-        "warnings": result.warnings}, indent=2))
+        "warnings": result.warnings, "refused": result.refused}, indent=2))
 
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
-               params: Parameters | None, live, status, result: RunResult) -> None:
+               params: Parameters | None, live, status, result: RunResult,
+               force: bool = False) -> None:
     flag: list = []
     with _Signals(flag):
         for k, pcase in enumerate(plan.cases, 1):
             runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
                              params=params, live=live, status=status, case_no=k,
                              n_cases=len(plan.cases), run_uid=result.run_uid,
-                             valve=result.valve)
+                             valve=result.valve, force=force)
             try:
                 result.knocks += runner.run()
+            except CaseRefusedError as e:     # outputs are safe; the next case runs
+                result.refused[pcase.id] = str(e)
             except InterlockTripError as e:
                 result.outcome, result.message = "interlock", end_status(e)[1]
                 result.trip = {"cause": e.trip.cause, "channel": e.trip.channel,

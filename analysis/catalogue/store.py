@@ -253,6 +253,12 @@ class Catalogue:
                      "twin": _num(analysis.twin_features.get(name)),
                      "error": _num(analysis.feature_errors.get(name, {}).get("error"))}
                     for name, v in analysis.features.items()]
+            pred = getattr(analysis, "prediction", {}) or {}
+            if "predicted_p2v_max_bar" in pred:      # the predictive interlock's error
+                rows.append({"knock_id": kid, "name": "prediction.p2v_max_bar",
+                             "measured": _num(pred.get("measured_p2v_max_bar")),
+                             "twin": _num(pred.get("predicted_p2v_max_bar")),
+                             "error": _num(pred.get("error_bar"))})
             if rows:
                 conn.execute(features.insert(), rows)
             ev = [{"run_id": run_id, "knock_id": kid, "kind": e["kind"],

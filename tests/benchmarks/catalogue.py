@@ -13,16 +13,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
-from analysis.catalogue import Catalogue, RunInfo
-from analysis.catalogue.drift import drift
-from analysis.feature_specs import FEATURES
-from analysis.verdict import Judgement, Verdict
+# this folder holds analysis.py (a benchmark): keep it off sys.path, or it shadows the
+# package
+_here = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+from analysis.catalogue import Catalogue, RunInfo  # noqa: E402
+from analysis.catalogue.drift import drift  # noqa: E402
+from analysis.feature_specs import FEATURES  # noqa: E402
+from analysis.verdict import Judgement, Verdict  # noqa: E402
 
 VALVES, RUNS, KNOCKS_PER_RUN = 1000, 10, 10     # 100,000 knocks
 

@@ -1,0 +1,97 @@
+"""The twin ahead of the rig: a predictive interlock refuses a knock the clamped part could
+not take, the run goes on and is not PASS, --force fires it after a recorded
+confirmation, and every knock's prediction error is kept."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+import recordings
+from analysis.verdict import Verdict
+from bench.plan import PlanError, load_plan, parse_plan
+from bench.run import run
+from drivers.config import load_rig_config
+from tests.test_strict_inputs import PLAN, edited
+
+
+def plan_with_limit(limit: float | None, reps: int = 1):
+    plan = load_plan()
+    plan = replace(plan, cases=tuple(replace(c, repetitions=reps) for c in
+                                     (plan.cases[0], plan.cases[2])))      # V105, V700
+    return replace(plan, interlocks=replace(plan.interlocks, p2v_peak_limit_bar=limit))
+
+
+def sim():
+    return load_rig_config("sim").with_sim(speed="max")
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    out = tmp_path_factory.mktemp("refused")
+    return run(plan_with_limit(52.0), sim(), out, rrd=False,
+               catalogue=f"sqlite:///{out / 'cat.sqlite'}")
+
+
+def test_a_knock_over_the_limit_is_refused_and_the_run_goes_on(refused):
+    r = refused
+    assert r.outcome == "refused" and r.exit_code == 3
+    assert list(r.refused) == ["V105_q10"]
+    assert "predicted p2V,max 59" in r.refused["V105_q10"]
+    assert "exceeds the p2V limit 52 bar" in r.refused["V105_q10"]
+    assert r.cases["V105_q10"].verdict is Verdict.REFUSED
+    assert r.cases["V700_q10"].verdict is Verdict.PASS     # the next case ran
+    assert r.verdict.verdict is Verdict.REFUSED and not r.verdict.passed
+    rec = recordings.open(r.recordings[0])
+    kinds = [e.kind for e in rec.events]
+    assert "refused" in kinds and "knock_fired" not in kinds
+    ev = next(e for e in rec.events if e.kind == "refused")
+    assert ev.data["p2v_max_bar"] > 52.0
+    assert rec.metadata["prvbench.end"]["status"] == "refused"
+    safe = [e for e in rec.events if e.kind == "safe_state"]
+    assert safe and safe[-1].data["lines"] == {"knock": False, "dump": True, "pump": False}
+    assert json.loads((r.out_dir / "run.json").read_text())["refused"] == r.refused
+
+
+def test_the_prediction_error_is_kept_in_the_report_and_the_catalogue(refused):
+    s = json.loads((refused.report.parent / "summary.json").read_text())
+    preds = {p["case_id"]: p for p in s["predictions"]}
+    assert preds["V105_q10"]["refused"] and preds["V105_q10"]["measured_p2v_max_bar"] is None
+    v700 = preds["V700_q10"]
+    assert abs(v700["error_bar"]) < 3.0 and v700["wall_s"] < 0.01   # under a chunk
+    assert "The twin ahead of the rig" in refused.report.read_text()
+    from analysis.catalogue import Catalogue
+
+    with Catalogue(f"sqlite:///{refused.out_dir / 'cat.sqlite'}") as cat:
+        rows = cat.knocks(refused.valve[0], names=["prediction.p2v_max_bar"])
+    assert any(r["prediction.p2v_max_bar"] is not None for r in rows)
+
+
+def test_force_fires_a_refused_knock_after_a_recorded_confirmation(tmp_path):
+    r = run(plan_with_limit(52.0), sim(), tmp_path, report=False, rrd=False,
+            catalogue=False, force=True)
+    assert r.outcome == "done" and not r.refused
+    rec = recordings.open(r.recordings[0])
+    kinds = [e.kind for e in rec.events]
+    assert "prediction_override" in kinds and "knock_fired" in kinds
+    assert any(e.kind == "operator_prompt" and "Fire it anyway" in e.message
+               for e in rec.events)
+
+
+def test_every_knock_is_predicted_before_it_is_fired(tmp_path):
+    r = run(plan_with_limit(None), sim(), tmp_path, report=False, rrd=False,
+            catalogue=False)
+    assert r.outcome == "done"
+    rec = recordings.open(r.recordings[0])
+    order = [e.kind for e in rec.events if e.kind in ("prediction", "knock_fired",
+                                                      "prediction_check")]
+    assert order == ["prediction", "knock_fired", "prediction_check"]
+
+
+def test_a_limit_below_the_steady_pressure_is_refused_at_load():
+    with pytest.raises(PlanError, match=r"interlocks\.p2v_peak_limit_bar: 15 bar is below "
+                                        r"case V105_q10's steady pressure \(20 bar\)"):
+        parse_plan(edited(PLAN, lambda d: d["interlocks"].update(p2v_peak_limit_bar=15.0)),
+                   "p.toml")
