@@ -18,6 +18,7 @@ from bench import (
     cli_recordings,
     cli_run,
     cli_simulate,
+    cli_study,
 )
 from bench.cli_common import error
 from prvbench import version
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_devices.add_commands(sub)
     cli_analysis.add_commands(sub)
     cli_catalogue.add_commands(sub)
+    cli_study.add_commands(sub)
     return ap
 
 

@@ -1,0 +1,117 @@
+"""Design studies on the twin: identical results serially, on warm local processes and on
+a Dask LocalCluster bound to 127.0.0.1; failed cases recorded; interrupted studies
+resume; bad specs refused with file, key and reason."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pyarrow.parquet as pq
+import pytest
+
+from analysis import study as st
+from analysis.study import StudyError, load_study, parse_study, run_study
+
+SMALL = {"study": {"name": "small", "method": "lhs", "samples": 12, "seed": 3,
+                   "duration_s": 0.06},
+         "vary": [{"name": "prv.c", "normal": [1.0, 0.02]},
+                  {"name": "q20_lpm", "range": [5.0, 12.0]}],
+         "limits": {"p2v_max_bar": 55.0}}
+
+
+def table(path):
+    return pq.read_table(path / "study.parquet").to_pylist()
+
+
+def test_serial_processes_and_dask_give_bitwise_the_same_study(tmp_path):
+    from distributed import LocalCluster
+
+    s = parse_study(SMALL, "small.toml")
+    run_study(s, tmp_path / "serial")
+    run_study(s, tmp_path / "procs", workers=2)
+    with LocalCluster(protocol="tcp://", host="127.0.0.1", n_workers=1, processes=False,
+                      threads_per_worker=2, dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        run_study(s, tmp_path / "dask", dask=cluster.scheduler_address)
+    a, b, c = (table(tmp_path / d) for d in ("serial", "procs", "dask"))
+    assert len(a) == 12 and a == b == c
+    assert all(r["status"] == "ok" for r in a)
+
+
+def test_outputs_name_their_method_units_and_limits(tmp_path):
+    s = parse_study(SMALL, "small.toml")
+    run_study(s, tmp_path)
+    meta = json.loads(pq.read_schema(tmp_path / "study.parquet").metadata[b"prvbench.study"])
+    assert meta["method"] == "lhs" and meta["units"]["p2v_max_bar"] == "bar"
+    page = (tmp_path / "index.html").read_text()
+    assert "standardised regression coefficients" in page and "R&sup2;" in page
+    assert "p2v_max_bar &gt; 55:" in page
+
+
+def test_a_failed_case_is_recorded_and_the_study_goes_on(tmp_path):
+    spec = {"study": {"name": "bad", "method": "grid", "duration_s": 0.05},
+            "grid": [{"p20_bar": [20.0, 95.0]}]}        # 95 bar > p10: no operating point
+    rows = run_study(parse_study(spec, "bad.toml"), tmp_path)
+    assert [r["status"] for r in rows] == ["ok", "failed"]
+    assert rows[1]["message"] and rows[1]["p2v_max_bar"] is None
+
+
+def test_an_interrupted_study_resumes_without_recomputing(tmp_path, monkeypatch):
+    s = parse_study(SMALL, "small.toml")
+    first = run_study(s, tmp_path)
+    lines = (tmp_path / "cases.jsonl").read_text().splitlines()
+    (tmp_path / "cases.jsonl").write_text("\n".join(lines[:5]) + "\n" + lines[5][:20])
+    calls = []
+    real = st.run_case
+    monkeypatch.setattr(st, "run_case", lambda i, d: calls.append(i) or real(i, d))
+    again = run_study(s, tmp_path)
+    assert len(calls) == 12 - 5            # the cut line is redone, the five kept
+    assert again == first
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    (lambda d: d["vary"][0].update(name="prv.rd"), "vary[0].name: 'prv.rd' is not a case key "
+                                                   "or a twin parameter"),
+    (lambda d: d["vary"][1].update(range=[12.0, 5.0]), "vary[1].range: empty range"),
+    (lambda d: d["study"].update(samples=10**6), "study.samples: must be <= 20000"),
+    (lambda d: d["limits"].update(p2v_max_ba=3), "limits.p2v_max_ba: unknown key; did "
+                                                  "you mean 'p2v_max_bar'?"),
+])
+def test_bad_specs_are_refused_with_file_key_and_reason(edit, expected):
+    import copy
+
+    d = copy.deepcopy(SMALL)
+    edit(d)
+    with pytest.raises(StudyError) as e:
+        parse_study(d, "spec.toml")
+    assert str(e.value).startswith("spec.toml: ") and expected in str(e.value)
+
+
+def test_cli_runs_a_shipped_study_and_refuses_a_bad_one(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "study", "tolerance", "-o",
+                        str(tmp_path / "tol")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "tolerance: 256 cases (256 ok" in r.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[study]\nname = "x"\nmethod = "grid"\n[[grid]]\nvolume = [1.0]\n')
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "study", str(bad), "-o",
+                        str(tmp_path / "b")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "grid[0].volume: 'volume' is not a case key" in r.stderr
+
+
+def test_fig4_remedies_shows_the_papers_conclusion():
+    """A slower close and a lower flow before the knock lower the peak, at every V."""
+    s = load_study("fig4-remedies")
+    s = replace(s, duration_s=0.06)
+    rows = [dict(c, **st.run_case(c, s.duration_s)) for c in s.cases]
+    for v in (105.0, 250.0, 700.0):
+        by_t1 = sorted((r for r in rows if r["volume_cm3"] == v and r["q20_lpm"] == 10.0
+                        and r["prv.r_d"] == 1.0), key=lambda r: r["t1_ms"])
+        peaks = [r["p2v_max_bar"] for r in by_t1]
+        assert peaks[0] > peaks[-1] + 5.0, (v, peaks)
+        by_q = sorted((r for r in rows if r["volume_cm3"] == v and r["t1_ms"] == 3.0
+                       and r["prv.r_d"] == 1.0), key=lambda r: r["q20_lpm"])
+        assert by_q[0]["p2v_max_bar"] < by_q[-1]["p2v_max_bar"] - 10.0
