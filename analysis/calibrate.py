@@ -24,7 +24,7 @@ from recordings import open as open_recording
 from sim import Case, FastSolver, Parameters, prepare
 from sim.fit_paper import FIT_BOUNDS
 from sim.parameters import write_fitted_values
-from sim.simulate import signals_from
+from sim.simulation import signals_from
 
 DEFAULT_PARAMS = ("fluid.K", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b")
 GRID_HZ = 10000.0   # every sample of a 10 kS/s rig; higher rates are decimated

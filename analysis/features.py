@@ -1,8 +1,11 @@
 """Transient features of one knock, computed robustly on measured (noisy) signals.
 
-Signals are low-pass filtered with a zero-phase Butterworth before any extremum or
-crossing is taken, so a feature never rests on a single noisy sample. Times are from
-the knock (t = 0). Units are in the names.
+Signals are low-pass filtered with a zero-phase 4th-order Butterworth response before any
+extremum or crossing is taken, so a feature never rests on a single noisy sample. Times
+are from the knock (t = 0). Units are in the names. The filter is applied in the
+frequency domain (|H|^2 of the Butterworth, as a forward-backward pass gives, on an
+odd-reflected extension of the signal): numpy only, within a few mbar of scipy's
+sosfiltfilt, and it spares every report the import of scipy.signal (a second).
 """
 
 from __future__ import annotations
@@ -10,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from analysis.feature_specs import FEATURES, UNITS, FeatureSpec
 from sim.features import crossing_time, relief_episode, settling_time
@@ -26,12 +28,20 @@ P1_SWING_AVERAGE_S = 0.002
 __all__ = ["FEATURES", "UNITS", "FeatureSpec", "aggregate", "knock_features", "lowpass"]
 
 
-def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float = FILTER_HZ) -> np.ndarray:
-    """Zero-phase 4th-order Butterworth; returned unchanged if the rate is too low."""
-    if len(y) < 30 or cutoff_hz >= 0.45 * rate_hz:
-        return np.asarray(y, dtype=float)
-    sos = butter(4, cutoff_hz, fs=rate_hz, output="sos")
-    return sosfiltfilt(sos, np.asarray(y, dtype=float))
+def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float = FILTER_HZ,
+            order: int = 4) -> np.ndarray:
+    """Zero-phase low-pass with the magnitude of a forward-backward Butterworth of
+    ``order``; returned unchanged if the rate is too low."""
+    y = np.asarray(y, dtype=float)
+    n = len(y)
+    if n < 30 or cutoff_hz >= 0.45 * rate_hz:
+        return y
+    pad = min(n - 1, round(3 * rate_hz / cutoff_hz))     # edges: odd reflection
+    ext = np.concatenate([2 * y[0] - y[pad:0:-1], y, 2 * y[-1] - y[-2:-pad - 2:-1]])
+    nfft = 1 << (len(ext) - 1).bit_length()
+    f = np.fft.rfftfreq(nfft, 1.0 / rate_hz)
+    h2 = 1.0 / (1.0 + (f / cutoff_hz) ** (2 * order))
+    return np.fft.irfft(np.fft.rfft(ext, nfft) * h2, nfft)[pad:pad + n]
 
 
 def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,

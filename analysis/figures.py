@@ -11,10 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure  # no pyplot: no GUI backend, a faster import
 
 from analysis.knock import KnockAnalysis
 
@@ -30,19 +28,22 @@ SIGNALS = (("p2v_bar", "p2V", 0, COLORS[0]), ("p1_bar", "p1", 1, COLORS[1]),
 PANELS = ("p2V (bar)", "p1 (bar)", "displacement (mm)")
 
 
+def figure(**kw) -> Figure:
+    """A figure drawn straight to Agg (no pyplot state to leak between figures)."""
+    return Figure(layout="constrained", **kw)
+
+
 def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
 def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
     """p2V, p1 and the spool displacements on three panels: repetitions overlaid,
     the twin dashed on top."""
-    with plt.rc_context(FONT):
-        fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True,
-                                 gridspec_kw={"height_ratios": [3, 2, 2]},
-                                 layout="constrained")
+    with matplotlib.rc_context(FONT):
+        fig = figure(figsize=(10, 8.5))
+        axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2, 2]})
         for i, k in enumerate(knocks):
             for name, label, panel, color in SIGNALS:
                 ax = axes[panel]
@@ -77,8 +78,9 @@ def _mean_trace(knocks: list[KnockAnalysis], name: str, twin: bool = False):
 def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Path,
                    label=lambda cid, ks: cid) -> Path:
     """Mean p2V of each case, measured solid and twin dashed in the same colour."""
-    with plt.rc_context(FONT):
-        fig, ax = plt.subplots(figsize=(10, 5), layout="constrained")
+    with matplotlib.rc_context(FONT):
+        fig = figure(figsize=(10, 5))
+        ax = fig.subplots()
         for i, (cid, ks) in enumerate(groups.items()):
             m = _mean_trace(ks, "p2v_bar")
             tw = _mean_trace(ks, "p2v_bar", twin=True)

@@ -27,10 +27,7 @@ def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path)
     """(html, summary dict) of the valve's history; empty html if it has no history."""
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from analysis.figures import COLORS, DPI, FONT
+    from analysis.figures import COLORS, DPI, FONT, figure
 
     ser = series(cat, valve)
     if not ser:
@@ -46,9 +43,9 @@ def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path)
     cases = sorted({c for c, _ in ser})
     rows, summary = [], {"valve": valve, "valve_type": vtype, "signals": [
         s.line() for s in signals], "features": {}}
-    with plt.rc_context(FONT):
-        fig, axes = plt.subplots(len(HEADLINE), 1, figsize=(10, 2.0 * len(HEADLINE)),
-                                 sharex=True, layout="constrained")
+    with matplotlib.rc_context(FONT):
+        fig = figure(figsize=(10, 2.0 * len(HEADLINE)))
+        axes = fig.subplots(len(HEADLINE), 1, sharex=True)
         for ax, f in zip(axes, HEADLINE, strict=True):
             for k, case in enumerate(cases):
                 s = ser.get((case, f))
@@ -84,7 +81,6 @@ def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path)
         axes[0].set_title(f"History of valve {valve} ({vtype})")
         path = figs / "history.png"
         fig.savefig(path, dpi=DPI)
-        plt.close(fig)
 
     def fmt(v, unit=""):
         return "&ndash;" if v is None else f"{v:.4g}{unit}"

@@ -26,23 +26,21 @@ def _label(name: str) -> str:
 def write_study_report(study: Study, rows: list[dict], out: Path) -> Path:
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from analysis.figures import COLORS, DPI, FONT
+    from analysis.figures import COLORS, DPI, FONT, figure
     from analysis.report import _img
 
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     parts: list[str] = []
-    with plt.rc_context(FONT):
+    with matplotlib.rc_context(FONT):
         blocks = study.blocks or [list(range(len(rows)))]
         for b, idx in enumerate(blocks):
             rs = [rows[i] for i in idx if rows[i]["status"] == "ok"]
             varied = [k for k in study.inputs if len({rows[i].get(k) for i in idx}) > 1]
             if not rs or not varied:
                 continue
-            fig, axes = plt.subplots(2, 2, figsize=(10, 7), layout="constrained")
+            fig = figure(figsize=(10, 7))
+            axes = fig.subplots(2, 2)
             x_key = varied[-1] if study.method == "grid" else varied[0]
             groups = varied[0] if study.method == "grid" and len(varied) > 1 else None
             for ax, m in zip(axes.flat, SHOWN, strict=True):
@@ -66,18 +64,18 @@ def write_study_report(study: Study, rows: list[dict], out: Path) -> Path:
             fig.suptitle(title)
             p = figs / f"block_{b + 1}.png"
             fig.savefig(p, dpi=DPI)
-            plt.close(fig)
             parts.append(f"<h2>{html.escape(title)}: metrics over {html.escape(x_key)}</h2>"
                          + _img(p, title))
-            trade = _tradeoff(plt, rs, x_key, figs / f"tradeoff_{b + 1}.png", DPI)
+            trade = _tradeoff(rs, x_key, figs / f"tradeoff_{b + 1}.png", DPI)
             if trade is not None:
                 parts.append("<h3>Trade-off: peak against settling time</h3>"
                              + _img(trade, "trade-off"))
-            heat = _heatmap(plt, study, rs, varied, figs / f"heat_{b + 1}.png", DPI)
+            heat = _heatmap(study, rs, varied, figs / f"heat_{b + 1}.png", DPI)
             if heat is not None:
                 parts.append(_img(heat, "heat map"))
         if study.method != "grid":
-            fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), layout="constrained")
+            fig = figure(figsize=(10, 3.5))
+            axes = fig.subplots(1, 2)
             ok = [r for r in rows if r["status"] == "ok"]
             for ax, m in zip(axes, ("p2v_max_bar", "settled_s"), strict=True):
                 ax.hist([r[m] for r in ok if r[m] is not None], bins=30, color=COLORS[0])
@@ -88,7 +86,6 @@ def write_study_report(study: Study, rows: list[dict], out: Path) -> Path:
                 ax.set_ylabel("cases")
             p = figs / "distributions.png"
             fig.savefig(p, dpi=DPI)
-            plt.close(fig)
             parts.append("<h2>Distributions</h2>" + _img(p, "distributions"))
     sens = sensitivity(rows, study.inputs)
     head = "".join(f"<th>{html.escape(k)}</th>" for k in study.inputs)
@@ -123,11 +120,14 @@ or diverged; each case from its own steady state, {study.duration_s:g} s after t
     return index
 
 
-def _tradeoff(plt, rs, x_key, path: Path, dpi) -> Path | None:
+def _tradeoff(rs, x_key, path: Path, dpi) -> Path | None:
     """Where a block sweeps a valve parameter (r_d): the peak against the settling time."""
     if "." not in x_key:
         return None
-    fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    from analysis.figures import figure
+
+    fig = figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     sel = sorted(rs, key=lambda r: r[x_key])
     ax.plot([r["settled_s"] * 1e3 for r in sel], [r["p2v_max_bar"] for r in sel], "o-")
     for r in sel:
@@ -137,11 +137,10 @@ def _tradeoff(plt, rs, x_key, path: Path, dpi) -> Path | None:
     ax.set_title(f"{x_key} factor: lower peak against longer settling")
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return path
 
 
-def _heatmap(plt, study: Study, rs, varied, path: Path, dpi) -> Path | None:
+def _heatmap(study: Study, rs, varied, path: Path, dpi) -> Path | None:
     if study.method != "grid" or len(varied) != 2:
         return None
     a, b = varied
@@ -151,7 +150,10 @@ def _heatmap(plt, study: Study, rs, varied, path: Path, dpi) -> Path | None:
     grid = np.full((len(ys), len(xs)), np.nan)
     for r in rs:
         grid[ys.index(r[a]), xs.index(r[b])] = r["p2v_max_bar"]
-    fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    from analysis.figures import figure
+
+    fig = figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
     ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
     ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
@@ -159,7 +161,6 @@ def _heatmap(plt, study: Study, rs, varied, path: Path, dpi) -> Path | None:
     ax.set_ylabel(_label(a))
     fig.colorbar(im, label="p2V,max (bar)")
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return path
 
 

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rich.table import Table
-
 from bench.cli_common import add_output, error, wide_console
 
 
@@ -75,6 +73,8 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
     from analysis.calibrate import DEFAULT_PARAMS, calibrate, write_calibrated
     from prvbench.files import ensure_writable_file
     from recordings.errors import require_mcap_file

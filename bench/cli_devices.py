@@ -5,12 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rich.table import Table
-
 from bench.cli_common import error, wide_console
-from drivers.config import load_rig_config
-from drivers.devices import check_all
-from drivers.errors import ConfigError
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -21,6 +16,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def run_devices(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from drivers.config import load_rig_config
+    from drivers.devices import check_all
+    from drivers.errors import ConfigError
+
     try:
         cfg = load_rig_config(args.rig)
     except ConfigError as e:

@@ -6,12 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
-from rich.table import Table
-
 from bench.cli_common import add_output, error, wide_console
 from prvbench.files import ensure_writable_dir, ensure_writable_file
-from recordings import RecordingError, check, recover
-from recordings import open as open_recording
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -44,6 +40,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def run_info(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from recordings import RecordingError, open_recording
     try:
         rec = open_recording(args.file)
         counts = rec.message_counts()
@@ -75,6 +74,7 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
+    from recordings import RecordingError, check
     try:
         rep = check(args.file)
     except RecordingError as e:
@@ -84,6 +84,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_recover(args: argparse.Namespace) -> int:
+    from recordings import RecordingError, open_recording, recover
     try:
         ensure_writable_file(args.out)
         rep = recover(args.file, args.out)
@@ -98,6 +99,7 @@ def run_recover(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from recordings import RecordingError, open_recording
     from recordings.export import export_can, export_tables
 
     try:
@@ -117,6 +119,7 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from recordings import RecordingError, open_recording
     from recordings.rerun_export import serve, stop_serving, to_rrd
 
     try:

@@ -5,15 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-from rich.console import Console
-from rich.table import Table
-
 from bench.cli_common import add_output, error, wide_console
-from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
-from sim.acceptance import case_features, headline_rows, informational_rows
-from sim.features import knock_features
-from sim.paper import REFERENCE_CASE, paper_values
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -57,6 +49,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
+    from sim.features import knock_features
+    from sim.paper import REFERENCE_CASE, paper_values
+
     console = wide_console(132)
     try:
         params = load_parameters(args.params)
@@ -106,7 +104,11 @@ def run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_paper_table(console: Console, params, solver: str) -> int:
+def _print_paper_table(console, params, solver: str) -> int:
+    from rich.table import Table
+
+    from sim.acceptance import case_features, headline_rows, informational_rows
+
     feats = case_features(params, solver=solver)
     rows = headline_rows(feats)
     t = Table(title=f"Twin vs paper: headline table H1-H13 ({solver} solver)")
@@ -125,6 +127,7 @@ def _print_paper_table(console: Console, params, solver: str) -> int:
 
 
 def run_fit_paper(args: argparse.Namespace) -> int:
+    from sim import load_parameters
     from sim.fit_paper import DE_ITERATIONS, fit_paper, write_fitted
     from sim.parameters import default_parameter_path
 
@@ -151,7 +154,10 @@ def run_fit_paper(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_identifiability(console: Console, params, names: tuple[str, ...]) -> None:
+def _print_identifiability(console, params, names: tuple[str, ...]) -> None:
+    import numpy as np
+    from rich.table import Table
+
     from sim.fit_paper import identifiability
 
     idf = identifiability(params, names)

@@ -18,7 +18,7 @@ import numpy as np
 from analysis.compare import residual
 from recordings import Recorder
 from sim import Case, FastSolver, Parameters, prepare
-from sim.simulate import SIGNALS, signals_from
+from sim.simulation import SIGNALS, signals_from
 
 TWIN_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
 # sink(signal, t_s, prediction, residual): the live view

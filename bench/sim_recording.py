@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from recordings import Recorder
-from sim.simulate import SimResult
+from sim.simulation import SimResult
 
 TWIN_CHANNELS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm", "p2_bar", "p3_bar", "q2_lpm",
                  "q_rv_lpm", "q_d_lpm")

@@ -37,7 +37,7 @@ from scipy.signal import bilinear, lfilter, lfilter_zi
 
 from drivers.config import FaultConfig, RigConfig
 from sim import Case, FastSolver, Parameters, load_parameters, prepare
-from sim.simulate import signals_from
+from sim.simulation import signals_from
 
 PERTURBED = ("fluid.K", "prv.m", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b", "prv.theta2")
 RISE_TAU_S = 0.02

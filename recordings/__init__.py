@@ -9,8 +9,9 @@ Public surface:
 
 from recordings.errors import RecordingError
 from recordings.reader import Channel, Event, Recording, open
+from recordings.reader import open as open_recording
 from recordings.recovery import CheckReport, check, recover
 from recordings.writer import ChannelHandle, Recorder
 
 __all__ = ["Channel", "ChannelHandle", "CheckReport", "Event", "Recorder", "Recording",
-           "RecordingError", "check", "open", "recover"]
+           "RecordingError", "check", "open", "open_recording", "recover"]

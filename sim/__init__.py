@@ -1,6 +1,7 @@
 """The digital twin of the Fig.2 bench (paper.md section 3, MODEL-NOTES.md).
 
-Public surface:
+Public surface (imported on first use: ``import sim.features`` costs numpy only, while
+the solvers bring numba and scipy):
     load_parameters, Parameters, ParameterError   the documented parameter file
     Case                                          scenario overrides of one run
     simulate, SimResult                           one knock, arrays with units
@@ -10,15 +11,24 @@ Public surface:
     paper_table                                   the H1-H13 acceptance table
 """
 
-from sim.acceptance import paper_table
-from sim.case import Case
-from sim.parameters import ParameterError, Parameters, load_parameters
-from sim.simulate import SimResult, prepare, simulate
-from sim.solvers import FastSolver, ReferenceSolver
-from sim.steady_state import SteadyState, SteadyStateError, solve_steady_state
+from __future__ import annotations
 
-__all__ = [
-    "Case", "FastSolver", "ParameterError", "Parameters", "ReferenceSolver", "SimResult",
-    "SteadyState", "SteadyStateError", "load_parameters", "paper_table", "prepare",
-    "simulate", "solve_steady_state",
-]
+import importlib
+
+_EXPORTS = {
+    "paper_table": "sim.acceptance", "Case": "sim.case",
+    "ParameterError": "sim.parameters", "Parameters": "sim.parameters",
+    "load_parameters": "sim.parameters", "SimResult": "sim.simulation",
+    "prepare": "sim.simulation", "simulate": "sim.simulation", "FastSolver": "sim.solvers",
+    "ReferenceSolver": "sim.solvers", "SteadyState": "sim.steady_state",
+    "SteadyStateError": "sim.steady_state", "solve_steady_state": "sim.steady_state",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'sim' has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)

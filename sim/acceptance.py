@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from sim.case import Case
 from sim.features import decay_time, knock_features
 from sim.parameters import Parameters, load_parameters
-from sim.simulate import simulate
+from sim.simulation import simulate
 
 DURATION_S = 0.15       # after the knock; settling (~35 ms) is long done
 TWO_WAY_DURATION_S = 1.6

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 from sim.case import Case
 from sim.features import knock_features
 from sim.parameters import Parameters
-from sim.simulate import prepare, signals_from
+from sim.simulation import prepare, signals_from
 from sim.solvers.fast import FastSolver
 
 HORIZON_S = 0.15

@@ -13,7 +13,7 @@ from sim import Case, simulate
 from sim import circuit as c
 from sim.acceptance import case_features, headline_rows, two_way_compliance
 from sim.features import relief_episode, settling_time
-from sim.simulate import prepare
+from sim.simulation import prepare
 
 FIG_CASES = {"V105_q10": Case(volume_cm3=105, q20_lpm=10),
              "V250_q10": Case(volume_cm3=250, q20_lpm=10),

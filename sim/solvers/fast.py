@@ -178,7 +178,7 @@ def warm_up() -> None:
     global _warm
     if _warm:
         return
-    from sim.simulate import prepare
+    from sim.simulation import prepare
 
     _, ss, p, u = prepare()
     s = FastSolver(p, ss.y, u, 0.0, 10_000.0)
