@@ -12,6 +12,7 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure  # no pyplot: no GUI backend, a faster import
 
 from analysis.knock import KnockAnalysis
@@ -26,15 +27,28 @@ SIGNALS = (("p2v_bar", "p2V", 0, COLORS[0]), ("p1_bar", "p1", 1, COLORS[1]),
            ("x_mm", "x (PRV spool)", 2, COLORS[2]), ("x_rv_mm", "x_rv (relief valve)", 2,
                                                      COLORS[3]))
 PANELS = ("p2V (bar)", "p1 (bar)", "displacement (mm)")
+# fixed margins (fractions of the figure) for 10 in wide figures with 11 pt labels
+CASE_MARGINS = {"left": 0.075, "right": 0.985, "top": 0.955, "bottom": 0.065, "hspace": 0.1}
+OVERLAY_MARGINS = {"left": 0.075, "right": 0.985, "top": 0.92, "bottom": 0.11}
 
 
-def figure(**kw) -> Figure:
-    """A figure drawn straight to Agg (no pyplot state to leak between figures)."""
-    return Figure(layout="constrained", **kw)
+def figure(*, margins: dict | None = None, **kw) -> Figure:
+    """A figure drawn straight to Agg (no pyplot state to leak between figures).
+
+    With ``margins`` (``subplots_adjust`` fractions) the layout is fixed instead of
+    constrained: constrained layout measures every tick label's extent and was half the
+    report's rendering time, so the report's own figures, whose labels are known, use
+    fixed margins."""
+    if margins is None:
+        return Figure(layout="constrained", **kw)
+    fig = Figure(**kw)
+    fig.subplots_adjust(**margins)
+    return fig
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
+    # zlib level 1: a third of the PNG time for files ~10 % larger
+    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
     return path
 
 
@@ -42,19 +56,24 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
     """p2V, p1 and the spool displacements on three panels: repetitions overlaid,
     the twin dashed on top."""
     with matplotlib.rc_context(FONT):
-        fig = figure(figsize=(10, 8.5))
+        fig = figure(figsize=(10, 8.5), margins=CASE_MARGINS)
         axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2, 2]})
-        for i, k in enumerate(knocks):
-            for name, label, panel, color in SIGNALS:
-                ax = axes[panel]
-                if name in k.traces:
-                    t, y = k.traces[name]
-                    ax.plot(t * 1e3, y, color=color, lw=1.2, alpha=0.8,
-                            label=f"{label} measured" if i == 0 else None)
-                if name in k.twin_traces:
-                    t, y = k.twin_traces[name]
-                    style = dict(TWIN_STYLE, color="black" if name != "x_rv_mm" else "dimgrey")
-                    ax.plot(t * 1e3, y, **style, label=f"{label} twin" if i == 0 else None)
+        # one collection per signal and kind, not a line per repetition: a case of 30
+        # knocks is 8 artists, not 240 (half the drawing time)
+        for name, label, panel, color in SIGNALS:
+            ax = axes[panel]
+            meas = [_ms(k.traces[name]) for k in knocks if name in k.traces]
+            twin = [_ms(k.twin_traces[name]) for k in knocks if name in k.twin_traces]
+            if meas:
+                ax.add_collection(LineCollection(meas, colors=color, linewidths=1.2,
+                                                 alpha=0.8, label=f"{label} measured"))
+            if twin:
+                style = dict(TWIN_STYLE, color="black" if name != "x_rv_mm" else "dimgrey")
+                ax.add_collection(LineCollection(
+                    twin, colors=style["color"], linestyles=[style["ls"]],
+                    linewidths=style["lw"], zorder=style["zorder"], label=f"{label} twin"))
+        for ax in axes:
+            ax.autoscale_view()
         for ax, ylabel in zip(axes, PANELS, strict=True):
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
@@ -62,8 +81,14 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
                 ax.legend(loc="upper right", ncols=2)
         axes[-1].set_xlabel("t from the knock (ms)")
         axes[0].set_title(f"Case {case_id}: {len(knocks)} knock(s), measured (colour) vs "
-                          "twin (black dashed)")
+                          "twin (black dashed)", y=1.0)  # fixed y: no title auto-layout
         return _save(fig, path)
+
+
+def _ms(trace: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """A trace as an (n, 2) polyline with time in ms."""
+    t, y = trace
+    return np.column_stack((t * 1e3, y))
 
 
 def _mean_trace(knocks: list[KnockAnalysis], name: str, twin: bool = False):
@@ -76,23 +101,24 @@ def _mean_trace(knocks: list[KnockAnalysis], name: str, twin: bool = False):
 
 
 def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Path,
-                   label=lambda cid, ks: cid) -> Path:
+                   labels: dict[str, str] | None = None) -> Path:
     """Mean p2V of each case, measured solid and twin dashed in the same colour."""
+    labels = labels or {}
     with matplotlib.rc_context(FONT):
-        fig = figure(figsize=(10, 5))
+        fig = figure(figsize=(10, 5), margins=OVERLAY_MARGINS)
         ax = fig.subplots()
         for i, (cid, ks) in enumerate(groups.items()):
             m = _mean_trace(ks, "p2v_bar")
             tw = _mean_trace(ks, "p2v_bar", twin=True)
             c = COLORS[i % len(COLORS)]
             if m is not None:
-                ax.plot(m[0] * 1e3, m[1], color=c, lw=1.6, label=f"{label(cid, ks)} measured")
+                ax.plot(m[0] * 1e3, m[1], color=c, lw=1.6, label=f"{labels.get(cid, cid)} measured")
             if tw is not None:
                 ax.plot(tw[0] * 1e3, tw[1], color=c, lw=1.4, ls=(0, (4, 2)), zorder=5,
-                        label=f"{label(cid, ks)} twin")
+                        label=f"{labels.get(cid, cid)} twin")
         ax.set_xlabel("t from the knock (ms)")
         ax.set_ylabel("p2V (bar)")
-        ax.set_title(title)
+        ax.set_title(title, y=1.0)
         ax.grid(alpha=0.3)
         ax.legend(ncols=2)
         return _save(fig, path)

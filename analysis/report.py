@@ -7,27 +7,29 @@ from the plan given, else from the run record (``run.json``) in a source folder,
 from the recordings' own metadata, so a run an interlock stopped is reported as such
 even when only its recordings are at hand.
 
-Recordings are analysed in parallel on local processes (``workers``) or on an existing
-Dask cluster (``dask="tcp://host:port"``).
+Recordings are analysed, and figures drawn, on warm local processes (``workers``; 0:
+one per core, up to 4; ``analysis.pool`` uses them only for a batch that pays for them)
+or analysed on an existing Dask cluster (``dask="tcp://host:port"``).
 """
 
 from __future__ import annotations
 
 import base64
 import datetime as dt
+import functools
 import html
 import itertools
 import json
 import math
+import os
 from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 from analysis.feature_specs import FEATURES, UNITS
 from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
+from analysis.pool import parallel_map, run_tasks
 from analysis.verdict import MEANING, Judgement, Verdict, judge, run_end
 from prvbench.errors import PrvbenchError
 from prvbench.files import ensure_writable_dir
@@ -36,6 +38,7 @@ from sim.paper import paper_note, paper_values
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
                 "t_relief_end_s", "x_max_mm", "p1_swing_bar")
 RUN_RECORD = "run.json"
+AUTO_WORKERS_MAX = 4
 DASK_CONNECT_TIMEOUT_S = 8.0
 
 
@@ -67,7 +70,7 @@ class DaskUnavailableError(PrvbenchError):
     """The Dask scheduler named by ``--dask`` cannot be reached."""
 
 
-def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 1,
+def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 0,
                 dask: str | None = None) -> list[KnockAnalysis]:
     if dask:
         try:
@@ -85,11 +88,16 @@ def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int 
             futs = client.map(analyse, [str(p) for p in paths], tolerances=tolerances,
                               pure=False)
             return client.gather(futs)
-    if workers > 1 and len(paths) > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as ex:
-            return list(ex.map(analyse, [str(p) for p in paths],
-                               [tolerances] * len(paths)))
-    return [analyse(p, tolerances) for p in paths]
+    return parallel_map(functools.partial(analyse, tolerances=tolerances),
+                        [str(p) for p in paths], resolve_workers(workers),
+                        fork_only=workers == 0)
+
+
+def resolve_workers(workers: int) -> int:
+    """``workers`` as asked; 0 means one per core, up to ``AUTO_WORKERS_MAX``."""
+    if workers < 0:
+        raise ValueError(f"workers must be >= 0 (0: one per core), not {workers}")
+    return workers or min(AUTO_WORKERS_MAX, os.cpu_count() or 1)
 
 
 def _fmt(v, unit: str = "") -> str:
@@ -143,7 +151,7 @@ def _tolerance_table(tol: dict) -> str:
             f"(|measured &minus; twin|)</th></tr>{rows}</table>")
 
 
-def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
+def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 0,
                  dask: str | None = None, tolerances: dict | None = None,
                  end: Judgement | None = None, history=None) -> Path:
     """Analyse ``sources`` (files or folders), write the report, return index.html.
@@ -178,6 +186,27 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
     events = [{"recording": a.path, **e} for a in results for e in a.events
               if e["kind"] != "safe_state"]
 
+    # every figure first, drawn together (in parallel when it pays), then the HTML
+    drawings: list[tuple] = [(case_figure, (cid, groups[cid], figs / f"case_{cid}.png"), {})
+                             for cid in case_ids]
+    cross = []
+    # Fig.4: every volume at q20 = 10 l/min; Fig.6: both flows at V = 105 cm3.
+    for name, key, value, title, label in (
+            ("fig4_volumes", "q20_lpm", 10.0,
+             "Fig.4: p2V after the knock for each volume V (q20 = 10 l/min)",
+             lambda ks: f"V = {ks[0].case.get('volume_cm3'):g} cm3"),
+            ("fig6_flow", "volume_cm3", 105.0,
+             "Fig.6: p2V after the knock at q20 = 10 and 5 l/min (V = 105 cm3)",
+             lambda ks: f"q20 = {ks[0].case.get('q20_lpm'):g} l/min")):
+        sel = {cid: ks for cid, ks in groups.items()
+               if float(ks[0].case.get(key) or 0) == value}
+        if len(sel) >= 2:
+            f = figs / f"{name}.png"
+            drawings.append((overlay_figure, (sel, title, f),
+                             {"labels": {cid: label(ks) for cid, ks in sel.items()}}))
+            cross.append((name, title, f, _cross_reference(name, sel)))
+    run_tasks(drawings, resolve_workers(workers), min_per_worker=2)
+
     cases_json = {}
     sections = []
     for cid in case_ids:
@@ -188,7 +217,7 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
         notes = paper_note(case.get("volume_cm3"), case.get("q20_lpm"))
         meas = aggregate([k.features for k in ks])
         twin = aggregate([k.twin_features for k in ks if k.twin_features])
-        fig = case_figure(cid, ks, figs / f"case_{cid}.png")
+        fig = figs / f"case_{cid}.png"
         cmp = {}
         for name in CMP_FEATURES:
             errs = [k.feature_errors.get(name, {}) for k in ks]
@@ -242,21 +271,6 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 1,
             "<th>paper (reference value, not a pass criterion)</th></tr>"
             + "".join(rows) + "</table></section>")
 
-    cross = []
-    # Fig.4: every volume at q20 = 10 l/min; Fig.6: both flows at V = 105 cm3.
-    for name, key, value, title, label in (
-            ("fig4_volumes", "q20_lpm", 10.0,
-             "Fig.4: p2V after the knock for each volume V (q20 = 10 l/min)",
-             lambda ks: f"V = {ks[0].case.get('volume_cm3'):g} cm3"),
-            ("fig6_flow", "volume_cm3", 105.0,
-             "Fig.6: p2V after the knock at q20 = 10 and 5 l/min (V = 105 cm3)",
-             lambda ks: f"q20 = {ks[0].case.get('q20_lpm'):g} l/min")):
-        sel = {cid: ks for cid, ks in groups.items()
-               if float(ks[0].case.get(key) or 0) == value}
-        if len(sel) >= 2:
-            f = overlay_figure(sel, title, figs / f"{name}.png",
-                               label=lambda cid, ks, lab=label: lab(ks))
-            cross.append((name, title, f, _cross_reference(name, sel)))
 
     from prvbench import version
 

@@ -17,8 +17,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                required=True)
     r.add_argument("--plan", default=None, help="plan (name or TOML) for case order and "
                                                 "tolerances (default: from the recordings)")
-    r.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="analyse recordings on N local processes")
+    r.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="analyse recordings and draw figures on N local processes "
+                        "(default 0: one per core, up to 4; a batch too small to gain "
+                        "runs in one process)")
     r.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
                    help="analyse on an existing Dask cluster")
     r.set_defaults(func=run_report)

@@ -2,8 +2,15 @@
 
     python tests/benchmarks/analysis.py [--json] [--workers N]
 
-report_seconds        prvbench report of the default plan's recordings (12 knocks,
-                      4 cases: analysis, 6 figures, HTML, summary.json)
+report_seconds        prvbench report of the default plan's recordings in process (12
+                      knocks, 4 cases: analysis, 6 figures, HTML, summary.json)
+report_cli_seconds    the same from the command line (`prvbench report DIR -o OUT`,
+                      default workers), start-up and imports included; goal < 2 s
+report_120_seconds_1  report of 120 recordings (the 12, ten times over) on 1 worker
+report_120_seconds_2  ... on 2 workers
+workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6
+report_12_speedup_2   1- vs 2-worker time on the 12 recordings (never below ~1: a small
+                      batch is not slower than serial)
 calibration_seconds   6 parameters fitted to 3 recordings (one knock per Fig.4 volume)
 The recordings are made first on the simulated rig at full speed (not timed).
 """
@@ -12,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -39,11 +48,35 @@ def main() -> int:
         t = time.perf_counter()
         write_report(r.recordings, Path(tmp) / "report", plan=plan, workers=args.workers)
         report_s = time.perf_counter() - t
+        exe = Path(sys.executable).with_name("prvbench")
+        cli = [str(exe) if exe.exists() else "prvbench", "report", str(Path(tmp) / "rec"),
+               "-o"]
+        cli_s = []
+        for i in range(3):                # best of 3: the figure a user waits for
+            t = time.perf_counter()
+            subprocess.run([*cli, str(Path(tmp) / f"cli{i}")], check=True,
+                           capture_output=True)
+            cli_s.append(time.perf_counter() - t)
+        many = Path(tmp) / "many"
+        many.mkdir()
+        for i in range(10):
+            for rec in r.recordings:
+                shutil.copy(rec, many / f"{Path(rec).stem}_copy{i}.mcap")
+        times = {}
+        for n_rec, src in ((12, r.recordings), (120, [many])):
+            for w in (1, 2):
+                t = time.perf_counter()
+                write_report(src, Path(tmp) / f"r{n_rec}_{w}", plan=plan, workers=w)
+                times[n_rec, w] = time.perf_counter() - t
         three = [str(k.recording) for k in r.knocks if k.repetition == 1][:3]
         t = time.perf_counter()
         cal = calibrate(three, DEFAULT_PARAMS)
         cal_s = time.perf_counter() - t
-    res = {"report_seconds": report_s, "calibration_seconds": cal_s,
+    res = {"report_seconds": report_s, "report_cli_seconds": min(cli_s),
+           "report_120_seconds_1": times[120, 1], "report_120_seconds_2": times[120, 2],
+           "workers2_speedup_120": times[120, 1] / times[120, 2],
+           "report_12_speedup_2": times[12, 1] / times[12, 2],
+           "calibration_seconds": cal_s,
            "calibration_nfev": cal.nfev, "recordings": len(r.recordings),
            "workers": args.workers}
     if args.json:
