@@ -76,3 +76,39 @@ def test_repeated_knocks_return_to_the_operating_point(params):
         s.advance(1200)                # 0.6 s open again
     assert np.ptp(peaks) < 0.5e5       # same transient each time (Pa)
     assert s.y[c.P2V] == pytest.approx(20e5, abs=0.3e5)
+
+
+@pytest.mark.parametrize(("volume_cm3", "q20_lpm"), [(105, 10), (105, 5), (250, 10),
+                                                     (700, 10)])
+def test_coarse_steps_keep_the_accuracy_in_every_fig4_fig6_case(params, volume_cm3,
+                                                                q20_lpm):
+    """The issue-14 bound: p2V within 0.1 bar and x within 2 um of Radau, while most
+    samples take the coarse step and the knock runs on the fine one."""
+    from sim import Case, ReferenceSolver
+
+    _, ss, p, u = prepare(Case(volume_cm3=volume_cm3, q20_lpm=q20_lpm), params)
+    runs = {}
+    for cls in (FastSolver, ReferenceSolver):
+        s = cls(p, ss.y, u, -0.01, 10_000.0)
+        s.knock(0.0)
+        runs[cls] = (s, s.advance(2100).y)
+    fast, y = runs[FastSolver]
+    y_ref = runs[ReferenceSolver][1]
+    assert np.max(np.abs(y[:, c.P2V] - y_ref[:, c.P2V])) / 1e5 <= 0.1
+    assert np.max(np.abs(y[:, c.X] - y_ref[:, c.X])) * 1e6 <= 2.0
+    st = fast.stats
+    assert st["coarse_samples"] > st["fine_samples"] > 0.02 * 10_000  # >= 20 ms fine
+    assert st["rejected_samples"] > 0
+
+
+def test_fine_only_equals_a_solver_without_coarse_steps(params):
+    _, ss, p, u = prepare(None, params)
+    a = FastSolver(p, ss.y, u, -0.01, 10_000.0, coarse_max_step=None)
+    a.knock(0.0)
+    ya = a.advance(300).y
+    assert a.stats["coarse_samples"] == 0 and a.coarse_substeps == a.substeps
+    b = FastSolver(p, ss.y, u, -0.01, 10_000.0, tol=1e-30)   # every coarse step rejected
+    b.knock(0.0)
+    yb = b.advance(300).y
+    assert b.stats["coarse_samples"] == 0 and b.stats["rejected_samples"] > 0
+    np.testing.assert_array_equal(ya, yb)
