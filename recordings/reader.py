@@ -41,7 +41,7 @@ class Channel:
     source: str
     unit: str
     rate_hz: float
-    values: np.ndarray                 # float64, in ``unit``
+    values: np.ndarray                 # as recorded (float32), in ``unit``
     sample_index: np.ndarray | None = None  # int64, when the channel has gaps
     first_index: int = 0
 
@@ -57,6 +57,11 @@ class Channel:
 
     def __len__(self) -> int:
         return len(self.values)
+
+    def as_float64(self) -> Channel:
+        """This channel with float64 values (a copy), for arithmetic that needs it."""
+        return Channel(self.name, self.source, self.unit, self.rate_hz,
+                       self.values.astype(np.float64), self.sample_index, self.first_index)
 
 
 @dataclass
@@ -189,13 +194,14 @@ class Recording:
             if blocks:
                 lens = np.array([len(v) for _, v in blocks])
                 starts = np.array([f for f, _ in blocks], dtype=np.int64)
-                val = np.concatenate([v for _, v in blocks]).astype(np.float64)
+                # float32 as stored (a writable copy of the blocks, no cast to float64)
+                val = np.concatenate([v for _, v in blocks]).astype(np.float32, copy=False)
                 if np.any(starts[1:] != starts[:-1] + lens[:-1]):  # gaps: keep every index
                     offs = np.arange(int(lens.sum()), dtype=np.int64) - np.repeat(
                         np.cumsum(lens) - lens, lens)
                     idx = np.repeat(starts, lens) + offs
             else:
-                val = np.empty(0)
+                val = np.empty(0, dtype=np.float32)
             ch = Channel(meta.get("name", topic), meta.get("source", ""),
                          meta.get("unit", ""), rate, val, idx, int(first))
             if t0_s is not None or t1_s is not None:

@@ -1,8 +1,10 @@
 """The recorder: an MCAP writer that never blocks the acquisition loop.
 
-The caller's thread only copies arrays into a queue; a background thread coalesces
-consecutive blocks of a channel (up to MAX_BLOCK_S), encodes them and writes
-zstd-compressed chunks with index and summary (the official mcap Writer).
+The caller's thread only copies arrays into a queue; a background thread collects each
+channel's samples until the chunk closes, then writes them channel by channel (blocks of
+up to MAX_BLOCK_S), so zstd sees each channel's samples contiguously rather than
+interleaved every block (11 % smaller files); zstd-compressed chunks with index and
+summary (the official mcap Writer).
 A chunk is closed every ``flush_every_s`` of data time *or* of wall time, whichever
 comes first, so a killed process loses at most that much. ``close()`` (also from
 ``__exit__``, whatever the exit reason) drains the queue and writes the summary.
@@ -100,8 +102,8 @@ class Recorder:
         self._last_flush_log = self.start_time_ns
         self._last_flush_wall = time.monotonic()
         self._max_log = self.start_time_ns
-        # channel id -> (handle, first index, [arrays]) not yet encoded
-        self._coalesce: dict[int, tuple[ChannelHandle, int, list[np.ndarray], int]] = {}
+        # channel id -> (handle, [[first index, [arrays], n samples], ...]) of this chunk
+        self._pending: dict[int, tuple[ChannelHandle, list[list]]] = {}
         self._thread = threading.Thread(target=self._run, name="prvbench-recorder",
                                         daemon=True)
         self._thread.start()
@@ -251,16 +253,12 @@ class Recorder:
         with self._lock:
             if kind == "block":
                 _, ch, first, v = item
-                limit = max(1, int(MAX_BLOCK_S * ch.rate_hz))
-                pend = self._coalesce.get(ch.id)
-                if pend is not None and (pend[1] + pend[3] != first or pend[3] + len(v) > limit):
-                    self._emit(ch.id)
-                    pend = None
-                if pend is None:
-                    self._coalesce[ch.id] = (ch, first, [v], len(v))
+                segs = self._pending.setdefault(ch.id, (ch, []))[1]
+                if segs and segs[-1][0] + segs[-1][2] == first:   # contiguous: extend
+                    segs[-1][1].append(v)
+                    segs[-1][2] += len(v)
                 else:
-                    pend[2].append(v)
-                    self._coalesce[ch.id] = (ch, pend[1], pend[2], pend[3] + len(v))
+                    segs.append([first, [v], len(v)])
                 t_end = self.start_time_ns + round((first + len(v)) * 1e9 / ch.rate_hz)
                 self._max_log = max(self._max_log, t_end)
                 self.samples_written += len(v)
@@ -274,19 +272,22 @@ class Recorder:
                 self._w.add_metadata(item[1], item[2])
 
     def _emit(self, cid: int) -> None:
-        """Encode and add the coalesced block of channel ``cid`` (split at MAX_BLOCK_S)."""
-        ch, first, parts, _n = self._coalesce.pop(cid)
-        v = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        """Encode and add channel ``cid``'s samples of this chunk (blocks of MAX_BLOCK_S)."""
+        ch, segs = self._pending.pop(cid)
         step = max(1, int(MAX_BLOCK_S * ch.rate_hz))
-        for s in range(0, max(len(v), 1), step):
-            idx = first + s
-            t = self.start_time_ns + round(idx * 1e9 / ch.rate_hz)
-            self._w.add_message(ch.id, t, encode_block(self._headers[ch.id], idx,
-                                                       v[s:s + step]), t)
-            self.messages_written += 1
+        for first, parts, _n in segs:
+            v = parts[0] if len(parts) == 1 else np.concatenate(parts)
+            for s in range(0, max(len(v), 1), step):
+                idx = first + s
+                t = self.start_time_ns + round(idx * 1e9 / ch.rate_hz)
+                self._w.add_message(ch.id, t, encode_block(self._headers[ch.id], idx,
+                                                           v[s:s + step]), t)
+                self.messages_written += 1
 
     def _emit_all(self) -> None:
-        for cid in list(self._coalesce):
+        """Every channel's pending samples, one channel after another (then the chunk
+        is closed by the caller)."""
+        for cid in sorted(self._pending):
             self._emit(cid)
 
     def _maybe_flush(self) -> None:

@@ -76,6 +76,43 @@ def test_reader_returns_arrays_with_sample_clock_time(synthetic):
         rec.signal("nope")
 
 
+def test_chunks_hold_each_channel_contiguously_and_samples_stay_float32(synthetic):
+    """Inside every chunk the sample blocks are grouped by channel (zstd then sees each
+    channel's samples in one run), the reader returns float32 as recorded and converts to
+    float64 only when asked."""
+    from mcap.records import Message, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    chunks: list[list[int]] = []
+    current: list[int] = []
+    with open(synthetic, "rb") as fh:
+        for rec in StreamReader(fh).records:   # chunk contents, then its message indexes
+            if isinstance(rec, Message):
+                current.append(rec.channel_id)
+            elif isinstance(rec, MessageIndex) and current:
+                chunks.append(current)
+                current = []
+    with open(synthetic, "rb") as fh:
+        reader = make_reader(fh)
+        sample_ids = {cid for cid, ch in reader.get_summary().channels.items()
+                      if ch.message_encoding == "protobuf"}
+    grouped = 0
+    for ids in chunks:
+        seq = [c for c in ids if c in sample_ids]
+        runs = [c for i, c in enumerate(seq) if i == 0 or seq[i - 1] != c]
+        # each channel appears as one run of consecutive blocks within the chunk
+        assert len(runs) == len(set(runs)), ids
+        grouped += len(seq) > len(set(seq))
+    assert grouped >= 5           # chunks with more than one block of a channel
+    rec = recordings.open(synthetic)
+    ch = rec.signal("p2v_bar")
+    assert ch.values.dtype == np.float32 and ch.values.flags.writeable
+    assert np.array_equal(ch.values, signal("p2v_bar"))
+    f64 = ch.as_float64()
+    assert f64.values.dtype == np.float64 and np.array_equal(f64.values, ch.values)
+    assert f64.t_s[-1] == ch.t_s[-1] and f64.unit == "bar"
+
+
 def test_window_read_decodes_only_overlapping_chunks(synthetic, monkeypatch):
     import mcap.reader as mr
 

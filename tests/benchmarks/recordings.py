@@ -6,7 +6,13 @@ write_samples_per_s   samples through Recorder (queue, encode, zstd chunks, summ
 read_samples_per_s    recordings.open + every channel decoded to numpy
 write_vs_raw_zstd     write throughput / plain zstd (same level as the writer, 3) of the
                       same float32 sample bytes, measured in this run
-bytes_per_sample      file size / samples
+bytes_per_sample      file size / samples (goal <= 1.25)
+raw_zstd_bytes_per_sample
+                      plain zstd of the samples laid out per channel, in the writer's
+                      chunk span (0.25 s of data), and in 4 MiB pieces (..._4mib)
+mdf4_write_vs_prvbench / mdf4_read_vs_prvbench / mdf4_bytes_per_sample
+                      asammdf MDF4 (deflate, one channel group, save + read every channel)
+                      time over prvbench's for the same data, and its size
 rrd_seconds_10s_8ch   .rrd conversion of a 10 s, 8-channel, 10 kS/s recording
 Data: 8 channels of transducer-like signals (14-bit quantised, noisy), 10 ms blocks.
 """
@@ -58,6 +64,33 @@ def write(path: Path, data: np.ndarray, rate: float, block: int) -> float:
     return time.perf_counter() - t
 
 
+def _zstd_size(data: np.ndarray, span: int) -> int:
+    """Bytes of zstd (level 3) over each span of samples, channel after channel."""
+    cctx = zstandard.ZstdCompressor(level=3)
+    return sum(len(cctx.compress(data[:, s:s + span].tobytes()))
+               for s in range(0, data.shape[1], span))
+
+
+def mdf4(path: Path, data: np.ndarray, rate: float) -> tuple[float, float]:
+    """asammdf's MDF4 with deflate (the format of automotive test benches): write and read
+    back every channel; (write s, read s)."""
+    from asammdf import MDF, Signal
+    from asammdf.blocks.v4_constants import CompressionAlgorithm
+
+    t = time.perf_counter()
+    ts = np.arange(data.shape[1]) / rate
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(row, ts, name=f"ch{c}", unit="bar") for c, row in enumerate(data)])
+    mdf.save(path, overwrite=True, compression=CompressionAlgorithm.DEFLATE)
+    mdf.close()
+    write_s = time.perf_counter() - t
+    t = time.perf_counter()
+    with MDF(path) as m:
+        got = sum(len(m.get(f"ch{c}").samples) for c in range(data.shape[0]))
+    assert got == data.size, (got, data.size)
+    return write_s, time.perf_counter() - t
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -87,6 +120,12 @@ def main() -> int:
             rec.close()
             assert got == n, (got, n)
         size = f.stat().st_size
+        m4 = Path(tmp) / "bench.mf4"
+        mdf_w = mdf_r = float("inf")
+        for _ in range(args.repeat):
+            w_s, r_s = mdf4(m4, data, rate)
+            mdf_w, mdf_r = min(mdf_w, w_s), min(mdf_r, r_s)
+        mdf_size = m4.stat().st_size
         small = Path(tmp) / "ten_s.mcap"
         write(small, make_data(8, 10_000.0, 10.0, seed=1), 10_000.0, 100)
         t = time.perf_counter()
@@ -98,6 +137,12 @@ def main() -> int:
         "raw_zstd_samples_per_s": n / zstd_s,
         "write_vs_raw_zstd": (n / write_s) / (n / zstd_s),
         "bytes_per_sample": size / n,
+        "raw_zstd_bytes_per_sample": _zstd_size(data, int(0.25 * rate)) / n,
+        "raw_zstd_bytes_per_sample_4mib": sum(len(cctx.compress(raw[i:i + step]))
+                                              for i in range(0, len(raw), step)) / n,
+        "mdf4_write_vs_prvbench": mdf_w / write_s,
+        "mdf4_read_vs_prvbench": mdf_r / read_s,
+        "mdf4_bytes_per_sample": mdf_size / n,
         "rrd_seconds_10s_8ch": rrd_s,
         "samples": n,
     }
