@@ -15,10 +15,11 @@ from analysis.features import knock_features
 from analysis.verdict import Judgement, knock_verdict
 from recordings import RecordingError
 from recordings import open as open_recording
+from recordings.envelope import envelope
 
 WINDOW = (-0.02, 0.25)          # s around the knock
 SIGNALS = COMPARED_SIGNALS
-PLOT_RATE_HZ = 5000.0
+PLOT_POINTS_PER_S = 4000.0  # 2000 min/max bins per second: 0.5 ms, finer than the figures
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
                   "prediction_override", "fault_not_fired")
 
@@ -87,8 +88,10 @@ def _content_hash(parameters) -> str:
 
 
 def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
-    step = max(1, int(rate / PLOT_RATE_HZ))
-    return t[::step], y[::step]
+    """A plot trace: a min/max envelope of PLOT_POINTS_PER_S (peaks exact), float32, so
+    a report of thousands of knocks holds ~20 kB per trace pair, not the samples."""
+    te, ye = envelope(np.asarray(t, np.float64), np.asarray(y), PLOT_POINTS_PER_S)
+    return te.astype(np.float32), ye.astype(np.float32)
 
 
 def analyse(path: str | Path, tolerances: dict[str, float] | None = None,

@@ -33,7 +33,7 @@ from analysis.pool import parallel_map, run_tasks
 from analysis.verdict import MEANING, Judgement, Verdict, judge, run_end
 from prvbench.errors import PrvbenchError
 from prvbench.files import ensure_writable_dir
-from sim.paper import paper_note, paper_values
+from sim.paper import cross_case_figures, paper_note, paper_values
 
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
                 "t_relief_end_s", "x_max_mm", "p1_swing_bar")
@@ -190,21 +190,11 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 0,
     drawings: list[tuple] = [(case_figure, (cid, groups[cid], figs / f"case_{cid}.png"), {})
                              for cid in case_ids]
     cross = []
-    # Fig.4: every volume at q20 = 10 l/min; Fig.6: both flows at V = 105 cm3.
-    for name, key, value, title, label in (
-            ("fig4_volumes", "q20_lpm", 10.0,
-             "Fig.4: p2V after the knock for each volume V (q20 = 10 l/min)",
-             lambda ks: f"V = {ks[0].case.get('volume_cm3'):g} cm3"),
-            ("fig6_flow", "volume_cm3", 105.0,
-             "Fig.6: p2V after the knock at q20 = 10 and 5 l/min (V = 105 cm3)",
-             lambda ks: f"q20 = {ks[0].case.get('q20_lpm'):g} l/min")):
-        sel = {cid: ks for cid, ks in groups.items()
-               if float(ks[0].case.get(key) or 0) == value}
-        if len(sel) >= 2:
-            f = figs / f"{name}.png"
-            drawings.append((overlay_figure, (sel, title, f),
-                             {"labels": {cid: label(ks) for cid, ks in sel.items()}}))
-            cross.append((name, title, f, _cross_reference(name, sel)))
+    for fig, labels in cross_case_figures({cid: ks[0].case for cid, ks in groups.items()}):
+        sel = {cid: groups[cid] for cid in labels}
+        f = figs / f"{fig.name}.png"
+        drawings.append((overlay_figure, (sel, fig.title, f), {"labels": labels}))
+        cross.append((fig.name, fig.title, f, _cross_reference(fig.name, sel)))
     run_tasks(drawings, resolve_workers(workers), min_per_worker=2)
 
     cases_json = {}

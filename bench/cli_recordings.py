@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import time
 from pathlib import Path
 
@@ -30,12 +31,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--can", type=Path, metavar="ASC_OR_BLF", help="also write CAN frames")
     e.set_defaults(func=run_export)
 
-    p = sub.add_parser("replay", help="convert a recording to Rerun (.rrd) and/or serve it")
-    p.add_argument("file", type=Path)
+    p = sub.add_parser("replay", help="convert a recording to Rerun (.rrd) and/or serve it "
+                                      "(a run's .rrd is served as it is)")
+    p.add_argument("file", type=Path, help="a recording (.mcap) or an .rrd to serve")
     add_output(p, "OUT.rrd", "the .rrd to write (default: beside FILE)")
     p.add_argument("--serve", action="store_true",
-                   help="serve the web viewer on 127.0.0.1 (Ctrl-C to stop)")
+                   help="serve the web viewer on 127.0.0.1 (Ctrl-C, SIGTERM or SIGHUP stop "
+                        "it and its viewer)")
     p.add_argument("--web-port", type=int, default=9090)
+    p.add_argument("--grpc-port", type=int, default=9876, help="the viewer's data port")
     p.set_defaults(func=run_replay)
 
 
@@ -120,25 +124,30 @@ def run_export(args: argparse.Namespace) -> int:
 
 def run_replay(args: argparse.Namespace) -> int:
     from recordings import RecordingError, open_recording
-    from recordings.rerun_export import serve, stop_serving, to_rrd
+    from recordings.rerun_export import serve, serve_until_stopped, to_rrd, viewer_link
 
     try:
-        rec = open_recording(args.file)
-        out = args.out or args.file.with_suffix(".rrd")
-        ensure_writable_file(out)
-        t = time.perf_counter()
-        to_rrd(rec, out)
-        print(f"wrote {out} ({time.perf_counter() - t:.2f} s)")
+        if args.file.suffix == ".rrd":
+            if not args.serve:
+                return error(f"{args.file}: already an .rrd; add --serve to view it")
+            if not args.file.is_file():
+                return error(f"{args.file}: no such file")
+            out = args.file
+        else:
+            rec = open_recording(args.file)
+            out = args.out or args.file.with_suffix(".rrd")
+            ensure_writable_file(out)
+            t = time.perf_counter()
+            to_rrd(rec, out)
+            print(f"wrote {out} ({time.perf_counter() - t:.2f} s)")
         if args.serve:
-            proc = serve(out, web_port=args.web_port)
-            print(f"serving the Rerun web viewer on http://127.0.0.1:{args.web_port} "
-                  "(127.0.0.1 only; Ctrl-C to stop)")
-            try:
-                proc.wait()
-            except KeyboardInterrupt:
-                pass
-            finally:
-                stop_serving(proc)
+            proc = serve(out, web_port=args.web_port, grpc_port=args.grpc_port)
+            print(f"serving {out.name} in the Rerun web viewer (127.0.0.1 only; Ctrl-C to "
+                  f"stop):\n  {viewer_link(args.web_port, args.grpc_port)}", flush=True)
+            signum = serve_until_stopped(proc)
+            if signum is not None:
+                print(f"stopped the viewer ({signal.Signals(signum).name})")
+                return 128 + signum if signum != signal.SIGINT else 130
     except RecordingError as e:
         return error(str(e))
     return 0

@@ -26,10 +26,17 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--live", nargs="?", const="serve", default=None, metavar="MODE",
                    help="stream to Rerun: serve (web viewer on 127.0.0.1, default), spawn, "
                         "or a rerun+http:// URL")
+    r.add_argument("--web-port", type=int, default=9090, help="--live serve: the web viewer")
+    r.add_argument("--grpc-port", type=int, default=9876,
+                   help="--live serve/spawn: the viewer's data port")
     r.add_argument("--yes", action="store_true", help="confirm every operator prompt")
     r.add_argument("--speed", choices=("realtime", "max"), default=None,
                    help="simulated rig only: paced to the wall clock or as fast as possible")
     r.add_argument("--no-report", action="store_true", help="skip the report")
+    r.add_argument("--rrd-per-knock", action="store_true",
+                   help="also write each recording's full .rrd beside it (the run's .rrd "
+                        "holds each knock's capture window; `prvbench replay` makes any "
+                        "recording's full .rrd later)")
     r.add_argument("--valve", metavar="SERIAL",
                    help="serial number of the valve under test (asked when omitted on a "
                         "real rig at a terminal; the simulated rig's default otherwise)")
@@ -92,9 +99,10 @@ def run_cli(args: argparse.Namespace) -> int:
     catalogue = False if args.no_catalogue else _catalogue_url(args.catalogue)
     live = None
     if args.live:
-        from bench.live_view import LiveView
+        from bench.live_view import LiveView, exit_on_stop_signals
 
-        live = LiveView(args.live)
+        exit_on_stop_signals()   # the viewer is stopped (finally below) whenever we stop
+        live = LiveView(args.live, web_port=args.web_port, grpc_port=args.grpc_port)
         console.print(f"live view: {live.link}")
     console.print(f"prvbench run: plan {plan.name} ({plan.knocks()} knocks in "
                   f"{len(plan.cases)} cases) on {rig.name} -> {args.out}")
@@ -103,10 +111,17 @@ def run_cli(args: argparse.Namespace) -> int:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
-                  catalogue=catalogue, force=args.force)
+                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock)
     finally:
         if live is not None:
             live.close()
+            st = live.stats
+            note = (f"live view: {st['samples_sent']} samples in {st['sends']} sends, "
+                    f"{st['samples_dropped']} dropped for the viewer (the recordings keep "
+                    f"every sample)")
+            if live.flush_error:
+                note += f"; the viewer missed the end: {live.flush_error}"
+            console.print(note, highlight=False)
     console.print(" " * 100, end="\r")
     took = f"({time.monotonic() - t0:.1f} s)"
     console.print(f"done: {res.message} {took}" if res.outcome == "done" else

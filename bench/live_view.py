@@ -1,8 +1,9 @@
 """``--live``: measured, twin and residual signals streamed to a Rerun viewer with the
-replay's blueprint. Modes: ``serve`` (a web viewer bound to 127.0.0.1 only, started as
-a child process), ``spawn`` (a native viewer), or a ``rerun+http://...`` URL to connect
-to. Samples are decimated to at most 1 kS/s per signal for the viewer; the recording
-keeps them all."""
+replay's views. Modes: ``serve`` (a web viewer bound to 127.0.0.1 only, started as a
+child process), ``spawn`` (a native viewer), or a ``rerun+http://...`` URL to connect
+to. Samples are decimated to at most 1 kS/s per signal for the viewer (the recording
+keeps them all) and handed to a sender thread (``live_sender``): the loop never waits
+for the viewer."""
 
 from __future__ import annotations
 
@@ -15,9 +16,11 @@ import time
 import numpy as np
 import rerun as rr
 
+from bench.live_sender import LiveSender
 from drivers.daq import Chunk
 from prvbench.errors import PrvbenchError
-from recordings.rerun_export import blueprint, send_events, send_scalars, stop_serving
+from recordings import rerun_style as style
+from recordings.rerun_export import event_level, stop_serving, viewer_link
 
 VIEW_RATE_HZ = 1000.0
 
@@ -52,12 +55,15 @@ class LiveView:
         self.mode = mode
         self.flush_error = ""
         self.proc: subprocess.Popen | None = None
-        self.rec = rr.RecordingStream("prvbench-live")
+        self.rec = rr.RecordingStream(style.LIVE_APP)
+        self.offset_s = 0.0       # run time of this case's t = 0 (each case's DAQ starts at 0)
+        self.t_end_s = 0.0        # run time of the last sample handed over
+        self.case: str | None = None
         if mode == "serve":
             self.proc = serve_empty(web_port, grpc_port)
             _wait_port(grpc_port, self.proc)
             self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-            self.link = viewer_link(web_port, self.url)
+            self.link = viewer_link(web_port, grpc_port)
         elif mode == "spawn":
             if not has_display():
                 raise LiveViewError("--live spawn needs a display for the native viewer and "
@@ -71,29 +77,50 @@ class LiveView:
             self.url = mode
             self.link = mode
         self.rec.connect_grpc(self.url)
-        self.rec.send_blueprint(blueprint())
+        self.rec.send_recording_name("prvbench live run")
+        self.rec.send_blueprint(style.live_blueprint(), make_active=True, make_default=True)
+        self.sender = LiveSender(self.rec)
+        self.sender.start()
 
-    def _send(self, path: str, t: np.ndarray, v: np.ndarray) -> None:
-        send_scalars(self.rec, path, t, v)
+    # -- from the loop (and the twin's thread): hand over, never wait ----------------
+    def begin(self, case_id: str, repetition: int, name: str = "") -> None:
+        """A repetition starts: a new case continues run time after the last one."""
+        if self.case is not None and case_id != self.case:
+            self.offset_s = self.t_end_s + 0.5
+        self.case = case_id
+        self.sender.knock(None)
+        self.sender.event(max(self.t_end_s, self.offset_s),
+                          f"recording: {name or f'{case_id} r{repetition}'}")
+
+    def knock(self, t_s: float) -> None:
+        self.sender.knock(t_s + self.offset_s)
 
     def chunk(self, c: Chunk) -> None:
         step = max(1, int(c.rate_hz / VIEW_RATE_HZ))
-        t = c.t_s[::step]
+        t = c.t_s[::step] + self.offset_s
         for i, name in enumerate(c.names):
-            self._send(f"/daq/{name}", t, c.values[i, : c.n : step])
+            self.sender.samples(f"/daq/{name}", t, c.values[i, : c.n : step])
+        if c.n:
+            self.t_end_s = float(c.t_s[-1]) + self.offset_s
 
     def twin(self, name: str, t: np.ndarray, pred: np.ndarray, res: np.ndarray) -> None:
         step = max(1, int(len(t) / max(1, (t[-1] - t[0]) * VIEW_RATE_HZ + 1)))
-        self._send(f"/twin/{name}", t[::step], pred[::step])
-        self._send(f"/residual/{name}", t[::step], res[::step])
+        tt = t[::step] + self.offset_s
+        self.sender.samples(f"/twin/{name}", tt, pred[::step])
+        self.sender.samples(f"/residual/{name}", tt, res[::step])
 
-    def event(self, t_s: float, text: str) -> None:
-        send_events(self.rec, [t_s], [text])
+    def event(self, t_s: float, text: str, kind: str = "") -> None:
+        self.sender.event(t_s + self.offset_s, text, event_level(kind))
+
+    @property
+    def stats(self) -> dict:
+        return self.sender.stats.as_dict()
 
     def close(self) -> None:
         """Flush for at most FLUSH_TIMEOUT_S (rerun then gives up a dead connection
         within its own 5 s): a viewer that is gone costs the run seconds, never its exit."""
         try:
+            self.sender.stop()
             try:
                 self.rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
             except RuntimeError as e:     # "Flush timed out": the viewer is not reading
@@ -104,12 +131,17 @@ class LiveView:
                 stop_serving(self.proc)
 
 
-def viewer_link(web_port: int, grpc_url: str) -> str:
-    """The web viewer's address with the data source in it: the bare address opens
-    Rerun's welcome page, not the stream."""
-    from urllib.parse import quote
+def exit_on_stop_signals() -> None:
+    """SIGTERM and SIGHUP outside the acquisition (which handles them itself, with a safe
+    abort) exit through ``finally`` blocks, so the served viewer is stopped, not orphaned
+    (SIGINT already does: KeyboardInterrupt)."""
+    import signal
 
-    return f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}"
+    def leave(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, leave)
 
 
 def spawn_viewer(grpc_port: int) -> subprocess.Popen:
@@ -130,4 +162,4 @@ def serve_empty(web_port: int, grpc_port: int):
                             start_new_session=True)
 
 
-__all__ = ["LiveView", "LiveViewError"]
+__all__ = ["LiveView", "LiveViewError", "exit_on_stop_signals"]

@@ -314,6 +314,8 @@ class CaseRun:
         self._watch_knock = False
         if self.twin is not None:
             self.twin.knock(t_det)
+        if self.live is not None:
+            self.live.knock(t_det)
         self._event("knock_detected", f"knock line edge at {t_det:.5f} s",
                     index=round(t_det * self.daq.rate_hz), t_knock_s=t_det)
 
@@ -356,12 +358,19 @@ class CaseRun:
                            sample_index=trip.sample_index, cause=trip.cause,
                            channel=trip.channel, value=None if np.isnan(trip.value)
                            else trip.value, safe_state_index=self.safe_index)
+        if self.live is not None:
+            self.live.event(trip.sample_index / self.daq.rate_hz,
+                            f"interlock_trip: {trip.message}", "interlock_trip")
         raise InterlockTripError(trip)
 
     def _event(self, kind: str, message: str = "", index: int | None = None, **data) -> None:
         if self.rec is not None and not self.rec.closed:
             idx = self.daq.read_index if index is None else index
             self.rec.event(kind, idx / self.daq.rate_hz, message, sample_index=idx, **data)
+        if self.live is not None and kind != "phase":    # phases: the status line's job
+            idx = self.daq.read_index if index is None else index
+            self.live.event(idx / self.daq.rate_hz, f"{kind}: {message}" if message else kind,
+                            kind)
 
     # -- phases ---------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:
@@ -410,6 +419,8 @@ class CaseRun:
         path = self.out_dir / f"{self.plan.name}_{self.pcase.id}_r{rep}.mcap"
         self.rec = Recorder(path, start_time_ns=time.time_ns() - int(self._now() * 1e9))
         self.recordings.append(path)
+        if self.live is not None:
+            self.live.begin(self.pcase.id, rep, path.stem)
         self.handles = {ch.name: self.rec.add_channel(ch.name, ch.unit, self.daq.rate_hz)
                         for ch in self.rig.channels}
         self.rec.metadata("prvbench.run", {

@@ -34,7 +34,7 @@ class PlanCase:
     q20_lpm: number(0.5, 40.0)
     p10_bar: number(10.0, 300.0) = 80.0
     p20_bar: number(2.0, 200.0) = 20.0
-    repetitions: integer(1, 100) = 1
+    repetitions: integer(1, 100_000) = 1   # endurance and life tests knock thousands of times
 
     def case(self):
         from sim import Case
@@ -58,7 +58,7 @@ class CaseDefaults:
     q20_lpm: number(0.5, 40.0) | None = None
     p10_bar: number(10.0, 300.0) | None = None
     p20_bar: number(2.0, 200.0) | None = None
-    repetitions: integer(1, 100) | None = None
+    repetitions: integer(1, 100_000) | None = None
 
 
 @schema

@@ -17,7 +17,6 @@ import gc
 import json
 import shutil
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -141,7 +140,7 @@ def prepare_output(out: Path, overwrite: bool) -> Path:
 def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         out_dir: str | Path = "prvbench-out", *, speed: str | None = None,
         yes: bool = False, live=None, params: Parameters | None = None,
-        status=None, report: bool = True, rrd: bool = True,
+        status=None, report: bool = True, rrd: bool = True, rrd_per_knock: bool = False,
         overwrite: bool = False, check: bool = True,
         valve: tuple[str, str | None] | None = None,
         catalogue: str | bool | None = None, force: bool = False) -> RunResult:
@@ -201,7 +200,8 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
     if cat is not None:
         _catalogue_finish(cat, run_id, result, knocks, started)
     if rrd and result.recordings:
-        result.rrd = write_run_rrd(result.recordings, out / f"{plan.name}.rrd")
+        result.rrd = write_run_rrd(plan, result.recordings, out / f"{plan.name}.rrd",
+                                   per_knock=rrd_per_knock)
     if report and result.recordings:
         from analysis.report import write_report
 
@@ -326,27 +326,20 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                 break
 
 
-def write_run_rrd(recordings: list[Path], out: Path) -> Path:
-    """One .rrd per recording, merged into one file for the whole run."""
-    from recordings import open as open_recording
-    from recordings.rerun_export import rerun_cli, to_rrd
+def write_run_rrd(plan: Plan, recordings: list[Path], out: Path,
+                  per_knock: bool = False) -> Path | None:
+    """The run's .rrd: each knock's capture window (named recordings) and the Fig.4 /
+    Fig.6 overlay of the plan's cases (the report's cross-case figures)."""
+    from recordings.rerun_export import OverlayFigure
+    from recordings.rerun_export import write_run_rrd as write
+    from sim.paper import cross_case_figures
 
-    parts = []
-    for p in recordings:
-        try:
-            parts.append(to_rrd(open_recording(p), p.with_suffix(".rrd")))
-        except Exception:  # a damaged recording is reported by analysis, not here
-            continue
-    if not parts:
-        return None
-    if len(parts) == 1:
-        return parts[0]
-    with open(out, "wb") as fh:
-        r = subprocess.run([rerun_cli(), "rrd", "merge", *map(str, parts)], stdout=fh,
-                           stderr=subprocess.PIPE, timeout=600)
-    if r.returncode != 0:
-        raise RuntimeError(f"rerun rrd merge failed: {r.stderr.decode(errors='replace')}")
-    return out
+    cases = {c.id: {"volume_cm3": c.volume_cm3, "q20_lpm": c.q20_lpm} for c in plan.cases}
+    figures = [OverlayFigure(f.name, f.title, labels)
+               for f, labels in cross_case_figures(cases)]
+    window = (-plan.windows.pre_trigger_s, plan.windows.post_trigger_s)
+    return write(recordings, out, run_name=plan.name, figures=figures, per_knock=per_knock,
+                 window=window)
 
 
 __all__ = ["PreflightError", "RunResult", "preflight", "prepare_output", "run",

@@ -1,5 +1,10 @@
-"""Replay a recording in Rerun: an .rrd file written with ``send_columns`` (one call per
-signal, never per sample) and a blueprint with the bench's standard views."""
+"""Replay recordings in Rerun: an .rrd file written with ``send_columns`` (one call per
+signal, never per sample), on acquisition time and on knock-relative time, named after its
+plan, case, repetition and valve, with the bench's blueprint (``rerun_style``).
+
+A run's .rrd holds each knock's capture window (the full recording stays one
+``prvbench replay`` away) and an overlay recording that sets the knocks and cases side by
+side like the report's figures; it is written part by part, never holding the run."""
 
 from __future__ import annotations
 
@@ -8,38 +13,50 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
+from recordings import rerun_style as style
+from recordings.envelope import envelope
 from recordings.errors import RecordingError
-from recordings.reader import Channel, Recording
+from recordings.reader import Channel, Event, Recording
 
-TIMELINE = "time"  # s since acquisition start (sample clock)
-PRESSURES = ("p1_bar", "p2v_bar")
-DISPLACEMENTS = ("x_mm", "x_rv_mm")
+TIMELINE, KNOCK_TIMELINE = style.TIMELINE, style.KNOCK_TIMELINE
+WARN_KINDS = frozenset({"interlock_trip", "abort", "fault", "fault_injected", "warning",
+                        "sensor_fault", "overflow"})
 
 
-def blueprint() -> rrb.Blueprint:
-    """p1 and p2V measured vs twin; x and x_rv; residuals; the event log."""
-    press = [f"/{src}/{n}" for n in PRESSURES for src in ("daq", "twin")] + ["/markers/**"]
-    disp = [f"/{src}/{n}" for n in DISPLACEMENTS for src in ("daq", "twin")]
-    return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.TimeSeriesView(name="Pressures p1, p2V (bar): measured vs twin",
-                               origin="/", contents=press),
-            rrb.TimeSeriesView(name="Spool displacements x, x_rv (mm)", origin="/",
-                               contents=disp),
-            rrb.Horizontal(
-                rrb.TimeSeriesView(name="Residuals (measured - twin)", origin="/residual"),
-                rrb.TextLogView(name="Events", origin="/events"),
-            ),
-            row_shares=[3, 2, 2],
-        ),
-        collapse_panels=True,
-    )
+def knock_time_s(recording: Recording) -> float | None:
+    """The detected knock (s since acquisition start): the knock line's edge as the bench
+    saw it; for a simulation, the modelled knock; None for a recording without one."""
+    events = recording.events
+    for e in events:
+        if e.kind == "knock_detected" and "t_knock_s" in e.data:
+            return float(e.data["t_knock_s"])
+    if recording.metadata.get("prvbench.run", {}).get("kind") == "simulation":
+        for e in events:
+            if e.kind == "knock_fired":
+                return float(e.t_s)
+    return None
+
+
+def recording_name(recording: Recording) -> str:
+    """'fig4 V105_q10 r1 valve R900-0001': what the viewer lists the recording as."""
+    run = recording.metadata.get("prvbench.run", {})
+    parts = [str(run.get("plan") or ""), str(run.get("case_id") or run.get("case_label")
+                                             or "")]
+    if run.get("repetition") is not None:
+        parts.append(f"r{run['repetition']}")
+    serial = (run.get("valve") or {}).get("serial")
+    if serial:
+        parts.append(f"valve {serial}")
+    name = " ".join(p for p in parts if p)
+    return name or recording.path.stem
 
 
 def residuals(channels: dict[str, Channel]) -> dict[str, Channel]:
@@ -57,52 +74,301 @@ def residuals(channels: dict[str, Channel]) -> dict[str, Channel]:
     return out
 
 
-def send_scalars(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray
-                 ) -> None:
-    """One signal as one columnar send on the sample-clock timeline (never per sample)."""
-    rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
-                     columns=rr.Scalars.columns(scalars=values))
+# The run's .rrd: each capture window as a min/max envelope of 600 bins per second (1.7 ms
+# bins; peaks and dips exact); every sample of a knock is one `prvbench replay` away.
+# Rerun stores ~20 bytes per row (row id, two time columns, the value): at full rate a
+# window costs 5.5x its MCAP, at this rate ~0.9x.
+RUN_RRD_POINTS_PER_S = 1200.0
 
 
-def send_events(rec: rr.RecordingStream, t_s, text, level=None) -> None:
-    """Events as a text log on the same timeline."""
-    rec.send_columns("/events", indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
+def time_columns(t_s: np.ndarray, t_knock_s: float | None) -> list[rr.TimeColumn]:
+    """Acquisition time and, when there is a knock, time from the knock."""
+    cols = [rr.TimeColumn(TIMELINE, duration=t_s)]
+    if t_knock_s is not None:
+        cols.append(rr.TimeColumn(KNOCK_TIMELINE, duration=t_s - t_knock_s))
+    return cols
+
+
+def send_scalars(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray,
+                 t_knock_s: float | None = None) -> None:
+    """One signal as one columnar send (never per sample)."""
+    rec.send_columns(path, indexes=time_columns(np.asarray(t_s, np.float64), t_knock_s),
+                     columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
+
+
+def event_text(e: Event) -> str:
+    return f"{e.kind}: {e.message}" if e.message else e.kind
+
+
+def event_level(kind: str) -> str:
+    return "WARN" if kind in WARN_KINDS else "INFO"
+
+
+def send_events(rec: rr.RecordingStream, t_s, text, level=None,
+                t_knock_s: float | None = None) -> None:
+    """Events as a text log, and as markers on the time axis (y = 0) of the p2V view."""
+    t = np.asarray(t_s, np.float64)
+    rec.send_columns("/events", indexes=time_columns(t, t_knock_s),
                      columns=rr.TextLog.columns(text=text, level=level))
+    send_scalars(rec, "/markers/events", t, np.zeros(len(t)), t_knock_s)
 
 
-def to_rrd(recording: Recording, out: str | Path) -> Path:
-    """Convert ``recording`` to an .rrd file with the standard blueprint."""
-    out = Path(out)
-    chans = dict(recording.channels)
+def log_styles(rec: rr.RecordingStream, keys: Iterable[str]) -> None:
+    """Each series' name with its unit and its colour, once (static)."""
+    for key in keys:
+        src, name = key.split("/", 1)
+        rec.log(f"/{key}", style.series_style(name, src), static=True)
+    rec.log("/markers/events", style.event_style(), static=True)
+    rec.log("/markers/knock", style.knock_style(), static=True)
+
+
+def mm_range(channels: dict[str, Channel]) -> tuple[float, float] | None:
+    """A y range that shows the displacements (the viewer's own shows one '0' tick)."""
+    vals = [c.values for k, c in channels.items()
+            if c.unit == "mm" and not k.startswith("residual/") and len(c)]
+    if not vals:
+        return None
+    lo = min(float(np.nanmin(v)) for v in vals)
+    hi = max(float(np.nanmax(v)) for v in vals)
+    pad = max(0.05 * (hi - lo), 0.005)
+    return (lo - pad, hi + pad)
+
+
+def extra_views(keys: Iterable[str]) -> dict[str, list[str]]:
+    """Signals the standard views do not show (a simulation's p2, p3, flows), by unit."""
+    shown = {p for _, paths in style.KNOCK_VIEWS for p in paths}
+    by_unit: dict[str, list[str]] = {}
+    for key in keys:
+        if f"/{key}" not in shown and not key.startswith("residual/"):
+            unit = key.rsplit("_", 1)[-1] if "_" in key else ""
+            by_unit.setdefault(unit, []).append(f"/{key}")
+    return {f"other signals [{style.unit_label(u)}]": paths for u, paths in by_unit.items()}
+
+
+@dataclass
+class KnockReplay:
+    """What one recording contributes to the viewer, read once."""
+    name: str
+    t_knock_s: float | None
+    channels: dict[str, Channel]
+    events: list[Event]
+    window_s: tuple[float, float] | None = None
+    run: dict = field(default_factory=dict)
+
+
+def read_replay(recording: Recording, window: tuple[float, float] | None = None
+                ) -> KnockReplay:
+    """The recording's channels (only ``window`` around the knock, s from it, if given:
+    only the chunks that overlap it are decoded) and events."""
+    t_knock = knock_time_s(recording)
+    span = None
+    if window is not None and t_knock is not None:
+        span = (t_knock + window[0], t_knock + window[1])
+        chans = dict(recording.read_window(*span))
+    else:
+        chans = dict(recording.channels)
     if not chans:
         raise RecordingError(f"{recording.path}: no sample channels to replay")
     if not any(k.startswith("residual/") for k in chans):
         chans.update(residuals(chans))
-    rec = rr.RecordingStream("prvbench", recording_id=str(recording.path.stem))
-    rec.save(out, default_blueprint=blueprint())
-    for key, ch in chans.items():
+    events = recording.events
+    if span is not None:
+        chans = {k: _trim(c, *span) for k, c in chans.items()}
+        events = [e for e in events if span[0] <= e.t_s <= span[1]]
+    return KnockReplay(recording_name(recording), t_knock, chans, events, span,
+                       recording.metadata.get("prvbench.run", {}))
+
+
+def _trim(c: Channel, t0_s: float, t1_s: float) -> Channel:
+    """The samples of ``c`` in [t0_s, t1_s] (read_window decodes whole chunks)."""
+    keep = (c.t_s >= t0_s) & (c.t_s <= t1_s)
+    return Channel(c.name, c.source, c.unit, c.rate_hz, c.values[keep], c.index[keep])
+
+
+def log_replay(rec: rr.RecordingStream, kr: KnockReplay,
+               points_per_s: float | None = None) -> None:
+    """Every channel (at full rate, or as an envelope of ``points_per_s``), the events and
+    the knock mark into ``rec``."""
+    rec.send_recording_name(kr.name)
+    for key, ch in kr.channels.items():
         if len(ch):
-            send_scalars(rec, f"/{key}", ch.t_s, ch.values)
-        unit = ch.unit
-        rec.log(f"/{key}", rr.SeriesLines(names=f"{ch.source} {ch.name} [{unit}]"),
-                static=True)
-    ev = recording.events
-    if ev:
-        t = np.array([e.t_s for e in ev])
-        text = [f"{e.kind}: {e.message}" if e.message else e.kind for e in ev]
-        level = ["WARN" if e.kind in ("interlock_trip", "abort", "fault") else "INFO"
-                 for e in ev]
-        send_events(rec, t, text, level)
-        ref = chans.get("daq/p2v_bar") or chans.get("twin/p2v_bar")
-        if ref is not None and len(ref):
-            y = np.interp(t, ref.t_s, ref.values)
-            send_scalars(rec, "/markers/events", t, y)
-            rec.log("/markers/events", rr.SeriesPoints(names="events", marker_sizes=6.0),
-                    static=True)
+            t, v = ch.t_s, ch.values
+            if points_per_s:
+                t, v = envelope(t, v, points_per_s)
+            send_scalars(rec, f"/{key}", t, v, kr.t_knock_s)
+    log_styles(rec, kr.channels)
+    if kr.events:
+        send_events(rec, [e.t_s for e in kr.events], [event_text(e) for e in kr.events],
+                    [event_level(e.kind) for e in kr.events], kr.t_knock_s)
+    line = kr.channels.get("daq/knock_line_v")
+    if kr.t_knock_s is not None:
+        y = (float(np.interp(kr.t_knock_s, line.t_s, line.values))
+             if line is not None and len(line) else 0.0)
+        send_scalars(rec, "/markers/knock", [kr.t_knock_s], [y], kr.t_knock_s)
+
+
+def blueprint_for(kr: KnockReplay):
+    present = {f"/{k}" for k in kr.channels} | {"/markers/knock"}
+    if kr.events:
+        present |= {"/events", "/markers/events"}
+    return style.knock_blueprint(present, knock=kr.t_knock_s is not None,
+                                 mm_range=mm_range(kr.channels),
+                                 extra=extra_views(kr.channels))
+
+
+def write_replay(kr: KnockReplay, out: Path, recording_id: str,
+                 points_per_s: float | None = None, blueprint: bool = True) -> Path:
+    """``blueprint``: a default blueprint in the file (the viewer keeps one per
+    application, so a run's knocks need it once)."""
+    rec = rr.RecordingStream(style.APP, recording_id=recording_id)
+    rec.save(out, default_blueprint=blueprint_for(kr) if blueprint else None)
+    log_replay(rec, kr, points_per_s)
     rec.flush()
     rec.disconnect()
     return out
 
+
+def to_rrd(recording: Recording, out: str | Path,
+           window: tuple[float, float] | None = None) -> Path:
+    """Convert ``recording`` (or its ``window`` around the knock, s) to an .rrd file."""
+    kr = read_replay(recording, window)
+    return write_replay(kr, Path(out), recording_id=str(recording.path.stem))
+
+
+# -- the run's .rrd --------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class OverlayFigure:
+    """A cross-case comparison (Fig.4's volumes, Fig.6's flows): entity root, title and
+    the cases it sets side by side, each with its label."""
+    root: str
+    title: str
+    labels: dict[str, str]
+
+
+class Overlay:
+    """The run side by side, streamed to its own part as recordings arrive: every
+    repetition's p2V (and the first twin) per case on t_knock, and per overlay figure the
+    mean of each case's repetitions (running sums: nothing per knock is kept)."""
+
+    def __init__(self, out: Path, run_name: str, figures: list[OverlayFigure]):
+        self.out, self.figures, self.cases = out, figures, []
+        self.rec = rr.RecordingStream(style.OVERLAY_APP, recording_id=f"{run_name}-overlay")
+        self.rec.save(out)
+        self.rec.send_recording_name(f"{run_name}: Fig.4 / Fig.6 overlay (p2V by case)")
+        self.sums: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        self.grid: np.ndarray | None = None
+
+    def add(self, kr: KnockReplay) -> None:
+        case = str(kr.run.get("case_id") or kr.name)
+        meas = kr.channels.get("daq/p2v_bar")
+        twin = kr.channels.get("twin/p2v_bar")
+        if kr.t_knock_s is None or (meas is None and twin is None):
+            return
+        if case not in self.cases:
+            self.cases.append(case)
+            colour = style.CASE_COLOURS[(len(self.cases) - 1) % len(style.CASE_COLOURS)]
+            if twin is not None and len(twin):
+                path = f"/fig4/{case}/twin/p2v_bar"
+                send_scalars(self.rec, path, *envelope(twin.t_s - kr.t_knock_s,
+                                                       twin.values, RUN_RRD_POINTS_PER_S))
+                self._style(path, f"{case} twin [bar]", style.lighter(colour), 2.5)
+        if meas is None or not len(meas):
+            return
+        rep = kr.run.get("repetition") or self.sums.get(case, (0, 0, 0))[2] + 1
+        path = f"/fig4/{case}/r{rep}/p2v_bar"
+        t = meas.t_s - kr.t_knock_s
+        send_scalars(self.rec, path, *envelope(t, meas.values, RUN_RRD_POINTS_PER_S))
+        k = self.cases.index(case)
+        self._style(path, f"{case} r{rep} measured [bar]",
+                    style.CASE_COLOURS[k % len(style.CASE_COLOURS)], 1.5)
+        if self.grid is None:           # one time grid for the means, from the first knock
+            self.grid = np.round(t / (t[1] - t[0])) * (t[1] - t[0]) if len(t) > 1 else t
+        v = np.interp(self.grid, t, meas.values, left=np.nan, right=np.nan)
+        s, n, c = self.sums.get(case, (np.zeros_like(self.grid), np.zeros_like(self.grid), 0))
+        ok = np.isfinite(v)
+        s[ok] += v[ok]
+        n[ok] += 1
+        self.sums[case] = (s, n, c + 1)
+
+    def _style(self, path: str, name: str, colour, width: float) -> None:
+        self.rec.log(path, rr.SeriesLines(names=name, colors=[colour], widths=[width]),
+                     static=True)
+
+    def close(self) -> list[str]:
+        """Write the figures' means; returns the figure roots written."""
+        written = []
+        for fig in self.figures:
+            cases = [c for c in fig.labels if c in self.sums]
+            if len(cases) < 2 or self.grid is None:
+                continue
+            for c in cases:
+                s, n, reps = self.sums[c]
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
+                ok = np.isfinite(mean)
+                path = f"/{fig.root}/{c}/p2v_bar"
+                send_scalars(self.rec, path, *envelope(self.grid[ok], mean[ok],
+                                                       RUN_RRD_POINTS_PER_S))
+                colour = style.CASE_COLOURS[self.cases.index(c) % len(style.CASE_COLOURS)]
+                self._style(path, f"{fig.labels[c]} (mean of {reps}) [bar]", colour, 2.0)
+            written.append(fig)
+        self.rec.send_blueprint(style.overlay_blueprint(
+            self.cases, {f.root: f.title for f in written}), make_active=True,
+            make_default=True)
+        self.rec.flush()
+        self.rec.disconnect()
+        return [f.root for f in written]
+
+
+def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
+                  figures: list[OverlayFigure] = (), per_knock: bool = False,
+                  window: tuple[float, float] = style.CAPTURE_S,
+                  points_per_s: float | None = RUN_RRD_POINTS_PER_S) -> Path | None:
+    """The run's .rrd: each knock's capture window as its own named recording (a min/max
+    envelope of ``points_per_s``, None for every sample), plus the
+    overlay recording, merged by `rerun rrd merge` (.rrd files cannot be concatenated).
+    One recording at a time is read; parts are deleted. ``per_knock``: also each
+    recording's full .rrd beside it. Damaged recordings are skipped (analysis reports
+    them)."""
+    out = Path(out)
+    with tempfile.TemporaryDirectory(prefix=".rrd-parts-", dir=out.parent) as tmp:
+        overlay = Overlay(Path(tmp) / "overlay.rrd", run_name, list(figures))
+        parts = []
+        for i, p in enumerate(recordings):
+            try:
+                with Recording(p) as rec:
+                    kr = read_replay(rec, window)
+                    if per_knock:
+                        to_rrd(rec, p.with_suffix(".rrd"))
+            except RecordingError:
+                continue
+            parts.append(write_replay(kr, Path(tmp) / f"{i:05d}.rrd", recording_id=p.stem,
+                                      points_per_s=points_per_s, blueprint=not parts))
+            overlay.add(kr)
+            del kr
+        if not parts:
+            overlay.close()
+            return None
+        overlay.close()
+        merge_rrd([*parts, overlay.out], out)
+    return out
+
+
+def merge_rrd(parts: list[Path], out: Path) -> Path:
+    tmp_out = out.with_name(out.name + ".partial")
+    with open(tmp_out, "wb") as fh:
+        r = subprocess.run([rerun_cli(), "rrd", "merge", *map(str, parts)], stdout=fh,
+                           stderr=subprocess.PIPE, timeout=1800)
+    if r.returncode != 0:
+        tmp_out.unlink(missing_ok=True)
+        raise RecordingError(f"{out}: rerun rrd merge failed: "
+                             f"{r.stderr.decode(errors='replace')[-2000:]}")
+    os.replace(tmp_out, out)
+    return out
+
+
+# -- the viewer ------------------------------------------------------------------------
 
 def rerun_cli() -> str:
     """The `rerun` viewer installed beside this Python (the venv's, even when the venv is
@@ -125,6 +391,41 @@ def serve(rrd: str | Path, web_port: int = 9090, grpc_port: int = 9876) -> subpr
                              str(rrd)], start_new_session=True)
 
 
+def viewer_link(web_port: int, grpc_port: int) -> str:
+    """The web viewer's address with the data source in it: the bare address opens
+    Rerun's welcome page, not the data."""
+    from urllib.parse import quote
+
+    url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    return f"http://127.0.0.1:{web_port}/?url={quote(url, safe='')}"
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _StopSignalError(Exception):
+    pass
+
+
+def serve_until_stopped(proc: subprocess.Popen) -> int | None:
+    """Wait while the viewer serves; on SIGINT, SIGTERM or SIGHUP (or the viewer's own
+    exit) stop its whole process group, so nothing is left listening. Returns the signal
+    that stopped it, if any."""
+    def stop(signum, _frame):
+        raise _StopSignalError(signum)
+
+    old = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
+    try:
+        proc.wait()
+        return None
+    except _StopSignalError as e:
+        return int(e.args[0])
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        stop_serving(proc)
+
+
 def stop_serving(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
     """Terminate the viewer's process group, then kill it if it lingers."""
     if proc.poll() is not None:
@@ -137,3 +438,9 @@ def stop_serving(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         proc.wait(timeout=timeout_s)
     except ProcessLookupError:
         pass
+
+
+__all__ = ["KnockReplay", "Overlay", "OverlayFigure", "knock_time_s", "merge_rrd",
+           "read_replay", "recording_name", "rerun_cli", "residuals", "send_events",
+           "send_scalars", "serve", "serve_until_stopped", "stop_serving", "to_rrd", "viewer_link",
+           "write_run_rrd"]

@@ -128,7 +128,7 @@ def test_a_live_viewer_that_is_gone_never_holds_the_run(tmp_path):
     t = time.monotonic()
     live.close()
     assert r.outcome == "done" and time.monotonic() - t < LiveView.FLUSH_TIMEOUT_S + 8
-    assert "timed out" in live.flush_error
+    assert "timed out" in live.flush_error or "unable to connect" in live.flush_error
 
 
 def test_run_refuses_an_earlier_run_folder_on_the_cli(tmp_path):

@@ -1,6 +1,6 @@
 """Benchmark of the bench loop, real-time paced (a script, not a timed test).
 
-    python tests/benchmarks/loop.py [--json] [--reps N]
+    python tests/benchmarks/loop.py [--json] [--reps N] [--live]
 
 8 channels x 100 kS/s from the simulated rig, paced to the wall clock, with the twin
 alongside, the recorder and the CAN gateway (and its simulated counterpart) running:
@@ -10,6 +10,12 @@ loop_utilisation_p99    p99 of the loop's processing time per chunk / chunk peri
 twin_lag_max_s          largest lag of the twin behind the acquisition
 interlock_latency_chunks  chunks from the chunk showing an injected open wire to the
                         outputs being safe (a second, short run)
+
+--live: the paced run again, streaming to a real `rerun` gRPC server with a viewer client
+attached (`rerun --connect ... --save`, which reads the stream as a viewer does):
+live_dropped_samples, live_loop_utilisation_p99 and its difference from the run without
+--live, the sender's drops and queue latency, and viewer_lag_s: from the loop's last chunk
+to the client holding the whole stream (polled every 50 ms).
 """
 
 from __future__ import annotations
@@ -17,8 +23,11 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import socket
+import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -35,11 +44,76 @@ _rigs = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_rigs)
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def live_run(plan, rig, tmp: Path) -> dict:
+    """The paced run with --live to a real server, a viewer client reading the stream."""
+    from bench.live_view import LiveView
+    from recordings.rerun_export import rerun_cli, stop_serving
+
+    port, cport = free_port(), free_port()
+    srv = subprocess.Popen([rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
+                            str(port)], start_new_session=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    saved = tmp / "client.rrd"
+    cli = None
+    try:
+        while not listening(port):
+            time.sleep(0.1)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        cli = subprocess.Popen([rerun_cli(), "--connect", url, "--bind", "127.0.0.1",
+                                "--port", str(cport), "--save", str(saved)],
+                               start_new_session=True, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+        time.sleep(1.0)
+        live = LiveView(url)
+        try:
+            r = run(plan, rig, tmp / "live", report=False, rrd=False, live=live)
+            t_end = time.monotonic()
+        finally:
+            live.close()
+        size, since = -1, time.monotonic()
+        while time.monotonic() - since < 1.0:       # stable for 1 s: all received
+            now = saved.stat().st_size if saved.exists() else 0
+            if now != size:
+                size, since = now, time.monotonic()
+            time.sleep(0.05)
+        lag = since - t_end
+    finally:
+        for p in (cli, srv):
+            if p is not None:
+                stop_serving(p)
+    if r.outcome != "done":
+        raise SystemExit(f"live run ended {r.outcome}: {r.message}")
+    stats = [s for p in r.recordings for s in recordings.open(p).loop_stats]
+    final = recordings.open(r.recordings[-1]).loop_stats[-1]
+    st = live.stats
+    return {"live_dropped_samples": max(s["dropped_samples"] for s in stats),
+            "live_loop_utilisation_p99": final["utilisation_p99"],
+            "live_sender_samples_sent": st["samples_sent"],
+            "live_sender_sends": st["sends"],
+            "live_sender_samples_dropped": st["samples_dropped"],
+            "live_sender_queue_latency_max_s": round(st["max_queue_latency_s"], 4),
+            "live_sender_send_max_s": round(st["max_send_s"], 4),
+            "viewer_lag_s": round(lag, 3), "viewer_client_bytes": size}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--reps", type=int, default=8,
                     help="knocks in the paced run (more chunks give a steadier p99)")
+    ap.add_argument("--live", action="store_true",
+                    help="also the paced run with the live view and a viewer client")
     args = ap.parse_args()
     rig = _rigs.eight_channels(load_rig_config("sim"), 100_000.0)
     rig = replace(rig, chunk_s=0.01).with_sim(speed="realtime")
@@ -55,6 +129,7 @@ def main() -> int:
         faulted = replace(rig, sim=replace(rig.sim, faults=(
             FaultConfig("open_wire", start_s=0.6, channel="p2v_bar"),)))
         t = run(plan, faulted, Path(tmp) / "trip", report=False, rrd=False)
+        live = live_run(plan, rig, Path(tmp)) if args.live else {}
     res = {
         "dropped_samples": max(s["dropped_samples"] for s in stats),
         "loop_utilisation_p99": final["utilisation_p99"],
@@ -67,6 +142,10 @@ def main() -> int:
         "interlock_cause": t.trip["cause"] if t.trip else t.outcome,
         "channels": len(rig.channels), "rate_hz": rig.rate_hz, "knocks": len(r.knocks),
     }
+    if live:
+        live["live_utilisation_p99_increase"] = round(
+            live["live_loop_utilisation_p99"] - res["loop_utilisation_p99"], 4)
+        res.update(live)
     if args.json:
         print(json.dumps(res))
     else:

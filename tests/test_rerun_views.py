@@ -1,0 +1,372 @@
+"""What an engineer sees in Rerun, read back from the written .rrd with Rerun's reader:
+knock-relative time, named recordings, the Fig.4 overlay, styles, the blueprints' views
+and time ranges; the live view's sender; viewers stopped by signals; and a headless
+Chromium screenshot of a replay (WebGL, software renderer)."""
+
+from __future__ import annotations
+
+import colorsys
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+import recordings
+from bench.plan import load_plan
+from bench.run import run, write_run_rrd
+from drivers.config import load_rig_config
+from recordings import rerun_style as style
+from recordings.rerun_export import (
+    envelope,
+    knock_time_s,
+    recording_name,
+    rerun_cli,
+    serve,
+    stop_serving,
+    to_rrd,
+    viewer_link,
+)
+from tests.browser_helpers import Chromium, chromium, png_pixels
+from tests.net_helpers import free_port, listening
+from tests.rrd_helpers import recordings_of, views_of
+
+CASES = ("V105_q10", "V250_q10")
+
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    """Two cases of the default plan (two repetitions of the first), .rrd included."""
+    plan = load_plan()
+    by_id = {c.id: c for c in plan.cases}
+    plan = replace(plan, cases=(replace(by_id[CASES[0]], repetitions=2),
+                                replace(by_id[CASES[1]], repetitions=1)))
+    out = tmp_path_factory.mktemp("rv") / "run"
+    r = run(plan, load_rig_config("sim").with_sim(speed="max"), out, report=False,
+            catalogue=False)
+    assert r.outcome == "done" and r.rrd is not None
+    return plan, r
+
+
+def _hue(rgb) -> float:
+    return colorsys.rgb_to_hsv(*(c / 255 for c in rgb[:3]))[0]
+
+
+def _hue_gap(a, b) -> float:
+    """Distance of two colours' hues on the hue circle (0 .. 0.5)."""
+    d = abs(_hue(a) - _hue(b)) % 1.0
+    return min(d, 1.0 - d)
+
+
+def _rgb(packed: int) -> tuple[int, int, int]:
+    return ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)
+
+
+def test_replay_is_on_knock_time_named_and_opens_on_the_capture_window(tmp_path, bench_run):
+    _, r = bench_run
+    mcap = r.recordings[0]
+    rec = recordings.open(mcap)
+    t_knock = knock_time_s(rec)
+    detected = [e for e in rec.events if e.kind == "knock_detected"]
+    assert t_knock == pytest.approx(detected[0].data["t_knock_s"])
+    rrd = to_rrd(rec, tmp_path / "one.rrd")
+    (back,) = recordings_of(rrd)
+    run_md = rec.metadata["prvbench.run"]
+    assert back.name == recording_name(rec)
+    for part in (run_md["plan"], run_md["case_id"], f"r{run_md['repetition']}",
+                 run_md["valve"]["serial"]):
+        assert part in back.name
+    # every signal on both timelines; t_knock = acquisition time - the detected knock
+    for key in rec.channels:
+        assert back.timelines(f"/{key}") == {style.TIMELINE, style.KNOCK_TIMELINE}, key
+    t = back.column("/daq/p2v_bar", style.TIMELINE)
+    tk = back.column("/daq/p2v_bar", style.KNOCK_TIMELINE)
+    assert len(t) == len(rec.signal("p2v_bar"))
+    assert np.max(np.abs((t - tk) - t_knock)) < 2e-9
+    # the detected knock is marked on the knock line's view, at t_knock = 0
+    assert back.column("/markers/knock", style.KNOCK_TIMELINE) == pytest.approx([0.0],
+                                                                                 abs=1e-9)
+    # events sit on the time axis (y = 0), not on a pressure curve
+    assert np.all(back.column("/markers/events", "Scalars:scalars") == 0.0)
+    texts = back.column("/events", "TextLog:text")
+    assert any("knock_detected" in str(x) for x in texts)
+
+    bp = views_of(rrd)[style.APP]
+    assert bp["timeline"] == style.KNOCK_TIMELINE
+    series = [v for v in bp["views"] if v.kind == "TimeSeries"]
+    window_ns = {"start": -50_000_000, "end": 250_000_000}
+    for v in series:          # every view on one time range: the capture window
+        assert v.time_ranges == [{"timeline": style.KNOCK_TIMELINE, "range": window_ns}], v
+    names = {v.name: v for v in series}
+    bar_res = next(v for n, v in names.items() if n.startswith("residual") and "[bar]" in n)
+    mm_res = next(v for n, v in names.items() if n.startswith("residual") and "[mm]" in n)
+    assert set(bar_res.contents) == {"/residual/p1_bar", "/residual/p2v_bar"}
+    assert set(mm_res.contents) == {"/residual/x_mm", "/residual/x_rv_mm"}
+    knock_view = next(v for v in series if "/daq/knock_line_v" in v.contents)
+    assert "/markers/knock" in knock_view.contents
+    mm = next(v for v in series if "/daq/x_mm" in v.contents)
+    lo, hi = mm.y_range        # shows the mm signals (not the viewer's single 0 tick)
+    x = np.concatenate([rec.signal(n).values for n in ("x_mm", "x_rv_mm")])
+    assert lo <= x.min() and hi >= x.max() and hi - lo < 2 * (x.max() - x.min()) + 0.02
+    assert any(v.kind == "TextLog" for v in bp["views"])
+
+
+def test_measured_and_twin_share_a_hue_events_have_their_own(tmp_path, bench_run):
+    _, r = bench_run
+    (back,) = recordings_of(to_rrd(recordings.open(r.recordings[0]), tmp_path / "s.rrd"))
+    colours = {}
+    for src in ("daq", "twin", "residual"):
+        for name, st in style.SIGNALS.items():
+            path = f"/{src}/{name}"
+            if path not in back.batches:
+                continue
+            names = back.static(path, "SeriesLines:names")
+            label = {"daq": "measured"}.get(src, src)
+            assert names == [f"{st.label} {label} [{st.unit}]"], path
+            colours[path] = _rgb(back.static(path, "SeriesLines:colors")[0])
+    for name in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm"):
+        m, t = colours[f"/daq/{name}"], colours[f"/twin/{name}"]
+        assert m != t and _hue_gap(m, t) < 0.01, (name, m, t)
+    event = _rgb(back.static("/markers/events", "SeriesPoints:colors")[0])
+    assert min(_hue_gap(event, c) for p, c in colours.items()
+               if not p.startswith("/residual") and "knock_line" not in p) > 0.04
+    # the two pressure residuals (one view) do not look alike
+    a, b = colours["/residual/p1_bar"], colours["/residual/p2v_bar"]
+    assert _hue_gap(a, b) > 0.2
+
+
+def test_run_rrd_holds_capture_windows_and_the_fig4_overlay(bench_run):
+    plan, r = bench_run
+    v = subprocess.run([rerun_cli(), "rrd", "verify", str(r.rrd)], capture_output=True,
+                       text=True, timeout=120)
+    assert v.returncode == 0, v.stderr
+    back = recordings_of(r.rrd)
+    knocks = [b for b in back if b.application_id == style.APP]
+    (overlay,) = [b for b in back if b.application_id == style.OVERLAY_APP]
+    assert sorted(k.name for k in knocks) == sorted(
+        recording_name(recordings.open(p)) for p in r.recordings)
+    assert len({k.name for k in knocks}) == len(r.recordings) == 3
+    for k in knocks:
+        mcap = recordings.open(next(p for p in r.recordings if p.stem == k.recording_id))
+        tk = k.column("/daq/p2v_bar", style.KNOCK_TIMELINE)
+        w = plan.windows
+        assert tk.min() >= -w.pre_trigger_s - 1e-6 and tk.max() <= w.post_trigger_s + 1e-6
+        assert tk.min() < -0.9 * w.pre_trigger_s and tk.max() > 0.9 * w.post_trigger_s
+        # the min/max envelope keeps the peak exactly
+        assert k.column("/daq/p2v_bar", "Scalars:scalars").max() == pytest.approx(
+            float(mcap.signal("p2v_bar").values.max()), abs=1e-4)
+    paths = set(overlay.batches)
+    for rep in (1, 2):
+        assert f"/fig4/{CASES[0]}/r{rep}/p2v_bar" in paths
+    assert f"/fig4/{CASES[1]}/r1/p2v_bar" in paths
+    for c in CASES:
+        assert f"/fig4/{c}/twin/p2v_bar" in paths
+        assert f"/fig4_volumes/{c}/p2v_bar" in paths
+    ov = views_of(r.rrd)[style.OVERLAY_APP]
+    titles = [v.name for v in ov["views"]]
+    assert any(t.startswith("Fig.4") for t in titles)
+    assert sum(t.startswith("Case ") for t in titles) == len(CASES)
+    assert ov["timeline"] == style.KNOCK_TIMELINE
+    # no per-knock .rrd unless asked; the run's .rrd costs less than its recordings x 1.5
+    assert not list(r.out_dir.glob(f"{plan.name}_*.rrd"))
+    mcap_bytes = sum(p.stat().st_size for p in r.recordings)
+    assert r.rrd.stat().st_size < 1.5 * mcap_bytes
+
+
+def test_per_knock_rrd_only_on_request(tmp_path, bench_run):
+    plan, r = bench_run
+    import shutil
+
+    copies = [Path(shutil.copy(p, tmp_path / p.name)) for p in r.recordings]
+    out = write_run_rrd(plan, copies, tmp_path / "run.rrd", per_knock=True)
+    assert out.exists()
+    for p in copies:
+        full = recordings_of(p.with_suffix(".rrd"))[0]
+        assert len(full.column("/daq/p2v_bar", style.TIMELINE)) == len(
+            recordings.open(p).signal("p2v_bar"))
+
+
+def test_envelope_keeps_extremes_and_bounds_points():
+    t = np.arange(96_000) / 9600.0
+    v = np.sin(2 * np.pi * 3 * t)
+    v[12_345] = 60.0
+    v[50_001] = -9.0
+    te, ve = envelope(t, v, 1200.0)
+    assert len(te) <= 1200 * 10 + 2 and np.all(np.diff(te) > 0)
+    assert ve.max() == 60.0 and ve.min() == -9.0
+    assert set(np.round(te * 9600).astype(int)) <= set(range(96_000))
+
+
+# -- the live view ---------------------------------------------------------------------
+
+def test_live_sender_coalesces_and_drops_oldest_first():
+    from bench.live_sender import LiveSender
+
+    rec = rr.RecordingStream(style.LIVE_APP)
+    sink = rec.memory_recording()  # noqa: F841 (kept: a dropped sink discards the data)
+    s = LiveSender(rec, send_hz=10.0, max_pending_s=0.5)
+    # not started: the loop hands 2 s of 10 ms chunks while the sender is stalled
+    for k in range(200):
+        t = (k * 10 + np.arange(10)) / 1000.0
+        s.samples("/daq/p2v_bar", t, np.full(10, float(k)))
+    assert s.stats.samples_dropped == 1500           # oldest first: the newest 0.5 s kept
+    s.send_pending()
+    assert s.stats.samples_sent == 500 and s.stats.sends == 1
+    # running: batches handed at 100 per second are sent ~10 times per second
+    s.start()
+    t0 = time.monotonic()
+    for k in range(100):
+        s.samples("/daq/p2v_bar", np.arange(10) / 1e3 + 3 + k / 100, np.zeros(10))
+        time.sleep(0.01)
+    s.stop()
+    took = time.monotonic() - t0
+    assert s.stats.sends - 1 <= took * 10 + 3
+    assert s.stats.samples_sent == 500 + 1000 and s.stats.samples_dropped == 1500
+
+
+@pytest.fixture()
+def viewer_client(tmp_path):
+    """A real Rerun gRPC server and a client saving what it receives from it."""
+    port, cport = free_port(), free_port()
+    srv = subprocess.Popen([rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
+                            str(port)], start_new_session=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and not listening(port):
+        time.sleep(0.1)
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    saved = tmp_path / "client.rrd"
+    cli = subprocess.Popen([rerun_cli(), "--connect", url, "--bind", "127.0.0.1", "--port",
+                            str(cport), "--save", str(saved)], start_new_session=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(1.0)
+    yield url, saved, cli
+    for p in (cli, srv):
+        stop_serving(p)
+
+
+def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer_client,
+                                                                          tmp_path):
+    from bench.live_view import LiveView
+
+    url, saved, cli = viewer_client
+    plan = load_plan()
+    by_id = {c.id: c for c in plan.cases}
+    plan = replace(plan, cases=(replace(by_id[CASES[0]], repetitions=1),
+                                replace(by_id[CASES[1]], repetitions=1)))
+    live = LiveView(url)
+    try:
+        r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "o",
+                live=live, report=False, rrd=False, catalogue=False)
+    finally:
+        live.close()
+    assert r.outcome == "done"
+    assert live.stats["samples_dropped"] == 0 and not live.stats["send_errors"]
+    size, stable = -1, 0
+    while stable < 3:                     # until the client has written everything
+        time.sleep(0.3)
+        now = saved.stat().st_size if saved.exists() else 0
+        stable = stable + 1 if now == size else 0
+        size = now
+    stop_serving(cli)
+    (back,) = [b for b in recordings_of(saved) if b.application_id == style.LIVE_APP]
+    t = back.column("/daq/p2v_bar", style.TIMELINE)
+    durations = [recordings.open(p).duration_s() for p in r.recordings]
+    # run time continues across cases: the second case's samples come after the first's
+    assert t.max() > sum(durations) and len(np.unique(np.round(t, 6))) > 0.9 * len(t)
+    tk = back.column("/daq/p2v_bar", style.KNOCK_TIMELINE)
+    assert tk.min() < -0.03 and tk.max() > 0.2        # each knock's window, pre-trigger too
+    texts = [str(x) for x in back.column("/events", "TextLog:text")]
+    assert sum("knock_detected" in x for x in texts) == 2
+    assert "/twin/p2v_bar" in back.batches and "/residual/p2v_bar" in back.batches
+
+
+# -- links and processes ---------------------------------------------------------------
+
+def _wait_listening(ports, proc, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if all(listening(p) for p in ports):
+            return
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else proc.returncode
+        time.sleep(0.2)
+    raise AssertionError(f"nothing listens on {ports}")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_replay_serve_stops_its_viewer_on_signals(tmp_path, bench_run, sig):
+    _, r = bench_run
+    web, grpc = free_port(), free_port()
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "replay", str(r.rrd), "--serve",
+                          "--web-port", str(web), "--grpc-port", str(grpc)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_listening((web, grpc), p)
+        first = p.stdout.readline() + p.stdout.readline()
+        assert viewer_link(web, grpc) in first and "?url=rerun%2Bhttp%3A%2F%2F" in first
+        p.send_signal(sig)
+        code = p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert code == (130 if sig == signal.SIGINT else 128 + sig)
+    time.sleep(0.5)
+    assert not listening(web) and not listening(grpc), "the viewer outlived the replay"
+
+
+def test_run_live_serve_stops_its_viewer_on_sigterm(tmp_path):
+    web, grpc = free_port(), free_port()
+    env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "data")}
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--live", "serve",
+                          "--web-port", str(web), "--grpc-port", str(grpc), "--speed",
+                          "realtime", "--no-catalogue", "-o", str(tmp_path / "o")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        _wait_listening((web, grpc), p)
+        head = "".join(p.stdout.readline() for _ in range(2))
+        assert f"live view: {viewer_link(web, grpc)}" in head, head
+        time.sleep(1.0)
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    time.sleep(0.5)
+    assert not listening(web) and not listening(grpc), "the live viewer outlived the run"
+
+
+@pytest.mark.skipif(chromium() is None, reason="chromium not installed")
+def test_headless_chromium_renders_the_replay(tmp_path, bench_run):
+    """The web viewer draws the knock (WebGL on the software rasteriser): the p2V and p1
+    curves' colours are on screen, not a blank or loading page."""
+    _, r = bench_run
+    rrd = to_rrd(recordings.open(r.recordings[0]), tmp_path / "one.rrd")
+    web, grpc = free_port(), free_port()
+    proc = serve(rrd, web_port=web, grpc_port=grpc)
+    browser = None
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (listening(web) and listening(grpc)):
+            time.sleep(0.2)
+        browser = Chromium()
+        png = browser.screenshot(viewer_link(web, grpc), wait_s=20)
+    finally:
+        if browser is not None:
+            browser.close()
+        stop_serving(proc)
+    (tmp_path / "replay.png").write_bytes(png)
+    px = png_pixels(png).astype(int)
+    assert px.shape[0] >= 900 and px.std() > 10
+
+    def near(rgb, tol=40):
+        return int((np.abs(px - np.array(rgb)).sum(axis=2) < tol).sum())
+
+    for name in ("p2v_bar", "p1_bar"):
+        assert near(style.SIGNALS[name].measured) > 300, name
+    assert near(style.EVENT_COLOUR) > 20
