@@ -14,7 +14,6 @@ import sys
 import time
 
 import numpy as np
-import rerun as rr
 
 from bench.live_sender import LiveSender
 from drivers.daq import Chunk
@@ -55,7 +54,6 @@ class LiveView:
         self.mode = mode
         self.flush_error = ""
         self.proc: subprocess.Popen | None = None
-        self.rec = rr.RecordingStream(style.LIVE_APP)
         self.offset_s = 0.0       # run time of this case's t = 0 (each case's DAQ starts at 0)
         self.t_end_s = 0.0        # run time of the last sample handed over
         self.case: str | None = None
@@ -76,11 +74,14 @@ class LiveView:
         else:
             self.url = mode
             self.link = mode
-        self.rec.connect_grpc(self.url)
-        self.rec.send_recording_name("prvbench live run")
-        self.rec.send_blueprint(style.live_blueprint(), make_active=True, make_default=True)
-        self.sender = LiveSender(self.rec)
-        self.sender.start()
+        self.sender = LiveSender(self.url, style.LIVE_APP,
+                                 flush_timeout_s=self.FLUSH_TIMEOUT_S)
+        try:
+            self.sender.start()
+        except RuntimeError as e:
+            if self.proc is not None and mode == "serve":
+                stop_serving(self.proc)
+            raise LiveViewError(str(e)) from None
 
     # -- from the loop (and the twin's thread): hand over, never wait ----------------
     def begin(self, case_id: str, repetition: int, name: str = "") -> None:
@@ -98,34 +99,28 @@ class LiveView:
     def chunk(self, c: Chunk) -> None:
         step = max(1, int(c.rate_hz / VIEW_RATE_HZ))
         t = c.t_s[::step] + self.offset_s
-        for i, name in enumerate(c.names):
-            self.sender.samples(f"/daq/{name}", t, c.values[i, : c.n : step])
+        self.sender.block("/daq/", tuple(c.names), t, c.values[:, : c.n : step])
         if c.n:
             self.t_end_s = float(c.t_s[-1]) + self.offset_s
 
     def twin(self, name: str, t: np.ndarray, pred: np.ndarray, res: np.ndarray) -> None:
         step = max(1, int(len(t) / max(1, (t[-1] - t[0]) * VIEW_RATE_HZ + 1)))
         tt = t[::step] + self.offset_s
-        self.sender.samples(f"/twin/{name}", tt, pred[::step])
-        self.sender.samples(f"/residual/{name}", tt, res[::step])
+        self.sender.block("/", (f"twin/{name}", f"residual/{name}"), tt,
+                          np.vstack((pred[::step], res[::step])))
 
     def event(self, t_s: float, text: str, kind: str = "") -> None:
         self.sender.event(t_s + self.offset_s, text, event_level(kind))
 
     @property
     def stats(self) -> dict:
-        return self.sender.stats.as_dict()
+        return self.sender.stats
 
     def close(self) -> None:
         """Flush for at most FLUSH_TIMEOUT_S (rerun then gives up a dead connection
         within its own 5 s): a viewer that is gone costs the run seconds, never its exit."""
         try:
-            self.sender.stop()
-            try:
-                self.rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
-            except RuntimeError as e:     # "Flush timed out": the viewer is not reading
-                self.flush_error = str(e)
-            self.rec.disconnect()
+            self.flush_error = self.sender.stop().get("flush_error", "")
         finally:
             if self.proc is not None and self.mode == "serve":
                 stop_serving(self.proc)

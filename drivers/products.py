@@ -72,7 +72,8 @@ def check_rig(origin: str, prod: Product, rate_hz: float, channels) -> None:
     """Refuse what ``prod`` cannot do; every message names the key and the limit."""
     n = len(channels)
     diff = sum(1 for c in channels if c.terminal == "DIFF")
-    if diff > prod.ai_diff or n - diff > prod.ai_se - 2 * diff:
+    se = n - diff                 # each differential pair takes two single-ended lines
+    if diff > prod.ai_diff or (se > 0 and se > prod.ai_se - 2 * diff):
         raise ConfigError(f"{origin}: daq.channels: {n} channels ({diff} differential) exceed "
                           f"the {prod.name}'s inputs ({prod.ai_se} single-ended or "
                           f"{prod.ai_diff} differential)")

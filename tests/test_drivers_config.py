@@ -97,6 +97,26 @@ def test_the_shipped_ni_rig_is_feasible_on_a_usb_6009():
     assert resolution_bits(PRODUCTS["USB-6009"], "RSE") == 13
 
 
+def test_a_differential_only_card_takes_its_eight_differential_channels():
+    """The PCIe-6356 has no single-ended inputs: 8 differential channels fit, 9 do not
+    (the loop benchmark's rig; once refused by the single-ended count)."""
+    from drivers.products import PRODUCTS, check_rig
+
+    def chans(n, term="DIFF"):
+        return [type("C", (), {"terminal": term, "min_v": -10.0, "max_v": 10.0})()
+                for _ in range(n)]
+
+    check_rig("rig.toml", PRODUCTS["PCIe-6356"], 100_000.0, chans(8))
+    with pytest.raises(ConfigError, match=r"9 channels \(9 differential\) exceed"):
+        check_rig("rig.toml", PRODUCTS["PCIe-6356"], 100_000.0, chans(9))
+    with pytest.raises(ConfigError, match="exceed"):
+        check_rig("rig.toml", PRODUCTS["PCIe-6356"], 100_000.0, chans(1, "RSE"))
+    # a USB-6009: 4 differential pairs leave no single-ended line
+    with pytest.raises(ConfigError, match="exceed"):
+        check_rig("rig.toml", PRODUCTS["USB-6009"], 1000.0, chans(4) + chans(1, "RSE"))
+    check_rig("rig.toml", PRODUCTS["USB-6009"], 1000.0, chans(3) + chans(2, "RSE"))
+
+
 @pytest.mark.parametrize(("edit", "expected"), [
     # the issue's case: 8 x 100 kS/s on a USB-6009
     (lambda d: (d["daq"].update(rate_hz=100_000.0),

@@ -206,28 +206,35 @@ def test_envelope_keeps_extremes_and_bounds_points():
 # -- the live view ---------------------------------------------------------------------
 
 def test_live_sender_coalesces_and_drops_oldest_first():
-    from bench.live_sender import LiveSender
+    """The sender's core: a stalled sender keeps the newest pending samples and counts
+    the rest; what it sends is one columnar send per entity however many batches."""
+    from bench.live_sender import SenderCore
 
     rec = rr.RecordingStream(style.LIVE_APP)
     sink = rec.memory_recording()  # noqa: F841 (kept: a dropped sink discards the data)
-    s = LiveSender(rec, send_hz=10.0, max_pending_s=0.5)
-    # not started: the loop hands 2 s of 10 ms chunks while the sender is stalled
-    for k in range(200):
+    s = SenderCore(rec, max_pending_s=0.5)
+    for k in range(200):          # 2 s of 10 ms chunks while the sender is stalled
         t = (k * 10 + np.arange(10)) / 1000.0
-        s.samples("/daq/p2v_bar", t, np.full(10, float(k)))
-    assert s.stats.samples_dropped == 1500           # oldest first: the newest 0.5 s kept
+        s.block("/daq/", ("p2v_bar", "p1_bar"), t, np.full((2, 10), float(k)), 0.0)
+    assert s.stats.samples_dropped == 2 * 1500       # oldest first: the newest 0.5 s kept
     s.send_pending()
-    assert s.stats.samples_sent == 500 and s.stats.sends == 1
-    # running: batches handed at 100 per second are sent ~10 times per second
-    s.start()
-    t0 = time.monotonic()
-    for k in range(100):
-        s.samples("/daq/p2v_bar", np.arange(10) / 1e3 + 3 + k / 100, np.zeros(10))
-        time.sleep(0.01)
-    s.stop()
-    took = time.monotonic() - t0
-    assert s.stats.sends - 1 <= took * 10 + 3
-    assert s.stats.samples_sent == 500 + 1000 and s.stats.samples_dropped == 1500
+    assert s.stats.samples_sent == 2 * 500 and s.stats.sends == 1
+    assert not s.stats.send_errors
+
+
+def test_live_sender_process_drops_oldest_batches_when_its_queue_is_full():
+    from bench.live_sender import LiveSender
+
+    s = LiveSender("rerun+http://127.0.0.1:9/proxy", style.LIVE_APP, max_batches=5)
+    # not started: nothing drains the queue; each hand-over (1/SEND_HZ s) is one batch
+    for k in range(8):
+        s.samples("/daq/p2v_bar", np.arange(10) / 1e3 + k, np.zeros(10))
+        s.block("/daq/", ("p1_bar", "x_mm"), np.arange(10) / 1e3 + k, np.zeros((2, 10)))
+        s._flush()
+        time.sleep(0.05)        # the queue's feeder thread writes it to the pipe
+    assert s.queue_dropped == 3 * 30
+    kept = [s.q.get(timeout=5) for _ in range(5)]
+    assert [m[1][0][2][0] for m in kept] == [3.0, 4.0, 5.0, 6.0, 7.0]    # the newest
 
 
 @pytest.fixture()
@@ -261,13 +268,17 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     plan = replace(plan, cases=(replace(by_id[CASES[0]], repetitions=1),
                                 replace(by_id[CASES[1]], repetitions=1)))
     live = LiveView(url)
+    t0 = time.monotonic()
     try:
         r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "o",
                 live=live, report=False, rrd=False, catalogue=False)
     finally:
         live.close()
+    wall = time.monotonic() - t0
     assert r.outcome == "done"
-    assert live.stats["samples_dropped"] == 0 and not live.stats["send_errors"]
+    st = live.stats
+    assert st["samples_dropped"] == 0 and st["queue_dropped"] == 0 and not st["send_errors"]
+    assert 0 < st["sends"] <= 10 * wall + 3     # coalesced: ~10 sends per second
     size, stable = -1, 0
     while stable < 3:                     # until the client has written everything
         time.sleep(0.3)

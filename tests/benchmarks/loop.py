@@ -14,8 +14,9 @@ interlock_latency_chunks  chunks from the chunk showing an injected open wire to
 --live: the paced run again, streaming to a real `rerun` gRPC server with a viewer client
 attached (`rerun --connect ... --save`, which reads the stream as a viewer does):
 live_dropped_samples, live_loop_utilisation_p99 and its difference from the run without
---live, the sender's drops and queue latency, and viewer_lag_s: from the loop's last chunk
-to the client holding the whole stream (polled every 50 ms).
+--live (medians of --repeat interleaved pairs), the sender's drops and queue latency, and
+viewer_lag_s: from the loop's last chunk to the client holding the whole stream (polled
+every 50 ms).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import argparse
 import importlib.util
 import json
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -64,6 +66,7 @@ def live_run(plan, rig, tmp: Path) -> dict:
     srv = subprocess.Popen([rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
                             str(port)], start_new_session=True, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
+    tmp.mkdir(parents=True, exist_ok=True)
     saved = tmp / "client.rrd"
     cli = None
     try:
@@ -114,6 +117,9 @@ def main() -> int:
                     help="knocks in the paced run (more chunks give a steadier p99)")
     ap.add_argument("--live", action="store_true",
                     help="also the paced run with the live view and a viewer client")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="--live: pairs of runs without / with the live view, interleaved; "
+                         "medians reported (one run's p99 varies by ~0.05 here)")
     args = ap.parse_args()
     rig = _rigs.eight_channels(load_rig_config("sim"), 100_000.0)
     rig = replace(rig, chunk_s=0.01).with_sim(speed="realtime")
@@ -129,7 +135,21 @@ def main() -> int:
         faulted = replace(rig, sim=replace(rig.sim, faults=(
             FaultConfig("open_wire", start_s=0.6, channel="p2v_bar"),)))
         t = run(plan, faulted, Path(tmp) / "trip", report=False, rrd=False)
-        live = live_run(plan, rig, Path(tmp)) if args.live else {}
+        live = {}
+        if args.live:
+            base_p99 = [final["utilisation_p99"]]
+            lives = []
+            for k in range(args.repeat):
+                if k:
+                    b = run(plan, rig, Path(tmp) / f"paced{k}", report=False, rrd=False)
+                    base_p99.append(recordings.open(b.recordings[-1]).loop_stats[-1][
+                        "utilisation_p99"])
+                lives.append(live_run(plan, rig, Path(tmp) / f"l{k}"))
+            live = {k: (statistics.median(x[k] for x in lives)
+                        if isinstance(lives[0][k], float) else max(x[k] for x in lives))
+                    for k in lives[0]}
+            live["loop_utilisation_p99_median"] = statistics.median(base_p99)
+            live["runs_per_variant"] = args.repeat
     res = {
         "dropped_samples": max(s["dropped_samples"] for s in stats),
         "loop_utilisation_p99": final["utilisation_p99"],
@@ -144,7 +164,7 @@ def main() -> int:
     }
     if live:
         live["live_utilisation_p99_increase"] = round(
-            live["live_loop_utilisation_p99"] - res["loop_utilisation_p99"], 4)
+            live["live_loop_utilisation_p99"] - live["loop_utilisation_p99_median"], 4)
         res.update(live)
     if args.json:
         print(json.dumps(res))
