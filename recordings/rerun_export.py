@@ -321,37 +321,72 @@ class Overlay:
         return [f.root for f in written]
 
 
+PARTS_PER_WORKER = 50    # rerun-sdk keeps ~0.45 MB per RecordingStream until its process
+                         # ends: the parts are written by a worker replaced this often
+
+
+def _write_part(p: Path, part: Path, window, points_per_s, per_knock: bool):
+    """In the worker: one recording's part (and its full .rrd if asked); returns what the
+    parent needs for the overlay and the blueprint, or the error of a damaged file."""
+    try:
+        with Recording(p) as rec:
+            kr = read_replay(rec, window)
+            if per_knock:
+                to_rrd(rec, p.with_suffix(".rrd"))
+    except RecordingError as e:
+        return str(e)
+    write_replay(kr, part, recording_id=p.stem, points_per_s=points_per_s, blueprint=False)
+    keep = {k: c for k, c in kr.channels.items() if k in ("daq/p2v_bar", "twin/p2v_bar")}
+    bp = ({f"/{k}" for k in kr.channels}, mm_range(kr.channels), extra_views(kr.channels))
+    return KnockReplay(kr.name, kr.t_knock_s, keep, kr.events, kr.window_s, kr.run), bp
+
+
 def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
                   figures: list[OverlayFigure] = (), per_knock: bool = False,
                   window: tuple[float, float] = style.CAPTURE_S,
                   points_per_s: float | None = RUN_RRD_POINTS_PER_S) -> Path | None:
     """The run's .rrd: each knock's capture window as its own named recording (a min/max
-    envelope of ``points_per_s``, None for every sample), plus the
-    overlay recording, merged by `rerun rrd merge` (.rrd files cannot be concatenated).
-    One recording at a time is read; parts are deleted. ``per_knock``: also each
-    recording's full .rrd beside it. Damaged recordings are skipped (analysis reports
-    them)."""
+    envelope of ``points_per_s``, None for every sample), the knocks' blueprint once, and
+    the overlay recording, merged by `rerun rrd merge` (.rrd files cannot be
+    concatenated). Parts are written one recording at a time by a worker process
+    (replaced every PARTS_PER_WORKER), so memory does not grow with the campaign; parts
+    are deleted. ``per_knock``: also each recording's full .rrd beside it. Damaged
+    recordings are skipped (analysis reports them)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix=".rrd-parts-", dir=out.parent) as tmp:
-        overlay = Overlay(Path(tmp) / "overlay.rrd", run_name, list(figures))
-        parts = []
-        for i, p in enumerate(recordings):
-            try:
-                with Recording(p) as rec:
-                    kr = read_replay(rec, window)
-                    if per_knock:
-                        to_rrd(rec, p.with_suffix(".rrd"))
-            except RecordingError:
-                continue
-            parts.append(write_replay(kr, Path(tmp) / f"{i:05d}.rrd", recording_id=p.stem,
-                                      points_per_s=points_per_s, blueprint=not parts))
-            overlay.add(kr)
-            del kr
-        if not parts:
-            overlay.close()
-            return None
+        tmp = Path(tmp)
+        overlay = Overlay(tmp / "overlay.rrd", run_name, list(figures))
+        parts, blueprint = [], None
+        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods()
+                             else "spawn")
+        # a fresh worker per batch (max_tasks_per_child can hang in Python 3.11)
+        for b0 in range(0, len(recordings), PARTS_PER_WORKER):
+            with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                jobs = {i: pool.submit(_write_part, Path(recordings[i]),
+                                       tmp / f"{i:05d}.rrd", window, points_per_s,
+                                       per_knock)
+                        for i in range(b0, min(b0 + PARTS_PER_WORKER, len(recordings)))}
+                for i, job in jobs.items():
+                    res = job.result()
+                    if isinstance(res, str):
+                        continue
+                    kr, (present, mm, extra) = res
+                    parts.append(tmp / f"{i:05d}.rrd")
+                    overlay.add(kr)
+                    if blueprint is None:
+                        blueprint = tmp / "knocks.rbl"
+                        present |= {"/markers/knock"} | (
+                            {"/events", "/markers/events"} if kr.events else set())
+                        style.knock_blueprint(present, knock=kr.t_knock_s is not None,
+                                              mm_range=mm, extra=extra).save(style.APP,
+                                                                             blueprint)
         overlay.close()
-        merge_rrd([*parts, overlay.out], out)
+        if not parts:
+            return None
+        merge_rrd([blueprint, *parts, overlay.out], out)
     return out
 
 

@@ -168,7 +168,11 @@ def test_run_rrd_holds_capture_windows_and_the_fig4_overlay(bench_run):
     for c in CASES:
         assert f"/fig4/{c}/twin/p2v_bar" in paths
         assert f"/fig4_volumes/{c}/p2v_bar" in paths
-    ov = views_of(r.rrd)[style.OVERLAY_APP]
+    blueprints = views_of(r.rrd)
+    kb = blueprints[style.APP]         # the knocks' views, once for all of them
+    assert kb["timeline"] == style.KNOCK_TIMELINE
+    assert {v.name for v in kb["views"]} >= {"p2V [bar]: measured vs twin", "Events"}
+    ov = blueprints[style.OVERLAY_APP]
     titles = [v.name for v in ov["views"]]
     assert any(t.startswith("Fig.4") for t in titles)
     assert sum(t.startswith("Case ") for t in titles) == len(CASES)
@@ -346,8 +350,12 @@ def test_run_live_serve_stops_its_viewer_on_sigterm(tmp_path):
         p.send_signal(signal.SIGTERM)
         p.wait(timeout=60)
     finally:
-        if p.poll() is None:
-            p.kill()
+        if p.poll() is None:      # SIGTERM first: a kill would orphan the viewer
+            p.terminate()
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
     time.sleep(0.5)
     assert not listening(web) and not listening(grpc), "the live viewer outlived the run"
 
