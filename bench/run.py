@@ -339,7 +339,7 @@ def write_run_rrd(plan: Plan, recordings: list[Path], out: Path,
                for f, labels in cross_case_figures(cases)]
     window = (-plan.windows.pre_trigger_s, plan.windows.post_trigger_s)
     return write(recordings, out, run_name=plan.name, figures=figures, per_knock=per_knock,
-                 window=window)
+                 window=window, cases=[c.id for c in plan.cases])
 
 
 __all__ = ["PreflightError", "RunResult", "preflight", "prepare_output", "run",

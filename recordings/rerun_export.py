@@ -8,12 +8,14 @@ side like the report's figures; it is written part by part, never holding the ru
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +98,14 @@ def send_scalars(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np
                      columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
 
 
+def send_knock_relative(rec: rr.RecordingStream, path: str, t_rel_s: np.ndarray,
+                        values: np.ndarray) -> None:
+    """A series already in seconds from its knock (the overlay): on t_knock only."""
+    rec.send_columns(path, indexes=[rr.TimeColumn(KNOCK_TIMELINE,
+                                                  duration=np.asarray(t_rel_s, np.float64))],
+                     columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
+
+
 def event_text(e: Event) -> str:
     return f"{e.kind}: {e.message}" if e.message else e.kind
 
@@ -131,7 +141,7 @@ def mm_range(channels: dict[str, Channel]) -> tuple[float, float] | None:
     lo = min(float(np.nanmin(v)) for v in vals)
     hi = max(float(np.nanmax(v)) for v in vals)
     pad = max(0.05 * (hi - lo), 0.005)
-    return (lo - pad, hi + pad)
+    return (math.floor((lo - pad) * 20) / 20, math.ceil((hi + pad) * 20) / 20)  # 0.05 mm
 
 
 def extra_views(keys: Iterable[str]) -> dict[str, list[str]]:
@@ -246,147 +256,207 @@ class OverlayFigure:
     labels: dict[str, str]
 
 
-class Overlay:
-    """The run side by side, streamed to its own part as recordings arrive: every
-    repetition's p2V (and the first twin) per case on t_knock, and per overlay figure the
-    mean of each case's repetitions (running sums: nothing per knock is kept)."""
+def case_colour(case: str, cases: list[str]):
+    """A case's colour: by its place in the plan (the same in every part)."""
+    k = cases.index(case) if case in cases else len(cases)
+    return style.CASE_COLOURS[k % len(style.CASE_COLOURS)]
 
-    def __init__(self, out: Path, run_name: str, figures: list[OverlayFigure]):
-        self.out, self.figures, self.cases = out, figures, []
-        self.rec = rr.RecordingStream(style.OVERLAY_APP, recording_id=f"{run_name}-overlay")
-        self.rec.save(out)
-        self.rec.send_recording_name(f"{run_name}: Fig.4 / Fig.6 overlay (p2V by case)")
-        self.sums: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
-        self.grid: np.ndarray | None = None
+
+def overlay_stream(out: Path, run_name: str) -> rr.RecordingStream:
+    """One part of the overlay recording: every part has the same recording id, so
+    `rerun rrd merge` makes them one recording."""
+    rec = rr.RecordingStream(style.OVERLAY_APP, recording_id=f"{run_name}-overlay")
+    rec.save(out)
+    return rec
+
+
+def _style(rec: rr.RecordingStream, path: str, name: str, colour, width: float) -> None:
+    rec.log(path, rr.SeriesLines(names=name, colors=[colour], widths=[width]), static=True)
+
+
+class OverlayPart:
+    """What a batch of knocks adds to the overlay: each repetition's p2V (and each case's
+    first twin) on t_knock, and running sums of p2V per case on one time grid for the
+    figures' means (nothing per knock is kept)."""
+
+    def __init__(self, out: Path, run_name: str, cases: list[str], twin_done: set[str],
+                 window: tuple[float, float]):
+        self.rec = overlay_stream(out, run_name)
+        self.cases, self.twin_done, self.window = list(cases), set(twin_done), window
+        self.sums: dict[str, dict] = {}
 
     def add(self, kr: KnockReplay) -> None:
         case = str(kr.run.get("case_id") or kr.name)
         meas = kr.channels.get("daq/p2v_bar")
         twin = kr.channels.get("twin/p2v_bar")
-        if kr.t_knock_s is None or (meas is None and twin is None):
+        if kr.t_knock_s is None:
             return
-        if case not in self.cases:
-            self.cases.append(case)
-            colour = style.CASE_COLOURS[(len(self.cases) - 1) % len(style.CASE_COLOURS)]
-            if twin is not None and len(twin):
-                path = f"/fig4/{case}/twin/p2v_bar"
-                send_scalars(self.rec, path, *envelope(twin.t_s - kr.t_knock_s,
-                                                       twin.values, RUN_RRD_POINTS_PER_S))
-                self._style(path, f"{case} twin [bar]", style.lighter(colour), 2.5)
+        colour = case_colour(case, self.cases)
+        if case not in self.twin_done and twin is not None and len(twin):
+            path = f"/fig4/{case}/twin/p2v_bar"
+            send_knock_relative(self.rec, path, *envelope(twin.t_s - kr.t_knock_s, twin.values,
+                                                   RUN_RRD_POINTS_PER_S))
+            _style(self.rec, path, f"{case} twin [bar]", style.lighter(colour), 2.5)
+            self.twin_done.add(case)
         if meas is None or not len(meas):
             return
-        rep = kr.run.get("repetition") or self.sums.get(case, (0, 0, 0))[2] + 1
+        acc = self.sums.setdefault(case, {"rate_hz": meas.rate_hz, "reps": 0})
+        rep = kr.run.get("repetition") or acc["reps"] + 1
         path = f"/fig4/{case}/r{rep}/p2v_bar"
         t = meas.t_s - kr.t_knock_s
-        send_scalars(self.rec, path, *envelope(t, meas.values, RUN_RRD_POINTS_PER_S))
-        k = self.cases.index(case)
-        self._style(path, f"{case} r{rep} measured [bar]",
-                    style.CASE_COLOURS[k % len(style.CASE_COLOURS)], 1.5)
-        if self.grid is None:           # one time grid for the means, from the first knock
-            self.grid = np.round(t / (t[1] - t[0])) * (t[1] - t[0]) if len(t) > 1 else t
-        v = np.interp(self.grid, t, meas.values, left=np.nan, right=np.nan)
-        s, n, c = self.sums.get(case, (np.zeros_like(self.grid), np.zeros_like(self.grid), 0))
+        send_knock_relative(self.rec, path, *envelope(t, meas.values, RUN_RRD_POINTS_PER_S))
+        _style(self.rec, path, f"{case} r{rep} measured [bar]", colour, 1.5)
+        grid = mean_grid(self.window, meas.rate_hz)
+        v = np.interp(grid, t, meas.values, left=np.nan, right=np.nan)
         ok = np.isfinite(v)
+        s = acc.setdefault("sum", np.zeros(len(grid)))
+        n = acc.setdefault("n", np.zeros(len(grid)))
         s[ok] += v[ok]
         n[ok] += 1
-        self.sums[case] = (s, n, c + 1)
+        acc["reps"] += 1
 
-    def _style(self, path: str, name: str, colour, width: float) -> None:
-        self.rec.log(path, rr.SeriesLines(names=name, colors=[colour], widths=[width]),
-                     static=True)
-
-    def close(self) -> list[str]:
-        """Write the figures' means; returns the figure roots written."""
-        written = []
-        for fig in self.figures:
-            cases = [c for c in fig.labels if c in self.sums]
-            if len(cases) < 2 or self.grid is None:
-                continue
-            for c in cases:
-                s, n, reps = self.sums[c]
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
-                ok = np.isfinite(mean)
-                path = f"/{fig.root}/{c}/p2v_bar"
-                send_scalars(self.rec, path, *envelope(self.grid[ok], mean[ok],
-                                                       RUN_RRD_POINTS_PER_S))
-                colour = style.CASE_COLOURS[self.cases.index(c) % len(style.CASE_COLOURS)]
-                self._style(path, f"{fig.labels[c]} (mean of {reps}) [bar]", colour, 2.0)
-            written.append(fig)
-        self.rec.send_blueprint(style.overlay_blueprint(
-            self.cases, {f.root: f.title for f in written}), make_active=True,
-            make_default=True)
+    def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
-        return [f.root for f in written]
+
+
+def mean_grid(window: tuple[float, float], rate_hz: float) -> np.ndarray:
+    """The figures' common time grid (s from the knock) at the sample rate."""
+    return np.arange(math.ceil(window[0] * rate_hz), math.floor(window[1] * rate_hz) + 1
+                     ) / rate_hz
+
+
+def finish_overlay(out: Path, run_name: str, figures: list[OverlayFigure],
+                   cases: list[str], sums: dict[str, dict], window: tuple[float, float]
+                   ) -> list[str]:
+    """The overlay's last part: each figure's case means, its name and blueprint."""
+    rec = overlay_stream(out, run_name)
+    rec.send_recording_name(f"{run_name}: Fig.4 / Fig.6 overlay (p2V by case)")
+    written = []
+    for fig in figures:
+        have = [c for c in fig.labels if c in sums]
+        if len(have) < 2:
+            continue
+        for c in have:
+            acc = sums[c]
+            grid = mean_grid(window, acc["rate_hz"])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = np.where(acc["n"] > 0, acc["sum"] / np.maximum(acc["n"], 1), np.nan)
+            ok = np.isfinite(mean)
+            path = f"/{fig.root}/{c}/p2v_bar"
+            send_knock_relative(rec, path, *envelope(grid[ok], mean[ok], RUN_RRD_POINTS_PER_S))
+            _style(rec, path, f"{fig.labels[c]} (mean of {acc['reps']}) [bar]",
+                   case_colour(c, cases), 2.0)
+        written.append(fig)
+    # the viewer opens the newest recording: the overlay, not the last knock
+    rec.send_recording_start_time_nanos(time.time_ns())
+    rec.send_blueprint(style.overlay_blueprint([c for c in cases if c in sums],
+                                               {f.root: f.title for f in written}),
+                       make_active=True, make_default=True)
+    rec.flush()
+    rec.disconnect()
+    return [f.root for f in written]
 
 
 PARTS_PER_WORKER = 50    # rerun-sdk keeps ~0.45 MB per RecordingStream until its process
-                         # ends: the parts are written by a worker replaced this often
+                         # ends: the parts are written by a worker process this often
 
 
-def _write_part(p: Path, part: Path, window, points_per_s, per_knock: bool):
-    """In the worker: one recording's part (and its full .rrd if asked); returns what the
-    parent needs for the overlay and the blueprint, or the error of a damaged file."""
-    try:
-        with Recording(p) as rec:
-            kr = read_replay(rec, window)
-            if per_knock:
-                to_rrd(rec, p.with_suffix(".rrd"))
-    except RecordingError as e:
-        return str(e)
-    write_replay(kr, part, recording_id=p.stem, points_per_s=points_per_s, blueprint=False)
-    keep = {k: c for k, c in kr.channels.items() if k in ("daq/p2v_bar", "twin/p2v_bar")}
-    bp = ({f"/{k}" for k in kr.channels}, mm_range(kr.channels), extra_views(kr.channels))
-    return KnockReplay(kr.name, kr.t_knock_s, keep, kr.events, kr.window_s, kr.run), bp
+def write_parts(job: dict) -> dict:
+    """A worker's batch (``python -m recordings.rrd_parts``): each recording's part, the
+    batch's overlay part, the sums, the first recording's blueprint inputs."""
+    tmp, window = Path(job["tmp"]), tuple(job["window"])
+    overlay_part = tmp / f"overlay_{job['first']:05d}.rrd"
+    overlay = OverlayPart(overlay_part, job["run_name"], job["cases"],
+                          set(job["twin_done"]), window)
+    out = {"parts": [], "errors": {}, "blueprint": None, "sums": {},
+           "overlay": str(overlay_part)}
+    for i, p in enumerate(map(Path, job["recordings"]), job["first"]):
+        try:
+            with Recording(p) as rec:
+                kr = read_replay(rec, window)
+                if job["per_knock"]:
+                    to_rrd(rec, p.with_suffix(".rrd"))
+        except RecordingError as e:
+            out["errors"][str(p)] = str(e)
+            continue
+        part = tmp / f"{i:05d}.rrd"
+        write_replay(kr, part, recording_id=p.stem, points_per_s=job["points_per_s"],
+                     blueprint=False)
+        out["parts"].append(str(part))
+        overlay.add(kr)
+        if out["blueprint"] is None:
+            present = {f"/{k}" for k in kr.channels} | {"/markers/knock"}
+            if kr.events:
+                present |= {"/events", "/markers/events"}
+            out["blueprint"] = {"present": sorted(present), "knock": kr.t_knock_s is not None,
+                                "mm_range": mm_range(kr.channels),
+                                "extra": extra_views(kr.channels)}
+    overlay.close()
+    out["twin_done"] = sorted(overlay.twin_done)
+    out["sums"] = {c: {"rate_hz": a["rate_hz"], "reps": a["reps"],
+                       "sum": a.get("sum", np.zeros(0)).tolist(),
+                       "n": a.get("n", np.zeros(0)).tolist()}
+                   for c, a in overlay.sums.items()}
+    return out
 
 
 def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
-                  figures: list[OverlayFigure] = (), per_knock: bool = False,
-                  window: tuple[float, float] = style.CAPTURE_S,
+                  figures: list[OverlayFigure] = (), cases: list[str] = (),
+                  per_knock: bool = False, window: tuple[float, float] = style.CAPTURE_S,
                   points_per_s: float | None = RUN_RRD_POINTS_PER_S) -> Path | None:
     """The run's .rrd: each knock's capture window as its own named recording (a min/max
     envelope of ``points_per_s``, None for every sample), the knocks' blueprint once, and
-    the overlay recording, merged by `rerun rrd merge` (.rrd files cannot be
-    concatenated). Parts are written one recording at a time by a worker process
-    (replaced every PARTS_PER_WORKER), so memory does not grow with the campaign; parts
-    are deleted. ``per_knock``: also each recording's full .rrd beside it. Damaged
-    recordings are skipped (analysis reports them)."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    the overlay recording (``cases``: the plan's order, for colours), merged by `rerun rrd
+    merge` (.rrd files cannot be concatenated). Parts are written by worker processes
+    (``python -m recordings.rrd_parts``, PARTS_PER_WORKER recordings each), so memory does
+    not grow with the campaign; parts are deleted. ``per_knock``: also each recording's
+    full .rrd beside it. Damaged recordings are skipped (analysis reports them)."""
+    import json
 
     out = Path(out)
+    cases = list(cases)
     with tempfile.TemporaryDirectory(prefix=".rrd-parts-", dir=out.parent) as tmp:
-        tmp = Path(tmp)
-        overlay = Overlay(tmp / "overlay.rrd", run_name, list(figures))
-        parts, blueprint = [], None
-        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods()
-                             else "spawn")
-        # a fresh worker per batch (max_tasks_per_child can hang in Python 3.11)
+        parts, overlays, blueprint = [], [], None
+        sums: dict[str, dict] = {}
+        twin_done: list[str] = []
         for b0 in range(0, len(recordings), PARTS_PER_WORKER):
-            with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-                jobs = {i: pool.submit(_write_part, Path(recordings[i]),
-                                       tmp / f"{i:05d}.rrd", window, points_per_s,
-                                       per_knock)
-                        for i in range(b0, min(b0 + PARTS_PER_WORKER, len(recordings)))}
-                for i, job in jobs.items():
-                    res = job.result()
-                    if isinstance(res, str):
-                        continue
-                    kr, (present, mm, extra) = res
-                    parts.append(tmp / f"{i:05d}.rrd")
-                    overlay.add(kr)
-                    if blueprint is None:
-                        blueprint = tmp / "knocks.rbl"
-                        present |= {"/markers/knock"} | (
-                            {"/events", "/markers/events"} if kr.events else set())
-                        style.knock_blueprint(present, knock=kr.t_knock_s is not None,
-                                              mm_range=mm, extra=extra).save(style.APP,
-                                                                             blueprint)
-        overlay.close()
+            job = {"tmp": tmp, "window": list(window), "run_name": run_name,
+                   "cases": cases, "twin_done": twin_done, "first": b0,
+                   "recordings": [str(p) for p in recordings[b0:b0 + PARTS_PER_WORKER]],
+                   "per_knock": per_knock, "points_per_s": points_per_s}
+            r = subprocess.run([sys.executable, "-m", "recordings.rrd_parts"],
+                               input=json.dumps(job), capture_output=True, text=True,
+                               timeout=3600)
+            if r.returncode != 0:
+                raise RecordingError(f"{out}: writing the .rrd parts failed: "
+                                     f"{r.stderr[-2000:]}")
+            res = json.loads(r.stdout)
+            parts += map(Path, res["parts"])
+            overlays.append(Path(res["overlay"]))
+            twin_done = res["twin_done"]
+            for c, a in res["sums"].items():
+                acc = sums.setdefault(c, {"rate_hz": a["rate_hz"], "reps": 0,
+                                          "sum": np.zeros(len(a["sum"])),
+                                          "n": np.zeros(len(a["n"]))})
+                acc["reps"] += a["reps"]
+                acc["sum"] += np.asarray(a["sum"])
+                acc["n"] += np.asarray(a["n"])
+                if c not in cases:
+                    cases.append(c)
+            if blueprint is None and res["blueprint"] is not None:
+                bp = res["blueprint"]
+                blueprint = Path(tmp) / "knocks.rbl"
+                style.knock_blueprint(set(bp["present"]), knock=bp["knock"],
+                                      mm_range=tuple(bp["mm_range"]) if bp["mm_range"]
+                                      else None, extra=bp["extra"]).save(style.APP,
+                                                                          blueprint)
         if not parts:
             return None
-        merge_rrd([blueprint, *parts, overlay.out], out)
+        final = Path(tmp) / "overlay_final.rrd"
+        finish_overlay(final, run_name, list(figures), cases, sums, window)
+        # the viewer opens the first recording it reads: the overlay
+        merge_rrd([*overlays, final, blueprint, *parts], out)
     return out
 
 
@@ -475,7 +545,7 @@ def stop_serving(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         pass
 
 
-__all__ = ["KnockReplay", "Overlay", "OverlayFigure", "knock_time_s", "merge_rrd",
+__all__ = ["KnockReplay", "OverlayFigure", "OverlayPart", "knock_time_s", "merge_rrd",
            "read_replay", "recording_name", "rerun_cli", "residuals", "send_events",
            "send_scalars", "serve", "serve_until_stopped", "stop_serving", "to_rrd", "viewer_link",
            "write_run_rrd"]

@@ -145,6 +145,8 @@ def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
     rows = head + [rrb.Horizontal(*tail[i:i + 2]) if i + 1 < len(tail) else tail[i]
                    for i in range(0, len(tail), 2)]
     shares = [3] + [2] * (len(rows) - 1)
+    if len(shares) > 2:
+        shares[2] = 3               # the mm view: room for its tick labels
     return rrb.Blueprint(rrb.Vertical(*rows, row_shares=shares), rrb.TimePanel(timeline=timeline),
                          collapse_panels=True)
 

@@ -168,6 +168,12 @@ def test_run_rrd_holds_capture_windows_and_the_fig4_overlay(bench_run):
     for c in CASES:
         assert f"/fig4/{c}/twin/p2v_bar" in paths
         assert f"/fig4_volumes/{c}/p2v_bar" in paths
+    for path in paths:                  # the overlay is on knock time only
+        if path.startswith(("/fig4/", "/fig4_volumes/")):
+            assert overlay.timelines(path) == {style.KNOCK_TIMELINE}, path
+            tk = overlay.column(path, style.KNOCK_TIMELINE)
+            if len(tk):
+                assert tk.min() >= -0.0501 and tk.max() <= 0.2501, path
     blueprints = views_of(r.rrd)
     kb = blueprints[style.APP]         # the knocks' views, once for all of them
     assert kb["timeline"] == style.KNOCK_TIMELINE
