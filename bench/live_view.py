@@ -22,6 +22,7 @@ from recordings import rerun_style as style
 from recordings.rerun_export import event_level, stop_serving, viewer_link
 
 VIEW_RATE_HZ = 1000.0
+CASE_GAP_S = 0.5          # run time between one case's last sample and the next's first
 
 
 class LiveViewError(PrvbenchError):
@@ -84,10 +85,14 @@ class LiveView:
             raise LiveViewError(str(e)) from None
 
     # -- from the loop (and the twin's thread): hand over, never wait ----------------
+    def new_case(self) -> None:
+        """A case opens its DAQ, which counts from 0: its run time starts CASE_GAP_S
+        after the last sample shown."""
+        if self.t_end_s > 0.0:
+            self.offset_s = self.t_end_s + CASE_GAP_S
+
     def begin(self, case_id: str, repetition: int, name: str = "") -> None:
-        """A repetition starts: a new case continues run time after the last one."""
-        if self.case is not None and case_id != self.case:
-            self.offset_s = self.t_end_s + 0.5
+        """A repetition starts (its knock is not known yet)."""
         self.case = case_id
         self.sender.knock(None)
         self.sender.event(max(self.t_end_s, self.offset_s),
@@ -97,11 +102,12 @@ class LiveView:
         self.sender.knock(t_s + self.offset_s)
 
     def chunk(self, c: Chunk) -> None:
+        if not c.n:
+            return
         step = max(1, int(c.rate_hz / VIEW_RATE_HZ))
-        t = c.t_s[::step] + self.offset_s
-        self.sender.block("/daq/", tuple(c.names), t, c.values[:, : c.n : step])
-        if c.n:
-            self.t_end_s = float(c.t_s[-1]) + self.offset_s
+        self.sender.block("/daq/", tuple(c.names), c.t_s[::step] + self.offset_s,
+                          c.values[:, : c.n : step])
+        self.t_end_s = float(c.t_s[-1]) + self.offset_s
 
     def twin(self, name: str, t: np.ndarray, pred: np.ndarray, res: np.ndarray) -> None:
         step = max(1, int(len(t) / max(1, (t[-1] - t[0]) * VIEW_RATE_HZ + 1)))

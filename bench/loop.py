@@ -160,6 +160,8 @@ class CaseRun:
             for text in self.pcase.prompts():
                 self.prompter.confirm(text)
             self.daq = open_daq(self.rig)
+            if self.live is not None:
+                self.live.new_case()        # this DAQ counts from 0 again
             self.daq.configure_case(self.pcase.case(), self.params)
             self.clock_map = ClockMap(self.daq.rate_hz)
             # Warm the twin's compiled kernels and root finder here, not at arm time on the

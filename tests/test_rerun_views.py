@@ -300,7 +300,9 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     t = back.column("/daq/p2v_bar", style.TIMELINE)
     durations = [recordings.open(p).duration_s() for p in r.recordings]
     # run time continues across cases: the second case's samples come after the first's
-    assert t.max() > sum(durations) and len(np.unique(np.round(t, 6))) > 0.9 * len(t)
+    assert t.max() > sum(durations)
+    assert np.all(np.diff(t) > 0), "a case's samples overlap another's run time"
+    assert (np.diff(t) > 0.4).sum() == len(CASES) - 1   # one gap between cases, no other
     tk = back.column("/daq/p2v_bar", style.KNOCK_TIMELINE)
     assert tk.min() < -0.03 and tk.max() > 0.2        # each knock's window, pre-trigger too
     texts = [str(x) for x in back.column("/events", "TextLog:text")]
