@@ -1,9 +1,9 @@
 """``--live``: measured, twin and residual signals streamed to a Rerun viewer with the
 replay's views. Modes: ``serve`` (a web viewer bound to 127.0.0.1 only, started as a
 child process), ``spawn`` (a native viewer), or a ``rerun+http://...`` URL to connect
-to. Samples are decimated to at most 1 kS/s per signal for the viewer (the recording
-keeps them all) and handed to a sender thread (``live_sender``): the loop never waits
-for the viewer."""
+to. Samples are cut to a min/max envelope of 500 points/s per signal for the viewer (the
+recording keeps them all) and handed to a sender process (``live_sender``): the loop
+never waits for the viewer."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ from prvbench.errors import PrvbenchError
 from recordings import rerun_style as style
 from recordings.rerun_export import event_level, stop_serving, viewer_link
 
-VIEW_RATE_HZ = 1000.0
+VIEW_POINTS_PER_S = 500.0  # per signal to the viewer: the loop's load with a viewer
+                           # attached rose 0.12 of a chunk at 1,000 (benchmark loop.py)
 CASE_GAP_S = 0.5          # run time between one case's last sample and the next's first
 
 
@@ -104,16 +105,16 @@ class LiveView:
     def chunk(self, c: Chunk) -> None:
         if not c.n:
             return
-        step = max(1, int(c.rate_hz / VIEW_RATE_HZ))
-        self.sender.block("/daq/", tuple(c.names), c.t_s[::step] + self.offset_s,
-                          c.values[:, : c.n : step])
+        t, v = view_envelope(c.t_s, c.values[:, : c.n], c.rate_hz)
+        self.sender.block("/daq/", tuple(c.names), t + self.offset_s, v)
         self.t_end_s = float(c.t_s[-1]) + self.offset_s
 
     def twin(self, name: str, t: np.ndarray, pred: np.ndarray, res: np.ndarray) -> None:
-        step = max(1, int(len(t) / max(1, (t[-1] - t[0]) * VIEW_RATE_HZ + 1)))
-        tt = t[::step] + self.offset_s
-        self.sender.block("/", (f"twin/{name}", f"residual/{name}"), tt,
-                          np.vstack((pred[::step], res[::step])))
+        if len(t) < 2:
+            return
+        rate = (len(t) - 1) / max(float(t[-1] - t[0]), 1e-12)
+        tt, v = view_envelope(t, np.vstack((pred, res)), rate)
+        self.sender.block("/", (f"twin/{name}", f"residual/{name}"), tt + self.offset_s, v)
 
     def event(self, t_s: float, text: str, kind: str = "") -> None:
         self.sender.event(t_s + self.offset_s, text, event_level(kind))
@@ -130,6 +131,28 @@ class LiveView:
         finally:
             if self.proc is not None and self.mode == "serve":
                 stop_serving(self.proc)
+
+
+def view_envelope(t: np.ndarray, values: np.ndarray, rate_hz: float,
+                  points_per_s: float = VIEW_POINTS_PER_S) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``values`` on one time base cut to ~points_per_s: per bin its minimum and
+    maximum (falling bins maximum first), at the bin's start and middle, so a spike
+    keeps its height (a plain stride would cut a 60 bar peak)."""
+    n = values.shape[1]
+    bins = int(n * points_per_s / (2 * rate_hz))
+    if bins < 1 or 2 * bins >= n:
+        return t[:n], values
+    edges = np.linspace(0, n, bins + 1).astype(np.intp)
+    lo = np.minimum.reduceat(values, edges[:-1], axis=1)
+    hi = np.maximum.reduceat(values, edges[:-1], axis=1)
+    falling = values[:, edges[:-1]] > values[:, edges[1:] - 1]
+    out = np.empty((values.shape[0], 2 * bins), values.dtype)
+    out[:, 0::2] = np.where(falling, hi, lo)
+    out[:, 1::2] = np.where(falling, lo, hi)
+    times = np.empty(2 * bins)
+    times[0::2] = t[edges[:-1]]
+    times[1::2] = t[(edges[:-1] + edges[1:]) // 2]
+    return times, out
 
 
 def exit_on_stop_signals() -> None:

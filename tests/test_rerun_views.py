@@ -215,6 +215,19 @@ def test_envelope_keeps_extremes_and_bounds_points():
 
 # -- the live view ---------------------------------------------------------------------
 
+def test_live_view_envelope_keeps_spikes_on_one_time_base():
+    from bench.live_view import view_envelope
+
+    rate = 100_000.0
+    t = np.arange(1000) / rate
+    v = np.vstack((np.zeros(1000), np.linspace(50.0, 20.0, 1000)))
+    v[0, 437] = 60.0                                       # a 10 us spike
+    te, ve = view_envelope(t, v, rate, points_per_s=500.0)
+    assert ve.shape == (2, 4) and len(te) == 4 and np.all(np.diff(te) > 0)  # 10 ms: 2 bins
+    assert ve[0].max() == 60.0 and ve[1].max() == 50.0 and ve[1].min() == 20.0
+    assert np.all(np.diff(ve[1]) <= 0)      # a falling signal stays monotonic (max first)
+
+
 def test_live_sender_coalesces_and_drops_oldest_first():
     """The sender's core: a stalled sender keeps the newest pending samples and counts
     the rest; what it sends is one columnar send per entity however many batches."""
