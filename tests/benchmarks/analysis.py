@@ -6,7 +6,8 @@ report_seconds        prvbench report of the default plan's recordings in proces
                       knocks, 4 cases: analysis, 6 figures, HTML, summary.json)
 report_cli_seconds    the same from the command line (`prvbench report DIR -o OUT`,
                       default workers), start-up and imports included; goal < 2 s
-report_120_seconds_1  report of 120 recordings (the 12, ten times over) on 1 worker
+report_120_seconds_1  report of 120 recordings (the 12, ten times over) on 1 worker,
+                      best of 3 (as every *_seconds_<w> figure here)
 report_120_seconds_2  ... on 2 workers
 workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6
 report_12_speedup_2   1- vs 2-worker time on the 12 recordings (never below ~1: a small
@@ -62,12 +63,15 @@ def main() -> int:
         for i in range(10):
             for rec in r.recordings:
                 shutil.copy(rec, many / f"{Path(rec).stem}_copy{i}.mcap")
-        times = {}
-        for n_rec, src in ((12, r.recordings), (120, [many])):
-            for w in (1, 2):
-                t = time.perf_counter()
-                write_report(src, Path(tmp) / f"r{n_rec}_{w}", plan=plan, workers=w)
-                times[n_rec, w] = time.perf_counter() - t
+        times: dict = {}
+        for k in range(3):        # best of 3, 1 and 2 workers interleaved (noise ~20 %)
+            for n_rec, src in ((12, r.recordings), (120, [many])):
+                for w in (1, 2):
+                    t = time.perf_counter()
+                    write_report(src, Path(tmp) / f"r{n_rec}_{w}_{k}", plan=plan,
+                                 workers=w)
+                    dt = time.perf_counter() - t
+                    times[n_rec, w] = min(times.get((n_rec, w), dt), dt)
         three = [str(k.recording) for k in r.knocks if k.repetition == 1][:3]
         t = time.perf_counter()
         cal = calibrate(three, DEFAULT_PARAMS)
