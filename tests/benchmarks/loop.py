@@ -11,8 +11,9 @@ twin_lag_max_s          largest lag of the twin behind the acquisition
 interlock_latency_chunks  chunks from the chunk showing an injected open wire to the
                         outputs being safe (a second, short run)
 
---live: the paced run again, streaming to a real `rerun` gRPC server with a viewer client
-attached (`rerun --connect ... --save`, which reads the stream as a viewer does):
+--live: the paced run again with `--live serve` (prvbench's own viewer server, as a user
+runs it) and a viewer client attached (`rerun --connect ... --save`, which reads the
+stream as a browser's viewer does):
 live_dropped_samples, live_loop_utilisation_p99 and its difference from the run without
 --live (medians of --repeat interleaved pairs), the sender's drops and queue latency, and
 viewer_lag_s: from the loop's last chunk to the client holding the whole stream (polled
@@ -62,35 +63,31 @@ def live_run(plan, rig, tmp: Path) -> dict:
     from bench.live_view import LiveView
     from recordings.rerun_export import rerun_cli, stop_serving
 
-    port, cport = free_port(), free_port()
-    srv = subprocess.Popen([rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
-                            str(port)], start_new_session=True, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL)
+    web, port, cport = free_port(), free_port(), free_port()
     tmp.mkdir(parents=True, exist_ok=True)
     saved = tmp / "client.rrd"
-    cli = None
+    cli = srv = None
     try:
-        while not listening(port):
-            time.sleep(0.1)
+        live = LiveView("serve", web_port=web, grpc_port=port)   # as `run --live serve`
+        srv = live.proc
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         cli = subprocess.Popen([rerun_cli(), "--connect", url, "--bind", "127.0.0.1",
                                 "--port", str(cport), "--save", str(saved)],
                                start_new_session=True, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
         time.sleep(1.0)
-        live = LiveView(url)
         try:
             r = run(plan, rig, tmp / "live", report=False, rrd=False, live=live)
             t_end = time.monotonic()
+            size, since = -1, time.monotonic()
+            while time.monotonic() - since < 1.0:   # stable for 1 s: all received
+                now = saved.stat().st_size if saved.exists() else 0
+                if now != size:
+                    size, since = now, time.monotonic()
+                time.sleep(0.05)
+            lag = since - t_end
         finally:
-            live.close()
-        size, since = -1, time.monotonic()
-        while time.monotonic() - since < 1.0:       # stable for 1 s: all received
-            now = saved.stat().st_size if saved.exists() else 0
-            if now != size:
-                size, since = now, time.monotonic()
-            time.sleep(0.05)
-        lag = since - t_end
+            live.close()        # also stops the server (serve mode)
     finally:
         for p in (cli, srv):
             if p is not None:
