@@ -89,8 +89,13 @@ class Chromium:
                   {"width": self.width, "height": self.height, "deviceScaleFactor": 1,
                    "mobile": False}, session)
         self.call("Page.navigate", {"url": url}, session)
+        self.session = session
         time.sleep(wait_s)      # the viewer's wasm loads, then it fetches and draws
-        shot = self.call("Page.captureScreenshot", {"format": "png"}, session)
+        return self.capture()
+
+    def capture(self) -> bytes:
+        """The page opened by the last ``screenshot``, as it is now."""
+        shot = self.call("Page.captureScreenshot", {"format": "png"}, self.session)
         return base64.b64decode(shot["data"])
 
     def close(self) -> None:

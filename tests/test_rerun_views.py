@@ -395,7 +395,11 @@ def test_headless_chromium_renders_the_replay(tmp_path, bench_run):
         while time.monotonic() < deadline and not (listening(web) and listening(grpc)):
             time.sleep(0.2)
         browser = Chromium()
-        png = browser.screenshot(viewer_link(web, grpc), wait_s=20)
+        png = browser.screenshot(viewer_link(web, grpc), wait_s=4)
+        deadline = time.monotonic() + 40     # poll until drawn: the wasm loads first
+        while not drawn(png) and time.monotonic() < deadline:
+            time.sleep(1.0)
+            png = browser.capture()
     finally:
         if browser is not None:
             browser.close()
@@ -403,10 +407,16 @@ def test_headless_chromium_renders_the_replay(tmp_path, bench_run):
     (tmp_path / "replay.png").write_bytes(png)
     px = png_pixels(png).astype(int)
     assert px.shape[0] >= 900 and px.std() > 10
-
-    def near(rgb, tol=40):
-        return int((np.abs(px - np.array(rgb)).sum(axis=2) < tol).sum())
-
     for name in ("p2v_bar", "p1_bar"):
-        assert near(style.SIGNALS[name].measured) > 300, name
-    assert near(style.EVENT_COLOUR) > 20
+        assert near(px, style.SIGNALS[name].measured) > 300, name
+    assert near(px, style.EVENT_COLOUR) > 20
+
+
+def near(px: np.ndarray, rgb, tol: int = 40) -> int:
+    """Pixels within ``tol`` (sum of channel differences) of a colour."""
+    return int((np.abs(px - np.array(rgb)).sum(axis=2) < tol).sum())
+
+
+def drawn(png: bytes) -> bool:
+    px = png_pixels(png).astype(int)
+    return all(near(px, style.SIGNALS[n].measured) > 300 for n in ("p2v_bar", "p1_bar"))
