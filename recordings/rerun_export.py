@@ -271,7 +271,8 @@ def overlay_stream(out: Path, run_name: str) -> rr.RecordingStream:
 
 
 def _style(rec: rr.RecordingStream, path: str, name: str, colour, width: float) -> None:
-    rec.log(path, rr.SeriesLines(names=name, colors=[colour], widths=[width]), static=True)
+    rec.log(path, rr.SeriesLines(names=name, colors=[colour], widths=[width],
+                                 aggregation_policy=style.AGGREGATION), static=True)
 
 
 class OverlayPart:

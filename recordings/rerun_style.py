@@ -53,6 +53,9 @@ KNOCK_MARK_COLOUR: Rgb = (0, 0, 0)
 CASE_COLOURS: tuple[Rgb, ...] = ((31, 119, 180), (214, 39, 40), (44, 160, 44),
                                  (148, 103, 189), (255, 127, 14), (140, 86, 75))
 MEASURED_WIDTH, TWIN_WIDTH = 1.5, 2.5
+# Zoomed out, the viewer averages the points that share a pixel: a 50 bar spike drawn
+# from its envelope showed ~43 bar live. MinMax keeps what a knock is about: its peaks.
+AGGREGATION = "minmax"
 
 
 UNIT_LABELS = {"lpm": "l/min", "bar": "bar", "mm": "mm", "v": "V", "s": "s"}
@@ -81,7 +84,8 @@ def series_style(name: str, source: str) -> rr.SeriesLines:
     st = SIGNALS.get(name)
     colour = (st.twin if source == "twin" else st.measured) if st else (120, 120, 120)
     width = TWIN_WIDTH if source == "twin" else MEASURED_WIDTH
-    return rr.SeriesLines(names=series_name(name, source), colors=[colour], widths=[width])
+    return rr.SeriesLines(names=series_name(name, source), colors=[colour], widths=[width],
+                          aggregation_policy=AGGREGATION)
 
 
 def event_style() -> rr.SeriesPoints:

@@ -130,6 +130,9 @@ def test_measured_and_twin_share_a_hue_events_have_their_own(tmp_path, bench_run
             label = {"daq": "measured"}.get(src, src)
             assert names == [f"{st.label} {label} [{st.unit}]"], path
             colours[path] = _rgb(back.static(path, "SeriesLines:colors")[0])
+            # zoomed out, the viewer keeps each pixel's min and max: spikes keep height
+            assert back.static(path, "SeriesLines:aggregation_policy") == [
+                rr.components.AggregationPolicy.MinMax.value], path
     for name in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm"):
         m, t = colours[f"/daq/{name}"], colours[f"/twin/{name}"]
         assert m != t and _hue_gap(m, t) < 0.01, (name, m, t)
