@@ -86,9 +86,10 @@ class SenderCore:
         self.t_knock, self.knock_news = t_run, t_run is not None
 
     def send_pending(self) -> None:
-        import rerun as rr
-
+        """What arrived since the last send, one columnar send per entity, with the
+        replay's own senders (``recordings.rerun_export``): same timelines, same looks."""
         from recordings import rerun_style as style
+        from recordings.rerun_export import send_events, send_knock_relative, send_scalars
 
         pending, self.pending = self.pending, {}
         events, self.events = self.events, []
@@ -102,19 +103,13 @@ class SenderCore:
                     v = np.concatenate([h[1] for h in hist])
                     keep = t >= t_knock + style.CAPTURE_S[0]
                     if keep.any():
-                        self.rec.send_columns(path, indexes=[rr.TimeColumn(
-                            style.KNOCK_TIMELINE, duration=t[keep] - t_knock)],
-                            columns=rr.Scalars.columns(scalars=v[keep]))
+                        send_knock_relative(self.rec, path, t[keep] - t_knock, v[keep])
             for path, q in pending.items():
                 t = np.concatenate([b[0] for b in q])
                 v = np.concatenate([b[1] for b in q])
                 self.stats.max_queue_latency_s = max(self.stats.max_queue_latency_s,
                                                      t0 - q[0][2])
-                idx = [rr.TimeColumn(style.TIMELINE, duration=t)]
-                if t_knock is not None:
-                    idx.append(rr.TimeColumn(style.KNOCK_TIMELINE, duration=t - t_knock))
-                self.rec.send_columns(path, indexes=idx,
-                                      columns=rr.Scalars.columns(scalars=v))
+                send_scalars(self.rec, path, t, v, t_knock)
                 self.stats.samples_sent += len(t)
                 self._remember(path, t, v)
                 if path not in self.styled:
@@ -122,14 +117,8 @@ class SenderCore:
                     self.rec.log(path, style.series_style(name, src), static=True)
                     self.styled.add(path)
             if events:
-                t = np.array([e[0] for e in events])
-                idx = [rr.TimeColumn(style.TIMELINE, duration=t)]
-                if t_knock is not None:
-                    idx.append(rr.TimeColumn(style.KNOCK_TIMELINE, duration=t - t_knock))
-                self.rec.send_columns("/events", indexes=idx, columns=rr.TextLog.columns(
-                    text=[e[1] for e in events], level=[e[2] for e in events]))
-                self.rec.send_columns("/markers/events", indexes=idx,
-                                      columns=rr.Scalars.columns(scalars=np.zeros(len(t))))
+                send_events(self.rec, [e[0] for e in events], [e[1] for e in events],
+                            [e[2] for e in events], t_knock)
                 if "/markers/events" not in self.styled:
                     self.rec.log("/markers/events", style.event_style(), static=True)
                     self.styled.add("/markers/events")

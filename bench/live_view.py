@@ -58,7 +58,6 @@ class LiveView:
         self.proc: subprocess.Popen | None = None
         self.offset_s = 0.0       # run time of this case's t = 0 (each case's DAQ starts at 0)
         self.t_end_s = 0.0        # run time of the last sample handed over
-        self.case: str | None = None
         if mode == "serve":
             self.proc = serve_empty(web_port, grpc_port)
             _wait_port(grpc_port, self.proc)
@@ -94,7 +93,6 @@ class LiveView:
 
     def begin(self, case_id: str, repetition: int, name: str = "") -> None:
         """A repetition starts (its knock is not known yet)."""
-        self.case = case_id
         self.sender.knock(None)
         self.sender.event(max(self.t_end_s, self.offset_s),
                           f"recording: {name or f'{case_id} r{repetition}'}")

@@ -360,19 +360,23 @@ class CaseRun:
                            sample_index=trip.sample_index, cause=trip.cause,
                            channel=trip.channel, value=None if np.isnan(trip.value)
                            else trip.value, safe_state_index=self.safe_index)
-        if self.live is not None:
-            self.live.event(trip.sample_index / self.daq.rate_hz,
-                            f"interlock_trip: {trip.message}", "interlock_trip")
+        self._to_live("interlock_trip", trip.message, trip.sample_index)
         raise InterlockTripError(trip)
 
     def _event(self, kind: str, message: str = "", index: int | None = None, **data) -> None:
+        if self.rec is None and self.live is None:
+            return
+        idx = self.daq.read_index if index is None else index
         if self.rec is not None and not self.rec.closed:
-            idx = self.daq.read_index if index is None else index
             self.rec.event(kind, idx / self.daq.rate_hz, message, sample_index=idx, **data)
-        if self.live is not None and kind != "phase":    # phases: the status line's job
-            idx = self.daq.read_index if index is None else index
-            self.live.event(idx / self.daq.rate_hz, f"{kind}: {message}" if message else kind,
-                            kind)
+        if kind != "phase":                         # phases: the status line's job
+            self._to_live(kind, message, idx)
+
+    def _to_live(self, kind: str, message: str, index: int) -> None:
+        """A bench event in the live view's event log, as the replay writes it."""
+        if self.live is not None:
+            self.live.event(index / self.daq.rate_hz,
+                            f"{kind}: {message}" if message else kind, kind)
 
     # -- phases ---------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:

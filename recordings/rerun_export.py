@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -162,7 +161,6 @@ class KnockReplay:
     t_knock_s: float | None
     channels: dict[str, Channel]
     events: list[Event]
-    window_s: tuple[float, float] | None = None
     run: dict = field(default_factory=dict)
 
 
@@ -185,7 +183,7 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
     if span is not None:
         chans = {k: _trim(c, *span) for k, c in chans.items()}
         events = [e for e in events if span[0] <= e.t_s <= span[1]]
-    return KnockReplay(recording_name(recording), t_knock, chans, events, span,
+    return KnockReplay(recording_name(recording), t_knock, chans, events,
                        recording.metadata.get("prvbench.run", {}))
 
 
@@ -217,13 +215,24 @@ def log_replay(rec: rr.RecordingStream, kr: KnockReplay,
         send_scalars(rec, "/markers/knock", [kr.t_knock_s], [y], kr.t_knock_s)
 
 
-def blueprint_for(kr: KnockReplay):
+def blueprint_inputs(kr: KnockReplay) -> dict:
+    """What the knock blueprint needs from a recording (plain data: a worker sends it)."""
     present = {f"/{k}" for k in kr.channels} | {"/markers/knock"}
     if kr.events:
         present |= {"/events", "/markers/events"}
-    return style.knock_blueprint(present, knock=kr.t_knock_s is not None,
-                                 mm_range=mm_range(kr.channels),
-                                 extra=extra_views(kr.channels))
+    return {"present": sorted(present), "knock": kr.t_knock_s is not None,
+            "mm_range": mm_range(kr.channels), "extra": extra_views(kr.channels)}
+
+
+def knock_blueprint_from(inputs: dict):
+    rng = inputs["mm_range"]
+    return style.knock_blueprint(set(inputs["present"]), knock=inputs["knock"],
+                                 mm_range=tuple(rng) if rng else None,
+                                 extra=inputs["extra"])
+
+
+def blueprint_for(kr: KnockReplay):
+    return knock_blueprint_from(blueprint_inputs(kr))
 
 
 def write_replay(kr: KnockReplay, out: Path, recording_id: str,
@@ -349,8 +358,6 @@ def finish_overlay(out: Path, run_name: str, figures: list[OverlayFigure],
             _style(rec, path, f"{fig.labels[c]} (mean of {acc['reps']}) [bar]",
                    case_colour(c, cases), 2.0)
         written.append(fig)
-    # the viewer opens the newest recording: the overlay, not the last knock
-    rec.send_recording_start_time_nanos(time.time_ns())
     rec.send_blueprint(style.overlay_blueprint([c for c in cases if c in sums],
                                                {f.root: f.title for f in written}),
                        make_active=True, make_default=True)
@@ -387,12 +394,7 @@ def write_parts(job: dict) -> dict:
         out["parts"].append(str(part))
         overlay.add(kr)
         if out["blueprint"] is None:
-            present = {f"/{k}" for k in kr.channels} | {"/markers/knock"}
-            if kr.events:
-                present |= {"/events", "/markers/events"}
-            out["blueprint"] = {"present": sorted(present), "knock": kr.t_knock_s is not None,
-                                "mm_range": mm_range(kr.channels),
-                                "extra": extra_views(kr.channels)}
+            out["blueprint"] = blueprint_inputs(kr)
     overlay.close()
     out["twin_done"] = sorted(overlay.twin_done)
     out["sums"] = {c: {"rate_hz": a["rate_hz"], "reps": a["reps"],
@@ -446,17 +448,12 @@ def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
                 if c not in cases:
                     cases.append(c)
             if blueprint is None and res["blueprint"] is not None:
-                bp = res["blueprint"]
                 blueprint = Path(tmp) / "knocks.rbl"
-                style.knock_blueprint(set(bp["present"]), knock=bp["knock"],
-                                      mm_range=tuple(bp["mm_range"]) if bp["mm_range"]
-                                      else None, extra=bp["extra"]).save(style.APP,
-                                                                          blueprint)
+                knock_blueprint_from(res["blueprint"]).save(style.APP, blueprint)
         if not parts:
             return None
         final = Path(tmp) / "overlay_final.rrd"
         finish_overlay(final, run_name, list(figures), cases, sums, window)
-        # the viewer opens the first recording it reads: the overlay
         merge_rrd([*overlays, final, blueprint, *parts], out)
     return out
 

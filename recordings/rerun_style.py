@@ -98,14 +98,19 @@ def knock_style() -> rr.SeriesPoints:
                            marker_sizes=[6.0], markers=["diamond"])
 
 
-def _window(timeline: str, window: tuple[float, float] | None) -> dict:
-    """Every view on one time range: linked to the global axis, opening on ``window``."""
-    if window is None:
-        return {"axis_x": rrb.TimeAxis(link=LinkAxis.LinkToGlobal)}
-    rng = rrb.VisibleTimeRange(timeline,
-                               start=rrb.TimeRangeBoundary.absolute(seconds=window[0]),
-                               end=rrb.TimeRangeBoundary.absolute(seconds=window[1]))
-    return {"time_ranges": [rng], "axis_x": rrb.TimeAxis(link=LinkAxis.LinkToGlobal)}
+def capture_range(window: tuple[float, float], timeline: str = KNOCK_TIMELINE
+                  ) -> rrb.VisibleTimeRange:
+    """A fixed window of ``timeline`` (s), e.g. a knock's capture window."""
+    return rrb.VisibleTimeRange(timeline,
+                                start=rrb.TimeRangeBoundary.absolute(seconds=window[0]),
+                                end=rrb.TimeRangeBoundary.absolute(seconds=window[1]))
+
+
+def _window(time_range: rrb.VisibleTimeRange | None) -> dict:
+    """Every view on one time range: linked to the global axis, opening on ``time_range``
+    (the whole timeline when None)."""
+    linked = {"axis_x": rrb.TimeAxis(link=LinkAxis.LinkToGlobal)}
+    return linked if time_range is None else {"time_ranges": [time_range], **linked}
 
 
 def _axis(rng: tuple[float, float] | None) -> dict:
@@ -127,15 +132,19 @@ MM_VIEW = KNOCK_VIEWS[2][0]
 
 def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
                     mm_range: tuple[float, float] | None = None,
-                    window: tuple[float, float] | None = CAPTURE_S,
-                    extra: dict[str, list[str]] | None = None) -> rrb.Blueprint:
+                    window: tuple[float, float] = CAPTURE_S,
+                    extra: dict[str, list[str]] | None = None,
+                    time_range: rrb.VisibleTimeRange | None = None) -> rrb.Blueprint:
     """One knock: p2V, p1, the displacements, residuals in bar and in mm, the knock line
     with the detected knock, and the event log; all on t_knock over the capture window
-    (on acquisition time, whole, when the recording has no knock). ``present``: the
-    entity paths the recording has (views with none of them are left out); ``extra``:
-    further views (title -> paths), e.g. a simulation's internal pressures and flows."""
+    (on acquisition time, whole, when the recording has no knock; ``time_range`` instead
+    when given). ``present``: the entity paths the recording has (views with none of them
+    are left out); ``extra``: further views (title -> paths), e.g. a simulation's
+    internal pressures and flows."""
     timeline = KNOCK_TIMELINE if knock else TIMELINE
-    w = _window(timeline, window if knock else None)
+    if time_range is None and knock:
+        time_range = capture_range(window)
+    w = _window(time_range)
     views = []
     for title, paths in list(KNOCK_VIEWS) + list((extra or {}).items()):
         have = [p for p in paths if present is None or p in present]
@@ -159,7 +168,7 @@ def overlay_blueprint(cases: list[str], figures: dict[str, str],
                       window: tuple[float, float] = CAPTURE_S) -> rrb.Blueprint:
     """The run side by side: one view per case (every repetition and the twin) and the
     Fig.4 / Fig.6 overlays (``figures``: entity root -> title), like the report."""
-    w = _window(KNOCK_TIMELINE, window)
+    w = _window(capture_range(window))
     overlays = [rrb.TimeSeriesView(name=f"{title} [bar]", origin=f"/{root}", **w)
                 for root, title in figures.items()]
     per_case = [rrb.TimeSeriesView(name=f"Case {c}: p2V [bar], repetitions and twin",
@@ -183,16 +192,7 @@ def live_blueprint() -> rrb.Blueprint:
                                   start=rrb.TimeRangeBoundary.cursor_relative(
                                       seconds=-LIVE_FOLLOW_S),
                                   end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
-    views = [rrb.TimeSeriesView(name=title, origin="/", contents=list(paths),
-                                time_ranges=[follow],
-                                axis_x=rrb.TimeAxis(link=LinkAxis.LinkToGlobal))
-             for title, paths in KNOCK_VIEWS]
-    return rrb.Blueprint(
-        rrb.Vertical(views[0], views[1], views[2], rrb.Horizontal(views[3], views[4]),
-                     rrb.Horizontal(views[5], rrb.TextLogView(name="Events",
-                                                              origin="/events")),
-                     row_shares=[3, 2, 2, 2, 2]),
-        rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
+    return knock_blueprint(None, knock=False, time_range=follow)
 
 
 __all__ = [

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import socket
 import statistics
 import subprocess
 import sys
@@ -45,17 +44,9 @@ from drivers.config import FaultConfig, load_rig_config  # noqa: E402
 _spec = importlib.util.spec_from_file_location("_rigs", _here / "_rigs.py")
 _rigs = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_rigs)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def listening(port: int) -> bool:
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
+_spec = importlib.util.spec_from_file_location("_net", _here.parent / "net_helpers.py")
+_net = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_net)
 
 
 def live_run(plan, rig, tmp: Path) -> dict:
@@ -63,7 +54,7 @@ def live_run(plan, rig, tmp: Path) -> dict:
     from bench.live_view import LiveView
     from recordings.rerun_export import rerun_cli, stop_serving
 
-    web, port, cport = free_port(), free_port(), free_port()
+    web, port, cport = _net.free_port(), _net.free_port(), _net.free_port()
     tmp.mkdir(parents=True, exist_ok=True)
     saved = tmp / "client.rrd"
     cli = srv = None
