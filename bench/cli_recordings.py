@@ -24,6 +24,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     v.add_argument("file", type=Path)
     add_output(v, "OUT.mcap", "the recovered recording to write", required=True)
     v.set_defaults(func=run_recover)
+    k = rs.add_parser("convert", help="rewrite a recording with another sample codec "
+                                      "(f32delta: ~1.5x smaller; float32: for Foxglove)")
+    k.add_argument("file", type=Path)
+    add_output(k, "OUT.mcap", "the recording to write", required=True)
+    k.add_argument("--sample-codec", metavar="CODEC", required=True,
+                   help="float32 (any protobuf decoder reads it) or f32delta (lossless, "
+                        "~1.5x smaller, read by prvbench)")
+    k.set_defaults(func=run_convert)
     e = rs.add_parser("export", help="tables as csv/parquet; CAN frames as .asc/.blf")
     e.add_argument("file", type=Path)
     e.add_argument("--format", choices=("csv", "parquet"), default="csv")
@@ -99,6 +107,23 @@ def run_recover(args: argparse.Namespace) -> int:
           f"from {args.file} into {args.out}")
     for p in rep.problems:
         print(f"  - {p}")
+    return 0
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    from recordings import RecordingError
+    from recordings.convert import convert
+
+    try:
+        ensure_writable_file(args.out)
+        rep = convert(args.file, args.out, args.sample_codec)
+    except (RecordingError, ValueError) as e:
+        return error(str(e))
+    except OSError as e:
+        return error(f"cannot write {args.out} ({e.strerror or e})")
+    print(f"wrote {rep.out}: {rep.samples} samples in {rep.blocks} blocks, {rep.codec_from} "
+          f"-> {rep.codec_to}, {rep.bytes_in} -> {rep.bytes_out} bytes "
+          f"({rep.bytes_out / max(rep.bytes_in, 1):.2f}x); every sample read back identical")
     return 0
 
 

@@ -33,6 +33,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--speed", choices=("realtime", "max"), default=None,
                    help="simulated rig only: paced to the wall clock or as fast as possible")
     r.add_argument("--no-report", action="store_true", help="skip the report")
+    # the codecs' one definition is recordings.encoding.SAMPLE_CODECS (checked there, not
+    # imported here: it would put numpy into every --help)
+    r.add_argument("--sample-codec", metavar="CODEC", default=None,
+                   help="how the recordings store samples (default: the rig config's "
+                        "[recording] sample_codec): float32 (any protobuf decoder reads "
+                        "it) or f32delta (lossless, ~1.5x smaller, read by prvbench)")
     r.add_argument("--rrd-per-knock", action="store_true",
                    help="also write each recording's full .rrd beside it (the run's .rrd "
                         "holds each knock's capture window; `prvbench replay` makes any "
@@ -93,6 +99,8 @@ def run_cli(args: argparse.Namespace) -> int:
     # Everything a user can get wrong is checked before any hardware or operator step.
     plan = load_plan(args.plan)
     rig = load_rig_config(args.rig)
+    if args.sample_codec is not None:
+        rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
     prepare_output(args.out, args.overwrite)
     console.print(f"preflight: {preflight(rig)}", highlight=False)
     serial = args.valve or _ask_valve(rig)
@@ -111,7 +119,8 @@ def run_cli(args: argparse.Namespace) -> int:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
-                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock)
+                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock,
+                  sample_codec=args.sample_codec)
     finally:
         if live is not None:
             live.close()

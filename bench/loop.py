@@ -423,7 +423,8 @@ class CaseRun:
 
     def _open_recording(self, rep: int) -> Path:
         path = self.out_dir / f"{self.plan.name}_{self.pcase.id}_r{rep}.mcap"
-        self.rec = Recorder(path, start_time_ns=time.time_ns() - int(self._now() * 1e9))
+        self.rec = Recorder(path, start_time_ns=time.time_ns() - int(self._now() * 1e9),
+                            sample_codec=self.rig.sample_codec)
         self.recordings.append(path)
         if self.live is not None:
             self.live.begin(self.pcase.id, rep, path.stem)

@@ -23,6 +23,7 @@ from drivers.fault_kinds import FAULT_KINDS
 from drivers.products import PRODUCTS, check_rig, product
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Flag, Text, integer, number, schema, unknown_key, validate
+from recordings.encoding import DEFAULT_SAMPLE_CODEC, SAMPLE_CODECS
 
 TERMINALS = ("RSE", "NRSE", "DIFF", "PSEUDO_DIFF", "DEFAULT")
 CHANNEL_FAULTS = tuple(k for k, kind in FAULT_KINDS.items() if kind.on_channel)
@@ -203,9 +204,20 @@ class RigMeta:
 
 
 @schema
+class RecordingSpec:
+    """How this bench writes its recordings (``[recording]``)."""
+
+    # float32: any protobuf reader (Foxglove) decodes the samples; f32delta: lossless,
+    # ~1.5x smaller, read by prvbench (`prvbench recordings convert` turns one into the
+    # other)
+    sample_codec: Literal[tuple(SAMPLE_CODECS)] = DEFAULT_SAMPLE_CODEC
+
+
+@schema
 class RigFile:
     daq: DaqSpec
     rig: RigMeta = field(default_factory=RigMeta)
+    recording: RecordingSpec = field(default_factory=RecordingSpec)
     can: CanConfig | None = None
     sim: SimConfig = field(default_factory=SimConfig)
 
@@ -240,6 +252,7 @@ class RigConfig:
     replay_file: Path | None = None
     product: str | None = None
     knock_delay_s: float = 0.0015
+    sample_codec: str = DEFAULT_SAMPLE_CODEC
 
     @property
     def chunk_samples(self) -> int:
@@ -265,6 +278,13 @@ class RigConfig:
 
     def with_sim(self, **kw: Any) -> RigConfig:
         return replace(self, sim=replace(self.sim, **kw))
+
+    def with_sample_codec(self, name: str) -> RigConfig:
+        """This rig writing its recordings' samples with codec ``name``."""
+        if name not in SAMPLE_CODECS:
+            why = unknown_key(name, tuple(SAMPLE_CODECS)).replace("unknown key", "unknown")
+            raise ConfigError(f"sample codec {name!r}: {why}")
+        return replace(self, sample_codec=name)
 
     def with_backend(self, backend: str, **kw: Any) -> RigConfig:
         return replace(self, backend=backend, **kw)
@@ -348,7 +368,7 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         device=daq.device, rate_hz=daq.rate_hz, chunk_s=daq.chunk_s, buffer_s=daq.buffer_s,
         channels=tuple(chans), lines=lines, can=can, sim=f.sim,
         replay_file=Path(daq.replay_file) if daq.replay_file else None, product=daq.product,
-        knock_delay_s=f.rig.knock_delay_s)
+        knock_delay_s=f.rig.knock_delay_s, sample_codec=f.recording.sample_codec)
 
 
 def load_rig_config(name_or_path: str | Path = "sim") -> RigConfig:

@@ -1,14 +1,38 @@
-"""Protobuf wire encoding of sample blocks, by hand: the payload is the float32 array's
-own bytes, so encoding a block costs one memcpy instead of a per-value loop."""
+"""Protobuf wire encoding of sample blocks, by hand, and the codecs of their values.
+
+Two sample codecs (:data:`SAMPLE_CODECS`, chosen per recording):
+
+- ``float32`` (the default): ``values`` is packed float32, the array's own bytes, so a
+  block costs one memcpy and the official MCAP readers and Foxglove decode the samples
+  without prvbench.
+- ``f32delta``: ``values_f32delta`` holds the same float32 samples losslessly in a form
+  zstd compresses ~1.5x better: the difference of consecutive samples' 32-bit patterns
+  (mod 2**32), zigzag-mapped so small steps either way have small codes, then split into
+  four byte planes (every sample's low byte, then every second byte, ...). A smooth or
+  quantised signal's neighbours share sign, exponent and high mantissa bits, so the high
+  planes are nearly all zero. Bit-exact for every pattern (NaN payloads, inf, -0.0);
+  other readers see a bytes field, not numbers (prvbench reads both).
+"""
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from recordings.errors import RecordingError
-from recordings.schemas import F_CHANNEL, F_FIRST_INDEX, F_RATE, F_SOURCE, F_UNIT, F_VALUES
+from recordings.schemas import (
+    F_CHANNEL,
+    F_FIRST_INDEX,
+    F_RATE,
+    F_SOURCE,
+    F_UNIT,
+    F_VALUES,
+    F_VALUES_F32DELTA,
+    FORMAT_VERSION,
+)
 
 
 def _varint(n: int) -> bytes:
@@ -38,10 +62,65 @@ def encode_block_header(channel: str, unit: str, rate_hz: float, source: str) ->
             + _key(F_RATE, 1) + struct.pack("<d", rate_hz) + _string(F_SOURCE, source))
 
 
-def encode_block(header: bytes, first_index: int, values: np.ndarray) -> bytes:
-    payload = np.ascontiguousarray(values, dtype="<f4").tobytes()
+def _float32_bytes(values: np.ndarray) -> bytes:
+    return np.ascontiguousarray(values, dtype="<f4").tobytes()
+
+
+def _f32delta_bytes(values: np.ndarray) -> bytes:
+    u = np.ascontiguousarray(values, dtype="<f4").view("<u4")
+    d = np.empty_like(u)
+    d[:1] = u[:1]
+    np.subtract(u[1:], u[:-1], out=d[1:])            # wraps mod 2**32: lossless
+    s = d.view("<i4")
+    z = (s << 1) ^ (s >> 31)                          # zigzag: -1 -> 1, 1 -> 2, ...
+    return np.ascontiguousarray(z.view(np.uint8).reshape(-1, 4).T).tobytes()
+
+
+def _f32delta_values(seg: memoryview) -> np.ndarray:
+    n = len(seg)
+    if n % 4:
+        raise RecordingError(f"sample block values_f32delta of {n} bytes are not whole "
+                             "float32 samples (4 bytes each)")
+    planes = np.frombuffer(seg, dtype=np.uint8).reshape(4, n // 4)
+    z = np.ascontiguousarray(planes.T).view("<u4").ravel()
+    d = (z >> np.uint32(1)) ^ (np.uint32(0) - (z & np.uint32(1)))
+    return np.cumsum(d, dtype=np.uint32).view("<f4")
+
+
+@dataclass(frozen=True)
+class SampleCodec:
+    """How a block's samples are written: protobuf field, encoder, format version."""
+    name: str
+    field: int
+    encode: Callable[[np.ndarray], bytes]
+    format_version: str        # the recording format a file using it declares
+    description: str
+
+
+SAMPLE_CODECS: dict[str, SampleCodec] = {c.name: c for c in (
+    SampleCodec("float32", F_VALUES, _float32_bytes, FORMAT_VERSION,
+                "packed float32 (read by any protobuf decoder, e.g. Foxglove)"),
+    SampleCodec("f32delta", F_VALUES_F32DELTA, _f32delta_bytes, "3",
+                "lossless delta of the float32 bit patterns in byte planes (~1.5x "
+                "smaller; prvbench reads it, other decoders see bytes)"),
+)}
+DEFAULT_SAMPLE_CODEC = "float32"
+
+
+def sample_codec(name: str) -> SampleCodec:
+    """The codec called ``name``; ValueError naming the choices otherwise."""
+    try:
+        return SAMPLE_CODECS[name]
+    except KeyError:
+        raise ValueError(f"unknown sample codec {name!r} (choose from "
+                         f"{', '.join(SAMPLE_CODECS)})") from None
+
+
+def encode_block(header: bytes, first_index: int, values: np.ndarray,
+                 codec: SampleCodec = SAMPLE_CODECS[DEFAULT_SAMPLE_CODEC]) -> bytes:
+    payload = codec.encode(values)
     return b"".join((header, _key(F_FIRST_INDEX, 0), _varint(int(first_index)),
-                     _key(F_VALUES, 2), _varint(len(payload)), payload))
+                     _key(codec.field, 2), _varint(len(payload)), payload))
 
 
 def _read_varint(buf: memoryview, i: int) -> tuple[int, int]:
@@ -74,6 +153,7 @@ def decode_block(data: bytes) -> tuple[dict, np.ndarray]:
     fields: dict = {"channel": "", "unit": "", "rate_hz": 0.0, "first_index": 0, "source": ""}
     values = np.empty(0, dtype=np.float32)
     chunks = []
+    codecs = set()
     while i < len(buf):
         key, i = _read_varint(buf, i)
         field, wire = key >> 3, key & 7
@@ -98,6 +178,10 @@ def decode_block(data: bytes) -> tuple[dict, np.ndarray]:
                     raise RecordingError(f"sample block values of {n} bytes are not whole "
                                          "float32 samples (4 bytes each)")
                 chunks.append(np.frombuffer(seg, dtype="<f4"))
+                codecs.add(F_VALUES)
+            elif field == F_VALUES_F32DELTA:
+                chunks.append(_f32delta_values(seg))
+                codecs.add(F_VALUES_F32DELTA)
             elif field == F_CHANNEL:
                 fields["channel"] = _text(seg, "channel")
             elif field == F_UNIT:
@@ -109,9 +193,12 @@ def decode_block(data: bytes) -> tuple[dict, np.ndarray]:
                 raise RecordingError("truncated fixed32 field in a sample block")
             if field == F_VALUES:
                 chunks.append(np.frombuffer(buf[i:i + 4], dtype="<f4"))
+                codecs.add(F_VALUES)
             i += 4
         else:
             raise RecordingError(f"unsupported protobuf wire type {wire} in a sample block")
+    if len(codecs) > 1:   # the order of the two would be a guess
+        raise RecordingError("a sample block holds both values and values_f32delta")
     if chunks:
         values = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
     return fields, values

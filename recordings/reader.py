@@ -124,6 +124,17 @@ class Recording:
         with self._malformed("metadata prvbench.recording", "start_time_ns"):
             return int(raw)
 
+    @cached_property
+    def format_version(self) -> str:
+        """The recording format the writer declared; a newer one than this reader knows
+        is refused (its samples could be in a field read here as nothing)."""
+        v = str(self.metadata.get("prvbench.recording", {}).get("format_version", "1"))
+        if v not in sc.KNOWN_FORMAT_VERSIONS:
+            raise RecordingError(
+                f"{self.path}: recording format {v!r} is newer than this prvbench reads "
+                f"(formats {', '.join(sc.KNOWN_FORMAT_VERSIONS)}); update prvbench")
+        return v
+
     @contextlib.contextmanager
     def _malformed(self, where: str, what: str):
         """Any error decoding a payload becomes a RecordingError naming where it is."""
@@ -174,6 +185,8 @@ class Recording:
     def _channels(self, topics: list[str], t0_s: float | None = None,
                   t1_s: float | None = None) -> dict[str, Channel]:
         parts: dict[str, list[tuple[int, np.ndarray]]] = {t: [] for t in topics}
+        if topics:
+            self.format_version  # noqa: B018 (refuses a format this reader does not know)
         for _schema, ch, msg in self._iter(topics, t0_s, t1_s, ordered=False):
             try:
                 fields, values = decode_block(msg.data)

@@ -15,6 +15,9 @@ from google.protobuf import descriptor_pb2
 
 PROFILE = "prvbench"
 FORMAT_VERSION = "2"   # 2: data-section and summary CRCs always written
+# 3: sample blocks may hold values_f32delta (written only with that codec; a float32
+# recording stays format 2, readable by every prvbench since)
+KNOWN_FORMAT_VERSIONS = ("1", "2", "3")
 
 SAMPLE_BLOCK = "prvbench.SampleBlock"
 EVENT = "prvbench.Event"
@@ -30,6 +33,7 @@ SAMPLE_SOURCES = ("daq", "twin", "residual")  # topic prefix of sample blocks
 
 # SampleBlock field numbers (wire format written by recordings.encoding).
 F_CHANNEL, F_UNIT, F_RATE, F_FIRST_INDEX, F_VALUES, F_SOURCE = 1, 2, 3, 4, 5, 6
+F_VALUES_F32DELTA = 7
 
 
 @cache
@@ -44,6 +48,7 @@ def sample_block_descriptor() -> bytes:
         ("first_index", F_FIRST_INDEX, F.TYPE_UINT64, F.LABEL_OPTIONAL),
         ("values", F_VALUES, F.TYPE_FLOAT, F.LABEL_REPEATED),
         ("source", F_SOURCE, F.TYPE_STRING, F.LABEL_OPTIONAL),
+        ("values_f32delta", F_VALUES_F32DELTA, F.TYPE_BYTES, F.LABEL_OPTIONAL),
     ):
         msg.field.add(name=name, number=num, type=typ, label=label, json_name=name)
     fd = descriptor_pb2.FileDescriptorProto(

@@ -25,7 +25,8 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from recordings import schemas as sc
-from recordings.encoding import encode_block, encode_block_header
+from recordings.encoding import DEFAULT_SAMPLE_CODEC, encode_block, encode_block_header
+from recordings.encoding import sample_codec as sample_codec_named
 from recordings.errors import RecordingError
 from recordings.integrity import CRC_MARK
 
@@ -64,7 +65,9 @@ class Recorder:
     """Write one prvbench recording (see FORMAT.md)."""
 
     def __init__(self, path: str | Path, *, start_time_ns: int | None = None,
-                 flush_every_s: float = 0.25, chunk_size: int = 4 << 20):
+                 flush_every_s: float = 0.25, chunk_size: int = 4 << 20,
+                 sample_codec: str = DEFAULT_SAMPLE_CODEC):
+        self.codec = sample_codec_named(sample_codec)   # ValueError before any file
         if not 0 < flush_every_s <= 0.5:
             raise ValueError(f"flush_every_s must be in (0, 0.5] s, got {flush_every_s!r}")
         self.path = Path(path)
@@ -88,7 +91,8 @@ class Recorder:
             self._json_channels[topic] = self._w.register_channel(
                 topic, "json", self._json_schemas[schema])
         self._w.add_metadata("prvbench.recording", {
-            "format_version": sc.FORMAT_VERSION, "start_time_ns": str(self.start_time_ns),
+            "format_version": self.codec.format_version, "sample_codec": self.codec.name,
+            "start_time_ns": str(self.start_time_ns),
             "software_version": software_version(), "host": socket.gethostname()})
         self._w.flush()
         self._channels: dict[str, ChannelHandle] = {}
@@ -281,7 +285,7 @@ class Recorder:
                 idx = first + s
                 t = self.start_time_ns + round(idx * 1e9 / ch.rate_hz)
                 self._w.add_message(ch.id, t, encode_block(self._headers[ch.id], idx,
-                                                           v[s:s + step]), t)
+                                                           v[s:s + step], self.codec), t)
                 self.messages_written += 1
 
     def _emit_all(self) -> None:

@@ -19,8 +19,9 @@ def signal(name: str, n: int = N) -> np.ndarray:
     return (base + np.sin(2 * np.pi * 7 * t) * (1 + len(name))).astype(np.float32)
 
 
-def write_synthetic(path: Path, flush_every_s: float = 0.25) -> Path:
-    with Recorder(path, flush_every_s=flush_every_s) as rec:
+def write_synthetic(path: Path, flush_every_s: float = 0.25,
+                    sample_codec: str = "float32") -> Path:
+    with Recorder(path, flush_every_s=flush_every_s, sample_codec=sample_codec) as rec:
         rec.metadata("prvbench.run", {"case": {"volume_cm3": 105}, "operator": "test"})
         hs = {}
         for name, unit in (("p1_bar", "bar"), ("p2v_bar", "bar"), ("x_mm", "mm"),

@@ -6,7 +6,9 @@ write_samples_per_s   samples through Recorder (queue, encode, zstd chunks, summ
 read_samples_per_s    recordings.open + every channel decoded to numpy
 write_vs_raw_zstd     write throughput / plain zstd (same level as the writer, 3) of the
                       same float32 sample bytes, measured in this run
-bytes_per_sample      file size / samples (goal <= 1.25)
+bytes_per_sample      file size / samples (goal <= 1.25), default codec (float32)
+*_f32delta            the same three figures with `--sample-codec f32delta` (lossless
+                      delta of the float32 bit patterns in byte planes)
 raw_zstd_bytes_per_sample
                       plain zstd of the samples laid out per channel, in the writer's
                       chunk span (0.25 s of data), and in 4 MiB pieces (..._4mib)
@@ -53,9 +55,10 @@ def make_data(n_ch: int, rate: float, seconds: float, seed: int = 0) -> np.ndarr
     return out
 
 
-def write(path: Path, data: np.ndarray, rate: float, block: int) -> float:
+def write(path: Path, data: np.ndarray, rate: float, block: int,
+          codec: str = "float32") -> float:
     t = time.perf_counter()
-    with Recorder(path) as rec:
+    with Recorder(path, sample_codec=codec) as rec:
         hs = [rec.add_channel(NAMES[c % len(NAMES)] + (f"_{c}" if c >= len(NAMES) else ""),
                               "bar", rate) for c in range(data.shape[0])]
         for s in range(0, data.shape[1], block):
@@ -104,22 +107,29 @@ def main() -> int:
     raw = data.astype("<f4").tobytes()
     cctx = zstandard.ZstdCompressor(level=3)
     step = 4 << 20  # compress in writer-sized chunks
-    write_s = zstd_s = read_s = float("inf")
+    codecs = ("float32", "f32delta")
+    write_s = dict.fromkeys(codecs, float("inf"))
+    read_s = dict.fromkeys(codecs, float("inf"))
+    size = {}
+    zstd_s = float("inf")
     with tempfile.TemporaryDirectory() as tmp:
-        f = Path(tmp) / "bench.mcap"
-        for _ in range(args.repeat):  # best of N, writer and zstd interleaved
-            write_s = min(write_s, write(f, data, rate, block))
+        for _ in range(args.repeat):  # best of N, writers and zstd interleaved
+            for codec in codecs:
+                f = Path(tmp) / f"bench_{codec}.mcap"
+                write_s[codec] = min(write_s[codec], write(f, data, rate, block, codec))
+                t = time.perf_counter()
+                rec = recordings.open(f)
+                chans = rec.channels
+                read_s[codec] = min(read_s[codec], time.perf_counter() - t)
+                got = np.stack([chans[f"daq/{name}"].values for name in NAMES])
+                rec.close()
+                assert got.size == n, (got.size, n)
+                size[codec] = f.stat().st_size
             t = time.perf_counter()
             for i in range(0, len(raw), step):
                 cctx.compress(raw[i:i + step])
             zstd_s = min(zstd_s, time.perf_counter() - t)
-            t = time.perf_counter()
-            rec = recordings.open(f)
-            got = sum(len(c) for c in rec.channels.values())
-            read_s = min(read_s, time.perf_counter() - t)
-            rec.close()
-            assert got == n, (got, n)
-        size = f.stat().st_size
+        assert np.array_equal(got.view("<u4"), data.view("<u4")), "f32delta is not lossless"
         m4 = Path(tmp) / "bench.mf4"
         mdf_w = mdf_r = float("inf")
         for _ in range(args.repeat):
@@ -132,16 +142,20 @@ def main() -> int:
         to_rrd(recordings.open(small), Path(tmp) / "ten_s.rrd")
         rrd_s = time.perf_counter() - t
     res = {
-        "write_samples_per_s": n / write_s,
-        "read_samples_per_s": n / read_s,
+        "write_samples_per_s": n / write_s["float32"],
+        "read_samples_per_s": n / read_s["float32"],
         "raw_zstd_samples_per_s": n / zstd_s,
-        "write_vs_raw_zstd": (n / write_s) / (n / zstd_s),
-        "bytes_per_sample": size / n,
+        "write_vs_raw_zstd": zstd_s / write_s["float32"],
+        "bytes_per_sample": size["float32"] / n,
+        "write_samples_per_s_f32delta": n / write_s["f32delta"],
+        "read_samples_per_s_f32delta": n / read_s["f32delta"],
+        "write_vs_raw_zstd_f32delta": zstd_s / write_s["f32delta"],
+        "bytes_per_sample_f32delta": size["f32delta"] / n,
         "raw_zstd_bytes_per_sample": _zstd_size(data, int(0.25 * rate)) / n,
         "raw_zstd_bytes_per_sample_4mib": sum(len(cctx.compress(raw[i:i + step]))
                                               for i in range(0, len(raw), step)) / n,
-        "mdf4_write_vs_prvbench": mdf_w / write_s,
-        "mdf4_read_vs_prvbench": mdf_r / read_s,
+        "mdf4_write_vs_prvbench": mdf_w / write_s["float32"],
+        "mdf4_read_vs_prvbench": mdf_r / read_s["float32"],
         "mdf4_bytes_per_sample": mdf_size / n,
         "rrd_seconds_10s_8ch": rrd_s,
         "samples": n,
