@@ -5,7 +5,8 @@ worker, which made ``--workers 2`` slower than one process at every batch size m
 Here a worker is a fork of this process, which has already imported what the task needs
 (plain fork where the platform has it and this process runs no other thread, since forking
 a threaded process can copy a held lock; otherwise a forkserver that preloads the heavy
-modules once). ``parallel_map`` falls back to a plain loop for a batch too small to win.
+modules once). :class:`WorkerPool` falls back to a plain loop for a batch too small to
+win and keeps its workers for a job's next phase.
 """
 
 from __future__ import annotations
@@ -108,18 +109,67 @@ def run_tasks(tasks: Sequence[tuple[Callable, tuple, dict]], workers: int,
         _FORKED_TASKS = ()
 
 
-def parallel_map(fn: Callable, items: Sequence, workers: int, *, twin: bool = False,
-                 min_per_worker: int = MIN_ITEMS_PER_WORKER, chunksize: int = 0,
-                 fork_only: bool = False) -> list:
-    """``[fn(x) for x in items]``, on warm workers when the batch is large enough.
+class WorkerPool:
+    """One set of warm workers for the phases of a job (a report: its recordings, then
+    its figures), opened when the first phase pays for it and kept for the next.
 
-    ``fork_only``: no forkserver either (workers chosen automatically rather than asked
-    for: a forkserver's preload costs about a second, more than a small batch gains)."""
-    n = effective_workers(workers, len(items), min_per_worker)
-    if n <= 1 or (fork_only and _context().get_start_method() != "fork"):
-        return [fn(x) for x in items]
-    with warm_pool(n, twin=twin) as ex:
-        return list(ex.map(fn, items, chunksize=chunksize or max(1, len(items) // (4 * n))))
+    A second pool for the figures cost a second fork of every worker (55-75 ms measured
+    after a run), and the analysis's last chunk left one worker idle while the other
+    finished. Tasks of a later phase are pickled to the open workers (the figures'
+    traces of 120 recordings: ~9 MB, ~10 ms); without an open pool ``run`` behaves as
+    :func:`run_tasks`."""
+
+    def __init__(self, workers: int, *, fork_only: bool = False):
+        self.workers = workers
+        self.fork_only = fork_only
+        self._ex: ProcessPoolExecutor | None = None
+        self._closing: threading.Thread | None = None
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def release(self) -> None:
+        """No more tasks: the workers start exiting (tens of ms for forks of a large
+        process) while this process goes on; the pool's end waits for them."""
+        if self._ex is not None:
+            # shutdown(wait=False) forgets the manager thread that a later wait would join
+            self._closing = getattr(self._ex, "_executor_manager_thread", None)
+            self._ex.shutdown(wait=False)
+            self._ex = None
+
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=exc_type is not None)
+            self._ex = None
+        if self._closing is not None:   # a later fork must not meet the manager thread
+            self._closing.join()
+            self._closing = None
+
+    def _executor(self, n: int) -> ProcessPoolExecutor | None:
+        if self._ex is None and n > 1 and not (
+                self.fork_only and _context().get_start_method() != "fork"):
+            if gc.get_freeze_count():   # inside frozen_heap: what was made since joins it
+                gc.freeze()
+            self._ex = ProcessPoolExecutor(max_workers=n, mp_context=_context())
+        return self._ex
+
+    def map(self, fn: Callable, items: Sequence,
+            min_per_worker: int = MIN_ITEMS_PER_WORKER) -> list:
+        """``[fn(x) for x in items]``, in small chunks so no worker idles long at the end."""
+        n = effective_workers(self.workers, len(items), min_per_worker)
+        ex = self._executor(n) if n > 1 else None
+        if ex is None:
+            return [fn(x) for x in items]
+        return list(ex.map(fn, items, chunksize=max(1, len(items) // (8 * n))))
+
+    def run(self, tasks: Sequence[tuple[Callable, tuple, dict]],
+            min_per_worker: int = 1) -> list:
+        """``(fn, args, kwargs)`` tasks, longest first as given; results in order."""
+        n = effective_workers(self.workers, len(tasks), min_per_worker)
+        if self._ex is None or n <= 1:
+            return run_tasks(tasks, self.workers, min_per_worker)
+        futs = [self._ex.submit(fn, *args, **kwargs) for fn, args, kwargs in tasks]
+        return [f.result() for f in futs]
 
 
-__all__ = ["effective_workers", "frozen_heap", "parallel_map", "run_tasks", "warm_pool"]
+__all__ = ["WorkerPool", "effective_workers", "frozen_heap", "run_tasks", "warm_pool"]

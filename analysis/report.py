@@ -29,7 +29,7 @@ from analysis.feature_specs import FEATURES, UNITS
 from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
-from analysis.pool import frozen_heap, parallel_map, run_tasks
+from analysis.pool import WorkerPool, frozen_heap
 from analysis.verdict import MEANING, Judgement, Verdict, judge, run_end
 from prvbench.errors import PrvbenchError
 from prvbench.files import ensure_writable_dir
@@ -71,7 +71,10 @@ class DaskUnavailableError(PrvbenchError):
 
 
 def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 0,
-                dask: str | None = None) -> list[KnockAnalysis]:
+                dask: str | None = None, pool: WorkerPool | None = None
+                ) -> list[KnockAnalysis]:
+    """Every recording analysed: on ``dask``, else on ``pool`` (kept open by the caller
+    for its next phase), else on a pool of ``workers`` for this call alone."""
     if dask:
         try:
             from distributed import Client
@@ -88,9 +91,11 @@ def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int 
             futs = client.map(analyse, [str(p) for p in paths], tolerances=tolerances,
                               pure=False)
             return client.gather(futs)
-    return parallel_map(functools.partial(analyse, tolerances=tolerances),
-                        [str(p) for p in paths], resolve_workers(workers),
-                        fork_only=workers == 0)
+    fn = functools.partial(analyse, tolerances=tolerances)
+    if pool is not None:
+        return pool.map(fn, [str(p) for p in paths])
+    with WorkerPool(resolve_workers(workers), fork_only=workers == 0) as own:
+        return own.map(fn, [str(p) for p in paths])
 
 
 def resolve_workers(workers: int) -> int:
@@ -159,11 +164,11 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 0,
     ``end`` says how the run ended when the caller knows (bench.run); otherwise the run
     record in a source folder says it. ``history``: (catalogue, valve serial, run uid)
     adds the valve's history section."""
-    with frozen_heap():
-        return _write_report(sources, out_dir, plan, workers, dask, tolerances, end, history)
+    with frozen_heap(), WorkerPool(resolve_workers(workers), fork_only=workers == 0) as pool:
+        return _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history)
 
 
-def _write_report(sources, out_dir, plan, workers, dask, tolerances, end, history) -> Path:
+def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) -> Path:
     out = ensure_writable_dir(Path(out_dir))
     figs = ensure_writable_dir(out / "figures")
     paths = collect(sources)
@@ -172,7 +177,7 @@ def _write_report(sources, out_dir, plan, workers, dask, tolerances, end, histor
     if not tol and record and isinstance(record.get("tolerances"), dict):
         tol = dict(record["tolerances"])
     tol.update(tolerances or {})
-    results = analyse_all(paths, tol or None, workers=workers, dask=dask)
+    results = analyse_all(paths, tol or None, dask=dask, pool=pool)
     if not tol:   # the recordings' own (the plan they were run with)
         tol = next((a.tolerances for a in results if a.tolerances), {})
     if end is None and record and isinstance(record.get("end"), dict):
@@ -200,7 +205,8 @@ def _write_report(sources, out_dir, plan, workers, dask, tolerances, end, histor
         f = figs / f"{fig.name}.png"
         drawings.append((overlay_figure, (sel, fig.title, f), {"labels": labels}))
         cross.append((fig.name, fig.title, f, _cross_reference(fig.name, sel)))
-    run_tasks(drawings, resolve_workers(workers), min_per_worker=2)
+    pool.run(drawings, min_per_worker=2)
+    pool.release()         # the workers exit while the HTML is written
 
     cases_json = {}
     sections = []

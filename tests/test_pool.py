@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from analysis.pool import effective_workers, parallel_map, run_tasks
+from analysis.pool import WorkerPool, effective_workers, run_tasks
 
 
 def _pid_and(x: int) -> tuple[int, int, bool]:
@@ -17,7 +17,8 @@ def _pid_and(x: int) -> tuple[int, int, bool]:
 
 def test_small_batch_runs_in_this_process() -> None:
     assert effective_workers(2, 3) == 1
-    out = parallel_map(_pid_and, [1, 2, 3], 2)
+    with WorkerPool(2) as pool:
+        out = pool.map(_pid_and, [1, 2, 3])
     assert [r[1] for r in out] == [1, 4, 9]
     assert {r[0] for r in out} == {os.getpid()}
 
@@ -27,7 +28,8 @@ def test_large_batch_uses_forked_workers_in_order() -> None:
     import analysis.knock  # noqa: F401  (imported before the fork)
 
     items = list(range(40))
-    out = parallel_map(_pid_and, items, 2)
+    with WorkerPool(2) as pool:
+        out = pool.map(_pid_and, items)
     assert [r[1] for r in out] == [x * x for x in items]
     assert os.getpid() not in {r[0] for r in out}
     assert all(r[2] for r in out)
@@ -81,3 +83,35 @@ def test_frozen_heap_keeps_the_parents_objects_out_of_collections_and_thaws() ->
         assert _fork_collects() < len(ballast) / 4    # a forked worker does not walk them
     assert gc.get_freeze_count() == 0          # thawed: collected as before
     del ballast
+
+
+def _boom(x: int) -> int:
+    if x == 3:
+        raise ValueError("task 3 failed")
+    return x
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2 or not sys.platform.startswith("linux"),
+                    reason="needs two cores and fork")
+def test_one_pool_serves_both_phases_of_a_report() -> None:
+    """The figures run on the workers the analysis forked (a second fork of each worker
+    was ~60 ms), pickled to them, longest first; results in order; a failing task
+    raises here and leaves no pool open."""
+    import threading
+
+    threads = threading.active_count()
+    with WorkerPool(2) as pool:
+        first = pool.map(_pid_and, list(range(40)))
+        second = pool.run([(_pid_and, (x,), {}) for x in range(6)], min_per_worker=2)
+        ex = pool._ex
+        pool.release()
+    assert [r[1] for r in first] == [x * x for x in range(40)]
+    assert [r[1] for r in second] == [x * x for x in range(6)]
+    workers = {r[0] for r in first}
+    assert os.getpid() not in workers and {r[0] for r in second} <= workers
+    assert pool._ex is None and ex is not None and ex._shutdown_thread
+    assert threading.active_count() == threads    # its manager thread was waited for
+    with pytest.raises(ValueError, match="task 3 failed"), WorkerPool(2) as pool:
+        pool.map(_boom, list(range(40)))
+    with WorkerPool(2) as pool:        # a small batch: no pool at all
+        assert pool.map(_pid_and, [1, 2])[0][0] == os.getpid() and pool._ex is None

@@ -12,6 +12,9 @@ report_120_seconds_2  ... on 2 workers
 workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6
 report_12_speedup_2   1- vs 2-worker time on the 12 recordings (never below ~1: a small
                       batch is not slower than serial)
+cpu_scaling_2         this machine's own ceiling in the same run: pure-Python work in 2
+                      forked processes vs the same work serially, best of 3 (2.0 on two
+                      idle cores; a shared VM gives less)
 calibration_seconds   6 parameters fitted to 3 recordings (one knock per Fig.4 volume)
 The recordings are made first on the simulated rig at full speed (not timed).
 """
@@ -35,6 +38,33 @@ from analysis.report import write_report  # noqa: E402
 from bench.plan import load_plan  # noqa: E402
 from bench.run import run  # noqa: E402
 from drivers.config import load_rig_config  # noqa: E402
+
+
+def _spin(n: int) -> int:
+    s = 0
+    for i in range(n):
+        s += i * i
+    return s
+
+
+def cpu_scaling_2(n: int = 3_000_000) -> float:
+    """Serial time of two equal pure-Python tasks over their time in two forked
+    processes, best of 3 each (the machine's limit for any 2-worker speedup)."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    one = two = float("inf")
+    with ctx.Pool(2) as pool:
+        pool.map(_spin, [1, 1])
+        for _ in range(3):
+            t = time.perf_counter()
+            _spin(n)
+            _spin(n)
+            one = min(one, time.perf_counter() - t)
+            t = time.perf_counter()
+            pool.map(_spin, [n, n], chunksize=1)
+            two = min(two, time.perf_counter() - t)
+    return one / two
 
 
 def main() -> int:
@@ -80,6 +110,7 @@ def main() -> int:
            "report_120_seconds_1": times[120, 1], "report_120_seconds_2": times[120, 2],
            "workers2_speedup_120": times[120, 1] / times[120, 2],
            "report_12_speedup_2": times[12, 1] / times[12, 2],
+           "cpu_scaling_2": cpu_scaling_2(),
            "calibration_seconds": cal_s,
            "calibration_nfev": cal.nfev, "recordings": len(r.recordings),
            "workers": args.workers}
