@@ -131,16 +131,34 @@ def log_styles(rec: rr.RecordingStream, keys: Iterable[str]) -> None:
     rec.log("/markers/knock", style.knock_style(), static=True)
 
 
-def mm_range(channels: dict[str, Channel]) -> tuple[float, float] | None:
-    """A y range that shows the displacements (the viewer's own shows one '0' tick)."""
-    vals = [c.values for k, c in channels.items()
-            if c.unit == "mm" and not k.startswith("residual/") and len(c)]
-    if not vals:
-        return None
-    lo = min(float(np.nanmin(v)) for v in vals)
-    hi = max(float(np.nanmax(v)) for v in vals)
-    pad = max(0.05 * (hi - lo), 0.005)
-    return (math.floor((lo - pad) * 20) / 20, math.ceil((hi + pad) * 20) / 20)  # 0.05 mm
+def y_ranges(channels: dict[str, Channel], t_knock_s: float | None = None,
+             window: tuple[float, float] = style.CAPTURE_S) -> dict[str, tuple[float, float]]:
+    """Each knock view's y range over what it draws in the capture window around
+    ``t_knock_s`` (the whole recording without a knock), on whole power-of-ten steps
+    (:func:`recordings.rerun_style.readable_range`) for the p1 and displacement views;
+    the knock line's view padded by a tenth (its marker sat on the edge, half drawn);
+    the others keep the viewer's own (they label well)."""
+    out = {}
+    knock_title = style.KNOCK_VIEWS[5][0]
+    for title, paths in (*style.KNOCK_VIEWS[1:3], style.KNOCK_VIEWS[5]):
+        chans = [channels[p.lstrip("/")] for p in paths
+                 if p.startswith(("/daq/", "/twin/")) and len(channels.get(p.lstrip("/"), ()))]
+        vals = []
+        for c in chans:
+            v = c.values
+            if t_knock_s is not None:
+                t = c.t_s - t_knock_s
+                v = v[(t >= window[0]) & (t <= window[1])]
+            vals.append(v)
+        vals = [v[np.isfinite(v)] for v in vals]
+        vals = [v for v in vals if v.size]
+        if vals:
+            lo = min(float(v.min()) for v in vals)
+            hi = max(float(v.max()) for v in vals)
+            pad = 0.1 * max(hi - lo, 1e-3)
+            out[title] = ((round(lo - pad, 6), round(hi + pad, 6)) if title == knock_title
+                          else style.readable_range(lo, hi))
+    return out
 
 
 def extra_views(keys: Iterable[str]) -> dict[str, list[str]]:
@@ -221,13 +239,12 @@ def blueprint_inputs(kr: KnockReplay) -> dict:
     if kr.events:
         present |= {"/events", "/markers/events"}
     return {"present": sorted(present), "knock": kr.t_knock_s is not None,
-            "mm_range": mm_range(kr.channels), "extra": extra_views(kr.channels)}
+            "y_ranges": y_ranges(kr.channels, kr.t_knock_s), "extra": extra_views(kr.channels)}
 
 
 def knock_blueprint_from(inputs: dict):
-    rng = inputs["mm_range"]
     return style.knock_blueprint(set(inputs["present"]), knock=inputs["knock"],
-                                 mm_range=tuple(rng) if rng else None,
+                                 y_ranges={k: tuple(v) for k, v in inputs["y_ranges"].items()},
                                  extra=inputs["extra"])
 
 
@@ -454,7 +471,7 @@ def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
             return None
         final = Path(tmp) / "overlay_final.rrd"
         finish_overlay(final, run_name, list(figures), cases, sums, window)
-        merge_rrd([*overlays, final, blueprint, *parts], out)
+        merge_rrd([blueprint, *parts, *overlays, final], out)
     return out
 
 

@@ -9,6 +9,7 @@ share an axis, and every view of a knock opens on the same knock-relative time r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import rerun as rr
@@ -113,8 +114,37 @@ def _window(time_range: rrb.VisibleTimeRange | None) -> dict:
     return linked if time_range is None else {"time_ranges": [time_range], **linked}
 
 
+# Where a view's legend hides nothing (seen in headless-Chromium screenshots): the
+# viewer's default, bottom left, covered the dip after the p2V peak, the pre-knock p1 at
+# the bottom edge and the detected-knock marker. After a knock p2V and p1 settle low on
+# the right, and the knock line high.
+LEGEND_TOP_RIGHT = {"plot_legend": rrb.PlotLegend(corner=rrb.Corner2D.RightTop)}
+LEGEND_CORNERS = {"p2V [bar]: measured vs twin": rrb.Corner2D.RightTop,
+                  "p1 [bar]: measured vs twin": rrb.Corner2D.RightTop,
+                  "knock line [V] and the detected knock": rrb.Corner2D.RightBottom}
+
+
+def _legend(title: str) -> dict:
+    corner = LEGEND_CORNERS.get(title)
+    return {} if corner is None else {"plot_legend": rrb.PlotLegend(corner=corner)}
+
+
 def _axis(rng: tuple[float, float] | None) -> dict:
     return {} if rng is None else {"axis_y": rrb.ScalarAxis(range=rng, zoom_lock=False)}
+
+
+def readable_range(lo: float, hi: float) -> tuple[float, float]:
+    """``lo .. hi`` widened to whole steps of a power of ten at most three to the span, so
+    the viewer (which labels power-of-ten grid lines that have room) labels at least both
+    ends: on its own range a short view labelled one tick ("0" on the mm view, "80" on
+    p1)."""
+    span = hi - lo if hi > lo else max(abs(hi), 1.0) * 0.1
+    step = 10.0 ** math.floor(math.log10(span))
+    if span / step > 3:
+        step *= 10
+    slack = 0.02 * span      # a hair past a step (noise around 0 V) does not add a step
+    a, b = math.floor((lo + slack) / step) * step, math.ceil((hi - slack) / step) * step
+    return (round(a, 12), round(b if b > a else a + step, 12))
 
 
 KNOCK_VIEWS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -127,11 +157,10 @@ KNOCK_VIEWS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("residual x, x_rv [mm] (measured - twin)", ("/residual/x_mm", "/residual/x_rv_mm")),
     ("knock line [V] and the detected knock", ("/daq/knock_line_v", "/markers/knock")),
 )
-MM_VIEW = KNOCK_VIEWS[2][0]
 
 
 def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
-                    mm_range: tuple[float, float] | None = None,
+                    y_ranges: dict[str, tuple[float, float]] | None = None,
                     window: tuple[float, float] = CAPTURE_S,
                     extra: dict[str, list[str]] | None = None,
                     time_range: rrb.VisibleTimeRange | None = None) -> rrb.Blueprint:
@@ -139,8 +168,8 @@ def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
     with the detected knock, and the event log; all on t_knock over the capture window
     (on acquisition time, whole, when the recording has no knock; ``time_range`` instead
     when given). ``present``: the entity paths the recording has (views with none of them
-    are left out); ``extra``: further views (title -> paths), e.g. a simulation's
-    internal pressures and flows."""
+    are left out); ``y_ranges``: view title -> its y range; ``extra``: further views
+    (title -> paths), e.g. a simulation's internal pressures and flows."""
     timeline = KNOCK_TIMELINE if knock else TIMELINE
     if time_range is None and knock:
         time_range = capture_range(window)
@@ -151,7 +180,8 @@ def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
         if not [p for p in have if not p.startswith("/markers")]:
             continue
         views.append(rrb.TimeSeriesView(name=title, origin="/", contents=have, **w,
-                                        **(_axis(mm_range) if title == MM_VIEW else {})))
+                                        **_axis((y_ranges or {}).get(title)),
+                                        **_legend(title)))
     if present is None or "/events" in present:
         views.append(rrb.TextLogView(name="Events", origin="/events"))
     head, tail = views[:3], views[3:]
@@ -169,10 +199,11 @@ def overlay_blueprint(cases: list[str], figures: dict[str, str],
     """The run side by side: one view per case (every repetition and the twin) and the
     Fig.4 / Fig.6 overlays (``figures``: entity root -> title), like the report."""
     w = _window(capture_range(window))
-    overlays = [rrb.TimeSeriesView(name=f"{title} [bar]", origin=f"/{root}", **w)
-                for root, title in figures.items()]
+    overlays = [rrb.TimeSeriesView(name=f"{title} [bar]", origin=f"/{root}", **w,
+                                   **LEGEND_TOP_RIGHT) for root, title in figures.items()]
     per_case = [rrb.TimeSeriesView(name=f"Case {c}: p2V [bar], repetitions and twin",
-                                   origin=f"/fig4/{c}", **w) for c in cases]
+                                   origin=f"/fig4/{c}", **w, **LEGEND_TOP_RIGHT)
+                for c in cases]
     parts = []
     if overlays:
         parts.append(rrb.Horizontal(*overlays))

@@ -52,6 +52,7 @@ class View:
     contents: list[str]
     time_ranges: list[dict]
     y_range: list[float] | None
+    legend_corner: int | None = None      # rrb.Corner2D's value; None: the viewer's
 
 
 def _stores(path: Path, kind: str):
@@ -98,7 +99,8 @@ def views_of(path: Path) -> dict[str, dict]:
                       (d.get("ViewBlueprint:class_identifier") or [""])[0],
                       d.get("ViewContents:query") or [],
                       d.get("VisibleTimeRanges:ranges") or [],
-                      (d.get("ScalarAxis:range") or [None])[0])
+                      (d.get("ScalarAxis:range") or [None])[0],
+                      (d.get("PlotLegend:corner") or [None])[0])
                  for d in parts.values()]
         out[e.application_id] = {"views": views, "timeline": timeline}
     return out

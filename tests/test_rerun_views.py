@@ -110,11 +110,46 @@ def test_replay_is_on_knock_time_named_and_opens_on_the_capture_window(tmp_path,
     assert set(mm_res.contents) == {"/residual/x_mm", "/residual/x_rv_mm"}
     knock_view = next(v for v in series if "/daq/knock_line_v" in v.contents)
     assert "/markers/knock" in knock_view.contents
-    mm = next(v for v in series if "/daq/x_mm" in v.contents)
-    lo, hi = mm.y_range        # shows the mm signals (not the viewer's single 0 tick)
-    x = np.concatenate([rec.signal(n).values for n in ("x_mm", "x_rv_mm")])
-    assert lo <= x.min() and hi >= x.max() and hi - lo < 2 * (x.max() - x.min()) + 0.02
+    # the p1 and mm views show their signals over the capture window on a range whose
+    # ends are grid lines the viewer labels (its own range labelled one tick: "0", "80")
+    for first, names_ in (("/daq/x_mm", ("x_mm", "x_rv_mm")), ("/daq/p1_bar", ("p1_bar",))):
+        view = next(v for v in series if first in v.contents)
+        lo, hi = view.y_range
+        x = np.concatenate([rec.signal(n).values[np.abs(rec.signal(n).t_s - t_knock - 0.1)
+                                                 <= 0.15] for n in names_])
+        slack = 0.021 * (x.max() - x.min())
+        assert lo <= x.min() + slack and hi >= x.max() - slack, (first, lo, hi)
+        assert labelled_ends(lo, hi) and hi - lo <= 30 * (x.max() - x.min()), (lo, hi)
+    # the knock line's view: its marker inside the range, not on the edge; legends where
+    # they hide none of the curves after the knock
+    kv_lo, kv_hi = knock_view.y_range
+    k = rec.signal("knock_line_v").values
+    assert kv_lo < k.min() and kv_hi > k.max()
+    corner = {v.name: v.legend_corner for v in series}
+    assert corner[knock_view.name] == rr.blueprint.Corner2D.RightBottom.value
+    for name in ("p2V [bar]: measured vs twin", "p1 [bar]: measured vs twin"):
+        assert corner[name] == rr.blueprint.Corner2D.RightTop.value, name
     assert any(v.kind == "TextLog" for v in bp["views"])
+
+
+def labelled_ends(lo: float, hi: float) -> bool:
+    """Both ends on multiples of one power of ten, 1-10 of its steps apart."""
+    for k in range(-6, 7):
+        step = 10.0 ** k
+        n = (hi - lo) / step
+        if (1 <= round(n) <= 10 and abs(n - round(n)) < 1e-9
+                and abs(lo / step - round(lo / step)) < 1e-6):
+            return True
+    return False
+
+
+def test_readable_ranges_label_both_ends():
+    for lo, hi in ((-0.82, 0.52), (79.6, 88.3), (-0.0024, 5.004), (20.0, 50.0),
+                   (0.0012, 0.0031), (-3e-4, 2e-4), (5.0, 5.0), (0.0, 0.0), (-88.0, -80.5)):
+        a, b = style.readable_range(lo, hi)
+        assert a < b and labelled_ends(a, b), (lo, hi, a, b)
+        slack = 0.021 * (hi - lo)
+        assert a <= lo + slack and b >= hi - slack, (lo, hi, a, b)
 
 
 def test_measured_and_twin_share_a_hue_events_have_their_own(tmp_path, bench_run):
@@ -186,6 +221,9 @@ def test_run_rrd_holds_capture_windows_and_the_fig4_overlay(bench_run):
     assert any(t.startswith("Fig.4") for t in titles)
     assert sum(t.startswith("Case ") for t in titles) == len(CASES)
     assert ov["timeline"] == style.KNOCK_TIMELINE
+    # legends top right, where the curves have settled low (bottom left hid the dip)
+    assert all(v.legend_corner == rr.blueprint.Corner2D.RightTop.value for v in ov["views"]
+               if v.kind == "TimeSeries")
     # no per-knock .rrd unless asked; the run's .rrd costs less than its recordings x 1.5
     assert not list(r.out_dir.glob(f"{plan.name}_*.rrd"))
     mcap_bytes = sum(p.stat().st_size for p in r.recordings)
