@@ -180,3 +180,17 @@ def test_a_rig_config_chooses_the_codec_of_its_runs(tmp_path):
     rec = recordings.open(res.recordings[0])
     assert rec.metadata["prvbench.recording"]["sample_codec"] == "f32delta"
     assert res.verdict.passed and len(rec.signal("p2v_bar")) > 0
+
+
+def test_a_cut_off_f32delta_recording_recovers_every_complete_chunk(pair, tmp_path):
+    data = pair[1].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])            # killed mid-run
+    rep = recordings.recover(cut, tmp_path / "ok.mcap")
+    assert rep.chunks >= 3
+    back, full = recordings.open(tmp_path / "ok.mcap"), recordings.open(pair[1])
+    assert back.metadata["prvbench.recording"]["sample_codec"] == "f32delta"
+    for k, ch in back.channels.items():
+        n = len(ch)
+        assert 0 < n < len(full.channels[k])
+        assert np.array_equal(ch.values.view("<u4"), full.channels[k].values[:n].view("<u4"))
