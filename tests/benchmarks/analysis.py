@@ -7,7 +7,7 @@ report_seconds        prvbench report of the default plan's recordings in proces
 report_cli_seconds    the same from the command line (`prvbench report DIR -o OUT`,
                       default workers), start-up and imports included; goal < 2 s
 report_120_seconds_1  report of 120 recordings (the 12, ten times over) on 1 worker,
-                      best of 3 (as every *_seconds_<w> figure here)
+                      best of --repeat (5) (as every *_seconds_<w> figure here)
 report_120_seconds_2  ... on 2 workers
 workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6
 report_12_speedup_2   1- vs 2-worker time on the 12 recordings (never below ~1: a small
@@ -71,6 +71,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=5,
+                    help="best of N for the 1- and 2-worker reports (interleaved)")
     args = ap.parse_args()
     plan = load_plan()
     with tempfile.TemporaryDirectory() as tmp:
@@ -94,7 +96,7 @@ def main() -> int:
             for rec in r.recordings:
                 shutil.copy(rec, many / f"{Path(rec).stem}_copy{i}.mcap")
         times: dict = {}
-        for k in range(3):        # best of 3, 1 and 2 workers interleaved (noise ~20 %)
+        for k in range(args.repeat):   # best of N, 1 and 2 workers interleaved (noise ~20 %)
             for n_rec, src in ((12, r.recordings), (120, [many])):
                 for w in (1, 2):
                     t = time.perf_counter()
