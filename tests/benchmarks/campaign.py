@@ -1,6 +1,6 @@
 """Benchmark of a long campaign's cost (a script, not a timed test).
 
-    python tests/benchmarks/campaign.py [--json] [--knocks 12,200]
+    python tests/benchmarks/campaign.py [--json] [--knocks 12,200] [--sample-codec C]
 
 Runs `prvbench run` on the simulated rig at --speed max for plans of one case knocked N
 times (N = 12 and 200 by default), each in its own process, and reports
@@ -12,6 +12,8 @@ bytes_per_knock_mcap     MCAP recordings of the largest run / knocks
 bytes_per_knock_total    the whole output folder / knocks
 total_vs_mcap            the whole output folder / its MCAP recordings; goal <= 2.5
 seconds_<N>              wall time of that run
+--sample-codec: the recordings' codec (default: the rig's, float32); f32delta shrinks
+the MCAP, so the same folder is a larger multiple of it
 """
 
 from __future__ import annotations
@@ -52,14 +54,15 @@ def prvbench() -> str:
     return str(exe) if exe.exists() else "prvbench"
 
 
-def run(n: int, tmp: Path) -> dict:
+def run(n: int, tmp: Path, codec: str | None = None) -> dict:
     plan = tmp / f"endurance_{n}.toml"
     plan.write_text(PLAN.format(n=n))
     out = tmp / f"out_{n}"
     env = {**os.environ, "XDG_DATA_HOME": str(tmp / "data")}   # a throwaway catalogue
     t = time.perf_counter()
     proc = subprocess.Popen([prvbench(), "run", str(plan), "--yes", "--speed", "max",
-                             "--valve", "BENCH-1", "-o", str(out)], env=env,
+                             "--valve", "BENCH-1", "-o", str(out),
+                             *(["--sample-codec", codec] if codec else [])], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
@@ -77,11 +80,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--knocks", default="12,200", help="comma-separated knock counts")
+    ap.add_argument("--sample-codec", default=None, help="float32 or f32delta")
     args = ap.parse_args()
     counts = sorted(int(k) for k in args.knocks.split(","))
     res: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        runs = {n: run(n, Path(tmp)) for n in counts}
+        runs = {n: run(n, Path(tmp), args.sample_codec) for n in counts}
     for n, r in runs.items():
         res[f"rss_mb_{n}"] = r["rss_mb"]
         res[f"seconds_{n}"] = r["seconds"]
