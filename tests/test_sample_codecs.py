@@ -194,3 +194,37 @@ def test_a_cut_off_f32delta_recording_recovers_every_complete_chunk(pair, tmp_pa
         n = len(ch)
         assert 0 < n < len(full.channels[k])
         assert np.array_equal(ch.values.view("<u4"), full.channels[k].values[:n].view("<u4"))
+
+
+ONE_KNOCK_PLAN = """[plan]
+name = "one"
+description = "one knock (test)"
+
+[defaults]
+p10_bar = 80.0
+p20_bar = 20.0
+repetitions = 1
+
+[[cases]]
+id = "V105_q10"
+volume_cm3 = 105.0
+q20_lpm = 10.0
+
+[report]
+p2v_max_bar = 5.0
+p2e_bar = 1.5
+settled_s = 0.01
+rmse_p2v_bar = 3.0
+"""
+
+
+def test_cli_run_records_with_the_codec_asked_for(tmp_path):
+    plan = tmp_path / "one.toml"
+    plan.write_text(ONE_KNOCK_PLAN)
+    r = cli_in_process("run", plan, "--sample-codec", "f32delta", "--yes", "--speed", "max",
+                       "--no-report", "--no-catalogue", "-o", tmp_path / "out")
+    assert r.returncode == 0, r.stdout + r.stderr
+    (mcap,) = (tmp_path / "out").glob("*.mcap")
+    rec = recordings.open(mcap)
+    assert rec.metadata["prvbench.recording"]["sample_codec"] == "f32delta"
+    assert rec.format_version == "3" and len(rec.signal("p2v_bar")) > 1000
