@@ -33,10 +33,49 @@ def test_large_batch_uses_forked_workers_in_order() -> None:
     assert [r[1] for r in out] == [x * x for x in items]
     assert os.getpid() not in {r[0] for r in out}
     assert all(r[2] for r in out)
-    tasks = [(_pid_and, (x,), {}) for x in range(6)]
-    res = run_tasks(tasks, 2, min_per_worker=2)
-    assert [r[1] for r in res] == [x * x for x in range(6)]
-    assert os.getpid() not in {r[0] for r in res}
+
+RUN_TASKS_CHECK = """
+import json, os, threading
+from analysis.pool import run_tasks
+from tests.test_pool import _pid_and
+assert threading.active_count() == 1
+res = run_tasks([(_pid_and, (x,), {}) for x in range(6)], 2, min_per_worker=2)
+print(json.dumps({"pid": os.getpid(), "res": res}))
+"""
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2 or not sys.platform.startswith("linux"),
+                    reason="needs two cores and fork")
+def test_tasks_run_on_forked_workers_in_a_single_threaded_process() -> None:
+    """In a fresh interpreter (this test process may have threads from other tests, and
+    then run_tasks rightly stays in-process), the tasks run on forked workers, in order."""
+    import json
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-c", RUN_TASKS_CHECK], capture_output=True,
+                       text=True, cwd=root, timeout=120)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert [x[1] for x in got["res"]] == [x * x for x in range(6)]
+    assert got["pid"] not in {x[0] for x in got["res"]}
+
+
+def test_tasks_stay_in_process_while_threads_run() -> None:
+    """Forking a process with other threads could copy a held lock: run_tasks runs the
+    tasks here instead (the forkserver would pickle what the fork shares)."""
+    import threading
+
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        res = run_tasks([(_pid_and, (x,), {}) for x in range(6)], 2, min_per_worker=2)
+    finally:
+        stop.set()
+        t.join()
+    assert {r[0] for r in res} == {os.getpid()} and [r[1] for r in res][-1] == 25
 
 
 def test_workers_are_bounded_by_cores_and_batch() -> None:
