@@ -74,6 +74,7 @@ class SenderCore:
         self.styled: set[str] = set()
         self.t_knock: float | None = None       # run time of the knock
         self.knock_news = False
+        self.gaps: list[float] = []             # run times where a case changes
 
     def samples(self, path: str, t_run: np.ndarray, values: np.ndarray,
                 handed: float | None = None) -> None:
@@ -97,14 +98,21 @@ class SenderCore:
         """The repetition's detected knock (run time), or None when a new one starts."""
         self.t_knock, self.knock_news = t_run, t_run is not None
 
+    def gap(self, t_run: float) -> None:
+        """A case ends and the next starts later: no line is drawn across ``t_run``."""
+        self.gaps.append(t_run)
+
     def send_pending(self) -> None:
         """What arrived since the last send, one columnar send per entity, with the
         replay's own senders (``recordings.rerun_export``): same timelines, same looks."""
+        import rerun as rr
+
         from recordings import rerun_style as style
         from recordings.rerun_export import send_events, send_knock_relative, send_scalars
 
         pending, self.pending = self.pending, {}
         events, self.events = self.events, []
+        gaps, self.gaps = self.gaps, []
         t_knock, news = self.t_knock, self.knock_news
         self.knock_news = False
         t0 = time.monotonic()
@@ -128,6 +136,11 @@ class SenderCore:
                     src, name = path.strip("/").split("/", 1)
                     self.rec.log(path, style.series_style(name, src), static=True)
                     self.styled.add(path)
+            for t_gap in gaps:    # the viewer breaks a series' line at a Clear
+                self.rec.set_time(style.TIMELINE, duration=t_gap)
+                for root in style.SAMPLE_ROOTS:
+                    self.rec.log(root, rr.Clear(recursive=True))
+                self.rec.reset_time()
             if events:
                 send_events(self.rec, [e[0] for e in events], [e[1] for e in events],
                             [e[2] for e in events], t_knock)
@@ -276,6 +289,9 @@ class LiveSender:
 
     def knock(self, t_run: float | None) -> None:
         self._put(("knock", t_run))
+
+    def gap(self, t_run: float) -> None:
+        self._put(("gap", t_run))
 
     def stop(self) -> dict:
         """Send what is pending, flush (bounded), end the child; its stats."""

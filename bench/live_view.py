@@ -90,6 +90,7 @@ class LiveView:
         after the last sample shown."""
         if self.t_end_s > 0.0:
             self.offset_s = self.t_end_s + CASE_GAP_S
+            self.sender.gap(self.t_end_s + CASE_GAP_S / 2)   # no line across the gap
 
     def begin(self, case_id: str, repetition: int, name: str = "") -> None:
         """A repetition starts (its knock is not known yet)."""

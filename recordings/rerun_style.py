@@ -16,7 +16,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.blueprint.components import LinkAxis
 
+from recordings.schemas import SAMPLE_SOURCES
+
 TIMELINE = "time"          # s since acquisition start (the sample clock)
+SAMPLE_ROOTS = tuple(f"/{src}" for src in SAMPLE_SOURCES)   # /daq, /twin, /residual
 KNOCK_TIMELINE = "t_knock"  # s from the detected knock of the recording's repetition
 CAPTURE_S = (-0.05, 0.25)  # the window a knock view opens on, s from the knock
 APP = "prvbench"           # one knock per recording

@@ -357,6 +357,13 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     assert t.max() > sum(durations)
     assert np.all(np.diff(t) > 0), "a case's samples overlap another's run time"
     assert (np.diff(t) > 0.4).sum() == len(CASES) - 1   # one gap between cases, no other
+    # and no line drawn across it: a recursive Clear of every sample root inside the gap
+    # (the viewer breaks a series at a Clear; a NaN sample lost the next case's samples)
+    i = int(np.flatnonzero(np.diff(t) > 0.4)[0])
+    for root in style.SAMPLE_ROOTS:
+        (t_clear,) = back.column(root, style.TIMELINE)
+        assert t[i] < t_clear < t[i + 1], root
+        assert back.column(root, "Clear:is_recursive").tolist() == [True], root
     tk = back.column("/daq/p2v_bar", style.KNOCK_TIMELINE)
     assert tk.min() < -0.03 and tk.max() > 0.2        # each knock's window, pre-trigger too
     texts = [str(x) for x in back.column("/events", "TextLog:text")]
