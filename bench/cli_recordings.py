@@ -31,6 +31,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--sample-codec", metavar="CODEC", required=True,
                    help="float32 (any protobuf decoder reads it) or f32delta (lossless, "
                         "~1.5x smaller, read by prvbench)")
+    k.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     k.set_defaults(func=run_convert)
     e = rs.add_parser("export", help="tables as csv/parquet; CAN frames as .asc/.blf")
     e.add_argument("file", type=Path)
@@ -116,7 +117,7 @@ def run_convert(args: argparse.Namespace) -> int:
 
     try:
         ensure_writable_file(args.out)
-        rep = convert(args.file, args.out, args.sample_codec)
+        rep = convert(args.file, args.out, args.sample_codec, overwrite=args.overwrite)
     except (RecordingError, ValueError) as e:
         return error(str(e))
     except OSError as e:

@@ -4,12 +4,15 @@ Archive a campaign in ``f32delta`` (~1.5x smaller), or turn a file back to ``flo
 for a reader that decodes protobuf itself (Foxglove). Only the sample blocks' values
 field changes: every other message, the channels, their metadata and the chunk
 boundaries (the loss bound of a damaged file) are kept as they were. The input must be a
-finished, undamaged recording (``recover`` one that is not), and the output is read
-back and compared sample for sample, bit for bit, before it is reported written.
+finished, undamaged recording (``recover`` one that is not). The output is written
+beside its name, read back and compared sample for sample, bit for bit, and only then
+put in place: a failed conversion leaves no file, and an existing file is replaced only
+when asked.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +23,13 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from recordings import schemas as sc
-from recordings.encoding import decode_block, encode_block, encode_block_header, sample_codec
+from recordings.encoding import (
+    SampleCodec,
+    decode_block,
+    encode_block,
+    encode_block_header,
+    sample_codec,
+)
 from recordings.errors import RecordingError
 from recordings.integrity import CRC_MARK
 from recordings.reader import open as open_recording
@@ -45,78 +54,101 @@ def _header_of(data: bytes) -> bytes:
                                fields["source"])
 
 
-def convert(path: str | Path, out: str | Path, codec: str) -> ConvertReport:
-    """Write ``path`` to ``out`` with every sample block in ``codec``; RecordingError
-    naming the file if the input is damaged or the output does not read back equal."""
-    src, dst = Path(path), Path(out)
-    target = sample_codec(codec)
-    if dst.exists() and src.resolve() == dst.resolve():
-        raise RecordingError(f"{dst}: convert needs a different output file than its input")
-    with open_recording(src) as rec:       # verifies every CRC: damage is refused here
-        original = {k: ch.values for k, ch in rec.channels.items()}
-        codec_from = str(rec.metadata.get("prvbench.recording", {}).get("sample_codec",
-                                                                        "float32"))
-    blocks = samples = 0
-    schema_map: dict[int, int] = {}
-    chan_map: dict[int, int] = {}
-    sample_chans: set[int] = set()
-    headers: dict[int, bytes] = {}
+class _Rewriter:
+    """Copies a recording's records into ``w``, its sample blocks re-encoded."""
+
+    def __init__(self, w: Writer, target: SampleCodec, converted_from: str):
+        self.w, self.target, self.converted_from = w, target, converted_from
+        self.schemas: dict[int, int] = {}
+        self.channels: dict[int, int] = {}
+        self.block_schemas: set[int] = set()
+        self.sample_channels: set[int] = set()
+        self.headers: dict[int, bytes] = {}
+        self.blocks = self.samples = 0
+
+    def put(self, r) -> None:
+        if isinstance(r, Schema) and r.id not in self.schemas:
+            self.schemas[r.id] = self.w.register_schema(r.name, r.encoding, r.data)
+            if r.name == sc.SAMPLE_BLOCK:
+                self.block_schemas.add(r.id)
+        elif isinstance(r, Channel) and r.id not in self.channels:
+            self.channels[r.id] = self.w.register_channel(
+                r.topic, r.message_encoding, self.schemas.get(r.schema_id, 0),
+                dict(r.metadata))
+            if r.schema_id in self.block_schemas:
+                self.sample_channels.add(r.id)
+        elif isinstance(r, Message):
+            self.w.add_message(self.channels[r.channel_id], r.log_time, self._data(r),
+                               r.publish_time, r.sequence)
+        elif isinstance(r, Metadata):
+            md = dict(r.metadata)
+            if r.name == "prvbench.recording":
+                md.update(format_version=self.target.format_version,
+                          sample_codec=self.target.name, converted_from=self.converted_from)
+            self.w.add_metadata(r.name, md)
+
+    def _data(self, r: Message) -> bytes:
+        if r.channel_id not in self.sample_channels:
+            return r.data
+        fields, values = decode_block(r.data)
+        if r.channel_id not in self.headers:
+            self.headers[r.channel_id] = _header_of(r.data)
+        self.blocks += 1
+        self.samples += len(values)
+        return encode_block(self.headers[r.channel_id], fields["first_index"], values,
+                            self.target)
+
+
+def _rewrite(src: Path, dst: Path, rw_args: tuple) -> _Rewriter:
     with src.open("rb") as fin, dst.open("wb") as fh:
         w = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
-        reader = StreamReader(fin, emit_chunks=True, validate_crcs=True)
-        block_schemas: set[int] = set()
-
-        def put(r) -> None:
-            nonlocal blocks, samples
-            if isinstance(r, Schema) and r.id not in schema_map:
-                schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
-                if r.name == sc.SAMPLE_BLOCK:
-                    block_schemas.add(r.id)
-            elif isinstance(r, Channel) and r.id not in chan_map:
-                chan_map[r.id] = w.register_channel(r.topic, r.message_encoding,
-                                                    schema_map.get(r.schema_id, 0),
-                                                    dict(r.metadata))
-                if r.schema_id in block_schemas:
-                    sample_chans.add(r.id)
-            elif isinstance(r, Message):
-                data = r.data
-                if r.channel_id in sample_chans:
-                    fields, values = decode_block(data)
-                    if r.channel_id not in headers:
-                        headers[r.channel_id] = _header_of(data)
-                    data = encode_block(headers[r.channel_id], fields["first_index"], values,
-                                        target)
-                    blocks += 1
-                    samples += len(values)
-                w.add_message(chan_map[r.channel_id], r.log_time, data, r.publish_time,
-                              r.sequence)
-            elif isinstance(r, Metadata):
-                md = dict(r.metadata)
-                if r.name == "prvbench.recording":
-                    md.update(format_version=target.format_version, sample_codec=target.name,
-                              converted_from=f"{src.name} ({codec_from})")
-                w.add_metadata(r.name, md)
-
-        for r in reader.records:
+        rw = _Rewriter(w, *rw_args)
+        for r in StreamReader(fin, emit_chunks=True, validate_crcs=True).records:
             if isinstance(r, Header):
                 w.start(profile=r.profile, library=f"prvbench convert {CRC_MARK}")
             elif isinstance(r, Chunk):
                 for inner in breakup_chunk(r, validate_crc=True):
-                    put(inner)
-                w.flush()          # one output chunk per input chunk: same loss bound
+                    rw.put(inner)
+                w.flush()          # one output chunk per input chunk: the same loss bound
             else:
-                put(r)
+                rw.put(r)
         w.finish()
-    with open_recording(dst) as back:
-        got = back.channels
-        bad = [k for k, v in original.items()
-               if k not in got or not np.array_equal(got[k].values.view("<u4"),
-                                                     np.asarray(v, "<f4").view("<u4"))]
-    if bad or set(got) != set(original):
-        raise RecordingError(f"{dst}: the converted samples differ from {src} in "
-                             f"{', '.join(bad) or 'the set of channels'}; do not use it")
-    return ConvertReport(src, dst, codec_from, target.name, blocks, samples,
-                         src.stat().st_size, dst.stat().st_size)
+    return rw
+
+
+def convert(path: str | Path, out: str | Path, codec: str, *,
+            overwrite: bool = False) -> ConvertReport:
+    """Write ``path`` to ``out`` with every sample block in ``codec``; RecordingError
+    naming the file if the input is damaged, ``out`` exists (unless ``overwrite``) or
+    the output does not read back equal."""
+    src, final = Path(path), Path(out)
+    target = sample_codec(codec)
+    if final.exists() and src.resolve() == final.resolve():
+        raise RecordingError(f"{final}: convert needs a different output file than its "
+                             "input")
+    if final.exists() and not overwrite:
+        raise RecordingError(f"{final}: exists; choose another output or add --overwrite "
+                             "to replace it")
+    with open_recording(src) as rec:       # verifies every CRC: damage is refused here
+        original = {k: ch.values for k, ch in rec.channels.items()}
+        codec_from = str(rec.metadata.get("prvbench.recording", {}).get("sample_codec",
+                                                                        "float32"))
+    dst = final.with_name(final.name + ".partial")
+    try:
+        rw = _rewrite(src, dst, (target, f"{src.name} ({codec_from})"))
+        with open_recording(dst) as back:
+            got = back.channels
+            bad = [k for k, v in original.items()
+                   if k not in got or not np.array_equal(got[k].values.view("<u4"),
+                                                         np.asarray(v, "<f4").view("<u4"))]
+        if bad or set(got) != set(original):
+            raise RecordingError(f"{final}: the converted samples differ from {src} in "
+                                 f"{', '.join(bad) or 'the set of channels'}; not written")
+        os.replace(dst, final)
+    finally:
+        dst.unlink(missing_ok=True)
+    return ConvertReport(src, final, codec_from, target.name, rw.blocks, rw.samples,
+                         src.stat().st_size, final.stat().st_size)
 
 
 __all__ = ["ConvertReport", "convert"]

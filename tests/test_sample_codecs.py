@@ -137,6 +137,22 @@ def test_convert_refuses_a_damaged_input_and_its_own_output(pair, tmp_path):
         convert(pair[0], pair[0], "f32delta")
     with pytest.raises(ValueError, match=r"unknown sample codec 'zip'.*float32, f32delta"):
         convert(pair[0], tmp_path / "o.mcap", "zip")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.mcap"]   # nothing half-written
+
+
+def test_convert_never_replaces_a_file_unasked(pair, tmp_path):
+    other = tmp_path / "another_run.mcap"
+    other.write_bytes(pair[1].read_bytes())
+    before = other.read_bytes()
+    with pytest.raises(RecordingError, match=r"another_run\.mcap: exists.*--overwrite"):
+        convert(pair[0], other, "f32delta")
+    assert other.read_bytes() == before
+    r = cli_in_process("recordings", "convert", pair[0], "-o", other, "--sample-codec",
+                       "float32")
+    assert r.returncode == 2 and "exists" in r.stderr and other.read_bytes() == before
+    rep = convert(pair[0], other, "float32", overwrite=True)
+    assert rep.out == other and recordings.open(other).format_version == "2"
+    assert not list(tmp_path.glob("*.partial"))
 
 
 def test_cli_convert_and_the_codec_option_name_every_codec(pair, tmp_path):
