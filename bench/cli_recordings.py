@@ -23,6 +23,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     v = rs.add_parser("recover", help="write every complete chunk of a cut-off file")
     v.add_argument("file", type=Path)
     add_output(v, "OUT.mcap", "the recovered recording to write", required=True)
+    v.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     v.set_defaults(func=run_recover)
     k = rs.add_parser("convert", help="rewrite a recording with another sample codec "
                                       "(f32delta: ~1.5x smaller; float32: for Foxglove)")
@@ -100,7 +101,7 @@ def run_recover(args: argparse.Namespace) -> int:
     from recordings import RecordingError, open_recording, recover
     try:
         ensure_writable_file(args.out)
-        rep = recover(args.file, args.out)
+        rep = recover(args.file, args.out, overwrite=args.overwrite)
         n = len(open_recording(args.out).channels)
     except RecordingError as e:
         return error(str(e))

@@ -8,6 +8,7 @@ and writes a new, finished file with the same schemas, channels and metadata.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,35 +107,46 @@ def check(path: str | Path) -> CheckReport:
     return rep
 
 
-def recover(path: str | Path, out: str | Path) -> CheckReport:
-    """Write to ``out`` a finished file holding every complete chunk of ``path``."""
-    src, dst = Path(path), Path(out)
-    if src.resolve() == dst.resolve():
-        raise RecordingError(f"{dst}: recover needs a different output file than its input")
+def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> CheckReport:
+    """Write to ``out`` a finished file holding every complete chunk of ``path``: beside
+    its name first, renamed when finished (a failure leaves no half file); an existing
+    ``out`` is replaced only with ``overwrite``."""
+    src, final = Path(path), Path(out)
+    if src.resolve() == final.resolve():
+        raise RecordingError(f"{final}: recover needs a different output file than its "
+                             "input")
+    if final.exists() and not overwrite:
+        raise RecordingError(f"{final}: exists; choose another output or add --overwrite "
+                             "to replace it")
+    dst = final.with_name(final.name + ".partial")
     require_mcap_file(src)
     records, rep = _scan(src)
     header = next((r for r in records if isinstance(r, Header)), None)
     if header is None:
         raise RecordingError(f"{src}: no MCAP header record survived; nothing to recover")
-    with dst.open("wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
-        w.start(profile=header.profile, library=f"prvbench recover {CRC_MARK}")
-        schema_map: dict[int, int] = {}
-        chan_map: dict[int, int] = {}
-        for r in records:
-            if isinstance(r, Schema) and r.id not in schema_map:
-                schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
-            elif isinstance(r, Channel) and r.id not in chan_map:
-                chan_map[r.id] = w.register_channel(r.topic, r.message_encoding,
-                                                    schema_map.get(r.schema_id, 0),
-                                                    dict(r.metadata))
-            elif isinstance(r, Message) and r.channel_id in chan_map:
-                w.add_message(chan_map[r.channel_id], r.log_time, r.data, r.publish_time,
-                              r.sequence)
-            elif isinstance(r, Metadata):
-                w.add_metadata(r.name, dict(r.metadata))
-        w.add_metadata("prvbench.recovered", {
-            "source": str(src), "chunks_kept": str(rep.chunks),
-            "problems": "; ".join(rep.problems)})
-        w.finish()
+    try:
+        with dst.open("wb") as fh:
+            w = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
+            w.start(profile=header.profile, library=f"prvbench recover {CRC_MARK}")
+            schema_map: dict[int, int] = {}
+            chan_map: dict[int, int] = {}
+            for r in records:
+                if isinstance(r, Schema) and r.id not in schema_map:
+                    schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
+                elif isinstance(r, Channel) and r.id not in chan_map:
+                    chan_map[r.id] = w.register_channel(r.topic, r.message_encoding,
+                                                        schema_map.get(r.schema_id, 0),
+                                                        dict(r.metadata))
+                elif isinstance(r, Message) and r.channel_id in chan_map:
+                    w.add_message(chan_map[r.channel_id], r.log_time, r.data, r.publish_time,
+                                  r.sequence)
+                elif isinstance(r, Metadata):
+                    w.add_metadata(r.name, dict(r.metadata))
+            w.add_metadata("prvbench.recovered", {
+                "source": str(src), "chunks_kept": str(rep.chunks),
+                "problems": "; ".join(rep.problems)})
+            w.finish()
+        os.replace(dst, final)
+    finally:
+        dst.unlink(missing_ok=True)
     return rep

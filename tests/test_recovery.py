@@ -52,7 +52,7 @@ def test_truncation_anywhere_recovers_every_complete_chunk(tmp_path, source, fra
     rep = check(src)
     assert not rep.complete and rep.problems
     out = tmp_path / f"rec_{cut}.mcap"
-    recover(src, out)
+    recover(src, out, overwrite=True)      # hypothesis may draw the same cut again
     # Chunks whose record ends before the cut (the reader position after a chunk is
     # its end offset) must all survive.
     expected = sum(n for end, n in chunks if end <= cut)
@@ -115,3 +115,16 @@ def test_cli_check_and_recover(tmp_path, source):
     assert r.returncode == 0 and "complete" in r.stdout
     assert len(recordings.open(out).signal("p1_bar")) > 0
     _ = np  # numpy used above in helpers
+
+
+def test_recover_never_replaces_a_file_unasked(tmp_path, source):
+    src = tmp_path / "cut.mcap"
+    src.write_bytes(source[1][: len(source[1]) // 2])
+    keep = tmp_path / "yesterday.mcap"
+    keep.write_bytes(source[1])                 # a good recording under the name typed
+    r = cli_in_process("recordings", "recover", str(src), "-o", str(keep))
+    assert r.returncode == 2 and "yesterday.mcap: exists" in r.stderr
+    assert keep.read_bytes() == source[1]
+    r = cli_in_process("recordings", "recover", str(src), "-o", str(keep), "--overwrite")
+    assert r.returncode == 0, r.stderr
+    assert recordings.check(keep).complete and not list(tmp_path.glob("*.partial"))
