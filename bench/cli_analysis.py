@@ -48,6 +48,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="valve the calibration belongs to (for --catalogue; default: the "
                         "recordings' own)")
     add_output(c, "TOML", "parameter file to write", required=True)
+    c.add_argument("--overwrite", action="store_true",
+                   help="replace TOML if it exists (an earlier calibration, or --base)")
     c.set_defaults(func=run_calibrate)
 
 
@@ -93,6 +95,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
     for p in args.recordings:
         require_mcap_file(p)
     ensure_writable_file(args.out)
+    if args.out.exists() and not args.overwrite:   # before the work: it may be yesterday's
+        return error(f"{args.out}: exists; choose another output or add --overwrite to "
+                     "replace it")
     from rich.console import Console
 
     with Console(stderr=True).status("calibrate: reading the recordings") as status:

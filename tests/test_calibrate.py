@@ -131,6 +131,15 @@ def test_cli_writes_a_fitted_parameter_file_with_provenance(rig_recordings, tmp_
     fit = p.meta["fit"]
     assert fit["command"] == "prvbench calibrate" and fit["recordings"] == rig_recordings
     assert set(fit["parameters"]) == {"fluid.K", "prv.Cd2"}
+    # an existing parameter file (an earlier calibration) is replaced only when asked
+    before = out.read_text()
+    r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K", "-o", str(out))
+    assert r.returncode == 2 and "fitted.toml: exists" in r.stderr
+    assert out.read_text() == before
+    r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K", "-o", str(out),
+                       "--overwrite")
+    assert r.returncode == 0, r.stderr
+    assert load_parameters(out).meta["fit"]["parameters"] == ["fluid.K"]
 
 
 def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
