@@ -26,12 +26,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     v.set_defaults(func=run_recover)
     k = rs.add_parser("convert", help="rewrite a recording with another sample codec "
-                                      "(f32delta: ~1.5x smaller; float32: for Foxglove)")
+                                      "(f32delta: samples ~1.5x smaller; float32: for Foxglove)")
     k.add_argument("file", type=Path)
     add_output(k, "OUT.mcap", "the recording to write", required=True)
     k.add_argument("--sample-codec", metavar="CODEC", required=True,
                    help="float32 (any protobuf decoder reads it) or f32delta (lossless, "
-                        "~1.5x smaller, read by prvbench)")
+                        "samples ~1.5x smaller, read by prvbench)")
     k.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     k.set_defaults(func=run_convert)
     e = rs.add_parser("export", help="tables as csv/parquet; CAN frames as .asc/.blf")

@@ -38,7 +38,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--sample-codec", metavar="CODEC", default=None,
                    help="how the recordings store samples (default: the rig config's "
                         "[recording] sample_codec): float32 (any protobuf decoder reads "
-                        "it) or f32delta (lossless, ~1.5x smaller, read by prvbench)")
+                        "it) or f32delta (lossless, samples ~1.5x smaller, read by prvbench)")
     r.add_argument("--rrd-per-knock", action="store_true",
                    help="also write each recording's full .rrd beside it (the run's .rrd "
                         "holds each knock's capture window; `prvbench replay` makes any "

@@ -208,8 +208,8 @@ class RecordingSpec:
     """How this bench writes its recordings (``[recording]``)."""
 
     # float32: any protobuf reader (Foxglove) decodes the samples; f32delta: lossless,
-    # ~1.5x smaller, read by prvbench (`prvbench recordings convert` turns one into the
-    # other)
+    # samples ~1.5x smaller, read by prvbench (`prvbench recordings convert` turns one
+    # into the other)
     sample_codec: Literal[tuple(SAMPLE_CODECS)] = DEFAULT_SAMPLE_CODEC
 
 

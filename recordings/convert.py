@@ -1,13 +1,13 @@
 """Rewrite a recording with another sample codec (``prvbench recordings convert``).
 
-Archive a campaign in ``f32delta`` (~1.5x smaller), or turn a file back to ``float32``
-for a reader that decodes protobuf itself (Foxglove). Only the sample blocks' values
-field changes: every other message, the channels, their metadata and the chunk
-boundaries (the loss bound of a damaged file) are kept as they were. The input must be a
-finished, undamaged recording (``recover`` one that is not). The output is written
-beside its name, read back and compared sample for sample, bit for bit, and only then
-put in place: a failed conversion leaves no file, and an existing file is replaced only
-when asked.
+Archive a campaign in ``f32delta`` (samples ~1.5x smaller, a run's files ~1.3x), or
+turn a file back to ``float32`` for a reader that decodes protobuf itself (Foxglove).
+Only the sample blocks' values field changes: every other message, the channels, their
+metadata and the chunk boundaries (the loss bound of a damaged file) are kept as they
+were. The input must be a finished, undamaged recording (``recover`` one that is not).
+The output is written beside its name, read back and compared sample for sample, bit
+for bit, and only then put in place: a failed conversion leaves no file, and an
+existing file is replaced only when asked.
 """
 
 from __future__ import annotations
