@@ -14,9 +14,9 @@ from recordings import Recorder
 from tests.rig_helpers import bring_up, make_rig, read_for
 
 
-def record_rig(path, seconds=0.3):
+def record_rig(path, seconds=0.3, sample_codec="float32"):
     daq = make_rig()
-    with daq, Recorder(path) as rec:
+    with daq, Recorder(path, sample_codec=sample_codec) as rec:
         hs = {c.name: rec.add_channel(c.name, c.unit, daq.rate_hz) for c in daq.config.channels}
         chunks = bring_up(daq)
         daq.write_line("knock", True)
@@ -27,9 +27,10 @@ def record_rig(path, seconds=0.3):
     return daq.config, chunks
 
 
-def test_replay_returns_the_recorded_samples_through_the_scaling_path(tmp_path):
+@pytest.mark.parametrize("codec", ["float32", "f32delta"])
+def test_replay_returns_the_recorded_samples_through_the_scaling_path(tmp_path, codec):
     path = tmp_path / "rig.mcap"
-    cfg, chunks = record_rig(path)
+    cfg, chunks = record_rig(path, sample_codec=codec)
     rcfg = replace(cfg, backend="replay", replay_file=path)
     daq = open_daq(rcfg, speed="max")
     with daq:
