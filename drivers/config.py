@@ -23,7 +23,7 @@ from drivers.fault_kinds import FAULT_KINDS
 from drivers.products import PRODUCTS, check_rig, product
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Flag, Text, integer, number, schema, unknown_key, validate
-from recordings.encoding import DEFAULT_SAMPLE_CODEC, SAMPLE_CODECS
+from recordings.encoding import DEFAULT_SAMPLE_CODEC, SAMPLE_CODECS, sample_codec
 
 TERMINALS = ("RSE", "NRSE", "DIFF", "PSEUDO_DIFF", "DEFAULT")
 CHANNEL_FAULTS = tuple(k for k, kind in FAULT_KINDS.items() if kind.on_channel)
@@ -281,10 +281,10 @@ class RigConfig:
 
     def with_sample_codec(self, name: str) -> RigConfig:
         """This rig writing its recordings' samples with codec ``name``."""
-        if name not in SAMPLE_CODECS:
-            why = unknown_key(name, tuple(SAMPLE_CODECS)).replace("unknown key", "unknown")
-            raise ConfigError(f"sample codec {name!r}: {why}")
-        return replace(self, sample_codec=name)
+        try:
+            return replace(self, sample_codec=sample_codec(name).name)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
 
     def with_backend(self, backend: str, **kw: Any) -> RigConfig:
         return replace(self, backend=backend, **kw)

@@ -94,26 +94,26 @@ class SampleCodec:
     field: int
     encode: Callable[[np.ndarray], bytes]
     format_version: str        # the recording format a file using it declares
-    description: str
 
 
 SAMPLE_CODECS: dict[str, SampleCodec] = {c.name: c for c in (
-    SampleCodec("float32", F_VALUES, _float32_bytes, FORMAT_VERSION,
-                "packed float32 (read by any protobuf decoder, e.g. Foxglove)"),
-    SampleCodec("f32delta", F_VALUES_F32DELTA, _f32delta_bytes, "3",
-                "lossless delta of the float32 bit patterns in byte planes (~1.5x "
-                "smaller; prvbench reads it, other decoders see bytes)"),
+    SampleCodec("float32", F_VALUES, _float32_bytes, FORMAT_VERSION),
+    SampleCodec("f32delta", F_VALUES_F32DELTA, _f32delta_bytes, "3"),
 )}
 DEFAULT_SAMPLE_CODEC = "float32"
 
 
 def sample_codec(name: str) -> SampleCodec:
-    """The codec called ``name``; ValueError naming the choices otherwise."""
+    """The codec called ``name``; ValueError naming the choices (and the one meant, for
+    a misspelling) otherwise: the one check of a codec name, for the CLI, the rig
+    config and the writer."""
     try:
         return SAMPLE_CODECS[name]
     except KeyError:
-        raise ValueError(f"unknown sample codec {name!r} (choose from "
-                         f"{', '.join(SAMPLE_CODECS)})") from None
+        from prvbench.schema import unknown_key  # pydantic: only for the error message
+
+        why = unknown_key(name, tuple(SAMPLE_CODECS)).removeprefix("unknown key")
+        raise ValueError(f"unknown sample codec {name!r}{why}") from None
 
 
 def encode_block(header: bytes, first_index: int, values: np.ndarray,
