@@ -47,13 +47,6 @@ class ConvertReport:
     bytes_out: int
 
 
-def _header_of(data: bytes) -> bytes:
-    """The constant part of a channel's blocks, as the writer made it."""
-    fields, _ = decode_block(data)
-    return encode_block_header(fields["channel"], fields["unit"], fields["rate_hz"],
-                               fields["source"])
-
-
 class _Rewriter:
     """Copies a recording's records into ``w``, its sample blocks re-encoded."""
 
@@ -91,8 +84,9 @@ class _Rewriter:
         if r.channel_id not in self.sample_channels:
             return r.data
         fields, values = decode_block(r.data)
-        if r.channel_id not in self.headers:
-            self.headers[r.channel_id] = _header_of(r.data)
+        if r.channel_id not in self.headers:     # the constant part, as the writer made it
+            self.headers[r.channel_id] = encode_block_header(
+                fields["channel"], fields["unit"], fields["rate_hz"], fields["source"])
         self.blocks += 1
         self.samples += len(values)
         return encode_block(self.headers[r.channel_id], fields["first_index"], values,
