@@ -133,31 +133,29 @@ def log_styles(rec: rr.RecordingStream, keys: Iterable[str]) -> None:
 
 def y_ranges(channels: dict[str, Channel], t_knock_s: float | None = None,
              window: tuple[float, float] = style.CAPTURE_S) -> dict[str, tuple[float, float]]:
-    """Each knock view's y range over what it draws in the capture window around
-    ``t_knock_s`` (the whole recording without a knock), on whole power-of-ten steps
-    (:func:`recordings.rerun_style.readable_range`) for the p1 and displacement views;
-    the knock line's view padded by a tenth (its marker sat on the edge, half drawn);
-    the others keep the viewer's own (they label well)."""
+    """The y range of each view that sets one (``style.Y_RANGES``), from the measured and
+    twin samples it draws in the capture window around ``t_knock_s`` (the whole
+    recording without a knock)."""
     out = {}
-    knock_title = style.KNOCK_VIEWS[5][0]
-    for title, paths in (*style.KNOCK_VIEWS[1:3], style.KNOCK_VIEWS[5]):
-        chans = [channels[p.lstrip("/")] for p in paths
-                 if p.startswith(("/daq/", "/twin/")) and len(channels.get(p.lstrip("/"), ()))]
+    for title, paths in style.KNOCK_VIEWS:
+        rule = style.Y_RANGES.get(title)
+        if rule is None:
+            continue
         vals = []
-        for c in chans:
+        for p in paths:
+            c = channels.get(p.lstrip("/"))
+            if not p.startswith(("/daq/", "/twin/")) or c is None or not len(c):
+                continue
             v = c.values
             if t_knock_s is not None:
                 t = c.t_s - t_knock_s
                 v = v[(t >= window[0]) & (t <= window[1])]
-            vals.append(v)
-        vals = [v[np.isfinite(v)] for v in vals]
-        vals = [v for v in vals if v.size]
+            v = v[np.isfinite(v)]
+            if v.size:
+                vals.append(v)
         if vals:
-            lo = min(float(v.min()) for v in vals)
-            hi = max(float(v.max()) for v in vals)
-            pad = 0.1 * max(hi - lo, 1e-3)
-            out[title] = ((round(lo - pad, 6), round(hi + pad, 6)) if title == knock_title
-                          else style.readable_range(lo, hi))
+            out[title] = rule(min(float(v.min()) for v in vals),
+                              max(float(v.max()) for v in vals))
     return out
 
 

@@ -117,23 +117,12 @@ def _window(time_range: rrb.VisibleTimeRange | None) -> dict:
     return linked if time_range is None else {"time_ranges": [time_range], **linked}
 
 
-# Where a view's legend hides nothing (seen in headless-Chromium screenshots): the
-# viewer's default, bottom left, covered the dip after the p2V peak, the pre-knock p1 at
-# the bottom edge and the detected-knock marker. After a knock p2V and p1 settle low on
-# the right, and the knock line high.
-LEGEND_TOP_RIGHT = {"plot_legend": rrb.PlotLegend(corner=rrb.Corner2D.RightTop)}
-LEGEND_CORNERS = {"p2V [bar]: measured vs twin": rrb.Corner2D.RightTop,
-                  "p1 [bar]: measured vs twin": rrb.Corner2D.RightTop,
-                  "knock line [V] and the detected knock": rrb.Corner2D.RightBottom}
-
-
-def _legend(title: str) -> dict:
-    corner = LEGEND_CORNERS.get(title)
-    return {} if corner is None else {"plot_legend": rrb.PlotLegend(corner=corner)}
-
-
 def _axis(rng: tuple[float, float] | None) -> dict:
     return {} if rng is None else {"axis_y": rrb.ScalarAxis(range=rng, zoom_lock=False)}
+
+
+def _legend(corner: rrb.Corner2D | None) -> dict:
+    return {} if corner is None else {"plot_legend": rrb.PlotLegend(corner=corner)}
 
 
 def readable_range(lo: float, hi: float) -> tuple[float, float]:
@@ -150,16 +139,35 @@ def readable_range(lo: float, hi: float) -> tuple[float, float]:
     return (round(a, 12), round(b if b > a else a + step, 12))
 
 
+def padded_range(lo: float, hi: float) -> tuple[float, float]:
+    """``lo .. hi`` with a tenth of the span either side (a marker on the edge was half
+    drawn)."""
+    pad = 0.1 * max(hi - lo, 1e-3)
+    return (round(lo - pad, 6), round(hi + pad, 6))
+
+
+P2V_VIEW = "p2V [bar]: measured vs twin"
+P1_VIEW = "p1 [bar]: measured vs twin"
+MM_VIEW = "x (PRV spool), x_rv (relief valve) [mm]"
+KNOCK_VIEW = "knock line [V] and the detected knock"
 KNOCK_VIEWS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # (title, entity paths): bar and mm never share a view
-    ("p2V [bar]: measured vs twin", ("/daq/p2v_bar", "/twin/p2v_bar", "/markers/events")),
-    ("p1 [bar]: measured vs twin", ("/daq/p1_bar", "/twin/p1_bar")),
-    ("x (PRV spool), x_rv (relief valve) [mm]",
-     ("/daq/x_mm", "/twin/x_mm", "/daq/x_rv_mm", "/twin/x_rv_mm")),
+    (P2V_VIEW, ("/daq/p2v_bar", "/twin/p2v_bar", "/markers/events")),
+    (P1_VIEW, ("/daq/p1_bar", "/twin/p1_bar")),
+    (MM_VIEW, ("/daq/x_mm", "/twin/x_mm", "/daq/x_rv_mm", "/twin/x_rv_mm")),
     ("residual p1, p2V [bar] (measured - twin)", ("/residual/p1_bar", "/residual/p2v_bar")),
     ("residual x, x_rv [mm] (measured - twin)", ("/residual/x_mm", "/residual/x_rv_mm")),
-    ("knock line [V] and the detected knock", ("/daq/knock_line_v", "/markers/knock")),
+    (KNOCK_VIEW, ("/daq/knock_line_v", "/markers/knock")),
 )
+# Where a view's legend hides nothing (seen in headless-Chromium screenshots): the
+# viewer's default, bottom left, covered the dip after the p2V peak, the pre-knock p1 at
+# the bottom edge and the detected-knock marker. After a knock p2V and p1 settle low on
+# the right, and the knock line high. The overlay views (p2V) take the top right too.
+LEGEND_CORNERS = {P2V_VIEW: rrb.Corner2D.RightTop, P1_VIEW: rrb.Corner2D.RightTop,
+                  KNOCK_VIEW: rrb.Corner2D.RightBottom}
+# A view's y range from what it draws in the capture window (lo, hi) -> range; the
+# others keep the viewer's own (they label well).
+Y_RANGES = {P1_VIEW: readable_range, MM_VIEW: readable_range, KNOCK_VIEW: padded_range}
 
 
 def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
@@ -184,7 +192,7 @@ def knock_blueprint(present: set[str] | None = None, *, knock: bool = True,
             continue
         views.append(rrb.TimeSeriesView(name=title, origin="/", contents=have, **w,
                                         **_axis((y_ranges or {}).get(title)),
-                                        **_legend(title)))
+                                        **_legend(LEGEND_CORNERS.get(title))))
     if present is None or "/events" in present:
         views.append(rrb.TextLogView(name="Events", origin="/events"))
     head, tail = views[:3], views[3:]
@@ -202,11 +210,11 @@ def overlay_blueprint(cases: list[str], figures: dict[str, str],
     """The run side by side: one view per case (every repetition and the twin) and the
     Fig.4 / Fig.6 overlays (``figures``: entity root -> title), like the report."""
     w = _window(capture_range(window))
-    overlays = [rrb.TimeSeriesView(name=f"{title} [bar]", origin=f"/{root}", **w,
-                                   **LEGEND_TOP_RIGHT) for root, title in figures.items()]
+    legend = _legend(LEGEND_CORNERS[P2V_VIEW])
+    overlays = [rrb.TimeSeriesView(name=f"{title} [bar]", origin=f"/{root}", **w, **legend)
+                for root, title in figures.items()]
     per_case = [rrb.TimeSeriesView(name=f"Case {c}: p2V [bar], repetitions and twin",
-                                   origin=f"/fig4/{c}", **w, **LEGEND_TOP_RIGHT)
-                for c in cases]
+                                   origin=f"/fig4/{c}", **w, **legend) for c in cases]
     parts = []
     if overlays:
         parts.append(rrb.Horizontal(*overlays))
