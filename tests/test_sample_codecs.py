@@ -19,6 +19,7 @@ from recordings.encoding import (
     encode_block_header,
 )
 from tests.cli_helpers import cli_in_process
+from tests.plan_helpers import one_case_plan
 from tests.recording_helpers import signal, write_synthetic
 
 HEADER = encode_block_header("p2v_bar", "bar", 1000.0, "daq")
@@ -212,31 +213,9 @@ def test_a_cut_off_f32delta_recording_recovers_every_complete_chunk(pair, tmp_pa
         assert np.array_equal(ch.values.view("<u4"), full.channels[k].values[:n].view("<u4"))
 
 
-ONE_KNOCK_PLAN = """[plan]
-name = "one"
-description = "one knock (test)"
-
-[defaults]
-p10_bar = 80.0
-p20_bar = 20.0
-repetitions = 1
-
-[[cases]]
-id = "V105_q10"
-volume_cm3 = 105.0
-q20_lpm = 10.0
-
-[report]
-p2v_max_bar = 5.0
-p2e_bar = 1.5
-settled_s = 0.01
-rmse_p2v_bar = 3.0
-"""
-
-
 def test_cli_run_records_with_the_codec_asked_for(tmp_path):
     plan = tmp_path / "one.toml"
-    plan.write_text(ONE_KNOCK_PLAN)
+    plan.write_text(one_case_plan(1, "one", "one knock (test)"))
     r = cli_in_process("run", plan, "--sample-codec", "f32delta", "--yes", "--speed", "max",
                        "--no-report", "--no-catalogue", "-o", tmp_path / "out")
     assert r.returncode == 0, r.stdout + r.stderr

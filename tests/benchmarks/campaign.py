@@ -19,6 +19,7 @@ the MCAP, so the same folder is a larger multiple of it
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import subprocess
@@ -27,26 +28,10 @@ import tempfile
 import time
 from pathlib import Path
 
-PLAN = """[plan]
-name = "endurance"
-description = "one case knocked {n} times (benchmark)"
-
-[defaults]
-p10_bar = 80.0
-p20_bar = 20.0
-repetitions = {n}
-
-[[cases]]
-id = "V105_q10"
-volume_cm3 = 105.0
-q20_lpm = 10.0
-
-[report]
-p2v_max_bar = 5.0
-p2e_bar = 1.5
-settled_s = 0.01
-rmse_p2v_bar = 3.0
-"""
+_spec = importlib.util.spec_from_file_location(
+    "_plans", Path(__file__).resolve().parent.parent / "plan_helpers.py")
+_plans = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_plans)
 
 
 def prvbench() -> str:
@@ -56,7 +41,8 @@ def prvbench() -> str:
 
 def run(n: int, tmp: Path, codec: str | None = None) -> dict:
     plan = tmp / f"endurance_{n}.toml"
-    plan.write_text(PLAN.format(n=n))
+    plan.write_text(_plans.one_case_plan(n, "endurance",
+                                         f"one case knocked {n} times (benchmark)"))
     out = tmp / f"out_{n}"
     env = {**os.environ, "XDG_DATA_HOME": str(tmp / "data")}   # a throwaway catalogue
     t = time.perf_counter()
