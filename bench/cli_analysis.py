@@ -86,7 +86,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from analysis.calibrate import DEFAULT_PARAMS, calibrate, write_calibrated
-    from prvbench.files import ensure_writable_file
+    from prvbench.files import ensure_writable_file, refuse_existing
     from recordings.errors import require_mcap_file
     from sim import load_parameters
 
@@ -95,9 +95,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     for p in args.recordings:
         require_mcap_file(p)
     ensure_writable_file(args.out)
-    if args.out.exists() and not args.overwrite:   # before the work: it may be yesterday's
-        return error(f"{args.out}: exists; choose another output or add --overwrite to "
-                     "replace it")
+    refuse_existing(args.out, args.overwrite)   # before the work: it may be yesterday's
     from rich.console import Console
 
     with Console(stderr=True).status("calibrate: reading the recordings") as status:

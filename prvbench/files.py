@@ -3,8 +3,10 @@ style: the file, then what is wrong. ``tomllib`` only ever parses data (no code 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tomllib
+from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 
@@ -56,3 +58,23 @@ def ensure_writable_file(path: Path) -> Path:
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{path}: exists and is not writable")
     return path
+
+
+def refuse_existing(path: Path, overwrite: bool, error: type[Exception] = OutputError) -> None:
+    """An existing ``path`` is replaced only when asked (it may be another run's file)."""
+    if path.exists() and not overwrite:
+        raise error(f"{path}: exists; choose another output or add --overwrite to "
+                    "replace it")
+
+
+@contextlib.contextmanager
+def written_then_renamed(path: Path) -> Iterator[Path]:
+    """A file beside ``path`` to write; renamed onto ``path`` when the block ends
+    without error, removed otherwise: a failure never leaves a half-written file under
+    the name a user reads."""
+    partial = path.with_name(path.name + ".partial")
+    try:
+        yield partial
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)

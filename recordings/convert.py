@@ -12,7 +12,6 @@ existing file is replaced only when asked.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from prvbench.files import refuse_existing, written_then_renamed
 from recordings import schemas as sc
 from recordings.encoding import (
     SampleCodec,
@@ -120,15 +120,12 @@ def convert(path: str | Path, out: str | Path, codec: str, *,
     if final.exists() and src.resolve() == final.resolve():
         raise RecordingError(f"{final}: convert needs a different output file than its "
                              "input")
-    if final.exists() and not overwrite:
-        raise RecordingError(f"{final}: exists; choose another output or add --overwrite "
-                             "to replace it")
+    refuse_existing(final, overwrite, RecordingError)
     with open_recording(src) as rec:       # verifies every CRC: damage is refused here
         original = {k: ch.values for k, ch in rec.channels.items()}
         codec_from = str(rec.metadata.get("prvbench.recording", {}).get("sample_codec",
                                                                         "float32"))
-    dst = final.with_name(final.name + ".partial")
-    try:
+    with written_then_renamed(final) as dst:
         rw = _rewrite(src, dst, (target, f"{src.name} ({codec_from})"))
         with open_recording(dst) as back:
             got = back.channels
@@ -138,9 +135,6 @@ def convert(path: str | Path, out: str | Path, codec: str, *,
         if bad or set(got) != set(original):
             raise RecordingError(f"{final}: the converted samples differ from {src} in "
                                  f"{', '.join(bad) or 'the set of channels'}; not written")
-        os.replace(dst, final)
-    finally:
-        dst.unlink(missing_ok=True)
     return ConvertReport(src, final, codec_from, target.name, rw.blocks, rw.samples,
                          src.stat().st_size, final.stat().st_size)
 

@@ -8,7 +8,6 @@ and writes a new, finished file with the same schemas, channels and metadata.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Sche
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from prvbench.files import refuse_existing, written_then_renamed
 from recordings.errors import RecordingError, require_mcap_file
 from recordings.integrity import CRC_MARK
 
@@ -115,38 +115,31 @@ def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> Ch
     if src.resolve() == final.resolve():
         raise RecordingError(f"{final}: recover needs a different output file than its "
                              "input")
-    if final.exists() and not overwrite:
-        raise RecordingError(f"{final}: exists; choose another output or add --overwrite "
-                             "to replace it")
-    dst = final.with_name(final.name + ".partial")
+    refuse_existing(final, overwrite, RecordingError)
     require_mcap_file(src)
     records, rep = _scan(src)
     header = next((r for r in records if isinstance(r, Header)), None)
     if header is None:
         raise RecordingError(f"{src}: no MCAP header record survived; nothing to recover")
-    try:
-        with dst.open("wb") as fh:
-            w = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
-            w.start(profile=header.profile, library=f"prvbench recover {CRC_MARK}")
-            schema_map: dict[int, int] = {}
-            chan_map: dict[int, int] = {}
-            for r in records:
-                if isinstance(r, Schema) and r.id not in schema_map:
-                    schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
-                elif isinstance(r, Channel) and r.id not in chan_map:
-                    chan_map[r.id] = w.register_channel(r.topic, r.message_encoding,
-                                                        schema_map.get(r.schema_id, 0),
-                                                        dict(r.metadata))
-                elif isinstance(r, Message) and r.channel_id in chan_map:
-                    w.add_message(chan_map[r.channel_id], r.log_time, r.data, r.publish_time,
-                                  r.sequence)
-                elif isinstance(r, Metadata):
-                    w.add_metadata(r.name, dict(r.metadata))
-            w.add_metadata("prvbench.recovered", {
-                "source": str(src), "chunks_kept": str(rep.chunks),
-                "problems": "; ".join(rep.problems)})
-            w.finish()
-        os.replace(dst, final)
-    finally:
-        dst.unlink(missing_ok=True)
+    with written_then_renamed(final) as dst, dst.open("wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        w.start(profile=header.profile, library=f"prvbench recover {CRC_MARK}")
+        schema_map: dict[int, int] = {}
+        chan_map: dict[int, int] = {}
+        for r in records:
+            if isinstance(r, Schema) and r.id not in schema_map:
+                schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
+            elif isinstance(r, Channel) and r.id not in chan_map:
+                chan_map[r.id] = w.register_channel(r.topic, r.message_encoding,
+                                                    schema_map.get(r.schema_id, 0),
+                                                    dict(r.metadata))
+            elif isinstance(r, Message) and r.channel_id in chan_map:
+                w.add_message(chan_map[r.channel_id], r.log_time, r.data, r.publish_time,
+                              r.sequence)
+            elif isinstance(r, Metadata):
+                w.add_metadata(r.name, dict(r.metadata))
+        w.add_metadata("prvbench.recovered", {
+            "source": str(src), "chunks_kept": str(rep.chunks),
+            "problems": "; ".join(rep.problems)})
+        w.finish()
     return rep
