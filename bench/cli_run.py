@@ -119,8 +119,7 @@ def run_cli(args: argparse.Namespace) -> int:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   status=StatusLine(console, plan.knocks()), report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
-                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock,
-                  sample_codec=args.sample_codec)
+                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock)
     finally:
         if live is not None:
             live.close()

@@ -143,13 +143,12 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         status=None, report: bool = True, rrd: bool = True, rrd_per_knock: bool = False,
         overwrite: bool = False, check: bool = True,
         valve: tuple[str, str | None] | None = None,
-        catalogue: str | bool | None = None, force: bool = False,
-        sample_codec: str | None = None) -> RunResult:
+        catalogue: str | bool | None = None, force: bool = False) -> RunResult:
     """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: run the rig's preflight
     first (the CLI does it itself, before its first prompt). ``valve``: (serial, type)
     of the valve under test (type default: the plan's). ``catalogue``: its URL (None:
-    PRVBENCH_CATALOGUE or the user's data folder; False: none). ``sample_codec``: the
-    recordings' (None: the rig config's ``[recording] sample_codec``)."""
+    PRVBENCH_CATALOGUE or the user's data folder; False: none). The recordings' sample
+    codec is the rig's (``[recording] sample_codec``, ``rig.with_sample_codec``)."""
     plan = plan if isinstance(plan, Plan) else load_plan(plan)
     rig = rig if isinstance(rig, RigConfig) else load_rig_config(rig)
     if speed is not None:
@@ -159,8 +158,6 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             raise ConfigError(f"{rig.origin}: --speed applies to the simulated rig only "
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
-    if sample_codec is not None:
-        rig = rig.with_sample_codec(sample_codec)
     out = prepare_output(Path(out_dir), overwrite)
     serial, vtype = valve or ("", None)
     vtype = vtype or plan.valve_type
