@@ -211,6 +211,11 @@ def _series(url: str, base: Path, serial: str, factors: list[float]) -> None:
         assert r.outcome == "done", r.message
 
 
+# The series takes ~11 s: its three tests go to one xdist worker (--dist loadgroup in
+# pyproject), so the series is run once, not once per worker that draws one of them.
+WEAR_GROUP = pytest.mark.xdist_group("wear_catalogue")
+
+
 @pytest.fixture(scope="module")
 def wear_catalogue(tmp_path_factory):
     """A worn valve (damping orifice opening up: r_d falls 3 % a run after run 6) and a
@@ -223,6 +228,7 @@ def wear_catalogue(tmp_path_factory):
 
 
 @pytest.mark.slow
+@WEAR_GROUP
 def test_drift_flags_a_worn_valve_soon_after_the_change(wear_catalogue):
     with Catalogue(wear_catalogue) as cat:
         signals, _charts = drift(cat, "WORN-1")
@@ -233,6 +239,7 @@ def test_drift_flags_a_worn_valve_soon_after_the_change(wear_catalogue):
 
 
 @pytest.mark.slow
+@WEAR_GROUP
 def test_drift_does_not_flag_an_unchanged_valve(wear_catalogue):
     with Catalogue(wear_catalogue) as cat:
         signals, charts = drift(cat, "STEADY-1")
@@ -241,6 +248,7 @@ def test_drift_does_not_flag_an_unchanged_valve(wear_catalogue):
 
 
 @pytest.mark.slow
+@WEAR_GROUP
 def test_cli_drift_exits_1_and_names_the_run(wear_catalogue):
     r = cli("catalogue", "drift", "--catalogue", wear_catalogue)
     assert r.returncode == 1 and "DRIFT WORN-1 V105_q10 p2v_max_bar" in r.stdout

@@ -138,7 +138,7 @@ def test_one_pool_serves_both_phases_of_a_report() -> None:
     raises here and leaves no pool open."""
     import threading
 
-    threads = threading.active_count()
+    threads = set(threading.enumerate())
     with WorkerPool(2) as pool:
         first = pool.map(_pid_and, list(range(40)))
         second = pool.run([(_pid_and, (x,), {}) for x in range(6)], min_per_worker=2)
@@ -149,7 +149,8 @@ def test_one_pool_serves_both_phases_of_a_report() -> None:
     workers = {r[0] for r in first}
     assert os.getpid() not in workers and {r[0] for r in second} <= workers
     assert pool._ex is None and ex is not None and ex._shutdown_thread
-    assert threading.active_count() == threads    # its manager thread was waited for
+    # its manager thread was waited for (other tests' threads may end meanwhile)
+    assert not set(threading.enumerate()) - threads
     with pytest.raises(ValueError, match="task 3 failed"), WorkerPool(2) as pool:
         pool.map(_boom, list(range(40)))
     with WorkerPool(2) as pool:        # a small batch: no pool at all
