@@ -1,13 +1,16 @@
-"""The live view's sender, in its own process: the loop hands it one batch per chunk and
+"""The live view's sender, in its own process: the loop hands it one block per chunk and
 never waits, and Rerun's encoding never competes with the loop for the GIL (in a thread
 it raised the loop's p99 load by ~0.12 of a chunk at 8 x 100 kS/s).
 
-The parent (:class:`LiveSender`) puts each batch on a bounded queue; when the queue is
-full the oldest batch is dropped and counted. The child (:class:`SenderCore`, run by
-:func:`sender_main`) coalesces each entity's batches and sends them ~10 times per second
-(a viewer does not redraw faster; one send per 10 ms chunk per signal was what made the
-viewer fall a minute behind), dropping the oldest pending samples first if sending
-lags. The recordings are never touched.
+The parent (:class:`LiveSender`) copies each block into a shared-memory ring
+(``live_ring``): no thread, pickle or pipe in the loop's process, where a hand-over
+thread and a queue's feeder thread had still raised the loop's p99 load by ~0.15 of a
+chunk whenever the machine was busy (a thread holding the GIL while the OS had it
+waiting). When the sender lags, the oldest slots are overwritten and counted. The
+child (:class:`SenderCore`, run by :func:`sender_main`) coalesces each entity's blocks
+and sends them ~10 times per second (a viewer does not redraw faster; one send per 10 ms
+chunk per signal was what made the viewer fall a minute behind), dropping the oldest
+pending samples first if sending lags. The recordings are never touched.
 
 Time: ``time`` is run time, continuing across cases (each case's DAQ counts from 0);
 ``t_knock`` is time from the repetition's detected knock, sent from the knock on, with
@@ -19,18 +22,18 @@ import contextlib
 import multiprocessing as mp
 import os
 import queue
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from bench.live_ring import SLOTS, RingReader, RingWriter
+
 SEND_HZ = 10.0
 MAX_PENDING_S = 2.0     # run time per entity held while sending lags; older is dropped
 HISTORY_S = 0.2         # kept per entity for the pre-trigger part of t_knock
 NICE = 10               # the sender's scheduling priority below the loop's
-QUEUE_BATCHES = 20      # hand-overs of 1/SEND_HZ s each: ~2 s
 
 
 def below_the_loop() -> None:
@@ -50,7 +53,7 @@ class SenderStats:
     sends: int = 0
     samples_sent: int = 0
     samples_dropped: int = 0            # by the child, pending too long
-    queue_dropped: int = 0              # samples of batches dropped by the parent
+    queue_dropped: int = 0              # samples overwritten in the rings before sending
     events_sent: int = 0
     max_queue_latency_s: float = 0.0    # batch handed by the loop -> sent
     max_send_s: float = 0.0
@@ -162,8 +165,10 @@ class SenderCore:
 
 def sender_main(url: str, app: str, q, out, send_hz: float, max_pending_s: float,
                 flush_timeout_s: float) -> None:
-    """The child: connect, then coalesce what arrives and send every 1/send_hz s until
-    the parent sends None; report the stats on ``out``."""
+    """The child: connect, then read the rings and the control queue and send every
+    1/send_hz s until the parent says "end"; report the stats on ``out``. A control
+    message carries the rings' counts when it was sent: what the loop handed over before
+    it is taken first, so a knock or a case gap applies to exactly the samples after it."""
     import signal
 
     import rerun as rr
@@ -177,60 +182,72 @@ def sender_main(url: str, app: str, q, out, send_hz: float, max_pending_s: float
     rec.send_recording_name("prvbench live run")
     rec.send_blueprint(style.live_blueprint(), make_active=True, make_default=True)
     core = SenderCore(rec, max_pending_s)
+    readers: dict[str, RingReader] = {}
+
+    def take(marks: dict[str, int] | None) -> None:
+        for key, r in readers.items():
+            upto = None if marks is None else marks.get(key, 0)
+            for t, v, handed in r.take(upto):
+                core.block(r.spec.prefix, r.spec.names, t, v, handed)
+
     out.put("ready")
     period = 1.0 / send_hz
     next_send = time.monotonic() + period
     running = True
-    while running:
-        try:
-            msg = q.get(timeout=max(0.0, next_send - time.monotonic()))
-            if msg is None:
-                running = False
-            else:
-                for m in msg[1]:
-                    getattr(core, m[0])(*m[1:])
-        except queue.Empty:
-            pass
-        if time.monotonic() >= next_send or not running:
-            core.send_pending()
-            next_send = time.monotonic() + period
     try:
-        rec.flush(timeout_sec=flush_timeout_s)
-    except RuntimeError as e:       # "Flush timed out": the viewer is not reading
-        core.stats.flush_error = str(e)
-    out.put(core.stats.as_dict())   # first: the parent may end us during disconnect
+        while running:
+            try:
+                kind, marks, *args = q.get(timeout=max(0.0, next_send - time.monotonic()))
+                if kind == "ring":
+                    readers[args[0].key] = RingReader(args[0])
+                else:
+                    take(marks)
+                    if kind == "end":
+                        running = False
+                    else:
+                        getattr(core, kind)(*args)
+            except queue.Empty:
+                pass
+            if time.monotonic() >= next_send or not running:
+                take(None)
+                core.send_pending()
+                next_send = time.monotonic() + period
+        try:
+            rec.flush(timeout_sec=flush_timeout_s)
+        except RuntimeError as e:       # "Flush timed out": the viewer is not reading
+            core.stats.flush_error = str(e)
+        core.stats.queue_dropped = sum(r.dropped for r in readers.values())
+        out.put(core.stats.as_dict())   # first: the parent may end us during disconnect
+    finally:
+        for r in readers.values():
+            r.close()
     rec.disconnect()
 
 
-def _samples_in(msg: tuple) -> int:
-    if msg[0] == "samples":
-        return len(msg[2])
-    if msg[0] == "block":
-        return len(msg[3]) * len(msg[2])
-    return 0
-
-
 class LiveSender:
-    """The loop's side: hand over and return (a put on a bounded queue; when it is full
-    the oldest batch is dropped and its samples counted)."""
+    """The loop's side: hand over and return. Samples go into a shared-memory ring per
+    kind of block (``live_ring``: a copy, no thread, no pickle); the rare control
+    messages (a knock, an event, a case gap) go on a queue, stamped with the rings'
+    counts. A ring the sender has not read in time loses its oldest slots, counted."""
+
+    CONTROL_MESSAGES = 10_000   # a few per repetition; full only if the sender is stuck
 
     def __init__(self, url: str, app: str, send_hz: float = SEND_HZ,
                  max_pending_s: float = MAX_PENDING_S, flush_timeout_s: float = 2.0,
-                 max_batches: int = QUEUE_BATCHES):
+                 slots: int = SLOTS):
         ctx = mp.get_context("spawn")    # no fork of a threaded process
-        self.q = ctx.Queue(max_batches)
-        self.period = 1.0 / send_hz
-        self._buf: deque = deque()     # append/popleft: atomic, no lock for the loop
-        self._halt = threading.Event()
-        self._flusher = threading.Thread(target=self._flush_loop, daemon=True,
-                                         name="prvbench-live-handover")
+        self.q = ctx.Queue(self.CONTROL_MESSAGES)
         self._out = ctx.Queue()
-        self.queue_dropped = 0
+        self.slots = slots
+        self.rings: dict[tuple[str, tuple[str, ...]], RingWriter] = {}
+        self._unsent_rings: list = []    # announcements the full queue refused
+        self.control_dropped = 0
         self.proc = ctx.Process(target=sender_main, name="prvbench-live-sender",
                                 args=(url, app, self.q, self._out, send_hz, max_pending_s,
                                       flush_timeout_s), daemon=True)
         self.flush_timeout_s = flush_timeout_s
         self.final: dict | None = None
+        self._closed = False
 
     def start(self, timeout_s: float = 60.0) -> None:
         """Start the child and wait until it is connected: its imports (~1 s of CPU)
@@ -243,66 +260,56 @@ class LiveSender:
         if msg != "ready":
             self.proc.terminate()
             raise RuntimeError(f"the live view's sender did not start within {timeout_s:g} s")
-        self._flusher.start()
 
-    def _put(self, msg: tuple) -> None:
-        """The loop's whole cost: a deque append."""
-        self._buf.append(msg)
+    def _marks(self) -> dict[str, int]:
+        return {w.key: w.written for w in list(self.rings.values())}
 
-    def _flush_loop(self) -> None:
-        """Every 1/send_hz s, everything handed over goes to the child as one message:
-        the queue's feeder thread wakes ~10 times per second, not 500."""
-        while not self._halt.wait(self.period):
-            self._flush()
-        self._flush()
-
-    def _flush(self) -> None:
-        batch = []
-        while self._buf:
-            batch.append(self._buf.popleft())
-        if batch:
-            self._enqueue(("batch", batch))
-
-    def _enqueue(self, msg) -> None:
-        while True:
+    def _control(self, msg: tuple) -> None:
+        """A control message, never waiting: a full queue (a stuck sender) drops it and
+        counts it, but a ring's announcement is kept and sent with the next one."""
+        for m in [*self._unsent_rings, msg]:
             try:
-                self.q.put_nowait(msg)
-                return
+                self.q.put_nowait(m)
+                if m is not msg:
+                    self._unsent_rings.remove(m)
             except queue.Full:
-                try:
-                    old = self.q.get_nowait()       # drop the oldest batch
-                    if old:
-                        self.queue_dropped += sum(_samples_in(m) for m in old[1])
-                except queue.Empty:
-                    pass
-
-    def samples(self, path: str, t_run: np.ndarray, values: np.ndarray) -> None:
-        self._put(("samples", path, t_run, values, time.monotonic()))
+                if m[0] == "ring" and m not in self._unsent_rings:
+                    self._unsent_rings.append(m)
+                elif m[0] != "ring":
+                    self.control_dropped += 1
 
     def block(self, prefix: str, names: tuple[str, ...], t_run: np.ndarray,
               values: np.ndarray) -> None:
-        """Several signals on one time base (a chunk): one hand-over."""
-        self._put(("block", prefix, tuple(names), t_run, values, time.monotonic()))
+        """Several signals on one time base (a chunk): one copy into their ring. Each
+        ring has one writing thread (the loop's chunks, or one twin signal's batches)."""
+        w = self.rings.get((prefix, names))
+        if w is None:
+            if self._closed:
+                return
+            w = RingWriter(prefix, names, cols=max(len(t_run), 64), slots=self.slots)
+            self.rings[(prefix, names)] = w
+            self._control(("ring", None, w.spec))
+        w.put(t_run, values, time.monotonic())
+
+    def samples(self, path: str, t_run: np.ndarray, values: np.ndarray) -> None:
+        prefix, name = path.rsplit("/", 1)
+        self.block(prefix + "/", (name,), t_run, np.asarray(values)[None, :])
 
     def event(self, t_run: float, text: str, level: str = "INFO") -> None:
-        self._put(("event", t_run, text, level))
+        self._control(("event", self._marks(), t_run, text, level))
 
     def knock(self, t_run: float | None) -> None:
-        self._put(("knock", t_run))
+        self._control(("knock", self._marks(), t_run))
 
     def gap(self, t_run: float) -> None:
-        self._put(("gap", t_run))
+        self._control(("gap", self._marks(), t_run))
 
     def stop(self) -> dict:
         """Send what is pending, flush (bounded), end the child; its stats."""
         if self.final is not None:
             return self.final
-        self._halt.set()
-        if self._flusher.is_alive():
-            self._flusher.join(5.0)
-        else:
-            self._flush()
-        self._enqueue(None)
+        self._closed = True
+        self._control(("end", self._marks()))
         try:
             self.final = self._out.get(timeout=self.flush_timeout_s + 10.0)
         except queue.Empty:
@@ -311,14 +318,16 @@ class LiveSender:
         if self.proc.is_alive():      # rerun waits 5 s more for a viewer that is gone
             self.proc.terminate()
             self.proc.join(5.0)
-        self.final["queue_dropped"] = self.queue_dropped
+        for w in list(self.rings.values()):
+            w.close()
+        self.final["control_dropped"] = self.control_dropped
         return self.final
 
     @property
     def stats(self) -> dict:
         if self.final is not None:
             return self.final
-        return SenderStats(queue_dropped=self.queue_dropped).as_dict()
+        return SenderStats().as_dict() | {"control_dropped": self.control_dropped}
 
 
 __all__ = ["LiveSender", "SenderCore", "SenderStats"]

@@ -2,8 +2,8 @@
 replay's views. Modes: ``serve`` (a web viewer bound to 127.0.0.1 only, started as a
 child process), ``spawn`` (a native viewer), or a ``rerun+http://...`` URL to connect
 to. Samples are cut to a min/max envelope of 500 points/s per signal for the viewer (the
-recording keeps them all) and handed to a sender process (``live_sender``): the loop
-never waits for the viewer."""
+recording keeps them all) and copied into shared-memory rings that a sender process reads
+(``live_sender``, ``live_ring``): the loop never waits for the viewer."""
 
 from __future__ import annotations
 
@@ -58,6 +58,7 @@ class LiveView:
         self.proc: subprocess.Popen | None = None
         self.offset_s = 0.0       # run time of this case's t = 0 (each case's DAQ starts at 0)
         self.t_end_s = 0.0        # run time of the last sample handed over
+        self._twin_paths: dict[tuple[str, ...], tuple[str, ...]] = {}
         if mode == "serve":
             self.proc = serve_empty(web_port, grpc_port)
             _wait_port(grpc_port, self.proc)
@@ -108,12 +109,18 @@ class LiveView:
         self.sender.block("/daq/", tuple(c.names), t + self.offset_s, v)
         self.t_end_s = float(c.t_s[-1]) + self.offset_s
 
-    def twin(self, name: str, t: np.ndarray, pred: np.ndarray, res: np.ndarray) -> None:
+    def twin(self, names: tuple[str, ...], t: np.ndarray, pred: np.ndarray,
+             res: np.ndarray) -> None:
+        """A chunk's twin predictions and residuals (a row per signal): one hand-over."""
         if len(t) < 2:
             return
         rate = (len(t) - 1) / max(float(t[-1] - t[0]), 1e-12)
         tt, v = view_envelope(t, np.vstack((pred, res)), rate)
-        self.sender.block("/", (f"twin/{name}", f"residual/{name}"), tt + self.offset_s, v)
+        paths = self._twin_paths.get(names)
+        if paths is None:
+            paths = self._twin_paths[names] = (tuple(f"twin/{n}" for n in names)
+                                               + tuple(f"residual/{n}" for n in names))
+        self.sender.block("/", paths, tt + self.offset_s, v)
 
     def event(self, t_s: float, text: str, kind: str = "") -> None:
         self.sender.event(t_s + self.offset_s, text, event_level(kind))

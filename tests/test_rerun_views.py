@@ -286,21 +286,6 @@ def test_live_sender_coalesces_and_drops_oldest_first():
     assert not s.stats.send_errors
 
 
-def test_live_sender_process_drops_oldest_batches_when_its_queue_is_full():
-    from bench.live_sender import LiveSender
-
-    s = LiveSender("rerun+http://127.0.0.1:9/proxy", style.LIVE_APP, max_batches=5)
-    # not started: nothing drains the queue; each hand-over (1/SEND_HZ s) is one batch
-    for k in range(8):
-        s.samples("/daq/p2v_bar", np.arange(10) / 1e3 + k, np.zeros(10))
-        s.block("/daq/", ("p1_bar", "x_mm"), np.arange(10) / 1e3 + k, np.zeros((2, 10)))
-        s._flush()
-        time.sleep(0.05)        # the queue's feeder thread writes it to the pipe
-    assert s.queue_dropped == 3 * 30
-    kept = [s.q.get(timeout=5) for _ in range(5)]
-    assert [m[1][0][2][0] for m in kept] == [3.0, 4.0, 5.0, 6.0, 7.0]    # the newest
-
-
 @pytest.fixture()
 def viewer_client(tmp_path):
     """A real Rerun gRPC server and a client saving what it receives from it."""
@@ -369,6 +354,10 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     texts = [str(x) for x in back.column("/events", "TextLog:text")]
     assert sum("knock_detected" in x for x in texts) == 2
     assert "/twin/p2v_bar" in back.batches and "/residual/p2v_bar" in back.batches
+    # the hand-over rings (the chunks', the twin's) are removed at close
+    segments = [w.shm.name.lstrip("/") for w in live.sender.rings.values()]
+    assert len(segments) == 2
+    assert not any((Path("/dev/shm") / n).exists() for n in segments)
 
 
 # -- links and processes ---------------------------------------------------------------

@@ -97,6 +97,7 @@ def live_run(plan, rig, tmp: Path, viewer_idle: bool = False) -> dict:
             "live_sender_samples_sent": st["samples_sent"],
             "live_sender_sends": st["sends"],
             "live_sender_samples_dropped": st["samples_dropped"],
+            "live_sender_ring_dropped": st["queue_dropped"],
             "live_sender_queue_latency_max_s": round(st["max_queue_latency_s"], 4),
             "live_sender_send_max_s": round(st["max_send_s"], 4),
             "viewer_lag_s": round(lag, 3), "viewer_client_bytes": size}
