@@ -125,8 +125,8 @@ def run_cli(args: argparse.Namespace) -> int:
             live.close()
             st = live.stats
             note = (f"live view: {st['samples_sent']} samples in {st['sends']} sends, "
-                    f"{st['samples_dropped']} dropped for the viewer (the recordings keep "
-                    f"every sample)")
+                    f"{st['samples_dropped'] + st['queue_dropped']} dropped for the viewer "
+                    f"(the recordings keep every sample)")
             if live.flush_error:
                 note += f"; the viewer missed the end: {live.flush_error}"
             console.print(note, highlight=False)
