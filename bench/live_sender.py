@@ -282,10 +282,10 @@ class LiveSender:
               values: np.ndarray) -> None:
         """Several signals on one time base (a chunk): one copy into their ring. Each
         ring has one writing thread (the loop's chunks, or one twin signal's batches)."""
+        if self._closed:         # a late twin batch after stop: its ring is gone
+            return
         w = self.rings.get((prefix, names))
         if w is None:
-            if self._closed:
-                return
             w = RingWriter(prefix, names, cols=max(len(t_run), 64), slots=self.slots)
             self.rings[(prefix, names)] = w
             self._control(("ring", None, w.spec))
