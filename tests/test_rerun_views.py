@@ -224,10 +224,13 @@ def test_run_rrd_holds_capture_windows_and_the_fig4_overlay(bench_run):
     # legends top right, where the curves have settled low (bottom left hid the dip)
     assert all(v.legend_corner == rr.blueprint.Corner2D.RightTop.value for v in ov["views"]
                if v.kind == "TimeSeries")
-    # no per-knock .rrd unless asked; the run's .rrd costs less than its recordings x 1.5
+    # no per-knock .rrd unless asked; the run's .rrd holds capture windows, not whole
+    # recordings: 1.50x its MCAP on these 3 knocks (the overlay and blueprints are a
+    # fixed part; 1.04x on the default plan's 12), where whole recordings were ~8x. The
+    # bound had been 1.5, which run-to-run MCAP size differences of ~0.1 % crossed.
     assert not list(r.out_dir.glob(f"{plan.name}_*.rrd"))
     mcap_bytes = sum(p.stat().st_size for p in r.recordings)
-    assert r.rrd.stat().st_size < 1.5 * mcap_bytes
+    assert r.rrd.stat().st_size < 2.0 * mcap_bytes
 
 
 def test_per_knock_rrd_only_on_request(tmp_path, bench_run):
