@@ -1,9 +1,12 @@
 """A ring of fixed slots in shared memory: how the loop hands the live view its samples
 without a thread, a lock, a pickle or a pipe in the loop's process.
 
-Each slot holds one hand-over (a block of rows on one time base: a chunk's envelope, or a
-twin batch). The writer (one thread: the loop, or the twin's thread) copies into the next
-slot and then advances the header's count; the reader (the sender process) copies what
+Each slot holds one hand-over (a block of rows on one sample clock: a chunk, or a twin
+batch), with its first sample's index and the rate: the reader makes the times, so the
+writer runs one numpy copy per hand-over and nothing else (a numpy operation on a
+chunk-sized array lets the GIL go, and another thread may then hold it for a while). The
+writer (one thread: the loop, or the twin's thread) copies into the next slot and then
+advances the header's count; the reader (the sender process) copies what
 is new and re-reads the count: a slot the writer may have reused meanwhile is discarded.
 The writer never waits: when the reader lags, the oldest slots are overwritten, and the
 reader counts their samples as dropped (each slot carries the writer's running total).
@@ -22,7 +25,8 @@ import numpy as np
 
 SLOTS = 256         # ~2.5 s of 10 ms chunks before the oldest is overwritten
 _HEADER = 8         # bytes: the count of slots written (int64)
-_META = 3           # per slot, float64: samples in it, running total after it, handed at
+_META = 6           # per slot, float64: samples, running total after it, handed at,
+                    # first sample's index, sample rate, time offset
 
 
 @dataclass(frozen=True)
@@ -46,17 +50,13 @@ def ring_key(prefix: str, names: tuple[str, ...]) -> str:
 
 def _views(buf, rows: int, cols: int, slots: int):
     count = np.ndarray((1,), np.int64, buf, 0)
-    off = _HEADER
-    meta = np.ndarray((slots, _META), np.float64, buf, off)
-    off += meta.nbytes
-    t = np.ndarray((slots, cols), np.float64, buf, off)
-    off += t.nbytes
-    v = np.ndarray((slots, rows, cols), np.float64, buf, off)
-    return count, meta, t, v
+    meta = np.ndarray((slots, _META), np.float64, buf, _HEADER)
+    v = np.ndarray((slots, rows, cols), np.float64, buf, _HEADER + meta.nbytes)
+    return count, meta, v
 
 
 def _size(rows: int, cols: int, slots: int) -> int:
-    return _HEADER + 8 * slots * (_META + cols + rows * cols)
+    return _HEADER + 8 * slots * (_META + rows * cols)
 
 
 class RingWriter:
@@ -68,8 +68,8 @@ class RingWriter:
         self.cols, self.slots = max(1, int(cols)), int(slots)
         self.shm = shared_memory.SharedMemory(
             create=True, size=_size(len(self.names), self.cols, self.slots))
-        self._count, self._meta, self._t, self._v = _views(self.shm.buf, len(self.names),
-                                                           self.cols, self.slots)
+        self._count, self._meta, self._v = _views(self.shm.buf, len(self.names),
+                                                  self.cols, self.slots)
         self._count[0] = 0
         self.written = 0            # slots written (the header's count, kept here too)
         self.samples = 0            # samples written in all
@@ -79,22 +79,23 @@ class RingWriter:
         return RingSpec(self.key, self.prefix, self.names,
                         self.shm.name, self.cols, self.slots)
 
-    def put(self, t: np.ndarray, values: np.ndarray, handed: float) -> None:
-        """Copy ``values`` (rows x n) and their times into the next slot(s); never waits."""
-        n = len(t)
+    def put(self, values: np.ndarray, handed: float, first_index: int, rate_hz: float,
+            t_offset: float = 0.0) -> None:
+        """Copy ``values`` (rows x n, sample ``first_index`` on) into the next slot(s);
+        never waits. The reader's times: (first_index + k) / rate_hz + t_offset."""
+        n = values.shape[1]
         for a in range(0, n, self.cols):
             b = min(n, a + self.cols)
             s = self.written % self.slots
-            self._t[s, : b - a] = t[a:b]
             self._v[s, :, : b - a] = values[:, a:b]
             self.samples += b - a
-            self._meta[s] = (b - a, self.samples, handed)
+            self._meta[s] = (b - a, self.samples, handed, first_index + a, rate_hz, t_offset)
             self.written += 1
             self._count[0] = self.written          # last: the slot is whole
 
     def close(self) -> None:
         """Release and remove the segment (the reader has detached or is gone)."""
-        self._count = self._meta = self._t = self._v = None
+        self._count = self._meta = self._v = None
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
@@ -106,8 +107,8 @@ class RingReader:
     def __init__(self, spec: RingSpec):
         self.spec = spec
         self.shm = shared_memory.SharedMemory(name=spec.shm_name)
-        self._count, self._meta, self._t, self._v = _views(self.shm.buf, spec.rows,
-                                                           spec.cols, spec.slots)
+        self._count, self._meta, self._v = _views(self.shm.buf, spec.rows, spec.cols,
+                                                  spec.slots)
         self.read = 0               # slots consumed (read or lost)
         self.got = 0                # samples read
         self.last_total = 0         # the writer's running total at the last slot read
@@ -126,10 +127,10 @@ class RingReader:
         got = []
         for k in range(first, end):
             s = k % self.spec.slots
-            n, total, handed = self._meta[s]
+            n, total, handed, first, rate, offset = self._meta[s]
             n = int(n)
-            got.append((k, int(total), (self._t[s, :n].copy(), self._v[s, :, :n].copy(),
-                                         float(handed))))
+            t = (first + np.arange(n)) / rate + offset
+            got.append((k, int(total), (t, self._v[s, :, :n].copy(), float(handed))))
         now = int(self._count[0])               # a slot reused while we copied is lost
         got = [g for g in got if g[0] > now - self.spec.slots]
         self.read = max(self.read, end)
@@ -140,7 +141,7 @@ class RingReader:
         return [g[2] for g in got]
 
     def close(self) -> None:
-        self._count = self._meta = self._t = self._v = None
+        self._count = self._meta = self._v = None
         self.shm.close()
 
 

@@ -30,7 +30,9 @@ import numpy as np
 
 from bench.live_ring import SLOTS, RingReader, RingWriter
 
+VIEW_POINTS_PER_S = 500.0  # per signal to the viewer (a 60 bar spike keeps its height)
 SEND_HZ = 10.0
+RING_S = 2.5           # run time of blocks a hand-over ring holds before it overwrites
 MAX_PENDING_S = 2.0     # run time per entity held while sending lags; older is dropped
 HISTORY_S = 0.2         # kept per entity for the pre-trigger part of t_knock
 NICE = 10               # the sender's scheduling priority below the loop's
@@ -163,6 +165,44 @@ class SenderCore:
             h.popleft()
 
 
+def view_envelope(t: np.ndarray, values: np.ndarray, rate_hz: float,
+                  points_per_s: float = VIEW_POINTS_PER_S) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``values`` on one time base cut to ~points_per_s: per bin its minimum and
+    maximum (falling bins maximum first), at the bin's start and middle, so a spike
+    keeps its height (a plain stride would cut a 60 bar peak)."""
+    n = values.shape[1]
+    bins = int(n * points_per_s / (2 * rate_hz))
+    if bins < 1 or 2 * bins >= n:
+        return t[:n], values
+    edges = np.linspace(0, n, bins + 1).astype(np.intp)
+    lo = np.minimum.reduceat(values, edges[:-1], axis=1)
+    hi = np.maximum.reduceat(values, edges[:-1], axis=1)
+    falling = values[:, edges[:-1]] > values[:, edges[1:] - 1]
+    out = np.empty((values.shape[0], 2 * bins), values.dtype)
+    out[:, 0::2] = np.where(falling, hi, lo)
+    out[:, 1::2] = np.where(falling, lo, hi)
+    times = np.empty(2 * bins)
+    times[0::2] = t[edges[:-1]]
+    times[1::2] = t[(edges[:-1] + edges[1:]) // 2]
+    return times, out
+
+
+def _whole_blocks(parts: list[tuple[np.ndarray, np.ndarray, float]]):
+    """Join the slots one hand-over was split over (they share its hand-over time), so
+    the envelope is cut over the block as handed, not over its pieces."""
+    i = 0
+    while i < len(parts):
+        j = i + 1
+        while j < len(parts) and parts[j][2] == parts[i][2]:
+            j += 1
+        if j == i + 1:
+            yield parts[i]
+        else:
+            yield (np.concatenate([p[0] for p in parts[i:j]]),
+                   np.hstack([p[1] for p in parts[i:j]]), parts[i][2])
+        i = j
+
+
 def sender_main(url: str, app: str, q, out, send_hz: float, max_pending_s: float,
                 flush_timeout_s: float) -> None:
     """The child: connect, then read the rings and the control queue and send every
@@ -187,7 +227,10 @@ def sender_main(url: str, app: str, q, out, send_hz: float, max_pending_s: float
     def take(marks: dict[str, int] | None) -> None:
         for key, r in readers.items():
             upto = None if marks is None else marks.get(key, 0)
-            for t, v, handed in r.take(upto):
+            for t, v, handed in _whole_blocks(r.take(upto)):
+                if len(t) > 1:      # cut for the viewer here, not in the loop
+                    rate = (len(t) - 1) / max(float(t[-1] - t[0]), 1e-12)
+                    t, v = view_envelope(t, v, rate)
                 core.block(r.spec.prefix, r.spec.names, t, v, handed)
 
     out.put("ready")
@@ -234,7 +277,7 @@ class LiveSender:
 
     def __init__(self, url: str, app: str, send_hz: float = SEND_HZ,
                  max_pending_s: float = MAX_PENDING_S, flush_timeout_s: float = 2.0,
-                 slots: int = SLOTS):
+                 slots: int | None = None):
         ctx = mp.get_context("spawn")    # no fork of a threaded process
         self.q = ctx.Queue(self.CONTROL_MESSAGES)
         self._out = ctx.Queue()
@@ -278,22 +321,22 @@ class LiveSender:
                 elif m[0] != "ring":
                     self.control_dropped += 1
 
-    def block(self, prefix: str, names: tuple[str, ...], t_run: np.ndarray,
-              values: np.ndarray) -> None:
-        """Several signals on one time base (a chunk): one copy into their ring. Each
-        ring has one writing thread (the loop's chunks, or one twin signal's batches)."""
+    def block(self, prefix: str, names: tuple[str, ...], first_index: int, rate_hz: float,
+              values: np.ndarray, t_offset: float = 0.0) -> None:
+        """Several signals on one sample clock (a chunk: rows x n from sample
+        ``first_index``; run time (first_index + k) / rate_hz + t_offset): one copy into
+        their ring. Each ring has one writing thread (the loop's chunks, or the twin's
+        batches); a ring holds ~RING_S of blocks like its first."""
         if self._closed:         # a late twin batch after stop: its ring is gone
             return
         w = self.rings.get((prefix, names))
         if w is None:
-            w = RingWriter(prefix, names, cols=max(len(t_run), 64), slots=self.slots)
+            n = values.shape[1]
+            slots = self.slots or int(np.clip(RING_S * rate_hz / max(n, 1), 16, SLOTS))
+            w = RingWriter(prefix, names, cols=max(n, 64), slots=slots)
             self.rings[(prefix, names)] = w
             self._control(("ring", None, w.spec))
-        w.put(t_run, values, time.monotonic())
-
-    def samples(self, path: str, t_run: np.ndarray, values: np.ndarray) -> None:
-        prefix, name = path.rsplit("/", 1)
-        self.block(prefix + "/", (name,), t_run, np.asarray(values)[None, :])
+        w.put(values, time.monotonic(), first_index, rate_hz, t_offset)
 
     def event(self, t_run: float, text: str, level: str = "INFO") -> None:
         self._control(("event", self._marks(), t_run, text, level))

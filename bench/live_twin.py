@@ -21,9 +21,9 @@ from sim import Case, FastSolver, Parameters, prepare
 from sim.simulation import SIGNALS, signals_from
 
 TWIN_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
-# sink(signals, t_s, predictions, residuals): the live view, one call per chunk with a
-# row per signal (one hand-over, not one per signal)
-TwinSink = Callable[[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray], None]
+# sink(signals, first twin index, twin rate, predictions, residuals): the live view, one
+# call per chunk with a row per signal (one hand-over, not one per signal)
+TwinSink = Callable[[tuple[str, ...], int, float, np.ndarray, np.ndarray], None]
 MAX_TWIN_RATE = 10_000.0
 
 
@@ -137,7 +137,7 @@ class LiveTwin:
                 res = np.vstack([residual(meas[n][daq_idx - first], sig[n]) for n in names])
                 self.recorder.write_blocks([self._h_res[n] for n in names], int(j[0]), res)
                 if self.sink is not None:
-                    self.sink(tuple(names), j / self.twin_rate, pred, res)
+                    self.sink(tuple(names), int(j[0]), self.twin_rate, pred, res)
         self.done_index = end
         self.max_lag_s = max(self.max_lag_s, self.lag_s)
 

@@ -1,9 +1,10 @@
 """``--live``: measured, twin and residual signals streamed to a Rerun viewer with the
 replay's views. Modes: ``serve`` (a web viewer bound to 127.0.0.1 only, started as a
 child process), ``spawn`` (a native viewer), or a ``rerun+http://...`` URL to connect
-to. Samples are cut to a min/max envelope of 500 points/s per signal for the viewer (the
-recording keeps them all) and copied into shared-memory rings that a sender process reads
-(``live_sender``, ``live_ring``): the loop never waits for the viewer."""
+to. Samples are copied into shared-memory rings that a sender process reads
+(``live_sender``, ``live_ring``), where they are cut to a min/max envelope of 500 points/s
+per signal for the viewer (the recording keeps them all): the loop never waits for the
+viewer and runs no numpy for it."""
 
 from __future__ import annotations
 
@@ -21,8 +22,6 @@ from prvbench.errors import PrvbenchError
 from recordings import rerun_style as style
 from recordings.rerun_export import event_level, stop_serving, viewer_link
 
-VIEW_POINTS_PER_S = 500.0  # per signal to the viewer: the loop's load with a viewer
-                           # attached rose 0.12 of a chunk at 1,000 (benchmark loop.py)
 CASE_GAP_S = 0.5          # run time between one case's last sample and the next's first
 
 
@@ -103,24 +102,26 @@ class LiveView:
         self.sender.knock(t_s + self.offset_s)
 
     def chunk(self, c: Chunk) -> None:
+        """The chunk as it is, copied into the sender's ring: the envelope for the viewer
+        is cut in the sender's process, so the loop runs no numpy for the view."""
         if not c.n:
             return
-        t, v = view_envelope(c.t_s, c.values[:, : c.n], c.rate_hz)
-        self.sender.block("/daq/", tuple(c.names), t + self.offset_s, v)
-        self.t_end_s = float(c.t_s[-1]) + self.offset_s
+        self.sender.block("/daq/", tuple(c.names), c.first_index, c.rate_hz,
+                          c.values[:, : c.n], self.offset_s)
+        self.t_end_s = (c.first_index + c.n - 1) / c.rate_hz + self.offset_s
 
-    def twin(self, names: tuple[str, ...], t: np.ndarray, pred: np.ndarray,
-             res: np.ndarray) -> None:
-        """A chunk's twin predictions and residuals (a row per signal): one hand-over."""
-        if len(t) < 2:
+    def twin(self, names: tuple[str, ...], first_index: int, rate_hz: float,
+             pred: np.ndarray, res: np.ndarray) -> None:
+        """A chunk's twin predictions and residuals (a row per signal, from twin sample
+        ``first_index`` at ``rate_hz``): one hand-over."""
+        if pred.shape[1] < 2:
             return
-        rate = (len(t) - 1) / max(float(t[-1] - t[0]), 1e-12)
-        tt, v = view_envelope(t, np.vstack((pred, res)), rate)
         paths = self._twin_paths.get(names)
         if paths is None:
             paths = self._twin_paths[names] = (tuple(f"twin/{n}" for n in names)
                                                + tuple(f"residual/{n}" for n in names))
-        self.sender.block("/", paths, tt + self.offset_s, v)
+        self.sender.block("/", paths, first_index, rate_hz, np.vstack((pred, res)),
+                          self.offset_s)
 
     def event(self, t_s: float, text: str, kind: str = "") -> None:
         self.sender.event(t_s + self.offset_s, text, event_level(kind))
@@ -137,28 +138,6 @@ class LiveView:
         finally:
             if self.proc is not None and self.mode == "serve":
                 stop_serving(self.proc)
-
-
-def view_envelope(t: np.ndarray, values: np.ndarray, rate_hz: float,
-                  points_per_s: float = VIEW_POINTS_PER_S) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of ``values`` on one time base cut to ~points_per_s: per bin its minimum and
-    maximum (falling bins maximum first), at the bin's start and middle, so a spike
-    keeps its height (a plain stride would cut a 60 bar peak)."""
-    n = values.shape[1]
-    bins = int(n * points_per_s / (2 * rate_hz))
-    if bins < 1 or 2 * bins >= n:
-        return t[:n], values
-    edges = np.linspace(0, n, bins + 1).astype(np.intp)
-    lo = np.minimum.reduceat(values, edges[:-1], axis=1)
-    hi = np.maximum.reduceat(values, edges[:-1], axis=1)
-    falling = values[:, edges[:-1]] > values[:, edges[1:] - 1]
-    out = np.empty((values.shape[0], 2 * bins), values.dtype)
-    out[:, 0::2] = np.where(falling, hi, lo)
-    out[:, 1::2] = np.where(falling, lo, hi)
-    times = np.empty(2 * bins)
-    times[0::2] = t[edges[:-1]]
-    times[1::2] = t[(edges[:-1] + edges[1:]) // 2]
-    return times, out
 
 
 def exit_on_stop_signals() -> None:

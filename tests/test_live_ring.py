@@ -13,15 +13,16 @@ from pathlib import Path
 import numpy as np
 
 from bench.live_ring import RingReader, RingWriter
-from bench.live_sender import LiveSender
+from bench.live_sender import LiveSender, _whole_blocks
 from recordings import rerun_style as style
 
 DEAD_URL = "rerun+http://127.0.0.1:9/proxy"     # never connected: the child is not started
 
 
-def _block(k: int, n: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """Block k: times k*n .. k*n+n-1, both rows = k (a torn read would mix two k)."""
-    return np.arange(k * n, (k + 1) * n, dtype=float), np.full((2, n), float(k))
+def _block(k: int, n: int = 4) -> tuple[np.ndarray, int, float]:
+    """Block k: both rows = k (a torn read would mix two k), samples k*n .. k*n+n-1 at
+    1 Hz (times k*n .. k*n+n-1 s)."""
+    return np.full((2, n), float(k)), k * n, 1.0
 
 
 def test_a_lagging_reader_loses_the_oldest_slots_and_counts_their_samples():
@@ -29,11 +30,13 @@ def test_a_lagging_reader_loses_the_oldest_slots_and_counts_their_samples():
     r = RingReader(w.spec)
     try:
         for k in range(5):
-            w.put(*_block(k), handed=float(k))
+            v, first, rate = _block(k)
+            w.put(v, float(k), first, rate)
         got = r.take()
         assert [b[1][0, 0] for b in got] == [0, 1, 2, 3, 4] and r.dropped == 0
         for k in range(5, 25):          # 20 more than the reader takes: 8 slots
-            w.put(*_block(k), handed=float(k))
+            v, first, rate = _block(k)
+            w.put(v, float(k), first, rate)
         got = r.take()
         # the newest 7 (the 8th slot is the one the writer would reuse next)
         assert [b[1][0, 0] for b in got] == list(range(18, 25))
@@ -49,13 +52,19 @@ def test_a_block_wider_than_a_slot_is_split_and_read_back_whole():
     w = RingWriter("/", ("twin/p2v_bar", "residual/p2v_bar"), cols=4, slots=8)
     r = RingReader(w.spec)
     try:
-        t = np.arange(10) / 1e3
+        t = np.arange(10) / 1e3 + 5.0
         v = np.vstack((t * 2, -t))
-        w.put(t, v, handed=1.0)
+        w.put(v, 1.0, 0, 1e3, t_offset=5.0)
         got = r.take()
         assert [len(b[0]) for b in got] == [4, 4, 2]
-        np.testing.assert_array_equal(np.concatenate([b[0] for b in got]), t)
+        np.testing.assert_allclose(np.concatenate([b[0] for b in got]), t, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(np.hstack([b[1] for b in got]), v)
+        # the sender joins the pieces before cutting its envelope (one block as handed)
+        assert len(list(_whole_blocks(got))) == 1
+        w.put(v, 2.0, 10, 1e3, t_offset=5.0)
+        (whole,) = list(_whole_blocks(r.take()))
+        np.testing.assert_array_equal(whole[1], v)
+        assert whole[2] == 2.0 and len(whole[0]) == 10
     finally:
         r.close()
         w.close()
@@ -66,7 +75,8 @@ def _write_fast(spec_q, done_q, end_q, blocks: int) -> None:
     spec_q.put(w.spec)
     end_q.get()                         # the reader has attached
     for k in range(blocks):
-        w.put(*_block(k), handed=0.0)
+        v, first, rate = _block(k)
+        w.put(v, 0.0, first, rate)
     done_q.put((w.written, w.samples))
     end_q.get()                         # keep the segment until the reader is done
     w.close()
@@ -119,7 +129,8 @@ def test_the_loop_side_never_waits_for_a_sender_that_does_not_read():
 
     s = Small(DEAD_URL, style.LIVE_APP, slots=8)
     for k in range(100):
-        s.block("/daq/", ("p2v_bar", "p1_bar"), *_block(k))
+        v, first, rate = _block(k)
+        s.block("/daq/", ("p2v_bar", "p1_bar"), first, rate, v)
     (w,) = s.rings.values()
     assert w.written == 100 and w.samples == 400
     r = RingReader(w.spec)
@@ -128,7 +139,7 @@ def test_the_loop_side_never_waits_for_a_sender_that_does_not_read():
     for k in range(3):
         s.event(float(k), f"event {k}")
     assert s.control_dropped == 1               # the ring's announcement + 2 events fit
-    s.samples("/twin/p2v_bar", np.arange(3.0), np.zeros(3))     # a new ring: no room
+    s.block("/", ("twin/p2v_bar",), 0, 1e3, np.zeros((1, 3)))     # a new ring: no room
     assert len(s._unsent_rings) == 1 and s.control_dropped == 1
     got = [s.q.get(timeout=5) for _ in range(3)]
     assert got[0][0] == "ring" and got[0][2].key == "/daq/p2v_bar|p1_bar"

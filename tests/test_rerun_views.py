@@ -260,7 +260,7 @@ def test_envelope_keeps_extremes_and_bounds_points():
 # -- the live view ---------------------------------------------------------------------
 
 def test_live_view_envelope_keeps_spikes_on_one_time_base():
-    from bench.live_view import view_envelope
+    from bench.live_sender import view_envelope
 
     rate = 100_000.0
     t = np.arange(1000) / rate
