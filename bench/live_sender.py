@@ -2,13 +2,16 @@
 never waits, and Rerun's encoding never competes with the loop for the GIL (in a thread
 it raised the loop's p99 load by ~0.12 of a chunk at 8 x 100 kS/s).
 
-The parent (:class:`LiveSender`) copies each block into a shared-memory ring
-(``live_ring``): no thread, pickle or pipe in the loop's process, where a hand-over
-thread and a queue's feeder thread had still raised the loop's p99 load by ~0.15 of a
-chunk whenever the machine was busy (a thread holding the GIL while the OS had it
-waiting). When the sender lags, the oldest slots are overwritten and counted. The
-child (:class:`SenderCore`, run by :func:`sender_main`) coalesces each entity's blocks
-and sends them ~10 times per second (a viewer does not redraw faster; one send per 10 ms
+The parent (:class:`LiveSender`) copies each block as it is into a shared-memory ring
+(``live_ring``): no thread, pickle, pipe or view code in the loop's process. A hand-over
+thread and a queue's feeder thread there had raised the loop's p99 load by ~0.15 of a
+chunk on a busy machine, and cutting the viewer's envelope in the loop (31 us alone)
+took 0.27 ms of its step at the median and 2 ms in its slowest 1 % of chunks: each
+numpy call on a chunk lets the GIL go to another thread. When the sender lags, the
+oldest slots are overwritten and counted. The child (:class:`SenderCore`, run by
+:func:`sender_main`) cuts each block to a min/max envelope for the viewer
+(:func:`view_envelope`), coalesces each entity's blocks and sends them ~10 times per
+second (a viewer does not redraw faster; one send per 10 ms
 chunk per signal was what made the viewer fall a minute behind), dropping the oldest
 pending samples first if sending lags. The recordings are never touched.
 
