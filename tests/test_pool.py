@@ -141,13 +141,16 @@ def test_one_pool_serves_both_phases_of_a_report() -> None:
     threads = set(threading.enumerate())
     with WorkerPool(2) as pool:
         first = pool.map(_pid_and, list(range(40)))
+        workers = set(pool._ex._processes)      # the executor's worker pids
         second = pool.run([(_pid_and, (x,), {}) for x in range(6)], min_per_worker=2)
         ex = pool._ex
+        assert set(ex._processes) == workers    # no worker forked for the second phase
         pool.release()
     assert [r[1] for r in first] == [x * x for x in range(40)]
     assert [r[1] for r in second] == [x * x for x in range(6)]
-    workers = {r[0] for r in first}
-    assert os.getpid() not in workers and {r[0] for r in second} <= workers
+    # (which worker ran which task is the OS's choice: one may have run them all)
+    assert os.getpid() not in workers and len(workers) == 2
+    assert {r[0] for r in first} | {r[0] for r in second} <= workers
     assert pool._ex is None and ex is not None and ex._shutdown_thread
     # its manager thread was waited for (other tests' threads may end meanwhile)
     assert not set(threading.enumerate()) - threads
