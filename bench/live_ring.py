@@ -20,13 +20,22 @@ from __future__ import annotations
 import contextlib
 from dataclasses import dataclass
 from multiprocessing import shared_memory
+from typing import NamedTuple
 
 import numpy as np
 
-SLOTS = 256         # ~2.5 s of 10 ms chunks before the oldest is overwritten
+SLOTS = 256         # at most (~2.5 s of 10 ms chunks before the oldest is overwritten)
 _HEADER = 8         # bytes: the count of slots written (int64)
 _META = 6           # per slot, float64: samples, running total after it, handed at,
                     # first sample's index, sample rate, time offset
+
+
+class Block(NamedTuple):
+    """One slot's hand-over as the reader gets it."""
+    t: np.ndarray           # s: (first index + k) / rate + offset
+    values: np.ndarray      # rows x n
+    handed: float           # time.monotonic() when the writer put it
+    rate_hz: float
 
 
 @dataclass(frozen=True)
@@ -118,25 +127,26 @@ class RingReader:
         """Samples written before the last slot read that were overwritten unread."""
         return self.last_total - self.got
 
-    def take(self, upto: int | None = None) -> list[tuple[np.ndarray, np.ndarray, float]]:
-        """Blocks (t, values, handed) written since the last take, oldest first, up to
-        slot ``upto`` (a count the writer had reached; default: all there is)."""
+    def take(self, upto: int | None = None) -> list[Block]:
+        """Blocks written since the last take, oldest first, up to slot ``upto`` (a
+        count the writer had reached; default: all there is)."""
         w = int(self._count[0])
         end = w if upto is None else min(upto, w)
-        first = max(self.read, end - self.spec.slots + 1)   # slot `end - slots` may be in reuse
-        got = []
-        for k in range(first, end):
+        start = max(self.read, end - self.spec.slots + 1)  # slot `end - slots` may be in reuse
+        got: list[tuple[int, int, Block]] = []
+        for k in range(start, end):
             s = k % self.spec.slots
-            n, total, handed, first, rate, offset = self._meta[s]
+            n, total, handed, first_index, rate, offset = self._meta[s]
             n = int(n)
-            t = (first + np.arange(n)) / rate + offset
-            got.append((k, int(total), (t, self._v[s, :, :n].copy(), float(handed))))
+            got.append((k, int(total), Block((first_index + np.arange(n)) / rate + offset,
+                                             self._v[s, :, :n].copy(), float(handed),
+                                             float(rate))))
         now = int(self._count[0])               # a slot reused while we copied is lost
         got = [g for g in got if g[0] > now - self.spec.slots]
         self.read = max(self.read, end)
         if not got:
             return []
-        self.got += sum(len(g[2][0]) for g in got)
+        self.got += sum(len(g[2].t) for g in got)
         self.last_total = got[-1][1]
         return [g[2] for g in got]
 
@@ -145,4 +155,4 @@ class RingReader:
         self.shm.close()
 
 
-__all__ = ["SLOTS", "RingReader", "RingSpec", "RingWriter", "ring_key"]
+__all__ = ["SLOTS", "Block", "RingReader", "RingSpec", "RingWriter", "ring_key"]

@@ -27,11 +27,12 @@ import os
 import queue
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.live_ring import SLOTS, RingReader, RingWriter
+from bench.live_ring import SLOTS, Block, RingReader, RingWriter
 
 VIEW_POINTS_PER_S = 500.0  # per signal to the viewer (a 60 bar spike keeps its height)
 SEND_HZ = 10.0
@@ -190,19 +191,19 @@ def view_envelope(t: np.ndarray, values: np.ndarray, rate_hz: float,
     return times, out
 
 
-def _whole_blocks(parts: list[tuple[np.ndarray, np.ndarray, float]]):
+def _whole_blocks(parts: list[Block]) -> Iterator[Block]:
     """Join the slots one hand-over was split over (they share its hand-over time), so
     the envelope is cut over the block as handed, not over its pieces."""
     i = 0
     while i < len(parts):
         j = i + 1
-        while j < len(parts) and parts[j][2] == parts[i][2]:
+        while j < len(parts) and parts[j].handed == parts[i].handed:
             j += 1
         if j == i + 1:
             yield parts[i]
         else:
-            yield (np.concatenate([p[0] for p in parts[i:j]]),
-                   np.hstack([p[1] for p in parts[i:j]]), parts[i][2])
+            yield parts[i]._replace(t=np.concatenate([p.t for p in parts[i:j]]),
+                                    values=np.hstack([p.values for p in parts[i:j]]))
         i = j
 
 
@@ -230,11 +231,9 @@ def sender_main(url: str, app: str, q, out, send_hz: float, max_pending_s: float
     def take(marks: dict[str, int] | None) -> None:
         for key, r in readers.items():
             upto = None if marks is None else marks.get(key, 0)
-            for t, v, handed in _whole_blocks(r.take(upto)):
-                if len(t) > 1:      # cut for the viewer here, not in the loop
-                    rate = (len(t) - 1) / max(float(t[-1] - t[0]), 1e-12)
-                    t, v = view_envelope(t, v, rate)
-                core.block(r.spec.prefix, r.spec.names, t, v, handed)
+            for b in _whole_blocks(r.take(upto)):
+                t, v = view_envelope(b.t, b.values, b.rate_hz)  # for the viewer, not the loop
+                core.block(r.spec.prefix, r.spec.names, t, v, b.handed)
 
     out.put("ready")
     period = 1.0 / send_hz

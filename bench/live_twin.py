@@ -137,7 +137,7 @@ class LiveTwin:
                 res = np.vstack([residual(meas[n][daq_idx - first], sig[n]) for n in names])
                 self.recorder.write_blocks([self._h_res[n] for n in names], int(j[0]), res)
                 if self.sink is not None:
-                    self.sink(tuple(names), int(j[0]), self.twin_rate, pred, res)
+                    self.sink(TWIN_SIGNALS, int(j[0]), self.twin_rate, pred, res)
         self.done_index = end
         self.max_lag_s = max(self.max_lag_s, self.lag_s)
 

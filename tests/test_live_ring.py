@@ -100,12 +100,13 @@ def test_a_reader_beside_a_writer_process_never_returns_a_torn_block():
             assert time.monotonic() < deadline and p.is_alive(), "the writer did not finish"
             with contextlib.suppress(queue.Empty):
                 result = done_q.get_nowait()
-            for t, v, _ in r.take():
+            for b in r.take():
+                t, v = b.t, b.values
                 k = v[0, 0]
                 assert np.all(v == k) and np.array_equal(t, np.arange(k * 4, k * 4 + 4))
                 seen.append(k)
-        for _t, v, _ in r.take():           # what is left after the writer stopped
-            seen.append(v[0, 0])
+        for b in r.take():                  # what is left after the writer stopped
+            seen.append(b.values[0, 0])
         written, samples = result
         assert seen == sorted(seen) and len(set(seen)) == len(seen)
         assert seen[-1] == written - 1                  # the newest block always arrives
