@@ -38,6 +38,7 @@ from sim import Case, FastSolver, Parameters, prepare
 from sim.fit_paper import FIT_BOUNDS
 from sim.parameters import write_fitted_values
 from sim.simulation import signals_from
+from sim.solvers.fast import PRECISE
 
 DEFAULT_PARAMS = ("fluid.K", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b")
 GRID_HZ = 10000.0   # every sample of a 10 kS/s rig; higher rates are decimated
@@ -183,7 +184,7 @@ def simulate_target(params: Parameters, tg: Target, delay_s: float,
                     case: Case | None = None) -> dict[str, np.ndarray]:
     """The twin's true signals on the target's samples (no transducer applied)."""
     _, ss, p, u = prepare(case or tg.case, params)
-    s = FastSolver(p, ss.y, u, float(tg.t[0]), tg.rate_hz)
+    s = FastSolver(p, ss.y, u, float(tg.t[0]), tg.rate_hz, **PRECISE)
     s.knock(max(delay_s, float(tg.t[0]) + 1e-6))
     out = s.advance(len(tg.t) - 1)
     y = np.vstack([ss.y[None, :], out.y])

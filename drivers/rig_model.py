@@ -38,6 +38,7 @@ from scipy.signal import bilinear, lfilter, lfilter_zi
 from drivers.config import FaultConfig, RigConfig
 from sim import Case, FastSolver, Parameters, load_parameters, prepare
 from sim.simulation import signals_from
+from sim.solvers.fast import PRECISE
 
 PERTURBED = ("fluid.K", "prv.m", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b", "prv.theta2")
 RISE_TAU_S = 0.02
@@ -281,7 +282,8 @@ class RigModel:
 
     def _start_twin(self, k0: int) -> None:
         self._run_index = k0
-        self._solver = FastSolver(self._p, self.steady.y, self._u, 0.0, self.twin_rate)
+        self._solver = FastSolver(self._p, self.steady.y, self._u, 0.0, self.twin_rate,
+                                  **PRECISE)   # tighter than the twin
         self._prev = (0.0, dict(self.op_point))
         if self.knock_line:  # valve already closed: start it closed
             self._solver.set_valve(0.0, 0.0)

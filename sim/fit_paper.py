@@ -208,4 +208,4 @@ def write_fitted(path: str | Path, params: Parameters, fit: FitResult, command: 
         "command": command, "date": _dt.date.today().isoformat(),
         "method": fit.message, "parameters": list(fit.names), "cost": fit.cost,
         "nfev": fit.nfev,
-        "residuals_half_bands": {k: round(v, 3) for k, v in fit.residuals.items()}})
+        "residuals_half_bands": {k: round(v, 3) + 0.0 for k, v in fit.residuals.items()}})

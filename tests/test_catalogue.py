@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -173,13 +174,18 @@ def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
                                "--valve", f"P-{i}", "--catalogue", url],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
-    for p in procs:
+    verdicts = {}
+    for i, p in enumerate(procs):
         out, err = p.communicate(timeout=600)
-        assert p.returncode == 0, out + err
+        # every knock ran: PASS (0) or FAIL (1), each valve judged on its own scatter;
+        # never stopped (3) or refused (2)
+        assert p.returncode in (0, 1), out + err
+        verdicts[f"P-{i}"] = re.search(r"^verdict: (PASS|FAIL)\b", out, re.M).group(1)
     with Catalogue(url) as cat:
         runs = cat.runs()
         assert sorted(r["valve_serial"] for r in runs) == ["P-0", "P-1"]
         assert all(r["status"] == "complete" and r["knocks_done"] == 12 for r in runs)
+        assert {r["valve_serial"]: r["verdict"] for r in runs} == verdicts
         assert len(cat.knocks("P-0")) == len(cat.knocks("P-1")) == 12
 
 

@@ -12,9 +12,12 @@ Two step sizes on the output grid: the fine step (<= 55 us) and, where the solut
 smooth, one coarse step per sample (<= 110 us), accepted only while its local error
 estimate h/2 |k1 + k2| (the distance to the embedded first-order solution), scaled by
 each state's typical magnitude, stays below ``tol``; a rejected sample is redone on the
-fine step. The knock's first ~60 ms run fine, the rest coarse: 1.7x fewer right-hand
-sides at the same deviation from Radau (tests/benchmarks/twin.py). W's inverse is kept
-for each step size and refactored only when a step needs it. Every decision depends on
+fine step. The estimate is first order, so pessimistic: ``tol`` 3e-3 (30 mbar, 0.3 um
+of spool travel per step) leaves the deviation from Radau where 1e-4 had it, set by the
+fine steps through the knock, with 86 % of samples coarse instead of 72 %. J is refreshed
+every 32 fine steps, and every 128 coarse ones: in the quiet stretches it ages slowly,
+and a rejected coarse sample brings the fine step back with a fresh J. W's inverse is
+kept for each step size and refactored only when a step needs it. Every decision depends on
 the state carried between calls, so chunked advance equals one long advance.
 
 Accuracy envelope: validated against the Radau reference on the knock transients
@@ -40,6 +43,12 @@ from sim.solvers.base import Samples, Solver
 from sim.solvers.linalg import lu_factor, lu_inverse, mat_vec
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+# Settings where the solver's own error must stay far below the noise it is compared
+# with: the simulated rig's plant (the world must not share the twin's shortcuts) and
+# calibration (its intervals are only honest if the model's numerical error is not in
+# the residual). The quiet stretches' coarse steps as the twin had them before its
+# looser defaults: local error 1e-4, J every 32 steps on either step.
+PRECISE = {"tol": 1e-4, "jac_every_coarse": 32}
 CAVITATION_WATCH_PA = 2e5
 
 
@@ -76,9 +85,9 @@ def _factor(w: np.ndarray, piv: np.ndarray, jac: np.ndarray, ref: np.ndarray, gh
 @njit(cache=True, nogil=True)  # the live twin's thread must not hold the loop's GIL
 def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: int,
               n_coarse: int, rate_hz: float, tol: float, p: np.ndarray, u: np.ndarray,
-              jac_every: int, w: np.ndarray, piv: np.ndarray, jac: np.ndarray,
-              scale: np.ndarray, ref: np.ndarray, winv_f: np.ndarray, winv_c: np.ndarray,
-              st: np.ndarray, out_y: np.ndarray, out_aux: np.ndarray) -> None:
+              jac_every: int, jac_every_coarse: int, w: np.ndarray, piv: np.ndarray,
+              jac: np.ndarray, scale: np.ndarray, ref: np.ndarray, winv_f: np.ndarray,
+              winv_c: np.ndarray, st: np.ndarray, out_y: np.ndarray, out_aux: np.ndarray) -> None:
     n = y.shape[0]
     f0 = np.empty(n)
     f1 = np.empty(n)
@@ -118,7 +127,7 @@ def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: in
         # Refresh J every jac_every steps, and every step while a main node is near
         # cavitation, where the effective bulk modulus changes by orders of magnitude.
         low = min(y[c.P1], min(y[c.P2], y[c.P2V])) < CAVITATION_WATCH_PA
-        if low or since_j >= jac_every:
+        if low or since_j >= (jac_every_coarse if coarse else jac_every):
             c.jacobian(t, y, p, u, f0, jac, scale)
             ref[0] = c.node_modulus(y[c.P3], p[c.K_TANK])
             ref[1] = c.log_modulus_slope(y[c.P3]) * f0[c.P3]
@@ -212,21 +221,23 @@ class FastSolver(Solver):
     The coarse step is taken only while its local error estimate, scaled by each state's
     typical magnitude, stays below ``tol``; a rejected sample is redone on the fine grid,
     which then holds for ``FINE_HOLD_SAMPLES``. Knocks and valve changes run on the fine
-    step, the quiet stretches between them at half the cost. ``jac_every`` steps between
-    Jacobian refreshes. ``coarse_max_step=None`` keeps every sample on the fine grid.
+    step, the quiet stretches between them at half the cost. ``jac_every`` fine steps, or
+    ``jac_every_coarse`` coarse ones, between Jacobian refreshes. ``coarse_max_step=None``
+    keeps every sample on the fine grid.
     """
 
     def __init__(self, p: np.ndarray, y0: np.ndarray, u: np.ndarray, t_start: float,
                  rate_hz: float, max_step: float = 55e-6, substeps: int | None = None,
                  jac_every: int = 32, coarse_max_step: float | None = 110e-6,
-                 tol: float = 1e-4):
+                 tol: float = 3e-3, jac_every_coarse: int = 128):
         super().__init__(p, y0, u, t_start, rate_hz)
         if substeps is None:
             substeps = max(1, math.ceil(1.0 / (rate_hz * max_step) - 1e-9))
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
-        if jac_every < 1:
-            raise ValueError(f"jac_every must be >= 1, got {jac_every}")
+        if jac_every < 1 or jac_every_coarse < 1:
+            raise ValueError(f"jac_every and jac_every_coarse must be >= 1, got {jac_every} "
+                             f"and {jac_every_coarse}")
         if not tol > 0:
             raise ValueError(f"tol must be > 0, got {tol}")
         self.substeps = int(substeps)
@@ -234,6 +245,7 @@ class FastSolver(Solver):
             self.substeps, max(1, math.ceil(1.0 / (rate_hz * coarse_max_step) - 1e-9)))
         self.h = 1.0 / (rate_hz * self.substeps)
         self.jac_every = int(jac_every)
+        self.jac_every_coarse = int(jac_every_coarse)
         self.tol = float(tol)
         self._w = np.eye(c.N_STATE)
         self._piv = np.zeros(c.N_STATE, dtype=np.int64)
@@ -262,8 +274,8 @@ class FastSolver(Solver):
         if n_samples:
             _ros2_run(self.y, self.t_start, self.k, n_samples, self.substeps,
                       self.coarse_substeps, self.rate_hz, self.tol, self.p, self.u,
-                      self.jac_every, self._w, self._piv, self._jac, self._scale,
-                      self._ref, self._winv_f, self._winv_c, self._st, out_y, out_aux)
+                      self.jac_every, self.jac_every_coarse, self._w, self._piv, self._jac,
+                      self._scale, self._ref, self._winv_f, self._winv_c, self._st, out_y, out_aux)
         idx = np.arange(self.k + 1, self.k + 1 + n_samples, dtype=np.int64)
         return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)
 
