@@ -75,14 +75,29 @@ def solve_steady_state(d: Derived) -> SteadyState:
         x_pre = x_pre0 if hold_p1 else z[len(idx) + 1] * 1e-3
         return y, s0, x_pre
 
+    # The root finder calls this ~20 times per case (the paper fit: ~10^5 times), so
+    # the parameter vector is built once with only the two screws set per call, and
+    # the kernel writes into kept arrays: the same arithmetic, a third of the time.
+    n = len(idx)
+    sel = np.array(idx)
+    scale_sel = scale[sel]
+    y_try = y0.copy()
+    p_try = d.vector(d.s0_nominal, x_pre0)
+    dy = np.empty(c.N_STATE)
+    aux = np.empty(c.N_AUX)
+
     def residual(z: np.ndarray) -> np.ndarray:
-        y, s0, x_pre = unpack(z)
-        dy, _ = c.evaluate(-1.0, y, d.vector(s0, x_pre), u)
-        r = dy[idx] * 1e-3 / scale[idx]
-        extra = [(y[c.P2V] - d.p20) / 1e5]
+        y_try[sel] = z[:n] * scale_sel
+        p_try[c.S0] = z[n] * 1e-3
         if not hold_p1:
-            extra.append((y[c.P1] - d.p10) / 1e5)
-        return np.concatenate([r, extra])
+            p_try[c.X_PRE_RV] = z[n + 1] * 1e-3
+        c.rhs(-1.0, y_try, p_try, u, dy, aux)
+        r = np.empty(n + (1 if hold_p1 else 2))
+        r[:n] = dy[sel] * 1e-3 / scale_sel
+        r[n] = (y_try[c.P2V] - d.p20) / 1e5
+        if not hold_p1:
+            r[n + 1] = (y_try[c.P1] - d.p10) / 1e5
+        return r
 
     sol = root(residual, z0, method="hybr", options={"xtol": 1e-13})
     y, s0, x_pre = unpack(sol.x)
