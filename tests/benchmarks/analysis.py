@@ -9,7 +9,11 @@ report_cli_seconds    the same from the command line (`prvbench report DIR -o OU
 report_120_seconds_1  report of 120 recordings (the 12, ten times over) on 1 worker,
                       best of --repeat (5) (as every *_seconds_<w> figure here)
 report_120_seconds_2  ... on 2 workers
-workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6
+workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6 (measured
+                      in the process that ran the bench, as `prvbench run` reports)
+workers2_speedup_120_fresh
+                      the same in a fresh process that has run nothing before (as
+                      `prvbench report DIR` reports a campaign's folder)
 report_12_speedup_2   1- vs 2-worker time on the 12 recordings (never below ~1: a small
                       batch is not slower than serial)
 cpu_scaling_2         this machine's own ceiling in the same run: pure-Python work in 2
@@ -67,14 +71,32 @@ def cpu_scaling_2(n: int = 3_000_000) -> float:
     return one / two
 
 
+def best_times(sources: list, out: Path, plan, repeat: int) -> dict[int, float]:
+    """Best of ``repeat`` report times on 1 and 2 workers, interleaved (noise ~20 %)."""
+    times: dict[int, float] = {}
+    for k in range(repeat):
+        for w in (1, 2):
+            t = time.perf_counter()
+            write_report(sources, out / f"w{w}_{k}", plan=plan, workers=w)
+            dt = time.perf_counter() - t
+            times[w] = min(times.get(w, dt), dt)
+    return times
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--repeat", type=int, default=5,
                     help="best of N for the 1- and 2-worker reports (interleaved)")
+    ap.add_argument("--fresh-child", metavar="DIR", help=argparse.SUPPRESS)
     args = ap.parse_args()
     plan = load_plan()
+    if args.fresh_child:      # the fresh process: report DIR's recordings, print times
+        with tempfile.TemporaryDirectory() as out:
+            print(json.dumps(best_times([Path(args.fresh_child)], Path(out), plan,
+                                        args.repeat)))
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         r = run(plan, load_rig_config("sim").with_sim(speed="max"), Path(tmp) / "rec",
                 report=False, rrd=False)
@@ -96,14 +118,12 @@ def main() -> int:
             for rec in r.recordings:
                 shutil.copy(rec, many / f"{Path(rec).stem}_copy{i}.mcap")
         times: dict = {}
-        for k in range(args.repeat):   # best of N, 1 and 2 workers interleaved (noise ~20 %)
-            for n_rec, src in ((12, r.recordings), (120, [many])):
-                for w in (1, 2):
-                    t = time.perf_counter()
-                    write_report(src, Path(tmp) / f"r{n_rec}_{w}_{k}", plan=plan,
-                                 workers=w)
-                    dt = time.perf_counter() - t
-                    times[n_rec, w] = min(times.get((n_rec, w), dt), dt)
+        for n_rec, src in ((12, r.recordings), (120, [many])):
+            for w, dt in best_times(src, Path(tmp) / f"r{n_rec}", plan, args.repeat).items():
+                times[n_rec, w] = dt
+        fresh = json.loads(subprocess.run(
+            [sys.executable, __file__, "--fresh-child", str(many), "--repeat",
+             str(args.repeat)], check=True, capture_output=True, text=True).stdout)
         three = [str(k.recording) for k in r.knocks if k.repetition == 1][:3]
         t = time.perf_counter()
         cal = calibrate(three, DEFAULT_PARAMS)
@@ -111,6 +131,7 @@ def main() -> int:
     res = {"report_seconds": report_s, "report_cli_seconds": min(cli_s),
            "report_120_seconds_1": times[120, 1], "report_120_seconds_2": times[120, 2],
            "workers2_speedup_120": times[120, 1] / times[120, 2],
+           "workers2_speedup_120_fresh": fresh["1"] / fresh["2"],
            "report_12_speedup_2": times[12, 1] / times[12, 2],
            "cpu_scaling_2": cpu_scaling_2(),
            "calibration_seconds": cal_s,
