@@ -56,6 +56,8 @@ def test_bad_arguments_name_themselves(params):
         FastSolver(p, ss.y, u, 0.0, 0.0)
     with pytest.raises(ValueError, match="jac_every"):
         FastSolver(p, ss.y, u, 0.0, 1e4, jac_every=0)
+    with pytest.raises(ValueError, match="jac_every_coarse"):
+        FastSolver(p, ss.y, u, 0.0, 1e4, jac_every_coarse=0)
     with pytest.raises(ValueError, match="n_samples"):
         FastSolver(p, ss.y, u, 0.0, 1e4).advance(-1)
 
@@ -112,3 +114,24 @@ def test_fine_only_equals_a_solver_without_coarse_steps(params):
     yb = b.advance(300).y
     assert b.stats["coarse_samples"] == 0 and b.stats["rejected_samples"] > 0
     np.testing.assert_array_equal(ya, yb)
+
+
+def test_precise_settings_follow_radau_closer_where_the_twin_takes_coarse_steps(params):
+    """sim.solvers.fast.PRECISE (the simulated rig's plant, calibration) is not the
+    twin's default: after the knock's first 60 ms, where most samples are coarse, it
+    stays nearer the Radau reference, and takes fewer coarse samples to do so."""
+    from sim import ReferenceSolver
+    from sim.solvers.fast import PRECISE
+
+    _, ss, p, u = prepare(None, params)
+    runs = {}
+    for name, cls, kw in (("twin", FastSolver, {}), ("precise", FastSolver, PRECISE),
+                          ("radau", ReferenceSolver, {})):
+        s = cls(p, ss.y, u, -0.01, 10_000.0, **kw)
+        s.knock(0.0)
+        runs[name] = (s, s.advance(2100).y)
+    quiet = slice(700, None)           # t > 60 ms
+    dev = {k: np.max(np.abs(runs[k][1][quiet, c.X] - runs["radau"][1][quiet, c.X]))
+           for k in ("twin", "precise")}
+    assert dev["precise"] < dev["twin"] <= 2e-6
+    assert runs["precise"][0].stats["coarse_samples"] < runs["twin"][0].stats["coarse_samples"]
