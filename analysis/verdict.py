@@ -80,13 +80,20 @@ def worst(judgements: list[Judgement]) -> Judgement | None:
 
 
 def tolerance_failures(checks: dict[str, dict]) -> list[str]:
-    """'name: error e > tolerance t' for each failed check (feature errors and rmse)."""
+    """One line per failed check, in the unit its name ends with: for a feature, what
+    was measured and what the twin predicted, so a technician sees how far off it was
+    without opening the report (``settled_s error -0.01365 exceeds 0.01 s (measured
+    0.02036, twin 0.03401)``); for an rmse, its value."""
     out = []
     for name, c in checks.items():
         if c.get("passed") is False:
+            unit = name.rsplit("_", 1)[-1]
             err = c.get("error", c.get("value"))
-            out.append(f"{name} {'error ' if 'error' in c else ''}{_num(err)} exceeds "
-                       f"{_num(c.get('tolerance'))}")
+            line = (f"{name} {'error ' if 'error' in c else ''}{_num(err)} exceeds "
+                    f"{_num(c.get('tolerance'))} {unit}")
+            if "measured" in c and "twin" in c:
+                line += f" (measured {_num(c['measured'])}, twin {_num(c['twin'])})"
+            out.append(line)
     return out
 
 

@@ -165,7 +165,14 @@ def test_knock_verdict_rules():
     assert knock_verdict(done, [], {"a": {"passed": None}}).verdict is Verdict.FAIL
     bad = {"p2v_max_bar": {"error": 6.0, "tolerance": 5.0, "passed": False}}
     j = knock_verdict(done, [], bad)
-    assert j.verdict is Verdict.FAIL and "p2v_max_bar error 6 exceeds 5" in j.cause
+    assert j.verdict is Verdict.FAIL and "p2v_max_bar error 6 exceeds 5 bar" in j.cause
+    # a feature's line says what was measured and what the twin predicted
+    bad = {"settled_s": {"measured": 0.02036, "twin": 0.03401, "error": -0.01365,
+                         "tolerance": 0.01, "passed": False},
+           "rmse_p2v_bar": {"value": 3.5, "tolerance": 3.0, "passed": False}}
+    j = knock_verdict(done, [], bad)
+    assert j.cause == ("tolerance failed: settled_s error -0.01365 exceeds 0.01 s "
+                       "(measured 0.02036, twin 0.03401); rmse_p2v_bar 3.5 exceeds 3 bar")
 
 
 def test_worse_verdicts_win_and_missing_knocks_are_incomplete():
