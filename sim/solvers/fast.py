@@ -14,11 +14,12 @@ estimate h/2 |k1 + k2| (the distance to the embedded first-order solution), scal
 each state's typical magnitude, stays below ``tol``; a rejected sample is redone on the
 fine step. The estimate is first order, so pessimistic: ``tol`` 3e-3 (30 mbar, 0.3 um
 of spool travel per step) leaves the deviation from Radau where 1e-4 had it, set by the
-fine steps through the knock, with 86 % of samples coarse instead of 72 %. J is refreshed
-every 32 fine steps, and every 128 coarse ones: in the quiet stretches it ages slowly,
-and a rejected coarse sample brings the fine step back with a fresh J. W's inverse is
-kept for each step size and refactored only when a step needs it. Every decision depends on
-the state carried between calls, so chunked advance equals one long advance.
+fine steps through the knock, with 86 % of samples coarse instead of 72 %. A J older
+than 32 steps is refreshed before a fine step, one older than 128 before a coarse step:
+in the quiet stretches J ages slowly, and a rejected coarse sample brings the fine step
+back with a fresh J. W's inverse is kept for each step size and refactored only when a
+step needs it. Every decision depends on the state carried between calls, so chunked
+advance equals one long advance.
 
 Accuracy envelope: validated against the Radau reference on the knock transients
 (tests/test_solvers.py, tests/benchmarks/twin.py). Violent cavitation (the directional
@@ -34,6 +35,8 @@ the reference closely. Reopen the valve over tens of ms (``set_valve(..., t_ramp
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 import numpy as np
 from numba import njit
@@ -48,7 +51,7 @@ GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 # calibration (its intervals are only honest if the model's numerical error is not in
 # the residual). The quiet stretches' coarse steps as the twin had them before its
 # looser defaults: local error 1e-4, J every 32 steps on either step.
-PRECISE = {"tol": 1e-4, "jac_every_coarse": 32}
+PRECISE: Mapping[str, float] = MappingProxyType({"tol": 1e-4, "jac_every_coarse": 32})
 CAVITATION_WATCH_PA = 2e5
 
 
@@ -124,8 +127,9 @@ def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: in
             # outputs (saves one right-hand side per sample)
             for i in range(c.N_AUX):
                 out_aux[s - 1, i] = aux[i]
-        # Refresh J every jac_every steps, and every step while a main node is near
-        # cavitation, where the effective bulk modulus changes by orders of magnitude.
+        # Refresh J once it is jac_every steps old before a fine step (jac_every_coarse
+        # before a coarse one), and every step while a main node is near cavitation,
+        # where the effective bulk modulus changes by orders of magnitude.
         low = min(y[c.P1], min(y[c.P2], y[c.P2V])) < CAVITATION_WATCH_PA
         if low or since_j >= (jac_every_coarse if coarse else jac_every):
             c.jacobian(t, y, p, u, f0, jac, scale)
