@@ -24,6 +24,8 @@ import math
 from dataclasses import asdict, dataclass
 from enum import StrEnum
 
+from analysis.feature_specs import UNITS
+
 
 class Verdict(StrEnum):
     PASS = "PASS"
@@ -87,7 +89,7 @@ def tolerance_failures(checks: dict[str, dict]) -> list[str]:
     out = []
     for name, c in checks.items():
         if c.get("passed") is False:
-            unit = name.rsplit("_", 1)[-1]
+            unit = UNITS.get(name) or name.rsplit("_", 1)[-1]   # rmse_<signal>: its unit
             err = c.get("error", c.get("value"))
             line = (f"{name} {'error ' if 'error' in c else ''}{_num(err)} exceeds "
                     f"{_num(c.get('tolerance'))} {unit}")

@@ -68,13 +68,6 @@ def solve_steady_state(d: Derived) -> SteadyState:
     z0 = np.concatenate([y0[idx] / scale[idx], [d.s0_nominal / 1e-3],
                          [] if hold_p1 else [x_pre0 / 1e-3]])
 
-    def unpack(z: np.ndarray) -> tuple[np.ndarray, float, float]:
-        y = y0.copy()
-        y[idx] = z[: len(idx)] * scale[idx]
-        s0 = z[len(idx)] * 1e-3
-        x_pre = x_pre0 if hold_p1 else z[len(idx) + 1] * 1e-3
-        return y, s0, x_pre
-
     # The root finder calls this ~20 times per case (the paper fit: ~10^5 times), so
     # the parameter vector is built once with only the two screws set per call, and
     # the kernel writes into kept arrays: the same arithmetic, a third of the time.
@@ -100,14 +93,13 @@ def solve_steady_state(d: Derived) -> SteadyState:
         return r
 
     sol = root(residual, z0, method="hybr", options={"xtol": 1e-13})
-    y, s0, x_pre = unpack(sol.x)
-    res = float(np.max(np.abs(residual(sol.x))))
+    res = float(np.max(np.abs(residual(sol.x))))  # leaves the kept arrays at the solution
     if not np.isfinite(res) or res > 1e-6:
         raise SteadyStateError(
             f"no operating point for p10={d.p10 / 1e5:g} bar, p20={d.p20 / 1e5:g} bar, "
             f"q20={d.q20 * 6e4:g} l/min (root finder: {sol.message.strip()}; "
             f"residual {res:.2g})")
-    _, aux = c.evaluate(-1.0, y, d.vector(s0, x_pre), u)
+    y, s0, x_pre = y_try.copy(), float(p_try[c.S0]), float(p_try[c.X_PRE_RV])
     q_rv = 0.0 if hold_p1 else float(aux[c.QRV])
     q2 = float(aux[c.Q1] - aux[c.Q3])
     balance = abs(d.q0 - q_rv - q2) / d.q0 if not hold_p1 else 0.0
