@@ -69,7 +69,11 @@ class StatusLine:
 
     def __call__(self, run, c) -> None:
         now = time.monotonic()
-        if now - self.last < 0.1:
+        # on a terminal the line is redrawn at most 10 times a second; in a log every
+        # phase change is a line of its own (none skipped by the throttle)
+        if self.live and now - self.last < 0.1:
+            return
+        if not self.live and run.phase == getattr(self, "_phase", None):
             return
         self.last = now
         s = run.stats.summary()
@@ -77,16 +81,17 @@ class StatusLine:
         msg = (f"case {run.case_no}/{run.n_cases} {run.pcase.id} knock {done + 1}/"
                f"{run.pcase.repetitions} | {run.phase:<11s} | p1 {c['p1_bar'][-1]:6.2f} bar "
                f"p2V {c['p2v_bar'][-1]:6.2f} bar | load {100 * s['utilisation_p99']:4.1f}%")
-        if self.live:
-            self.console.print(msg, end="\r", highlight=False)
-        elif run.phase != getattr(self, "_phase", None):
-            self.console.print(msg, highlight=False)
+        self.console.print(msg, end="\r" if self.live else "\n", highlight=False)
         self._phase = run.phase
+
+    def clear(self) -> None:
+        """Blank the redrawn line before a final line (nothing to blank in a log)."""
+        if self.live:
+            self.console.print(" " * 110, end="\r")
 
     def note(self, text: str) -> None:
         """A line that stays (the twin's prediction before a knock, the check after)."""
-        if self.live:
-            self.console.print(" " * 110, end="\r")
+        self.clear()
         self.console.print(text, highlight=False)
 
 
@@ -115,9 +120,10 @@ def run_cli(args: argparse.Namespace) -> int:
     console.print(f"prvbench run: plan {plan.name} ({plan.knocks()} knocks in "
                   f"{len(plan.cases)} cases) on {rig.name} -> {args.out}")
     t0 = time.monotonic()
+    status = StatusLine(console, plan.knocks())
     try:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
-                  status=StatusLine(console, plan.knocks()), report=not args.no_report,
+                  status=status, report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
                   catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock)
     finally:
@@ -130,7 +136,7 @@ def run_cli(args: argparse.Namespace) -> int:
             if live.flush_error:
                 note += f"; the viewer missed the end: {live.flush_error}"
             console.print(note, highlight=False)
-    console.print(" " * 100, end="\r")
+    status.clear()
     took = f"({time.monotonic() - t0:.1f} s)"
     console.print(f"done: {res.message} {took}" if res.outcome == "done" else
                   f"stopped ({res.outcome}) after {len(res.knocks)} complete knocks {took}",

@@ -588,7 +588,7 @@ class CaseRun:
         pred = predict(self.pcase.case(), self.params, p1, p2v, self.rig.knock_delay_s)
         self.prediction = pred
         self._event("prediction", pred.line(), **pred.as_dict())
-        self._note(f"{self.pcase.id}: {pred.line()} ({1e3 * pred.wall_s:.1f} ms)")
+        self._note(f"{self.pcase.id}: {pred.line()} (twin: {1e3 * pred.wall_s:.1f} ms to predict)")
         m = lim.prediction_margin_bar
         over = [f"{name} limit {limit:g} bar" for name, value, limit in (
             ("p2V", pred.p2v_max_bar, lim.p2v_peak_limit_bar),

@@ -102,6 +102,12 @@ def test_cli_run_ends_with_the_verdict_line(tmp_path):
     last = r.stdout.strip().splitlines()[-2:]
     assert "verdict: INCOMPLETE: 1/12 knocks; interlock sensor_fault on p2v_bar" in \
         " ".join(last)
+    # a log (not a terminal) gets one line per phase change, none skipped by the
+    # terminal's redraw throttle, and no carriage returns or blanking runs of spaces
+    assert "\r" not in r.stdout and not any(ln.startswith(" ") for ln in r.stdout.splitlines())
+    phases = [ln.split("|")[1].strip() for ln in r.stdout.splitlines()
+              if ln.startswith("case 1/4 V105_q10 knock 1/3 |")]
+    assert phases == ["wait-steady", "armed", "knock", "capture", "release"], phases
 
 
 def test_a_failed_tolerance_is_fail_with_exit_1(tmp_path):

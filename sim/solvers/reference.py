@@ -10,7 +10,6 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from sim import circuit as c
 from sim.solvers.base import Samples, Solver
@@ -50,6 +49,8 @@ class ReferenceSolver(Solver):
         out_aux = np.empty((n_samples, c.N_AUX))
         if n_samples == 0:
             return Samples(idx, t_out, out_y, out_aux)
+        from scipy.integrate import solve_ivp  # 0.3 s to import: only the reference pays it
+
         t0 = self.t
         kinks = [self.u[c.U_T_CHANGE], self.u[c.U_T_CHANGE] + self.u[c.U_T1]]
         edges = [t0] + [k for k in kinks if t0 < k < t_out[-1]] + [t_out[-1]]
