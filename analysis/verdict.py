@@ -173,7 +173,8 @@ def judge(knocks: list, planned: dict[str, int] | None = None,
         plan.setdefault(cid, len(ks))
     cases = {}
     for cid, reps in plan.items():
-        parts = [(f"r{k.repetition}", k.judgement)
+        # a recording that could not be read has no case: its cause names the file
+        parts = [(f"r{k.repetition}" if cid else "", k.judgement)
                  for k in sorted(by_case.get(cid, []), key=lambda k: k.repetition)]
         done = sum(j.done for _, j in parts)
         if cid in refused:       # its knocks were not fired, and that is its verdict
@@ -182,6 +183,6 @@ def judge(knocks: list, planned: dict[str, int] | None = None,
         else:
             cases[cid] = combine(f"case {cid}", parts, reps)
     accounted = sum(plan[c] - cases[c].done for c in refused if c in cases)
-    run = combine("the plan", [(f"case {cid}", j) for cid, j in cases.items()],
+    run = combine("the plan", [(f"case {cid}" if cid else "", j) for cid, j in cases.items()],
                   sum(plan.values()), end, accounted)
     return run, cases

@@ -97,6 +97,12 @@ def test_bad_inputs_are_reported_not_fatal(tmp_path, fig4_run):
     page = index.read_text()
     for name in ("no_knock.mcap", "truncated.mcap", "no_twin.mcap"):
         assert name in page
+    # an unreadable recording has no case: the verdict's cause names its file, not "case : r0"
+    write_report([bad[1]], tmp_path / "rep_cut")
+    s = json.loads((tmp_path / "rep_cut" / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE"
+    assert s["verdict_cause"].startswith("cannot read the recording: ") and \
+        "truncated.mcap" in s["verdict_cause"], s["verdict_cause"]
 
 
 def test_parallel_and_dask_give_the_same_summary(tmp_path, fig4_run):
