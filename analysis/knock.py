@@ -62,6 +62,37 @@ class KnockAnalysis:
         return None if not flags else all(flags)
 
 
+def clipped_signals(meas: dict, calibrations) -> list[str]:
+    """A problem for each measured signal that reaches the end of its readable range in
+    the knock window (the recording's calibration and input range, less the rail margin):
+    there the ADC clipped it, so its peak and the features from it are the range's end.
+    A recording without calibrations (older, or written elsewhere) is not checked."""
+    from drivers.calibration import RAIL_MARGIN_V, readable_range
+
+    out: list[str] = []
+    cals = calibrations if isinstance(calibrations, dict) else {}
+    for name, ch in meas.items():
+        cal = cals.get(name)
+        if ch is None or not len(ch) or not isinstance(cal, dict):
+            continue
+        try:
+            lo, hi = readable_range(cal["coeffs"], cal["range_v"])
+        except (KeyError, TypeError, ValueError, IndexError):
+            out.append(f"metadata calibrations.{name} has no usable coeffs and range_v: "
+                       f"whether {name} was clipped is unknown")
+            continue
+        n_hi = int(np.count_nonzero(ch.values > hi))
+        n_lo = int(np.count_nonzero(ch.values < lo))
+        if n_hi or n_lo:
+            end, n, value = ("top", n_hi, hi) if n_hi >= n_lo else ("bottom", n_lo, lo)
+            where = cal.get("physical_channel") or "its input"
+            out.append(f"{name} clipped: {n} samples of the knock window at the {end} of "
+                       f"its readable range ({value:.4g} {ch.unit}; {where} within "
+                       f"{RAIL_MARGIN_V:g} V of its range's end): its peak and features "
+                       "are the range's end, not the valve's")
+    return out
+
+
 def _overlap_mm(twin_md: dict) -> float:
     """The PRV overlap l0 (mm) that defines relief mode: from the twin parameters the
     recording carries, else the shipped parameter file."""
@@ -137,6 +168,8 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         if meas["p2v_bar"] is None or meas["p1_bar"] is None or not len(meas["p2v_bar"]):
             a.problems.append("no measured p1/p2V channels in the knock window")
             return a
+        # a clipped signal's peak is the range's end, not the valve's: never a PASS
+        a.problems += clipped_signals(meas, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
         l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))

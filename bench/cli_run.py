@@ -96,6 +96,7 @@ class StatusLine:
 
 
 def run_cli(args: argparse.Namespace) -> int:
+    from bench.interlocks import check_limits_readable
     from bench.plan import load_plan
     from bench.run import preflight, prepare_output, run
     from drivers.config import load_rig_config
@@ -106,6 +107,7 @@ def run_cli(args: argparse.Namespace) -> int:
     rig = load_rig_config(args.rig)
     if args.sample_codec is not None:
         rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
+    check_limits_readable(plan, rig)
     prepare_output(args.out, args.overwrite)
     console.print(f"preflight: {preflight(rig)}", highlight=False)
     serial = args.valve or _ask_valve(rig)

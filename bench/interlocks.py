@@ -11,13 +11,36 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.plan import Interlocks
+from bench.plan import Interlocks, Plan, PlanError
 from drivers.can_gateway import CanGateway
 from drivers.config import RigConfig
 from drivers.daq import Chunk
 from drivers.health import ChannelHealth
 
 SENSOR_FAULTS = ("open_wire", "stuck")
+# the over-pressure interlocks: (channel, field of the plan's [interlocks]) (one list for
+# the check on every chunk and the check of a plan against a rig)
+PRESSURE_LIMITS = (("p1_bar", "p1_max_bar"), ("p2v_bar", "p2v_max_bar"))
+
+
+def check_limits_readable(plan: Plan, rig: RigConfig) -> None:
+    """Refuse a plan whose over-pressure limit lies beyond what the rig's transducer and
+    input range can read: the reading clips below the limit, so the interlock could never
+    trip (and a clipped peak would pass for a measured one)."""
+    channels = {c.name: c for c in rig.channels}
+    for name, key in PRESSURE_LIMITS:
+        ch = channels.get(name)
+        if ch is None:
+            continue
+        limit = getattr(plan.interlocks, key)
+        _, top = ch.calibration.readable_range()
+        if not limit < top:
+            raise PlanError(
+                f"{plan.origin}: interlocks.{key}: {limit:g} bar is beyond what {name} can "
+                f"read on {rig.origin} ({ch.physical_channel}, {ch.min_v:g} .. {ch.max_v:g} V: "
+                f"at most {top:.1f} bar before the input's rail): the over-pressure "
+                f"interlock could never trip; lower the limit below {top:.1f} bar, or widen "
+                f"the input range or the transducer's")
 
 
 @dataclass(frozen=True)
@@ -65,10 +88,10 @@ class InterlockMonitor:
                 idx = round(f.t_s * c.rate_hz)
                 return Trip("sensor_fault", f.channel, float("nan"), idx,
                             f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
-        for name, limit in (("p1_bar", self.limits.p1_max_bar),
-                            ("p2v_bar", self.limits.p2v_max_bar)):
+        for name, key in PRESSURE_LIMITS:
             if name not in self._names:
                 continue
+            limit = getattr(self.limits, key)
             v = c[name]
             over = np.flatnonzero(v > limit)
             if over.size:

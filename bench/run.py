@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from analysis.verdict import Judgement, Verdict, judge, run_end
-from bench.interlocks import InterlockTripError
+from bench.interlocks import InterlockTripError, check_limits_readable
 from bench.loop import (
     CaseRefusedError,
     CaseRun,
@@ -158,6 +158,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             raise ConfigError(f"{rig.origin}: --speed applies to the simulated rig only "
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
+    check_limits_readable(plan, rig)
     out = prepare_output(Path(out_dir), overwrite)
     serial, vtype = valve or ("", None)
     vtype = vtype or plan.valve_type

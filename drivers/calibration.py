@@ -15,6 +15,11 @@ import numpy as np
 
 from drivers.errors import ConfigError
 
+# An input within this of either end of its range is at the rail: clipped by the ADC (a
+# value beyond what the transducer and range can read) or an open wire. One definition
+# for the live health check, the plan's limits and the analysis of a recording.
+RAIL_MARGIN_V = 0.05
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -68,6 +73,11 @@ class Calibration:
             return out
         return res
 
+    def readable_range(self) -> tuple[float, float]:
+        """(low, high) in the engineering unit that the input reads without being at its
+        rail (``range_v`` less RAIL_MARGIN_V at each end)."""
+        return readable_range(self.coeffs, self.range_v)
+
     def to_volts(self, eng: np.ndarray) -> np.ndarray:
         """Engineering unit to volts (the sensor's ideal output)."""
         if self.kind == "linear":
@@ -77,3 +87,12 @@ class Calibration:
         if e[0] > e[-1]:
             return np.interp(eng, e[::-1], v[::-1])
         return np.interp(eng, e, v)
+
+
+def readable_range(coeffs, range_v, margin_v: float = RAIL_MARGIN_V) -> tuple[float, float]:
+    """(low, high) engineering values of a calibration (``coeffs``: c0 + c1 v + ...) over
+    ``range_v`` less ``margin_v`` at each end: beyond them a reading is at the rail, not a
+    measurement. Also for a recording's metadata, which keeps coeffs and range_v."""
+    lo_v, hi_v = float(range_v[0]) + margin_v, float(range_v[1]) - margin_v
+    e = np.polynomial.polynomial.polyval(np.array([lo_v, hi_v]), [float(c) for c in coeffs])
+    return float(e.min()), float(e.max())

@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.calibration import RAIL_MARGIN_V
 from drivers.config import RigConfig
 from drivers.daq import Chunk
 
-RAIL_MARGIN_V = 0.05
 RAIL_SAMPLES = 5
 STUCK_HOLD_S = 0.05
 NOISE_SIGMA_V = 0.02
@@ -51,7 +51,8 @@ class ChannelHealth:
             if int(rail.sum()) >= RAIL_SAMPLES:
                 out.append(HealthFault("open_wire", ch.name, float(t[np.argmax(rail)]),
                                        f"{ch.name} at the input rail ({v[rail][0]:+.2f} V): "
-                                       "open wire or sensor supply lost"))
+                                       "open wire, sensor supply lost, or a value beyond "
+                                       "what the transducer and range can read"))
                 continue
             d = np.diff(v)
             constant = bool(np.all(d == 0)) and self._last_v.get(ch.name) == v[0]

@@ -1,0 +1,141 @@
+"""A reading at the end of its input range is not a measurement: a plan whose
+over-pressure limit the rig cannot read is refused, a transducer driven past its range
+trips the rig, and a recording whose signal clipped in the knock window is never PASS."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import recordings
+from analysis.knock import analyse
+from analysis.verdict import Verdict
+from bench.interlocks import check_limits_readable
+from bench.plan import PlanError, load_plan
+from bench.run import run
+from drivers.calibration import RAIL_MARGIN_V, Calibration
+from drivers.config import load_rig_config
+from recordings import Recorder
+from tests.cli_helpers import cli_in_process
+
+SHIPPED_RIG = Path(load_rig_config("sim").origin)
+
+
+def rig_with(tmp_path: Path, old: str, new: str, name: str = "rig.toml"):
+    """The shipped simulated rig with one text replaced (a calibration), as a user edits it."""
+    text = SHIPPED_RIG.read_text()
+    assert old in text
+    path = tmp_path / name
+    path.write_text(text.replace(old, new).replace('speed = "realtime"', 'speed = "max"'))
+    return load_rig_config(path)
+
+
+P2V_60_BAR = ('points = [[0.0, 0.0], [10.0, 100.0]], serial = "HM20-100-1187"',
+              'points = [[0.0, 0.0], [10.0, 60.0]], serial = "HM20-060-1187"')
+
+
+def test_a_limit_beyond_what_the_transducer_reads_is_refused_before_the_run(tmp_path):
+    rig = rig_with(tmp_path, *P2V_60_BAR)           # a 0-60 bar transducer on p2V
+    plan = load_plan()                                # p2V interlock at 90 bar
+    with pytest.raises(PlanError) as e:
+        check_limits_readable(plan, rig)
+    msg = str(e.value)
+    for part in (plan.origin, "interlocks.p2v_max_bar: 90 bar", "p2v_bar", str(rig.origin),
+                 "Dev1/ai1", "at most 59.7 bar", "could never trip"):
+        assert part in msg, (part, msg)
+    with pytest.raises(PlanError):                   # run() refuses before any output
+        run(plan, rig, tmp_path / "out", report=False, rrd=False)
+    assert not (tmp_path / "out").exists()
+    check_limits_readable(replace(plan, interlocks=replace(plan.interlocks, p2v_max_bar=55.0)),
+                          rig)                       # a limit it can read is accepted
+    check_limits_readable(plan, load_rig_config("sim"))   # the shipped pair is consistent
+
+
+def test_plan_check_and_run_on_the_cli_refuse_it_by_name(tmp_path):
+    rig = rig_with(tmp_path, *P2V_60_BAR)
+    for args in (("plan", "check", "fig4", "--rig", rig.origin),
+                 ("run", "--rig", rig.origin, "--out", tmp_path / "o", "--yes")):
+        r = cli_in_process(*args)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert "interlocks.p2v_max_bar: 90 bar is beyond what p2v_bar can read" in r.stderr
+        assert "Traceback" not in r.stderr and "ok" not in r.stdout.split()
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_readable_range_stops_short_of_the_rail():
+    cal = Calibration.two_point(0.0, 0.0, 10.0, 60.0, "bar")
+    lo, hi = cal.readable_range()
+    assert hi == pytest.approx(6.0 * (10.0 - RAIL_MARGIN_V))
+    assert lo == pytest.approx(6.0 * (-10.0 + RAIL_MARGIN_V))
+    # a falling calibration (negative slope) still gives (low, high)
+    assert Calibration.two_point(0.0, 10.0, 10.0, 0.0, "mm").readable_range()[0] < 0.1
+
+
+def test_a_stroke_beyond_the_lvdt_range_trips_the_rig_and_says_so(tmp_path):
+    # an LVDT that reads -0.8 .. 0.3 mm: the relief stroke (~0.36 mm) rails it
+    rig = rig_with(tmp_path, "points = [[-10.0, -2.0], [10.0, 2.0]]",
+                   "points = [[-10.0, -0.8], [10.0, 0.3]]")
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    r = run(plan, rig, tmp_path / "out", report=False, rrd=False)
+    assert r.exit_code == 3 and r.verdict.verdict is Verdict.INCOMPLETE
+    assert "x_mm at the input rail" in r.verdict.cause
+    assert "beyond what the transducer and range can read" in r.verdict.cause
+
+
+@pytest.fixture(scope="module")
+def one_knock(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("knock")
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
+    r = run(plan, load_rig_config("sim").with_sim(speed="max"), out, report=False, rrd=False)
+    assert r.verdict.verdict is Verdict.PASS, r.verdict.line()
+    return r.recordings[0]
+
+
+def rewrite(src: Path, dst: Path, p2v_full_scale_bar: float, clip: bool) -> Path:
+    """``src`` with its p2V transducer declared as 0..``p2v_full_scale_bar`` (10 V) and,
+    if ``clip``, the measured p2V clipped at that full scale as the ADC would: every other
+    message and metadata as recorded."""
+    with recordings.open(src) as rec:
+        md = rec.metadata
+        chans = rec.read_window(-1e9, 1e9)
+        events = rec.events
+    run_md = dict(md["prvbench.run"])
+    cal = dict(run_md["calibrations"]["p2v_bar"])
+    cal["coeffs"] = [0.0, p2v_full_scale_bar / 10.0]
+    run_md["calibrations"] = {**run_md["calibrations"], "p2v_bar": cal}
+    with Recorder(dst) as out:
+        out.metadata("prvbench.run", run_md)
+        out.metadata("prvbench.twin_parameters", md["prvbench.twin_parameters"])
+        for key, ch in chans.items():
+            h = out.add_channel(ch.name, ch.unit, ch.rate_hz, ch.source)
+            v = ch.values
+            if clip and key == "daq/p2v_bar":
+                v = np.minimum(v, p2v_full_scale_bar)
+            idx = ch.index                  # a twin channel has gaps: one block per run
+            for run_ in np.split(np.arange(len(v)), np.flatnonzero(np.diff(idx) != 1) + 1):
+                out.write_block(h, int(idx[run_[0]]), v[run_])
+        for e in events:
+            out.event(e.kind, e.t_s, e.message, e.sample_index, **e.data)
+        out.metadata("prvbench.end", md["prvbench.end"])
+    return dst
+
+
+def test_a_clipped_peak_is_never_pass(tmp_path, one_knock):
+    with recordings.open(one_knock) as rec:
+        peak = float(rec.read_window(-1e9, 1e9)["daq/p2v_bar"].values.max())
+    full_scale = peak - 1.0           # 1 bar under the peak: inside the p2V,max tolerance
+    fine = analyse(rewrite(one_knock, tmp_path / "wide.mcap", 100.0, clip=False))
+    assert fine.judgement.verdict is Verdict.PASS, fine.judgement.cause
+    cut = analyse(rewrite(one_knock, tmp_path / "clipped.mcap", full_scale, clip=True))
+    # the clipped peak is within the p2V,max tolerance of the twin ...
+    assert cut.feature_errors["p2v_max_bar"]["passed"] is True
+    # ... but it is the range's end, not the valve's peak: FAIL, saying why
+    j = cut.judgement
+    assert j.verdict is Verdict.FAIL
+    assert j.cause.startswith("p2v_bar clipped: ") and "at the top of its readable range" in \
+        j.cause and "Dev1/ai1" in j.cause, j.cause
