@@ -36,3 +36,8 @@ UNITS = {f.name: f.unit for f in FEATURES}
 COMPARED_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
 TOLERANCE_NAMES = tuple(f.name for f in FEATURES) + tuple(f"rmse_{s}" for s in
                                                           COMPARED_SIGNALS)
+
+
+def tolerance_unit(name: str) -> str:
+    """The unit of a tolerance: its feature's, or for rmse_<signal> the signal's."""
+    return UNITS.get(name) or name.rsplit("_", 1)[-1]

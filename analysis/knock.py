@@ -45,6 +45,7 @@ class KnockAnalysis:
     end: dict | None = None            # metadata prvbench.end: how the recording ended
     planned: dict[str, int] = field(default_factory=dict)   # case id -> repetitions
     tolerances: dict[str, float] = field(default_factory=dict)  # those applied
+    recorded_tolerances: dict = field(default_factory=dict)   # the run's plan's
     prediction: dict = field(default_factory=dict)  # the twin's, before the knock
 
     @property
@@ -140,6 +141,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.repetition = int(md.get("repetition", 0) or 0)
         a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
         tol = dict(md.get("tolerances", {}) or {})
+        a.recorded_tolerances = dict(tol)
         tol.update(tolerances or {})
         a.tolerances = tol
         tw = rec.metadata.get("prvbench.twin_parameters", {})

@@ -25,7 +25,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from analysis.feature_specs import FEATURES, UNITS
+from analysis.feature_specs import FEATURES, UNITS, tolerance_unit
 from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
@@ -144,6 +144,33 @@ def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[st
     if record and isinstance(record.get("planned"), dict):
         return {str(k): int(v) for k, v in record["planned"].items()}
     return next((a.planned for a in results if a.planned), None)
+
+
+def tolerance_changes(applied: dict, results: list[KnockAnalysis]) -> list[dict]:
+    """Each tolerance the report applies that differs from the one a recording was
+    planned with (a plan given to the report): against a looser one a PASS is the
+    report's, not the run's, and the report says so."""
+    out: dict[str, dict] = {}
+    for a in results:
+        for name, planned in a.recorded_tolerances.items():
+            now = applied.get(name)
+            if name in out or now is None or not isinstance(planned, int | float):
+                continue
+            if float(now) != float(planned):
+                out[name] = {"name": name, "planned": float(planned), "applied": float(now),
+                             "looser": float(now) > float(planned)}
+    return list(out.values())
+
+
+def tolerance_note(changes: list[dict], plan_file: str) -> str:
+    """One line naming the changed tolerances, the looser ones first ('' if none)."""
+    if not changes:
+        return ""
+    parts = [f"{c['name']} {c['applied']:g} {tolerance_unit(c['name'])} (the run's plan: "
+             f"{c['planned']:g}, {'looser' if c['looser'] else 'tighter'})"
+             for c in sorted(changes, key=lambda c: not c["looser"])]
+    return f"judged against the tolerances of {plan_file}, not the run's plan: " + \
+        "; ".join(parts)
 
 
 def _tolerance_table(tol: dict) -> str:
@@ -282,6 +309,10 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             "plan": None if plan is None else {"name": plan.name, "file": Path(plan.origin).name},
             "twin_parameters": twin_sets, "calibration": _calibration_summary(),
             "tolerances": tol}
+    changes = tolerance_changes(tol, results)
+    meta["tolerances_changed"] = changes
+    meta["tolerances_note"] = tolerance_note(
+        changes, (meta["plan"] or {}).get("file", "the report's plan"))
     summary = {**meta, "verdict": verdict.verdict.value, "verdict_cause": verdict.cause,
                "verdict_meaning": MEANING, "overall_pass": verdict.passed,
                "knocks_done": verdict.done, "knocks_planned": verdict.planned,
@@ -353,6 +384,8 @@ background:{'#e8f5ec' if verdict.passed else '#fbeaea'}}}
 </style></head><body>
 <h1>prvbench report: model vs measurement {_badge(verdict.verdict)}</h1>
 <p class="verdict">{html.escape(verdict.line())}</p>
+{f'<p class="tolerance-note fail">{html.escape(meta["tolerances_note"])}</p>'
+ if meta["tolerances_note"] else ''}
 <p class="meaning">{html.escape(MEANING)}</p>
 <p>{summary['n_recordings']} recording(s), {summary['n_knocks_analysed']} knock(s) analysed,
 {len(case_ids)} case(s). Plan: {html.escape(str((meta['plan'] or {}).get('name', '-')))}.

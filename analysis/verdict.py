@@ -24,7 +24,7 @@ import math
 from dataclasses import asdict, dataclass
 from enum import StrEnum
 
-from analysis.feature_specs import UNITS
+from analysis.feature_specs import tolerance_unit
 
 
 class Verdict(StrEnum):
@@ -89,7 +89,7 @@ def tolerance_failures(checks: dict[str, dict]) -> list[str]:
     out = []
     for name, c in checks.items():
         if c.get("passed") is False:
-            unit = UNITS.get(name) or name.rsplit("_", 1)[-1]   # rmse_<signal>: its unit
+            unit = tolerance_unit(name)
             err = c.get("error", c.get("value"))
             line = (f"{name} {'error ' if 'error' in c else ''}{_num(err)} exceeds "
                     f"{_num(c.get('tolerance'))} {unit}")

@@ -76,6 +76,8 @@ def run_report(args: argparse.Namespace) -> int:
           f"{len(s['problems'])} problems)")
     for p in s["problems"]:
         print(f"  problem: {Path(p['recording']).name}: {p['problem']}")
+    if s.get("tolerances_note"):
+        print(f"warning: {s['tolerances_note']}")
     done = f"{s['knocks_done']}/{s['knocks_planned']} knocks"
     print(f"verdict: {s['verdict']}: {done}" + (f"; {s['verdict_cause']}"
                                                  if s["verdict_cause"] else ""))

@@ -3,6 +3,7 @@ Dask; and the page as a person sees it, rendered in headless Chromium."""
 
 from __future__ import annotations
 
+import html
 import json
 import shutil
 import subprocess
@@ -129,8 +130,32 @@ def test_cli_report_folder(tmp_path, fig4_run):
     assert r.returncode == 0, r.stderr
     assert "12 knocks, 4 cases, 0 problems)" in r.stdout
     assert "verdict: PASS: 12/12 knocks" in r.stdout
+    assert "warning" not in r.stdout     # the run's own plan: nothing changed
     r = cli_in_process("report", str(tmp_path / "none"), "-o", str(tmp_path / "x"))
     assert r.returncode == 2 and "not found" in r.stderr
+
+
+def test_a_report_against_looser_tolerances_says_so(tmp_path, fig4_run):
+    """Re-judging a run against another plan's tolerances is allowed, but a PASS against
+    looser ones than the run was planned with is never silent."""
+    from bench.plan import load_plan
+
+    shipped = Path(load_plan("fig4").origin).read_text()
+    loose = tmp_path / "loose.toml"
+    assert "\nsettled_s = 0.01\n" in shipped and "\np2e_bar = 1.5\n" in shipped
+    loose.write_text(shipped.replace("\nsettled_s = 0.01\n", "\nsettled_s = 1.0\n")
+                     .replace("\np2e_bar = 1.5\n", "\np2e_bar = 1.0\n"))
+    r = cli_in_process("report", str(fig4_run.out_dir), "-o", str(tmp_path / "rep"),
+                       "--plan", str(loose))
+    note = ("warning: judged against the tolerances of loose.toml, not the run's plan: "
+            "settled_s 1 s (the run's plan: 0.01, looser); p2e_bar 1 bar (the run's plan: "
+            "1.5, tighter)")
+    assert note in r.stdout, r.stdout
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert {c["name"]: (c["planned"], c["applied"], c["looser"])
+            for c in s["tolerances_changed"]} == {"settled_s": (0.01, 1.0, True),
+                                                  "p2e_bar": (1.5, 1.0, False)}
+    assert html.escape(s["tolerances_note"]) in (tmp_path / "rep" / "index.html").read_text()
 
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
