@@ -29,6 +29,7 @@ class KnockAnalysis:
     path: str
     case_id: str = ""
     repetition: int = 0
+    run_uid: str = ""                  # which run recorded it ('' if the file does not say)
     case: dict = field(default_factory=dict)
     t_knock_s: float = math.nan
     features: dict = field(default_factory=dict)
@@ -139,6 +140,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         md = rec.metadata.get("prvbench.run", {})
         a.case_id = str(md.get("case_id", md.get("case_label", Path(path).stem)))
         a.repetition = int(md.get("repetition", 0) or 0)
+        a.run_uid = str(md.get("run_uid", "") or "")
         a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
         tol = dict(md.get("tolerances", {}) or {})
         a.recorded_tolerances = dict(tol)

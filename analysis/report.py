@@ -30,7 +30,7 @@ from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
 from analysis.pool import WorkerPool, frozen_heap
-from analysis.verdict import MEANING, Judgement, Verdict, judge, run_end
+from analysis.verdict import MEANING, Judgement, Verdict, judge, knock_judgements, run_end
 from prvbench.errors import PrvbenchError
 from prvbench.files import ensure_writable_dir
 from sim.paper import cross_case_figures, paper_note, paper_values
@@ -139,11 +139,24 @@ def _badge(v: Verdict | None) -> str:
 
 
 def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[str, int] | None:
-    if plan is not None:
-        return {c.id: c.repetitions for c in plan.cases}
+    """Knocks planned per case over every run the recordings come from (a folder may hold
+    several): each run's own plan (``plan`` if given, else run.json for its run, else
+    its recordings' metadata), summed, so one run's missing knock is never covered by
+    another run's. None: nothing says what was planned."""
+    runs: dict[str, dict[str, int]] = {}
+    for a in results:
+        if a.case_id and (a.run_uid not in runs or not runs[a.run_uid]):
+            runs[a.run_uid] = dict(a.planned)
     if record and isinstance(record.get("planned"), dict):
-        return {str(k): int(v) for k, v in record["planned"].items()}
-    return next((a.planned for a in results if a.planned), None)
+        runs[str(record.get("run_uid", ""))] = {str(k): int(v)
+                                               for k, v in record["planned"].items()}
+    if plan is not None:
+        runs = {uid: {c.id: c.repetitions for c in plan.cases} for uid in runs or [""]}
+    total: dict[str, int] = {}
+    for per_case in runs.values():
+        for cid, n in per_case.items():
+            total[cid] = total.get(cid, 0) + n
+    return total or None
 
 
 def tolerance_changes(applied: dict, results: list[KnockAnalysis]) -> list[dict]:
@@ -320,11 +333,12 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                "n_knocks_analysed": sum(len(v) for v in groups.values()),
                "cases": cases_json,
                "recordings": [{"path": a.path, "case_id": a.case_id,
-                               "repetition": a.repetition, "passed": a.judgement.passed,
-                               "verdict": a.judgement.verdict.value,
-                               "verdict_cause": a.judgement.cause,
+                               "repetition": a.repetition, "passed": j.passed,
+                               "verdict": j.verdict.value, "verdict_cause": j.cause,
                                "ended": (a.end or {}).get("status"),
-                               "problems": a.problems} for a in results],
+                               "problems": a.problems}
+                              for a, j in zip(results, knock_judgements(results),
+                                              strict=True)],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "events": events}
     preds = [{"recording": Path(a.path).name, "case_id": a.case_id,

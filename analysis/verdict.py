@@ -153,8 +153,25 @@ def run_end(status: str, cause: str = "") -> Judgement | None:
     return None if v is None else Judgement(v, cause or status)
 
 
-__all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "judge", "knock_verdict",
-           "run_end", "tolerance_failures", "worst"]
+__all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "judge",
+           "knock_judgements", "knock_verdict", "run_end", "tolerance_failures", "worst"]
+
+
+def knock_judgements(knocks: list) -> list[Judgement]:
+    """Each knock's judgement, in order; a second recording of the same knock (same run,
+    case and repetition: a copied file) counts for nothing and is a FAIL naming the
+    first, so a copy can never stand in for a knock that did not run."""
+    from pathlib import Path
+
+    first: dict[tuple, object] = {}
+    out = []
+    for k in knocks:
+        key = (getattr(k, "run_uid", ""), k.case_id, k.repetition)
+        orig = first.setdefault(key, k) if k.case_id else k
+        out.append(k.judgement if orig is k else Judgement(
+            Verdict.FAIL, f"{Path(k.path).name} is the same knock as "
+                          f"{Path(orig.path).name} (a copy): counted once", 0))
+    return out
 
 
 def judge(knocks: list, planned: dict[str, int] | None = None,
@@ -168,13 +185,14 @@ def judge(knocks: list, planned: dict[str, int] | None = None,
     by_case: dict[str, list] = {}
     for k in knocks:
         by_case.setdefault(k.case_id, []).append(k)
+    judged = {id(k): j for k, j in zip(knocks, knock_judgements(knocks), strict=True)}
     plan = dict(planned or {})
     for cid, ks in by_case.items():
         plan.setdefault(cid, len(ks))
     cases = {}
     for cid, reps in plan.items():
         # a recording that could not be read has no case: its cause names the file
-        parts = [(f"r{k.repetition}" if cid else "", k.judgement)
+        parts = [(f"r{k.repetition}" if cid else "", judged[id(k)])
                  for k in sorted(by_case.get(cid, []), key=lambda k: k.repetition)]
         done = sum(j.done for _, j in parts)
         if cid in refused:       # its knocks were not fired, and that is its verdict

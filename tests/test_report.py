@@ -106,6 +106,52 @@ def test_bad_inputs_are_reported_not_fatal(tmp_path, fig4_run):
         "truncated.mcap" in s["verdict_cause"], s["verdict_cause"]
 
 
+def test_a_copied_recording_never_stands_in_for_a_missing_knock(tmp_path, fig4_run):
+    folder = tmp_path / "run"
+    shutil.copytree(fig4_run.out_dir, folder, ignore=shutil.ignore_patterns("report"))
+    (folder / "fig4_V105_q10_r3.mcap").unlink()
+    shutil.copy(folder / "fig4_V105_q10_r1.mcap", folder / "fig4_V105_q10_r1 copy.mcap")
+    write_report([folder], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 11, 12)
+    assert s["verdict_cause"] == ("case V105_q10: 1 of 3 planned knocks of case V105_q10 "
+                                  "did not run"), s["verdict_cause"]
+    # which of the two is the copy cannot be told from the bytes: one of them is FAIL
+    pair = {Path(r["path"]).name: r for r in s["recordings"]
+            if Path(r["path"]).name.startswith("fig4_V105_q10_r1")}
+    assert sorted(r["verdict"] for r in pair.values()) == ["FAIL", "PASS"]
+    name, other = sorted(pair, key=lambda n: pair[n]["verdict"])
+    assert pair[name]["verdict_cause"] == f"{name} is the same knock as {other} (a copy): " \
+        "counted once"
+
+
+def test_each_run_in_a_folder_is_held_to_its_own_plan(tmp_path, fig4_run):
+    """Recordings of two runs in one folder: one run's missing knock is not covered by
+    the other's knocks of the same case."""
+    from dataclasses import replace
+
+    from bench.plan import load_plan
+
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=2),))
+    second = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "b",
+                 report=False, rrd=False, catalogue=False)
+    assert second.verdict.verdict.value == "PASS"
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for tag, r in (("a", fig4_run), ("b", second)):
+        for p in r.recordings:
+            shutil.copy(p, mixed / f"{tag}_{p.name}")
+    write_report([mixed], tmp_path / "all")
+    s = json.loads((tmp_path / "all" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("PASS", 14, 14)
+    (mixed / "b_fig4_V105_q10_r2.mcap").unlink()
+    write_report([mixed], tmp_path / "one_missing")
+    s = json.loads((tmp_path / "one_missing" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 13, 14)
+    assert "1 of 5 planned knocks of case V105_q10 did not run" in s["verdict_cause"]
+
+
 def test_parallel_and_dask_give_the_same_summary(tmp_path, fig4_run):
     from distributed import LocalCluster
 
