@@ -95,6 +95,29 @@ def clipped_signals(meas: dict, calibrations) -> list[str]:
     return out
 
 
+def twin_gaps(twin, meas, t_knock_s: float) -> str | None:
+    """What of the measured knock window the twin's trace of a signal does not cover (it
+    stopped, fell behind or lost samples), or None: judged on part of the knock, a
+    comparison could PASS what the rest would fail."""
+    if twin is None or meas is None or not len(meas):
+        return None
+    m0, m1 = float(meas.t_s[0]), float(meas.t_s[-1])
+    if not len(twin):
+        return f"no twin samples of {meas.name} in the knock window"
+    slack = 2.0 / twin.rate_hz
+    ts, idx = twin.t_s, twin.index
+    missing = [(m0, float(ts[0]))] if ts[0] > m0 + slack else []
+    missing += [(float(ts[i]), float(ts[i + 1])) for i in np.flatnonzero(np.diff(idx) > 1)]
+    if ts[-1] < m1 - slack:
+        missing.append((float(ts[-1]), m1))
+    if not missing:
+        return None
+    lost = sum(b - a for a, b in missing)
+    return (f"the twin's {meas.name} misses {1e3 * lost:.1f} ms of the {1e3 * (m1 - m0):.1f} "
+            f"ms knock window (first from t = {1e3 * (missing[0][0] - t_knock_s):+.1f} ms): "
+            "the comparison would judge part of the knock")
+
+
 def _overlap_mm(twin_md: dict) -> float:
     """The PRV overlap l0 (mm) that defines relief mode: from the twin parameters the
     recording carries, else the shipped parameter file."""
@@ -190,6 +213,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         if twin["p2v_bar"] is None or not len(twin["p2v_bar"]):
             a.problems.append("no twin signals in this recording: comparison skipped")
             return a
+        a.problems += [p for s in SIGNALS if (p := twin_gaps(twin[s], meas[s], tk))][:1]
         tw_rate = twin["p2v_bar"].rate_hz
         tt = twin["p2v_bar"].t_s - tk
         tx = twin["x_mm"].values if twin["x_mm"] is not None else None

@@ -1,11 +1,14 @@
-"""Helpers for recording tests: a known synthetic recording."""
+"""Helpers for recording tests: a known synthetic recording; a real one re-written with
+one thing changed."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+import recordings
 from recordings import Recorder
 
 RATE = 10_000.0
@@ -39,3 +42,32 @@ def write_synthetic(path: Path, flush_every_s: float = 0.25,
         rec.event("interlock_trip", 2.5, "p2V over-pressure", cause="p2v_bar", value=99.0)
         rec.loop_stats(2.0, chunk_period_s=0.01, proc_p99_s=0.001, dropped_samples=0)
     return path
+
+
+def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
+            keep: Callable | None = None, values: Callable | None = None) -> Path:
+    """``src`` written again through the Recorder, every channel, event and metadata as
+    recorded but: ``run_metadata`` (prvbench.run) if given; ``keep(key, channel)``: a
+    mask of the samples kept ('twin/p2v_bar', ...); ``values(key, channel)``: the samples
+    written. Gaps (a twin channel's, between knocks) stay gaps."""
+    with recordings.open(src) as rec:
+        md = rec.metadata
+        chans = rec.read_window(-1e9, 1e9)
+        events = rec.events
+    with Recorder(dst) as out:
+        out.metadata("prvbench.run", run_metadata or md["prvbench.run"])
+        out.metadata("prvbench.twin_parameters", md["prvbench.twin_parameters"])
+        for key, ch in chans.items():
+            h = out.add_channel(ch.name, ch.unit, ch.rate_hz, ch.source)
+            v = values(key, ch) if values is not None else ch.values
+            idx = ch.index
+            if keep is not None:
+                mask = keep(key, ch)
+                v, idx = v[mask], idx[mask]
+            for run in np.split(np.arange(len(v)), np.flatnonzero(np.diff(idx) != 1) + 1):
+                if len(run):
+                    out.write_block(h, int(idx[run[0]]), v[run])
+        for e in events:
+            out.event(e.kind, e.t_s, e.message, e.sample_index, **e.data)
+        out.metadata("prvbench.end", md["prvbench.end"])
+    return dst

@@ -1,6 +1,6 @@
-"""A reading at the end of its input range is not a measurement: a plan whose
-over-pressure limit the rig cannot read is refused, a transducer driven past its range
-trips the rig, and a recording whose signal clipped in the knock window is never PASS."""
+"""Data that cannot be judged is never PASS: a plan whose over-pressure limit the rig
+cannot read is refused, a transducer driven past its range trips the rig, a recording
+whose signal clipped in the knock window or whose twin covers only part of it is FAIL."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ from bench.plan import PlanError, load_plan
 from bench.run import run
 from drivers.calibration import RAIL_MARGIN_V, Calibration
 from drivers.config import load_rig_config
-from recordings import Recorder
 from tests.cli_helpers import cli_in_process
+from tests.recording_helpers import rewrite
 
 SHIPPED_RIG = Path(load_rig_config("sim").origin)
 
@@ -96,42 +96,29 @@ def one_knock(tmp_path_factory) -> Path:
     return r.recordings[0]
 
 
-def rewrite(src: Path, dst: Path, p2v_full_scale_bar: float, clip: bool) -> Path:
-    """``src`` with its p2V transducer declared as 0..``p2v_full_scale_bar`` (10 V) and,
-    if ``clip``, the measured p2V clipped at that full scale as the ADC would: every other
-    message and metadata as recorded."""
+def declared_p2v_full_scale(src: Path, dst: Path, full_scale_bar: float, clip: bool) -> Path:
+    """``src`` with its p2V transducer declared as 0..``full_scale_bar`` (at 10 V) and, if
+    ``clip``, the measured p2V clipped at that full scale as the ADC would."""
     with recordings.open(src) as rec:
-        md = rec.metadata
-        chans = rec.read_window(-1e9, 1e9)
-        events = rec.events
-    run_md = dict(md["prvbench.run"])
-    cal = dict(run_md["calibrations"]["p2v_bar"])
-    cal["coeffs"] = [0.0, p2v_full_scale_bar / 10.0]
+        run_md = dict(rec.metadata["prvbench.run"])
+    cal = {**run_md["calibrations"]["p2v_bar"], "coeffs": [0.0, full_scale_bar / 10.0]}
     run_md["calibrations"] = {**run_md["calibrations"], "p2v_bar": cal}
-    with Recorder(dst) as out:
-        out.metadata("prvbench.run", run_md)
-        out.metadata("prvbench.twin_parameters", md["prvbench.twin_parameters"])
-        for key, ch in chans.items():
-            h = out.add_channel(ch.name, ch.unit, ch.rate_hz, ch.source)
-            v = ch.values
-            if clip and key == "daq/p2v_bar":
-                v = np.minimum(v, p2v_full_scale_bar)
-            idx = ch.index                  # a twin channel has gaps: one block per run
-            for run_ in np.split(np.arange(len(v)), np.flatnonzero(np.diff(idx) != 1) + 1):
-                out.write_block(h, int(idx[run_[0]]), v[run_])
-        for e in events:
-            out.event(e.kind, e.t_s, e.message, e.sample_index, **e.data)
-        out.metadata("prvbench.end", md["prvbench.end"])
-    return dst
+
+    def clipped(key, ch):
+        return np.minimum(ch.values, full_scale_bar) if clip and key == "daq/p2v_bar" \
+            else ch.values
+    return rewrite(src, dst, run_metadata=run_md, values=clipped)
 
 
 def test_a_clipped_peak_is_never_pass(tmp_path, one_knock):
     with recordings.open(one_knock) as rec:
         peak = float(rec.read_window(-1e9, 1e9)["daq/p2v_bar"].values.max())
     full_scale = peak - 1.0           # 1 bar under the peak: inside the p2V,max tolerance
-    fine = analyse(rewrite(one_knock, tmp_path / "wide.mcap", 100.0, clip=False))
+    fine = analyse(declared_p2v_full_scale(one_knock, tmp_path / "wide.mcap", 100.0,
+                                           clip=False))
     assert fine.judgement.verdict is Verdict.PASS, fine.judgement.cause
-    cut = analyse(rewrite(one_knock, tmp_path / "clipped.mcap", full_scale, clip=True))
+    cut = analyse(declared_p2v_full_scale(one_knock, tmp_path / "clipped.mcap", full_scale,
+                                          clip=True))
     # the clipped peak is within the p2V,max tolerance of the twin ...
     assert cut.feature_errors["p2v_max_bar"]["passed"] is True
     # ... but it is the range's end, not the valve's peak: FAIL, saying why
@@ -139,3 +126,25 @@ def test_a_clipped_peak_is_never_pass(tmp_path, one_knock):
     assert j.verdict is Verdict.FAIL
     assert j.cause.startswith("p2v_bar clipped: ") and "at the top of its readable range" in \
         j.cause and "Dev1/ai1" in j.cause, j.cause
+
+
+@pytest.mark.parametrize("lost", ["end", "middle"])
+def test_a_twin_that_covers_part_of_the_knock_is_never_pass(tmp_path, one_knock, lost):
+    """The twin stopped 60 ms after the knock, or lost 80 ms in the middle: what it
+    covers matches the rig (that part alone PASSed before), the rest is not judged."""
+    with recordings.open(one_knock) as rec:
+        tk = next(e for e in rec.events if e.kind == "knock_detected").data["t_knock_s"]
+
+    def keep(key, ch):
+        if not key.startswith("twin/"):
+            return np.ones(len(ch), bool)
+        t = ch.t_s - tk
+        return t <= 0.06 if lost == "end" else ~((t > 0.02) & (t < 0.10))
+    a = analyse(rewrite(one_knock, tmp_path / "part.mcap", keep=keep))
+    assert a.feature_errors["p2v_max_bar"]["passed"] is True   # the peak is covered
+    j = a.judgement
+    assert j.verdict is Verdict.FAIL
+    assert j.cause.startswith("the twin's p1_bar misses ") and \
+        "the comparison would judge part of the knock" in j.cause, j.cause
+    whole = analyse(rewrite(one_knock, tmp_path / "whole.mcap"))
+    assert whole.judgement.verdict is Verdict.PASS, whole.judgement.cause
