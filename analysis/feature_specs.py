@@ -5,6 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# the knock window the features and the comparison are computed on (s around the
+# knock): a recording must cover it, so a plan captures at least its end after a knock
+KNOCK_WINDOW_S = (-0.02, 0.25)
+
 
 @dataclass(frozen=True)
 class FeatureSpec:

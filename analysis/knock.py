@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
-from analysis.feature_specs import COMPARED_SIGNALS
+from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S
 from analysis.features import knock_features
 from analysis.verdict import Judgement, knock_verdict
 from recordings import RecordingError
 from recordings import open as open_recording
 from recordings.envelope import envelope
 
-WINDOW = (-0.02, 0.25)          # s around the knock
+WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
 PLOT_POINTS_PER_S = 4000.0  # 2000 min/max bins per second: 0.5 ms, finer than the figures
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
@@ -93,6 +93,19 @@ def clipped_signals(meas: dict, calibrations) -> list[str]:
                        f"{RAIL_MARGIN_V:g} V of its range's end): its peak and features "
                        "are the range's end, not the valve's")
     return out
+
+
+def window_gap(meas, t_knock_s: float) -> str | None:
+    """Where the measurement does not cover the knock window (a capture shorter than the
+    window, a recording cut short), or None: the final pressure and the settling time
+    are defined on the whole window, and on less they are other quantities."""
+    slack = 2.0 / meas.rate_hz
+    t0, t1 = float(meas.t_s[0]) - t_knock_s, float(meas.t_s[-1]) - t_knock_s
+    if t0 <= WINDOW[0] + slack and t1 >= WINDOW[1] - slack:
+        return None
+    return (f"the recording covers t = {1e3 * t0:+.1f} .. {1e3 * t1:+.1f} ms around the knock, "
+            f"not the knock window ({1e3 * WINDOW[0]:+.0f} .. {1e3 * WINDOW[1]:+.0f} ms): "
+            "the final pressure and the settling time cannot be measured on it")
 
 
 def twin_gaps(twin, meas, t_knock_s: float) -> str | None:
@@ -195,6 +208,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         if meas["p2v_bar"] is None or meas["p1_bar"] is None or not len(meas["p2v_bar"]):
             a.problems.append("no measured p1/p2V channels in the knock window")
             return a
+        a.problems += [p for p in [window_gap(meas["p2v_bar"], tk)] if p]
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz

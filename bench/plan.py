@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from analysis.feature_specs import TOLERANCE_NAMES, UNITS
+from analysis.feature_specs import KNOCK_WINDOW_S, TOLERANCE_NAMES, UNITS
 from prvbench.errors import PrvbenchError
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Text, integer, number, schema, validate
@@ -191,6 +191,14 @@ def parse_plan(data: Any, origin: str) -> Plan:
     validated, errors = _cases(data, defaults, origin)
     if errors:
         raise PlanError("\n".join(errors))
+    w = f.windows
+    if w.pre_trigger_s < -KNOCK_WINDOW_S[0] or w.post_trigger_s < KNOCK_WINDOW_S[1]:
+        key, got, need = (("pre_trigger_s", w.pre_trigger_s, -KNOCK_WINDOW_S[0])
+                          if w.pre_trigger_s < -KNOCK_WINDOW_S[0] else
+                          ("post_trigger_s", w.post_trigger_s, KNOCK_WINDOW_S[1]))
+        raise PlanError(f"{origin}: windows.{key}: {got:g} s is shorter than the knock "
+                        f"window the analysis measures on ({need:g} s): every knock's final "
+                        f"pressure and settling time would be unmeasurable")
     cases: list[PlanCase] = []
     for i, c in enumerate(validated):
         where = f"{origin}: cases[{i}]"

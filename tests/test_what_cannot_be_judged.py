@@ -148,3 +148,23 @@ def test_a_twin_that_covers_part_of_the_knock_is_never_pass(tmp_path, one_knock,
         "the comparison would judge part of the knock" in j.cause, j.cause
     whole = analyse(rewrite(one_knock, tmp_path / "whole.mcap"))
     assert whole.judgement.verdict is Verdict.PASS, whole.judgement.cause
+
+
+def test_a_capture_shorter_than_the_knock_window_is_refused_or_never_pass(tmp_path):
+    shipped = Path(load_plan().origin).read_text()
+    short = tmp_path / "short.toml"
+    assert "post_trigger_s = 0.25" in shipped
+    short.write_text(shipped.replace("post_trigger_s = 0.25", "post_trigger_s = 0.1"))
+    with pytest.raises(PlanError) as e:
+        load_plan(short)
+    assert str(e.value).startswith(f"{short}: windows.post_trigger_s: 0.1 s is shorter "
+                                   "than the knock window the analysis measures on (0.25 s)")
+    # a plan built in code (or a recording from elsewhere) is judged on what it covers
+    plan = load_plan()
+    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),),
+                   windows=replace(plan.windows, post_trigger_s=0.05, release_wait_s=0.05))
+    r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "o",
+            report=False, rrd=False, catalogue=False)
+    assert r.verdict.verdict is Verdict.FAIL, r.verdict.line()
+    assert "not the knock window (-20 .. +250 ms): the final pressure and the settling " \
+           "time cannot be measured on it" in r.verdict.cause, r.verdict.cause
