@@ -32,7 +32,7 @@ from analysis.knock import KnockAnalysis, analyse
 from analysis.pool import WorkerPool, frozen_heap
 from analysis.verdict import MEANING, Judgement, Verdict, judge, knock_judgements, run_end
 from prvbench.errors import PrvbenchError
-from prvbench.files import ensure_writable_dir
+from prvbench.files import ensure_writable_dir, written_then_renamed
 from sim.paper import cross_case_figures, paper_note, paper_values
 
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
@@ -211,6 +211,7 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 0,
 def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) -> Path:
     out = ensure_writable_dir(Path(out_dir))
     figs = ensure_writable_dir(out / "figures")
+    _clear_earlier_report(out, figs)
     paths = collect(sources)
     record = run_record(sources)
     tol = dict(plan.tolerances) if plan is not None else {}
@@ -368,7 +369,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         cat, serial, run_uid = history
         history_html, summary["history"] = history_section(cat, serial, run_uid, figs)
         summary["figures"] = [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))]
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
+    with written_then_renamed(out / "summary.json") as part:
+        part.write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
 
     case_rows = "".join(
         f"<tr><td>{html.escape(cid)}</td><td>{j.done}/{j.planned}</td><td>{_badge(j.verdict)}"
@@ -419,8 +421,19 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 {''.join(sections)}
 </body></html>"""
     index = out / "index.html"
-    index.write_text(page, encoding="utf-8")
+    with written_then_renamed(index) as part:
+        part.write_text(page, encoding="utf-8")
     return index
+
+
+def _clear_earlier_report(out: Path, figs: Path) -> None:
+    """An earlier report in ``out`` is removed before this one is written: if this one
+    fails or is stopped, no earlier verdict (summary.json, index.html) or figure is left
+    to be read as this one's."""
+    if not ((out / "summary.json").exists() or (out / "index.html").exists()):
+        return
+    for p in (out / "summary.json", out / "index.html", *figs.glob("*.png")):
+        p.unlink(missing_ok=True)
 
 
 def _cross_reference(name: str, sel: dict[str, list[KnockAnalysis]]) -> str:

@@ -231,3 +231,20 @@ def test_report_renders_in_headless_chromium(tmp_path, fig4_run):
     green = ((img[..., 1] > 100) & (img[..., 0] < 80) & (img[..., 2] < 100)).sum()
     assert green > 50                                     # the PASS verdict is rendered
     shutil.copy(shot, fig4_run.report.parent / "screenshot.png")
+
+
+def test_a_report_that_fails_leaves_no_earlier_verdict_behind(tmp_path, fig4_run, monkeypatch):
+    import analysis.report as report
+
+    out = tmp_path / "rep"
+    write_report(fig4_run.recordings, out)
+    assert json.loads((out / "summary.json").read_text())["verdict"] == "PASS"
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt       # Ctrl-C while the figures are drawn
+    monkeypatch.setattr(report, "case_figure", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        write_report(fig4_run.recordings[:3], out, workers=1)
+    assert not (out / "summary.json").exists() and not (out / "index.html").exists()
+    assert not list((out / "figures").glob("*.png"))
+    assert not list(out.glob("*.partial"))
