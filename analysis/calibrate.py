@@ -150,19 +150,44 @@ def load_target(path: str) -> Target:
         rec = open_recording(path)
     except RecordingError as e:
         raise CalibrationError(str(e)) from None
+    try:
+        return _target(rec, path)
+    finally:
+        rec.close()
+
+
+def _target(rec, path: str) -> Target:
+    from analysis.knock import clipped_signals, window_gap
+    from analysis.verdict import END_VERDICT, Verdict
+
     det = [e for e in rec.events if e.kind == "knock_detected"]
     if not det:
         raise CalibrationError(f"{path}: no knock_detected event: not a bench knock recording")
     tk = float(det[0].data.get("t_knock_s", det[0].t_s))
     md = rec.metadata.get("prvbench.run", {})
+    # only whole, unclipped knocks: a fit to a cut-off or clipped trace would bend the
+    # parameters to the range's end or to half a transient
+    end = rec.metadata.get("prvbench.end")
+    status = end.get("status") if isinstance(end, dict) else None
+    if status is None or END_VERDICT.get(status, Verdict.INCOMPLETE) is not None:
+        how = "has no end record" if status is None else \
+            f"ended early ({status}: {end.get('cause') or status})"
+        raise CalibrationError(f"{path}: the recording {how}: calibrate on whole knocks only")
     case = md.get("case", {})
+    missing = [f"daq/{name}" for name in SIGNALS if f"daq/{name}" not in rec.channels]
+    if missing:
+        raise CalibrationError(f"{path}: no measured channel {missing[0]}")
+    win = rec.read_window(tk + WINDOW[0], tk + WINDOW[1])
+    chans = {name: win.get(f"daq/{name}") for name in SIGNALS}
+    bad = clipped_signals(chans, md.get("calibrations"))
+    bad += [g for g in [window_gap(chans["p2v_bar"], tk, WINDOW, "the fit needs all of it")]
+            if g]
+    if bad:
+        raise CalibrationError(f"{path}: {bad[0]}")
     meas = {}
     t = None
     for name in SIGNALS:
-        key = f"daq/{name}"
-        if key not in rec.channels:
-            raise CalibrationError(f"{path}: no measured channel {key}")
-        ch = rec.channels[key]
+        ch = chans[name]
         # Every D-th sample on the DAQ's clock: interpolating between samples would
         # smooth the measurement and bias damping-like parameters.
         stride = max(1, round(ch.rate_hz / GRID_HZ))
@@ -175,7 +200,6 @@ def load_target(path: str) -> Target:
     c = Case(volume_cm3=case.get("volume_cm3"), q20_lpm=case.get("q20_lpm"),
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
-    rec.close()
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
                   rate, _transducers(md, str(path)))
 

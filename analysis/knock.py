@@ -95,17 +95,22 @@ def clipped_signals(meas: dict, calibrations) -> list[str]:
     return out
 
 
-def window_gap(meas, t_knock_s: float) -> str | None:
-    """Where the measurement does not cover the knock window (a capture shorter than the
-    window, a recording cut short), or None: the final pressure and the settling time
-    are defined on the whole window, and on less they are other quantities."""
+def window_gap(meas, t_knock_s: float, window: tuple[float, float] = WINDOW,
+               why: str = "the final pressure and the settling time cannot be measured on "
+                          "it") -> str | None:
+    """Where the measurement does not cover ``window`` around the knock (a capture
+    shorter than the window, a recording cut short), or None: the final pressure and the
+    settling time are defined on the whole window, and on less they are other quantities."""
+    if meas is None or not len(meas):
+        return f"no samples in the knock window ({1e3 * window[0]:+.0f} .. " \
+               f"{1e3 * window[1]:+.0f} ms)"
     slack = 2.0 / meas.rate_hz
     t0, t1 = float(meas.t_s[0]) - t_knock_s, float(meas.t_s[-1]) - t_knock_s
-    if t0 <= WINDOW[0] + slack and t1 >= WINDOW[1] - slack:
+    if t0 <= window[0] + slack and t1 >= window[1] - slack:
         return None
     return (f"the recording covers t = {1e3 * t0:+.1f} .. {1e3 * t1:+.1f} ms around the knock, "
-            f"not the knock window ({1e3 * WINDOW[0]:+.0f} .. {1e3 * WINDOW[1]:+.0f} ms): "
-            "the final pressure and the settling time cannot be measured on it")
+            f"not the knock window ({1e3 * window[0]:+.0f} .. {1e3 * window[1]:+.0f} ms): "
+            f"{why}")
 
 
 def twin_gaps(twin, meas, t_knock_s: float) -> str | None:

@@ -45,9 +45,11 @@ def write_synthetic(path: Path, flush_every_s: float = 0.25,
 
 
 def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
-            keep: Callable | None = None, values: Callable | None = None) -> Path:
+            end_metadata: dict | None = None, keep: Callable | None = None,
+            values: Callable | None = None) -> Path:
     """``src`` written again through the Recorder, every channel, event and metadata as
-    recorded but: ``run_metadata`` (prvbench.run) if given; ``keep(key, channel)``: a
+    recorded but: ``run_metadata`` (prvbench.run) and ``end_metadata`` (prvbench.end) if
+    given; ``keep(key, channel)``: a
     mask of the samples kept ('twin/p2v_bar', ...); ``values(key, channel)``: the samples
     written. Gaps (a twin channel's, between knocks) stay gaps."""
     with recordings.open(src) as rec:
@@ -69,5 +71,5 @@ def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
                     out.write_block(h, int(idx[run[0]]), v[run])
         for e in events:
             out.event(e.kind, e.t_s, e.message, e.sample_index, **e.data)
-        out.metadata("prvbench.end", md["prvbench.end"])
+        out.metadata("prvbench.end", end_metadata or md["prvbench.end"])
     return dst

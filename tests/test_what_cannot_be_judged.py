@@ -168,3 +168,19 @@ def test_a_capture_shorter_than_the_knock_window_is_refused_or_never_pass(tmp_pa
     assert r.verdict.verdict is Verdict.FAIL, r.verdict.line()
     assert "not the knock window (-20 .. +250 ms): the final pressure and the settling " \
            "time cannot be measured on it" in r.verdict.cause, r.verdict.cause
+
+
+def test_calibration_refuses_what_the_report_would_not_judge(tmp_path, one_knock):
+    from analysis.calibrate import CalibrationError, load_target
+
+    load_target(str(one_knock))                      # a whole, unclipped knock
+    with recordings.open(one_knock) as rec:
+        peak = float(rec.read_window(-1e9, 1e9)["daq/p2v_bar"].values.max())
+    clipped = declared_p2v_full_scale(one_knock, tmp_path / "clipped.mcap", peak - 1.0, True)
+    with pytest.raises(CalibrationError, match=r"clipped\.mcap: p2v_bar clipped: "):
+        load_target(str(clipped))
+    tripped = rewrite(one_knock, tmp_path / "tripped.mcap", end_metadata={
+        "status": "interlock", "cause": "over-pressure: p2v_bar = 91.0 bar"})
+    with pytest.raises(CalibrationError, match=r"tripped\.mcap: the recording ended early "
+                                               r"\(interlock: over-pressure"):
+        load_target(str(tripped))
