@@ -184,3 +184,21 @@ def test_calibration_refuses_what_the_report_would_not_judge(tmp_path, one_knock
     with pytest.raises(CalibrationError, match=r"tripped\.mcap: the recording ended early "
                                                r"\(interlock: over-pressure"):
         load_target(str(tripped))
+
+
+def test_the_catalogue_keeps_a_clipped_knocks_verdict_not_its_features(tmp_path, one_knock):
+    from analysis.catalogue import Catalogue
+
+    with recordings.open(one_knock) as rec:
+        peak = float(rec.read_window(-1e9, 1e9)["daq/p2v_bar"].values.max())
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    declared_p2v_full_scale(one_knock, folder / "clipped.mcap", peak - 1.0, True)
+    declared_p2v_full_scale(one_knock, folder / "whole.mcap", 100.0, False)
+    with Catalogue(f"sqlite:///{tmp_path / 'cat.sqlite'}") as cat:
+        assert cat.ingest([folder]) == (2, 0)
+        rows = {Path(r["recording_path"]).name: r for r in cat.knocks("R900-0001")}
+    assert rows["clipped.mcap"]["verdict"] == "FAIL"
+    assert rows["clipped.mcap"]["p2v_max_bar"] is None        # not a measurement
+    assert rows["whole.mcap"]["verdict"] == "PASS"
+    assert rows["whole.mcap"]["p2v_max_bar"] == pytest.approx(peak, abs=0.5)

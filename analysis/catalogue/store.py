@@ -232,7 +232,9 @@ class Catalogue:
     def add_knock(self, run_id: int, analysis, started: float | None = None,
                   valve_serial: str = "", digest: str | None = None) -> bool:
         """One analysed recording (analysis.knock.KnockAnalysis); False if its content
-        is already in the catalogue."""
+        is already in the catalogue. A knock with a problem (a clipped signal, a window or
+        twin trace cut short, ...) keeps its verdict and cause but not its features: they
+        are not measurements, and drift and history must not read them as such."""
         from analysis.catalogue.schema import events, features, knocks
 
         digest = digest or file_hash(analysis.path)
@@ -259,7 +261,7 @@ class Catalogue:
                              "measured": _num(pred.get("measured_p2v_max_bar")),
                              "twin": _num(pred.get("predicted_p2v_max_bar")),
                              "error": _num(pred.get("error_bar"))})
-            if rows:
+            if rows and not analysis.problems:
                 conn.execute(features.insert(), rows)
             ev = [{"run_id": run_id, "knock_id": kid, "kind": e["kind"],
                    "t_s": _num(e.get("t_s")), "message": e.get("message", "")}
