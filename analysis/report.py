@@ -141,12 +141,17 @@ def _badge(v: Verdict | None) -> str:
 def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[str, int] | None:
     """Knocks planned per case over every run the recordings come from (a folder may hold
     several): each run's own plan (``plan`` if given, else run.json for its run, else
-    its recordings' metadata), summed, so one run's missing knock is never covered by
-    another run's. None: nothing says what was planned."""
+    its recordings' metadata; a run that does not say: the knocks it recorded), summed,
+    so one run's missing knock is never covered by another run's. None: no run."""
     runs: dict[str, dict[str, int]] = {}
+    present: dict[str, dict[str, set[int]]] = {}     # distinct repetitions recorded
     for a in results:
-        if a.case_id and (a.run_uid not in runs or not runs[a.run_uid]):
-            runs[a.run_uid] = dict(a.planned)
+        if a.case_id:
+            if not runs.get(a.run_uid):
+                runs[a.run_uid] = dict(a.planned)
+            present.setdefault(a.run_uid, {}).setdefault(a.case_id, set()).add(a.repetition)
+    runs = {uid: planned or {cid: len(reps) for cid, reps in present[uid].items()}
+            for uid, planned in runs.items()}
     if record and isinstance(record.get("planned"), dict):
         runs[str(record.get("run_uid", ""))] = {str(k): int(v)
                                                for k, v in record["planned"].items()}

@@ -4,6 +4,7 @@ whose signal clipped in the knock window or whose twin covers only part of it is
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -202,3 +203,25 @@ def test_the_catalogue_keeps_a_clipped_knocks_verdict_not_its_features(tmp_path,
     assert rows["clipped.mcap"]["p2v_max_bar"] is None        # not a measurement
     assert rows["whole.mcap"]["verdict"] == "PASS"
     assert rows["whole.mcap"]["p2v_max_bar"] == pytest.approx(peak, abs=0.5)
+
+
+def test_a_run_that_does_not_say_what_it_planned_never_fills_another_runs_gap(
+        tmp_path, one_knock):
+    from analysis.report import write_report
+
+    with recordings.open(one_knock) as rec:
+        md = dict(rec.metadata["prvbench.run"])
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    # run A planned two knocks of the case and recorded one; run B (an older recording
+    # without planned_cases) recorded the case's second repetition
+    rewrite(one_knock, folder / "a_r1.mcap", run_metadata={
+        **md, "run_uid": "A", "planned_cases": {"V105_q10": 2}, "planned_knocks": 2})
+    b = {k: v for k, v in md.items() if k not in ("planned_cases", "planned_knocks")}
+    rewrite(one_knock, folder / "b_r2.mcap", run_metadata={**b, "run_uid": "B",
+                                                           "repetition": 2})
+    write_report([folder], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 2, 3)
+    assert s["verdict_cause"] == "case V105_q10: 1 of 3 planned knocks of case V105_q10 " \
+                                 "did not run"
