@@ -3,6 +3,7 @@ comparison. Problems (no knock, truncated file, no twin) become messages, not cr
 
 from __future__ import annotations
 
+import datetime as dt
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,7 @@ class KnockAnalysis:
     tolerances: dict[str, float] = field(default_factory=dict)  # those applied
     recorded_tolerances: dict = field(default_factory=dict)   # the run's plan's
     prediction: dict = field(default_factory=dict)  # the twin's, before the knock
+    source: dict = field(default_factory=dict)   # the run: rig, backend, valve, operator
 
     @property
     def ok(self) -> bool:
@@ -62,6 +64,26 @@ class KnockAnalysis:
         flags = [v["passed"] for v in (*self.feature_errors.values(), *self.checks.values())
                  if v.get("passed") is not None]
         return None if not flags else all(flags)
+
+
+def data_source(md: dict, start_time_ns: int = 0) -> dict:
+    """What made a recording, from its metadata: the run, the rig and its backend (and
+    what its data are: simulated, replayed or measured), the valve, the operator."""
+    from drivers.backends import BACKENDS, UNKNOWN_SOURCE
+
+    backend = str(md.get("backend") or "")
+    entry = BACKENDS.get(backend)
+    valve = md.get("valve") if isinstance(md.get("valve"), dict) else {}
+    started = (dt.datetime.fromtimestamp(start_time_ns / 1e9, dt.UTC)
+               .isoformat(timespec="seconds") if start_time_ns else None)
+    return {"run_uid": str(md.get("run_uid") or ""), "rig": str(md.get("rig") or ""),
+            "backend": backend or None,
+            "data_source": entry.data_source if entry else UNKNOWN_SOURCE,
+            "measures_a_valve": bool(entry and entry.measures_a_valve),
+            "replay_file": md.get("replay_file"),
+            "valve_serial": str(valve.get("serial") or ""),
+            "valve_type": str(valve.get("type") or ""),
+            "operator": str(md.get("operator") or ""), "started": started}
 
 
 def clipped_signals(meas: dict, calibrations) -> list[str]:
@@ -182,6 +204,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.case_id = str(md.get("case_id", md.get("case_label", Path(path).stem)))
         a.repetition = int(md.get("repetition", 0) or 0)
         a.run_uid = str(md.get("run_uid", "") or "")
+        a.source = data_source(md, rec.start_time_ns)
         a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
         tol = dict(md.get("tolerances", {}) or {})
         a.recorded_tolerances = dict(tol)

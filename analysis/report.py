@@ -164,6 +164,26 @@ def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[st
     return total or None
 
 
+def data_sources(results: list[KnockAnalysis]) -> list[dict]:
+    """One entry per run the recordings come from (what made them, see
+    :func:`analysis.knock.data_source`), in the order first met."""
+    out: dict[str, dict] = {}
+    for a in results:
+        if a.source and a.case_id:
+            out.setdefault(a.source["run_uid"], a.source)
+    return list(out.values())
+
+
+def source_line(src: dict) -> str:
+    """``rig (backend): what its data are; valve ...; run ...``, for the page and the CLI."""
+    what = src["data_source"] + (f" ({src['replay_file']})" if src.get("replay_file") else "")
+    valve = " ".join(v for v in (src["valve_serial"], f"({src['valve_type']})"
+                                 if src["valve_type"] else "") if v) or "not named"
+    return (f"{src['rig'] or 'rig not named'} ({src['backend'] or 'backend not named'}): "
+            f"{what}; valve {valve}; run {src['run_uid'] or '-'}, operator "
+            f"{src['operator'] or '-'}, started {src['started'] or '-'}")
+
+
 def tolerance_changes(applied: dict, results: list[KnockAnalysis]) -> list[dict]:
     """Each tolerance the report applies that differs from the one a recording was
     planned with (a plan given to the report): against a looser one a PASS is the
@@ -328,6 +348,11 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             "plan": None if plan is None else {"name": plan.name, "file": Path(plan.origin).name},
             "twin_parameters": twin_sets, "calibration": _calibration_summary(),
             "tolerances": tol}
+    sources = data_sources(results)
+    meta["data"] = sources
+    # the verdict is about a valve only if every run measured one (not simulated, not
+    # a replay, not a recording that does not say)
+    meta["measures_a_valve"] = bool(sources) and all(x["measures_a_valve"] for x in sources)
     changes = tolerance_changes(tol, results)
     meta["tolerances_changed"] = changes
     meta["tolerances_note"] = tolerance_note(
@@ -377,6 +402,12 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     with written_then_renamed(out / "summary.json") as part:
         part.write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
 
+    source_html = "".join(f"<p class=\"source\">Data: {html.escape(source_line(x))}</p>"
+                          for x in sources)
+    if not meta["measures_a_valve"]:
+        source_html += ("<p class=\"source-note fail\">Not a measurement of a valve (a "
+                        "simulated rig, a replay or an unknown source): this verdict is "
+                        "about the software and the twin, not a valve's acceptance.</p>")
     case_rows = "".join(
         f"<tr><td>{html.escape(cid)}</td><td>{j.done}/{j.planned}</td><td>{_badge(j.verdict)}"
         f"</td><td>{html.escape(j.cause) or '&ndash;'}</td></tr>"
@@ -408,6 +439,7 @@ background:{'#e8f5ec' if verdict.passed else '#fbeaea'}}}
 {f'<p class="tolerance-note fail">{html.escape(meta["tolerances_note"])}</p>'
  if meta["tolerances_note"] else ''}
 <p class="meaning">{html.escape(MEANING)}</p>
+{source_html}
 <p>{summary['n_recordings']} recording(s), {summary['n_knocks_analysed']} knock(s) analysed,
 {len(case_ids)} case(s). Plan: {html.escape(str((meta['plan'] or {}).get('name', '-')))}.
 Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])}.</p>

@@ -76,6 +76,15 @@ def run_report(args: argparse.Namespace) -> int:
           f"{len(s['problems'])} problems)")
     for p in s["problems"]:
         print(f"  problem: {Path(p['recording']).name}: {p['problem']}")
+    from analysis.report import source_line
+
+    for src in s["data"][:3]:
+        print(f"data: {source_line(src)}")
+    if len(s["data"]) > 3:
+        print(f"data: ... and {len(s['data']) - 3} more runs (summary.json: data)")
+    if not s["measures_a_valve"]:
+        print("note: not a measurement of a valve (simulated, replayed or unknown "
+              "source): this verdict is about the software and the twin")
     if s.get("tolerances_note"):
         print(f"warning: {s['tolerances_note']}")
     done = f"{s['knocks_done']}/{s['knocks_planned']} knocks"

@@ -434,6 +434,7 @@ class CaseRun:
             "kind": "bench", "plan": self.plan.name, "plan_file": self.plan.origin,
             "case": asdict(self.pcase), "case_id": self.pcase.id, "repetition": rep,
             "rig": self.rig.name, "rig_file": self.rig.origin, "backend": self.rig.backend,
+            "replay_file": str(self.rig.replay_file) if self.rig.replay_file else None,
             "rate_hz": self.daq.rate_hz, "chunk_s": self.rig.chunk_s,
             "product": self.rig.product,
             "windows": asdict(self.plan.windows), "steady_state": asdict(self.plan.steady),

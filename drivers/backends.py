@@ -15,6 +15,9 @@ class BackendEntry:
     target: str          # "module:Class"
     description: str
     physical: bool = True    # a real rig: its operator steps need a person, no --speed
+    # what a recording made on this backend is, as a report states it beside its verdict
+    data_source: str = "measured on the bench"
+    measures_a_valve: bool = True   # its verdict is about a valve, not the software
 
     def load(self) -> type:
         mod, cls = self.target.split(":")
@@ -23,11 +26,17 @@ class BackendEntry:
 
 BACKENDS: dict[str, BackendEntry] = {
     "sim": BackendEntry("drivers.sim_rig:SimRigBackend",
-                        "simulated Fig.2 rig (the twin behind an NI-style DAQ)", physical=False),
+                        "simulated Fig.2 rig (the twin behind an NI-style DAQ)", physical=False,
+                        data_source="simulated rig: a model of the bench, not a measurement "
+                                    "of a valve", measures_a_valve=False),
     "nidaqmx": BackendEntry("drivers.nidaqmx_backend:NidaqmxBackend",
-                            "NI hardware through NI-DAQmx (extra `ni`)"),
+                            "NI hardware through NI-DAQmx (extra `ni`)",
+                            data_source="measured on the bench (NI hardware)"),
     "replay": BackendEntry("drivers.replay:ReplayBackend",
-                           "a recording played back through the DAQ interface"),
+                           "a recording played back through the DAQ interface",
+                           data_source="a replay of an earlier recording: its data again, "
+                                       "not a new test of a valve", measures_a_valve=False),
 }
+UNKNOWN_SOURCE = "unknown: the recording does not say which rig made it"
 
-__all__ = ["BACKENDS", "BackendEntry"]
+__all__ = ["BACKENDS", "UNKNOWN_SOURCE", "BackendEntry"]

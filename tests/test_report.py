@@ -248,3 +248,41 @@ def test_a_report_that_fails_leaves_no_earlier_verdict_behind(tmp_path, fig4_run
     assert not (out / "summary.json").exists() and not (out / "index.html").exists()
     assert not list((out / "figures").glob("*.png"))
     assert not list(out.glob("*.partial"))
+
+
+def test_the_report_says_what_made_its_data(tmp_path, fig4_run):
+    """A PASS on the simulated rig or a replay is about the software and the twin: the
+    report says which rig, backend and valve made the data, and when it is not a
+    measurement of a valve."""
+    import recordings
+    from tests.recording_helpers import rewrite
+
+    s = json.loads((fig4_run.report.parent / "summary.json").read_text())
+    assert s["verdict"] == "PASS" and s["measures_a_valve"] is False
+    [src] = s["data"]
+    assert (src["backend"], src["rig"], src["valve_serial"], src["run_uid"]) == (
+        "sim", "Fig.2 bench, simulated", "R900-0001", fig4_run.run_uid)
+    assert src["data_source"].startswith("simulated rig: ") and src["started"]
+    page = fig4_run.report.read_text()
+    assert "Not a measurement of a valve" in page and "Data: Fig.2 bench, simulated (sim)" \
+        in page
+    one = fig4_run.recordings[0]
+    with recordings.open(one) as rec:
+        md = dict(rec.metadata["prvbench.run"])
+    for backend, extra, measured, says in (
+            ("nidaqmx", {}, True, "measured on the bench (NI hardware)"),
+            ("replay", {"replay_file": "/data/run7/fig4_V105_q10_r1.mcap"}, False,
+             "a replay of an earlier recording: its data again, not a new test of a valve "
+             "(/data/run7/fig4_V105_q10_r1.mcap)"),
+            (None, {}, False, "unknown: the recording does not say which rig made it")):
+        run_md = {**md, **extra, "backend": backend}
+        d = tmp_path / str(backend)
+        d.mkdir()
+        rewrite(one, d / one.name, run_metadata=run_md)
+        r = cli_in_process("report", str(d), "-o", str(d / "rep"))
+        s = json.loads((d / "rep" / "summary.json").read_text())
+        assert s["measures_a_valve"] is measured, backend
+        assert says in r.stdout, (backend, r.stdout)
+        assert ("note: not a measurement of a valve" in r.stdout) is not measured
+        assert ("Not a measurement of a valve" in (d / "rep" / "index.html").read_text()) \
+            is not measured
