@@ -22,8 +22,9 @@ def error(msg: str, code: int = EXIT_USAGE) -> int:
 
 
 def wide_console(min_width: int = 120) -> Console:
-    """A console wide enough for the tables even when piped (CI logs, notes)."""
-    return Console(width=max(Console().width, min_width))
+    """A console wide enough for the tables even when piped (CI logs, notes). Lines of
+    text are never broken (soft wrap): a log's verdict line is one line to grep."""
+    return Console(width=max(Console().width, min_width), soft_wrap=True)
 
 
 def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,

@@ -154,7 +154,7 @@ def run_cli(args: argparse.Namespace) -> int:
         console.print("[bold]outputs are in the safe state (knock released, dump open, "
                       "pump off)[/]")
     if res.catalogue:
-        console.print(f"catalogue: {res.catalogue} (valve {res.valve[0] or '-'})",
+        console.print(f"catalogue: {res.catalogue} (valve {res.catalogue_valve or '-'})",
                       highlight=False)
     colour = "green" if res.verdict.passed else "red"
     console.print(f"[bold {colour}]verdict: {res.verdict.line()}[/]", highlight=False)

@@ -68,6 +68,7 @@ class RunResult:
     valve: tuple[str, str] = ("", "")
     refused: dict[str, str] = field(default_factory=dict)   # case -> why
     catalogue: str | None = None      # where the run was catalogued (None: not)
+    catalogue_valve: str = ""         # the valve's serial there (sim:... when simulated)
 
     @property
     def exit_code(self) -> int:
@@ -169,9 +170,10 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         preflight(rig)
     auto = "yes (auto: --yes)" if yes else (
         None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
-    from analysis.catalogue import new_run_uid
+    from analysis.catalogue import catalogue_serial, new_run_uid
 
-    result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype))
+    result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype),
+                       catalogue_valve=catalogue_serial(serial, rig.backend))
     started = time.time()
     opened = _catalogue_start(catalogue, plan, rig, result, started)
     cat, run_id = opened if opened is not None else (None, 0)
@@ -210,7 +212,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
 
         result.report = write_report(result.recordings, out / "report", plan=plan,
                                      end=run_end(result.end_status, result.message),
-                                     history=(cat, serial, result.run_uid)
+                                     history=(cat, result.catalogue_valve, result.run_uid)
                                      if cat is not None and serial else None)
     if cat is not None:
         cat.close()
@@ -242,7 +244,7 @@ def _catalogue_start(url, plan: Plan, rig: RigConfig, result: RunResult, started
     try:
         cat = Catalogue(url or None)
         run_id = cat.start_run(RunInfo(
-            result.run_uid, plan.name, rig.name, getpass.getuser(), result.valve[0],
+            result.run_uid, plan.name, rig.name, getpass.getuser(), result.catalogue_valve,
             result.valve[1], version(), started, out_dir=str(result.out_dir),
             knocks_planned=plan.knocks()))
     except Exception as e:   # the catalogue is a copy: the files are the run
@@ -259,7 +261,7 @@ def _catalogue_finish(cat, run_id: int, result: RunResult, knocks: list,
 
     try:
         for a in knocks:
-            cat.add_knock(run_id, a, started, result.valve[0])
+            cat.add_knock(run_id, a, started, result.catalogue_valve)
         v = result.verdict
         cat.finish_run(run_id, RunInfo(result.run_uid, ended=time.time(),
                                        verdict=v.verdict.value, cause=v.cause,

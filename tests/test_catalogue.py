@@ -117,11 +117,13 @@ def test_a_run_writes_its_valve_runs_knocks_features_and_events(url, tmp_path):
         runs = cat.runs()
         assert len(runs) == 1 and runs[0]["status"] == "complete"
         assert runs[0]["verdict"] == r.verdict.verdict.value
-        assert runs[0]["valve_serial"] == "R900-0001" and runs[0]["knocks_done"] == 2
-        ks = cat.knocks("R900-0001")
+        # a simulated valve is filed apart: its knocks never join a real R900-0001's
+        assert runs[0]["valve_serial"] == "sim:R900-0001" and runs[0]["knocks_done"] == 2
+        assert r.catalogue_valve == "sim:R900-0001" and cat.knocks("R900-0001") == []
+        ks = cat.knocks("sim:R900-0001")
         assert len(ks) == 2 and all(k["p2v_max_bar"] > 40 for k in ks)
         valves = cat.valves()
-        assert valves[0]["serial"] == "R900-0001" and valves[0]["runs"] == 1
+        assert valves[0]["serial"] == "sim:R900-0001" and valves[0]["runs"] == 1
         assert valves[0]["valve_type"] == "NG6 3-way PRV"
     # ingesting the same recordings again adds nothing: a recording is its content hash
     rc = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
@@ -135,15 +137,15 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     r1 = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
     r2 = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
     assert "ingested 2 knock(s)" in r1.stdout and "ingested 0 knock(s)" in r2.stdout
-    j = json.loads(cli("catalogue", "knocks", "--valve", "V-7", "--json", "--catalogue",
+    j = json.loads(cli("catalogue", "knocks", "--valve", "sim:V-7", "--json", "--catalogue",
                        url).stdout)
     assert len(j) == 2 and {k["case_id"] for k in j} == {"V105_q10"}
-    csv = cli("catalogue", "runs", "--valve", "V-7", "--csv", "--catalogue", url).stdout
+    csv = cli("catalogue", "runs", "--valve", "sim:V-7", "--csv", "--catalogue", url).stdout
     assert csv.splitlines()[0].startswith("run_uid,started_utc,plan,valve_serial")
     assert len(csv.splitlines()) == 2
     v = json.loads(cli("catalogue", "valves", "--json", "--catalogue", url).stdout)
-    assert v[0]["serial"] == "V-7" and v[0]["drift"] == "no"
-    feats = cli("catalogue", "knocks", "--valve", "V-7", "--feature", "x_max_mm",
+    assert v[0]["serial"] == "sim:V-7" and v[0]["drift"] == "no"
+    feats = cli("catalogue", "knocks", "--valve", "sim:V-7", "--feature", "x_max_mm",
                 "--catalogue", url)
     assert feats.returncode == 0 and "x_max_mm" in feats.stdout
 
@@ -167,6 +169,30 @@ def test_a_catalogue_from_a_newer_prvbench_is_refused(sqlite_url):
 
 
 @pytest.mark.slow
+def test_only_a_rig_that_measures_a_valve_files_it_under_its_own_serial(tmp_path):
+    """The same serial on the simulated rig and on NI hardware: two valves in the
+    catalogue, so a simulated knock never enters the real valve's history or drift."""
+    import recordings
+    from analysis.catalogue import catalogue_serial
+    from tests.recording_helpers import rewrite
+
+    r = run(short_plan(1), sim(), tmp_path / "sim", report=False, rrd=False,
+            catalogue=False, valve=("R900-7", "NG6"))
+    [rec] = r.recordings
+    with recordings.open(rec) as f:
+        md = dict(f.metadata["prvbench.run"])
+    (tmp_path / "ni").mkdir()
+    rewrite(rec, tmp_path / "ni" / rec.name, run_metadata={**md, "backend": "nidaqmx",
+                                                            "run_uid": "on-the-bench"})
+    with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
+        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0)
+        assert [k["run_uid"] for k in cat.knocks("R900-7")] == ["on-the-bench"]
+        assert [k["run_uid"] for k in cat.knocks("sim:R900-7")] == [r.run_uid]
+    assert catalogue_serial("R900-7", "replay") == "replay:R900-7"
+    assert catalogue_serial("R900-7", None) == "R900-7"      # an older recording: as is
+    assert catalogue_serial("", "sim") == ""
+
+
 def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
     url = f"sqlite:///{tmp_path / 'shared.sqlite'}"
     procs = [subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "max",
@@ -180,13 +206,14 @@ def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
         # every knock ran: PASS (0) or FAIL (1), each valve judged on its own scatter;
         # never stopped (3) or refused (2)
         assert p.returncode in (0, 1), out + err
-        verdicts[f"P-{i}"] = re.search(r"^verdict: (PASS|FAIL)\b", out, re.M).group(1)
+        verdicts[f"sim:P-{i}"] = re.search(r"^verdict: (PASS|FAIL)\b", out, re.M).group(1)
+        assert f"(valve sim:P-{i})" in out
     with Catalogue(url) as cat:
         runs = cat.runs()
-        assert sorted(r["valve_serial"] for r in runs) == ["P-0", "P-1"]
+        assert sorted(r["valve_serial"] for r in runs) == ["sim:P-0", "sim:P-1"]
         assert all(r["status"] == "complete" and r["knocks_done"] == 12 for r in runs)
         assert {r["valve_serial"]: r["verdict"] for r in runs} == verdicts
-        assert len(cat.knocks("P-0")) == len(cat.knocks("P-1")) == 12
+        assert len(cat.knocks("sim:P-0")) == len(cat.knocks("sim:P-1")) == 12
 
 
 def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
@@ -237,7 +264,7 @@ def wear_catalogue(tmp_path_factory):
 @WEAR_GROUP
 def test_drift_flags_a_worn_valve_soon_after_the_change(wear_catalogue):
     with Catalogue(wear_catalogue) as cat:
-        signals, _charts = drift(cat, "WORN-1")
+        signals, _charts = drift(cat, "sim:WORN-1")
     assert signals, "the worn valve was not flagged"
     first = min(s.run_index for s in signals)
     assert 7 <= first <= 9                    # within 3 runs of the change (run 7)
@@ -248,8 +275,8 @@ def test_drift_flags_a_worn_valve_soon_after_the_change(wear_catalogue):
 @WEAR_GROUP
 def test_drift_does_not_flag_an_unchanged_valve(wear_catalogue):
     with Catalogue(wear_catalogue) as cat:
-        signals, charts = drift(cat, "STEADY-1")
-    steady = [k for k in charts if k[0] == "STEADY-1"]
+        signals, charts = drift(cat, "sim:STEADY-1")
+    steady = [k for k in charts if k[0] == "sim:STEADY-1"]
     assert len(steady) == 5 and not signals   # 5 charts x 15 tested runs: no false alarm
 
 
@@ -257,8 +284,8 @@ def test_drift_does_not_flag_an_unchanged_valve(wear_catalogue):
 @WEAR_GROUP
 def test_cli_drift_exits_1_and_names_the_run(wear_catalogue):
     r = cli("catalogue", "drift", "--catalogue", wear_catalogue)
-    assert r.returncode == 1 and "DRIFT WORN-1 V105_q10 p2v_max_bar" in r.stdout
+    assert r.returncode == 1 and "DRIFT sim:WORN-1 V105_q10 p2v_max_bar" in r.stdout
     assert "STEADY-1" not in r.stdout
     r = cli("catalogue", "valves", "--json", "--catalogue", wear_catalogue)
     flags = {v["serial"]: v["drift"] for v in json.loads(r.stdout)}
-    assert flags == {"WORN-1": "DRIFT", "STEADY-1": "no"}
+    assert flags == {"sim:WORN-1": "DRIFT", "sim:STEADY-1": "no"}

@@ -65,7 +65,7 @@ def test_the_prediction_error_is_kept_in_the_report_and_the_catalogue(refused):
     from analysis.catalogue import Catalogue
 
     with Catalogue(f"sqlite:///{refused.out_dir / 'cat.sqlite'}") as cat:
-        rows = cat.knocks(refused.valve[0], names=["prediction.p2v_max_bar"])
+        rows = cat.knocks(refused.catalogue_valve, names=["prediction.p2v_max_bar"])
     assert any(r["prediction.p2v_max_bar"] is not None for r in rows)
 
 

@@ -56,8 +56,8 @@ def test_run_ends_with_a_complete_report(fig4_run):
     # cases + Fig.4 + Fig.6 + the valve's history (the run was catalogued)
     assert page.count("data:image/png;base64,") == 4 + 2 + 1
     assert "fig4_volumes" in page and "fig6_flow" in page
-    assert '<section id="history"><h2>History of valve R900-0001</h2>' in page
-    assert s["history"]["valve"] == "R900-0001" and "V105_q10/p2v_max_bar" in \
+    assert '<section id="history"><h2>History of valve sim:R900-0001</h2>' in page
+    assert s["history"]["valve"] == "sim:R900-0001" and "V105_q10/p2v_max_bar" in \
         s["history"]["features"]
     assert "src=\"http" not in page and "<link" not in page   # self-contained
     figs = sorted(p.name for p in (index.parent / "figures").glob("*.png"))

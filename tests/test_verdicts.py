@@ -99,9 +99,11 @@ def test_cli_run_ends_with_the_verdict_line(tmp_path):
                         "--out", str(tmp_path / "out"), "--no-report"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 3, r.stdout + r.stderr
-    last = r.stdout.strip().splitlines()[-2:]
-    assert "verdict: INCOMPLETE: 1/12 knocks; interlock sensor_fault on p2v_bar" in \
-        " ".join(last)
+    # the verdict is the last line, whole (never broken at the console's width)
+    last = r.stdout.strip().splitlines()[-1]
+    assert last.startswith("verdict: INCOMPLETE: 1/12 knocks; interlock sensor_fault on "
+                           "p2v_bar") and last.endswith("what the transducer and range can "
+                                                        "read"), last
     # a log (not a terminal) gets one line per phase change, none skipped by the
     # terminal's redraw throttle, and no carriage returns or blanking runs of spaces
     assert "\r" not in r.stdout and not any(ln.startswith(" ") for ln in r.stdout.splitlines())

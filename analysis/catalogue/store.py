@@ -431,8 +431,9 @@ def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
     return RunInfo(
         run_uid=str(uid), plan=str(md.get("plan") or rec.get("plan", "")),
         rig=str(md.get("rig") or rec.get("rig", "")), operator=str(md.get("operator", "")),
-        valve_serial=str(valve.get("serial") or rec.get("valve", {}).get("serial", "")
-                         if isinstance(rec.get("valve", {}), dict) else ""),
+        valve_serial=catalogue_serial(
+            str(valve.get("serial") or rec.get("valve", {}).get("serial", "")
+                if isinstance(rec.get("valve", {}), dict) else ""), md.get("backend")),
         valve_type=str(valve.get("type", "")),
         software_version=str(md.get("software_version", "")),
         started=_num(rec.get("started")), ended=_num(rec.get("ended")),
@@ -441,9 +442,23 @@ def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
         or md.get("planned_knocks"), out_dir=str(Path(path).resolve().parent))
 
 
+def catalogue_serial(serial: str, backend: str | None) -> str:
+    """The serial a run's valve is catalogued under: a backend that does not measure a
+    valve (the simulated rig, a replay) files it as ``backend:serial`` (``sim:R900-0001``),
+    so its knocks never join a real valve's history or drift charts under the same
+    serial. A real rig's, or an unknown backend's (older recordings), is the serial."""
+    from drivers.backends import BACKENDS
+
+    entry = BACKENDS.get(backend or "")
+    if not serial or entry is None or entry.measures_a_valve or ":" in serial:
+        return serial
+    return f"{backend}:{serial}"
+
+
 def new_run_uid() -> str:
     return uuid.uuid4().hex
 
 
-__all__ = ["Catalogue", "CatalogueError", "RunInfo", "data_dir", "default_url", "file_hash",
+__all__ = ["Catalogue", "CatalogueError", "RunInfo", "catalogue_serial", "data_dir",
+           "default_url", "file_hash",
            "new_run_uid"]
