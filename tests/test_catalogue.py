@@ -191,6 +191,8 @@ def test_only_a_rig_that_measures_a_valve_files_it_under_its_own_serial(tmp_path
     assert catalogue_serial("R900-7", "replay") == "replay:R900-7"
     assert catalogue_serial("R900-7", None) == "R900-7"      # an older recording: as is
     assert catalogue_serial("", "sim") == ""
+    assert catalogue_serial("LAB:12", "sim") == "sim:LAB:12"   # a colon is no escape
+    assert catalogue_serial("sim:LAB:12", "sim") == "sim:LAB:12"
 
 
 def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):

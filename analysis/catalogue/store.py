@@ -450,7 +450,8 @@ def catalogue_serial(serial: str, backend: str | None) -> str:
     from drivers.backends import BACKENDS
 
     entry = BACKENDS.get(backend or "")
-    if not serial or entry is None or entry.measures_a_valve or ":" in serial:
+    if not serial or entry is None or entry.measures_a_valve or \
+            serial.startswith(f"{backend}:"):
         return serial
     return f"{backend}:{serial}"
 
@@ -460,5 +461,4 @@ def new_run_uid() -> str:
 
 
 __all__ = ["Catalogue", "CatalogueError", "RunInfo", "catalogue_serial", "data_dir",
-           "default_url", "file_hash",
-           "new_run_uid"]
+           "default_url", "file_hash", "new_run_uid"]
