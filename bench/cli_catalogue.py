@@ -86,6 +86,26 @@ def open_catalogue(url: str | None):
     return Catalogue(url)
 
 
+def known_valve(cat, serial: str | None) -> None:
+    """Refuse a ``--valve`` the catalogue does not hold, naming the closest ones: a
+    misspelt serial must not read as "no drift" (exit 0) or an empty table."""
+    import difflib
+
+    from analysis.catalogue import CatalogueError
+
+    if serial is None:
+        return
+    serials = [v["serial"] for v in cat.valves()]
+    if serial in serials:
+        return
+    near = [s for s in serials if s.split(":", 1)[-1] == serial] or \
+        difflib.get_close_matches(serial, serials, n=3, cutoff=0.6)
+    hint = f"; did you mean {', '.join(repr(n) for n in near)}?" if near else ""
+    listed = ", ".join(serials[:8]) + (" ..." if len(serials) > 8 else "") or "none"
+    raise CatalogueError(f"--valve {serial!r}: no such valve in {cat.display_url}{hint} "
+                         f"(valves: {listed})")
+
+
 def _emit(args, rows: list[dict], columns: list[str], title: str) -> None:
     if args.json:
         print(json.dumps(rows, indent=2, default=str))
@@ -134,6 +154,7 @@ def run_ingest(args) -> int:
 
 def run_runs(args) -> int:
     cat = open_catalogue(args.catalogue)
+    known_valve(cat, args.valve)
     rows = cat.runs(args.valve, args.since)
     for r in rows:
         r["started_utc"] = _when(r["started"])
@@ -148,6 +169,7 @@ def run_knocks(args) -> int:
 
     cat = open_catalogue(args.catalogue)
     names = args.feature or list(HEADLINE)
+    known_valve(cat, args.valve)
     rows = cat.knocks(args.valve, args.case, names)
     _emit(args, rows, ["run_uid", "case_id", "repetition", "verdict", *names],
           f"knocks of valve {args.valve}")
@@ -173,6 +195,7 @@ def run_drift(args) -> int:
     from analysis.catalogue.drift import drift
 
     cat = open_catalogue(args.catalogue)
+    known_valve(cat, args.valve)
     signals, charts = drift(cat, args.valve, args.baseline, args.population)
     rows = [s.__dict__ for s in signals]
     if args.json or args.csv:

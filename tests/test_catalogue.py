@@ -148,6 +148,13 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     feats = cli("catalogue", "knocks", "--valve", "sim:V-7", "--feature", "x_max_mm",
                 "--catalogue", url)
     assert feats.returncode == 0 and "x_max_mm" in feats.stdout
+    # a serial the catalogue does not hold is an error naming the closest, never an
+    # empty table or "no drift" (exit 0)
+    for action in ("drift", "knocks", "runs"):
+        r = cli("catalogue", action, "--valve", "V-7", "--catalogue", url)
+        assert r.returncode == 2, (action, r.stdout, r.stderr)
+        assert "--valve 'V-7': no such valve in" in r.stderr and \
+            "did you mean 'sim:V-7'?" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_where_honours_the_environment(tmp_path):
