@@ -185,7 +185,7 @@ def _unit_sample(method: str, d: int, n: int, seed: int) -> np.ndarray:
 
 
 def load_study(name_or_path: str | Path) -> Study:
-    p = shipped_or_path(name_or_path, "analysis", SHIPPED)
+    p = shipped_or_path(name_or_path, "analysis", SHIPPED, StudyError, "study")
     if p.is_dir():
         raise StudyError(f"{p}: is a folder; expected a study TOML or a shipped study "
                          f"({', '.join(SHIPPED)})")

@@ -227,7 +227,7 @@ def parse_plan(data: Any, origin: str) -> Plan:
 
 def load_plan(name_or_path: str | Path = "fig4") -> Plan:
     """A shipped plan by name ("fig4") or a plan TOML; raises :class:`PlanError`."""
-    p = shipped_or_path(name_or_path, "bench", SHIPPED)
+    p = shipped_or_path(name_or_path, "bench", SHIPPED, PlanError, "plan")
     if p.is_dir():
         raise PlanError(f"{p}: is a folder; expected a plan TOML or a shipped plan name "
                         f"({', '.join(SHIPPED)})")

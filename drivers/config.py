@@ -373,7 +373,7 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
 
 def load_rig_config(name_or_path: str | Path = "sim") -> RigConfig:
     """A shipped rig by name ("sim", "ni") or a TOML file; raises :class:`ConfigError`."""
-    p = shipped_or_path(name_or_path, "drivers", SHIPPED)
+    p = shipped_or_path(name_or_path, "drivers", SHIPPED, ConfigError, "rig")
     if p.is_dir():
         raise ConfigError(f"{p}: is a folder; expected a rig TOML or a shipped rig name "
                           f"({', '.join(SHIPPED)})")

@@ -13,11 +13,23 @@ from pathlib import Path
 from prvbench.errors import OutputError
 
 
-def shipped_or_path(name_or_path: str | Path, package: str, shipped: dict[str, str]) -> Path:
-    """A shipped file by short name (package data under ``data/``) or a user's path."""
+def shipped_or_path(name_or_path: str | Path, package: str, shipped: dict[str, str],
+                    error: type[Exception] | None = None, what: str = "file") -> Path:
+    """A shipped file by short name (package data under ``data/``) or a user's path. With
+    ``error``: a bare name (no folder, no suffix) that is neither is refused naming the
+    shipped ones (``fig5``: a misspelt plan, not a missing file called fig5)."""
     if isinstance(name_or_path, str) and name_or_path in shipped:
         return Path(str(resources.files(package) / "data" / shipped[name_or_path]))
-    return Path(name_or_path)
+    p = Path(name_or_path)
+    if error is not None and isinstance(name_or_path, str) and not p.exists() and \
+            p.name == name_or_path and not p.suffix:
+        import difflib
+
+        near = difflib.get_close_matches(name_or_path, list(shipped), n=1, cutoff=0.5)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise error(f"{name_or_path}: no shipped {what} of that name ({', '.join(shipped)}) "
+                    f"and no such file{hint}")
+    return p
 
 
 def read_toml(path: Path, error: type[Exception], what: str) -> dict:

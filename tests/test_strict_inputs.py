@@ -262,3 +262,22 @@ def test_a_misspelt_default_is_reported_once_not_per_case():
         parse_plan(edited(PLAN, lambda d: rename(d["defaults"], "repetitions",
                                                  "repetitionz")), "p.toml")
     assert str(e.value).count("repetitionz") == 1
+
+
+def test_a_misspelt_shipped_name_is_named_with_the_shipped_ones(tmp_path, monkeypatch):
+    from analysis.study import StudyError, load_study
+    from bench.plan import load_plan
+    from drivers.config import load_rig_config
+
+    monkeypatch.chdir(tmp_path)                 # no file of that name here
+    with pytest.raises(PlanError, match=r"^fig5: no shipped plan of that name \(fig4\) and "
+                                        r"no such file; did you mean 'fig4'\?$"):
+        load_plan("fig5")
+    with pytest.raises(ConfigError, match=r"^simm: no shipped rig of that name \(sim, ni\) "
+                                          r"and no such file; did you mean 'sim'\?$"):
+        load_rig_config("simm")
+    with pytest.raises(StudyError, match=r"^nonesuch: no shipped study of that name"):
+        load_study("nonesuch")
+    (tmp_path / "fig5").write_text("not toml [")     # a file of that name is read as one
+    with pytest.raises(PlanError, match=r"fig5: not valid TOML"):
+        load_plan("fig5")
