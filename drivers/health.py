@@ -39,6 +39,7 @@ class ChannelHealth:
         self.skip = set(skip)
         self._stuck_since: dict[str, float | None] = {}
         self._last_v: dict[str, float] = {}
+        self._railed_tail: dict[str, int] = {}   # railed samples ending the last chunk
 
     def check(self, chunk: Chunk) -> list[HealthFault]:
         out = []
@@ -48,7 +49,13 @@ class ChannelHealth:
                 continue
             v = chunk.volts[i, : chunk.n]
             rail = (v >= ch.max_v - RAIL_MARGIN_V) | (v <= ch.min_v + RAIL_MARGIN_V)
-            if int(rail.sum()) >= RAIL_SAMPLES:
+            # a run of railed samples across the chunk boundary counts as one: 3 + 3 is
+            # a rail of 6, whatever the chunking
+            tail = self._railed_tail.get(ch.name, 0)
+            head = int(np.argmin(rail)) if not rail.all() else len(rail)
+            self._railed_tail[ch.name] = (tail + len(rail) if rail.all() else
+                                          len(rail) - 1 - int(np.flatnonzero(~rail)[-1]))
+            if int(rail.sum()) >= RAIL_SAMPLES or (head and tail + head >= RAIL_SAMPLES):
                 out.append(HealthFault("open_wire", ch.name, float(t[np.argmax(rail)]),
                                        f"{ch.name} at the input rail ({v[rail][0]:+.2f} V): "
                                        "open wire, sensor supply lost, or a value beyond "

@@ -212,3 +212,32 @@ def test_noise_is_independent_per_case_and_per_run():
         b = two.read().volts[0].copy()
         c = again.read().volts[0].copy()
     assert not np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_a_rail_across_a_chunk_boundary_is_one_rail():
+    """3 railed samples at the end of a chunk and 3 at the start of the next: a rail of 6
+    (the threshold is 5), as it would be in one chunk; 3 and then 1 is not."""
+    from drivers.config import load_rig_config
+    from drivers.daq import Chunk
+    from drivers.health import RAIL_SAMPLES, ChannelHealth
+
+    cfg = load_rig_config("sim")
+    names = tuple(c.name for c in cfg.channels)
+    i = names.index("x_mm")
+    n = cfg.chunk_samples
+
+    def chunk(k: int, railed: slice) -> Chunk:
+        volts = np.zeros((len(names), n))
+        volts += np.random.default_rng(k).normal(0, 1e-3, volts.shape)
+        volts[i, railed] = cfg.channels[i].max_v
+        return Chunk(names, tuple(c.unit for c in cfg.channels), cfg.rate_hz, volts,
+                     volts.copy(), k * n, n)
+
+    assert RAIL_SAMPLES == 5
+    for second, tripped in ((slice(0, 3), True), (slice(0, 1), False)):
+        health = ChannelHealth(cfg)
+        first = health.check(chunk(0, slice(n - 3, n)))
+        then = health.check(chunk(1, second))
+        assert not [f for f in first if f.kind == "open_wire"]
+        assert bool([f for f in then if f.kind == "open_wire" and f.channel == "x_mm"]) \
+            is tripped, (second, then)
