@@ -47,7 +47,8 @@ def knock_time_s(recording: Recording) -> float | None:
 
 
 def recording_name(recording: Recording) -> str:
-    """'fig4 V105_q10 r1 valve R900-0001': what the viewer lists the recording as."""
+    """'fig4 V105_q10 r1 valve R900-0001 (sim)': what the viewer lists the recording as;
+    the backend in brackets, so a simulated or replayed knock is never read as a bench's."""
     run = recording.metadata.get("prvbench.run", {})
     parts = [str(run.get("plan") or ""), str(run.get("case_id") or run.get("case_label")
                                              or "")]
@@ -56,6 +57,8 @@ def recording_name(recording: Recording) -> str:
     serial = (run.get("valve") or {}).get("serial")
     if serial:
         parts.append(f"valve {serial}")
+    if run.get("backend"):
+        parts.append(f"({run['backend']})")
     name = " ".join(p for p in parts if p)
     return name or recording.path.stem
 

@@ -80,7 +80,7 @@ def test_replay_is_on_knock_time_named_and_opens_on_the_capture_window(tmp_path,
     run_md = rec.metadata["prvbench.run"]
     assert back.name == recording_name(rec)
     for part in (run_md["plan"], run_md["case_id"], f"r{run_md['repetition']}",
-                 run_md["valve"]["serial"]):
+                 run_md["valve"]["serial"], "(sim)"):        # a simulated knock says so
         assert part in back.name
     # every signal on both timelines; t_knock = acquisition time - the detected knock
     for key in rec.channels:
