@@ -30,7 +30,15 @@ from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
 from analysis.knock import KnockAnalysis, analyse
 from analysis.pool import WorkerPool, frozen_heap
-from analysis.verdict import MEANING, Judgement, Verdict, judge, knock_judgements, run_end
+from analysis.verdict import (
+    MEANING,
+    Judgement,
+    Verdict,
+    copies_of,
+    judge,
+    knock_judgements,
+    run_end,
+)
 from prvbench.errors import PrvbenchError
 from prvbench.files import ensure_writable_dir, written_then_renamed
 from sim.paper import cross_case_figures, paper_note, paper_values
@@ -251,12 +259,17 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     planned = _planned(plan, record, results)
     verdict, case_verdicts = judge(results, planned, end)
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
-    groups: dict[str, list[KnockAnalysis]] = {}
+    copies = {id(a): orig for a, orig in zip(results, copies_of(results), strict=True)
+              if orig is not None}
+    groups: dict[str, list[KnockAnalysis]] = {}   # a copy is not a repetition of its own
     for a in sorted(results, key=lambda a: (a.case_id, a.repetition)):
-        if a.features:
+        if a.features and id(a) not in copies:
             groups.setdefault(a.case_id, []).append(a)
     case_ids = list(dict.fromkeys([c for c in order if c in groups] + sorted(groups)))
     problems = [{"recording": a.path, "problem": p} for a in results for p in a.problems]
+    problems += [{"recording": a.path, "problem": f"the same knock as {Path(o.path).name} "
+                  "(a copy): counted once, left out of the case's features"}
+                 for a in results if (o := copies.get(id(a))) is not None]
     problems += [{"recording": a.path, "problem": f"ended early: {a.end.get('cause')}"}
                  for a in results if a.end and a.end.get("status") not in (None, "complete")]
     events = [{"recording": a.path, **e} for a in results for e in a.events

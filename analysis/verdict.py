@@ -153,25 +153,32 @@ def run_end(status: str, cause: str = "") -> Judgement | None:
     return None if v is None else Judgement(v, cause or status)
 
 
-__all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "judge",
+__all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "copies_of", "judge",
            "knock_judgements", "knock_verdict", "run_end", "tolerance_failures", "worst"]
 
 
-def knock_judgements(knocks: list) -> list[Judgement]:
-    """Each knock's judgement, in order; a second recording of the same knock (same run,
-    case and repetition: a copied file) counts for nothing and is a FAIL naming the
-    first, so a copy can never stand in for a knock that did not run."""
-    from pathlib import Path
-
+def copies_of(knocks: list) -> list:
+    """For each knock, the earlier recording of the same knock (same run, case and
+    repetition: a copied file), or None: one knock is one knock, however many files."""
     first: dict[tuple, object] = {}
     out = []
     for k in knocks:
         key = (getattr(k, "run_uid", ""), k.case_id, k.repetition)
         orig = first.setdefault(key, k) if k.case_id else k
-        out.append(k.judgement if orig is k else Judgement(
-            Verdict.FAIL, f"{Path(k.path).name} is the same knock as "
-                          f"{Path(orig.path).name} (a copy): counted once", 0))
+        out.append(None if orig is k else orig)
     return out
+
+
+def knock_judgements(knocks: list) -> list[Judgement]:
+    """Each knock's judgement, in order; a copy (:func:`copies_of`) counts for nothing
+    and is a FAIL naming the first, so it can never stand in for a knock that did not
+    run."""
+    from pathlib import Path
+
+    return [k.judgement if orig is None else Judgement(
+        Verdict.FAIL, f"{Path(k.path).name} is the same knock as {Path(orig.path).name} "
+                      "(a copy): counted once", 0)
+        for k, orig in zip(knocks, copies_of(knocks), strict=True)]
 
 
 def judge(knocks: list, planned: dict[str, int] | None = None,

@@ -123,6 +123,10 @@ def test_a_copied_recording_never_stands_in_for_a_missing_knock(tmp_path, fig4_r
     name, other = sorted(pair, key=lambda n: pair[n]["verdict"])
     assert pair[name]["verdict_cause"] == f"{name} is the same knock as {other} (a copy): " \
         "counted once"
+    # and it is not a repetition of its own in the case's features
+    assert s["n_knocks_analysed"] == 11 and s["cases"]["V105_q10"]["repetitions"] == 2
+    assert [p["problem"] for p in s["problems"] if p["recording"].endswith(name)] == [
+        f"the same knock as {other} (a copy): counted once, left out of the case's features"]
 
 
 def test_each_run_in_a_folder_is_held_to_its_own_plan(tmp_path, fig4_run):

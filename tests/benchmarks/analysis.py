@@ -6,7 +6,7 @@ report_seconds        prvbench report of the default plan's recordings in proces
                       knocks, 4 cases: analysis, 6 figures, HTML, summary.json)
 report_cli_seconds    the same from the command line (`prvbench report DIR -o OUT`,
                       default workers), start-up and imports included; goal < 2 s
-report_120_seconds_1  report of 120 recordings (the 12, ten times over) on 1 worker,
+report_120_seconds_1  report of 120 recordings (the plan run ten times) on 1 worker,
                       best of --repeat (5) (as every *_seconds_<w> figure here)
 report_120_seconds_2  ... on 2 workers
 workers2_speedup_120  report_120_seconds_1 / report_120_seconds_2; goal >= 1.6 (measured
@@ -98,8 +98,8 @@ def main() -> int:
                                         args.repeat)))
         return 0
     with tempfile.TemporaryDirectory() as tmp:
-        r = run(plan, load_rig_config("sim").with_sim(speed="max"), Path(tmp) / "rec",
-                report=False, rrd=False)
+        rig = load_rig_config("sim").with_sim(speed="max")
+        r = run(plan, rig, Path(tmp) / "rec", report=False, rrd=False, catalogue=False)
         t = time.perf_counter()
         write_report(r.recordings, Path(tmp) / "report", plan=plan, workers=args.workers)
         report_s = time.perf_counter() - t
@@ -112,11 +112,17 @@ def main() -> int:
             subprocess.run([*cli, str(Path(tmp) / f"cli{i}")], check=True,
                            capture_output=True)
             cli_s.append(time.perf_counter() - t)
+        # 120 distinct knocks: the plan run ten times (copies of one run's files would
+        # be one knock each to the report, counted and drawn once)
         many = Path(tmp) / "many"
         many.mkdir()
-        for i in range(10):
-            for rec in r.recordings:
-                shutil.copy(rec, many / f"{Path(rec).stem}_copy{i}.mcap")
+        for rec in r.recordings:
+            shutil.copy(rec, many / f"run0_{Path(rec).name}")
+        for i in range(1, 10):
+            ri = run(plan, rig, Path(tmp) / f"rec{i}", report=False, rrd=False,
+                     catalogue=False)
+            for rec in ri.recordings:
+                shutil.move(rec, many / f"run{i}_{Path(rec).name}")
         times: dict = {}
         for n_rec, src in ((12, r.recordings), (120, [many])):
             for w, dt in best_times(src, Path(tmp) / f"r{n_rec}", plan, args.repeat).items():

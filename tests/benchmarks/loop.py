@@ -72,7 +72,8 @@ def live_run(plan, rig, tmp: Path, viewer_idle: bool = False) -> dict:
                                preexec_fn=below_the_loop if viewer_idle else None)
         time.sleep(1.0)
         try:
-            r = run(plan, rig, tmp / "live", report=False, rrd=False, live=live)
+            r = run(plan, rig, tmp / "live", report=False, rrd=False, live=live,
+                    catalogue=False)
             t_end = time.monotonic()
             size, since = -1, time.monotonic()
             while time.monotonic() - since < 1.0:   # stable for 1 s: all received
