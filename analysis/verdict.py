@@ -158,13 +158,25 @@ __all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "copies_
 
 
 def copies_of(knocks: list) -> list:
-    """For each knock, the earlier recording of the same knock (same run, case and
-    repetition: a copied file), or None: one knock is one knock, however many files."""
+    """For each knock, the original recording of the same knock (same run, case and
+    repetition: a copied file) if this one is a copy, else None: one knock is one knock,
+    however many files. The original is the oldest file (a copy is written later), the
+    first in order among equals."""
+    import os
+
+    def age(k) -> float:
+        try:
+            return os.stat(k.path).st_mtime
+        except (OSError, TypeError, ValueError):
+            return float("inf")
+
     first: dict[tuple, object] = {}
+    for k in sorted((k for k in knocks if k.case_id), key=age):   # stable: order kept
+        first.setdefault((getattr(k, "run_uid", ""), k.case_id, k.repetition), k)
     out = []
     for k in knocks:
-        key = (getattr(k, "run_uid", ""), k.case_id, k.repetition)
-        orig = first.setdefault(key, k) if k.case_id else k
+        orig = first.get((getattr(k, "run_uid", ""), k.case_id, k.repetition), k) \
+            if k.case_id else k
         out.append(None if orig is k else orig)
     return out
 

@@ -116,11 +116,11 @@ def test_a_copied_recording_never_stands_in_for_a_missing_knock(tmp_path, fig4_r
     assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 11, 12)
     assert s["verdict_cause"] == ("case V105_q10: 1 of 3 planned knocks of case V105_q10 "
                                   "did not run"), s["verdict_cause"]
-    # which of the two is the copy cannot be told from the bytes: one of them is FAIL
+    # the copy is the newer file (its name sorts first here: the age decides, not it)
     pair = {Path(r["path"]).name: r for r in s["recordings"]
             if Path(r["path"]).name.startswith("fig4_V105_q10_r1")}
-    assert sorted(r["verdict"] for r in pair.values()) == ["FAIL", "PASS"]
-    name, other = sorted(pair, key=lambda n: pair[n]["verdict"])
+    name, other = "fig4_V105_q10_r1 copy.mcap", "fig4_V105_q10_r1.mcap"
+    assert (pair[name]["verdict"], pair[other]["verdict"]) == ("FAIL", "PASS")
     assert pair[name]["verdict_cause"] == f"{name} is the same knock as {other} (a copy): " \
         "counted once"
     # and it is not a repetition of its own in the case's features
