@@ -179,9 +179,8 @@ def _target(rec, path: str) -> Target:
         raise CalibrationError(f"{path}: no measured channel {missing[0]}")
     win = rec.read_window(tk + WINDOW[0], tk + WINDOW[1])
     chans = {name: win.get(f"daq/{name}") for name in SIGNALS}
-    bad = clipped_signals(chans, md.get("calibrations"))
-    bad += [g for g in [window_gap(chans["p2v_bar"], tk, WINDOW, "the fit needs all of it")]
-            if g]
+    gap = window_gap(chans["p2v_bar"], tk, WINDOW, "the fit needs all of it")
+    bad = clipped_signals(chans, md.get("calibrations")) + ([gap] if gap else [])
     if bad:
         raise CalibrationError(f"{path}: {bad[0]}")
     meas = {}

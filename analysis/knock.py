@@ -236,7 +236,8 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         if meas["p2v_bar"] is None or meas["p1_bar"] is None or not len(meas["p2v_bar"]):
             a.problems.append("no measured p1/p2V channels in the knock window")
             return a
-        a.problems += [p for p in [window_gap(meas["p2v_bar"], tk)] if p]
+        if gap := window_gap(meas["p2v_bar"], tk):
+            a.problems.append(gap)
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz
@@ -255,7 +256,10 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         if twin["p2v_bar"] is None or not len(twin["p2v_bar"]):
             a.problems.append("no twin signals in this recording: comparison skipped")
             return a
-        a.problems += [p for s in SIGNALS if (p := twin_gaps(twin[s], meas[s], tk))][:1]
+        # the twin's signals are written together: the first one with a gap says it
+        if gap := next(filter(None, (twin_gaps(twin[s], meas[s], tk) for s in SIGNALS)),
+                       None):
+            a.problems.append(gap)
         tw_rate = twin["p2v_bar"].rate_hz
         tt = twin["p2v_bar"].t_s - tk
         tx = twin["x_mm"].values if twin["x_mm"] is not None else None

@@ -257,9 +257,11 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     if end is None and record and isinstance(record.get("end"), dict):
         end = run_end(str(record["end"].get("status", "")), str(record["end"].get("cause", "")))
     planned = _planned(plan, record, results)
-    verdict, case_verdicts = judge(results, planned, end)
+    originals = copies_of(results)     # once: it reads every file's age
+    judged = knock_judgements(results, originals)
+    verdict, case_verdicts = judge(results, planned, end, judgements=judged)
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
-    copies = {id(a): orig for a, orig in zip(results, copies_of(results), strict=True)
+    copies = {id(a): orig for a, orig in zip(results, originals, strict=True)
               if orig is not None}
     groups: dict[str, list[KnockAnalysis]] = {}   # a copy is not a repetition of its own
     for a in sorted(results, key=lambda a: (a.case_id, a.repetition)):
@@ -381,8 +383,7 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                                "verdict": j.verdict.value, "verdict_cause": j.cause,
                                "ended": (a.end or {}).get("status"),
                                "problems": a.problems}
-                              for a, j in zip(results, knock_judgements(results),
-                                              strict=True)],
+                              for a, j in zip(results, judged, strict=True)],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "events": events}
     preds = [{"recording": Path(a.path).name, "case_id": a.case_id,

@@ -181,30 +181,34 @@ def copies_of(knocks: list) -> list:
     return out
 
 
-def knock_judgements(knocks: list) -> list[Judgement]:
-    """Each knock's judgement, in order; a copy (:func:`copies_of`) counts for nothing
-    and is a FAIL naming the first, so it can never stand in for a knock that did not
-    run."""
+def knock_judgements(knocks: list, copies: list | None = None) -> list[Judgement]:
+    """Each knock's judgement, in order; a copy (:func:`copies_of`, computed here unless
+    given) counts for nothing and is a FAIL naming the first, so it can never stand in
+    for a knock that did not run."""
     from pathlib import Path
 
+    copies = copies_of(knocks) if copies is None else copies
     return [k.judgement if orig is None else Judgement(
         Verdict.FAIL, f"{Path(k.path).name} is the same knock as {Path(orig.path).name} "
                       "(a copy): counted once", 0)
-        for k, orig in zip(knocks, copies_of(knocks), strict=True)]
+        for k, orig in zip(knocks, copies, strict=True)]
 
 
 def judge(knocks: list, planned: dict[str, int] | None = None,
-          end: Judgement | None = None, refused: dict[str, str] | None = None
+          end: Judgement | None = None, refused: dict[str, str] | None = None,
+          judgements: list[Judgement] | None = None
           ) -> tuple[Judgement, dict[str, Judgement]]:
     """(run, {case id: case}) from analysed knocks (anything with ``case_id``,
     ``repetition`` and ``judgement``). ``planned`` maps case id to repetitions (None:
     what is present); ``end`` is how the run itself ended; ``refused`` maps the cases the
-    predictive interlock refused to its cause."""
+    predictive interlock refused to its cause; ``judgements``: the knocks' own, from
+    :func:`knock_judgements`, when the caller has them already."""
     refused = refused or {}
     by_case: dict[str, list] = {}
     for k in knocks:
         by_case.setdefault(k.case_id, []).append(k)
-    judged = {id(k): j for k, j in zip(knocks, knock_judgements(knocks), strict=True)}
+    judgements = knock_judgements(knocks) if judgements is None else judgements
+    judged = {id(k): j for k, j in zip(knocks, judgements, strict=True)}
     plan = dict(planned or {})
     for cid, ks in by_case.items():
         plan.setdefault(cid, len(ks))

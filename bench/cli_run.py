@@ -66,6 +66,7 @@ class StatusLine:
         self.n = n_knocks
         self.last = 0.0
         self.live = console.is_terminal
+        self._phase: str | None = None    # the last phase printed
 
     def __call__(self, run, c) -> None:
         now = time.monotonic()
@@ -73,7 +74,7 @@ class StatusLine:
         # phase change is a line of its own (none skipped by the throttle)
         if self.live and now - self.last < 0.1:
             return
-        if not self.live and run.phase == getattr(self, "_phase", None):
+        if not self.live and run.phase == self._phase:
             return
         self.last = now
         s = run.stats.summary()

@@ -52,9 +52,10 @@ class ChannelHealth:
             # a run of railed samples across the chunk boundary counts as one: 3 + 3 is
             # a rail of 6, whatever the chunking
             tail = self._railed_tail.get(ch.name, 0)
-            head = int(np.argmin(rail)) if not rail.all() else len(rail)
-            self._railed_tail[ch.name] = (tail + len(rail) if rail.all() else
-                                          len(rail) - 1 - int(np.flatnonzero(~rail)[-1]))
+            free = np.flatnonzero(~rail)           # the samples off the rail
+            head = int(free[0]) if free.size else len(rail)
+            self._railed_tail[ch.name] = (len(rail) - 1 - int(free[-1]) if free.size else
+                                          tail + len(rail))
             if int(rail.sum()) >= RAIL_SAMPLES or (head and tail + head >= RAIL_SAMPLES):
                 out.append(HealthFault("open_wire", ch.name, float(t[np.argmax(rail)]),
                                        f"{ch.name} at the input rail ({v[rail][0]:+.2f} V): "
