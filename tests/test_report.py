@@ -132,13 +132,9 @@ def test_a_copied_recording_never_stands_in_for_a_missing_knock(tmp_path, fig4_r
 def test_each_run_in_a_folder_is_held_to_its_own_plan(tmp_path, fig4_run):
     """Recordings of two runs in one folder: one run's missing knock is not covered by
     the other's knocks of the same case."""
-    from dataclasses import replace
+    from tests.plan_helpers import first_case
 
-    from bench.plan import load_plan
-
-    plan = load_plan()
-    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=2),))
-    second = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "b",
+    second = run(first_case(2), load_rig_config("sim").with_sim(speed="max"), tmp_path / "b",
                  report=False, rrd=False, catalogue=False)
     assert second.verdict.verdict.value == "PASS"
     mixed = tmp_path / "mixed"

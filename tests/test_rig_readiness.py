@@ -17,11 +17,11 @@ import pytest
 
 import recordings
 from bench.loop import CaseRun
-from bench.plan import load_plan
 from bench.prompts import Prompter
 from bench.run import run
 from drivers.can_gateway import CanGateway, bus_kwargs
 from drivers.config import SAFE_STATE, FaultConfig, load_rig_config
+from tests.plan_helpers import first_case
 
 
 def sim_rig(faults=(), channel: str | None = None, **kw):
@@ -30,12 +30,6 @@ def sim_rig(faults=(), channel: str | None = None, **kw):
     if channel:
         cfg = replace(cfg, can=replace(cfg.can, channel=channel))
     return cfg
-
-
-def one_case(reps: int = 1, **windows):
-    plan = load_plan()
-    return replace(plan, cases=(replace(plan.cases[0], repetitions=reps),),
-                   windows=replace(plan.windows, **windows))
 
 
 # -- one time base -----------------------------------------------------------------------
@@ -58,7 +52,7 @@ def test_a_host_stamped_heartbeat_is_judged_by_its_arrival():
 @pytest.fixture(scope="module")
 def knock_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("one")
-    r = run(one_case(4), sim_rig(channel="t_onerun"), out, report=False, rrd=False)
+    r = run(first_case(4), sim_rig(channel="t_onerun"), out, report=False, rrd=False)
     assert r.outcome == "done", r.message
     return r
 
@@ -95,7 +89,7 @@ def test_can_and_daq_views_of_p2v_line_up_within_one_chunk(knock_run):
 
 
 def test_silence_of_host_stamped_frames_trips_within_timeout_plus_a_chunk(tmp_path):
-    r = run(one_case(1), sim_rig([FaultConfig("can_silence", start_s=0.3)], "t_sil"),
+    r = run(first_case(1), sim_rig([FaultConfig("can_silence", start_s=0.3)], "t_sil"),
             tmp_path, report=False, rrd=False)
     assert r.outcome == "interlock" and r.trip["cause"] == "heartbeat_lost"
     rec = recordings.open(r.recordings[-1])
@@ -112,7 +106,7 @@ def test_silence_of_host_stamped_frames_trips_within_timeout_plus_a_chunk(tmp_pa
 def test_knock_detection_is_within_one_sample_over_30_knocks(tmp_path):
     """DO latency (2 ms) and jitter (1 ms) on, and the hardware running ahead of the loop:
     every detected knock is within one sample of the rig's true loop-back edge."""
-    plan = one_case(30, post_trigger_s=0.06, release_wait_s=0.12, pre_trigger_s=0.02)
+    plan = first_case(30, post_trigger_s=0.06, release_wait_s=0.12, pre_trigger_s=0.02)
     plan = replace(plan, steady=replace(plan.steady, hold_s=0.03))
     cr = CaseRun(sim_rig(channel="t_30"), plan, plan.cases[0], tmp_path, Prompter("yes"),
                  stop_flag=[])
@@ -136,7 +130,7 @@ def test_a_knock_line_high_while_armed_is_a_procedure_failure(tmp_path, monkeypa
         return np.full(n, 5.0) if ch.name == "knock_line_v" else v
 
     monkeypatch.setattr(rig_model.RigModel, "_apply_faults", stuck_high)
-    r = run(one_case(1), sim_rig(channel="t_stuck"), tmp_path, report=False, rrd=False)
+    r = run(first_case(1), sim_rig(channel="t_stuck"), tmp_path, report=False, rrd=False)
     assert r.outcome == "failed" and r.exit_code == 4
     assert "knock line knock_line_v reads 5.00 V while armed" in r.message
     assert r.verdict.verdict.value == "INCOMPLETE"
@@ -150,7 +144,7 @@ def test_a_knock_line_high_while_armed_is_a_procedure_failure(tmp_path, monkeypa
     ("can_unplugged", "can_receive", "CAN receive errors in a row"),
 ])
 def test_adapter_faults_trip_an_interlock_never_an_exception(tmp_path, kind, cause, text):
-    r = run(one_case(1), sim_rig([FaultConfig(kind, start_s=0.2)], f"t_{kind}"), tmp_path,
+    r = run(first_case(1), sim_rig([FaultConfig(kind, start_s=0.2)], f"t_{kind}"), tmp_path,
             report=False, rrd=False)
     assert r.outcome == "interlock" and r.exit_code == 3, r.message
     assert r.trip["cause"] == cause and text in r.message
@@ -209,14 +203,14 @@ def test_a_bare_line_keeps_its_old_meaning_and_is_warned(tmp_path):
                                                      "pump": "Dev1/port0/line2"}))
     cfg = parse_rig_config(d, "r.toml")
     assert cfg.energised_in_safe_state() == ["dump"] and cfg.level("dump", True) is True
-    r = run(one_case(1), replace(cfg, can=replace(cfg.can, channel="t_bare")).with_sim(
+    r = run(first_case(1), replace(cfg, can=replace(cfg.can, channel="t_bare")).with_sim(
         speed="max"), tmp_path, report=False, rrd=False)
     assert any("daq.lines.dump: the safe state energises this output" in w
                for w in r.warnings)
 
 
 def test_watchdog_toggles_every_chunk(tmp_path):
-    plan = one_case(1)
+    plan = first_case(1)
     cr = CaseRun(sim_rig(channel="t_wd"), plan, plan.cases[0], tmp_path, Prompter("yes"),
                  stop_flag=[])
     cr.run()
@@ -225,7 +219,7 @@ def test_watchdog_toggles_every_chunk(tmp_path):
 
 
 def test_a_device_fifo_overflow_trips(tmp_path):
-    r = run(one_case(1), sim_rig([FaultConfig("daq_fifo_overflow", start_s=0.4)], "t_fifo"),
+    r = run(first_case(1), sim_rig([FaultConfig("daq_fifo_overflow", start_s=0.4)], "t_fifo"),
             tmp_path, report=False, rrd=False)
     assert r.outcome == "interlock" and r.trip["cause"] == "daq_overflow"
     assert "-200361" in r.message

@@ -20,6 +20,7 @@ from bench.run import run
 from drivers.calibration import RAIL_MARGIN_V, Calibration
 from drivers.config import load_rig_config
 from tests.cli_helpers import cli_in_process
+from tests.plan_helpers import first_case
 from tests.recording_helpers import rewrite
 
 SHIPPED_RIG = Path(load_rig_config("sim").origin)
@@ -79,9 +80,7 @@ def test_a_stroke_beyond_the_lvdt_range_trips_the_rig_and_says_so(tmp_path):
     # an LVDT that reads -0.8 .. 0.3 mm: the relief stroke (~0.36 mm) rails it
     rig = rig_with(tmp_path, "points = [[-10.0, -2.0], [10.0, 2.0]]",
                    "points = [[-10.0, -0.8], [10.0, 0.3]]")
-    plan = load_plan()
-    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
-    r = run(plan, rig, tmp_path / "out", report=False, rrd=False)
+    r = run(first_case(), rig, tmp_path / "out", report=False, rrd=False)
     assert r.exit_code == 3 and r.verdict.verdict is Verdict.INCOMPLETE
     assert "x_mm at the input rail" in r.verdict.cause
     assert "beyond what the transducer and range can read" in r.verdict.cause
@@ -90,9 +89,8 @@ def test_a_stroke_beyond_the_lvdt_range_trips_the_rig_and_says_so(tmp_path):
 @pytest.fixture(scope="module")
 def one_knock(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("knock")
-    plan = load_plan()
-    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),))
-    r = run(plan, load_rig_config("sim").with_sim(speed="max"), out, report=False, rrd=False)
+    r = run(first_case(), load_rig_config("sim").with_sim(speed="max"), out, report=False,
+            rrd=False)
     assert r.verdict.verdict is Verdict.PASS, r.verdict.line()
     return r.recordings[0]
 
@@ -161,9 +159,7 @@ def test_a_capture_shorter_than_the_knock_window_is_refused_or_never_pass(tmp_pa
     assert str(e.value).startswith(f"{short}: windows.post_trigger_s: 0.1 s is shorter "
                                    "than the knock window the analysis measures on (0.25 s)")
     # a plan built in code (or a recording from elsewhere) is judged on what it covers
-    plan = load_plan()
-    plan = replace(plan, cases=(replace(plan.cases[0], repetitions=1),),
-                   windows=replace(plan.windows, post_trigger_s=0.05, release_wait_s=0.05))
+    plan = first_case(post_trigger_s=0.05, release_wait_s=0.05)
     r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "o",
             report=False, rrd=False, catalogue=False)
     assert r.verdict.verdict is Verdict.FAIL, r.verdict.line()
