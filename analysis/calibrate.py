@@ -157,7 +157,7 @@ def load_target(path: str) -> Target:
 
 
 def _target(rec, path: str) -> Target:
-    from analysis.knock import clipped_signals, window_gap
+    from analysis.knock import clipped_signals, nonfinite_signals, window_gap
     from analysis.verdict import END_VERDICT, Verdict
 
     det = [e for e in rec.events if e.kind == "knock_detected"]
@@ -180,7 +180,10 @@ def _target(rec, path: str) -> Target:
     win = rec.read_window(tk + WINDOW[0], tk + WINDOW[1])
     chans = {name: win.get(f"daq/{name}") for name in SIGNALS}
     gap = window_gap(chans["p2v_bar"], tk, WINDOW, "the fit needs all of it")
-    bad = clipped_signals(chans, md.get("calibrations")) + ([gap] if gap else [])
+    empty = [f"no measured {n} in the knock window" for n, ch in chans.items()
+             if ch is None or not len(ch)]
+    bad = ([gap] if gap else []) + empty + nonfinite_signals(chans) + \
+        clipped_signals(chans, md.get("calibrations"))
     if bad:
         raise CalibrationError(f"{path}: {bad[0]}")
     meas = {}

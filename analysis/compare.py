@@ -34,13 +34,21 @@ def signal_metrics(measured: np.ndarray, twin: np.ndarray) -> dict[str, float]:
 
 def feature_errors(measured: dict[str, float], twin: dict[str, float],
                    tolerances: dict[str, float]) -> dict[str, dict]:
-    """error = measured - twin per feature; pass if |error| <= tolerance (when given)."""
+    """error = measured - twin per feature; pass if |error| <= tolerance (when given).
+    A feature neither has (no relief episode in measurement or twin) agrees: passed; one
+    only one side has cannot be evaluated: passed None, which a verdict never reads as
+    a pass."""
     out = {}
     for name, m in measured.items():
         tw = twin.get(name, math.nan)
         err = m - tw if math.isfinite(m) and math.isfinite(tw) else math.nan
         tol = tolerances.get(name)
-        passed = None if tol is None or not math.isfinite(err) else abs(err) <= tol
+        if tol is None:
+            passed = None
+        elif math.isfinite(err):
+            passed = abs(err) <= tol
+        else:
+            passed = True if math.isnan(m) and math.isnan(tw) else None
         out[name] = {"measured": m, "twin": tw, "error": err, "tolerance": tol,
                      "passed": passed}
     return out

@@ -15,31 +15,40 @@ class FeatureSpec:
     name: str
     unit: str
     description: str
+    signal: str           # the signal it is computed from: without it, it cannot be judged
 
 
 FEATURES = (
-    FeatureSpec("p2v_before_bar", "bar", "p2V before the knock"),
-    FeatureSpec("p2v_max_bar", "bar", "p2V,max (filtered)"),
-    FeatureSpec("t_p2v_max_s", "s", "time of p2V,max"),
-    FeatureSpec("overshoot_bar", "bar", "p2V,max - p2e"),
-    FeatureSpec("p2e_bar", "bar", "final reduced pressure p2e"),
-    FeatureSpec("static_error_bar", "bar", "p2e - p20"),
-    FeatureSpec("settled_s", "s", "settling time (p2V within the band around p2e)"),
-    FeatureSpec("t_x_zero_s", "s", "x reaches 0"),
-    FeatureSpec("t_relief_start_s", "s", "relief mode (x >= l0) starts"),
-    FeatureSpec("t_relief_end_s", "s", "relief mode ends"),
-    FeatureSpec("relief_span_s", "s", "duration of relief mode"),
-    FeatureSpec("x_max_mm", "mm", "x_max in relief"),
-    FeatureSpec("p1_before_bar", "bar", "p1 before the knock"),
-    FeatureSpec("p1_after_bar", "bar", "p1 after the transient"),
-    FeatureSpec("p1_swing_bar", "bar", "p1 swing during the transient"),
+    FeatureSpec("p2v_before_bar", "bar", "p2V before the knock", "p2v_bar"),
+    FeatureSpec("p2v_max_bar", "bar", "p2V,max (filtered)", "p2v_bar"),
+    FeatureSpec("t_p2v_max_s", "s", "time of p2V,max", "p2v_bar"),
+    FeatureSpec("overshoot_bar", "bar", "p2V,max - p2e", "p2v_bar"),
+    FeatureSpec("p2e_bar", "bar", "final reduced pressure p2e", "p2v_bar"),
+    FeatureSpec("static_error_bar", "bar", "p2e - p20", "p2v_bar"),
+    FeatureSpec("settled_s", "s", "settling time (p2V within the band around p2e)",
+                "p2v_bar"),
+    FeatureSpec("t_x_zero_s", "s", "x reaches 0", "x_mm"),
+    FeatureSpec("t_relief_start_s", "s", "relief mode (x >= l0) starts", "x_mm"),
+    FeatureSpec("t_relief_end_s", "s", "relief mode ends", "x_mm"),
+    FeatureSpec("relief_span_s", "s", "duration of relief mode", "x_mm"),
+    FeatureSpec("x_max_mm", "mm", "x_max in relief", "x_mm"),
+    FeatureSpec("p1_before_bar", "bar", "p1 before the knock", "p1_bar"),
+    FeatureSpec("p1_after_bar", "bar", "p1 after the transient", "p1_bar"),
+    FeatureSpec("p1_swing_bar", "bar", "p1 swing during the transient", "p1_bar"),
 )
 UNITS = {f.name: f.unit for f in FEATURES}
+SIGNAL_OF = {f.name: f.signal for f in FEATURES}
 # Signals compared sample by sample with the twin; a plan's tolerance rmse_<signal>
 # bounds the RMSE of one of them.
 COMPARED_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
 TOLERANCE_NAMES = tuple(f.name for f in FEATURES) + tuple(f"rmse_{s}" for s in
                                                           COMPARED_SIGNALS)
+
+
+
+def tolerance_signal(name: str) -> str:
+    """The signal a tolerance is judged on: its feature's, or rmse_<signal>'s."""
+    return SIGNAL_OF.get(name) or name[len("rmse_"):]
 
 
 def tolerance_unit(name: str) -> str:

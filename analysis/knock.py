@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
-from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S
+from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
 from analysis.verdict import Judgement, knock_verdict
 from recordings import RecordingError
@@ -117,6 +117,45 @@ def clipped_signals(meas: dict, calibrations) -> list[str]:
     return out
 
 
+def nonfinite_signals(chans: dict, whose: str = "measured") -> list[str]:
+    """A problem for each signal with samples in the knock window that are not finite
+    (NaN, inf): no DAQ reads one, so the file was damaged or written by something else,
+    and a feature or an error taken over them is no measurement."""
+    out = []
+    for name, ch in chans.items():
+        if ch is None or not len(ch):
+            continue
+        bad = int(np.count_nonzero(~np.isfinite(ch.values)))
+        if bad:
+            out.append(f"{whose} {name}: {bad} of {len(ch)} samples in the knock window are "
+                       "not finite (NaN or inf): it cannot be judged")
+    return out
+
+
+def missing_signals(chans: dict, tolerances: dict, whose: str = "measured") -> list[str]:
+    """A problem for each signal the plan's tolerances are judged on that the knock window
+    lacks (no channel, no samples, or not on p2V's sample clock): a tolerance that cannot
+    be evaluated is not met, so a recording without the spool's LVDT is never a PASS on
+    its pressures alone."""
+    needs: dict[str, list[str]] = {}
+    for name in tolerances:
+        needs.setdefault(tolerance_signal(name), []).append(name)
+    ref = chans.get("p2v_bar")
+    out = []
+    for sig, names in needs.items():
+        ch = chans.get(sig)
+        if ch is None or not len(ch):
+            why = f"no {whose} {sig} in the knock window"
+        elif ref is not None and len(ch) != len(ref):
+            why = (f"{whose} {sig} has {len(ch)} samples in the knock window, p2v_bar "
+                   f"{len(ref)}: not on one sample clock")
+        else:
+            continue
+        out.append(f"{why}: the plan's tolerance{'s' if len(names) > 1 else ''} "
+                   f"{', '.join(names)} cannot be judged")
+    return out
+
+
 def window_gap(meas, t_knock_s: float, window: tuple[float, float] = WINDOW,
                why: str = "the final pressure and the settling time cannot be measured on "
                           "it") -> str | None:
@@ -156,6 +195,11 @@ def twin_gaps(twin, meas, t_knock_s: float) -> str | None:
     return (f"the twin's {meas.name} misses {1e3 * lost:.1f} ms of the {1e3 * (m1 - m0):.1f} "
             f"ms knock window (first from t = {1e3 * (missing[0][0] - t_knock_s):+.1f} ms): "
             "the comparison would judge part of the knock")
+
+
+def _samples(ch):
+    """A channel with samples in the knock window, or None (absent, or none there)."""
+    return ch if ch is not None and len(ch) else None
 
 
 def _overlap_mm(twin_md: dict) -> float:
@@ -232,12 +276,18 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         tk = float(det[0].data.get("t_knock_s", det[0].t_s))
         a.t_knock_s = tk
         win = rec.read_window(tk + WINDOW[0], tk + WINDOW[1])
-        meas = {s: win.get(f"daq/{s}") for s in SIGNALS}
-        if meas["p2v_bar"] is None or meas["p1_bar"] is None or not len(meas["p2v_bar"]):
+        meas = {s: _samples(win.get(f"daq/{s}")) for s in SIGNALS}
+        if meas["p2v_bar"] is None or meas["p1_bar"] is None:
             a.problems.append("no measured p1/p2V channels in the knock window")
+            return a
+        if len(meas["p1_bar"]) != len(meas["p2v_bar"]):
+            a.problems.append(f"measured p1_bar has {len(meas['p1_bar'])} samples in the "
+                              f"knock window, p2v_bar {len(meas['p2v_bar'])}: not on one "
+                              "sample clock, the features cannot be computed")
             return a
         if gap := window_gap(meas["p2v_bar"], tk):
             a.problems.append(gap)
+        a.problems += nonfinite_signals(meas) + missing_signals(meas, tol)
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz
@@ -246,15 +296,21 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         p20 = a.case.get("p20_bar")
         x = meas["x_mm"].values if meas["x_mm"] is not None and len(meas["x_mm"]) == len(t) \
             else None
-        a.features = knock_features(t, meas["p1_bar"].values, meas["p2v_bar"].values, x,
-                                    rate_hz=rate, l0_mm=l0, p20_bar=p20,
-                                    settle_band=settle_band)
+        with np.errstate(invalid="ignore"):     # NaN samples: a problem above already
+            a.features = knock_features(t, meas["p1_bar"].values, meas["p2v_bar"].values, x,
+                                        rate_hz=rate, l0_mm=l0, p20_bar=p20,
+                                        settle_band=settle_band)
         for s, ch in meas.items():
             if ch is not None and len(ch):
                 a.traces[s] = _decimate(ch.t_s - tk, ch.values, rate)
-        twin = {s: win.get(f"twin/{s}") for s in SIGNALS}
-        if twin["p2v_bar"] is None or not len(twin["p2v_bar"]):
+        twin = {s: _samples(win.get(f"twin/{s}")) for s in SIGNALS}
+        if twin["p2v_bar"] is None:
             a.problems.append("no twin signals in this recording: comparison skipped")
+            return a
+        a.problems += nonfinite_signals(twin, "twin") + missing_signals(twin, tol, "twin")
+        if twin["p1_bar"] is None or len(twin["p1_bar"]) != len(twin["p2v_bar"]):
+            a.problems.append("the twin's p1_bar is missing or not on its p2v_bar's sample "
+                              "clock: the twin's features cannot be computed")
             return a
         # the twin's signals are written together: the first one with a gap says it
         if gap := next(filter(None, (twin_gaps(twin[s], meas[s], tk) for s in SIGNALS)),
@@ -262,10 +318,12 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             a.problems.append(gap)
         tw_rate = twin["p2v_bar"].rate_hz
         tt = twin["p2v_bar"].t_s - tk
-        tx = twin["x_mm"].values if twin["x_mm"] is not None else None
-        a.twin_features = knock_features(tt, twin["p1_bar"].values, twin["p2v_bar"].values,
-                                         tx, rate_hz=tw_rate, l0_mm=l0, p20_bar=p20,
-                                         settle_band=settle_band)
+        tx = twin["x_mm"].values if twin["x_mm"] is not None and \
+            len(twin["x_mm"]) == len(tt) else None
+        with np.errstate(invalid="ignore"):
+            a.twin_features = knock_features(tt, twin["p1_bar"].values,
+                                             twin["p2v_bar"].values, tx, rate_hz=tw_rate,
+                                             l0_mm=l0, p20_bar=p20, settle_band=settle_band)
         for s, ch in twin.items():
             if ch is None or not len(ch) or meas[s] is None:
                 continue
@@ -279,6 +337,9 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.checks = metric_checks(a.metrics, tol)
     except RecordingError as e:
         a.problems.append(f"cannot read the recording: {e}")
+    except Exception as e:   # a file no check above foresaw: one knock's FAIL, not a crash
+        a.problems.append(f"the analysis could not judge this recording ({type(e).__name__}: "
+                          f"{e}); please report it with the file")
     finally:
         rec.close()
     return a

@@ -120,9 +120,31 @@ def knock_verdict(end: dict | None, problems: list[str], checks: dict[str, dict]
     if not evaluated:
         return Judgement(Verdict.FAIL, "no tolerance could be evaluated", 1)
     failed = tolerance_failures(checks)
+    # a tolerance of the plan that could not be evaluated is not met (one side of a
+    # feature absent, an rmse over no samples): a PASS on the others would hide it
+    unevaluated = not_evaluated(checks)
     if failed:
-        return Judgement(Verdict.FAIL, "tolerance failed: " + "; ".join(failed), 1)
+        return Judgement(Verdict.FAIL, "tolerance failed: " + "; ".join(failed) + (
+            "; not evaluated: " + "; ".join(unevaluated) if unevaluated else ""), 1)
+    if unevaluated:
+        return Judgement(Verdict.FAIL, "tolerance not evaluated: " + "; ".join(unevaluated),
+                         1)
     return Judgement(Verdict.PASS, "", 1)
+
+
+def not_evaluated(checks: dict[str, dict]) -> list[str]:
+    """One line per check with a tolerance whose value could not be computed, saying which
+    side is missing (``t_x_zero_s (measured nan, twin 0.009591 s)``)."""
+    out = []
+    for name, c in checks.items():
+        if c.get("tolerance") is None or c.get("passed") is not None:
+            continue
+        if "measured" in c and "twin" in c:
+            out.append(f"{name} (measured {_num(c['measured'])}, twin {_num(c['twin'])} "
+                       f"{tolerance_unit(name)})")
+        else:
+            out.append(f"{name} ({_num(c.get('value'))} {tolerance_unit(name)})")
+    return out
 
 
 def combine(label: str, parts: list[tuple[str, Judgement]], planned: int,
@@ -154,7 +176,8 @@ def run_end(status: str, cause: str = "") -> Judgement | None:
 
 
 __all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "copies_of", "judge",
-           "knock_judgements", "knock_verdict", "run_end", "tolerance_failures", "worst"]
+           "knock_judgements", "knock_verdict", "not_evaluated", "run_end",
+           "tolerance_failures", "worst"]
 
 
 def copies_of(knocks: list) -> list:

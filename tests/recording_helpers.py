@@ -46,12 +46,13 @@ def write_synthetic(path: Path, flush_every_s: float = 0.25,
 
 def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
             end_metadata: dict | None = None, keep: Callable | None = None,
-            values: Callable | None = None) -> Path:
+            values: Callable | None = None, without: tuple[str, ...] = ()) -> Path:
     """``src`` written again through the Recorder, every channel, event and metadata as
     recorded but: ``run_metadata`` (prvbench.run) and ``end_metadata`` (prvbench.end) if
     given; ``keep(key, channel)``: a
     mask of the samples kept ('twin/p2v_bar', ...); ``values(key, channel)``: the samples
-    written. Gaps (a twin channel's, between knocks) stay gaps."""
+    written; ``without``: channels ('daq/x_mm', ...) not written at all. Gaps (a twin
+    channel's, between knocks) stay gaps."""
     with recordings.open(src) as rec:
         md = rec.metadata
         chans = rec.read_window(-1e9, 1e9)
@@ -60,6 +61,8 @@ def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
         out.metadata("prvbench.run", run_metadata or md["prvbench.run"])
         out.metadata("prvbench.twin_parameters", md["prvbench.twin_parameters"])
         for key, ch in chans.items():
+            if key in without:
+                continue
             h = out.add_channel(ch.name, ch.unit, ch.rate_hz, ch.source)
             v = values(key, ch) if values is not None else ch.values
             idx = ch.index

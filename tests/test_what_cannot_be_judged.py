@@ -5,6 +5,7 @@ whose signal clipped in the knock window or whose twin covers only part of it is
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -167,6 +168,10 @@ def test_a_capture_shorter_than_the_knock_window_is_refused_or_never_pass(tmp_pa
            "time cannot be measured on it" in r.verdict.cause, r.verdict.cause
 
 
+def _x_samples_nan(key, ch):
+    return np.full(len(ch), np.nan, np.float32) if key == "daq/x_mm" else ch.values
+
+
 def test_calibration_refuses_what_the_report_would_not_judge(tmp_path, one_knock):
     from analysis.calibrate import CalibrationError, load_target
 
@@ -181,6 +186,15 @@ def test_calibration_refuses_what_the_report_would_not_judge(tmp_path, one_knock
     with pytest.raises(CalibrationError, match=r"tripped\.mcap: the recording ended early "
                                                r"\(interlock: over-pressure"):
         load_target(str(tripped))
+    holed = rewrite(one_knock, tmp_path / "holed.mcap", values=_x_samples_nan)
+    with pytest.raises(CalibrationError, match=r"holed\.mcap: measured x_mm: \d+ of \d+ "
+                                               r"samples in the knock window are not finite"):
+        load_target(str(holed))
+    no_x = rewrite(one_knock, tmp_path / "no_x.mcap",
+                   keep=lambda key, ch: np.full(len(ch), key != "daq/x_mm"))
+    with pytest.raises(CalibrationError, match=r"no_x\.mcap: no measured x_mm in the knock "
+                                               r"window"):
+        load_target(str(no_x))
 
 
 def test_the_catalogue_keeps_a_clipped_knocks_verdict_not_its_features(tmp_path, one_knock):
@@ -221,3 +235,85 @@ def test_a_run_that_does_not_say_what_it_planned_never_fills_another_runs_gap(
     assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 2, 3)
     assert s["verdict_cause"] == "case V105_q10: 1 of 3 planned knocks of case V105_q10 " \
                                  "did not run"
+
+
+# -- a signal a tolerance needs, missing or not finite ---------------------------------
+@pytest.mark.parametrize("how", ["no x channel", "x channel empty", "no twin x",
+                                 "x not on p2V's clock"])
+def test_a_knock_without_the_spool_displacement_is_never_pass(tmp_path, one_knock, how):
+    """The plan's tolerances t_x_zero_s and x_max_mm are judged on x: a recording without
+    it PASSed on its pressures alone (no channel), or crashed the report (no samples)."""
+    every = lambda key, ch: np.ones(len(ch), bool)   # noqa: E731
+    kw = {"no x channel": {"without": ("daq/x_mm",)},
+          "x channel empty": {"keep": lambda key, ch: every(key, ch) & (key != "daq/x_mm")},
+          "no twin x": {"without": ("twin/x_mm",)},
+          "x not on p2V's clock": {"keep": lambda key, ch: every(key, ch) if key !=
+                                   "daq/x_mm" else np.arange(len(ch)) % 2 == 0}}[how]
+    a = analyse(rewrite(one_knock, tmp_path / "x.mcap", **kw))
+    j = a.judgement
+    assert j.verdict is Verdict.FAIL, j.cause
+    assert j.cause.endswith("the plan's tolerances t_x_zero_s, x_max_mm cannot be judged"), \
+        j.cause
+    assert ("twin x_mm" if how == "no twin x" else "measured x_mm") in j.cause
+    # the pressures alone would pass: it is x, and only x, that is not judged
+    assert all(a.feature_errors[n]["passed"] for n in ("p2v_max_bar", "p2e_bar"))
+
+
+@pytest.mark.parametrize("key", ["daq/x_mm", "daq/p2v_bar", "twin/p2v_bar"])
+def test_samples_that_are_not_finite_are_never_pass(tmp_path, one_knock, key):
+    with recordings.open(one_knock) as rec:
+        tk = next(e for e in rec.events if e.kind == "knock_detected").data["t_knock_s"]
+
+    def holed(k, ch):
+        v = ch.values.copy()
+        if k == key:
+            v[(ch.t_s > tk) & (ch.t_s < tk + 0.003)] = np.nan    # 3 ms of NaN
+        return v
+    holed_file = rewrite(one_knock, tmp_path / "nan.mcap", values=holed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")     # no numpy warning reaches the report's user
+        a = analyse(holed_file)
+    j = a.judgement
+    whose, name = key.split("/")
+    assert j.verdict is Verdict.FAIL
+    assert j.cause.startswith(f"{'twin' if whose == 'twin' else 'measured'} {name}: ") and \
+        "samples in the knock window are not finite (NaN or inf)" in j.cause, j.cause
+
+
+def test_a_tolerance_one_side_lacks_is_not_evaluated_never_passed():
+    from analysis.compare import feature_errors
+    from analysis.verdict import knock_verdict
+
+    tol = {"p2v_max_bar": 5.0, "t_relief_start_s": 0.003}
+    done = {"status": "complete"}
+    # the twin went into relief mode, the valve did not: not a pass of the others
+    one = feature_errors({"p2v_max_bar": 58.0, "t_relief_start_s": float("nan")},
+                         {"p2v_max_bar": 59.0, "t_relief_start_s": 0.008}, tol)
+    assert one["t_relief_start_s"]["passed"] is None
+    j = knock_verdict(done, [], one)
+    assert j.verdict is Verdict.FAIL
+    assert j.cause == "tolerance not evaluated: t_relief_start_s (measured nan, twin " \
+                      "0.008 s)", j.cause
+    # neither went into relief mode: they agree
+    both = feature_errors({"p2v_max_bar": 58.0, "t_relief_start_s": float("nan")},
+                          {"p2v_max_bar": 59.0, "t_relief_start_s": float("nan")}, tol)
+    assert both["t_relief_start_s"]["passed"] is True
+    assert knock_verdict(done, [], both).verdict is Verdict.PASS
+    # a failed tolerance keeps its line first and names the one not evaluated too
+    bad = {**one, "p2v_max_bar": {**one["p2v_max_bar"], "error": 9.0, "passed": False}}
+    assert knock_verdict(done, [], bad).cause == (
+        "tolerance failed: p2v_max_bar error 9 exceeds 5 bar (measured 58, twin 59); not "
+        "evaluated: t_relief_start_s (measured nan, twin 0.008 s)")
+
+
+def test_the_report_of_a_knock_without_x_fails_it_naming_the_file(tmp_path, one_knock):
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    rewrite(one_knock, folder / "fig4_V105_q10_r1.mcap",
+            keep=lambda key, ch: np.full(len(ch), key != "daq/x_mm"))
+    r = cli_in_process("report", folder, "-o", tmp_path / "rep")
+    assert r.returncode == 1, r.stderr                 # FAIL, not a traceback
+    assert "Traceback" not in r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert last.startswith("verdict: FAIL: 1/1 knocks; case V105_q10: r1: no measured "
+                           "x_mm in the knock window"), last
