@@ -26,11 +26,11 @@ def run_check(args: argparse.Namespace) -> int:
     for line in plan.describe():
         print(line)
     if args.rig:
-        from bench.interlocks import check_limits_readable
+        from bench.plan_on_rig import check_plan_on_rig
         from drivers.config import load_rig_config
 
         rig = load_rig_config(args.rig)
-        check_limits_readable(plan, rig)
+        check_plan_on_rig(plan, rig)
         print(f"rig {rig.name} ({rig.origin}): backend {rig.backend}, "
               f"{len(rig.channels)} channels at {rig.rate_hz:g} S/s, chunk {rig.chunk_s:g} s, "
               f"CAN {rig.can.interface + ':' + str(rig.can.channel) if rig.can else 'none'}")

@@ -97,8 +97,8 @@ class StatusLine:
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    from bench.interlocks import check_limits_readable
     from bench.plan import load_plan
+    from bench.plan_on_rig import check_plan_on_rig
     from bench.run import preflight, prepare_output, run
     from drivers.config import load_rig_config
 
@@ -108,7 +108,7 @@ def run_cli(args: argparse.Namespace) -> int:
     rig = load_rig_config(args.rig)
     if args.sample_codec is not None:
         rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
-    check_limits_readable(plan, rig)
+    check_plan_on_rig(plan, rig)
     prepare_output(args.out, args.overwrite)
     console.print(f"preflight: {preflight(rig)}", highlight=False)
     serial = args.valve or _ask_valve(rig)

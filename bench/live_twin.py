@@ -16,11 +16,12 @@ from collections.abc import Callable
 import numpy as np
 
 from analysis.compare import residual
+from analysis.feature_specs import COMPARED_SIGNALS
 from recordings import Recorder
 from sim import Case, FastSolver, Parameters, prepare
 from sim.simulation import SIGNALS, signals_from
 
-TWIN_SIGNALS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")
+TWIN_SIGNALS = COMPARED_SIGNALS   # predicted beside the rig: the signals the report compares
 # sink(signals, first twin index, twin rate, predictions, residuals): the live view, one
 # call per chunk with a row per signal (one hand-over, not one per signal)
 TwinSink = Callable[[tuple[str, ...], int, float, np.ndarray, np.ndarray], None]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
-from bench.live_twin import LiveTwin
+from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
@@ -248,8 +248,7 @@ class CaseRun:
             if self.twin.error is not None:
                 raise RunFailedError(f"twin failed: {type(self.twin.error).__name__}: "
                                 f"{self.twin.error}")
-            self.twin.feed(c.first_index, {n: c[n] for n in ("p1_bar", "p2v_bar", "x_mm",
-                                                               "x_rv_mm")})
+            self.twin.feed(c.first_index, {n: c[n] for n in TWIN_SIGNALS})
             self.stats.twin_lag_max_s = max(self.stats.twin_lag_max_s, self.twin.lag_s)
         if self.gw is not None:
             self.gw.service()

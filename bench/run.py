@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from analysis.verdict import Judgement, Verdict, judge, run_end
-from bench.interlocks import InterlockTripError, check_limits_readable
+from bench.interlocks import InterlockTripError
 from bench.loop import (
     CaseRefusedError,
     CaseRun,
@@ -35,6 +35,7 @@ from bench.loop import (
     outcome_json,
 )
 from bench.plan import Plan, load_plan
+from bench.plan_on_rig import check_plan_on_rig
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.backends import BACKENDS
 from drivers.config import RigConfig, load_rig_config
@@ -145,9 +146,9 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         overwrite: bool = False, check: bool = True,
         valve: tuple[str, str | None] | None = None,
         catalogue: str | bool | None = None, force: bool = False) -> RunResult:
-    """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: check the plan's limits
-    against the rig and run the rig's preflight first (the CLI does both itself, before
-    its first prompt). ``valve``: (serial, type)
+    """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: check the plan against the rig
+    (what it measures, the limits it can read) and run the rig's preflight first (the CLI
+    does both itself, before its first prompt). ``valve``: (serial, type)
     of the valve under test (type default: the plan's). ``catalogue``: its URL (None:
     PRVBENCH_CATALOGUE or the user's data folder; False: none). The recordings' sample
     codec is the rig's (``[recording] sample_codec``, ``rig.with_sample_codec``)."""
@@ -160,8 +161,8 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             raise ConfigError(f"{rig.origin}: --speed applies to the simulated rig only "
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
-    if check:            # the CLI checked the limits itself, before its first output
-        check_limits_readable(plan, rig)
+    if check:            # the CLI checked the plan on the rig itself, before its first output
+        check_plan_on_rig(plan, rig)
     out = prepare_output(Path(out_dir), overwrite)
     serial, vtype = valve or ("", None)
     vtype = vtype or plan.valve_type

@@ -317,3 +317,45 @@ def test_the_report_of_a_knock_without_x_fails_it_naming_the_file(tmp_path, one_
     last = r.stdout.strip().splitlines()[-1]
     assert last.startswith("verdict: FAIL: 1/1 knocks; case V105_q10: r1: no measured "
                            "x_mm in the knock window"), last
+
+
+def _rig_without(tmp_path: Path, channel: str) -> Path:
+    """The shipped simulated rig with one DAQ channel's table removed, as a user's rig
+    file without that transducer."""
+    text = SHIPPED_RIG.read_text()
+    start = text.index(f'[[daq.channels]]\nname = "{channel}"')
+    end = text.index("[[daq.channels]]", start + 1)
+    path = tmp_path / f"no_{channel}.toml"
+    path.write_text(text[:start] + text[end:])
+    return path
+
+
+def test_a_rig_without_a_channel_the_bench_or_plan_needs_is_refused_before_the_run(
+        tmp_path):
+    """A rig without the spool's LVDT ran until the twin read x (a traceback with the
+    pump on); one without p2V would have run the knock with no over-pressure interlock."""
+    from drivers.errors import ConfigError
+
+    no_x = _rig_without(tmp_path, "x_mm")
+    out = tmp_path / "run"
+    for args in (("plan", "check", "fig4", "--rig", no_x),
+                 ("run", "--rig", no_x, "--speed", "max", "--yes", "--no-catalogue",
+                  "--out", out)):
+        r = cli_in_process(*args)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.strip() == (
+            f"prvbench: error: {no_x}: daq.channels: no channel x_mm: the twin alongside "
+            f"and the plan's tolerances t_x_zero_s, x_max_mm ({load_plan().origin}) need "
+            "it; the rig has knock_line_v, p1_bar, p2v_bar, x_rv_mm"), r.stderr
+    assert not out.exists()
+    with pytest.raises(ConfigError, match=r"no channel p2v_bar: the over-pressure interlock, "
+                                          r"the twin alongside and the plan's tolerances "
+                                          r"p2v_max_bar, p2e_bar, settled_s, rmse_p2v_bar "):
+        run("fig4", load_rig_config(_rig_without(tmp_path, "p2v_bar")), out)
+    assert not out.exists()
+    # a plan that judges nothing on x_rv still needs it: the twin alongside compares it
+    with pytest.raises(ConfigError, match=r"no channel x_rv_mm: the twin alongside needs "
+                                          r"it;"):
+        run("fig4", load_rig_config(_rig_without(tmp_path, "x_rv_mm")), out)
+    run_check = cli_in_process("plan", "check", "fig4", "--rig", SHIPPED_RIG)
+    assert run_check.returncode == 0 and run_check.stdout.strip().endswith("ok")

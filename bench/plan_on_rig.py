@@ -1,0 +1,52 @@
+"""What a plan needs of a rig, checked before any hardware or operator step (`prvbench
+plan check --rig`, `prvbench run`, :func:`bench.run.run`): a rig that cannot measure
+what the bench reads, or what the plan judges, is refused by name, not found out mid-run
+with the pump on (a traceback) or at the report (a knock that cannot be judged)."""
+
+from __future__ import annotations
+
+from analysis.feature_specs import tolerance_signal
+from bench.interlocks import PRESSURE_LIMITS, check_limits_readable
+from bench.live_twin import TWIN_SIGNALS
+from bench.plan import Plan
+from drivers.config import RigConfig
+from drivers.errors import ConfigError
+
+# read on every chunk: the over-pressure interlocks' channels and the twin alongside's
+BENCH_READS = tuple(dict.fromkeys([name for name, _ in PRESSURE_LIMITS] + list(TWIN_SIGNALS)))
+
+
+def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
+    """Refuse a rig without a DAQ channel the bench reads (interlocks, the twin) or a
+    plan tolerance is judged on, naming the channel and what needs it."""
+    have = {c.name for c in rig.channels}
+    needs: dict[str, list[str]] = {s: [] for s in BENCH_READS}
+    for name in plan.tolerances:
+        needs.setdefault(tolerance_signal(name), []).append(name)
+    missing = [s for s in needs if s not in have]
+    if not missing:
+        return
+    s = missing[0]
+    why = [w for w, on in (("the over-pressure interlock", any(n == s for n, _ in
+                                                                  PRESSURE_LIMITS)),
+                           ("the twin alongside", s in TWIN_SIGNALS)) if on]
+    if needs[s]:
+        why.append(f"the plan's tolerance{'s' if len(needs[s]) > 1 else ''} "
+                   f"{', '.join(needs[s])} ({plan.origin})")
+    raise ConfigError(f"{rig.origin}: daq.channels: no channel {s}"
+                      + (f" (nor {', '.join(missing[1:])})" if len(missing) > 1 else "")
+                      + f": {_listed(why)} need{'s' if len(why) == 1 else ''} it; the "
+                      f"rig has {', '.join(sorted(have))}")
+
+
+def _listed(items: list[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
+    """Every check of a plan against a rig: what it measures, and what it can read."""
+    check_signals_measured(plan, rig)
+    check_limits_readable(plan, rig)
+
+
+__all__ = ["BENCH_READS", "check_plan_on_rig", "check_signals_measured"]
