@@ -2,6 +2,8 @@
 
 Every user mistake raises a :class:`prvbench.errors.PrvbenchError` naming the file,
 key or frame; :func:`main` catches that one class and prints it without a traceback.
+Anything else is a defect: its traceback is printed and the exit is 70 (EX_SOFTWARE), so
+no script reads it as a FAIL (1).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from bench import (
 )
 from bench.cli_common import error
 from prvbench import version
-from prvbench.errors import PrvbenchError
+from prvbench.errors import EXIT_INTERNAL, PrvbenchError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +55,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("prvbench: interrupted", file=sys.stderr)
         return 130
+    except Exception:      # a defect: its traceback, and an exit no script reads as FAIL
+        import traceback
+
+        traceback.print_exc()
+        print(f"prvbench: internal error (a defect in prvbench, not in your input): please "
+              f"report it with the traceback above; exit {EXIT_INTERNAL}", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,19 +41,20 @@ from bench.prompts import PromptDeclinedError, Prompter
 from drivers.backends import BACKENDS
 from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
-from prvbench.errors import OutputError, PrvbenchError
+from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError
 from sim import Parameters
 
 SWITCH_INTERVAL_S = 0.0001
-EXIT = {"done": 0, "interlock": 3, "refused": 3, "failed": 4, "SIGHUP": 129,
-        "SIGINT": 130, "SIGTERM": 143}
+EXIT = {"done": 0, "interlock": 3, "refused": 3, "failed": 4, "error": EXIT_INTERNAL,
+        "SIGHUP": 129, "SIGINT": 130, "SIGTERM": 143}
+ERROR_LOG = "error.txt"
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
-RUN_FILES = ("run.json", "*.mcap", "*.rrd", "report")
+RUN_FILES = ("run.json", "*.mcap", "*.rrd", "report", ERROR_LOG)
 
 
 @dataclass
 class RunResult:
-    outcome: str     # done | interlock | refused | failed | SIGINT | SIGTERM | SIGHUP
+    outcome: str     # done | interlock | refused | failed | error | SIGINT | SIGTERM | SIGHUP
     message: str
     out_dir: Path
     recordings: list[Path] = field(default_factory=list)
@@ -325,6 +327,14 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
             except (RunFailedError, PromptDeclinedError) as e:
                 result.outcome = "failed"
                 result.end_status, result.message = end_status(e)
+            except Exception as e:   # a defect, or a library's error no check foresaw: the
+                # loop put the outputs in the safe state and closed the recording; the run
+                # still ends with its record and verdict, and the traceback is kept
+                result.outcome, result.end_status = "error", "failed"
+                log = out / ERROR_LOG
+                log.write_text("".join(traceback.format_exception(e)))
+                result.message = (f"internal error in case {pcase.id}: {type(e).__name__}: "
+                                  f"{e} (a defect, not the valve: traceback in {log})")
             finally:
                 result.knocks += [o for o in runner.outcomes if o not in result.knocks]
                 result.recordings += [p for p in runner.recordings

@@ -8,6 +8,10 @@ class in one place and prints it without a traceback.
 
 from __future__ import annotations
 
+# the exit of a defect or an error no check foresaw (EX_SOFTWARE): never a verdict's code,
+# so no script reads a crash as a FAIL (1)
+EXIT_INTERNAL = 70
+
 
 class PrvbenchError(Exception):
     """Base of every prvbench error a user can cause; ``exit_code`` is the CLI's."""
@@ -19,4 +23,4 @@ class OutputError(PrvbenchError):
     """An output file or folder cannot be written (checked before long work starts)."""
 
 
-__all__ = ["OutputError", "PrvbenchError"]
+__all__ = ["EXIT_INTERNAL", "OutputError", "PrvbenchError"]

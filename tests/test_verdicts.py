@@ -18,6 +18,7 @@ from analysis.verdict import Judgement, Verdict, combine, knock_verdict
 from bench.plan import load_plan
 from bench.run import run
 from drivers.config import FaultConfig, load_rig_config
+from tests.cli_helpers import cli_in_process
 
 
 def sim_rig(faults=(), **kw):
@@ -193,3 +194,56 @@ def test_worse_verdicts_win_and_missing_knocks_are_incomplete():
     a = Judgement(Verdict.ABORTED, "stopped by SIGTERM")
     j = combine("c", [("r1", p), ("r2", f)], 3, end=a)
     assert j.verdict is Verdict.ABORTED and j.cause == "stopped by SIGTERM"
+
+
+# -- a defect mid-run ------------------------------------------------------------------
+def test_a_defect_mid_run_is_a_safe_incomplete_run_with_its_record_never_a_fail(
+        tmp_path, monkeypatch):
+    """An exception no check foresaw (a defect, a library's surprise) in the second knock:
+    before, it escaped as a traceback with exit 1 (a FAIL's code) and no run.json."""
+    from bench.live_twin import LiveTwin
+
+    feed, calls = LiveTwin.feed, []
+
+    def failing_feed(self, first_index, values):
+        calls.append(first_index)
+        if len(calls) == 90:         # into the second of three knocks (~63 chunks each)
+            raise RuntimeError("boom in the twin's feed")
+        feed(self, first_index, values)
+    monkeypatch.setattr(LiveTwin, "feed", failing_feed)
+    from tests.plan_helpers import first_case
+
+    r = run(first_case(repetitions=3), sim_rig(), tmp_path, report=False, rrd=False,
+            catalogue=False)
+    assert (r.outcome, r.exit_code) == ("error", 70)
+    assert r.verdict.verdict is Verdict.INCOMPLETE
+    log = tmp_path / "error.txt"
+    assert r.verdict.cause == (f"internal error in case V105_q10: RuntimeError: boom in the "
+                               f"twin's feed (a defect, not the valve: traceback in {log})")
+    assert "Traceback" in log.read_text() and "failing_feed" in log.read_text()
+    record = json.loads((tmp_path / "run.json").read_text())
+    assert record["exit_code"] == 70 and record["end"]["status"] == "failed"
+    assert record["verdict"]["verdict"] == "INCOMPLETE"
+    # the knock the defect cut is closed, says how it ended, and went safe
+    with recordings.open(r.recordings[-1]) as rec:
+        assert rec.metadata["prvbench.end"]["status"] == "failed"
+        assert any(e.kind == "safe_state" for e in rec.events)
+    assert 1 <= r.verdict.done < 3
+
+
+def test_the_cli_exits_70_with_the_traceback_for_a_defect(tmp_path, monkeypatch):
+    import analysis.report
+
+    def broken(*a, **k):
+        raise KeyError("a defect")
+    monkeypatch.setattr(analysis.report, "write_report", broken)
+    from tests.recording_helpers import write_synthetic
+
+    (tmp_path / "recs").mkdir()
+    write_synthetic(tmp_path / "recs" / "one.mcap")
+    r = cli_in_process("report", tmp_path / "recs", "-o", tmp_path / "rep")
+    assert r.returncode == 70
+    assert "Traceback" in r.stderr and "KeyError: 'a defect'" in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (
+        "prvbench: internal error (a defect in prvbench, not in your input): please report "
+        "it with the traceback above; exit 70")
