@@ -234,7 +234,9 @@ def judge(knocks: list, planned: dict[str, int] | None = None,
     judged = {id(k): j for k, j in zip(knocks, judgements, strict=True)}
     plan = dict(planned or {})
     for cid, ks in by_case.items():
-        plan.setdefault(cid, len(ks))
+        # a recording that could not be read (no case) is not a planned knock of its own:
+        # its verdict counts, and its knock is missing from the case it was
+        plan.setdefault(cid, len(ks) if cid else 0)
     cases = {}
     for cid, reps in plan.items():
         # a recording that could not be read has no case: its cause names the file

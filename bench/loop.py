@@ -185,7 +185,8 @@ class CaseRun:
                 self._go_safe("case done")
         except BaseException as e:
             self._go_safe(f"{type(e).__name__}: {e}")
-            self._report_unfired_faults()
+            with contextlib.suppress(RecordingError):    # the error raised below says it
+                self._report_unfired_faults()
             self._finish_recording(e)
             raise
         finally:
@@ -194,6 +195,8 @@ class CaseRun:
         return self.outcomes
 
     def _go_safe(self, why: str) -> None:
+        """Both paths safe, then said so: a recorder that failed (a full disk) raises
+        where it failed, never here, so it cannot keep the CAN command from going out."""
         if self.daq is None:
             return
         try:
@@ -202,12 +205,13 @@ class CaseRun:
         finally:
             if self.safe_index is None:
                 self.safe_index = self.daq.read_index
-            self._event("safe_state", f"outputs safe: {why}", lines=dict(
-                self.daq.line_state))
-        if self.gw is not None and self.gw.bus is not None:
-            # The DO lines are already safe; CAN is the second path and may be down.
-            with contextlib.suppress(Exception):
-                self.gw.command(knock=False, pump=False, dump=True)
+            if self.gw is not None and self.gw.bus is not None:
+                # The DO lines are already safe; CAN is the second path and may be down.
+                with contextlib.suppress(Exception):
+                    self.gw.command(knock=False, pump=False, dump=True)
+            with contextlib.suppress(RecordingError):
+                self._event("safe_state", f"outputs safe: {why}", lines=dict(
+                    self.daq.line_state))
 
     def _now(self) -> float:
         return self.daq.read_index / self.daq.rate_hz if self.daq else 0.0
@@ -348,8 +352,8 @@ class CaseRun:
                                      for f in self.gw.drain_frames()])
                 self.rec.can_signals_many([(m(t), name, sig) for t, name, sig in
                                            self.gw.drain_decoded()])
-        except RecordingError as e:
-            raise RunFailedError(f"recorder failed: {e}") from None
+        except RecordingError as e:     # names the file and says "recorder failed"
+            raise RunFailedError(str(e)) from None
 
     def _trip(self, trip: Trip) -> None:
         self._go_safe(trip.message)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import shutil
 import signal
 import sys
@@ -206,22 +207,34 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             result.outcome = "refused"
             result.message += "; refused: " + "; ".join(result.refused.values())
     knocks = _judge(plan, result)
-    _write_run_record(plan, rig, result, started)
+    _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
     if cat is not None:
         _catalogue_finish(cat, run_id, result, knocks, started)
     if rrd and result.recordings:
-        result.rrd = write_run_rrd(plan, result.recordings, out / f"{plan.name}.rrd",
-                                   per_knock=rrd_per_knock)
+        result.rrd = _or_warn(result, "the run's .rrd", write_run_rrd, plan,
+                              result.recordings, out / f"{plan.name}.rrd",
+                              per_knock=rrd_per_knock)
     if report and result.recordings:
         from analysis.report import write_report
 
-        result.report = write_report(result.recordings, out / "report", plan=plan,
-                                     end=run_end(result.end_status, result.message),
-                                     history=(cat, result.catalogue_valve, result.run_uid)
-                                     if cat is not None and serial else None)
+        result.report = _or_warn(result, "the report", write_report, result.recordings,
+                                 out / "report", plan=plan,
+                                 end=run_end(result.end_status, result.message),
+                                 history=(cat, result.catalogue_valve, result.run_uid)
+                                 if cat is not None and serial else None)
     if cat is not None:
         cat.close()
     return result
+
+
+def _or_warn(result: RunResult, what: str, write, *args, **kwargs):
+    """An output of a finished run written, or a warning saying why not (a full disk):
+    the verdict and the recordings already taken still reach the operator."""
+    try:
+        return write(*args, **kwargs)
+    except (OSError, PrvbenchError) as e:
+        result.warnings.append(f"{what} not written: {e}")
+        return None
 
 
 def _judge(plan: Plan, result: RunResult) -> list:
@@ -278,7 +291,19 @@ def _catalogue_finish(cat, run_id: int, result: RunResult, knocks: list,
 
 
 def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> None:
-    (result.out_dir / "run.json").write_text(json.dumps({
+    """run.json, written whole or not at all (a full disk leaves no half a record that a
+    report would then fail to read)."""
+    final = result.out_dir / "run.json"
+    tmp = final.with_name(".run.json.tmp")
+    try:
+        tmp.write_text(_run_record_text(plan, rig, result, started))
+        os.replace(tmp, final)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> str:
+    return json.dumps({
         "run_uid": result.run_uid,
         "valve": {"serial": result.valve[0], "type": result.valve[1]},
         "verdict": result.verdict.as_dict(),
@@ -290,7 +315,7 @@ def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: fl
         "rig": rig.name, "started": started, "ended": time.time(),
         "recordings": [str(p) for p in result.recordings],
         "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
-        "warnings": result.warnings, "refused": result.refused}, indent=2))
+        "warnings": result.warnings, "refused": result.refused}, indent=2)
 
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
@@ -327,14 +352,16 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
             except (RunFailedError, PromptDeclinedError) as e:
                 result.outcome = "failed"
                 result.end_status, result.message = end_status(e)
+            except PrvbenchError as e:   # the run cannot go on: a recording that cannot
+                # be written (a full disk), ...; the outputs are safe, what was taken is kept
+                result.outcome, result.end_status = "failed", "failed"
+                result.message = f"case {pcase.id}: {e}"
             except Exception as e:   # a defect, or a library's error no check foresaw: the
                 # loop put the outputs in the safe state and closed the recording; the run
                 # still ends with its record and verdict, and the traceback is kept
                 result.outcome, result.end_status = "error", "failed"
-                log = out / ERROR_LOG
-                log.write_text("".join(traceback.format_exception(e)))
                 result.message = (f"internal error in case {pcase.id}: {type(e).__name__}: "
-                                  f"{e} (a defect, not the valve: traceback in {log})")
+                                  f"{e} (a defect, not the valve: {_keep_traceback(e, out)})")
             finally:
                 result.knocks += [o for o in runner.outcomes if o not in result.knocks]
                 result.recordings += [p for p in runner.recordings
@@ -342,6 +369,19 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                 result.warnings += runner.warnings
             if result.outcome != "done":
                 break
+
+
+def _keep_traceback(e: BaseException, out: Path) -> str:
+    """Where a defect's traceback went: OUT/error.txt, or stderr if that cannot be
+    written (the disk that stopped the run may be full)."""
+    text = "".join(traceback.format_exception(e))
+    log = out / ERROR_LOG
+    try:
+        log.write_text(text)
+        return f"traceback in {log}"
+    except OSError as err:
+        print(text, file=sys.stderr, end="")
+        return f"traceback above; {log} not written: {err.strerror}"
 
 
 def write_run_rrd(plan: Plan, recordings: list[Path], out: Path,

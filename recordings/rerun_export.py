@@ -450,8 +450,8 @@ def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
                                input=json.dumps(job), capture_output=True, text=True,
                                timeout=3600)
             if r.returncode != 0:
-                raise RecordingError(f"{out}: writing the .rrd parts failed: "
-                                     f"{r.stderr[-2000:]}")
+                last = (r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1]
+                raise RecordingError(f"{out}: writing the .rrd parts failed: {last}")
             res = json.loads(r.stdout)
             parts += map(Path, res["parts"])
             overlays.append(Path(res["overlay"]))

@@ -359,3 +359,27 @@ def test_a_rig_without_a_channel_the_bench_or_plan_needs_is_refused_before_the_r
         run("fig4", load_rig_config(_rig_without(tmp_path, "x_rv_mm")), out)
     run_check = cli_in_process("plan", "check", "fig4", "--rig", SHIPPED_RIG)
     assert run_check.returncode == 0 and run_check.stdout.strip().endswith("ok")
+
+
+def test_an_unreadable_recording_is_not_a_planned_knock_of_its_own(tmp_path, one_knock):
+    """A run of two planned knocks whose second recording is cut off (a full disk, a
+    kill) read 'INCOMPLETE: 1/3 knocks': the damaged file counted as a third plan."""
+    from analysis.report import write_report
+
+    with recordings.open(one_knock) as rec:
+        md = dict(rec.metadata["prvbench.run"])
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    rewrite(one_knock, folder / "fig4_V105_q10_r1.mcap", run_metadata={
+        **md, "planned_cases": {"V105_q10": 2}, "planned_knocks": 2})
+    second = rewrite(one_knock, tmp_path / "r2.mcap", run_metadata={
+        **md, "repetition": 2, "planned_cases": {"V105_q10": 2}, "planned_knocks": 2})
+    data = second.read_bytes()
+    (folder / "fig4_V105_q10_r2.mcap").write_bytes(data[: len(data) // 2])
+    write_report([folder], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 1, 2)
+    assert s["verdict_cause"] == "case V105_q10: 1 of 2 planned knocks of case V105_q10 " \
+                                 "did not run"
+    assert [Path(p["recording"]).name for p in s["problems"]] == ["fig4_V105_q10_r2.mcap"]
+    assert s["problems"][0]["problem"].startswith("cannot read the recording: ")
