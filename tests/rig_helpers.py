@@ -6,16 +6,19 @@ from dataclasses import replace
 
 import numpy as np
 
-from drivers.config import FaultConfig, RigConfig, SensorModel, TransducerSpec, load_rig_config
+from drivers.config import RigConfig, SensorModel, TransducerSpec, load_rig_config
 from drivers.daq import Chunk
 from drivers.rig_model import RISE_SETTLE_S
 from drivers.sim_rig import SimRigBackend
 from sim import Case
 
 
-def rig_config(faults: tuple[FaultConfig, ...] = (), **sim_kw) -> RigConfig:
+def rig_config(faults=(), channel: str | None = None, **sim_kw) -> RigConfig:
+    """The shipped simulated rig at full speed with ``faults`` (any sequence of
+    FaultConfig) and, if given, its own CAN ``channel`` (a virtual bus of its own)."""
     cfg = load_rig_config("sim").with_sim(speed="max", **sim_kw)
-    return replace(cfg, sim=replace(cfg.sim, faults=faults))
+    cfg = replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
+    return replace(cfg, can=replace(cfg.can, channel=channel)) if channel else cfg
 
 
 def bring_up(daq: SimRigBackend) -> list[Chunk]:

@@ -17,15 +17,11 @@ from bench.loop import CaseRun
 from bench.plan import PlanError, load_plan, parse_plan
 from bench.prompts import Prompter
 from bench.run import run
-from drivers.config import FaultConfig, load_rig_config
+from drivers.config import FaultConfig
 from drivers.daq import SAFE_STATE
 from prvbench.errors import OutputError
 from recordings import check
-
-
-def sim_rig(faults=(), **kw):
-    cfg = load_rig_config("sim").with_sim(speed="max", **kw)
-    return replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
+from tests.rig_helpers import rig_config as sim_rig
 
 
 @pytest.fixture(scope="module")

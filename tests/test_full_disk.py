@@ -16,8 +16,9 @@ import cantools
 import recordings
 from analysis.verdict import Verdict
 from bench.run import run
-from drivers.config import FaultConfig, load_rig_config
+from drivers.config import FaultConfig
 from tests.plan_helpers import first_case, one_case_plan
+from tests.rig_helpers import rig_config
 
 FILE_LIMIT_BYTES = 100_000    # about half of one knock's recording (~180 kB)
 
@@ -75,11 +76,7 @@ def test_a_recorder_that_fails_as_the_outputs_go_safe_still_sends_the_can_comman
                                  "on device")
         return event(self, kind, *a, **k)
     monkeypatch.setattr(Recorder, "event", failing_event)
-    rig = load_rig_config("sim").with_sim(speed="max")
-    from dataclasses import replace
-
-    rig = replace(rig, sim=replace(rig.sim, faults=(
-        FaultConfig("open_wire", start_s=1.0, channel="p2v_bar"),)))
+    rig = rig_config([FaultConfig("open_wire", start_s=1.0, channel="p2v_bar")])
     db = cantools.database.load_file(str(rig.can.dbc))
     cmd = db.get_message_by_name("BENCH_Command")
     seen: list[dict] = []

@@ -22,14 +22,7 @@ from bench.run import run
 from drivers.can_gateway import CanGateway, bus_kwargs
 from drivers.config import SAFE_STATE, FaultConfig, load_rig_config
 from tests.plan_helpers import first_case
-
-
-def sim_rig(faults=(), channel: str | None = None, **kw):
-    cfg = load_rig_config("sim").with_sim(speed="max", **kw)
-    cfg = replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
-    if channel:
-        cfg = replace(cfg, can=replace(cfg.can, channel=channel))
-    return cfg
+from tests.rig_helpers import rig_config as sim_rig
 
 
 # -- one time base -----------------------------------------------------------------------

@@ -19,11 +19,7 @@ from bench.plan import load_plan
 from bench.run import run
 from drivers.config import FaultConfig, load_rig_config
 from tests.cli_helpers import cli_in_process
-
-
-def sim_rig(faults=(), **kw):
-    cfg = load_rig_config("sim").with_sim(speed="max", **kw)
-    return replace(cfg, sim=replace(cfg.sim, faults=tuple(faults)))
+from tests.rig_helpers import rig_config as sim_rig
 
 
 def two_cases(reps: int = 2):
