@@ -35,9 +35,9 @@ def signal_metrics(measured: np.ndarray, twin: np.ndarray) -> dict[str, float]:
 def feature_errors(measured: dict[str, float], twin: dict[str, float],
                    tolerances: dict[str, float]) -> dict[str, dict]:
     """error = measured - twin per feature; pass if |error| <= tolerance (when given).
-    A feature neither has (no relief episode in measurement or twin) agrees: passed; one
-    only one side has cannot be evaluated: passed None, which a verdict never reads as
-    a pass."""
+    A feature neither side has (no relief episode in measurement or twin) agrees: passed;
+    one that only one side has cannot be evaluated: passed None, which a verdict never
+    reads as a pass."""
     out = {}
     for name, m in measured.items():
         tw = twin.get(name, math.nan)

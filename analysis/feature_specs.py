@@ -45,7 +45,6 @@ TOLERANCE_NAMES = tuple(f.name for f in FEATURES) + tuple(f"rmse_{s}" for s in
                                                           COMPARED_SIGNALS)
 
 
-
 def tolerance_signal(name: str) -> str:
     """The signal a tolerance is judged on: its feature's, or rmse_<signal>'s."""
     return SIGNAL_OF.get(name) or name[len("rmse_"):]
