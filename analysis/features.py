@@ -70,7 +70,11 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
         "t_p2v_max_s": float(t_s[i_max]), "overshoot_bar": float(p2v[i_max] - p2e),
         "p2e_bar": p2e, "static_error_bar": p2e - p20,
         # the twin's own definition, with hysteresis (no jump on a grazing overshoot)
-        "settled_s": settling_time(t_s, p2v, p2e, band),
+        # measured: noise and pump ripple stay well inside the band over the final
+        # window; moving by more than the band there, p2V is still in its transient
+        "settled_s": settling_time(t_s, p2v, p2e, band,
+                                   final_from_s=t_s[-1] - FINAL_WINDOW_S,
+                                   final_spread_max=band),
         "p1_before_bar": float(np.median(p1[pre])) if pre.any() else math.nan,
         "p1_after_bar": float(np.mean(p1[fin])),
         "p1_swing_bar": _swing(p1, post, rate_hz, filtered),

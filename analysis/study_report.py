@@ -93,11 +93,9 @@ def write_study_report(study: Study, rows: list[dict], out: Path) -> Path:
         f"<tr><td>{m}</td>" + "".join(f"<td>{s['src'][k]:+.3f}</td>" for k in study.inputs)
         + f"<td>{s['r2']:.3f}</td></tr>" for m, s in sens.items())
     ok = [r for r in rows if r["status"] == "ok"]
-    limits = "".join(
-        f"<li>{html.escape(m)} &gt; {v:g}: {sum(1 for r in ok if r[m] is not None and r[m] > v)}"
-        f" of {len(ok)} cases ({100 * np.mean([(r[m] or -math.inf) > v for r in ok]):.1f} %)"
-        "</li>" for m, v in study.limits.items())
     failed = [r for r in rows if r["status"] != "ok"]
+    limits = "".join(f"<li>{html.escape(limit_line(ok, m, v, study.duration_s, len(failed)))}"
+                     "</li>" for m, v in study.limits.items())
     fail_html = "".join(f"<li>case {r['case']}: {html.escape(r['status'])}: "
                         f"{html.escape(r['message'])}</li>" for r in failed) or "<li>none</li>"
     page = f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
@@ -120,15 +118,38 @@ or diverged; each case from its own steady state, {study.duration_s:g} s after t
     return index
 
 
+def limit_line(ok: list[dict], metric: str, limit: float, duration_s: float,
+               n_failed: int = 0) -> str:
+    """The share of cases over a limit. A case without the metric's value (it did not
+    settle, or reach the event, within the simulated time) counts over it: never within
+    a limit it was not seen to meet. Failed or diverged cases are said, not counted."""
+    over = sum(1 for r in ok if r[metric] is not None and r[metric] > limit)
+    unseen = sum(1 for r in ok if r[metric] is None)
+    n = over + unseen
+    line = (f"{metric} > {limit:g}: {n} of {len(ok)} cases "
+            f"({100 * n / len(ok) if ok else math.nan:.1f} %)")
+    if unseen:
+        line += (f", of which {unseen} without a value within the {duration_s:g} s "
+                 "simulated (counted over)")
+    if n_failed:
+        line += f"; {n_failed} failed or diverged cases not counted (listed below)"
+    return line
+
+
 def _tradeoff(rs, x_key, path: Path, dpi) -> Path | None:
     """Where a block sweeps a valve parameter (r_d): the peak against the settling time."""
     if "." not in x_key:
         return None
     from analysis.figures import figure
 
+    # a case without a settling time (not settled within the simulated time) has no
+    # point here; the limits say how many
+    sel = sorted((r for r in rs if r["settled_s"] is not None and
+                  r["p2v_max_bar"] is not None), key=lambda r: r[x_key])
+    if not sel:
+        return None
     fig = figure(figsize=(7, 4.5))
     ax = fig.subplots()
-    sel = sorted(rs, key=lambda r: r[x_key])
     ax.plot([r["settled_s"] * 1e3 for r in sel], [r["p2v_max_bar"] for r in sel], "o-")
     for r in sel:
         ax.annotate(f"{r[x_key]:g}", (r["settled_s"] * 1e3, r["p2v_max_bar"]), fontsize=8)

@@ -33,11 +33,20 @@ def crossing_time(t: np.ndarray, y: np.ndarray, level: float, rising: bool = Tru
 
 
 def settling_time(t_s: np.ndarray, y: np.ndarray, final: float, band: float,
-                  hysteresis: float = SETTLE_HYSTERESIS) -> float:
+                  hysteresis: float = SETTLE_HYSTERESIS,
+                  final_from_s: float | None = None,
+                  final_spread_max: float | None = None) -> float:
     """Time after t = 0 from which ``y`` stays near ``final``, with hysteresis: after the
     last sample beyond (1 + h) band, the first one inside (1 - h) band (0.0 if never
-    out; nan if it never returns)."""
+    out; nan if it never returns). ``final_from_s``: where the window ``final`` was
+    averaged over begins. If ``y`` settles only after it, or still moves there by more
+    than ``final_spread_max`` (peak to peak), the result is nan: ``final`` was taken on
+    the transient itself (a window too short for it), and a time against it is none."""
     post = t_s >= 0
+    if final_from_s is not None and final_spread_max is not None:
+        tail = y[t_s >= final_from_s]
+        if tail.size and float(np.ptp(tail)) > final_spread_max:
+            return float("nan")
     err = np.abs(y - final)
     out = np.flatnonzero(post & (err > band * (1 + hysteresis)))
     if out.size == 0:
@@ -45,7 +54,8 @@ def settling_time(t_s: np.ndarray, y: np.ndarray, final: float, band: float,
     back = np.flatnonzero(err[out[-1]:] < band * (1 - hysteresis))
     if back.size == 0:
         return float("nan")
-    return float(t_s[out[-1] + back[0]])
+    settled = float(t_s[out[-1] + back[0]])
+    return float("nan") if final_from_s is not None and settled > final_from_s else settled
 
 
 def relief_episode(t_s: np.ndarray, x: np.ndarray, l0: float) -> tuple[float, float]:
@@ -69,7 +79,11 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
     fin = t_s >= t_s[-1] - final_window_s
     p2e = float(np.mean(p2v_bar[fin]))
     i_max = int(np.argmax(np.where(post, p2v_bar, -np.inf)))
-    settled = settling_time(t_s, p2v_bar, p2e, SETTLE_BAND_BAR)
+    # exact signals: a settled twin moves by < 0.01 bar over its final window, one still
+    # in its transient by far more than a quarter of the band (a simulation too short)
+    settled = settling_time(t_s, p2v_bar, p2e, SETTLE_BAND_BAR,
+                            final_from_s=t_s[-1] - final_window_s,
+                            final_spread_max=SETTLE_BAND_BAR / 4)
     tp, xp = t_s[post], x_mm[post]
     _, relief_end = relief_episode(t_s, x_mm, l0_mm)
     return {

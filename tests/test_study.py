@@ -112,3 +112,40 @@ def test_fig4_remedies_shows_the_papers_conclusion():
         by_q = sorted((r for r in rows if r["volume_cm3"] == v and r["t1_ms"] == 3.0
                        and r["prv.r_d"] == 1.0), key=lambda r: r["q20_lpm"])
         assert by_q[0]["p2v_max_bar"] < by_q[-1]["p2v_max_bar"] - 10.0
+
+
+def test_a_case_not_seen_to_settle_is_never_within_a_settling_limit(tmp_path):
+    """40 ms simulated: the 'final' pressure is taken on the refill itself, and a
+    settling time measured against it (17-28 ms, inside a 60 ms limit) is none. Before,
+    every case read as settled within the limit; now none has a settling time, and each
+    counts over the limit."""
+    spec = {**SMALL, "study": {**SMALL["study"], "duration_s": 0.04},
+            "limits": {"settled_s": 0.06}}
+    rows = run_study(parse_study(spec, "short.toml"), tmp_path)
+    assert all(r["status"] == "ok" and r["settled_s"] is None for r in rows)
+    page = (tmp_path / "index.html").read_text()
+    assert "settled_s &gt; 0.06: 12 of 12 cases (100.0 %), of which 12 without a value " \
+           "within the 0.04 s simulated (counted over)" in page
+    # simulated long enough, the same cases settle, well inside the limit
+    long = run_study(parse_study({**spec, "study": {**SMALL["study"], "duration_s": 0.15}},
+                                 "long.toml"), tmp_path / "long")
+    assert all(0.02 < r["settled_s"] < 0.06 for r in long)
+    assert "settled_s &gt; 0.06: 0 of 12 cases (0.0 %)</li>" in \
+        (tmp_path / "long" / "index.html").read_text()
+
+
+def test_a_settling_time_against_a_final_value_taken_mid_transient_is_none():
+    import numpy as np
+
+    from sim.features import settling_time
+
+    t = np.arange(0, 0.1, 1e-4)
+    y = 30.0 - 20.0 * np.exp(-t / 0.02)             # still rising at 30 ms
+    short = t <= 0.03
+    final = float(np.mean(y[short][t[short] >= 0.02]))
+    assert settling_time(t[short], y[short], final, 1.5) < 0.03     # as it read before
+    assert np.isnan(settling_time(t[short], y[short], final, 1.5, final_from_s=0.02,
+                                  final_spread_max=1.5))
+    long_final = float(np.mean(y[t >= 0.09]))
+    assert 0.05 < settling_time(t, y, long_final, 1.5, final_from_s=0.09,
+                                final_spread_max=0.375) < 0.06
