@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import getpass
 import json
+import math
 import platform
 import time
 from collections import deque
@@ -589,24 +590,42 @@ class CaseRun:
         from sim.predict import predict
 
         lim = self.plan.interlocks
-        pred = predict(self.pcase.case(), self.params, p1, p2v, self.rig.knock_delay_s)
-        self.prediction = pred
-        self._event("prediction", pred.line(), **pred.as_dict())
-        self._note(f"{self.pcase.id}: {pred.line()} (twin: {1e3 * pred.wall_s:.1f} ms to predict)")
-        m = lim.prediction_margin_bar
-        over = [f"{name} limit {limit:g} bar" for name, value, limit in (
-            ("p2V", pred.p2v_max_bar, lim.p2v_peak_limit_bar),
-            ("p1", pred.p1_max_bar, lim.p1_peak_limit_bar))
-            if limit is not None and value + m > limit]
-        if not over:
-            return
-        msg = (f"knock refused: {pred.line()}; with the {m:g} bar margin that exceeds the "
-               f"{' and the '.join(over)} (case {self.pcase.id})")
+        guarded = [(name, limit) for name, limit in (("p2V", lim.p2v_peak_limit_bar),
+                                                     ("p1", lim.p1_peak_limit_bar))
+                   if limit is not None]
+        try:
+            pred = predict(self.pcase.case(), self.params, p1, p2v, self.rig.knock_delay_s)
+        except Exception as e:   # no operating point at the measured state, a failed solve
+            pred, failed = None, f"{type(e).__name__}: {e}"
+        else:
+            self.prediction = pred
+            self._event("prediction", pred.line(), **pred.as_dict())
+            self._note(f"{self.pcase.id}: {pred.line()} (twin: {1e3 * pred.wall_s:.1f} ms to "
+                       "predict)")
+            peaks = {"p2V": pred.p2v_max_bar, "p1": pred.p1_max_bar}
+            bad = [n for n, _ in guarded if not math.isfinite(peaks[n])]
+            failed = f"predicted {' and '.join(bad)} peak not finite" if bad else ""
+        if failed:
+            if not guarded:       # informational only: the run does not rest on it
+                self._note(f"{self.pcase.id}: the twin could not predict this knock ({failed})")
+                return
+            limits = " and the ".join(f"{n} limit {v:g} bar" for n, v in guarded)
+            # a peak the twin cannot predict is never under the limit
+            msg = (f"knock refused: the twin could not predict it ({failed}), so nothing "
+                   f"shows it stays under the {limits} (case {self.pcase.id})")
+        else:
+            m = lim.prediction_margin_bar
+            over = [f"{name} limit {limit:g} bar" for name, limit in guarded
+                    if peaks[name] + m > limit]
+            if not over:
+                return
+            msg = (f"knock refused: {pred.line()}; with the {m:g} bar margin that exceeds "
+                   f"the {' and the '.join(over)} (case {self.pcase.id})")
         if self.force:
             self.prompter.confirm(f"{msg}. Fire it anyway (--force)?", record=self._answer)
             self._event("prediction_override", f"operator fired a refused knock: {msg}")
             return
-        self._event("refused", msg, **pred.as_dict())
+        self._event("refused", msg, **(pred.as_dict() if pred is not None else {}))
         raise CaseRefusedError(msg, pred)
 
     def _answer(self, text: str, answer: str) -> None:

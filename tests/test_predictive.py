@@ -95,3 +95,43 @@ def test_a_limit_below_the_steady_pressure_is_refused_at_load():
                                         r"case V105_q10's steady pressure \(20 bar\)"):
         parse_plan(edited(PLAN, lambda d: d["interlocks"].update(p2v_peak_limit_bar=15.0)),
                    "p.toml")
+
+
+def _diverged(case, params, p1, p2v, knock_delay_s=0.0015, horizon_s=0.15):
+    from sim.predict import Prediction
+
+    return Prediction(float("nan"), float("nan"), float("nan"), float("nan"), 0.001)
+
+
+def _no_operating_point(case, params, p1, p2v, knock_delay_s=0.0015, horizon_s=0.15):
+    raise ValueError(f"no operating point at p1 {p1:.1f} bar, p2V {p2v:.1f} bar")
+
+
+@pytest.mark.parametrize(("twin", "why"), [
+    (_diverged, "predicted p2V peak not finite"),
+    (_no_operating_point, "ValueError: no operating point at p1 ")])
+def test_a_knock_the_twin_cannot_predict_is_refused_under_a_limit(tmp_path, monkeypatch,
+                                                                   twin, why):
+    """A NaN peak compared as 'not over the limit' and fired; a prediction that raised
+    stopped the run as a defect. Under a predictive limit, neither is a safe knock."""
+    import importlib
+
+    # the module (the package exports a function of its name)
+    monkeypatch.setattr(importlib.import_module("sim.predict"), "predict", twin)
+    r = run(plan_with_limit(80.0), sim(), tmp_path / "limited", report=False, rrd=False,
+            catalogue=False)
+    assert r.outcome == "refused" and r.exit_code == 3
+    assert r.verdict.verdict is Verdict.REFUSED
+    assert set(r.refused) == {"V105_q10", "V700_q10"}
+    msg = r.refused["V105_q10"]
+    assert msg.startswith("knock refused: the twin could not predict it (") and why in msg
+    assert msg.endswith("so nothing shows it stays under the p2V limit 80 bar (case "
+                        "V105_q10)"), msg
+    with recordings.open(r.recordings[0]) as rec:
+        kinds = [e.kind for e in rec.events]
+    assert "refused" in kinds and "knock_fired" not in kinds
+    # without a predictive limit the prediction is a note: the knocks run and are judged
+    free = run(plan_with_limit(None), sim(), tmp_path / "free", report=False, rrd=False,
+               catalogue=False)
+    assert free.outcome == "done" and free.verdict.verdict is Verdict.PASS, \
+        free.verdict.line()
