@@ -82,6 +82,15 @@ class InterlockMonitor:
             return None
         if self._start_t is None:
             self._start_t = float(c.t_s[0])
+        # A reading that is not a number compares as under every limit: a blind
+        # interlock. No ADC gives one; a backend that does (a replayed damaged file, a
+        # driver's error value) is a sensor fault, never a safe reading.
+        bad = ~np.isfinite(c.values[:, : c.n])
+        if bad.any():
+            ch, i = (int(k[0]) for k in np.nonzero(bad))
+            return Trip("sensor_fault", c.names[ch], float("nan"), c.first_index + i,
+                        f"sensor fault (not a number): {c.names[ch]} read {c.values[ch, i]} "
+                        f"at t = {c.t_s[i]:.4f} s: no limit can be checked on it")
         # Sensor faults first: a railed input is a broken wire, not an over-pressure.
         for f in self.health.check(c):
             if f.kind in SENSOR_FAULTS:

@@ -56,3 +56,35 @@ def test_replay_without_a_file_or_with_missing_channels(tmp_path):
         rec.write_block(h, 0, np.zeros(100))
     with pytest.raises(ConfigError, match="no channel 'daq/p2v_bar'"):
         open_daq(replace(cfg, backend="replay", replay_file=path))
+
+
+def test_a_replayed_reading_that_is_not_a_number_trips_never_passes_a_limit(tmp_path):
+    """A damaged recording replayed: NaN p2V samples compared as under the over-pressure
+    limit (NaN > 90 is False), so the interlock was blind while they lasted."""
+    from bench.interlocks import InterlockMonitor
+    from bench.plan import load_plan
+
+    path = tmp_path / "rig.mcap"
+    cfg, chunks = record_rig(path)
+    holed = tmp_path / "holed.mcap"
+    with Recorder(holed) as rec:
+        hs = {c.name: rec.add_channel(c.name, c.unit, cfg.rate_hz) for c in cfg.channels}
+        for c in chunks:
+            for name, h in hs.items():
+                v = c[name].copy()
+                if name == "p2v_bar" and c.first_index >= chunks[-3].first_index:
+                    v[:] = np.nan                      # the last three chunks
+                rec.write_block(h, c.first_index, v)
+    daq = open_daq(replace(cfg, backend="replay", replay_file=holed), speed="max")
+    monitor = InterlockMonitor(cfg, load_plan().interlocks, None)
+    trips = []
+    with daq:
+        for _ in range(len(chunks)):
+            if (trip := monitor.check(daq.read())) is not None:
+                trips.append(trip)
+                break
+    assert trips, "the interlock never saw the NaN readings"
+    t = trips[0]
+    assert (t.cause, t.channel, t.sample_index) == ("sensor_fault", "p2v_bar",
+                                                    chunks[-3].first_index)
+    assert t.message.startswith("sensor fault (not a number): p2v_bar read nan at t = ")
