@@ -119,9 +119,13 @@ class InterlockMonitor:
             if not alive and now - self._start_t >= self.limits.heartbeat_grace_s:
                 hb = self.gateway.state.heartbeat_t_s
                 last = "never" if hb is None else f"{host_now - hb:.3f} s ago"
+                stale = self.gateway.state.stale_heartbeats
+                frozen = (f"; {stale} repeated since with a frozen alive counter: the "
+                          "gateway hangs while its controller repeats its last frames"
+                          if stale else "")
                 return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
-                            f"{self.gateway.cfg.heartbeat_timeout_s:g} s)")
+                            f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
             if self.gateway.state.gateway_state == 2:
                 return Trip("gateway_fault", "can", float(self.gateway.state.error_flags),
                             c.first_index + c.n - 1,

@@ -67,6 +67,7 @@ class CanCounters:
     wrong_dlc: int = 0
     decode_errors: int = 0
     counter_gaps: int = 0
+    stale_frames: int = 0       # alive counter not advanced: a repeat, no sign of life
     heartbeat_timeouts: int = 0
     receive_errors: int = 0
     consecutive_receive_errors: int = 0
@@ -91,7 +92,8 @@ class Latest:
 @dataclass
 class GatewayState:
     values: dict[str, Latest] = field(default_factory=dict)   # bench channel -> latest
-    heartbeat_t_s: float | None = None     # arrival of the last heartbeat (host clock)
+    heartbeat_t_s: float | None = None     # arrival of the last fresh heartbeat (host)
+    stale_heartbeats: int = 0     # repeats with a frozen alive counter since that one
     gateway_state: int | None = None
     error_flags: int = 0
     error_flags_seen: int = 0     # latched OR of every heartbeat's flags since start
@@ -279,14 +281,23 @@ class CanGateway:
             self.state.bus_state = "active"
 
     def _on_decoded(self, fid: int, name: str, sig: dict, t: float) -> None:
+        st = self.state
         if "AliveCounter" in sig:
             cnt = int(sig["AliveCounter"])
             prev = self._alive.get(fid)
+            if prev is not None and cnt == prev:
+                # A hung gateway whose controller repeats its last frames (hardware
+                # cyclic transmission) sends them on, counter frozen: neither a
+                # heartbeat nor a value, or the heartbeat interlock would never trip.
+                self.counters.stale_frames += 1
+                if name == HEARTBEAT:
+                    st.stale_heartbeats += 1
+                return
             if prev is not None and (cnt - prev) % 16 != 1:
                 self.counters.counter_gaps += 1
             self._alive[fid] = cnt
-        st = self.state
         if name == HEARTBEAT:
+            st.stale_heartbeats = 0
             st.heartbeat_t_s = t
             st.gateway_state = int(sig["State"])
             st.error_flags = int(sig["ErrorFlags"])

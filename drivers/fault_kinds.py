@@ -32,6 +32,10 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "device FIFO overflow (DAQmx -200361, common on USB): daq_overflow trip"),
     FaultKind("can_silence", False, "gateway",
               "no heartbeat arrives within can.heartbeat_timeout_s: heartbeat_lost trip"),
+    FaultKind("can_frozen", False, "gateway",
+              "the gateway's firmware hangs while its CAN controller's cyclic transmission "
+              "repeats its last frames, alive counters frozen, and CAN commands go "
+              "unanswered: heartbeat_lost trip (a repeat is no sign of life)"),
     FaultKind("can_bus_off", False, "gateway",
               "a heartbeat in fault state with the gateway's bus-off flag, then silence: "
               "gateway_fault trip"),

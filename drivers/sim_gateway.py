@@ -7,8 +7,10 @@ host's clock with an offset and a slow drift (``sim.can_clock_offset_s``,
 ``sim.can_clock_drift_ppm``), and a frame goes out after the samples it carries exist
 (up to a chunk of bus and gateway latency). It obeys BENCH_Command (pump, dump, knock)
 and echoes it in GW_CommandAck. Faults: ``can_silence`` (nothing sent), ``can_bus_off``
-(a last heartbeat in fault state with the bus-off flag, then nothing), and the error
-frames a controller reports on ``can_error_passive`` / ``can_adapter_bus_off``.
+(a last heartbeat in fault state with the bus-off flag, then nothing), ``can_frozen``
+(hung firmware: the controller's cyclic transmission repeats each message's last frame,
+alive counter and values frozen, and commands are neither obeyed nor acknowledged), and
+the error frames a controller reports on ``can_error_passive`` / ``can_adapter_bus_off``.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class SimGateway:
         self._next_slow = 0
         self.sent = 0
         self._bus_off_sent = False
+        self._last: dict[str, dict] = {}     # each message's last frame (can_frozen repeats)
         self._error_frames_sent: set[str] = set()
         self.oil_temp_degc = config.sim.oil_temp_degc
         self.host_time = host_time
@@ -98,6 +101,8 @@ class SimGateway:
                 cmd = self.db.decode_message(msg.arbitration_id, msg.data)
             except Exception:
                 continue
+            if self.model.fault_active("can_frozen", k0 / self.rate):
+                continue                # hung firmware: no command obeyed, none acked
             self._apply(cmd, k0)
 
     def _apply(self, cmd: dict, k: int) -> None:
@@ -132,8 +137,14 @@ class SimGateway:
         return c
 
     def _send(self, name: str, data: dict, t: float) -> None:
-        if not self._silent(t):
-            self._send_raw(name, data, t)
+        if self._silent(t):
+            return
+        if self.model.fault_active("can_frozen", t):
+            if name in self._last:        # the controller's mailbox, sent again as it was
+                self._send_raw(name, self._last[name], t)
+            return
+        self._last[name] = data
+        self._send_raw(name, data, t)
 
     def _send_raw(self, name: str, data: dict, t: float) -> None:
         msg = self.db.get_message_by_name(name)

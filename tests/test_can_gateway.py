@@ -139,7 +139,7 @@ def test_alive_counter_gaps_and_heartbeat_timeout():
     gw.bus.shutdown()
 
 
-@pytest.mark.parametrize("kind", ["can_silence", "can_bus_off"])
+@pytest.mark.parametrize("kind", ["can_silence", "can_bus_off", "can_frozen"])
 def test_gateway_faults_are_detected(kind):
     cfg = fresh_channel(f"t_{kind}")
     from dataclasses import replace
@@ -162,6 +162,8 @@ def test_gateway_faults_are_detected(kind):
     assert gw.counters.heartbeat_timeouts == 1
     if kind == "can_bus_off":
         assert gw.counters.gateway_faults == 1 and gw.state.error_flags_seen & 1  # bus-off bit
+    if kind == "can_frozen":     # the frames kept coming, every one a repeat
+        assert gw.counters.stale_frames > 100 and gw.counters.decoded > 1000
 
 
 def test_a_log_file_drives_the_gateway_as_live_frames_do(tmp_path):

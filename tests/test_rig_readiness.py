@@ -95,6 +95,23 @@ def test_silence_of_host_stamped_frames_trips_within_timeout_plus_a_chunk(tmp_pa
     assert t_trip - last_hb > cfg.can.heartbeat_timeout_s
 
 
+def test_a_hung_gateway_repeating_its_frames_trips_the_heartbeat_interlock(tmp_path):
+    """Its CAN controller's cyclic transmission keeps sending the last heartbeat, alive
+    counter frozen: the heartbeat arrived on time, so the interlock never tripped while
+    the gateway obeyed no command (its pump and dump path to the safe state was dead)."""
+    r = run(first_case(1), sim_rig([FaultConfig("can_frozen", start_s=0.3)], "t_frz"),
+            tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "heartbeat_lost", r.message
+    assert "repeated since with a frozen alive counter: the gateway hangs" in r.message
+    with recordings.open(r.recordings[-1]) as rec:
+        f = rec.can_frames
+    hb = f["t_s"][(f["arbitration_id"] == 0x80) & f["rx"]]
+    assert (hb > 0.3).sum() >= 2          # heartbeats kept arriving after it hung
+    cfg = load_rig_config("sim")
+    t_trip = r.trip["detected_index"] / cfg.rate_hz + cfg.chunk_s
+    assert t_trip - 0.3 <= cfg.can.heartbeat_timeout_s + 0.1 + cfg.chunk_s
+
+
 # -- knock timing from the hardware ------------------------------------------------------
 def test_knock_detection_is_within_one_sample_over_30_knocks(tmp_path):
     """DO latency (2 ms) and jitter (1 ms) on, and the hardware running ahead of the loop:
