@@ -15,7 +15,7 @@ from bench.plan import Interlocks, Plan, PlanError
 from drivers.can_gateway import CanGateway
 from drivers.config import RigConfig
 from drivers.daq import Chunk
-from drivers.health import ChannelHealth
+from drivers.health import DRIFT_HOLD_CHUNKS, ChannelHealth, RedundancyCheck
 
 SENSOR_FAULTS = ("open_wire", "stuck")
 # the over-pressure interlocks: (channel, field of the plan's [interlocks]) (one list for
@@ -66,6 +66,7 @@ class InterlockMonitor:
         self.limits = limits
         self.gateway = gateway
         self.health = ChannelHealth(rig)
+        self.redundancy = RedundancyCheck(rig)
         self._names = {c.name for c in rig.channels}
         self._start_t: float | None = None
 
@@ -126,6 +127,13 @@ class InterlockMonitor:
                 return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
                             f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
+            drift = self.redundancy.check(c, self.gateway.latest())
+            if drift is not None:
+                idx = round(drift.t_s * c.rate_hz)
+                return Trip("sensor_fault", drift.channel, float("nan"), idx,
+                            f"sensor fault (drift): {drift.detail}: the DAQ and the CAN "
+                            f"gateway's redundant reading disagree for "
+                            f"{DRIFT_HOLD_CHUNKS} chunks in a row")
             if self.gateway.state.gateway_state == 2:
                 return Trip("gateway_fault", "can", float(self.gateway.state.error_flags),
                             c.first_index + c.n - 1,

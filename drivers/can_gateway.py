@@ -372,6 +372,11 @@ class CanGateway:
         v = self.state.values.get(channel)
         return None if v is None else v.value
 
+    def latest(self) -> dict[str, tuple[float, float]]:
+        """Every mapped channel's last value and its age (s, host clock)."""
+        now = self.clock()
+        return {ch: (v.value, now - v.host_t_s) for ch, v in list(self.state.values.items())}
+
     # -- sending --------------------------------------------------------------------
     def command(self, *, knock: bool | None = None, pump: bool | None = None,
                 dump: bool | None = None) -> bool:

@@ -2,7 +2,8 @@
 
 The table of fault kinds, what each acts on and how it is seen, is
 ``drivers.fault_kinds.FAULT_KINDS``; this module holds the per-chunk checks of the
-transducer faults (rail, stuck, noise, drift) and of the knock's response.
+transducer faults (rail, stuck, noise, drift against the gateway's redundant reading)
+and of the knock's response.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ RAIL_SAMPLES = 5
 STUCK_HOLD_S = 0.05
 NOISE_SIGMA_V = 0.02
 DRIFT_TOLERANCE_FRACTION = 0.01    # of the input range in engineering units
+DRIFT_HOLD_CHUNKS = 5              # chunks in a row of disagreement before it is a fault
 KNOCK_RISE_BAR = 5.0
 KNOCK_WINDOW_S = 0.05
 
@@ -100,6 +102,44 @@ def cross_check(chunk: Chunk, can_values: dict[str, float | None], config: RigCo
                                    f"{ch.name}: DAQ {meas:.3f} vs CAN {ref:.3f} {ch.unit} "
                                    f"(tolerance {tol:.3f})"))
     return out
+
+
+class RedundancyCheck:
+    """The DAQ against the gateway's redundant reading of the same quantity, on every
+    chunk: a transducer drifting off (its offset or gain) reads the interlocks' inputs
+    wrong while every other check sees a healthy signal.
+
+    Compared only where neither CAN's latency nor its age can make a difference: the
+    chunk's DAQ values span less than half the tolerance (a steady signal; a knock's
+    rise is skipped) and the CAN value arrived within two chunk periods; a fault after
+    DRIFT_HOLD_CHUNKS such chunks in a row (a single disagreeing chunk is not one)."""
+
+    def __init__(self, config: RigConfig):
+        self.config = config
+        self.max_age_s = 2 * config.chunk_s
+        self._run: dict[str, int] = {}
+        self._tol: dict[str, float] = {}
+        for ch in config.channels:
+            lo, hi = ch.calibration.to_eng(np.array([ch.min_v, ch.max_v]))
+            self._tol[ch.name] = DRIFT_TOLERANCE_FRACTION * abs(float(hi - lo))
+
+    def check(self, chunk: Chunk, latest: dict[str, tuple[float, float]]) -> HealthFault | None:
+        """``latest``: channel -> (the gateway's value, its age in s)."""
+        for name, (value, age_s) in latest.items():
+            tol = self._tol.get(name)
+            if tol is None or name not in chunk.names or chunk.n == 0 or age_s > self.max_age_s:
+                continue
+            v = chunk[name]
+            if float(np.ptp(v)) > tol / 2:
+                continue                      # moving: CAN's latency would disagree
+            fault = cross_check(chunk, {name: value}, self.config)
+            if not fault:
+                self._run[name] = 0
+                continue
+            self._run[name] = self._run.get(name, 0) + 1
+            if self._run[name] >= DRIFT_HOLD_CHUNKS:
+                return fault[0]
+        return None
 
 
 def knock_response(t_s: np.ndarray, p2v_bar: np.ndarray, t_command_s: float,

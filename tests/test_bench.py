@@ -17,7 +17,7 @@ from bench.loop import CaseRun
 from bench.plan import PlanError, load_plan, parse_plan
 from bench.prompts import Prompter
 from bench.run import run
-from drivers.config import FaultConfig
+from drivers.config import FaultConfig, load_rig_config
 from drivers.daq import SAFE_STATE
 from prvbench.errors import OutputError
 from recordings import check
@@ -128,6 +128,21 @@ def test_sensor_faults_trip(tmp_path, kind, channel):
     # a stuck input is only "stuck" after the 50 ms hold (5 chunks) plus the chunk edge
     assert_safe_and_recorded(r, "sensor_fault", onset_chunks=2.0 if kind == "open_wire" else 7)
     assert channel in r.message
+
+
+def test_a_transducer_drifting_off_its_redundant_can_reading_trips(tmp_path):
+    """p2V's transducer drifts 5 bar/s from 0.3 s: every other check sees a healthy
+    signal, and before the bench never compared it with the gateway's reading (the
+    check existed, no loop called it), so the over-pressure interlock read a wrong p2V."""
+    r = tripped(tmp_path, [FaultConfig("drift", start_s=0.3, channel="p2v_bar",
+                                       magnitude=0.5)])          # 0.5 V/s = 5 bar/s
+    # 2 bar off after 0.4 s, then the 5-chunk hold
+    assert_safe_and_recorded(r, "sensor_fault", onset_chunks=60)
+    assert r.trip["channel"] == "p2v_bar"
+    assert "sensor fault (drift): p2v_bar: DAQ " in r.message and \
+        "the DAQ and the CAN gateway's redundant reading disagree for 5 chunks" in r.message
+    onset = r.trip["sample_index"] / load_rig_config("sim").rate_hz
+    assert 0.3 + 0.4 < onset < 0.3 + 0.4 + 0.15, onset
 
 
 def test_heartbeat_loss_trips(tmp_path):

@@ -241,3 +241,32 @@ def test_a_rail_across_a_chunk_boundary_is_one_rail():
         assert not [f for f in first if f.kind == "open_wire"]
         assert bool([f for f in then if f.kind == "open_wire" and f.channel == "x_mm"]) \
             is tripped, (second, then)
+
+
+def test_the_redundancy_check_waits_for_a_steady_signal_a_fresh_value_and_a_run():
+    """A knock's rise against a CAN value a chunk old, a value from a gateway that went
+    quiet, or one disagreeing chunk are no drift; five steady, fresh ones in a row are."""
+    from drivers.config import load_rig_config
+    from drivers.daq import Chunk
+    from drivers.health import DRIFT_HOLD_CHUNKS, RedundancyCheck
+
+    cfg = load_rig_config("sim")
+    check = RedundancyCheck(cfg)
+    c = Chunk.allocate(cfg)
+    c.n = cfg.chunk_samples
+    c.values[:, : c.n] = 20.0
+    fresh, off = 0.005, {"p2v_bar": (25.0, 0.005)}      # 5 bar off, 5 ms old
+    ramp = np.linspace(20.0, 45.0, c.n)                      # a knock's rise
+    c.values[1, : c.n] = ramp
+    assert all(check.check(c, off) is None for _ in range(2 * DRIFT_HOLD_CHUNKS))
+    c.values[1, : c.n] = 20.0
+    stale = {"p2v_bar": (25.0, 3 * cfg.chunk_s)}
+    assert all(check.check(c, stale) is None for _ in range(2 * DRIFT_HOLD_CHUNKS))
+    for _ in range(DRIFT_HOLD_CHUNKS - 1):
+        assert check.check(c, off) is None
+    assert check.check(c, {"p2v_bar": (20.1, fresh)}) is None      # agrees: the run ends
+    for _ in range(DRIFT_HOLD_CHUNKS - 1):
+        assert check.check(c, off) is None
+    fault = check.check(c, off)
+    assert fault is not None and fault.kind == "drift" and fault.channel == "p2v_bar"
+    assert fault.detail == "p2v_bar: DAQ 20.000 vs CAN 25.000 bar (tolerance 2.000)"
