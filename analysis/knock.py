@@ -22,7 +22,7 @@ WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
 PLOT_POINTS_PER_S = 4000.0  # 2000 min/max bins per second: 0.5 ms, finer than the figures
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
-                  "prediction_override", "fault_not_fired")
+                  "prediction_override", "fault_not_fired", "sensor_warning")
 
 
 @dataclass
@@ -153,6 +153,32 @@ def missing_signals(chans: dict, tolerances: dict, whose: str = "measured") -> l
             continue
         out.append(f"{why}: the plan's tolerance{'s' if len(names) > 1 else ''} "
                    f"{', '.join(names)} cannot be judged")
+    return out
+
+
+def noise_bursts(events, t_knock_s: float, window: tuple[float, float] = WINDOW
+                 ) -> list[str]:
+    """A problem for each noise burst the bench recorded (events ``sensor_warning``, from
+    its start to its end or the recording's) that overlaps the knock window: the bench
+    saw the data there were not the valve's, so the features are not either."""
+    out: list[str] = []
+    open_: dict = {}
+    spans: list = []
+    for e in events:
+        if e.kind != "sensor_warning":
+            continue
+        ch = e.data.get("channel", "?")
+        if e.data.get("phase", "start") == "start":
+            open_[ch] = e
+        elif ch in open_:
+            spans.append((open_.pop(ch), e.t_s))
+    spans += [(e, float("inf")) for e in open_.values()]
+    lo, hi = t_knock_s + window[0], t_knock_s + window[1]
+    for start, end in spans:
+        if start.t_s <= hi and end >= lo:
+            out.append(f"{start.message} from t = {1e3 * (start.t_s - t_knock_s):+.1f} ms: a "
+                       f"noise burst on {start.data.get('channel', '?')} in the knock window "
+                       "(the bench recorded it): the features there are not the valve's")
     return out
 
 
@@ -288,6 +314,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         if gap := window_gap(meas["p2v_bar"], tk):
             a.problems.append(gap)
         a.problems += nonfinite_signals(meas) + missing_signals(meas, tol)
+        a.problems += noise_bursts(rec.events, tk)
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz

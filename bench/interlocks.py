@@ -15,7 +15,7 @@ from bench.plan import Interlocks, Plan, PlanError
 from drivers.can_gateway import CanGateway
 from drivers.config import RigConfig
 from drivers.daq import Chunk
-from drivers.health import DRIFT_HOLD_CHUNKS, ChannelHealth, RedundancyCheck
+from drivers.health import DRIFT_HOLD_CHUNKS, ChannelHealth, HealthFault, RedundancyCheck
 
 SENSOR_FAULTS = ("open_wire", "stuck")
 # the over-pressure interlocks: (channel, field of the plan's [interlocks]) (one list for
@@ -69,6 +69,11 @@ class InterlockMonitor:
         self.redundancy = RedundancyCheck(rig)
         self._names = {c.name for c in rig.channels}
         self._start_t: float | None = None
+        # health faults that are no trip (a noise burst: the outputs are safe, the data in
+        # it are not the valve's): ("start" | "end", fault) as a burst begins and ends;
+        # the loop records them and the analysis will not judge a knock on one
+        self.warnings: list[tuple[str, HealthFault]] = []
+        self._noisy: set[str] = set()
 
     def check(self, c: Chunk) -> Trip | None:
         trip = self._check(c)
@@ -93,11 +98,18 @@ class InterlockMonitor:
                         f"sensor fault (not a number): {c.names[ch]} read {c.values[ch, i]} "
                         f"at t = {c.t_s[i]:.4f} s: no limit can be checked on it")
         # Sensor faults first: a railed input is a broken wire, not an over-pressure.
-        for f in self.health.check(c):
+        faults = self.health.check(c)
+        for f in faults:
             if f.kind in SENSOR_FAULTS:
                 idx = round(f.t_s * c.rate_hz)
                 return Trip("sensor_fault", f.channel, float("nan"), idx,
                             f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
+        noisy = {f.channel: f for f in faults if f.kind == "noise_burst"}
+        self.warnings += [("start", f) for ch, f in noisy.items() if ch not in self._noisy]
+        self.warnings += [("end", HealthFault("noise_burst", ch, float(c.t_s[0]),
+                                              f"{ch} noise back to normal"))
+                          for ch in sorted(self._noisy - set(noisy))]
+        self._noisy = set(noisy)
         for name, key in PRESSURE_LIMITS:
             if name not in self._names:
                 continue

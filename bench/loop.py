@@ -236,6 +236,10 @@ class CaseRun:
         trip = self.monitor.check(c)
         if trip is not None:
             self._trip(trip)
+        for phase, w in self.monitor.warnings:   # a noise burst: recorded, judged by analysis
+            self._event("sensor_warning", w.detail, round(w.t_s * c.rate_hz),
+                        channel=w.channel, fault=w.kind, phase=phase)
+        self.monitor.warnings.clear()
         self._record(c)
         self.pre.append((c.first_index, c.values[:, : c.n].copy()))
         n_pre = max(1, int(self.plan.windows.pre_trigger_s / self.rig.chunk_s) + 1)

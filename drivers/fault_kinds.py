@@ -22,7 +22,9 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("stuck", True, "transducer",
               "raw volts exactly constant for >= 50 ms: sensor_fault trip"),
     FaultKind("noise_burst", True, "transducer",
-              "noise estimate from the mean |second difference| far above the channel's"),
+              "noise estimate from the mean |second difference| far above the channel's: "
+              "sensor_warning events at its start and end; a knock window it overlaps is "
+              "not judged (FAIL)"),
     FaultKind("drift", True, "transducer",
               "DAQ and CAN gateway readings of the same quantity disagree"),
     FaultKind("daq_overflow", False, "daq",

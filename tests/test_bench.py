@@ -145,6 +145,30 @@ def test_a_transducer_drifting_off_its_redundant_can_reading_trips(tmp_path):
     assert 0.3 + 0.4 < onset < 0.3 + 0.4 + 0.15, onset
 
 
+def test_a_noise_burst_in_a_knock_is_recorded_and_that_knock_never_passes(tmp_path):
+    """Noise on p1 during the second knock (an EMI burst): the bench's health check saw
+    it and nothing heard, so the knock read PASS on features taken through it."""
+    from analysis.verdict import Verdict
+    from tests.plan_helpers import first_case
+
+    burst = FaultConfig("noise_burst", start_s=0.95, duration_s=0.2, channel="p1_bar",
+                        magnitude=0.2)
+    r = run(first_case(2), sim_rig([burst]), tmp_path, report=False, rrd=False,
+            catalogue=False)
+    assert r.outcome == "done" and r.verdict.verdict is Verdict.FAIL
+    # it began 49 ms before the knock window and lasted through it
+    assert r.cases["V105_q10"].cause.startswith("r2: p1_bar noise "), r.verdict.cause
+    assert "a noise burst on p1_bar in the knock window (the bench recorded it)" in \
+        r.verdict.cause
+    first, second = (recordings.open(p) for p in r.recordings)
+    with first, second:
+        warned = [e for e in second.events if e.kind == "sensor_warning"]
+        assert [(e.data["channel"], e.data["phase"]) for e in warned] == [
+            ("p1_bar", "start"), ("p1_bar", "end")]          # once a burst, and its end
+        assert 0.19 <= warned[1].t_s - warned[0].t_s <= 0.22
+        assert not [e for e in first.events if e.kind == "sensor_warning"]
+
+
 def test_heartbeat_loss_trips(tmp_path):
     r = tripped(tmp_path, [FaultConfig("can_silence", start_s=0.3)])
     # lost = no heartbeat for the 0.35 s timeout after the last one (10 Hz)
