@@ -73,7 +73,12 @@ class InterlockMonitor:
         # it are not the valve's): ("start" | "end", fault) as a burst begins and ends;
         # the loop records them and the analysis will not judge a knock on one
         self.warnings: list[tuple[str, HealthFault]] = []
-        self._noisy: set[str] = set()
+        self._noisy: dict[str, HealthFault] = {}
+
+    def bursts_now(self) -> list[HealthFault]:
+        """The noise bursts going on (each as it began): a recording opened during one
+        starts with them, so no burst is lost between two recordings."""
+        return list(self._noisy.values())
 
     def check(self, c: Chunk) -> Trip | None:
         trip = self._check(c)
@@ -108,8 +113,8 @@ class InterlockMonitor:
         self.warnings += [("start", f) for ch, f in noisy.items() if ch not in self._noisy]
         self.warnings += [("end", HealthFault("noise_burst", ch, float(c.t_s[0]),
                                               f"{ch} noise back to normal"))
-                          for ch in sorted(self._noisy - set(noisy))]
-        self._noisy = set(noisy)
+                          for ch in sorted(set(self._noisy) - set(noisy))]
+        self._noisy = {ch: self._noisy.get(ch, f) for ch, f in noisy.items()}
         for name, key in PRESSURE_LIMITS:
             if name not in self._names:
                 continue

@@ -135,6 +135,7 @@ class CaseRun:
         self.gw: CanGateway | None = None
         self.rec: Recorder | None = None
         self.twin: LiveTwin | None = None
+        self.monitor: InterlockMonitor | None = None
         self.handles: dict = {}
         self.buf: Chunk | None = None
         self.pre = deque()
@@ -468,6 +469,10 @@ class CaseRun:
         for text, answer in self.prompter.log:
             self._event("operator_prompt", text)
             self._event("operator_answer", answer, prompt=text)
+        if self.monitor is not None:        # a burst going on as this recording opens
+            for w in self.monitor.bursts_now():
+                self._event("sensor_warning", w.detail, round(w.t_s * self.daq.rate_hz),
+                            channel=w.channel, fault=w.kind, phase="start")
         return path
 
     def _finish_recording(self, error: BaseException | None = None) -> None:

@@ -26,7 +26,8 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "sensor_warning events at its start and end; a knock window it overlaps is "
               "not judged (FAIL)"),
     FaultKind("drift", True, "transducer",
-              "DAQ and CAN gateway readings of the same quantity disagree"),
+              "DAQ and CAN gateway readings of the same quantity disagree on 5 steady "
+              "chunks in a row: sensor_fault trip"),
     FaultKind("daq_overflow", False, "daq",
               "the host read too late: acquisition stops (DAQmx do-not-overwrite), "
               "DaqOverflowError with the exact samples lost: daq_overflow trip"),

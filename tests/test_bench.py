@@ -145,14 +145,18 @@ def test_a_transducer_drifting_off_its_redundant_can_reading_trips(tmp_path):
     assert 0.3 + 0.4 < onset < 0.3 + 0.4 + 0.15, onset
 
 
-def test_a_noise_burst_in_a_knock_is_recorded_and_that_knock_never_passes(tmp_path):
+@pytest.mark.parametrize(("start_s", "duration_s"), [(0.95, 0.2), (0.80, 0.4)])
+def test_a_noise_burst_in_a_knock_is_recorded_and_that_knock_never_passes(
+        tmp_path, start_s, duration_s):
     """Noise on p1 during the second knock (an EMI burst): the bench's health check saw
-    it and nothing heard, so the knock read PASS on features taken through it."""
+    it and nothing heard, so the knock read PASS on features taken through it. The
+    second burst begins in the first knock's recording (after its window) and lasts
+    into the second knock: that recording opens with it."""
     from analysis.verdict import Verdict
     from tests.plan_helpers import first_case
 
-    burst = FaultConfig("noise_burst", start_s=0.95, duration_s=0.2, channel="p1_bar",
-                        magnitude=0.2)
+    burst = FaultConfig("noise_burst", start_s=start_s, duration_s=duration_s,
+                        channel="p1_bar", magnitude=0.2)
     r = run(first_case(2), sim_rig([burst]), tmp_path, report=False, rrd=False,
             catalogue=False)
     assert r.outcome == "done" and r.verdict.verdict is Verdict.FAIL
@@ -160,13 +164,15 @@ def test_a_noise_burst_in_a_knock_is_recorded_and_that_knock_never_passes(tmp_pa
     assert r.cases["V105_q10"].cause.startswith("r2: p1_bar noise "), r.verdict.cause
     assert "a noise burst on p1_bar in the knock window (the bench recorded it)" in \
         r.verdict.cause
+    assert r.cases["V105_q10"].done == 2 and r.verdict.cause.count("noise burst") == 1
     first, second = (recordings.open(p) for p in r.recordings)
     with first, second:
         warned = [e for e in second.events if e.kind == "sensor_warning"]
         assert [(e.data["channel"], e.data["phase"]) for e in warned] == [
             ("p1_bar", "start"), ("p1_bar", "end")]          # once a burst, and its end
-        assert 0.19 <= warned[1].t_s - warned[0].t_s <= 0.22
-        assert not [e for e in first.events if e.kind == "sensor_warning"]
+        assert warned[1].t_s - start_s == pytest.approx(duration_s, abs=0.015)
+        in_first = [e for e in first.events if e.kind == "sensor_warning"]
+        assert first.events[-1].t_s > start_s if in_first else start_s > first.events[-1].t_s
 
 
 def test_heartbeat_loss_trips(tmp_path):
