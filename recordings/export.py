@@ -59,7 +59,34 @@ def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
                 "prvbench.units": str(units), "prvbench.rate_hz": repr(rate)})
             pq.write_table(table, path)
         written.append(path)
+    written.append(export_events(rec, fmt, out_dir))
     return written
+
+
+def export_events(rec: Recording, fmt: str, out_dir: Path) -> Path:
+    """The bench's events (knock, trips, safe state, warnings, prompts) as
+    ``<stem>_events.csv|parquet``: t_s on the samples' clock, sample_index, kind,
+    message, and the event's data as JSON, so a table of samples keeps its knock."""
+    import json
+
+    rows = [(e.t_s, e.sample_index, e.kind, e.message,
+             json.dumps(e.data, sort_keys=True, default=str)) for e in rec.events]
+    path = out_dir / f"{rec.path.stem}_events.{fmt}"
+    names = ("t_s", "sample_index", "kind", "message", "data_json")
+    if fmt == "csv":
+        with path.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            w.writerows((f"{t:.9f}", "" if i is None else int(i), k, m, d)
+                        for t, i, k, m, d in rows)
+    else:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        cols = list(zip(*rows, strict=True)) if rows else [[] for _ in names]
+        pq.write_table(pa.table({n: list(c) for n, c in zip(names, cols, strict=True)}),
+                       path)
+    return path
 
 
 def export_can(rec: Recording, out: str | Path) -> int:
@@ -72,9 +99,12 @@ def export_can(rec: Recording, out: str | Path) -> int:
     try:
         for f in frames:
             data = bytes(f["data"])[: int(f["dlc"])]
+            # an error frame stays one: as a data frame its error class would read as
+            # a message id in CANalyzer or any log reader
             writer.on_message_received(can.Message(
                 timestamp=float(f["t_s"]), arbitration_id=int(f["arbitration_id"]),
-                is_extended_id=bool(f["is_extended_id"]), data=data, is_rx=bool(f["rx"])))
+                is_extended_id=bool(f["is_extended_id"]), data=data, is_rx=bool(f["rx"]),
+                is_error_frame=bool(f["error_frame"])))
     finally:
         writer.stop()
     return len(frames)

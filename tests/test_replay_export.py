@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import json
 import re
 import subprocess
 import time
@@ -71,14 +73,23 @@ def test_export_csv_and_parquet(tmp_path, synthetic):
     from recordings.export import export_tables
 
     rec = recordings.open(synthetic)
-    (csv_path,) = export_tables(rec, "csv", tmp_path)
+    csv_path, events_path = export_tables(rec, "csv", tmp_path)
+    # the events beside the samples: the knock's time and the trip keep their data
+    with events_path.open(newline="") as fh:
+        events = list(csv.DictReader(fh))
+    assert [e["kind"] for e in events] == [e.kind for e in rec.events]
+    knock = next(e for e in events if e["kind"] == "knock_fired")
+    assert float(knock["t_s"]) == 1.5 and knock["sample_index"] == "15000"
+    trip = next(e for e in events if e["kind"] == "interlock_trip")
+    assert json.loads(trip["data_json"]) == {"cause": "p2v_bar", "value": 99.0}
     header = csv_path.read_text().splitlines()[0].split(",")
     assert header[:2] == ["sample_index", "t_s"] and "daq_p2v_bar" in header
     data = np.loadtxt(csv_path, delimiter=",", skiprows=1)
     assert data.shape == (N, len(header))
     col = header.index("daq_x_mm")
     assert np.allclose(data[:, col], rec.signal("x_mm").values, atol=1e-5)
-    (pq_path,) = export_tables(rec, "parquet", tmp_path)
+    pq_path, pq_events = export_tables(rec, "parquet", tmp_path)
+    assert pq.read_table(pq_events).column("kind").to_pylist() == [e.kind for e in rec.events]
     table = pq.read_table(pq_path)
     assert np.array_equal(table.column("twin_p2v_bar").to_numpy(),
                           rec.signal("p2v_bar", "twin").values)
@@ -98,3 +109,21 @@ def test_export_can_frames_read_back_by_python_can(tmp_path, synthetic, suffix):
     f = rec.can_frames
     assert [m.arbitration_id for m in back] == list(f["arbitration_id"])
     assert bytes(back[3].data) == bytes(f["data"][3])[: f["dlc"][3]]
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_an_exported_error_frame_stays_an_error_frame(tmp_path, suffix):
+    """python-can's writers take an error frame's flag from the message: without it the
+    bench's bus-off report read back as a data frame with id 0x40 (CAN_ERR_BUSOFF)."""
+    from recordings import Recorder
+    from recordings.export import export_can
+
+    path = tmp_path / "err.mcap"
+    with Recorder(path) as rec:
+        rec.metadata("prvbench.run", {"case_id": "x"})
+        rec.can_frames([(0.1, 0x180, bytes(7), "rx", False, True, None, False),
+                        (0.2, 0x40, bytes(8), "rx", False, False, None, True)])
+    out = tmp_path / f"frames{suffix}"
+    assert export_can(recordings.open(path), out) == 2
+    back = list(can.LogReader(out))
+    assert [m.is_error_frame for m in back] == [False, True]
