@@ -55,6 +55,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "confirms (recorded)")
     r.add_argument("--no-catalogue", action="store_true",
                    help="do not write the run to the catalogue")
+    r.add_argument("--params", type=Path, default=None, metavar="TOML",
+                   help="the twin's parameter file (default: the shipped one), e.g. one "
+                        "`prvbench calibrate` fitted to this valve")
     r.set_defaults(func=run_cli)
 
 
@@ -106,6 +109,11 @@ def run_cli(args: argparse.Namespace) -> int:
     # Everything a user can get wrong is checked before any hardware or operator step.
     plan = load_plan(args.plan)
     rig = load_rig_config(args.rig)
+    params = None
+    if args.params is not None:          # refused, naming file and key, before any prompt
+        from sim import load_parameters
+
+        params = load_parameters(args.params)
     if args.sample_codec is not None:
         rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
     check_plan_on_rig(plan, rig)
@@ -126,7 +134,7 @@ def run_cli(args: argparse.Namespace) -> int:
     status = StatusLine(console, plan.knocks())
     try:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
-                  status=status, report=not args.no_report,
+                  params=params, status=status, report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
                   catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock)
     finally:

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import pytest
 
+import recordings
 from analysis.calibrate import DEFAULT_PARAMS, CalibrationError, calibrate
 from bench.plan import load_plan
 from bench.run import run
@@ -150,3 +151,35 @@ def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
         calibrate([str(f)])
     with pytest.raises(CalibrationError, match=r"prv\.nope: unknown parameter"):
         calibrate(rig_recordings[:1], ("prv.nope",))
+
+
+def test_run_takes_the_twin_parameters_a_calibration_wrote(tmp_path):
+    """`prvbench run --params`: the twin beside the rig runs on the file given (a valve's
+    calibrated one), and the recording says which; a bad file is refused before any
+    prompt, naming the file, with nothing written."""
+    from sim.parameters import default_parameter_path
+
+    text = default_parameter_path().read_text()
+    old = "[prv.r_d]\nvalue = 2.50461e+11"
+    assert old in text
+    fitted = tmp_path / "valve_fit.toml"
+    fitted.write_text(text.replace(old, "[prv.r_d]\nvalue = 3.1e+11"))
+    plan = tmp_path / "one.toml"
+    from tests.plan_helpers import one_case_plan
+
+    plan.write_text(one_case_plan(1, "one", "one knock"))
+    out = tmp_path / "run"
+    r = cli_in_process("run", plan, "--params", fitted, "--speed", "max", "--yes",
+                       "--no-catalogue", "--no-report", "--out", out)
+    assert r.returncode in (0, 1), r.stderr
+    with recordings.open(next(out.glob("*.mcap"))) as rec:
+        tw = rec.metadata["prvbench.twin_parameters"]
+    assert tw["origin"] == str(fitted)
+    assert next(p for p in tw["parameters"] if p["name"] == "prv.r_d")["value"] == 3.1e11
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(old, "[prv.r_d]\nvalue = nan"))
+    out2 = tmp_path / "run2"
+    r = cli_in_process("run", plan, "--params", bad, "--speed", "max", "--yes",
+                       "--no-catalogue", "--out", out2)
+    assert r.returncode == 2 and str(bad) in r.stderr and "prv.r_d" in r.stderr, r.stderr
+    assert not out2.exists()
