@@ -144,7 +144,17 @@ class InterlockMonitor:
                 return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
                             f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
-            drift = self.redundancy.check(c, self.gateway.latest())
+            latest = self.gateway.latest()
+            timeout = self.gateway.cfg.heartbeat_timeout_s
+            old = sorted((age, ch) for ch, (_, age) in latest.items()
+                         if age > timeout and ch in self._names)   # the redundant ones
+            if old and now - self._start_t >= self.limits.heartbeat_grace_s:
+                age, ch = old[-1]
+                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
+                            f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, "
+                            f"timeout {timeout:g} s) while its heartbeat goes on: the "
+                            "redundant readings the interlocks check against are gone")
+            drift = self.redundancy.check(c, latest)
             if drift is not None:
                 idx = round(drift.t_s * c.rate_hz)
                 return Trip("sensor_fault", drift.channel, float("nan"), idx,

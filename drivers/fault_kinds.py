@@ -39,6 +39,10 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "the gateway's firmware hangs while its CAN controller's cyclic transmission "
               "repeats its last frames, alive counters frozen, and CAN commands go "
               "unanswered: heartbeat_lost trip (a repeat is no sign of life)"),
+    FaultKind("can_data_silence", False, "gateway",
+              "the gateway's data frames (pressures, displacements, aux) stop while its "
+              "heartbeat goes on (its acquisition task died): gateway_fault trip once a "
+              "value is older than can.heartbeat_timeout_s"),
     FaultKind("can_bus_off", False, "gateway",
               "a heartbeat in fault state with the gateway's bus-off flag, then silence: "
               "gateway_fault trip"),

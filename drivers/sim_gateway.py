@@ -7,7 +7,8 @@ host's clock with an offset and a slow drift (``sim.can_clock_offset_s``,
 ``sim.can_clock_drift_ppm``), and a frame goes out after the samples it carries exist
 (up to a chunk of bus and gateway latency). It obeys BENCH_Command (pump, dump, knock)
 and echoes it in GW_CommandAck. Faults: ``can_silence`` (nothing sent), ``can_bus_off``
-(a last heartbeat in fault state with the bus-off flag, then nothing), ``can_frozen``
+(a last heartbeat in fault state with the bus-off flag, then nothing),
+``can_data_silence`` (data frames stop, the heartbeat goes on), ``can_frozen``
 (hung firmware: the controller's cyclic transmission repeats each message's last frame,
 alive counter and values frozen, and commands are neither obeyed nor acknowledged), and
 the error frames a controller reports on ``can_error_passive`` / ``can_adapter_bus_off``.
@@ -33,6 +34,7 @@ from drivers.rig_model import RigModel
 
 FAST_HZ = 1000.0
 SLOW_HZ = 10.0
+DATA_MESSAGES = ("GW_Pressures", "GW_Displacements", "GW_Aux")
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -139,6 +141,8 @@ class SimGateway:
     def _send(self, name: str, data: dict, t: float) -> None:
         if self._silent(t):
             return
+        if name in DATA_MESSAGES and self.model.fault_active("can_data_silence", t):
+            return                 # its acquisition task died; the heartbeat task did not
         if self.model.fault_active("can_frozen", t):
             if name in self._last:        # the controller's mailbox, sent again as it was
                 self._send_raw(name, self._last[name], t)

@@ -112,6 +112,26 @@ def test_a_hung_gateway_repeating_its_frames_trips_the_heartbeat_interlock(tmp_p
     assert t_trip - 0.3 <= cfg.can.heartbeat_timeout_s + 0.1 + cfg.chunk_s
 
 
+def test_a_gateway_whose_data_stop_while_its_heartbeat_goes_on_trips(tmp_path):
+    """Its acquisition task died, its heartbeat task did not: the redundant readings the
+    drift check compares with went quietly stale (the check skips old values, so as not
+    to trip on latency) and nothing said so."""
+    r = run(first_case(1), sim_rig([FaultConfig("can_data_silence", start_s=0.3)],
+                                   "t_dsil"), tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "gateway_fault", r.message
+    assert r.message.startswith("interlock gateway_fault on can: CAN gateway's data stopped (")
+    assert "while its heartbeat goes on" in r.message
+    with recordings.open(r.recordings[-1]) as rec:
+        f = rec.can_frames
+    rx = f["rx"] & (f["t_s"] > 0.3 + 0.01)
+    assert (f["arbitration_id"][rx] == 0x80).sum() >= 2        # the heartbeat went on
+    assert not np.isin(f["arbitration_id"][rx], [0x180, 0x181]).any()   # the data did not
+    cfg = load_rig_config("sim")
+    t_trip = r.trip["detected_index"] / cfg.rate_hz + cfg.chunk_s
+    assert cfg.can.heartbeat_timeout_s < t_trip - 0.3 <= cfg.can.heartbeat_timeout_s + \
+        3 * cfg.chunk_s
+
+
 # -- knock timing from the hardware ------------------------------------------------------
 def test_knock_detection_is_within_one_sample_over_30_knocks(tmp_path):
     """DO latency (2 ms) and jitter (1 ms) on, and the hardware running ahead of the loop:
