@@ -159,7 +159,11 @@ def run_cli(args: argparse.Namespace) -> int:
         console.print(f"rerun: {res.rrd}  (prvbench replay or: rerun {res.rrd})")
     if res.report:
         console.print(f"report: {res.report}")
-    if res.outcome != "done":
+    if res.safe_state_error:         # never claimed safe when it could not be written
+        console.print(f"[bold red]the outputs could NOT be put in the safe state: "
+                      f"{res.safe_state_error}; check the bench before touching it[/]",
+                      highlight=False)
+    elif res.outcome != "done":
         console.print("[bold]outputs are in the safe state (knock released, dump open, "
                       "pump off)[/]")
     if res.catalogue:

@@ -146,6 +146,7 @@ class CaseRun:
         self.phase = "setup"
         self._last_stats_t = 0.0
         self.safe_index: int | None = None
+        self.safe_state_error: str | None = None   # the outputs could not be made safe
         self.trip: Trip | None = None
         self._watch_knock = False
         self._watch_release = False
@@ -186,7 +187,15 @@ class CaseRun:
                     self._repetition(rep)
                 self._go_safe("case done")
         except BaseException as e:
-            self._go_safe(f"{type(e).__name__}: {e}")
+            with contextlib.suppress(Exception):    # a failure is in daq.safe_state_error
+                self._go_safe(f"{type(e).__name__}: {e}")
+            if self.daq is not None and self.daq.safe_state_error:
+                # the DAQ could not be written (a device gone): said, never claimed safe
+                self.safe_state_error = (f"{self.daq.safe_state_error}: the outputs could "
+                                         "not be written; the watchdog relay drops the pump "
+                                         "and opens the dump when its toggling stops")
+                with contextlib.suppress(RecordingError):
+                    self._event("safe_state_failed", self.safe_state_error)
             with contextlib.suppress(RecordingError):    # the error raised below says it
                 self._report_unfired_faults()
             self._finish_recording(e)

@@ -73,6 +73,7 @@ class RunResult:
     refused: dict[str, str] = field(default_factory=dict)   # case -> why
     catalogue: str | None = None      # where the run was catalogued (None: not)
     catalogue_valve: str = ""         # the valve's serial there (sim:... when simulated)
+    safe_state_error: str | None = None   # the outputs could not be written safe (why)
 
     @property
     def exit_code(self) -> int:
@@ -315,7 +316,8 @@ def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: flo
         "rig": rig.name, "started": started, "ended": time.time(),
         "recordings": [str(p) for p in result.recordings],
         "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
-        "warnings": result.warnings, "refused": result.refused}, indent=2)
+        "warnings": result.warnings, "refused": result.refused,
+        "safe_state_error": result.safe_state_error}, indent=2)
 
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
@@ -363,6 +365,7 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                 result.message = (f"internal error in case {pcase.id}: {type(e).__name__}: "
                                   f"{e} (a defect, not the valve: {_keep_traceback(e, out)})")
             finally:
+                result.safe_state_error = result.safe_state_error or runner.safe_state_error
                 result.knocks += [o for o in runner.outcomes if o not in result.knocks]
                 result.recordings += [p for p in runner.recordings
                                       if p not in result.recordings]

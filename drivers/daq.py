@@ -11,6 +11,7 @@ imported lazily, so ``nidaqmx`` loads only when chosen.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -91,6 +92,7 @@ class DAQBackend(ABC):
         self._running = False
         self._failed: DaqOverflowError | None = None
         self._closed = False
+        self.safe_state_error: str | None = None   # the last safe state that failed
 
     # -- lifecycle ------------------------------------------------------------------
     @property
@@ -123,8 +125,14 @@ class DAQBackend(ABC):
         self.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # already failing (a device gone): a safe state that cannot be written must not
+        # replace the error that says why; it stays in safe_state_error for the caller
+        with contextlib.suppress(DaqError):
+            self.close()
 
     # -- acquisition ----------------------------------------------------------------
     def read(self, out: Chunk | None = None, n: int | None = None) -> Chunk:
@@ -182,14 +190,17 @@ class DAQBackend(ABC):
 
     def safe_state(self) -> None:
         """Knock released, dump open, pump off: every line, even if one write fails."""
-        errors = []
+        errors: dict[str, list[str]] = {}      # error -> the lines it failed
         for line, state in SAFE_STATE.items():
             try:
                 self.write_line(line, state)
             except Exception as e:  # keep going: the other outputs must still be safe
-                errors.append(f"{line}: {e}")
+                errors.setdefault(str(e), []).append(line)
         if errors:
-            raise DaqError("safe state incomplete: " + "; ".join(errors))
+            self.safe_state_error = "safe state incomplete: " + "; ".join(
+                f"{', '.join(lines)}: {err}" for err, lines in errors.items())
+            raise DaqError(self.safe_state_error)
+        self.safe_state_error = None
 
     def is_safe(self) -> bool:
         return all(self.line_state[k] == v for k, v in SAFE_STATE.items())

@@ -33,6 +33,10 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "DaqOverflowError with the exact samples lost: daq_overflow trip"),
     FaultKind("daq_fifo_overflow", False, "daq",
               "device FIFO overflow (DAQmx -200361, common on USB): daq_overflow trip"),
+    FaultKind("daq_unplugged", False, "daq",
+              "the USB device is gone (DAQmx -201003): reads and line writes fail; the run "
+              "stops as a procedure failure saying the outputs could not be written (the "
+              "watchdog relay is the guard then), never that they are safe"),
     FaultKind("can_silence", False, "gateway",
               "no heartbeat arrives within can.heartbeat_timeout_s: heartbeat_lost trip"),
     FaultKind("can_frozen", False, "gateway",

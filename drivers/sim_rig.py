@@ -34,12 +34,13 @@ import numpy as np
 
 from drivers.config import RigConfig
 from drivers.daq import DAQBackend
-from drivers.errors import DaqOverflowError
+from drivers.errors import DaqError, DaqOverflowError
 from drivers.rig_model import RigModel
 from sim import Case, Parameters
 
 USB_LATENCY_S = 0.001     # a chunk reaches the host this long after its last sample
 FIFO_OVERFLOW = -200361   # DAQmxErrors.DEVICE_FIFO_OVERFLOW (onboard memory overflow)
+DEVICE_NOT_PRESENT = -201003   # DAQmxErrors: the device is not present (USB removed)
 
 
 class SimRigBackend(DAQBackend):
@@ -151,8 +152,15 @@ class SimRigBackend(DAQBackend):
             return self.read_index + self.buffer_samples
         return int((time.monotonic() - self._t0) * self._clock_hz)
 
+    def _unplugged(self, t: float) -> None:
+        if self.model.fault_active("daq_unplugged", t) is not None:
+            raise DaqError(f"NI-DAQmx: device {self.config.device} is not present (error "
+                           f"{DEVICE_NOT_PRESENT}, injected): USB cable removed or the "
+                           "device reset")
+
     def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
         t = first_index / self.rate_hz
+        self._unplugged(t)
         f = self.model.fault_active("daq_overflow", t)
         if f is not None:
             lost = int(f.magnitude) or self.buffer_samples
@@ -192,6 +200,7 @@ class SimRigBackend(DAQBackend):
     def _write_line_impl(self, line: str, state: bool, hw_index: int) -> None:
         """Software-timed: the line changes at the hardware's sample when the write was
         issued plus the USB latency and its jitter."""
+        self._unplugged(self._produced / self.rate_hz)
         sim = self.config.sim
         latency = sim.do_latency_s if sim.do_latency_s is not None else (
             self.product.do_latency_s if self.product is not None else 0.0)

@@ -4,12 +4,15 @@ of the bench's own adapter, fail-safe outputs and the watchdog, SIGHUP, prefligh
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import can
 import numpy as np
@@ -21,8 +24,11 @@ from bench.prompts import Prompter
 from bench.run import run
 from drivers.can_gateway import CanGateway, bus_kwargs
 from drivers.config import SAFE_STATE, FaultConfig, load_rig_config
+from tests.cli_helpers import cli_in_process
 from tests.plan_helpers import first_case
 from tests.rig_helpers import rig_config as sim_rig
+
+SHIPPED_RIG = Path(load_rig_config("sim").origin)
 
 
 # -- one time base -----------------------------------------------------------------------
@@ -130,6 +136,36 @@ def test_a_gateway_whose_data_stop_while_its_heartbeat_goes_on_trips(tmp_path):
     t_trip = r.trip["detected_index"] / cfg.rate_hz + cfg.chunk_s
     assert cfg.can.heartbeat_timeout_s < t_trip - 0.3 <= cfg.can.heartbeat_timeout_s + \
         3 * cfg.chunk_s
+
+
+def test_a_daq_that_is_gone_is_never_called_safe_and_its_recording_is_finished(tmp_path):
+    """The USB device removed mid-run: every read and line write fails. Before, the
+    failed safe state replaced the error that said why, the recording was left without
+    its end, and the terminal said the outputs were safe."""
+    out = tmp_path / "run"
+    rig = tmp_path / "unplugged.toml"
+    text = SHIPPED_RIG.read_text()
+    assert "faults = []" in text
+    rig.write_text(text.replace("faults = []", 'faults = [{ kind = "daq_unplugged", '
+                                'start_s = 1.0 }]').replace('speed = "realtime"',
+                                                             'speed = "max"'))
+    shutil.copy(SHIPPED_RIG.parent / "fig2_gateway.dbc", tmp_path)
+    r = cli_in_process("run", "--rig", rig, "--yes", "--no-catalogue", "--no-report",
+                       "--out", out)
+    assert r.returncode == 4, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert not any("outputs are in the safe state" in ln for ln in lines)
+    assert any(ln.startswith("the outputs could NOT be put in the safe state: safe state "
+                             "incomplete: knock, dump, pump: NI-DAQmx: device Dev1 is not "
+                             "present (error -201003") for ln in lines), lines
+    assert lines[-1].startswith("verdict: INCOMPLETE: 1/12 knocks; case V105_q10: NI-DAQmx: "
+                                "device Dev1 is not present"), lines[-1]
+    record = json.loads((out / "run.json").read_text())
+    assert record["safe_state_error"].startswith("safe state incomplete: knock, dump, pump")
+    cut = out / "fig4_V105_q10_r2.mcap"
+    with recordings.open(cut) as rec:          # finished, and saying how it ended
+        assert rec.metadata["prvbench.end"]["status"] == "failed"
+        assert [e.kind for e in rec.events if e.kind == "safe_state_failed"]
 
 
 # -- knock timing from the hardware ------------------------------------------------------
