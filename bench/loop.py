@@ -14,6 +14,7 @@ import getpass
 import json
 import math
 import platform
+import threading
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -640,11 +641,35 @@ class CaseRun:
             msg = (f"knock refused: {pred.line()}; with the {m:g} bar margin that exceeds "
                    f"the {' and the '.join(over)} (case {self.pcase.id})")
         if self.force:
-            self.prompter.confirm(f"{msg}. Fire it anyway (--force)?", record=self._answer)
+            self._confirm_live(f"{msg}. Fire it anyway (--force)?")
             self._event("prediction_override", f"operator fired a refused knock: {msg}")
             return
         self._event("refused", msg, **(pred.as_dict() if pred is not None else {}))
         raise CaseRefusedError(msg, pred)
+
+    def _confirm_live(self, text: str) -> None:
+        """Ask the operator while the loop runs on (reads, interlocks, watchdog, the
+        recording), the pump on: a technician's seconds must neither overflow the DAQ's
+        buffer (a trip as they answer) nor starve the watchdog relay. The answer is
+        recorded from this thread once given."""
+        if self.prompter.auto is not None:              # answered at once
+            self.prompter.confirm(text, record=self._answer)
+            return
+        failed: list[BaseException] = []
+
+        def ask() -> None:
+            try:
+                self.prompter.confirm(text)
+            except BaseException as e:   # declined, or no terminal: raised below
+                failed.append(e)
+        asking = threading.Thread(target=ask, name="operator-prompt", daemon=True)
+        asking.start()
+        while asking.is_alive():
+            self._step()
+        if self.prompter.log and self.prompter.log[-1][0] == text:
+            self._answer(*self.prompter.log[-1])
+        if failed:
+            raise failed[0]
 
     def _answer(self, text: str, answer: str) -> None:
         self._event("operator_prompt", text)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 import recordings
@@ -135,3 +136,41 @@ def test_a_knock_the_twin_cannot_predict_is_refused_under_a_limit(tmp_path, monk
                catalogue=False)
     assert free.outcome == "done" and free.verdict.verdict is Verdict.PASS, \
         free.verdict.line()
+
+
+def test_a_technician_taking_seconds_to_confirm_a_forced_knock_trips_nothing(
+        tmp_path, monkeypatch):
+    """--force asks at the knock, pump on, in real time. The loop used to stop reading
+    while it waited: 1.5 s of thought overflowed the DAQ's 1 s buffer (a daq_overflow
+    trip the moment they answered) and starved the watchdog relay."""
+    import time
+
+    import bench.run as br
+    from bench import prompts
+
+    monkeypatch.setattr(prompts.sys.stdin, "isatty", lambda: True, raising=False)
+
+    class Thoughtful(prompts.Prompter):
+        def __init__(self, auto=None):
+            super().__init__(None, ask=self.think)
+
+        @staticmethod
+        def think(question: str) -> str:
+            time.sleep(1.5 if "Fire it anyway" in question else 0.0)
+            return "y"
+    monkeypatch.setattr(br, "Prompter", Thoughtful)
+    plan = replace(plan_with_limit(52.0), cases=plan_with_limit(52.0).cases[:1])
+    r = run(plan, load_rig_config("sim"), tmp_path, report=False, rrd=False,
+            catalogue=False, force=True)
+    assert r.outcome == "done", r.message
+    assert r.verdict.verdict is Verdict.PASS, r.verdict.line()
+    with recordings.open(r.recordings[0]) as rec:
+        ev = rec.events
+        p2v = rec.read_window(-1e9, 1e9)["daq/p2v_bar"]
+    kinds = [e.kind for e in ev]
+    armed = next(e for e in ev if e.kind == "armed")
+    fired = next(e for e in ev if e.kind == "knock_fired")
+    assert fired.t_s - armed.t_s > 1.4              # the technician's 1.5 s ...
+    assert np.all(np.diff(p2v.index) == 1)          # ... recorded without a gap
+    assert "prediction_override" in kinds and "interlock_trip" not in kinds
+    assert kinds.index("operator_answer") < kinds.index("knock_fired")
