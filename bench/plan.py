@@ -181,8 +181,12 @@ def parse_plan(data: Any, origin: str) -> Plan:
     except PlanError as e:   # report the cases' problems too: every error at once
         raw = data.get("defaults") if isinstance(data, dict) else None
         known = {f.name for f in dataclasses.fields(CaseDefaults)}
-        defaults = {k: v for k, v in raw.items() if k in known} if isinstance(raw, dict) \
-            else {}                      # a default's own problem is reported once
+        # a default's own problem is reported once, not again by every case inheriting it
+        head = f"{origin}: defaults."
+        bad = {ln[len(head):].split(":")[0].split(".")[0].split("[")[0]
+               for ln in str(e).splitlines() if ln.startswith(head)}
+        defaults = {k: v for k, v in raw.items() if k in known and k not in bad} \
+            if isinstance(raw, dict) else {}
         _, more = _cases(data, defaults, origin)
         raise PlanError("\n".join(dict.fromkeys([str(e), *more]))) from None
     if not f.cases:

@@ -281,3 +281,11 @@ def test_a_misspelt_shipped_name_is_named_with_the_shipped_ones(tmp_path, monkey
     (tmp_path / "fig5").write_text("not toml [")     # a file of that name is read as one
     with pytest.raises(PlanError, match=r"fig5: not valid TOML"):
         load_plan("fig5")
+
+
+def test_a_bad_default_is_named_once_not_once_per_case():
+    """[defaults] repetitions = 0 was reported five times: for the table and again for
+    every case inheriting it."""
+    with pytest.raises(PlanError) as e:
+        parse_plan(edited(PLAN, lambda d: d["defaults"].update(repetitions=0)), "p.toml")
+    assert str(e.value).splitlines() == ["p.toml: defaults.repetitions: must be >= 1, got 0"]
