@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
 
 import cantools
@@ -26,10 +27,15 @@ def check_map(db, mapping: dict[str, str], origin: str) -> dict[str, tuple[int, 
         try:
             msg = db.get_message_by_name(msg_name)
         except KeyError:
+            close = difflib.get_close_matches(msg_name, [m.name for m in db.messages], n=1)
             raise ConfigError(f"{origin}: can.map.{chan}: message {msg_name!r} is not in the "
-                              "DBC") from None
-        if sig not in [s.name for s in msg.signals]:
+                              "DBC" + (f"; did you mean {close[0]!r}?" if close else "")
+                              ) from None
+        names = [s.name for s in msg.signals]
+        if sig not in names:
+            close = difflib.get_close_matches(sig, names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f" ({', '.join(names)})"
             raise ConfigError(f"{origin}: can.map.{chan}: signal {sig!r} is not in message "
-                              f"{msg_name}") from None
+                              f"{msg_name}{hint}") from None
         out[chan] = (msg.frame_id, sig)
     return out

@@ -316,6 +316,15 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None) -> CanConfi
     for k, v in can.map.items():
         if v.count(".") != 1:
             raise ConfigError(f"{origin}: can.map.{k}: expected 'Message.Signal', got {v!r}")
+    # every mapped signal in the DBC, checked at load: before, a misspelt one passed
+    # `plan check` and stopped the run at its first case, the pump already asked for
+    from drivers.can_codec import check_map, load_dbc
+    from drivers.errors import CanGatewayError
+
+    try:
+        check_map(load_dbc(dbc), can.map, origin)
+    except CanGatewayError as e:
+        raise ConfigError(f"{origin}: can.dbc: {e}") from None
     return replace(can, dbc=dbc)
 
 

@@ -62,6 +62,12 @@ def shipped() -> dict:
      "calibration.kind: must be one of linear, polynomial, got 'spline'"),
     (lambda d: d["daq"]["channels"][2].update(name="p1_bar"), "duplicate channel name"),
     (lambda d: d["can"]["map"].update(p1_bar="NoDot"), "can.map.p1_bar: expected"),
+    # checked against the DBC at load, not when the first case opens the gateway
+    (lambda d: d["can"]["map"].update(p1_bar="GW_Pressures.p1x"),
+     "can.map.p1_bar: signal 'p1x' is not in message GW_Pressures; did you mean 'p1'?"),
+    (lambda d: d["can"]["map"].update(p1_bar="GW_Pressure.p1"),
+     "can.map.p1_bar: message 'GW_Pressure' is not in the DBC; did you mean "
+     "'GW_Pressures'?"),
     (lambda d: d["can"].update(dbc="missing.dbc"), "can.dbc: file"),
     (lambda d: d["sim"].update(faults=[{"kind": "gremlins", "start_s": 1}]),
      "sim.faults[0].kind: must be one of open_wire"),
