@@ -341,6 +341,11 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         # a bare line name is the unchanged old form: active high, load energised when on
         lines[k] = v if isinstance(v, LineSpec) else LineSpec(
             v, False, "energised" if SAFE_STATE.get(k) else "de-energised")
+    missing = [k for k in SAFE_STATE if k not in lines]
+    if missing:      # else a knock never fires, or a "safe state" is claimed, never driven
+        raise ConfigError(f"{origin}: daq.lines: no {' or '.join(missing)} line: the knock "
+                          "is fired, and the safe state (knock released, dump open, pump "
+                          "off) driven, through the knock, dump and pump lines; name each")
     if not daq.channels:
         raise ConfigError(f"{origin}: daq.channels: at least one channel is needed")
     chans: list[ChannelConfig] = []

@@ -54,6 +54,11 @@ def shipped() -> dict:
     (lambda d: d["daq"].update(rate_hz=0), "daq.rate_hz: must be >= 1, got 0"),
     (lambda d: d["daq"].update(chunk_s=2.0), "daq.chunk_s: must be below daq.buffer_s"),
     (lambda d: d["daq"]["lines"].update(horn="Dev1/port0/line7"), "daq.lines.horn: unknown key"),
+    # a rig without its dump line ran and read PASS while every safe state it claimed
+    # ("dump open") was never written
+    (lambda d: d["daq"]["lines"].pop("dump"),
+     "daq.lines: no dump line: the knock is fired, and the safe state (knock released, "
+     "dump open, pump off) driven, through the knock, dump and pump lines; name each"),
     (lambda d: d["daq"]["channels"][1].update(terminal="SINGLE"),
      "daq.channels[1].terminal: must be one of RSE"),
     (lambda d: d["daq"]["channels"][0]["calibration"].update(points=[[1, 2]]),
