@@ -221,9 +221,10 @@ class CaseRun:
                 # The DO lines are already safe; CAN is the second path and may be down.
                 with contextlib.suppress(Exception):
                     self.gw.command(knock=False, pump=False, dump=True)
-            with contextlib.suppress(RecordingError):
-                self._event("safe_state", f"outputs safe: {why}", lines=dict(
-                    self.daq.line_state))
+            if not self.daq.safe_state_error:    # else never "safe": said by the caller
+                with contextlib.suppress(RecordingError):
+                    self._event("safe_state", f"outputs safe: {why}", lines=dict(
+                        self.daq.line_state))
 
     def _now(self) -> float:
         return self.daq.read_index / self.daq.rate_hz if self.daq else 0.0

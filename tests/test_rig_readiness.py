@@ -165,7 +165,8 @@ def test_a_daq_that_is_gone_is_never_called_safe_and_its_recording_is_finished(t
     cut = out / "fig4_V105_q10_r2.mcap"
     with recordings.open(cut) as rec:          # finished, and saying how it ended
         assert rec.metadata["prvbench.end"]["status"] == "failed"
-        assert [e.kind for e in rec.events if e.kind == "safe_state_failed"]
+        kinds = [e.kind for e in rec.events]
+    assert "safe_state_failed" in kinds and "safe_state" not in kinds   # never "safe"
 
 
 # -- knock timing from the hardware ------------------------------------------------------
