@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.calibration import RAIL_MARGIN_V
-from drivers.config import RigConfig
+from drivers.config import ChannelConfig, RigConfig
 from drivers.daq import Chunk
 
 RAIL_SAMPLES = 5
@@ -86,6 +86,25 @@ class ChannelHealth:
         return out
 
 
+def drift_tolerance(ch: ChannelConfig) -> float:
+    """How far DAQ and CAN may disagree on a channel: a fraction of its input range in
+    engineering units."""
+    lo, hi = ch.calibration.to_eng(np.array([ch.min_v, ch.max_v]))
+    return DRIFT_TOLERANCE_FRACTION * abs(float(hi - lo))
+
+
+def _disagreement(chunk: Chunk, ch: ChannelConfig, ref: float, tol: float
+                  ) -> HealthFault | None:
+    """The chunk's last tenth on the DAQ against the gateway's ``ref``: a drift fault if
+    they differ by more than ``tol``."""
+    meas = float(np.mean(chunk[ch.name][-max(1, chunk.n // 10):]))
+    if abs(meas - ref) <= tol:
+        return None
+    return HealthFault("drift", ch.name, float(chunk.t_s[-1]),
+                       f"{ch.name}: DAQ {meas:.3f} vs CAN {ref:.3f} {ch.unit} "
+                       f"(tolerance {tol:.3f})")
+
+
 def cross_check(chunk: Chunk, can_values: dict[str, float | None], config: RigConfig
                 ) -> list[HealthFault]:
     """DAQ against the gateway's redundant reading (drift, gain or offset faults)."""
@@ -94,13 +113,8 @@ def cross_check(chunk: Chunk, can_values: dict[str, float | None], config: RigCo
         ref = can_values.get(ch.name)
         if ref is None or ch.name not in chunk.names:
             continue
-        lo, hi = ch.calibration.to_eng(np.array([ch.min_v, ch.max_v]))
-        tol = DRIFT_TOLERANCE_FRACTION * abs(hi - lo)
-        meas = float(np.mean(chunk[ch.name][-max(1, chunk.n // 10):]))
-        if abs(meas - ref) > tol:
-            out.append(HealthFault("drift", ch.name, float(chunk.t_s[-1]),
-                                   f"{ch.name}: DAQ {meas:.3f} vs CAN {ref:.3f} {ch.unit} "
-                                   f"(tolerance {tol:.3f})"))
+        if (fault := _disagreement(chunk, ch, ref, drift_tolerance(ch))) is not None:
+            out.append(fault)
     return out
 
 
@@ -115,30 +129,27 @@ class RedundancyCheck:
     DRIFT_HOLD_CHUNKS such chunks in a row (a single disagreeing chunk is not one)."""
 
     def __init__(self, config: RigConfig):
-        self.config = config
         self.max_age_s = 2 * config.chunk_s
         self._run: dict[str, int] = {}
-        self._tol: dict[str, float] = {}
-        for ch in config.channels:
-            lo, hi = ch.calibration.to_eng(np.array([ch.min_v, ch.max_v]))
-            self._tol[ch.name] = DRIFT_TOLERANCE_FRACTION * abs(float(hi - lo))
+        # each channel with its tolerance, once: this runs on every chunk
+        self._channels = {ch.name: (ch, drift_tolerance(ch)) for ch in config.channels}
 
     def check(self, chunk: Chunk, latest: dict[str, tuple[float, float]]) -> HealthFault | None:
         """``latest``: channel -> (the gateway's value, its age in s)."""
         for name, (value, age_s) in latest.items():
-            tol = self._tol.get(name)
-            if tol is None or name not in chunk.names or chunk.n == 0 or age_s > self.max_age_s:
+            if name not in self._channels or name not in chunk.names or chunk.n == 0 or \
+                    age_s > self.max_age_s:
                 continue
-            v = chunk[name]
-            if float(np.ptp(v)) > tol / 2:
+            ch, tol = self._channels[name]
+            if float(np.ptp(chunk[name])) > tol / 2:
                 continue                      # moving: CAN's latency would disagree
-            fault = cross_check(chunk, {name: value}, self.config)
-            if not fault:
+            fault = _disagreement(chunk, ch, value, tol)
+            if fault is None:
                 self._run[name] = 0
                 continue
             self._run[name] = self._run.get(name, 0) + 1
             if self._run[name] >= DRIFT_HOLD_CHUNKS:
-                return fault[0]
+                return fault
         return None
 
 
