@@ -249,8 +249,7 @@ class CaseRun:
         if trip is not None:
             self._trip(trip)
         for phase, w in self.monitor.warnings:   # a noise burst: recorded, judged by analysis
-            self._event("sensor_warning", w.detail, round(w.t_s * c.rate_hz),
-                        channel=w.channel, fault=w.kind, phase=phase)
+            self._burst_event(phase, w)
         self.monitor.warnings.clear()
         self._record(c)
         self.pre.append((c.first_index, c.values[:, : c.n].copy()))
@@ -482,9 +481,14 @@ class CaseRun:
             self._event("operator_answer", answer, prompt=text)
         if self.monitor is not None:        # a burst going on as this recording opens
             for w in self.monitor.bursts_now():
-                self._event("sensor_warning", w.detail, round(w.t_s * self.daq.rate_hz),
-                            channel=w.channel, fault=w.kind, phase="start")
+                self._burst_event("start", w)
         return path
+
+    def _burst_event(self, phase: str, w) -> None:
+        """A noise burst's start or end as the event the analysis reads
+        (analysis.knock.noise_bursts)."""
+        self._event("sensor_warning", w.detail, round(w.t_s * self.daq.rate_hz),
+                    channel=w.channel, fault=w.kind, phase=phase)
 
     def _finish_recording(self, error: BaseException | None = None) -> None:
         if self.twin is not None:
