@@ -328,9 +328,10 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
                                         rate_hz=rate, l0_mm=l0, p20_bar=p20,
                                         settle_band=settle_band)
         for s, ch in meas.items():
-            if ch is not None and len(ch):
+            if ch is not None:
                 a.traces[s] = _decimate(ch.t_s - tk, ch.values, rate)
-        twin = {s: _samples(win.get(f"twin/{s}")) for s in SIGNALS}
+        twin_channels = {s: win.get(f"twin/{s}") for s in SIGNALS}
+        twin = {s: _samples(ch) for s, ch in twin_channels.items()}
         if twin["p2v_bar"] is None:
             a.problems.append("no twin signals in this recording: comparison skipped")
             return a
@@ -339,9 +340,10 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             a.problems.append("the twin's p1_bar is missing or not on its p2v_bar's sample "
                               "clock: the twin's features cannot be computed")
             return a
-        # the twin's signals are written together: the first one with a gap says it
-        if gap := next(filter(None, (twin_gaps(twin[s], meas[s], tk) for s in SIGNALS)),
-                       None):
+        # the twin's signals are written together: the first one with a gap says it (a
+        # channel present with no samples here is all gap)
+        if gap := next(filter(None, (twin_gaps(twin_channels[s], meas[s], tk)
+                                     for s in SIGNALS)), None):
             a.problems.append(gap)
         tw_rate = twin["p2v_bar"].rate_hz
         tt = twin["p2v_bar"].t_s - tk
@@ -352,7 +354,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
                                              twin["p2v_bar"].values, tx, rate_hz=tw_rate,
                                              l0_mm=l0, p20_bar=p20, settle_band=settle_band)
         for s, ch in twin.items():
-            if ch is None or not len(ch) or meas[s] is None:
+            if ch is None or meas[s] is None:
                 continue
             tm = meas[s].t_s - tk
             tw_t = ch.t_s - tk

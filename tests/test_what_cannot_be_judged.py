@@ -259,6 +259,16 @@ def test_a_knock_without_the_spool_displacement_is_never_pass(tmp_path, one_knoc
     assert all(a.feature_errors[n]["passed"] for n in ("p2v_max_bar", "p2e_bar"))
 
 
+def test_a_twin_channel_with_no_samples_in_the_window_is_never_pass(tmp_path, one_knock):
+    """The twin's x_rv (no tolerance judges it) recorded, but none of it in the knock
+    window: the twin lost that signal. Stop 22 called it a gap; this stop's filter of
+    empty channels made that branch dead and the knock read PASS."""
+    a = analyse(rewrite(one_knock, tmp_path / "xrv.mcap",
+                        keep=lambda key, ch: np.full(len(ch), key != "twin/x_rv_mm")))
+    assert a.judgement.verdict is Verdict.FAIL
+    assert a.judgement.cause == "no twin samples of x_rv_mm in the knock window"
+
+
 @pytest.mark.parametrize("key", ["daq/x_mm", "daq/p2v_bar", "twin/p2v_bar"])
 def test_samples_that_are_not_finite_are_never_pass(tmp_path, one_knock, key):
     with recordings.open(one_knock) as rec:
