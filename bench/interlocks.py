@@ -146,10 +146,11 @@ class InterlockMonitor:
                             f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
             latest = self.gateway.latest()
             timeout = self.gateway.cfg.heartbeat_timeout_s
-            old = sorted((age, ch) for ch, (_, age) in latest.items()
-                         if age > timeout and ch in self._names)   # the redundant ones
-            if old and now - self._start_t >= self.limits.heartbeat_grace_s:
-                age, ch = old[-1]
+            oldest = max(((age, ch) for ch, (_, age) in latest.items()
+                          if ch in self._names), default=None)   # the redundant ones
+            if oldest is not None and oldest[0] > timeout and \
+                    now - self._start_t >= self.limits.heartbeat_grace_s:
+                age, ch = oldest
                 return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, "
                             f"timeout {timeout:g} s) while its heartbeat goes on: the "
