@@ -25,6 +25,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from analysis.dask_client import connect as connect_dask
 from analysis.feature_specs import FEATURES, UNITS, tolerance_unit
 from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
@@ -39,7 +40,6 @@ from analysis.verdict import (
     knock_judgements,
     run_end,
 )
-from prvbench.errors import PrvbenchError
 from prvbench.files import ensure_writable_dir, written_then_renamed
 from sim.paper import cross_case_figures, paper_note, paper_values
 
@@ -47,7 +47,6 @@ CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_
                 "t_relief_end_s", "x_max_mm", "p1_swing_bar")
 RUN_RECORD = "run.json"
 AUTO_WORKERS_MAX = 4
-DASK_CONNECT_TIMEOUT_S = 8.0
 
 
 def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
@@ -74,28 +73,13 @@ def run_record(sources: Iterable[str | Path] | str | Path) -> dict | None:
     return None
 
 
-class DaskUnavailableError(PrvbenchError):
-    """The Dask scheduler named by ``--dask`` cannot be reached."""
-
-
 def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 0,
                 dask: str | None = None, pool: WorkerPool | None = None
                 ) -> list[KnockAnalysis]:
     """Every recording analysed: on ``dask``, else on ``pool`` (kept open by the caller
     for its next phase), else on a pool of ``workers`` for this call alone."""
     if dask:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise DaskUnavailableError("--dask needs dask.distributed: pip install "
-                                       "'prvbench[dask]'") from None
-        try:
-            client = Client(dask, timeout=DASK_CONNECT_TIMEOUT_S)
-        except (OSError, TimeoutError) as e:
-            raise DaskUnavailableError(
-                f"cannot reach the Dask scheduler at {dask} within "
-                f"{DASK_CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
-        with client:
+        with connect_dask(dask) as client:
             futs = client.map(analyse, [str(p) for p in paths], tolerances=tolerances,
                               pure=False)
             return client.gather(futs)

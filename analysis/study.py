@@ -273,18 +273,11 @@ def run_study(study: Study, out_dir: Path, workers: int = 1, dask: str | None = 
 
 def _execute(todo: list, workers: int, dask: str | None):
     if dask:
-        from analysis.report import DASK_CONNECT_TIMEOUT_S, DaskUnavailableError
+        from analysis.dask_client import connect
 
-        try:
-            from distributed import Client, as_completed
-        except ImportError:
-            raise DaskUnavailableError("--dask needs dask.distributed") from None
-        try:
-            client = Client(dask, timeout=DASK_CONNECT_TIMEOUT_S)
-        except (OSError, TimeoutError) as e:
-            raise DaskUnavailableError(f"cannot reach the Dask scheduler at {dask} ({e})"
-                                       ) from None
-        with client:
+        with connect(dask) as client:
+            from distributed import as_completed
+
             futs = client.map(_run_indexed, todo, pure=False)
             for fut in as_completed(futs):
                 yield fut.result()

@@ -92,13 +92,34 @@ def test_a_folder_given_for_a_recording_is_named(tmp_path):
 
 
 @pytest.mark.slow
-def test_an_unreachable_dask_scheduler_is_a_message_within_10_s(recording, tmp_path):
+def test_an_unreachable_dask_scheduler_is_a_message_at_once(recording, tmp_path):
+    """Nothing listening is said on the first refusal, not after dask's 8 s of retries."""
+    port = free_port()
     t = time.monotonic()
     r = cli("report", str(recording), "-o", str(tmp_path / "rep"), "--dask",
-            f"tcp://127.0.0.1:{free_port()}", timeout=60)
+            f"tcp://127.0.0.1:{port}", timeout=60)
     took = time.monotonic() - t
-    assert_user_error(r, "cannot reach the Dask scheduler at tcp://127.0.0.1:")
-    assert took < 15, took   # 8 s connect timeout plus interpreter start-up
+    assert_user_error(r, f"cannot reach the Dask scheduler at tcp://127.0.0.1:{port}",
+                      f"nothing listens on 127.0.0.1 port {port}")
+    assert took < 6, took   # interpreter start-up and imports; the probe itself is ms
+
+
+def test_the_dask_probe_refuses_only_what_it_knows_is_not_there():
+    import socket
+
+    from analysis.dask_client import DaskUnavailableError, probe
+
+    with socket.socket() as srv:          # a listener: the probe leaves it to dask
+        srv.bind(("127.0.0.1", 0))
+        srv.listen()
+        probe(f"tcp://127.0.0.1:{srv.getsockname()[1]}")
+        probe(f"127.0.0.1:{srv.getsockname()[1]}")
+    for other in ("tls://127.0.0.1:1", "inproc://x", "ws://127.0.0.1:1"):
+        probe(other)                      # schemes dask handles itself
+    with pytest.raises(DaskUnavailableError, match="connection refused"):
+        probe(f"tcp://127.0.0.1:{free_port()}")
+    with pytest.raises(DaskUnavailableError, match="is unknown"):
+        probe("tcp://no-such-host.invalid:8786")
 
 
 def test_live_spawn_without_a_display_is_refused_at_once(tmp_path):

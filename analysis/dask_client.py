@@ -1,0 +1,73 @@
+"""The one way prvbench connects to a Dask scheduler (``--dask ADDRESS``).
+
+dask.distributed retries a refused connection until its timeout, so a mistyped port kept
+the technician waiting 8 s for an answer the first refusal already gave. A TCP address is
+probed first: nothing listening there is said at once; a scheduler that listens but does
+not answer (a firewall dropping packets, a hung scheduler) still gets the full timeout.
+"""
+
+from __future__ import annotations
+
+import socket
+from urllib.parse import urlsplit
+
+from prvbench.errors import PrvbenchError
+
+DASK_CONNECT_TIMEOUT_S = 8.0
+PROBE_TIMEOUT_S = 2.0
+
+
+class DaskUnavailableError(PrvbenchError):
+    """The Dask scheduler named by ``--dask`` cannot be reached."""
+
+
+def _tcp_endpoint(address: str) -> tuple[str, int] | None:
+    """(host, port) of a plain ``tcp://`` (or scheme-less) address, else None (tls://,
+    ws://, inproc:// are left to dask)."""
+    url = urlsplit(address if "://" in address else f"tcp://{address}")
+    if url.scheme != "tcp":
+        return None
+    try:
+        port = url.port
+    except ValueError:
+        return None
+    return (url.hostname, port) if url.hostname and port else None
+
+
+def probe(address: str) -> None:
+    """Raise DaskUnavailableError at once when nothing listens at a TCP ``address``."""
+    endpoint = _tcp_endpoint(address)
+    if endpoint is None:
+        return
+    try:
+        with socket.create_connection(endpoint, timeout=PROBE_TIMEOUT_S):
+            pass
+    except ConnectionRefusedError:
+        raise DaskUnavailableError(f"cannot reach the Dask scheduler at {address}: nothing "
+                                   f"listens on {endpoint[0]} port {endpoint[1]} "
+                                   "(connection refused); is the scheduler started, and "
+                                   "is the port right?") from None
+    except socket.gaierror as e:
+        raise DaskUnavailableError(f"cannot reach the Dask scheduler at {address}: the host "
+                                   f"{endpoint[0]!r} is unknown ({e})") from None
+    except OSError:
+        return          # slow or filtered: the client's own timeout decides
+
+
+def connect(address: str):
+    """A ``distributed.Client`` on ``address``, or DaskUnavailableError saying why not."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise DaskUnavailableError("--dask needs dask.distributed: pip install "
+                                   "'prvbench[dask]'") from None
+    probe(address)
+    try:
+        return Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise DaskUnavailableError(
+            f"cannot reach the Dask scheduler at {address} within "
+            f"{DASK_CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
+
+
+__all__ = ["DASK_CONNECT_TIMEOUT_S", "DaskUnavailableError", "connect", "probe"]
