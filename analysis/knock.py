@@ -86,6 +86,33 @@ def data_source(md: dict, start_time_ns: int = 0) -> dict:
             "operator": str(md.get("operator") or ""), "started": started}
 
 
+def untraceable_signals(md: dict, start_time_ns: int) -> list[str]:
+    """On a rig that measures a valve, a problem for each transducer whose certificate
+    (the recording's metadata) was not valid on the recording's date: such a knock's
+    readings are not traceable, so never a PASS. Simulated and replayed data carry no
+    certificate to keep."""
+    from drivers.backends import BACKENDS
+    from drivers.calibration_due import Certificate, traceability_problems
+
+    entry = BACKENDS.get(str(md.get("backend") or ""))
+    if entry is None or not entry.measures_a_valve:
+        return []
+    cals = md.get("calibrations")
+    if not isinstance(cals, dict) or not cals:
+        return ["no calibration certificates recorded: the readings cannot be shown "
+                "traceable"]
+    if not start_time_ns:
+        return ["the recording's date is unknown: its calibrations cannot be shown valid"]
+    on = dt.datetime.fromtimestamp(start_time_ns / 1e9, dt.UTC).date()
+    certs = []
+    for name, cal in cals.items():
+        cal = cal if isinstance(cal, dict) else {}
+        unit = str(cal.get("unit") or ("V" if str(name).endswith("_v") else name))
+        certs.append(Certificate(str(name), unit, str(cal.get("serial") or ""),
+                                 cal.get("date") or "", cal.get("due") or ""))
+    return traceability_problems(certs, on)
+
+
 def clipped_signals(meas: dict, calibrations) -> list[str]:
     """A problem for each measured signal that reaches the end of its readable range in
     the knock window (the recording's calibration and input range, less the rail margin):
@@ -317,6 +344,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.problems += noise_bursts(rec.events, tk)
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
+        a.problems += untraceable_signals(md, rec.start_time_ns)
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
         l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))

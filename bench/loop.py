@@ -468,6 +468,7 @@ class CaseRun:
                                        "coeffs": list(ch.calibration.coeffs),
                                        "serial": ch.calibration.serial,
                                        "date": ch.calibration.date,
+                                       "due": ch.calibration.due, "unit": ch.unit,
                                        "physical_channel": ch.physical_channel,
                                        "range_v": [ch.min_v, ch.max_v],
                                        "terminal": ch.terminal}

@@ -115,12 +115,17 @@ class PreflightError(PrvbenchError):
 
 def preflight(rig: RigConfig) -> str:
     """The configured backend's own probe (on hardware: the runtime, the device's product
-    type against ``daq.product`` and the tasks verified by DAQmx), before any prompt."""
-    from drivers.devices import check_daq
+    type against ``daq.product`` and the tasks verified by DAQmx) and, on a rig that
+    measures a valve, every transducer's certificate valid today, before any prompt."""
+    from drivers.devices import check_calibrations, check_daq
 
     c = check_daq(rig)
     if not c.ok:
         raise PreflightError(f"{rig.origin}: the rig is not ready: {c.detail}")
+    cal = check_calibrations(rig)
+    if not cal.ok:
+        raise PreflightError(f"{rig.origin}: daq.channels: the rig is not ready: "
+                             f"{cal.detail}")
     return c.detail
 
 
@@ -167,14 +172,13 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         rig = rig.with_sim(speed=speed)
     if check:            # the CLI checked the plan on the rig itself, before its first output
         check_plan_on_rig(plan, rig)
+        preflight(rig)   # before the output folder: a rig that cannot run leaves nothing
     out = prepare_output(Path(out_dir), overwrite)
     serial, vtype = valve or ("", None)
     vtype = vtype or plan.valve_type
     if serial and not BACKENDS[rig.backend].physical:
         rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
     serial = serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
-    if check:
-        preflight(rig)
     auto = "yes (auto: --yes)" if yes else (
         None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
     from analysis.catalogue import catalogue_serial, new_run_uid

@@ -29,11 +29,13 @@ class Calibration:
     date: str = ""
     kind: str = "linear"
     range_v: tuple[float, float] = (-10.0, 10.0)
+    due: str = ""                      # the certificate's due date ("": not stated)
     _table: tuple = field(default=(), compare=False, repr=False)
 
     @staticmethod
     def two_point(v1: float, e1: float, v2: float, e2: float, unit: str, serial: str = "",
-                  date: str = "", range_v: tuple[float, float] = (-10.0, 10.0)) -> Calibration:
+                  date: str = "", range_v: tuple[float, float] = (-10.0, 10.0),
+                  due: str = "") -> Calibration:
         if v1 == v2:
             raise ConfigError(f"two-point calibration needs two different voltages, got {v1} V")
         gain = (e2 - e1) / (v2 - v1)         # floats: overflow gives inf, never raises
@@ -42,11 +44,11 @@ class Calibration:
             raise ConfigError(f"two-point calibration [[{v1!r}, {e1!r}], [{v2!r}, {e2!r}]]: "
                               f"the slope is not a finite, non-zero number (voltages too "
                               f"close, or the same value twice)")
-        return Calibration((offset, gain), unit, serial, date, "linear", range_v)
+        return Calibration((offset, gain), unit, serial, date, "linear", range_v, due)
 
     @staticmethod
     def polynomial(coeffs: tuple[float, ...], unit: str, serial: str = "", date: str = "",
-                   range_v: tuple[float, float] = (-10.0, 10.0)) -> Calibration:
+                   range_v: tuple[float, float] = (-10.0, 10.0), due: str = "") -> Calibration:
         if len(coeffs) < 2:
             raise ConfigError("a polynomial calibration needs at least c0 and c1")
         v = np.linspace(range_v[0], range_v[1], 4001)
@@ -56,7 +58,7 @@ class Calibration:
             raise ConfigError(f"polynomial calibration {coeffs} is not monotonic over "
                               f"{range_v[0]} .. {range_v[1]} V")
         return Calibration(tuple(float(c) for c in coeffs), unit, serial, date, "polynomial",
-                           range_v, (v, e))
+                           range_v, due, _table=(v, e))
 
     def to_eng(self, volts: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Volts to the engineering unit (vectorised, in place if ``out`` is given)."""

@@ -18,6 +18,7 @@ from pydantic import Field
 
 from drivers.backends import BACKENDS
 from drivers.calibration import Calibration
+from drivers.calibration_due import Certificate, check_dates
 from drivers.errors import ConfigError
 from drivers.fault_kinds import FAULT_KINDS
 from drivers.products import PRODUCTS, check_rig, product
@@ -74,19 +75,22 @@ class CalibrationSpec:
                       Field(min_length=2, max_length=2)] | None = None
     coeffs: Annotated[list[EngValue], Field(min_length=2, max_length=12)] | None = None
     serial: Text = ""
-    date: Text | datetime.date = ""
+    date: Text | datetime.date = ""     # the certificate's date
+    due: Text | datetime.date = ""      # when it is due (else date + INTERVAL_DAYS)
 
     def build(self, unit: str, range_v: tuple[float, float]) -> Calibration:
-        date = str(self.date)
+        check_dates(self.date, self.due)
+        date, due = str(self.date), str(self.due)
         if self.kind == "linear":
             if self.points is None:
                 raise ConfigError("points: missing (a linear calibration needs "
                                   "[[V1, value1], [V2, value2]])")
             (v1, e1), (v2, e2) = self.points
-            return Calibration.two_point(v1, e1, v2, e2, unit, self.serial, date, range_v)
+            return Calibration.two_point(v1, e1, v2, e2, unit, self.serial, date, range_v, due)
         if self.coeffs is None:
             raise ConfigError("coeffs: missing (a polynomial calibration needs [c0, c1, ...])")
-        return Calibration.polynomial(tuple(self.coeffs), unit, self.serial, date, range_v)
+        return Calibration.polynomial(tuple(self.coeffs), unit, self.serial, date, range_v,
+                                      due)
 
 
 @schema
@@ -272,6 +276,11 @@ class RigConfig:
         energised = (state == SAFE_STATE[name]) == (spec.safe == "energised")
         return energised != spec.active_low
 
+    def certificates(self) -> list[Certificate]:
+        """Each channel's calibration certificate (drivers.calibration_due judges them)."""
+        return [Certificate(c.name, c.unit, c.calibration.serial, c.calibration.date,
+                            c.calibration.due) for c in self.channels]
+
     def energised_in_safe_state(self) -> list[str]:
         """Lines whose load the safe state energises (not fail-safe)."""
         return [n for n, s in self.lines.items() if n != "watchdog" and s.safe == "energised"]
@@ -298,7 +307,8 @@ def _channel(spec: ChannelSpec, i: int, origin: str) -> ChannelConfig:
     try:
         cal = spec.calibration.build(spec.unit, (spec.min_v, spec.max_v))
     except ConfigError as e:
-        raise ConfigError(f"{where}.calibration.{e}" if str(e).startswith(("points", "coeffs"))
+        raise ConfigError(f"{where}.calibration.{e}" if str(e).startswith(
+            ("points", "coeffs", "date", "due"))
                           else f"{where}.calibration: {e}") from None
     return ChannelConfig(spec.name, spec.physical_channel, spec.unit, spec.min_v, spec.max_v,
                          spec.terminal, cal, spec.signal or spec.name, spec.sensor,

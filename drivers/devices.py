@@ -3,9 +3,11 @@ configured part usable here, and is it the device the config declares?"""
 
 from __future__ import annotations
 
+import datetime as dt
 from dataclasses import dataclass
 
 from drivers.backends import BACKENDS
+from drivers.calibration_due import due_date, today, traceability_problems
 from drivers.config import RigConfig
 from drivers.errors import DriverError
 
@@ -90,6 +92,25 @@ def check_can(config: RigConfig) -> list[DeviceCheck]:
     return out
 
 
+def check_calibrations(config: RigConfig, on: dt.date | None = None) -> DeviceCheck:
+    """Every transducer's certificate valid on ``on`` (today): on a rig that measures a
+    valve a failure; on a simulated one there is no certificate to keep, so information."""
+    on = on or today()
+    problems = traceability_problems(config.certificates(), on)
+    real = BACKENDS[config.backend].measures_a_valve
+    if not real:
+        return DeviceCheck("calibration", True, "simulated transducers: no certificate "
+                           "is checked", info=True)
+    if problems:
+        return DeviceCheck("calibration", False, "; ".join(problems))
+    dues = [(due_date(c.date, c.due), c.channel) for c in config.certificates()
+            if c.is_transducer]
+    first, who = min(dues) if dues else (None, "")
+    return DeviceCheck("calibration", True, "every transducer's certificate is valid" + (
+        f" (the first due: {who} on {first.isoformat()}, in {(first - on).days} days)"
+        if first else ""))
+
+
 def check_outputs(config: RigConfig) -> list[DeviceCheck]:
     """Informational: lines the safe state energises (not fail-safe), the watchdog."""
     out = []
@@ -106,7 +127,8 @@ def check_outputs(config: RigConfig) -> list[DeviceCheck]:
 
 
 def check_all(config: RigConfig) -> list[DeviceCheck]:
-    checks = [check_daq(config), *check_can(config), *check_outputs(config)]
+    checks = [check_daq(config), check_calibrations(config), *check_can(config),
+              *check_outputs(config)]
     if config.backend != "nidaqmx":  # say what a real rig would need, without failing
         ni = check_nidaqmx()
         checks.append(DeviceCheck("daq: nidaqmx (not configured)", True,
@@ -115,5 +137,5 @@ def check_all(config: RigConfig) -> list[DeviceCheck]:
     return checks
 
 
-__all__ = ["DeviceCheck", "check_all", "check_can", "check_daq", "check_nidaqmx",
-           "check_outputs"]
+__all__ = ["DeviceCheck", "check_all", "check_calibrations", "check_can", "check_daq",
+           "check_nidaqmx", "check_outputs"]
