@@ -145,15 +145,16 @@ class InterlockMonitor:
                             f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
                             f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
             latest = self.gateway.latest()
-            timeout = self.gateway.cfg.heartbeat_timeout_s
-            oldest = max(((age, ch) for ch, (_, age) in latest.items()
-                          if ch in self._names), default=None)   # the redundant ones
-            if oldest is not None and oldest[0] > timeout and \
+            timeouts = self.gateway.data_timeout_s
+            # the redundant reading most overdue for its own message's timeout
+            late = max(((age / timeouts[ch], ch, age) for ch, (_, age) in latest.items()
+                        if ch in self._names), default=None)
+            if late is not None and late[0] > 1.0 and \
                     now - self._start_t >= self.limits.heartbeat_grace_s:
-                age, ch = oldest
+                _, ch, age = late
                 return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, "
-                            f"timeout {timeout:g} s) while its heartbeat goes on: the "
+                            f"timeout {timeouts[ch]:g} s) while its heartbeat goes on: the "
                             "redundant readings the interlocks check against are gone")
             drift = self.redundancy.check(c, latest)
             if drift is not None:

@@ -9,6 +9,13 @@ import cantools
 
 from drivers.errors import CanGatewayError, ConfigError
 
+# a stopped sender is one silent for this many of its cycles (the heartbeat's own
+# ratio: a 0.35 s timeout on its 100 ms cycle)
+DATA_TIMEOUT_CYCLES = 3.5
+# what the simulated gateway sends cyclically, each at its DBC cycle time (so a DBC for
+# the simulated rig must state them)
+SIM_GATEWAY_CYCLIC = ("GW_Pressures", "GW_Displacements", "GW_Heartbeat", "GW_Aux")
+
 
 def load_dbc(path: Path):
     try:
@@ -17,6 +24,24 @@ def load_dbc(path: Path):
         raise CanGatewayError(f"{path}: DBC file not found") from None
     except Exception as e:
         raise CanGatewayError(f"{path}: cannot load DBC ({type(e).__name__}: {e})") from None
+
+
+def cycle_time_s(msg, dbc: Path | str = "the DBC") -> float:
+    """A cyclic message's period (s) from its DBC attribute GenMsgCycleTime (ms)."""
+    ms = getattr(msg, "cycle_time", None)
+    if not ms or ms <= 0:
+        raise CanGatewayError(f"{dbc}: {msg.name}: no GenMsgCycleTime (ms): a cyclic "
+                              "message needs the period it is sent at")
+    return ms / 1e3
+
+
+def data_timeout_s(msg, heartbeat_timeout_s: float) -> float:
+    """How old a value of ``msg`` may be before its sender counts as stopped: the
+    heartbeat timeout, or DATA_TIMEOUT_CYCLES of the message's own cycle when that is
+    longer (a slow message is not stopped for being slow)."""
+    ms = getattr(msg, "cycle_time", None)
+    return max(heartbeat_timeout_s, DATA_TIMEOUT_CYCLES * ms / 1e3) if ms and ms > 0 \
+        else heartbeat_timeout_s
 
 
 def check_map(db, mapping: dict[str, str], origin: str) -> dict[str, tuple[int, str]]:

@@ -29,7 +29,7 @@ from typing import Any
 
 import can
 
-from drivers.can_codec import check_map, load_dbc
+from drivers.can_codec import check_map, data_timeout_s, load_dbc
 from drivers.config import CanConfig
 from drivers.errors import CanGatewayError
 
@@ -170,6 +170,9 @@ class CanGateway:
         self._map_by_id: dict[int, list[tuple[str, str]]] = {}
         for chan, (fid, sig) in self.mapping.items():
             self._map_by_id.setdefault(fid, []).append((chan, sig))
+        # how old each channel's value may be before the gateway's data count as stopped
+        self.data_timeout_s = {chan: data_timeout_s(self._by_id[fid], cfg.heartbeat_timeout_s)
+                               for chan, (fid, _) in self.mapping.items()}
         self.bus = bus
         self._own_bus = bus is None or own_bus    # shut down on stop
         self.counters = CanCounters()

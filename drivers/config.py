@@ -315,7 +315,10 @@ def _channel(spec: ChannelSpec, i: int, origin: str) -> ChannelConfig:
                          spec.transducer)
 
 
-def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None) -> CanConfig:
+def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
+                 cyclic: tuple[str, ...] = ()) -> CanConfig:
+    """The DBC found and checked: every mapped signal in it and, for ``cyclic`` messages
+    (what the simulated gateway sends), the cycle time they are sent at."""
     dbc = can.dbc
     if not dbc.is_absolute():
         cand = (base_dir / dbc) if base_dir else dbc
@@ -328,11 +331,17 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None) -> CanConfi
             raise ConfigError(f"{origin}: can.map.{k}: expected 'Message.Signal', got {v!r}")
     # every mapped signal in the DBC, checked at load: before, a misspelt one passed
     # `plan check` and stopped the run at its first case, the pump already asked for
-    from drivers.can_codec import check_map, load_dbc
+    from drivers.can_codec import check_map, cycle_time_s, load_dbc
     from drivers.errors import CanGatewayError
 
     try:
-        check_map(load_dbc(dbc), can.map, origin)
+        db = load_dbc(dbc)
+        check_map(db, can.map, origin)
+        for name in cyclic:
+            cycle_time_s(db.get_message_by_name(name), dbc.name)
+    except KeyError as e:
+        raise ConfigError(f"{origin}: can.dbc: {dbc.name}: no message {e}: the simulated "
+                          "gateway sends it") from None
     except CanGatewayError as e:
         raise ConfigError(f"{origin}: can.dbc: {e}") from None
     return replace(can, dbc=dbc)
@@ -386,7 +395,13 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
             if name not in SCHEMA:
                 raise ConfigError(f"{origin}: sim.true_parameters.{name}: not a twin "
                                   f"parameter; {unknown_key(name, tuple(SCHEMA))}")
-    can = None if f.can is None else _resolve_dbc(f.can, origin, base_dir)
+    if f.can is None:
+        can = None
+    else:
+        from drivers.can_codec import SIM_GATEWAY_CYCLIC
+
+        can = _resolve_dbc(f.can, origin, base_dir,
+                           SIM_GATEWAY_CYCLIC if daq.backend == "sim" else ())
     return RigConfig(
         name=f.rig.name or Path(origin).stem, origin=origin, backend=daq.backend,
         device=daq.device, rate_hz=daq.rate_hz, chunk_s=daq.chunk_s, buffer_s=daq.buffer_s,

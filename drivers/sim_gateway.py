@@ -21,7 +21,8 @@ from collections.abc import Callable
 
 import can
 
-from drivers.can_codec import load_dbc
+from drivers.can_codec import SIM_GATEWAY_CYCLIC as CYCLIC
+from drivers.can_codec import cycle_time_s, load_dbc
 from drivers.can_gateway import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CRTL,
@@ -32,8 +33,6 @@ from drivers.config import RigConfig
 from drivers.errors import CanGatewayError
 from drivers.rig_model import RigModel
 
-FAST_HZ = 1000.0
-SLOW_HZ = 10.0
 DATA_MESSAGES = ("GW_Pressures", "GW_Displacements", "GW_Aux")
 
 
@@ -63,8 +62,11 @@ class SimGateway:
         self.bus: can.BusABC | None = None
         self._counters = {"GW_Heartbeat": 0, "GW_Pressures": 0, "GW_Displacements": 0}
         self._cmd = {"KnockRequest": 0, "PumpEnable": 0, "Dump": 0, "Counter": 0}
-        self._next_fast = 0
-        self._next_slow = 0
+        # each cyclic message's period in DAQ samples, from the DBC (GenMsgCycleTime)
+        self._steps = {name: self.rate * cycle_time_s(self.db.get_message_by_name(name),
+                                                      config.can.dbc)
+                       for name in CYCLIC}
+        self._next = dict.fromkeys(CYCLIC, 0)
         self.sent = 0
         self._bus_off_sent = False
         self._last: dict[str, dict] = {}     # each message's last frame (can_frozen repeats)
@@ -176,38 +178,37 @@ class SimGateway:
                 self.sent += 1
 
     def after_chunk(self, k0: int, n: int) -> None:
+        """Every cyclic message due in samples k0 .. k0+n, each at its DBC cycle time,
+        sent in time order as a real gateway's controller interleaves them."""
         if self.bus is None:
             return
         self._error_frames((k0 + n) / self.rate)
+        due: list[tuple[int, int, str]] = []
+        for order, (name, step) in enumerate(self._steps.items()):
+            nxt = self._next[name]
+            while nxt * step < k0 + n:
+                k = round(nxt * step)
+                nxt += 1
+                if k >= k0:
+                    due.append((k, order, name))
+            self._next[name] = nxt
+        due.sort()
         true = self.model.chunk_true
-        step_fast = self.rate / FAST_HZ
-        step_slow = self.rate / SLOW_HZ
-        while self._next_fast * step_fast < k0 + n:
-            k = round(self._next_fast * step_fast)
-            self._next_fast += 1
-            if k < k0:
-                continue
-            i = k - k0
-            t = k / self.rate
-            self._send("GW_Pressures", {
-                "p1": float(true["p1_bar"][i]), "p2V": float(true["p2v_bar"][i]),
-                "p3": float(true["p3_bar"][i]),
-                "AliveCounter": self._counters["GW_Pressures"]}, t)
-            self._tick("GW_Pressures")
-            self._send("GW_Displacements", {
-                "x_prv": float(true["x_mm"][i]), "x_rv": float(true["x_rv_mm"][i]),
-                "AliveCounter": self._counters["GW_Displacements"]}, t)
-            self._tick("GW_Displacements")
-        while self._next_slow * step_slow < k0 + n:
-            k = round(self._next_slow * step_slow)
-            self._next_slow += 1
-            if k < k0:
-                continue
-            t = k / self.rate
-            running = self.model.mode in ("starting", "running")
-            self._send("GW_Heartbeat", {"State": 1, "ErrorFlags": 0,
-                                        "AliveCounter": self._counters["GW_Heartbeat"]}, t)
-            self._tick("GW_Heartbeat")
-            q = float(true["q2_lpm"][k - k0]) if running else 0.0
-            self._send("GW_Aux", {"OilTemp": self.oil_temp_degc, "Flow": q,
-                                  "PumpRunning": int(running)}, t)
+        for k, _, name in due:
+            self._send(name, self._payload(name, true, k - k0), k / self.rate)
+
+    def _payload(self, name: str, true: dict, i: int) -> dict:
+        """A cyclic message's signals at sample ``i`` of the chunk (alive counters
+        advanced)."""
+        if name == "GW_Pressures":
+            return {"p1": float(true["p1_bar"][i]), "p2V": float(true["p2v_bar"][i]),
+                    "p3": float(true["p3_bar"][i]), "AliveCounter": self._tick(name)}
+        if name == "GW_Displacements":
+            return {"x_prv": float(true["x_mm"][i]), "x_rv": float(true["x_rv_mm"][i]),
+                    "AliveCounter": self._tick(name)}
+        if name == "GW_Heartbeat":
+            return {"State": 1, "ErrorFlags": 0, "AliveCounter": self._tick(name)}
+        running = self.model.mode in ("starting", "running")
+        return {"OilTemp": self.oil_temp_degc,
+                "Flow": float(true["q2_lpm"][i]) if running else 0.0,
+                "PumpRunning": int(running)}

@@ -317,3 +317,68 @@ def test_a_real_rig_without_its_runtime_stops_before_any_prompt(tmp_path):
                        stdin=subprocess.DEVNULL)
     assert r.returncode == 2 and "the rig is not ready: NI-DAQmx runtime" in r.stderr
     assert "Install the" not in r.stdout + r.stderr       # no operator step was asked
+
+
+def _rig_with_dbc(tmp_path: Path, channel: str, cycles_ms: dict[int, int | None]):
+    """The shipped simulated rig on a copy of its DBC whose GenMsgCycleTime of the given
+    frame ids is changed (None: the attribute removed), on a CAN channel of its own."""
+    import re
+
+    cfg = sim_rig(channel=channel)
+    text = cfg.can.dbc.read_text()
+    for fid, ms in cycles_ms.items():
+        line = re.compile(rf'^BA_ "GenMsgCycleTime" BO_ {fid} \d+;\n', re.M)
+        assert line.search(text), fid
+        text = line.sub("" if ms is None else f'BA_ "GenMsgCycleTime" BO_ {fid} {ms};\n', text)
+    dbc = tmp_path / "gateway.dbc"
+    dbc.write_text(text)
+    return replace(cfg, can=replace(cfg.can, dbc=dbc))
+
+
+def test_the_simulated_gateway_sends_each_message_at_its_dbc_cycle_time(tmp_path):
+    """A slow redundant message (displacements every 0.5 s, longer than the heartbeat
+    timeout) is slow, not stopped: no trip; its frames come at the DBC's rate. Before,
+    the gateway sent at fixed rates whatever the DBC said, and any redundant reading
+    older than the heartbeat timeout tripped 'data stopped'."""
+    rig = _rig_with_dbc(tmp_path, "t_cycle", {0x181: 500, 0x182: 200})
+    r = run(first_case(1), rig, tmp_path / "out", report=False, rrd=False, catalogue=False)
+    assert r.outcome == "done", r.message
+    with recordings.open(r.recordings[-1]) as rec:
+        f = rec.can_frames
+    # at full speed the frames' host timestamps are compressed: count them instead,
+    # against the 1 kHz pressures over the same recording
+    n = {fid: int((f["rx"] & (f["arbitration_id"] == fid)).sum())
+         for fid in (0x180, 0x181, 0x182, 0x80)}
+    assert n[0x180] > 500, n
+    for fid, period_s in ((0x181, 0.5), (0x182, 0.2), (0x80, 0.1)):
+        assert abs(n[fid] - n[0x180] * 0.001 / period_s) <= 1.5, (hex(fid), n)
+    gw = CanGateway(rig.can, rig.origin, bus=can.Bus(interface="virtual", channel="t_c2"))
+    assert gw.data_timeout_s["x_mm"] == pytest.approx(1.75)           # 3.5 cycles of 0.5 s
+    assert gw.data_timeout_s["p2v_bar"] == rig.can.heartbeat_timeout_s    # 1 ms: the floor
+    gw.bus.shutdown()
+
+
+def test_a_slow_message_that_stops_still_trips_after_its_own_timeout(tmp_path):
+    rig = _rig_with_dbc(tmp_path, "t_cycle3", {0x181: 200})
+    rig = replace(rig, sim=replace(rig.sim, faults=(FaultConfig("can_data_silence",
+                                                                  start_s=0.3),)))
+    r = run(first_case(1), rig, tmp_path / "out", report=False, rrd=False, catalogue=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "gateway_fault", r.message
+    assert "CAN gateway's data stopped" in r.message
+
+
+def test_a_dbc_without_the_cycle_time_of_a_message_the_gateway_sends_is_refused(tmp_path):
+    """At load, naming the file and message, not as the simulated gateway starts."""
+    shipped = sim_rig()
+    dbc = shipped.can.dbc.read_text()
+    assert 'BA_ "GenMsgCycleTime" BO_ 385 1;\n' in dbc
+    (tmp_path / "gateway.dbc").write_text(dbc.replace('BA_ "GenMsgCycleTime" BO_ 385 1;\n', ""))
+    text = Path(shipped.origin).read_text()
+    assert 'dbc = "fig2_gateway.dbc"' in text
+    (tmp_path / "rig.toml").write_text(text.replace('dbc = "fig2_gateway.dbc"',
+                                                    'dbc = "gateway.dbc"'))
+    r = cli_in_process("run", "--rig", str(tmp_path / "rig.toml"), "--out",
+                       str(tmp_path / "o"), "--speed", "max", "--yes", "--no-catalogue")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "rig.toml: can.dbc: gateway.dbc: GW_Displacements: no GenMsgCycleTime" in r.stderr
+    assert not (tmp_path / "o").exists()
