@@ -39,6 +39,8 @@ KNOCK_LINE = "knock_line_v"
 KNOCK_THRESHOLD_V = 2.5
 KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5
+# a question asked while the rig is armed (--force) is declined when nobody answers
+LIVE_ANSWER_TIMEOUT_S = 120.0
 
 
 class RunAbortedError(RuntimeError):
@@ -670,8 +672,14 @@ class CaseRun:
                 failed.append(e)
         asking = threading.Thread(target=ask, name="operator-prompt", daemon=True)
         asking.start()
+        deadline = time.monotonic() + LIVE_ANSWER_TIMEOUT_S
         while asking.is_alive():
             self._step()
+            if time.monotonic() > deadline and asking.is_alive():
+                # nobody at the bench: the rig is not left armed, pump on, indefinitely
+                self._answer(text, f"(no answer within {LIVE_ANSWER_TIMEOUT_S:g} s)")
+                raise PromptDeclinedError(f"no answer within {LIVE_ANSWER_TIMEOUT_S:g} s: "
+                                          f"{text} (not fired)")
         if self.prompter.log and self.prompter.log[-1][0] == text:
             self._answer(*self.prompter.log[-1])
         if failed:

@@ -14,7 +14,7 @@ import recordings
 from analysis.verdict import Verdict
 from bench.plan import PlanError, load_plan, parse_plan
 from bench.run import run
-from drivers.config import load_rig_config
+from drivers.config import SAFE_STATE, load_rig_config
 from tests.test_strict_inputs import PLAN, edited
 
 
@@ -174,3 +174,43 @@ def test_a_technician_taking_seconds_to_confirm_a_forced_knock_trips_nothing(
     assert np.all(np.diff(p2v.index) == 1)          # ... recorded without a gap
     assert "prediction_override" in kinds and "interlock_trip" not in kinds
     assert kinds.index("operator_answer") < kinds.index("knock_fired")
+
+
+def test_a_forced_knock_nobody_confirms_is_not_fired_and_the_rig_not_left_armed(
+        tmp_path, monkeypatch):
+    """The question --force asks with the pump on waits a bounded time: unanswered, the
+    knock is not fired, the run ends as an operator abort (never PASS), the outputs safe."""
+    import time
+
+    import bench.loop as bl
+    import bench.run as br
+    from bench import prompts
+
+    monkeypatch.setattr(prompts.sys.stdin, "isatty", lambda: True, raising=False)
+    monkeypatch.setattr(bl, "LIVE_ANSWER_TIMEOUT_S", 0.6)
+
+    class Away(prompts.Prompter):
+        def __init__(self, auto=None):
+            super().__init__(None, ask=self.away)
+
+        @staticmethod
+        def away(question: str) -> str:
+            time.sleep(30.0 if "Fire it anyway" in question else 0.0)
+            return "y"
+    monkeypatch.setattr(br, "Prompter", Away)
+    plan = replace(plan_with_limit(52.0), cases=plan_with_limit(52.0).cases[:1])
+    t0 = time.monotonic()
+    r = run(plan, load_rig_config("sim"), tmp_path, report=False, rrd=False,
+            catalogue=False, force=True)
+    assert time.monotonic() - t0 < 15
+    assert r.outcome == "failed" and r.verdict.verdict is not Verdict.PASS, r.verdict.line()
+    assert "no answer within 0.6 s" in r.message and "(not fired)" in r.message
+    with recordings.open(r.recordings[0]) as rec:
+        ev = rec.events
+    kinds = [e.kind for e in ev]
+    assert "knock_fired" not in kinds and "prediction_override" not in kinds
+    answer = next(e for e in ev if e.kind == "operator_answer" and "Fire it" in
+                  e.data.get("prompt", ""))
+    assert answer.message == "(no answer within 0.6 s)"
+    safe = [e for e in ev if e.kind == "safe_state"]
+    assert safe and safe[-1].data["lines"] == SAFE_STATE
