@@ -87,7 +87,11 @@ def test_export_csv_and_parquet(tmp_path, synthetic):
     data = np.loadtxt(csv_path, delimiter=",", skiprows=1)
     assert data.shape == (N, len(header))
     col = header.index("daq_x_mm")
-    assert np.allclose(data[:, col], rec.signal("x_mm").values, atol=1e-5)
+    x = rec.signal("x_mm").values
+    assert x.dtype == np.float32 and np.array_equal(data[:, col].astype(np.float32), x)
+    assert np.array_equal(data[:, 0], rec.signal("x_mm").index)     # lossless, as read
+    assert np.allclose(data[:, 1], rec.signal("x_mm").index / rec.signal("x_mm").rate_hz,
+                       rtol=0, atol=1e-12)
     pq_path, pq_events = export_tables(rec, "parquet", tmp_path)
     assert pq.read_table(pq_events).column("kind").to_pylist() == [e.kind for e in rec.events]
     table = pq.read_table(pq_path)
