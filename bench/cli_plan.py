@@ -31,6 +31,13 @@ def run_check(args: argparse.Namespace) -> int:
 
         rig = load_rig_config(args.rig)
         check_plan_on_rig(plan, rig)
+        from bench.run import PreflightError
+        from drivers.devices import check_calibrations
+
+        cal = check_calibrations(rig)     # no hardware needed: the rig file and today
+        if not cal.ok:
+            raise PreflightError(f"{rig.origin}: daq.channels: the rig cannot run this "
+                                 f"plan today: {cal.detail}")
         print(f"rig {rig.name} ({rig.origin}): backend {rig.backend}, "
               f"{len(rig.channels)} channels at {rig.rate_hz:g} S/s, chunk {rig.chunk_s:g} s, "
               f"CAN {rig.can.interface + ':' + str(rig.can.channel) if rig.can else 'none'}")

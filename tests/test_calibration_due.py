@@ -94,6 +94,19 @@ def test_a_real_rig_past_due_is_refused_before_any_prompt(tmp_path, monkeypatch)
     assert not check_calibrations(late, TODAY).ok
 
 
+def test_plan_check_says_so_off_the_bench(tmp_path):
+    """No hardware needed: the technician planning a test learns it from the rig file."""
+    from tests.cli_helpers import cli_in_process
+
+    ni_rig(tmp_path, f'date = "{days(-400)}", due = "{days(-2)}"')
+    r = cli_in_process("plan", "check", "fig4", "--rig", str(tmp_path / "rig.toml"))
+    assert r.returncode == 2 and "ok" not in r.stdout.splitlines()
+    assert f"p2v_bar (HM20-100-1187): its calibration was due {days(-2)}" in r.stderr
+    ni_rig(tmp_path, f'date = "{days(-30)}"', "ok.toml")
+    r = cli_in_process("plan", "check", "fig4", "--rig", str(tmp_path / "ok.toml"))
+    assert r.returncode == 0 and r.stdout.splitlines()[-1] == "ok", r.stderr
+
+
 def test_the_simulated_rig_keeps_no_certificate():
     c = check_calibrations(load_rig_config("sim"), TODAY + dt.timedelta(days=10_000))
     assert c.ok and c.info and "simulated" in c.detail
