@@ -411,6 +411,10 @@ class CaseRun:
                    "or an unplugged USB leaves it as it was (README, 'Wiring the rig safely')")
             if msg not in self.warnings:
                 self.warnings.append(msg)
+        if self.gw is not None and self.monitor is not None:
+            for msg in self.monitor.redundancy.blind_to(self.gw.cycle_s):
+                if msg not in self.warnings:
+                    self.warnings.append(msg)
         self.daq.write_line("dump", False)
         self.daq.write_line("pump", True)
         if self.gw is not None:

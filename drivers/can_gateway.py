@@ -173,6 +173,9 @@ class CanGateway:
         # how old each channel's value may be before the gateway's data count as stopped
         self.data_timeout_s = {chan: data_timeout_s(self._by_id[fid], cfg.heartbeat_timeout_s)
                                for chan, (fid, _) in self.mapping.items()}
+        # each channel's message cycle (s) where the DBC states one
+        self.cycle_s = {chan: (self._by_id[fid].cycle_time or 0) / 1e3 or None
+                        for chan, (fid, _) in self.mapping.items()}
         self.bus = bus
         self._own_bus = bus is None or own_bus    # shut down on stop
         self.counters = CanCounters()

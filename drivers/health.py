@@ -134,6 +134,15 @@ class RedundancyCheck:
         # each channel with its tolerance, once: this runs on every chunk
         self._channels = {ch.name: (ch, drift_tolerance(ch)) for ch in config.channels}
 
+    def blind_to(self, cycles_s: dict[str, float | None]) -> list[str]:
+        """The redundant channels this check can never compare: their CAN message comes
+        less often than a value may be old (``cycles_s``: channel -> its message's
+        cycle, s), so a drifting transducer there goes unseen; said, never silent."""
+        return [f"{name}: its CAN message comes every {cyc:g} s, the DAQ-vs-CAN drift check "
+                f"compares values under {self.max_age_s:g} s old: {name} is never "
+                "cross-checked" for name, cyc in cycles_s.items()
+                if name in self._channels and cyc is not None and cyc > self.max_age_s]
+
     def check(self, chunk: Chunk, latest: dict[str, tuple[float, float]]) -> HealthFault | None:
         """``latest``: channel -> (the gateway's value, its age in s)."""
         for name, (value, age_s) in latest.items():

@@ -343,6 +343,10 @@ def test_the_simulated_gateway_sends_each_message_at_its_dbc_cycle_time(tmp_path
     rig = _rig_with_dbc(tmp_path, "t_cycle", {0x181: 500, 0x182: 200})
     r = run(first_case(1), rig, tmp_path / "out", report=False, rrd=False, catalogue=False)
     assert r.outcome == "done", r.message
+    # ... but a drift check that can never compare it says so, once
+    blind = [w for w in r.warnings if "never cross-checked" in w]
+    assert len(blind) == 2 and blind[0].startswith("x_mm: its CAN message comes every 0.5 s")
+    assert blind[1].startswith("x_rv_mm: its CAN message comes every 0.5 s"), blind
     with recordings.open(r.recordings[-1]) as rec:
         f = rec.can_frames
     # at full speed the frames' host timestamps are compressed: count them instead,
