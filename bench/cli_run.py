@@ -102,8 +102,9 @@ class StatusLine:
 def run_cli(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
     from bench.plan_on_rig import check_plan_on_rig
-    from bench.run import preflight, prepare_output, run
+    from bench.run import prepare_output
     from drivers.config import load_rig_config
+    from drivers.rig_lock import holding
 
     console = wide_console(120)
     # Everything a user can get wrong is checked before any hardware or operator step.
@@ -117,7 +118,16 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.sample_codec is not None:
         rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
     check_plan_on_rig(plan, rig)
-    prepare_output(args.out, args.overwrite)
+    # the rig's hardware held from before anything is touched to the run's end: a second
+    # run is refused before it clears an output folder or sends a frame
+    with holding(rig, args.out):
+        prepare_output(args.out, args.overwrite)
+        return _run_held(args, console, plan, rig, params)
+
+
+def _run_held(args: argparse.Namespace, console, plan, rig, params) -> int:
+    from bench.run import preflight, run
+
     console.print(f"preflight: {preflight(rig)}", highlight=False)
     serial = args.valve or _ask_valve(rig)
     catalogue = False if args.no_catalogue else _catalogue_url(args.catalogue)

@@ -42,6 +42,7 @@ from bench.prompts import PromptDeclinedError, Prompter
 from drivers.backends import BACKENDS
 from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
+from drivers.rig_lock import holding
 from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError
 from sim import Parameters
 
@@ -170,66 +171,69 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             raise ConfigError(f"{rig.origin}: --speed applies to the simulated rig only "
                               f"(this rig's backend is {rig.backend})")
         rig = rig.with_sim(speed=speed)
-    if check:            # the CLI checked the plan on the rig itself, before its first output
-        check_plan_on_rig(plan, rig)
-        preflight(rig)   # before the output folder: a rig that cannot run leaves nothing
-    out = prepare_output(Path(out_dir), overwrite)
-    serial, vtype = valve or ("", None)
-    vtype = vtype or plan.valve_type
-    if serial and not BACKENDS[rig.backend].physical:
-        rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
-    serial = serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
-    auto = "yes (auto: --yes)" if yes else (
-        None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
-    from analysis.catalogue import catalogue_serial, new_run_uid
+    # one run at a time on real hardware: its DAQ device and CAN bus held from before
+    # the preflight touches them to the run's end (drivers.rig_lock)
+    with holding(rig, out_dir):
+        if check:            # the CLI checked the plan on the rig itself, before its first output
+            check_plan_on_rig(plan, rig)
+            preflight(rig)   # before the output folder: a rig that cannot run leaves nothing
+        out = prepare_output(Path(out_dir), overwrite)
+        serial, vtype = valve or ("", None)
+        vtype = vtype or plan.valve_type
+        if serial and not BACKENDS[rig.backend].physical:
+            rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
+        serial = serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
+        auto = "yes (auto: --yes)" if yes else (
+            None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
+        from analysis.catalogue import catalogue_serial, new_run_uid
 
-    result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype),
-                       catalogue_valve=catalogue_serial(serial, rig.backend))
-    started = time.time()
-    opened = _catalogue_start(catalogue, plan, rig, result, started)
-    cat, run_id = opened if opened is not None else (None, 0)
-    # The consumers (recorder, twin, CAN reader) are Python threads: with the default
-    # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
-    old_switch = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    # A full (generation 2) garbage collection pauses every thread for tens of ms: freeze
-    # what exists after set-up and keep full collections out of the acquisition. No
-    # explicit collection before or after: in a process with a large heap (a report or a
-    # test session before this run) each took ~0.13 s, a third of a one-knock run; what
-    # garbage the freeze holds is collected as usual once it is thawed.
-    old_gc = gc.get_threshold()
-    gc.freeze()
-    gc.set_threshold(old_gc[0], old_gc[1], 1_000_000)
-    try:
-        _run_cases(plan, rig, out, auto, params, live, status, result, force)
-    finally:
-        sys.setswitchinterval(old_switch)
-        gc.set_threshold(*old_gc)
-        gc.unfreeze()
-    if result.outcome == "done":
-        result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
-        if result.refused:        # the run went on, but it is not PASS: exit 3
-            result.outcome = "refused"
-            result.message += "; refused: " + "; ".join(result.refused.values())
-    knocks = _judge(plan, result)
-    _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
-    if cat is not None:
-        _catalogue_finish(cat, run_id, result, knocks, started)
-    if rrd and result.recordings:
-        result.rrd = _or_warn(result, "the run's .rrd", write_run_rrd, plan,
-                              result.recordings, out / f"{plan.name}.rrd",
-                              per_knock=rrd_per_knock)
-    if report and result.recordings:
-        from analysis.report import write_report
+        result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype),
+                           catalogue_valve=catalogue_serial(serial, rig.backend))
+        started = time.time()
+        opened = _catalogue_start(catalogue, plan, rig, result, started)
+        cat, run_id = opened if opened is not None else (None, 0)
+        # The consumers (recorder, twin, CAN reader) are Python threads: with the default
+        # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        # A full (generation 2) garbage collection pauses every thread for tens of ms: freeze
+        # what exists after set-up and keep full collections out of the acquisition. No
+        # explicit collection before or after: in a process with a large heap (a report or a
+        # test session before this run) each took ~0.13 s, a third of a one-knock run; what
+        # garbage the freeze holds is collected as usual once it is thawed.
+        old_gc = gc.get_threshold()
+        gc.freeze()
+        gc.set_threshold(old_gc[0], old_gc[1], 1_000_000)
+        try:
+            _run_cases(plan, rig, out, auto, params, live, status, result, force)
+        finally:
+            sys.setswitchinterval(old_switch)
+            gc.set_threshold(*old_gc)
+            gc.unfreeze()
+        if result.outcome == "done":
+            result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
+            if result.refused:        # the run went on, but it is not PASS: exit 3
+                result.outcome = "refused"
+                result.message += "; refused: " + "; ".join(result.refused.values())
+        knocks = _judge(plan, result)
+        _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
+        if cat is not None:
+            _catalogue_finish(cat, run_id, result, knocks, started)
+        if rrd and result.recordings:
+            result.rrd = _or_warn(result, "the run's .rrd", write_run_rrd, plan,
+                                  result.recordings, out / f"{plan.name}.rrd",
+                                  per_knock=rrd_per_knock)
+        if report and result.recordings:
+            from analysis.report import write_report
 
-        result.report = _or_warn(result, "the report", write_report, result.recordings,
-                                 out / "report", plan=plan,
-                                 end=run_end(result.end_status, result.message),
-                                 history=(cat, result.catalogue_valve, result.run_uid)
-                                 if cat is not None and serial else None)
-    if cat is not None:
-        cat.close()
-    return result
+            result.report = _or_warn(result, "the report", write_report, result.recordings,
+                                     out / "report", plan=plan,
+                                     end=run_end(result.end_status, result.message),
+                                     history=(cat, result.catalogue_valve, result.run_uid)
+                                     if cat is not None and serial else None)
+        if cat is not None:
+            cat.close()
+        return result
 
 
 def _or_warn(result: RunResult, what: str, write, *args, **kwargs):

@@ -127,8 +127,16 @@ def check_outputs(config: RigConfig) -> list[DeviceCheck]:
 
 
 def check_all(config: RigConfig) -> list[DeviceCheck]:
-    checks = [check_daq(config), check_calibrations(config), *check_can(config),
-              *check_outputs(config)]
+    from drivers.rig_lock import RigBusyError, holding
+
+    try:       # a rig in use is not probed: verifying its tasks could disturb the run
+        with holding(config):
+            checks = [check_daq(config), check_calibrations(config), *check_can(config),
+                      *check_outputs(config)]
+    except RigBusyError as e:
+        checks = [DeviceCheck("rig", False, str(e).replace("refused before any output or "
+                                                           "CAN frame is sent", "not probed")),
+                  check_calibrations(config)]
     if config.backend != "nidaqmx":  # say what a real rig would need, without failing
         ni = check_nidaqmx()
         checks.append(DeviceCheck("daq: nidaqmx (not configured)", True,

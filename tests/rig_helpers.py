@@ -21,6 +21,31 @@ def rig_config(faults=(), channel: str | None = None, **sim_kw) -> RigConfig:
     return replace(cfg, can=replace(cfg.can, channel=channel)) if channel else cfg
 
 
+def days(n: int) -> str:
+    """The ISO date ``n`` days from today (certificates relative to today mean the same
+    on any day the tests run)."""
+    import datetime as dt
+
+    return (dt.date.today() + dt.timedelta(days=n)).isoformat()
+
+
+def ni_rig(tmp_path, p2v_cert: str | None = None, name: str = "rig.toml") -> RigConfig:
+    """The shipped NI rig written to ``tmp_path / name``, its transducers certified 30
+    days ago (due in a year) and, if given, p2V's certificate replaced by ``p2v_cert``
+    (TOML keys), as a lab enters them."""
+    from pathlib import Path
+
+    text = Path(load_rig_config("ni").origin).read_text()
+    text = text.replace('date = "2026-11-02"', f'date = "{days(-30)}"')
+    if p2v_cert is not None:
+        old = f'serial = "HM20-100-1187", date = "{days(-30)}"'
+        assert old in text
+        text = text.replace(old, f'serial = "HM20-100-1187", {p2v_cert}')
+    path = tmp_path / name
+    path.write_text(text)
+    return load_rig_config(path)
+
+
 def bring_up(daq: SimRigBackend) -> list[Chunk]:
     """Pump on, dump closed, read until the rise has settled; returns the chunks read."""
     daq.write_line("dump", False)

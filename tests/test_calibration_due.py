@@ -20,24 +20,9 @@ from drivers.devices import check_calibrations
 from drivers.errors import ConfigError
 from tests.plan_helpers import first_case
 from tests.recording_helpers import rewrite
+from tests.rig_helpers import days, ni_rig
 
 TODAY = dt.date.today()
-NI_RIG = Path(load_rig_config("ni").origin)
-
-
-def days(n: int) -> str:
-    return (TODAY + dt.timedelta(days=n)).isoformat()
-
-
-def ni_rig(tmp_path: Path, p2v_cert: str, name: str = "rig.toml"):
-    """The shipped NI rig, its transducers certified 30 days ago (due in a year) and
-    p2V's certificate replaced by ``p2v_cert`` (TOML keys), as a lab enters them."""
-    text = NI_RIG.read_text().replace('date = "2026-11-02"', f'date = "{days(-30)}"')
-    old = f'serial = "HM20-100-1187", date = "{days(-30)}"'
-    assert old in text
-    path = tmp_path / name
-    path.write_text(text.replace(old, f'serial = "HM20-100-1187", {p2v_cert}'))
-    return load_rig_config(path)
 
 
 def test_the_rule_names_each_transducer_and_why():

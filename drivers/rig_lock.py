@@ -1,0 +1,122 @@
+"""One run at a time on a real rig: an exclusive lock on its DAQ device and CAN bus.
+
+A second ``prvbench run`` started on a rig already running (a second technician, a
+script) would send its own BENCH_Command frames on the shared CAN bus and, on any error,
+its safe command (pump off, dump open): the first run's pressure dumped mid-knock.
+NI-DAQmx refuses a second task on reserved lines only when it starts; the CAN bus
+refuses nothing. So a run on a physical backend holds an advisory lock (``flock``) on
+each hardware resource it drives, taken before its preflight touches the device, and a
+second run is refused naming who holds it. The kernel drops the lock when the holding
+process ends, however it ends (a kill -9 leaves no stale lock). Simulated and replayed
+rigs are each their process's own: they take none.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import getpass
+import json
+import os
+import re
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from drivers.backends import BACKENDS
+from drivers.config import RigConfig
+from prvbench.errors import PrvbenchError
+
+
+class RigBusyError(PrvbenchError):
+    """The rig's hardware is held by another prvbench run."""
+
+
+_HELD: dict[str, tuple[int, int]] = {}     # key -> (fd, depth): re-entrant in a process
+
+
+def lock_dir() -> Path:
+    """Where the locks live: one folder for every user of this machine (a rig is one
+    piece of hardware whoever runs it)."""
+    return Path(os.environ.get("PRVBENCH_LOCK_DIR") or Path(tempfile.gettempdir()) /
+                "prvbench-rig-locks")
+
+
+def resources(rig: RigConfig) -> list[str]:
+    """The hardware a run on ``rig`` drives: its DAQ device and its CAN bus (none for a
+    rig that is not physical)."""
+    if not BACKENDS[rig.backend].physical:
+        return []
+    out = [f"daq {rig.backend} {rig.device}"]
+    if rig.can is not None:
+        out.append(f"can {rig.can.interface} {rig.can.channel}")
+    return out
+
+
+def _path(key: str) -> Path:
+    return lock_dir() / (re.sub(r"[^A-Za-z0-9_.-]+", "_", key) + ".lock")
+
+
+def _holder(fd: int) -> str:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        info = json.loads(os.read(fd, 4096).decode() or "{}")
+    except (OSError, ValueError):
+        return "another process"
+    when = time.strftime("%H:%M:%S", time.localtime(info.get("since", 0)))
+    return (f"pid {info.get('pid', '?')} of {info.get('user', '?')}, since {when}, "
+            f"writing {info.get('out', '?')}")
+
+
+def _acquire(key: str, out: str) -> None:
+    if key in _HELD:
+        fd, depth = _HELD[key]
+        _HELD[key] = (fd, depth + 1)
+        return
+    d = lock_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(OSError):
+        d.chmod(0o1777)                      # shared by every user, each owning its files
+    fd = os.open(_path(key), os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        who = _holder(fd)
+        os.close(fd)
+        raise RigBusyError(f"the rig's {key} is in use by another prvbench run ({who}): "
+                           "refused before any output or CAN frame is sent; wait for it "
+                           "to end or stop it") from None
+    except OSError:
+        os.close(fd)
+        raise
+    os.ftruncate(fd, 0)
+    os.write(fd, json.dumps({"pid": os.getpid(), "user": getpass.getuser(),
+                             "since": time.time(), "out": out}).encode())
+    _HELD[key] = (fd, 1)
+
+
+def _release(key: str) -> None:
+    fd, depth = _HELD[key]
+    if depth > 1:
+        _HELD[key] = (fd, depth - 1)
+        return
+    del _HELD[key]
+    os.close(fd)                             # closing the descriptor drops the flock
+
+
+@contextlib.contextmanager
+def holding(rig: RigConfig, out: str | Path = "") -> Iterator[None]:
+    """Hold every resource of ``rig`` for the block, or raise RigBusyError at once."""
+    taken: list[str] = []
+    try:
+        for key in resources(rig):
+            _acquire(key, str(out))
+            taken.append(key)
+        yield
+    finally:
+        for key in reversed(taken):
+            _release(key)
+
+
+__all__ = ["RigBusyError", "holding", "lock_dir", "resources"]

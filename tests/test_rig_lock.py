@@ -1,0 +1,107 @@
+"""One run at a time on a real rig: a second run is refused before it touches the DAQ,
+the CAN bus or an output folder, naming the run that holds the rig; the lock goes with
+its process however that ends. The holder is a real second process."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from bench.run import run
+from drivers.config import load_rig_config
+from drivers.rig_lock import RigBusyError, holding, resources
+from tests.cli_helpers import cli_in_process
+from tests.plan_helpers import first_case
+from tests.rig_helpers import ni_rig
+
+
+@pytest.fixture
+def lock_dir(tmp_path, monkeypatch):
+    d = tmp_path / "locks"
+    monkeypatch.setenv("PRVBENCH_LOCK_DIR", str(d))
+    return d
+
+
+def hold_in_another_process(rig_path) -> subprocess.Popen:
+    """A second process holding the rig (as a run would), until killed."""
+    code = textwrap.dedent(f"""
+        import sys, time
+        from drivers.config import load_rig_config
+        from drivers.rig_lock import holding
+        with holding(load_rig_config({str(rig_path)!r}), "/data/first-run"):
+            print("held", flush=True)
+            time.sleep(120)
+    """)
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_a_second_run_on_a_busy_rig_is_refused_before_it_touches_anything(
+        tmp_path, lock_dir, monkeypatch):
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    rig = ni_rig(tmp_path)
+    holder = hold_in_another_process(rig.origin)
+    try:
+        with pytest.raises(RigBusyError) as e:
+            run(first_case(), rig, tmp_path / "out", report=False, rrd=False,
+                catalogue=False)
+        msg = str(e.value)
+        for part in ("daq nidaqmx Dev1 is in use by another prvbench run",
+                     f"pid {holder.pid}", "writing /data/first-run",
+                     "refused before any output or CAN frame is sent"):
+            assert part in msg, (part, msg)
+        assert not (tmp_path / "out").exists()
+        assert dbl.FakeTask.instances == []          # no task made, no line written
+        # the CLI: exit 2 with the message, an earlier run's folder left as it was
+        (tmp_path / "o").mkdir()
+        (tmp_path / "o" / "run.json").write_text("{}")
+        r = cli_in_process("run", "--rig", rig.origin, "--out", tmp_path / "o", "--yes",
+                           "--overwrite", "--no-catalogue")
+        assert r.returncode == 2 and "is in use by another prvbench run" in r.stderr
+        assert (tmp_path / "o" / "run.json").read_text() == "{}"
+        # devices: reported, not probed (verifying the tasks could disturb that run)
+        r = cli_in_process("devices", "--rig", rig.origin)
+        assert r.returncode == 1 and "in use by another prvbench run" in r.stdout
+        assert "not probed" in r.stdout and dbl.FakeTask.instances == []
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(10)
+    # killed: the kernel dropped its lock, nothing stale is left to clear
+    with holding(rig):
+        pass
+
+
+def test_the_lock_is_held_for_the_run_and_reentrant_in_its_process(tmp_path, lock_dir):
+    rig = ni_rig(tmp_path)
+    assert resources(rig) == ["daq nidaqmx Dev1", "can socketcan can0"]
+    with holding(rig, "a"), holding(rig, "a"):     # the CLI holds it, then run() again
+        probe = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
+            from drivers.config import load_rig_config
+            from drivers.rig_lock import RigBusyError, holding
+            try:
+                with holding(load_rig_config({str(rig.origin)!r})):
+                    print("taken")
+            except RigBusyError:
+                print("busy")
+        """)], capture_output=True, text=True, timeout=60)
+        assert probe.stdout.strip() == "busy", probe.stderr
+    t = time.monotonic()
+    with holding(rig):                              # released: taken again at once
+        assert time.monotonic() - t < 1.0
+
+
+def test_simulated_rigs_take_no_lock(lock_dir):
+    """Each simulated rig is its own process's (its virtual CAN bus too): concurrent
+    simulated runs are a feature (tests, studies), not a hazard."""
+    assert resources(load_rig_config("sim")) == []
+    with holding(load_rig_config("sim")):
+        pass
+    assert not lock_dir.exists()
