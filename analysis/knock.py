@@ -83,7 +83,29 @@ def data_source(md: dict, start_time_ns: int = 0) -> dict:
             "replay_file": md.get("replay_file"),
             "valve_serial": str(valve.get("serial") or ""),
             "valve_type": str(valve.get("type") or ""),
-            "operator": str(md.get("operator") or ""), "started": started}
+            "operator": str(md.get("operator") or ""), "started": started,
+            "certificates": certificates(md) if entry and entry.measures_a_valve else []}
+
+
+def certificates(md: dict) -> list[dict]:
+    """Each transducer's calibration certificate as the recording holds it, with the due
+    date the traceability rule applies (drivers.calibration_due)."""
+    from drivers.calibration_due import due_date
+
+    out = []
+    cals = md.get("calibrations") if isinstance(md.get("calibrations"), dict) else {}
+    for name, cal in cals.items():
+        cal = cal if isinstance(cal, dict) else {}
+        if str(cal.get("unit") or ("V" if str(name).endswith("_v") else "")).lower() == "v":
+            continue
+        try:
+            due = due_date(cal.get("date") or "", cal.get("due") or "")
+        except ValueError:            # ConfigError: an unreadable date, a problem already
+            due = None
+        out.append({"channel": str(name), "serial": str(cal.get("serial") or ""),
+                    "date": str(cal.get("date") or ""),
+                    "due": due.isoformat() if due else ""})
+    return out
 
 
 def untraceable_signals(md: dict, start_time_ns: int) -> list[str]:

@@ -171,9 +171,12 @@ def source_line(src: dict) -> str:
     what = src["data_source"] + (f" ({src['replay_file']})" if src.get("replay_file") else "")
     valve = " ".join(v for v in (src["valve_serial"], f"({src['valve_type']})"
                                  if src["valve_type"] else "") if v) or "not named"
+    certs = "; transducers: " + ", ".join(
+        f"{c['channel']} {c['serial'] or '(no serial)'} due {c['due'] or '?'}"
+        for c in src["certificates"]) if src.get("certificates") else ""
     return (f"{src['rig'] or 'rig not named'} ({src['backend'] or 'backend not named'}): "
             f"{what}; valve {valve}; run {src['run_uid'] or '-'}, operator "
-            f"{src['operator'] or '-'}, started {src['started'] or '-'}")
+            f"{src['operator'] or '-'}, started {src['started'] or '-'}{certs}")
 
 
 def tolerance_changes(applied: dict, results: list[KnockAnalysis]) -> list[dict]:

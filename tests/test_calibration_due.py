@@ -5,6 +5,7 @@ here are relative to today, so the tests mean the same on any day."""
 from __future__ import annotations
 
 import datetime as dt
+import json
 import re
 from pathlib import Path
 
@@ -122,6 +123,15 @@ def test_a_recording_measured_past_due_is_never_pass(tmp_path):
     assert late.judgement.verdict is Verdict.FAIL
     assert any(p.startswith(f"p2v_bar (HM20-100-1187): its calibration was due {days(-1)}")
                for p in late.problems), late.problems
+    # the report says which certificates the data rest on, and FAILs the late one
+    from analysis.report import write_report
+
+    index = write_report([tmp_path / "late"], tmp_path / "rep")
+    page = index.read_text()
+    assert f"transducers: p1_bar HM20-250-0412 due {days(INTERVAL_DAYS - 30)}" in page
+    assert f"p2v_bar HM20-100-1187 due {days(-1)}" in page
+    summary = json.loads((index.parent / "summary.json").read_text())
+    assert summary["verdict"] == "FAIL" and "was due" in json.dumps(summary["problems"])
     none = analyse(measured("undated", {"date": "", "due": ""}))
     assert none.judgement.verdict is Verdict.FAIL
     assert any("has no date" in p for p in none.problems)
