@@ -186,8 +186,7 @@ class SimGateway:
         due: list[tuple[int, int, str]] = []
         for order, (name, step) in enumerate(self._steps.items()):
             nxt = self._next[name]
-            while nxt * step < k0 + n:
-                k = round(nxt * step)
+            while (k := round(nxt * step)) < k0 + n:   # rounded first: never past the chunk
                 nxt += 1
                 if k >= k0:
                     due.append((k, order, name))

@@ -386,3 +386,31 @@ def test_a_dbc_without_the_cycle_time_of_a_message_the_gateway_sends_is_refused(
     assert r.returncode == 2, r.stdout + r.stderr
     assert "rig.toml: can.dbc: gateway.dbc: GW_Displacements: no GenMsgCycleTime" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_cycle_time_whose_send_time_rounds_to_a_chunks_end_is_sent_in_the_next(tmp_path):
+    """9 ms at 9600 S/s in chunks of 96: the 10th frame falls at 863.9999999999999
+    samples (9600 * 0.009 * 10), which rounds to the next chunk's first sample; it was
+    indexed past the end of the chunk being sent (an IndexError in the gateway)."""
+    from drivers.sim_rig import SimRigBackend
+
+    rig = _rig_with_dbc(tmp_path, "t_cycle5", {0x180: 9})
+    daq = SimRigBackend(rig, gateway=True)
+    gw = daq.gateway
+    listener = can.Bus(interface="virtual", channel="t_cycle5")
+    gw.start()
+    try:
+        n = rig.chunk_samples
+        assert n == 96 and rig.rate_hz == 9600
+        daq.model.chunk_true = {k: np.zeros(n) for k in
+                                ("p1_bar", "p2v_bar", "p3_bar", "x_mm", "x_rv_mm", "q2_lpm")}
+        for c in range(100):                    # the 9th chunk is the first
+            gw.after_chunk(c * n, n)
+        ids = []
+        while (m := listener.recv(timeout=0)) is not None:
+            ids.append(m.arbitration_id)
+        assert ids.count(0x180) == 112          # 100 chunks of 10 ms, every 9 ms: 0..111
+        assert ids.count(0x181) == 1000
+    finally:
+        gw.stop()
+        listener.shutdown()
