@@ -60,8 +60,7 @@ def _path(key: str) -> Path:
 
 def _holder(fd: int) -> str:
     try:
-        os.lseek(fd, 0, os.SEEK_SET)
-        info = json.loads(os.read(fd, 4096).decode() or "{}")
+        info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
     except (OSError, ValueError):
         return "another process"
     when = time.strftime("%H:%M:%S", time.localtime(info.get("since", 0)))
@@ -78,7 +77,18 @@ def _acquire(key: str, out: str) -> None:
     d.mkdir(parents=True, exist_ok=True)
     with contextlib.suppress(OSError):
         d.chmod(0o1777)                      # shared by every user, each owning its files
-    fd = os.open(_path(key), os.O_RDWR | os.O_CREAT, 0o666)
+    path = _path(key)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, 0o666)             # past the umask: the next user may write it
+    except PermissionError:                  # another user's file: flock needs no write
+        try:
+            fd = os.open(path, os.O_RDONLY)
+        except OSError as e:
+            raise RigBusyError(f"the rig's lock {path} cannot be opened ({e}): whether "
+                               "another run holds the rig is unknown, so it is not "
+                               "touched") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -90,9 +100,10 @@ def _acquire(key: str, out: str) -> None:
     except OSError:
         os.close(fd)
         raise
-    os.ftruncate(fd, 0)
-    os.write(fd, json.dumps({"pid": os.getpid(), "user": getpass.getuser(),
-                             "since": time.time(), "out": out}).encode())
+    with contextlib.suppress(OSError):       # who holds it, for the next one refused
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps({"pid": os.getpid(), "user": getpass.getuser(),
+                                  "since": time.time(), "out": out}).encode(), 0)
     _HELD[key] = (fd, 1)
 
 

@@ -4,6 +4,7 @@ its process however that ends. The holder is a real second process."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -105,3 +106,34 @@ def test_simulated_rigs_take_no_lock(lock_dir):
     with holding(load_rig_config("sim")):
         pass
     assert not lock_dir.exists()
+
+
+def test_a_lock_file_this_user_cannot_write_still_locks(tmp_path, lock_dir, monkeypatch):
+    """Another user's lock file (not writable here; this machine has no second user who
+    can run Python, so the refusal of the write is simulated): flock needs no write
+    access, so the rig is still held and a busy rig still refused, never a traceback."""
+    import drivers.rig_lock as rl
+
+    rig = ni_rig(tmp_path)
+    real_open = os.open
+
+    def open_as_another_user(path, flags, *mode):
+        if str(path).startswith(str(lock_dir)) and flags & os.O_RDWR:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_open(path, flags, *mode)
+
+    with holding(rig):
+        pass                                       # the files exist, as another's would
+    monkeypatch.setattr(rl.os, "open", open_as_another_user)
+    with holding(rig, "x"):                        # free: taken read-only
+        pass
+    monkeypatch.setattr(rl.os, "open", real_open)
+    holder = hold_in_another_process(rig.origin)
+    try:
+        monkeypatch.setattr(rl.os, "open", open_as_another_user)
+        with pytest.raises(RigBusyError, match=f"pid {holder.pid}"), holding(rig, "x"):
+            pass
+    finally:
+        monkeypatch.setattr(rl.os, "open", real_open)
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(10)
