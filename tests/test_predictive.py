@@ -138,11 +138,9 @@ def test_a_knock_the_twin_cannot_predict_is_refused_under_a_limit(tmp_path, monk
         free.verdict.line()
 
 
-def test_a_technician_taking_seconds_to_confirm_a_forced_knock_trips_nothing(
-        tmp_path, monkeypatch):
-    """--force asks at the knock, pump on, in real time. The loop used to stop reading
-    while it waited: 1.5 s of thought overflowed the DAQ's 1 s buffer (a daq_overflow
-    trip the moment they answered) and starved the watchdog relay."""
+def technician_taking(monkeypatch, seconds: float) -> None:
+    """Every run's operator at a terminal who takes ``seconds`` to answer the --force
+    question with yes (the other prompts at once)."""
     import time
 
     import bench.run as br
@@ -150,15 +148,25 @@ def test_a_technician_taking_seconds_to_confirm_a_forced_knock_trips_nothing(
 
     monkeypatch.setattr(prompts.sys.stdin, "isatty", lambda: True, raising=False)
 
-    class Thoughtful(prompts.Prompter):
+    class Technician(prompts.Prompter):
         def __init__(self, auto=None):
-            super().__init__(None, ask=self.think)
+            super().__init__(None, ask=self.answer)
 
         @staticmethod
-        def think(question: str) -> str:
-            time.sleep(1.5 if "Fire it anyway" in question else 0.0)
+        def answer(question: str) -> str:
+            time.sleep(seconds if "Fire it anyway" in question else 0.0)
             return "y"
-    monkeypatch.setattr(br, "Prompter", Thoughtful)
+    monkeypatch.setattr(br, "Prompter", Technician)
+
+
+def test_a_technician_taking_seconds_to_confirm_a_forced_knock_trips_nothing(
+        tmp_path, monkeypatch):
+    """--force asks at the knock, pump on, in real time. The loop used to stop reading
+    while it waited: 1.5 s of thought overflowed the DAQ's 1 s buffer (a daq_overflow
+    trip the moment they answered) and starved the watchdog relay."""
+
+
+    technician_taking(monkeypatch, 1.5)
     plan = replace(plan_with_limit(52.0), cases=plan_with_limit(52.0).cases[:1])
     r = run(plan, load_rig_config("sim"), tmp_path, report=False, rrd=False,
             catalogue=False, force=True)
@@ -183,21 +191,9 @@ def test_a_forced_knock_nobody_confirms_is_not_fired_and_the_rig_not_left_armed(
     import time
 
     import bench.loop as bl
-    import bench.run as br
-    from bench import prompts
 
-    monkeypatch.setattr(prompts.sys.stdin, "isatty", lambda: True, raising=False)
     monkeypatch.setattr(bl, "LIVE_ANSWER_TIMEOUT_S", 0.6)
-
-    class Away(prompts.Prompter):
-        def __init__(self, auto=None):
-            super().__init__(None, ask=self.away)
-
-        @staticmethod
-        def away(question: str) -> str:
-            time.sleep(30.0 if "Fire it anyway" in question else 0.0)
-            return "y"
-    monkeypatch.setattr(br, "Prompter", Away)
+    technician_taking(monkeypatch, 30.0)          # gone from the bench
     plan = replace(plan_with_limit(52.0), cases=plan_with_limit(52.0).cases[:1])
     t0 = time.monotonic()
     r = run(plan, load_rig_config("sim"), tmp_path, report=False, rrd=False,
