@@ -46,7 +46,8 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("can_data_silence", False, "gateway",
               "the gateway's data frames (pressures, displacements, aux) stop while its "
               "heartbeat goes on (its acquisition task died): gateway_fault trip once a "
-              "value is older than can.heartbeat_timeout_s"),
+              "value is older than its data timeout (can.heartbeat_timeout_s, or 3.5 of "
+              "its message's DBC cycles when longer)"),
     FaultKind("can_bus_off", False, "gateway",
               "a heartbeat in fault state with the gateway's bus-off flag, then silence: "
               "gateway_fault trip"),
