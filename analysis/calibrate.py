@@ -157,7 +157,13 @@ def load_target(path: str) -> Target:
 
 
 def _target(rec, path: str) -> Target:
-    from analysis.knock import clipped_signals, nonfinite_signals, window_gap
+    from analysis.knock import (
+        clipped_signals,
+        noise_bursts,
+        nonfinite_signals,
+        untraceable_signals,
+        window_gap,
+    )
     from analysis.verdict import END_VERDICT, Verdict
 
     det = [e for e in rec.events if e.kind == "knock_detected"]
@@ -182,8 +188,11 @@ def _target(rec, path: str) -> Target:
     gap = window_gap(chans["p2v_bar"], tk, WINDOW, "the fit needs all of it")
     empty = [f"no measured {n} in the knock window" for n, ch in chans.items()
              if ch is None or not len(ch)]
+    # ... and measured traceably, through no noise burst the bench saw: a fit takes a
+    # burst's noise or an uncalibrated transducer's error into the valve's parameters
     bad = ([gap] if gap else []) + empty + nonfinite_signals(chans) + \
-        clipped_signals(chans, md.get("calibrations"))
+        clipped_signals(chans, md.get("calibrations")) + \
+        untraceable_signals(md, rec.start_time_ns) + noise_bursts(rec.events, tk, WINDOW)
     if bad:
         raise CalibrationError(f"{path}: {bad[0]}")
     meas = {}

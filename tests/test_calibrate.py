@@ -183,3 +183,29 @@ def test_run_takes_the_twin_parameters_a_calibration_wrote(tmp_path):
                        "--no-catalogue", "--out", out2)
     assert r.returncode == 2 and str(bad) in r.stderr and "prv.r_d" in r.stderr, r.stderr
     assert not out2.exists()
+
+
+def test_a_knock_measured_untraceably_or_through_a_noise_burst_is_not_fitted(
+        tmp_path, rig_recordings):
+    """The same refusals as the report's: an uncalibrated transducer's error or a burst's
+    noise would be fitted into the valve's parameters."""
+    from drivers.config import FaultConfig
+    from tests.plan_helpers import first_case
+    from tests.recording_helpers import rewrite
+    from tests.rig_helpers import days, rig_config
+
+    src = rig_recordings[0]
+    with recordings.open(src) as f:
+        md = dict(f.metadata["prvbench.run"])
+    cals = {k: {**v, "date": days(-400), "due": days(-1)} for k, v in md["calibrations"].items()}
+    late = tmp_path / "late.mcap"
+    rewrite(src, late, run_metadata={**md, "backend": "nidaqmx", "calibrations": cals})
+    with pytest.raises(CalibrationError, match=r"late\.mcap: p1_bar \(HM20-250-0412\): its "
+                                               r"calibration was due"):
+        calibrate([str(late)])
+    burst = FaultConfig("noise_burst", start_s=0.95, duration_s=0.2, channel="p1_bar",
+                        magnitude=0.2)
+    r = run(first_case(2), rig_config([burst]), tmp_path / "noisy", report=False,
+            rrd=False, catalogue=False)
+    with pytest.raises(CalibrationError, match=r"_r2\.mcap: p1_bar noise .* a noise burst"):
+        calibrate([str(r.recordings[1])])
