@@ -74,21 +74,22 @@ def _acquire(key: str, out: str) -> None:
         _HELD[key] = (fd, depth + 1)
         return
     d = lock_dir()
-    d.mkdir(parents=True, exist_ok=True)
-    with contextlib.suppress(OSError):
-        d.chmod(0o1777)                      # shared by every user, each owning its files
     path = _path(key)
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        d.mkdir(parents=True, exist_ok=True)
         with contextlib.suppress(OSError):
-            os.fchmod(fd, 0o666)             # past the umask: the next user may write it
-    except PermissionError:                  # another user's file: flock needs no write
+            d.chmod(0o1777)                  # shared by every user, each owning its files
         try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            with contextlib.suppress(OSError):
+                os.fchmod(fd, 0o666)         # past the umask: the next user may write it
+        except PermissionError:              # another user's file: flock needs no write
             fd = os.open(path, os.O_RDONLY)
-        except OSError as e:
-            raise RigBusyError(f"the rig's lock {path} cannot be opened ({e}): whether "
-                               "another run holds the rig is unknown, so it is not "
-                               "touched") from None
+    except OSError as e:
+        raise RigBusyError(f"the rig's lock {path} cannot be made or opened ({e}): whether "
+                           "another run holds the rig is unknown, so it is not touched "
+                           "(PRVBENCH_LOCK_DIR names a writable folder for the locks)"
+                           ) from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

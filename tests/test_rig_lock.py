@@ -137,3 +137,12 @@ def test_a_lock_file_this_user_cannot_write_still_locks(tmp_path, lock_dir, monk
         monkeypatch.setattr(rl.os, "open", real_open)
         holder.send_signal(signal.SIGKILL)
         holder.wait(10)
+
+
+def test_a_lock_folder_that_cannot_be_made_is_a_clear_refusal(tmp_path, monkeypatch):
+    (tmp_path / "a-file").write_text("")
+    monkeypatch.setenv("PRVBENCH_LOCK_DIR", str(tmp_path / "a-file" / "locks"))
+    rig = ni_rig(tmp_path)
+    with pytest.raises(RigBusyError, match=r"cannot be made or opened .*PRVBENCH_LOCK_DIR"), \
+            holding(rig):
+        pass
