@@ -76,7 +76,8 @@ def data_source(md: dict, start_time_ns: int = 0) -> dict:
     valve = md.get("valve") if isinstance(md.get("valve"), dict) else {}
     started = (dt.datetime.fromtimestamp(start_time_ns / 1e9, dt.UTC)
                .isoformat(timespec="seconds") if start_time_ns else None)
-    return {"run_uid": str(md.get("run_uid") or ""), "rig": str(md.get("rig") or ""),
+    return {"run_uid": str(md.get("run_uid") or ""), "plan": str(md.get("plan") or ""),
+            "rig": str(md.get("rig") or ""),
             "backend": backend or None,
             "data_source": entry.data_source if entry else UNKNOWN_SOURCE,
             "measures_a_valve": bool(entry and entry.measures_a_valve),

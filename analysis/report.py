@@ -29,6 +29,7 @@ from analysis.dask_client import connect as connect_dask
 from analysis.feature_specs import FEATURES, UNITS, tolerance_unit
 from analysis.features import aggregate
 from analysis.figures import case_figure, overlay_figure
+from analysis.junit import write_junit
 from analysis.knock import KnockAnalysis, analyse
 from analysis.pool import WorkerPool, frozen_heap
 from analysis.verdict import (
@@ -339,7 +340,12 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             "<th>twin</th><th>tolerance (measured vs twin)</th><th>result</th>"
             "<th>paper (reference value, not a pass criterion)</th></tr>"
             + "".join(rows) + "</table></section>")
-
+    # a planned case with no knock to show (refused, cut by a trip, never run) keeps its
+    # verdict and cause in summary.json (the page's case table lists every case)
+    for cid, cv in case_verdicts.items():
+        if cid and cid not in cases_json:
+            cases_json[cid] = {"case": {}, "repetitions": 0, "verdict": cv.verdict.value,
+                               "verdict_cause": cv.cause, "passed": cv.passed}
 
     from prvbench import version
 
@@ -402,6 +408,13 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         summary["figures"] = [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))]
     with written_then_renamed(out / "summary.json") as part:
         part.write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
+    # the plan's name: given, else the run record's, else the recordings' own
+    named = [plan.name if plan is not None else None, (record or {}).get("plan"),
+             *(x.get("plan") for x in sources)]
+    write_junit(out / "junit.xml", next((n for n in named if isinstance(n, str) and n),
+                                        "prvbench"),
+                results, judged, planned or {}, case_verdicts, verdict,
+                meta["measures_a_valve"], "; ".join(source_line(x) for x in sources))
 
     source_html = "".join(f"<p class=\"source\">Data: {html.escape(source_line(x))}</p>"
                           for x in sources)
@@ -468,9 +481,10 @@ def _clear_earlier_report(out: Path, figs: Path) -> None:
     """An earlier report in ``out`` is removed before this one is written: if this one
     fails or is stopped, no earlier verdict (summary.json, index.html) or figure is left
     to be read as this one's."""
-    if not ((out / "summary.json").exists() or (out / "index.html").exists()):
+    if not any((out / n).exists() for n in ("summary.json", "index.html", "junit.xml")):
         return
-    for p in (out / "summary.json", out / "index.html", *figs.glob("*.png")):
+    for p in (out / "summary.json", out / "index.html", out / "junit.xml",
+              *figs.glob("*.png")):
         p.unlink(missing_ok=True)
 
 

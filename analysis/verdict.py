@@ -247,8 +247,15 @@ def judge(knocks: list, planned: dict[str, int] | None = None,
             cases[cid] = combine(f"case {cid}", parts, reps,
                                  Judgement(Verdict.REFUSED, refused[cid]), reps - done)
         else:
-            cases[cid] = combine(f"case {cid}", parts, reps)
-    accounted = sum(plan[c] - cases[c].done for c in refused if c in cases)
+            # a recording of a refused knock explains the case's knocks not fired (the
+            # bench ends a case at its refusal): REFUSED with its cause, as the run said,
+            # not "did not run" (the report of the recordings alone read INCOMPLETE and
+            # lost the refusal's cause)
+            was_refused = any(j.verdict is Verdict.REFUSED for _, j in parts)
+            cases[cid] = combine(f"case {cid}", parts, reps,
+                                 accounted=reps - done if was_refused else 0)
+    accounted = sum(plan[c] - cases[c].done for c in cases
+                    if c in refused or cases[c].verdict is Verdict.REFUSED)
     run = combine("the plan", [(f"case {cid}" if cid else "", j) for cid, j in cases.items()],
                   sum(plan.values()), end, accounted)
     return run, cases
