@@ -604,6 +604,7 @@ class CaseRun:
         self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
         if rep == self.pcase.repetitions:
             self._report_unfired_faults()
+            self._report_unseen_faults()
         self._finish_recording()
 
     def _note(self, text: str) -> None:
@@ -706,6 +707,18 @@ class CaseRun:
                     predicted_p2v_max_bar=self.prediction.p2v_max_bar, error_bar=err)
         self._note(f"{self.pcase.id}: measured p2V,max {measured:.1f} bar vs predicted "
                    f"{self.prediction.p2v_max_bar:.1f} bar ({err:+.1f} bar)")
+
+    def _report_unseen_faults(self) -> None:
+        """An injected fault that acted through a whole case without tripping anything
+        is said so (a drift still inside the cross-check's tolerance): a test of an
+        interlock must not read a PASS as the interlock having seen its fault."""
+        if self.daq is None:
+            return
+        for text in self.daq.faults_acted():
+            msg = (f"case {self.pcase.id}: injected fault {text} acted and no interlock "
+                   "tripped (the analysis judges what it did to the knocks)")
+            self.warnings.append(msg)
+            self._event("fault_unseen", msg)
 
     def _report_unfired_faults(self) -> None:
         """An injected fault that never acted is said so: a test of an interlock whose

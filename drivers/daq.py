@@ -231,6 +231,10 @@ class DAQBackend(ABC):
         """Injected faults configured for this backend that never acted (simulated rig)."""
         return []
 
+    def faults_acted(self) -> list[str]:
+        """Injected faults that acted in this case (a simulated rig's; none elsewhere)."""
+        return []
+
     @classmethod
     def probe(cls, config: RigConfig):
         """Is this backend usable here? A ``drivers.devices.DeviceCheck``."""

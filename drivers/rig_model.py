@@ -244,6 +244,10 @@ class RigModel:
                 return f
         return None
 
+    def faults_acted(self) -> list[FaultConfig]:
+        """Configured faults that acted at least once in this case."""
+        return [f for i, f in enumerate(self.config.sim.faults) if i in self.faults_fired]
+
     def faults_not_fired(self) -> list[FaultConfig]:
         """Configured faults that never acted (their start lay after the case ended, or
         the condition they act on never came)."""

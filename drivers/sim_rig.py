@@ -132,6 +132,10 @@ class SimRigBackend(DAQBackend):
 
     wait_for_reader = sync      # the name the driver tests use
 
+    def faults_acted(self) -> list[str]:
+        return [f"{f.kind}{' on ' + f.channel if f.channel else ''} from {f.start_s:g} s"
+                for f in self.model.faults_acted()]
+
     def faults_not_fired(self) -> list[str]:
         end = self.read_index / self.rate_hz
         return [f"{f.kind}{' on ' + f.channel if f.channel else ''} at start_s = "

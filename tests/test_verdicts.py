@@ -243,3 +243,21 @@ def test_the_cli_exits_70_with_the_traceback_for_a_defect(tmp_path, monkeypatch)
     assert r.stderr.strip().splitlines()[-1] == (
         "prvbench: internal error (a defect in prvbench, not in your input): please report "
         "it with the traceback above; exit 70")
+
+
+def test_a_fault_that_acts_unseen_is_warned_and_recorded(tmp_path):
+    """A drift still inside the DAQ-vs-CAN tolerance when the case ends: nothing could
+    see it, and the run says so, so a test of that interlock never reads its PASS as the
+    interlock having caught the fault."""
+    from drivers.config import FaultConfig
+    from tests.plan_helpers import first_case
+    from tests.rig_helpers import rig_config
+
+    r = run(first_case(1), rig_config([FaultConfig("drift", start_s=0.5, channel="p2v_bar",
+                                                   magnitude=0.05)]),
+            tmp_path, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "done"
+    [w] = [w for w in r.warnings if "acted and no interlock tripped" in w]
+    assert w.startswith("case V105_q10: injected fault drift on p2v_bar from 0.5 s acted")
+    with recordings.open(r.recordings[-1]) as rec:
+        assert [e.message for e in rec.events if e.kind == "fault_unseen"] == [w]
