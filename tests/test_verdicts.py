@@ -261,3 +261,27 @@ def test_a_fault_that_acts_unseen_is_warned_and_recorded(tmp_path):
     assert w.startswith("case V105_q10: injected fault drift on p2v_bar from 0.5 s acted")
     with recordings.open(r.recordings[-1]) as rec:
         assert [e.message for e in rec.events if e.kind == "fault_unseen"] == [w]
+
+
+@pytest.mark.parametrize("kind", sorted(__import__("drivers.fault_kinds").fault_kinds
+                                        .FAULT_KINDS))
+def test_every_fault_kind_gets_one_verdict_everywhere_and_never_a_silent_pass(
+        kind, tmp_path):
+    """From the registry, so a new fault kind is covered: the bench's verdict, run.json's
+    and the report's agree (for a refused run: tests/test_junit.py), and a PASS only ever
+    comes with the run saying the fault did not act or acted unseen."""
+    from drivers.config import FaultConfig
+    from drivers.fault_kinds import FAULT_KINDS
+    from tests.plan_helpers import first_case
+    from tests.rig_helpers import rig_config
+
+    f = FaultConfig(kind, start_s=0.5, **({"channel": "p2v_bar"}
+                                          if FAULT_KINDS[kind].on_channel else {}))
+    r = run(first_case(1), rig_config([f], channel=f"every_{kind}"), tmp_path, rrd=False,
+            catalogue=False)
+    record = json.loads((tmp_path / "run.json").read_text())
+    summary = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert r.verdict.verdict.value == record["verdict"]["verdict"] == summary["verdict"], \
+        (r.verdict.line(), summary["verdict_cause"])
+    if r.verdict.passed:
+        assert any(f"injected fault {kind}" in w for w in r.warnings), r.warnings
