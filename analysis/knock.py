@@ -88,23 +88,36 @@ def data_source(md: dict, start_time_ns: int = 0) -> dict:
             "certificates": certificates(md) if entry and entry.measures_a_valve else []}
 
 
+def _certificates(md: dict) -> list:
+    """The recording's calibrations as certificates (drivers.calibration_due), a
+    channel's unit from the metadata, else from its name (``..._v``: volts)."""
+    from drivers.calibration_due import Certificate
+
+    cals = md.get("calibrations") if isinstance(md.get("calibrations"), dict) else {}
+    out = []
+    for name, cal in cals.items():
+        cal = cal if isinstance(cal, dict) else {}
+        unit = str(cal.get("unit") or ("V" if str(name).endswith("_v") else name))
+        out.append(Certificate(str(name), unit, str(cal.get("serial") or ""),
+                               cal.get("date") or "", cal.get("due") or ""))
+    return out
+
+
 def certificates(md: dict) -> list[dict]:
     """Each transducer's calibration certificate as the recording holds it, with the due
     date the traceability rule applies (drivers.calibration_due)."""
     from drivers.calibration_due import due_date
+    from drivers.errors import ConfigError
 
     out = []
-    cals = md.get("calibrations") if isinstance(md.get("calibrations"), dict) else {}
-    for name, cal in cals.items():
-        cal = cal if isinstance(cal, dict) else {}
-        if str(cal.get("unit") or ("V" if str(name).endswith("_v") else "")).lower() == "v":
+    for c in _certificates(md):
+        if not c.is_transducer:
             continue
         try:
-            due = due_date(cal.get("date") or "", cal.get("due") or "")
-        except ValueError:            # ConfigError: an unreadable date, a problem already
+            due = due_date(c.date, c.due)
+        except ConfigError:           # an unreadable date: a problem of its own already
             due = None
-        out.append({"channel": str(name), "serial": str(cal.get("serial") or ""),
-                    "date": str(cal.get("date") or ""),
+        out.append({"channel": c.channel, "serial": c.serial, "date": str(c.date),
                     "due": due.isoformat() if due else ""})
     return out
 
@@ -115,24 +128,18 @@ def untraceable_signals(md: dict, start_time_ns: int) -> list[str]:
     readings are not traceable, so never a PASS. Simulated and replayed data carry no
     certificate to keep."""
     from drivers.backends import BACKENDS
-    from drivers.calibration_due import Certificate, traceability_problems
+    from drivers.calibration_due import traceability_problems
 
     entry = BACKENDS.get(str(md.get("backend") or ""))
     if entry is None or not entry.measures_a_valve:
         return []
-    cals = md.get("calibrations")
-    if not isinstance(cals, dict) or not cals:
+    certs = _certificates(md)
+    if not certs:
         return ["no calibration certificates recorded: the readings cannot be shown "
                 "traceable"]
     if not start_time_ns:
         return ["the recording's date is unknown: its calibrations cannot be shown valid"]
     on = dt.datetime.fromtimestamp(start_time_ns / 1e9, dt.UTC).date()
-    certs = []
-    for name, cal in cals.items():
-        cal = cal if isinstance(cal, dict) else {}
-        unit = str(cal.get("unit") or ("V" if str(name).endswith("_v") else name))
-        certs.append(Certificate(str(name), unit, str(cal.get("serial") or ""),
-                                 cal.get("date") or "", cal.get("due") or ""))
     return traceability_problems(certs, on)
 
 
