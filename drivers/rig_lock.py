@@ -19,6 +19,7 @@ import getpass
 import json
 import os
 import re
+import stat
 import tempfile
 import time
 from collections.abc import Iterator
@@ -77,14 +78,24 @@ def _acquire(key: str, out: str) -> None:
     path = _path(key)
     try:
         d.mkdir(parents=True, exist_ok=True)
+        if d.is_symlink() or not d.is_dir():
+            raise OSError(f"{d} is not a folder of its own (a symlink?)")
         with contextlib.suppress(OSError):
             d.chmod(0o1777)                  # shared by every user, each owning its files
+        # in a folder every user may write: never follow a planted symlink, and write
+        # only into a plain file of this user's (a link to another file is not ours)
+        nofollow = os.O_NOFOLLOW | os.O_NONBLOCK
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | nofollow, 0o666)
+        except PermissionError:              # another user's file: flock needs no write
+            fd = os.open(path, os.O_RDONLY | nofollow)
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            raise OSError(f"{path} is not a plain lock file (a device, a fifo or a link)")
+        if st.st_uid == os.geteuid():
             with contextlib.suppress(OSError):
                 os.fchmod(fd, 0o666)         # past the umask: the next user may write it
-        except PermissionError:              # another user's file: flock needs no write
-            fd = os.open(path, os.O_RDONLY)
     except OSError as e:
         raise RigBusyError(f"the rig's lock {path} cannot be made or opened ({e}): whether "
                            "another run holds the rig is unknown, so it is not touched "
@@ -102,6 +113,8 @@ def _acquire(key: str, out: str) -> None:
         os.close(fd)
         raise
     with contextlib.suppress(OSError):       # who holds it, for the next one refused
+        if os.fstat(fd).st_uid != os.geteuid():
+            raise OSError("another user's file: not written")
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps({"pid": os.getpid(), "user": getpass.getuser(),
                                   "since": time.time(), "out": out}).encode(), 0)

@@ -146,3 +146,23 @@ def test_a_lock_folder_that_cannot_be_made_is_a_clear_refusal(tmp_path, monkeypa
     with pytest.raises(RigBusyError, match=r"cannot be made or opened .*PRVBENCH_LOCK_DIR"), \
             holding(rig):
         pass
+
+
+def test_a_planted_symlink_or_link_is_refused_and_its_target_untouched(tmp_path, lock_dir):
+    """The locks live in a folder every user may write: a lock file replaced by a
+    symlink (or a hard link) to another file must never be followed and truncated."""
+    rig = ni_rig(tmp_path)
+    with holding(rig):
+        pass
+    victim = tmp_path / "precious.txt"
+    victim.write_text("keep me")
+    [lock] = [f for f in lock_dir.iterdir() if f.name.startswith("daq")]
+    lock.unlink()
+    lock.symlink_to(victim)
+    with pytest.raises(RigBusyError, match="cannot be made or opened"), holding(rig):
+        pass
+    lock.unlink()
+    os.link(victim, lock)
+    with pytest.raises(RigBusyError, match="not a plain lock file"), holding(rig):
+        pass
+    assert victim.read_text() == "keep me"
