@@ -15,6 +15,9 @@ DATA_TIMEOUT_CYCLES = 3.5
 # what the simulated gateway sends cyclically, each at its DBC cycle time (so a DBC for
 # the simulated rig must state them)
 SIM_GATEWAY_CYCLIC = ("GW_Pressures", "GW_Displacements", "GW_Heartbeat", "GW_Aux")
+HEARTBEAT = "GW_Heartbeat"      # the gateway's sign of life
+# a heartbeat timeout shorter than this many of its cycles trips on one late frame
+HEARTBEAT_MIN_CYCLES = 2.0
 
 
 def load_dbc(path: Path):
@@ -42,6 +45,21 @@ def data_timeout_s(msg, heartbeat_timeout_s: float) -> float:
     ms = getattr(msg, "cycle_time", None)
     return max(heartbeat_timeout_s, DATA_TIMEOUT_CYCLES * ms / 1e3) if ms and ms > 0 \
         else heartbeat_timeout_s
+
+
+def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
+    """ConfigError when ``can.heartbeat_timeout_s`` is shorter than HEARTBEAT_MIN_CYCLES
+    of the heartbeat's DBC cycle: every run would trip on a frame a little late."""
+    try:
+        msg = db.get_message_by_name(HEARTBEAT)
+    except KeyError:
+        return
+    ms = getattr(msg, "cycle_time", None)
+    if ms and timeout_s < HEARTBEAT_MIN_CYCLES * ms / 1e3:
+        raise ConfigError(f"{origin}: can.heartbeat_timeout_s: {timeout_s:g} s is shorter "
+                          f"than {HEARTBEAT_MIN_CYCLES:g} cycles of the gateway's heartbeat "
+                          f"({HEARTBEAT} every {ms / 1e3:g} s in the DBC): every run would "
+                          "trip on one late frame")
 
 
 def check_map(db, mapping: dict[str, str], origin: str) -> dict[str, tuple[int, str]]:

@@ -29,11 +29,10 @@ from typing import Any
 
 import can
 
-from drivers.can_codec import check_map, data_timeout_s, load_dbc
+from drivers.can_codec import HEARTBEAT, check_map, data_timeout_s, load_dbc
 from drivers.config import CanConfig
 from drivers.errors import CanGatewayError
 
-HEARTBEAT = "GW_Heartbeat"
 COMMAND = "BENCH_Command"
 ALIVE_SIGNALS = ("AliveCounter",)
 SEND_TIMEOUT_S = 0.005

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,3 +165,21 @@ def test_device_limits_of_the_declared_product(edit, expected):
     with pytest.raises(ConfigError) as e:
         parse_rig_config(data, "rig.toml")
     assert str(e.value).startswith("rig.toml: ") and expected in str(e.value), str(e.value)
+
+
+def test_a_heartbeat_timeout_shorter_than_two_heartbeats_is_refused_at_load(tmp_path):
+    """The DBC says the heartbeat comes every 0.1 s: a 0.15 s timeout would trip every
+    run on one late frame."""
+    text = Path(load_rig_config("sim").origin).read_text()
+    assert "heartbeat_timeout_s" in text
+    bad = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 0.15", text)
+    (tmp_path / "rig.toml").write_text(bad.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
+                                       + str(load_rig_config("sim").can.dbc) + '"'))
+    with pytest.raises(ConfigError, match=r"rig\.toml: can\.heartbeat_timeout_s: 0\.15 s is "
+                                          r"shorter than 2 cycles of the gateway's heartbeat "
+                                          r"\(GW_Heartbeat every 0\.1 s in the DBC\)"):
+        load_rig_config(tmp_path / "rig.toml")
+    ok = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 0.2", text)
+    (tmp_path / "ok.toml").write_text(ok.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
+                                      + str(load_rig_config("sim").can.dbc) + '"'))
+    assert load_rig_config(tmp_path / "ok.toml").can.heartbeat_timeout_s == 0.2
