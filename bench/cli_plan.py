@@ -38,6 +38,12 @@ def run_check(args: argparse.Namespace) -> int:
         if not cal.ok:
             raise PreflightError(f"{rig.origin}: daq.channels: the rig cannot run this "
                                  f"plan today: {cal.detail}")
+        if rig.can is not None:       # said before the run, not only at its bring-up
+            from drivers.can_gateway import CanGateway
+            from drivers.health import RedundancyCheck
+
+            for w in RedundancyCheck(rig).blind_to(CanGateway(rig.can, rig.origin).cycle_s):
+                print(f"warning: {w}")
         print(f"rig {rig.name} ({rig.origin}): backend {rig.backend}, "
               f"{len(rig.channels)} channels at {rig.rate_hz:g} S/s, chunk {rig.chunk_s:g} s, "
               f"CAN {rig.can.interface + ':' + str(rig.can.channel) if rig.can else 'none'}")

@@ -356,6 +356,13 @@ def test_the_simulated_gateway_sends_each_message_at_its_dbc_cycle_time(tmp_path
     assert n[0x180] > 500, n
     for fid, period_s in ((0x181, 0.5), (0x182, 0.2), (0x80, 0.1)):
         assert abs(n[fid] - n[0x180] * 0.001 / period_s) <= 1.5, (hex(fid), n)
+    # plan check says it before any run (the DBC copy beside a rig file of its own)
+    text = Path(load_rig_config("sim").origin).read_text()
+    (tmp_path / "slow.toml").write_text(text.replace('dbc = "fig2_gateway.dbc"',
+                                                     f'dbc = "{rig.can.dbc}"'))
+    pc = cli_in_process("plan", "check", "fig4", "--rig", tmp_path / "slow.toml")
+    assert pc.returncode == 0, pc.stderr
+    assert "warning: x_mm: its CAN message comes every 0.5 s" in pc.stdout
     gw = CanGateway(rig.can, rig.origin, bus=can.Bus(interface="virtual", channel="t_c2"))
     assert gw.data_timeout_s["x_mm"] == pytest.approx(1.75)           # 3.5 cycles of 0.5 s
     assert gw.data_timeout_s["p2v_bar"] == rig.can.heartbeat_timeout_s    # 1 ms: the floor
