@@ -22,7 +22,8 @@ WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
 PLOT_POINTS_PER_S = 4000.0  # 2000 min/max bins per second: 0.5 ms, finer than the figures
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
-                  "prediction_override", "fault_not_fired", "sensor_warning")
+                  "prediction_override", "fault_not_fired", "fault_unseen", "sensor_warning",
+                  "safe_state_failed")
 
 
 @dataclass

@@ -261,6 +261,10 @@ def test_a_fault_that_acts_unseen_is_warned_and_recorded(tmp_path):
     assert w.startswith("case V105_q10: injected fault drift on p2v_bar from 0.5 s acted")
     with recordings.open(r.recordings[-1]) as rec:
         assert [e.message for e in rec.events if e.kind == "fault_unseen"] == [w]
+    from analysis.knock import analyse  # and the report lists it among the events
+
+    assert [e["message"] for e in analyse(r.recordings[-1]).events
+            if e["kind"] == "fault_unseen"] == [w]
 
 
 @pytest.mark.parametrize("kind", sorted(__import__("drivers.fault_kinds").fault_kinds
