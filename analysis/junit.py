@@ -5,9 +5,9 @@ build shows each knock as a test case without parsing prvbench's own files.
 Mapping, the same judgement as the report's (never more lenient): a testsuite per case,
 a testcase per planned repetition (``r1`` ...) and one for the run itself (how it ended,
 what did not run). PASS is a passing case; FAIL a ``failure`` with its cause; INCOMPLETE
-and ABORTED an ``error``; a REFUSED knock or one that never ran ``skipped`` with why (a
-skipped planned knock makes its case and the run fail, so CI never reads "all green" for
-a plan that did not run whole). Data that are not a measurement of a valve say so in
+and ABORTED an ``error``; a REFUSED knock or one that never ran ``skipped`` with why, and
+then the run's own testcase an ``error`` (never skipped), so a CI server that counts
+failures and errors never reads "all green" for a plan that did not run whole. Data that are not a measurement of a valve say so in
 each suite's properties.
 """
 
@@ -24,8 +24,10 @@ _COUNT = {"failure": "failures", "error": "errors", "skipped": "skipped"}   # at
 
 
 def _case(parent: ET.Element, classname: str, name: str, j: Judgement | None,
-          missing: str = "") -> str:
-    """One testcase; returns its outcome (pass, failure, error, skipped)."""
+          missing: str = "", never_skipped: bool = False) -> str:
+    """One testcase; returns its outcome (pass, failure, error, skipped).
+    ``never_skipped``: anything but PASS is a failure or an error (the run's own case: a
+    CI server that counts only failures and errors must not see a refused run green)."""
     tc = ET.SubElement(parent, "testcase", classname=classname, name=name, time="0")
     if j is None:
         ET.SubElement(tc, "skipped", message=missing)
@@ -33,6 +35,8 @@ def _case(parent: ET.Element, classname: str, name: str, j: Judgement | None,
     if j.passed:
         return "pass"
     kind = _ELEMENT[j.verdict]
+    if never_skipped and kind == "skipped":
+        kind = "error"
     el = ET.SubElement(tc, kind, message=f"{j.verdict.value}: {j.cause}"[:2000],
                        type=j.verdict.value)
     el.text = j.line()
@@ -77,7 +81,7 @@ def write_junit(path: Path, plan_name: str, knocks: list, judgements: list[Judge
             suite.set(k, str(v))
             totals[k] += v
     suite = ET.SubElement(root, "testsuite", name=f"{plan_name}.run")
-    outcome = _case(suite, f"prvbench.{plan_name}", "run", run)
+    outcome = _case(suite, f"prvbench.{plan_name}", "run", run, never_skipped=True)
     for k in totals:
         n = 1 if k in ("tests", _COUNT.get(outcome)) else 0
         suite.set(k, str(n))

@@ -78,8 +78,10 @@ def test_a_refused_case_is_skipped_with_the_refusal(tmp_path):
                            "knock refused: predicted p2V,max" in msg
                            for kind, msg in refused), got
     assert got["fig4.V700_q10/r1"][0] == "passed"
-    # the run: REFUSED as the bench said (not "did not run"), never a pass
-    assert got["fig4.run/run"][0] == "skipped"
+    # the run: REFUSED as the bench said (not "did not run"), an error: never green
+    assert got["fig4.run/run"][0] == "error"
+    xml = junitparser.JUnitXml.fromfile(str(tmp_path / "out" / "report" / "junit.xml"))
+    assert xml.errors + xml.failures >= 1
     assert got["fig4.run/run"][1].startswith("REFUSED: case V105_q10: ")
     summary = json.loads((tmp_path / "out" / "report" / "summary.json").read_text())
     assert summary["verdict"] == "REFUSED" == r.verdict.verdict.value
