@@ -7,8 +7,8 @@ a testcase per planned repetition (``r1`` ...) and one for the run itself (how i
 what did not run). PASS is a passing case; FAIL a ``failure`` with its cause; INCOMPLETE
 and ABORTED an ``error``; a REFUSED knock or one that never ran ``skipped`` with why, and
 then the run's own testcase an ``error`` (never skipped), so a CI server that counts
-failures and errors never reads "all green" for a plan that did not run whole. Data that are not a measurement of a valve say so in
-each suite's properties.
+failures and errors never reads "all green" for a plan that did not run whole. Data
+that are not a measurement of a valve say so in each suite's properties.
 """
 
 from __future__ import annotations
