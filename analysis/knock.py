@@ -3,6 +3,7 @@ comparison. Problems (no knock, truncated file, no twin) become messages, not cr
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import math
 from dataclasses import dataclass, field
@@ -14,6 +15,7 @@ from analysis.compare import feature_errors, metric_checks, on_twin_clock, signa
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
 from analysis.verdict import Judgement, knock_verdict
+from prvbench.files import file_hash
 from recordings import RecordingError
 from recordings import open as open_recording
 from recordings.envelope import envelope
@@ -51,6 +53,8 @@ class KnockAnalysis:
     recorded_tolerances: dict = field(default_factory=dict)   # the run's plan's
     prediction: dict = field(default_factory=dict)  # the twin's, before the knock
     source: dict = field(default_factory=dict)   # the run: rig, backend, valve, operator
+    sha256: str = ""              # the bytes judged (summary.json names them)
+    size_bytes: int = 0
 
     @property
     def ok(self) -> bool:
@@ -322,6 +326,8 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             settle_band: float = 0.05) -> KnockAnalysis:
     """Analyse one recording; never raises for a bad file (see ``problems``)."""
     a = KnockAnalysis(str(path))
+    with contextlib.suppress(OSError):   # an unreadable file: said by open_recording
+        a.sha256, a.size_bytes = file_hash(path), Path(path).stat().st_size
     try:
         rec = open_recording(path)
     except RecordingError as e:

@@ -4,6 +4,7 @@ style: the file, then what is wrong. ``tomllib`` only ever parses data (no code 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import tomllib
 from collections.abc import Iterator
@@ -90,3 +91,13 @@ def written_then_renamed(path: Path) -> Iterator[Path]:
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)
+
+
+def file_hash(path: str | Path) -> str:
+    """The file's SHA-256 (hex): what a report judged and a catalogue filed, byte for
+    byte (one definition for both)."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

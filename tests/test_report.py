@@ -286,3 +286,15 @@ def test_the_report_says_what_made_its_data(tmp_path, fig4_run):
         assert ("note: not a measurement of a valve" in r.stdout) is not measured
         assert ("Not a measurement of a valve" in (d / "rep" / "index.html").read_text()) \
             is not measured
+
+
+def test_the_summary_names_the_bytes_it_judged(fig4_run):
+    """Each recording's SHA-256 and size, as the catalogue files it: an auditor can tell
+    the files in hand are the ones the verdict is about (one edited byte shows)."""
+    import hashlib
+
+    summary = json.loads((fig4_run.report.parent / "summary.json").read_text())
+    assert len(summary["recordings"]) == 12
+    for r in summary["recordings"]:
+        data = Path(r["path"]).read_bytes()
+        assert r["sha256"] == hashlib.sha256(data).hexdigest() and r["size_bytes"] == len(data)

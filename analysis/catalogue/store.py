@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from prvbench.errors import PrvbenchError
+from prvbench.files import file_hash
 
 ENV = "PRVBENCH_CATALOGUE"
 FILE_NAME = "catalogue.sqlite"
@@ -45,14 +46,6 @@ def default_url() -> str:
     if env:
         return env if "://" in env else f"sqlite:///{Path(env).expanduser().resolve()}"
     return f"sqlite:///{data_dir() / FILE_NAME}"
-
-
-def file_hash(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _num(v: Any) -> float | None:
@@ -237,7 +230,7 @@ class Catalogue:
         are not measurements, and drift and history must not read them as such."""
         from analysis.catalogue.schema import events, features, knocks
 
-        digest = digest or file_hash(analysis.path)
+        digest = digest or analysis.sha256 or file_hash(analysis.path)
         j = analysis.judgement
         with self.engine.begin() as conn:
             if conn.execute(self.sa.select(knocks.c.id).where(
