@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -94,9 +93,8 @@ def test_the_lock_is_held_for_the_run_and_reentrant_in_its_process(tmp_path, loc
                 print("busy")
         """)], capture_output=True, text=True, timeout=60)
         assert probe.stdout.strip() == "busy", probe.stderr
-    t = time.monotonic()
-    with holding(rig):                              # released: taken again at once
-        assert time.monotonic() - t < 1.0
+    with holding(rig):                              # released: taken again (non-blocking)
+        pass
 
 
 def test_simulated_rigs_take_no_lock(lock_dir):
