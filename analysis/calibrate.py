@@ -124,22 +124,18 @@ class CalibrationResult:
 
 def _transducers(md: dict, path: str) -> dict[str, Transducer]:
     """The datasheets of the calibrated signals (ideal when the recording has none)."""
+    from analysis.uncertainty import datasheet
+
     cals = md.get("calibrations", {})
-    sheets = md.get("transducers", {})
     out = {}
     for name in SIGNALS:
-        sheet = sheets.get(name, {})
         cal = cals.get(name, {})
-        coeffs = cal.get("coeffs") or [0.0, 1.0]
-        slope = abs(float(coeffs[1])) if len(coeffs) > 1 else 1.0   # unit per V at 0 V
         try:
+            t = datasheet(md, name)       # one reading of a datasheet (the report's too)
             out[name] = Transducer(
-                key=f"{name} {cal.get('serial', '') or path}",
-                gain_u95=float(sheet.get("gain_u95", 0.0)),
-                offset_u95=float(sheet.get("offset_u95_v", 0.0)) * slope,
-                bandwidth_hz=float(sheet.get("bandwidth_hz", 0.0)),
-                order=int(sheet.get("order", 1)), damping=float(sheet.get("damping", 0.7)),
-                bandwidth_u95=float(sheet.get("bandwidth_u95", 0.0)))
+                key=f"{name} {cal.get('serial', '') or path}", gain_u95=t["gain_u95"],
+                offset_u95=t["offset_u95"], bandwidth_hz=t["bandwidth_hz"],
+                order=t["order"], damping=t["damping"], bandwidth_u95=t["bandwidth_u95"])
         except (TypeError, ValueError) as e:
             raise CalibrationError(f"{path}: metadata transducers.{name}: {e}") from None
     return out

@@ -33,24 +33,28 @@ def signal_metrics(measured: np.ndarray, twin: np.ndarray) -> dict[str, float]:
 
 
 def feature_errors(measured: dict[str, float], twin: dict[str, float],
-                   tolerances: dict[str, float]) -> dict[str, dict]:
-    """error = measured - twin per feature; pass if |error| <= tolerance (when given).
-    A feature neither side has (no relief episode in measurement or twin) agrees: passed;
-    one that only one side has cannot be evaluated: passed None, which a verdict never
-    reads as a pass."""
+                   tolerances: dict[str, float], u95: dict[str, float] | None = None
+                   ) -> dict[str, dict]:
+    """error = measured - twin per feature; pass if |error| + u95 <= tolerance (when
+    given): the measurement's expanded uncertainty ``u95`` (analysis.uncertainty) is a
+    guard band, so conformity is proven, not merely not disproven. A feature neither
+    side has (no relief episode in measurement or twin) agrees: passed; one that only
+    one side has cannot be evaluated: passed None, which a verdict never reads as a
+    pass."""
     out = {}
     for name, m in measured.items():
         tw = twin.get(name, math.nan)
         err = m - tw if math.isfinite(m) and math.isfinite(tw) else math.nan
         tol = tolerances.get(name)
+        u = (u95 or {}).get(name, 0.0)
         if tol is None:
             passed = None
         elif math.isfinite(err):
-            passed = abs(err) <= tol
+            passed = abs(err) + u <= tol
         else:
             passed = True if math.isnan(m) and math.isnan(tw) else None
         out[name] = {"measured": m, "twin": tw, "error": err, "tolerance": tol,
-                     "passed": passed}
+                     "u95": u, "passed": passed}
     return out
 
 

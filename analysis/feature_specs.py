@@ -16,25 +16,30 @@ class FeatureSpec:
     unit: str
     description: str
     signal: str           # the signal it is computed from: without it, it cannot be judged
+    # how its transducer's uncertainty enters it (analysis.uncertainty): "level" (a value
+    # of the signal: gain and offset), "span" (a difference of two values of it: the
+    # offset cancels) or "time" (sampling and the transducer's delay)
+    kind: str = "level"
+    level_of: str = ""    # a level's magnitude for the gain term, when not its own
 
 
 FEATURES = (
     FeatureSpec("p2v_before_bar", "bar", "p2V before the knock", "p2v_bar"),
     FeatureSpec("p2v_max_bar", "bar", "p2V,max (filtered)", "p2v_bar"),
-    FeatureSpec("t_p2v_max_s", "s", "time of p2V,max", "p2v_bar"),
-    FeatureSpec("overshoot_bar", "bar", "p2V,max - p2e", "p2v_bar"),
+    FeatureSpec("t_p2v_max_s", "s", "time of p2V,max", "p2v_bar", "time"),
+    FeatureSpec("overshoot_bar", "bar", "p2V,max - p2e", "p2v_bar", "span"),
     FeatureSpec("p2e_bar", "bar", "final reduced pressure p2e", "p2v_bar"),
-    FeatureSpec("static_error_bar", "bar", "p2e - p20", "p2v_bar"),
+    FeatureSpec("static_error_bar", "bar", "p2e - p20", "p2v_bar", "level", "p2e_bar"),
     FeatureSpec("settled_s", "s", "settling time (p2V within the band around p2e)",
-                "p2v_bar"),
-    FeatureSpec("t_x_zero_s", "s", "x reaches 0", "x_mm"),
-    FeatureSpec("t_relief_start_s", "s", "relief mode (x >= l0) starts", "x_mm"),
-    FeatureSpec("t_relief_end_s", "s", "relief mode ends", "x_mm"),
-    FeatureSpec("relief_span_s", "s", "duration of relief mode", "x_mm"),
+                "p2v_bar", "time"),
+    FeatureSpec("t_x_zero_s", "s", "x reaches 0", "x_mm", "time"),
+    FeatureSpec("t_relief_start_s", "s", "relief mode (x >= l0) starts", "x_mm", "time"),
+    FeatureSpec("t_relief_end_s", "s", "relief mode ends", "x_mm", "time"),
+    FeatureSpec("relief_span_s", "s", "duration of relief mode", "x_mm", "time"),
     FeatureSpec("x_max_mm", "mm", "x_max in relief", "x_mm"),
     FeatureSpec("p1_before_bar", "bar", "p1 before the knock", "p1_bar"),
     FeatureSpec("p1_after_bar", "bar", "p1 after the transient", "p1_bar"),
-    FeatureSpec("p1_swing_bar", "bar", "p1 swing during the transient", "p1_bar"),
+    FeatureSpec("p1_swing_bar", "bar", "p1 swing during the transient", "p1_bar", "span"),
 )
 UNITS = {f.name: f.unit for f in FEATURES}
 SIGNAL_OF = {f.name: f.signal for f in FEATURES}

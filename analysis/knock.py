@@ -14,6 +14,7 @@ import numpy as np
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
+from analysis.uncertainty import features_u95
 from analysis.verdict import Judgement, knock_verdict
 from prvbench.files import file_hash
 from recordings import RecordingError
@@ -427,7 +428,8 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             m_on = on_twin_clock(tm, meas[s].values, tw_t[inside])
             a.metrics[s] = signal_metrics(m_on, ch.values[inside])
             a.twin_traces[s] = _decimate(tw_t, ch.values, tw_rate)
-        a.feature_errors = feature_errors(a.features, a.twin_features, tol)
+        a.feature_errors = feature_errors(a.features, a.twin_features, tol,
+                                          features_u95(a.features, md, rate))
         a.checks = metric_checks(a.metrics, tol)
     except RecordingError as e:
         a.problems.append(f"cannot read the recording: {e}")

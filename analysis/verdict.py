@@ -40,7 +40,8 @@ class Verdict(StrEnum):
 
 
 MEANING = ("PASS means every planned knock ran to completion and met every measured-vs-"
-           "twin tolerance of the plan; a run stopped early (interlock, procedure failure, "
+           "twin tolerance of the plan, its error plus the measurement's uncertainty "
+           "inside it; a run stopped early (interlock, procedure failure, "
            "operator or signal) is never PASS. The paper's values are shown for reference, "
            "not as a pass criterion.")
 
@@ -91,7 +92,9 @@ def tolerance_failures(checks: dict[str, dict]) -> list[str]:
         if c.get("passed") is False:
             unit = tolerance_unit(name)
             err = c.get("error", c.get("value"))
-            line = (f"{name} {'error ' if 'error' in c else ''}{_num(err)} exceeds "
+            u = c.get("u95") or 0.0
+            guard = f" + uncertainty {_num(u)}" if u and abs(err) <= c["tolerance"] else ""
+            line = (f"{name} {'error ' if 'error' in c else ''}{_num(err)}{guard} exceeds "
                     f"{_num(c.get('tolerance'))} {unit}")
             if "measured" in c and "twin" in c:
                 line += f" (measured {_num(c['measured'])}, twin {_num(c['twin'])})"

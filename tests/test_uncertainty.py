@@ -1,0 +1,66 @@
+"""A tolerance is proven met only with the measurement's uncertainty inside it: a knock
+whose error sits within its transducer's uncertainty of the tolerance's edge is not a
+PASS. The uncertainty comes from the datasheet the recording carries."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import recordings
+from analysis.knock import analyse
+from analysis.uncertainty import feature_u95
+from analysis.verdict import Verdict
+from bench.run import run
+from tests.plan_helpers import first_case
+from tests.recording_helpers import rewrite
+from tests.rig_helpers import rig_config
+
+MD = {"transducers": {"p2v_bar": {"gain_u95": 0.005, "offset_u95_v": 0.01,
+                                  "bandwidth_hz": 4000.0, "order": 2, "damping": 0.5,
+                                  "bandwidth_u95": 0.25}},
+      "calibrations": {"p2v_bar": {"coeffs": [0.0, 10.0]}}}       # 10 bar per V
+
+
+def test_each_kind_of_feature_takes_what_enters_it():
+    f = {"p2v_max_bar": 60.0, "overshoot_bar": 30.0, "p2e_bar": 30.0,
+         "static_error_bar": 10.0, "settled_s": 0.035}
+    # a level: gain on the value and the offset (0.01 V at 10 bar/V), root-sum-square
+    assert feature_u95("p2v_max_bar", f, MD, 9600.0) == pytest.approx(math.hypot(0.3, 0.1))
+    # a span: the offset cancels
+    assert feature_u95("overshoot_bar", f, MD, 9600.0) == pytest.approx(0.15)
+    # p2e - p20: the gain acts on the pressure measured, p2e, not on the difference
+    assert feature_u95("static_error_bar", f, MD, 9600.0) == pytest.approx(
+        math.hypot(0.15, 0.1))
+    # a time: a sample period and the delay's uncertainty (2 zeta / omega, 25 %)
+    delay = 2 * 0.5 / (2 * math.pi * 4000.0)
+    assert feature_u95("settled_s", f, MD, 9600.0) == pytest.approx(
+        math.hypot(1 / 9600.0, 0.25 * delay))
+    # nothing known, nothing claimed: no datasheet, a feature not measured
+    assert feature_u95("p2v_max_bar", f, {}, 9600.0) == 0.0
+    assert feature_u95("p2v_max_bar", {"p2v_max_bar": math.nan}, MD, 9600.0) == 0.0
+
+
+def test_an_error_within_the_uncertainty_of_the_edge_is_not_a_pass(tmp_path):
+    r = run(first_case(1), rig_config(), tmp_path / "run", report=False, rrd=False,
+            catalogue=False)
+    [rec] = r.recordings
+    e = analyse(rec).feature_errors["p2v_max_bar"]
+    err, u = abs(e["error"]), e["u95"]
+    assert u > 0.2                                   # the shipped datasheet: ~0.3 bar
+
+    def judged(tol: float, path=rec):
+        return analyse(path, tolerances={"p2v_max_bar": tol}).judgement
+
+    inside = judged(err + 2 * u)
+    assert inside.verdict is Verdict.PASS, inside.line()
+    edge = judged(err + u / 2)          # |error| under the tolerance, but not by U
+    assert edge.verdict is Verdict.FAIL
+    assert f"p2v_max_bar error {e['error']:.4g} + uncertainty {u:.4g} exceeds" in edge.cause
+    # without a datasheet nothing is known of the transducer: no guard band, as before
+    with recordings.open(rec) as f:
+        md = dict(f.metadata["prvbench.run"])
+    bare = tmp_path / "bare.mcap"
+    rewrite(rec, bare, run_metadata={**md, "transducers": {}})
+    assert judged(err + u / 2, bare).verdict is Verdict.PASS
