@@ -292,9 +292,12 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         for name in CMP_FEATURES:
             errs = [k.feature_errors.get(name, {}) for k in ks]
             flags = [e.get("passed") for e in errs if e.get("passed") is not None]
+            u95 = [e["u95"] for e in errs if e.get("u95")]
             cmp[name] = {"measured_mean": meas[name]["mean"], "measured_std": meas[name]["std"],
                          "twin_mean": twin.get(name, {}).get("mean"),
                          "tolerance": tol.get(name), "paper": paper.get(name),
+                         # the guard band each knock was judged with (analysis.uncertainty)
+                         "u95": max(u95) if u95 else None,
                          "passed": None if not flags else all(flags)}
         rmse = {s: [k.metrics[s]["rmse"] for k in ks if s in k.metrics]
                 for s in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")}
@@ -319,7 +322,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                 f"<tr><td>{html.escape(spec.description)}</td><td><code>{spec.name}</code></td>"
                 f"<td>{_fmt(m['mean'], spec.unit)}{std}</td>"
                 f"<td>{_fmt(twin.get(spec.name, {}).get('mean'), spec.unit)}</td>"
-                f"<td>{_fmt(tol.get(spec.name), spec.unit)}</td>{mark}<td>{ref}</td></tr>")
+                f"<td>{_fmt(tol.get(spec.name), spec.unit)}</td>"
+                f"<td>{_fmt(c.get('u95'), spec.unit)}</td>{mark}<td>{ref}</td></tr>")
         rm = ", ".join(f"{s.rsplit('_', 1)[0]} {_fmt(v, s.rsplit('_', 1)[-1])}"
                        for s, v in cases_json[cid]["rmse"].items() if v is not None)
         pk = cmp["p2v_max_bar"]
@@ -337,7 +341,9 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
             f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"
             "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
-            "<th>twin</th><th>tolerance (measured vs twin)</th><th>result</th>"
+            "<th>twin</th><th>tolerance (measured vs twin)</th>"
+            "<th>measurement uncertainty U95 (|error| + U within the tolerance)</th>"
+            "<th>result</th>"
             "<th>paper (reference value, not a pass criterion)</th></tr>"
             + "".join(rows) + "</table></section>")
     # a planned case with no knock to show (refused, cut by a trip, never run) keeps its

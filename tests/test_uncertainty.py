@@ -64,3 +64,14 @@ def test_an_error_within_the_uncertainty_of_the_edge_is_not_a_pass(tmp_path):
     bare = tmp_path / "bare.mcap"
     rewrite(rec, bare, run_metadata={**md, "transducers": {}})
     assert judged(err + u / 2, bare).verdict is Verdict.PASS
+
+
+def test_the_report_shows_the_guard_band_each_feature_was_judged_with(tmp_path):
+    import json
+
+    r = run(first_case(2), rig_config(), tmp_path / "run", rrd=False, catalogue=False)
+    summary = json.loads((r.report.parent / "summary.json").read_text())
+    cmp = summary["cases"]["V105_q10"]["comparison"]
+    us = [analyse(p).feature_errors["p2v_max_bar"]["u95"] for p in r.recordings]
+    assert cmp["p2v_max_bar"]["u95"] == pytest.approx(max(us)) and max(us) > 0.2
+    assert "measurement uncertainty U95" in r.report.read_text()
