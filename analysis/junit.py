@@ -17,6 +17,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from analysis.verdict import Judgement, Verdict
+from prvbench.files import written_then_renamed
 
 _ELEMENT = {Verdict.FAIL: "failure", Verdict.INCOMPLETE: "error",
             Verdict.ABORTED: "error", Verdict.REFUSED: "skipped"}
@@ -89,9 +90,8 @@ def write_junit(path: Path, plan_name: str, knocks: list, judgements: list[Judge
     for k, v in totals.items():
         root.set(k, str(v))
     ET.indent(root)
-    tmp = path.with_name(path.name + ".partial")
-    ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
-    tmp.replace(path)
+    with written_then_renamed(path) as part:    # never half a file a CI server reads
+        ET.ElementTree(root).write(part, encoding="utf-8", xml_declaration=True)
     return path
 
 

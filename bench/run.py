@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import gc
 import json
-import os
 import shutil
 import signal
 import sys
@@ -44,6 +43,7 @@ from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
 from drivers.rig_lock import holding
 from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError
+from prvbench.files import written_then_renamed
 from sim import Parameters
 
 SWITCH_INTERVAL_S = 0.0001
@@ -302,13 +302,8 @@ def _catalogue_finish(cat, run_id: int, result: RunResult, knocks: list,
 def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> None:
     """run.json, written whole or not at all (a full disk leaves no half a record that a
     report would then fail to read)."""
-    final = result.out_dir / "run.json"
-    tmp = final.with_name(".run.json.tmp")
-    try:
-        tmp.write_text(_run_record_text(plan, rig, result, started))
-        os.replace(tmp, final)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with written_then_renamed(result.out_dir / "run.json") as part:
+        part.write_text(_run_record_text(plan, rig, result, started))
 
 
 def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> str:
