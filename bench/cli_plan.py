@@ -31,13 +31,9 @@ def run_check(args: argparse.Namespace) -> int:
 
         rig = load_rig_config(args.rig)
         check_plan_on_rig(plan, rig)
-        from bench.run import PreflightError
-        from drivers.devices import check_calibrations
+        from bench.run import require_traceable
 
-        cal = check_calibrations(rig)     # no hardware needed: the rig file and today
-        if not cal.ok:
-            raise PreflightError(f"{rig.origin}: daq.channels: the rig cannot run this "
-                                 f"plan today: {cal.detail}")
+        require_traceable(rig)            # no hardware needed: the rig file and today
         if rig.can is not None:       # said before the run, not only at its bring-up
             from drivers.can_gateway import CanGateway
             from drivers.health import RedundancyCheck

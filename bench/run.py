@@ -118,16 +118,24 @@ def preflight(rig: RigConfig) -> str:
     """The configured backend's own probe (on hardware: the runtime, the device's product
     type against ``daq.product`` and the tasks verified by DAQmx) and, on a rig that
     measures a valve, every transducer's certificate valid today, before any prompt."""
-    from drivers.devices import check_calibrations, check_daq
+    from drivers.devices import check_daq
 
     c = check_daq(rig)
     if not c.ok:
         raise PreflightError(f"{rig.origin}: the rig is not ready: {c.detail}")
+    require_traceable(rig)
+    return c.detail
+
+
+def require_traceable(rig: RigConfig) -> None:
+    """PreflightError unless every transducer's certificate is valid today (on a rig that
+    measures a valve; no hardware needed: the rig file and the date)."""
+    from drivers.devices import check_calibrations
+
     cal = check_calibrations(rig)
     if not cal.ok:
         raise PreflightError(f"{rig.origin}: daq.channels: the rig is not ready: "
                              f"{cal.detail}")
-    return c.detail
 
 
 def prepare_output(out: Path, overwrite: bool) -> Path:
