@@ -29,22 +29,29 @@ def load_dbc(path: Path):
         raise CanGatewayError(f"{path}: cannot load DBC ({type(e).__name__}: {e})") from None
 
 
-def cycle_time_s(msg, dbc: Path | str = "the DBC") -> float:
-    """A cyclic message's period (s) from its DBC attribute GenMsgCycleTime (ms)."""
+def stated_cycle_s(msg) -> float | None:
+    """The message's period (s) as its DBC states it (GenMsgCycleTime, ms); None when
+    it states none."""
     ms = getattr(msg, "cycle_time", None)
-    if not ms or ms <= 0:
+    return ms / 1e3 if ms and ms > 0 else None
+
+
+def cycle_time_s(msg, dbc: Path | str = "the DBC") -> float:
+    """A cyclic message's period (s): one the DBC must state."""
+    cycle = stated_cycle_s(msg)
+    if cycle is None:
         raise CanGatewayError(f"{dbc}: {msg.name}: no GenMsgCycleTime (ms): a cyclic "
                               "message needs the period it is sent at")
-    return ms / 1e3
+    return cycle
 
 
 def data_timeout_s(msg, heartbeat_timeout_s: float) -> float:
     """How old a value of ``msg`` may be before its sender counts as stopped: the
     heartbeat timeout, or DATA_TIMEOUT_CYCLES of the message's own cycle when that is
     longer (a slow message is not stopped for being slow)."""
-    ms = getattr(msg, "cycle_time", None)
-    return max(heartbeat_timeout_s, DATA_TIMEOUT_CYCLES * ms / 1e3) if ms and ms > 0 \
-        else heartbeat_timeout_s
+    cycle = stated_cycle_s(msg)
+    return heartbeat_timeout_s if cycle is None else \
+        max(heartbeat_timeout_s, DATA_TIMEOUT_CYCLES * cycle)
 
 
 def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
@@ -54,11 +61,11 @@ def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
         msg = db.get_message_by_name(HEARTBEAT)
     except KeyError:
         return
-    ms = getattr(msg, "cycle_time", None)
-    if ms and timeout_s < HEARTBEAT_MIN_CYCLES * ms / 1e3:
+    cycle = stated_cycle_s(msg)
+    if cycle is not None and timeout_s < HEARTBEAT_MIN_CYCLES * cycle:
         raise ConfigError(f"{origin}: can.heartbeat_timeout_s: {timeout_s:g} s is shorter "
                           f"than {HEARTBEAT_MIN_CYCLES:g} cycles of the gateway's heartbeat "
-                          f"({HEARTBEAT} every {ms / 1e3:g} s in the DBC): every run would "
+                          f"({HEARTBEAT} every {cycle:g} s in the DBC): every run would "
                           "trip on one late frame")
 
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import can
 
-from drivers.can_codec import HEARTBEAT, check_map, data_timeout_s, load_dbc
+from drivers.can_codec import HEARTBEAT, check_map, data_timeout_s, load_dbc, stated_cycle_s
 from drivers.config import CanConfig
 from drivers.errors import CanGatewayError
 
@@ -173,7 +173,7 @@ class CanGateway:
         self.data_timeout_s = {chan: data_timeout_s(self._by_id[fid], cfg.heartbeat_timeout_s)
                                for chan, (fid, _) in self.mapping.items()}
         # each channel's message cycle (s) where the DBC states one
-        self.cycle_s = {chan: (self._by_id[fid].cycle_time or 0) / 1e3 or None
+        self.cycle_s = {chan: stated_cycle_s(self._by_id[fid])
                         for chan, (fid, _) in self.mapping.items()}
         self.bus = bus
         self._own_bus = bus is None or own_bus    # shut down on stop
