@@ -134,8 +134,7 @@ def check_all(config: RigConfig) -> list[DeviceCheck]:
             checks = [check_daq(config), check_calibrations(config), *check_can(config),
                       *check_outputs(config)]
     except RigBusyError as e:
-        checks = [DeviceCheck("rig", False, str(e).replace("refused before any output or "
-                                                           "CAN frame is sent", "not probed")),
+        checks = [DeviceCheck("rig", False, e.in_use("not probed") if e.holder else str(e)),
                   check_calibrations(config)]
     if config.backend != "nidaqmx":  # say what a real rig would need, without failing
         ni = check_nidaqmx()

@@ -31,7 +31,26 @@ from prvbench.errors import PrvbenchError
 
 
 class RigBusyError(PrvbenchError):
-    """The rig's hardware is held by another prvbench run."""
+    """The rig's hardware is held by another prvbench run (``key``, ``holder``: which
+    resource and who holds it; empty when the lock itself could not be opened)."""
+
+    def __init__(self, message: str, key: str = "", holder: str = ""):
+        super().__init__(message)
+        self.key, self.holder = key, holder
+
+    @classmethod
+    def held(cls, key: str, holder: str) -> RigBusyError:
+        return cls(_in_use(key, holder, "refused before any output or CAN frame is sent"),
+                   key, holder)
+
+    def in_use(self, consequence: str) -> str:
+        """Who holds which resource, and what this caller did about it."""
+        return _in_use(self.key, self.holder, consequence)
+
+
+def _in_use(key: str, holder: str, consequence: str) -> str:
+    return (f"the rig's {key} is in use by another prvbench run ({holder}): {consequence}; "
+            "wait for it to end or stop it")
 
 
 _HELD: dict[str, tuple[int, int]] = {}     # key -> (fd, depth): re-entrant in a process
@@ -104,11 +123,9 @@ def _acquire(key: str, out: str) -> None:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
-        who = _holder(fd)
+        holder = _holder(fd)
         os.close(fd)
-        raise RigBusyError(f"the rig's {key} is in use by another prvbench run ({who}): "
-                           "refused before any output or CAN frame is sent; wait for it "
-                           "to end or stop it") from None
+        raise RigBusyError.held(key, holder) from None
     except OSError:
         os.close(fd)
         raise
