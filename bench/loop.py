@@ -200,7 +200,7 @@ class CaseRun:
                 with contextlib.suppress(RecordingError):
                     self._event("safe_state_failed", self.safe_state_error)
             with contextlib.suppress(RecordingError):    # the error raised below says it
-                self._report_unfired_faults()
+                self._report_faults(completed=False)
             self._finish_recording(e)
             raise
         finally:
@@ -406,15 +406,12 @@ class CaseRun:
 
     def _bring_up(self) -> None:
         self.phase = "bring-up"
-        for line in self.rig.energised_in_safe_state():
-            msg = (f"daq.lines.{line}: the safe state energises this output; a dead process "
-                   "or an unplugged USB leaves it as it was (README, 'Wiring the rig safely')")
-            if msg not in self.warnings:
-                self.warnings.append(msg)
+        said = [f"daq.lines.{line}: the safe state energises this output; a dead process "
+                "or an unplugged USB leaves it as it was (README, 'Wiring the rig safely')"
+                for line in self.rig.energised_in_safe_state()]
         if self.gw is not None and self.monitor is not None:
-            for msg in self.monitor.redundancy.blind_to(self.gw.cycle_s):
-                if msg not in self.warnings:
-                    self.warnings.append(msg)
+            said += self.monitor.redundancy.blind_to(self.gw.cycle_s)
+        self.warnings += [m for m in said if m not in self.warnings]    # each said once
         self.daq.write_line("dump", False)
         self.daq.write_line("pump", True)
         if self.gw is not None:
@@ -603,8 +600,7 @@ class CaseRun:
         self._set_phase("finalise")
         self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
         if rep == self.pcase.repetitions:
-            self._report_unfired_faults()
-            self._report_unseen_faults()
+            self._report_faults(completed=True)
         self._finish_recording()
 
     def _note(self, text: str) -> None:
@@ -708,28 +704,23 @@ class CaseRun:
         self._note(f"{self.pcase.id}: measured p2V,max {measured:.1f} bar vs predicted "
                    f"{self.prediction.p2v_max_bar:.1f} bar ({err:+.1f} bar)")
 
-    def _report_unseen_faults(self) -> None:
-        """An injected fault that acted through a whole case without tripping anything
-        is said so (a drift still inside the cross-check's tolerance): a test of an
-        interlock must not read a PASS as the interlock having seen its fault."""
+    def _report_faults(self, completed: bool) -> None:
+        """Injected faults a test of an interlock must not misread as that interlock's
+        pass, each a warning and an event: one that never acted, and, in a case that
+        completed, one that acted and tripped nothing (a drift still inside the
+        cross-check's tolerance)."""
         if self.daq is None:
             return
-        for text in self.daq.faults_acted():
-            msg = (f"case {self.pcase.id}: injected fault {text} acted and no interlock "
-                   "tripped (the analysis judges what it did to the knocks)")
+        reports = [("fault_not_fired", f"injected fault {text}")
+                   for text in self.daq.faults_not_fired()]
+        if completed:
+            reports += [("fault_unseen", f"injected fault {text} acted and no interlock "
+                         "tripped (the analysis judges what it did to the knocks)")
+                        for text in self.daq.faults_acted()]
+        for kind, text in reports:
+            msg = f"case {self.pcase.id}: {text}"
             self.warnings.append(msg)
-            self._event("fault_unseen", msg)
-
-    def _report_unfired_faults(self) -> None:
-        """An injected fault that never acted is said so: a test of an interlock whose
-        fault never came must not read as a pass of that interlock."""
-        if self.daq is None:
-            return
-        for text in self.daq.faults_not_fired():
-            msg = f"case {self.pcase.id}: injected fault {text}"
-            self.warnings.append(msg)
-            self._event("fault_not_fired", msg)
-
+            self._event(kind, msg)
 
 def _settling_time(t: np.ndarray, p2v: np.ndarray, t_knock: float, frac: float) -> float | None:
     """Time after the knock of the last sample outside +-frac of the final value."""

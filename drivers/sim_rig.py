@@ -133,13 +133,12 @@ class SimRigBackend(DAQBackend):
     wait_for_reader = sync      # the name the driver tests use
 
     def faults_acted(self) -> list[str]:
-        return [f"{f.kind}{' on ' + f.channel if f.channel else ''} from {f.start_s:g} s"
-                for f in self.model.faults_acted()]
+        return [f"{_named(f)} from {f.start_s:g} s" for f in self.model.faults_acted()]
 
     def faults_not_fired(self) -> list[str]:
         end = self.read_index / self.rate_hz
-        return [f"{f.kind}{' on ' + f.channel if f.channel else ''} at start_s = "
-                f"{f.start_s:g} s never acted (the case ended at {end:.2f} s)"
+        return [f"{_named(f)} at start_s = {f.start_s:g} s never acted (the case ended at "
+                f"{end:.2f} s)"
                 for f in self.model.faults_not_fired()]
 
     # -- the DAQBackend hooks --------------------------------------------------------
@@ -218,3 +217,8 @@ class SimRigBackend(DAQBackend):
     def _close_impl(self) -> None:
         if self.gateway is not None:
             self.gateway.stop()
+
+
+def _named(fault) -> str:
+    """An injected fault as the run's warnings name it: its kind and channel."""
+    return f"{fault.kind}{' on ' + fault.channel if fault.channel else ''}"
