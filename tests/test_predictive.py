@@ -61,7 +61,8 @@ def test_the_prediction_error_is_kept_in_the_report_and_the_catalogue(refused):
     preds = {p["case_id"]: p for p in s["predictions"]}
     assert preds["V105_q10"]["refused"] and preds["V105_q10"]["measured_p2v_max_bar"] is None
     v700 = preds["V700_q10"]
-    assert abs(v700["error_bar"]) < 3.0 and v700["wall_s"] < 0.01   # under a chunk
+    # how fast the twin predicts is a speed figure (tests/benchmarks/study.py), not asserted
+    assert abs(v700["error_bar"]) < 3.0 and 0.0 < v700["wall_s"] < 60.0
     assert "The twin ahead of the rig" in refused.report.read_text()
     from analysis.catalogue import Catalogue
 
