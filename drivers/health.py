@@ -105,19 +105,6 @@ def _disagreement(chunk: Chunk, ch: ChannelConfig, ref: float, tol: float
                        f"(tolerance {tol:.3f})")
 
 
-def cross_check(chunk: Chunk, can_values: dict[str, float | None], config: RigConfig
-                ) -> list[HealthFault]:
-    """DAQ against the gateway's redundant reading (drift, gain or offset faults)."""
-    out = []
-    for ch in config.channels:
-        ref = can_values.get(ch.name)
-        if ref is None or ch.name not in chunk.names:
-            continue
-        if (fault := _disagreement(chunk, ch, ref, drift_tolerance(ch))) is not None:
-            out.append(fault)
-    return out
-
-
 class RedundancyCheck:
     """The DAQ against the gateway's redundant reading of the same quantity, on every
     chunk: a transducer drifting off (its offset or gain) reads the interlocks' inputs

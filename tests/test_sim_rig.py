@@ -11,7 +11,7 @@ import pytest
 from drivers.config import FaultConfig
 from drivers.daq import SAFE_STATE, open_daq
 from drivers.errors import DaqError, DaqOverflowError
-from drivers.health import ChannelHealth, cross_check, knock_response
+from drivers.health import ChannelHealth, RedundancyCheck, knock_response
 from sim import Case, simulate
 from tests.rig_helpers import bring_up, joined, make_rig, read_for, rig_config, sync_gateway
 
@@ -129,21 +129,24 @@ def test_channel_faults_are_detected(kind, channel, magnitude):
 
 
 def test_drift_is_detected_against_the_gateway():
+    """The loop's own check (RedundancyCheck, as bench.interlocks runs it on every chunk)
+    against the simulated gateway's redundant readings and their ages."""
     from drivers.can_gateway import CanGateway
 
     f = FaultConfig("drift", start_s=0.45, channel="p1_bar", magnitude=2.0)  # 2 V/s = 50 bar/s
     daq = make_rig(faults=(f,), gateway=True)
     gw = CanGateway(daq.config.can, daq.config.origin)
+    check = RedundancyCheck(daq.config)
     drift = []
     with daq, gw:
         bring_up(daq)
         for _ in range(40):
             c = daq.read()
             sync_gateway(gw, daq)  # the reader has taken this chunk's frames
-            vals = {n: gw.value(n) for n in ("p1_bar", "p2v_bar", "x_mm")}
-            drift += cross_check(c, vals, daq.config)
+            if (fault := check.check(c, gw.latest())) is not None:
+                drift.append(fault)
     assert drift and drift[0].channel == "p1_bar" and drift[0].t_s > 0.45
-    assert all(d.channel == "p1_bar" for d in drift)
+    assert all(d.channel == "p1_bar" and d.kind == "drift" for d in drift)
 
 
 def test_injected_daq_overflow_raises_with_lost_samples():
