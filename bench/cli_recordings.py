@@ -34,7 +34,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "samples ~1.5x smaller, read by prvbench)")
     k.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     k.set_defaults(func=run_convert)
-    e = rs.add_parser("export", help="tables as csv/parquet; CAN frames as .asc/.blf")
+    e = rs.add_parser("export", help="tables as csv/parquet (samples, events, decoded CAN "
+                                    "signals with their DBC units); CAN frames as .asc/.blf")
     e.add_argument("file", type=Path)
     e.add_argument("--format", choices=("csv", "parquet"), default="csv")
     add_output(e, "DIR", "output folder (default: beside FILE)")
@@ -78,6 +79,12 @@ def run_info(args: argparse.Namespace) -> int:
                       f"({', '.join(sorted({e.kind for e in rec.events})) or 'none'}); "
                       f"CAN frames: {len(rec.can_frames)} raw, {len(rec.can_signals)} decoded; "
                       f"loop statistics: {len(rec.loop_stats)}")
+        if rec.can_frames.size:
+            dbc = rec.dbc
+            console.print(f"CAN database: {dbc.name} kept in the recording ({len(dbc.data)} "
+                          "bytes, its SHA-256 checked)" if dbc is not None else
+                          "CAN database: not kept in the recording (made before prvbench "
+                          "kept it): its signals have no units here")
         for name, md in rec.metadata.items():
             keys = ", ".join(f"{k}={v}" if isinstance(v, str | int | float) and
                              len(str(v)) < 40 else k for k, v in md.items())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import getpass
+import hashlib
 import json
 import math
 import platform
@@ -33,6 +34,7 @@ from drivers.daq import Chunk, DAQBackend, open_daq
 from drivers.errors import DaqOverflowError
 from drivers.health import knock_response
 from recordings import Recorder, RecordingError
+from recordings.schemas import CAN_METADATA, DBC_MEDIA_TYPE
 from sim import Parameters, load_parameters
 
 KNOCK_LINE = "knock_line_v"
@@ -480,6 +482,8 @@ class CaseRun:
         })
         self.rec.metadata("prvbench.twin_parameters", {
             "origin": self.params.origin, "parameters": self.params.to_table()})
+        if self.gw is not None:
+            self._record_can_database()
         for text, answer in self.prompter.log:
             self._event("operator_prompt", text)
             self._event("operator_answer", answer, prompt=text)
@@ -487,6 +491,19 @@ class CaseRun:
             for w in self.monitor.bursts_now():
                 self._burst_event("start", w)
         return path
+
+    def _record_can_database(self) -> None:
+        """The DBC the gateway decodes with, kept whole in the recording (the bytes it
+        parsed, not the file as it may read later) with the bus and the channel map: the
+        raw frames decode, and the CAN signals have units, without the rig folder."""
+        cfg = self.rig.can
+        name = Path(cfg.dbc).name
+        self.rec.attachment(name, DBC_MEDIA_TYPE, self.gw.dbc_bytes)
+        self.rec.metadata(CAN_METADATA, {
+            "dbc_file": str(cfg.dbc), "dbc_attachment": name,
+            "dbc_sha256": hashlib.sha256(self.gw.dbc_bytes).hexdigest(),
+            "interface": cfg.interface, "channel": str(cfg.channel), "bitrate": cfg.bitrate,
+            "map": dict(cfg.map), "heartbeat_timeout_s": cfg.heartbeat_timeout_s})
 
     def _burst_event(self, phase: str, w) -> None:
         """A noise burst's start or end as the event the analysis reads

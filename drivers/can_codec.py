@@ -8,6 +8,7 @@ from pathlib import Path
 import cantools
 
 from drivers.errors import CanGatewayError, ConfigError
+from recordings.schemas import DBC_ENCODING
 
 # a stopped sender is one silent for this many of its cycles (the heartbeat's own
 # ratio: a 0.35 s timeout on its 100 ms cycle)
@@ -20,13 +21,24 @@ HEARTBEAT = "GW_Heartbeat"      # the gateway's sign of life
 HEARTBEAT_MIN_CYCLES = 2.0
 
 
-def load_dbc(path: Path):
+def read_dbc(path: Path):
+    """The DBC at ``path`` parsed, and the bytes it was parsed from (a recording keeps
+    those bytes, so its frames decode later with exactly this database)."""
     try:
-        return cantools.database.load_file(str(path))
+        data = Path(path).read_bytes()
     except FileNotFoundError:
         raise CanGatewayError(f"{path}: DBC file not found") from None
+    except OSError as e:
+        raise CanGatewayError(f"{path}: cannot read DBC ({e.strerror})") from None
+    try:
+        return cantools.database.load_string(data.decode(DBC_ENCODING),
+                                             database_format="dbc"), data
     except Exception as e:
         raise CanGatewayError(f"{path}: cannot load DBC ({type(e).__name__}: {e})") from None
+
+
+def load_dbc(path: Path):
+    return read_dbc(path)[0]
 
 
 def stated_cycle_s(msg) -> float | None:

@@ -29,7 +29,7 @@ from typing import Any
 
 import can
 
-from drivers.can_codec import HEARTBEAT, check_map, data_timeout_s, load_dbc, stated_cycle_s
+from drivers.can_codec import HEARTBEAT, check_map, data_timeout_s, read_dbc, stated_cycle_s
 from drivers.config import CanConfig
 from drivers.errors import CanGatewayError
 
@@ -163,7 +163,7 @@ class CanGateway:
                  clock: Callable[[], float] = time.monotonic, own_bus: bool = False):
         self.cfg = cfg
         self.clock = clock
-        self.db = load_dbc(cfg.dbc)
+        self.db, self.dbc_bytes = read_dbc(cfg.dbc)
         self.mapping = check_map(self.db, cfg.map, origin)
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._map_by_id: dict[int, list[tuple[str, str]]] = {}

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from mcap.reader import breakup_chunk
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -79,6 +79,8 @@ class _Rewriter:
                 md.update(format_version=self.target.format_version,
                           sample_codec=self.target.name, converted_from=self.converted_from)
             self.w.add_metadata(r.name, md)
+        elif isinstance(r, Attachment):     # the CAN database, kept whole
+            self.w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
 
     def _data(self, r: Message) -> bytes:
         if r.channel_id not in self.sample_channels:

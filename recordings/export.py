@@ -8,8 +8,9 @@ from pathlib import Path
 import can
 import numpy as np
 
+from recordings import schemas as sc
 from recordings.errors import RecordingError
-from recordings.reader import Recording
+from recordings.reader import Recording, frame_bytes
 
 
 def _groups(rec: Recording) -> dict[float, dict[str, object]]:
@@ -63,7 +64,42 @@ def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
             pq.write_table(table, path)
         written.append(path)
     written.append(export_events(rec, fmt, out_dir))
+    if rec.can_signals:
+        written.append(export_can_signals(rec, fmt, out_dir))
     return written
+
+
+def export_can_signals(rec: Recording, fmt: str, out_dir: Path) -> Path:
+    """The gateway's decoded CAN signals as ``<stem>_can_signals.csv|parquet``, a row per
+    signal of each frame: t_s on the samples' clock, message, signal, value, and unit as
+    the DBC kept in the recording states it (empty where the DBC states none, or for a
+    recording from before prvbench kept its DBC)."""
+    import pyarrow as pa
+
+    units = rec.can_units
+    rows = [(d["t_s"], d["message"], name, value, units.get((d["message"], name), ""))
+            for d in rec.can_signals for name, value in d["signals"].items()]
+    for t, msg, name, value, _ in rows:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise RecordingError(f"{rec.path}: {sc.TOPIC_CAN_SIGNALS}: signal {name} of "
+                                 f"{msg} at t = {t:.6f} s is not a number ({value!r})")
+    names = ("t_s", "message", "signal", "value", "unit")
+    cols = list(zip(*rows, strict=True)) if rows else [[] for _ in names]
+    table = pa.table({n: pa.array(list(c), type=t) for n, c, t in zip(
+        names, cols, (pa.float64(), pa.string(), pa.string(), pa.float64(), pa.string()),
+        strict=True)})
+    path = out_dir / f"{rec.path.stem}_can_signals.{fmt}"
+    if fmt == "csv":
+        import pyarrow.csv as pc
+
+        with path.open("wb") as fh:
+            fh.write((",".join(names) + "\n").encode())
+            pc.write_csv(table, fh, pc.WriteOptions(include_header=False))
+    else:
+        import pyarrow.parquet as pq
+
+        pq.write_table(table, path)
+    return path
 
 
 def export_events(rec: Recording, fmt: str, out_dir: Path) -> Path:
@@ -101,13 +137,15 @@ def export_can(rec: Recording, out: str | Path) -> int:
     writer = can.ASCWriter(out) if out.suffix.lower() == ".asc" else can.BLFWriter(out)
     try:
         for f in frames:
-            data = bytes(f["data"])[: int(f["dlc"])]
+            data = frame_bytes(f)
             # an error frame stays one: as a data frame its error class would read as
             # a message id in CANalyzer or any log reader
             writer.on_message_received(can.Message(
                 timestamp=float(f["t_s"]), arbitration_id=int(f["arbitration_id"]),
                 is_extended_id=bool(f["is_extended_id"]), data=data, is_rx=bool(f["rx"]),
-                is_error_frame=bool(f["error_frame"])))
+                is_error_frame=bool(f["error_frame"]),
+                # more than 8 bytes is a CAN FD frame: a classic one would be cut to 8
+                is_fd=len(data) > 8))
     finally:
         writer.stop()
     return len(frames)

@@ -8,6 +8,7 @@ file's chunk index), never the whole file.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import struct
@@ -26,7 +27,7 @@ from recordings.integrity import verify
 from recordings.writer import MAX_BLOCK_S
 
 CAN_DTYPE = np.dtype([("t_s", "f8"), ("arbitration_id", "u4"), ("is_extended_id", "?"),
-                      ("dlc", "u1"), ("data", "S64"), ("rx", "?"), ("decoded", "?"),
+                      ("dlc", "u1"), ("data", "u1", (64,)), ("rx", "?"), ("decoded", "?"),
                       ("interface_timestamp", "f8"), ("error_frame", "?")])
 
 
@@ -62,6 +63,14 @@ class Channel:
         """This channel with float64 values (a copy), for arithmetic that needs it."""
         return Channel(self.name, self.source, self.unit, self.rate_hz,
                        self.values.astype(np.float64), self.sample_index, self.first_index)
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """A file kept whole in the recording (MCAP attachment)."""
+    name: str
+    media_type: str
+    data: bytes
 
 
 @dataclass
@@ -270,7 +279,10 @@ class Recording:
 
     @cached_property
     def can_frames(self) -> np.ndarray:
-        """Every raw CAN frame, in time order (structured array, CAN_DTYPE)."""
+        """Every raw CAN frame, in time order (structured array, CAN_DTYPE; ``data``
+        holds its bytes zero-padded to 64, the first ``dlc`` are the frame's: use
+        :func:`frame_bytes`). Bytes, not a numpy string: a string field drops trailing
+        zero bytes, which read a frame of zeros (0 bar) back as a frame of no data."""
         rows = [r for blk in self._json_messages(sc.TOPIC_CAN_FRAMES, _frames) for r in blk]
         arr = np.array(rows, dtype=CAN_DTYPE) if rows else np.zeros(0, dtype=CAN_DTYPE)
         return arr[np.argsort(arr["t_s"], kind="stable")]
@@ -283,12 +295,68 @@ class Recording:
         return out
 
     @cached_property
+    def attachments(self) -> list[Attachment]:
+        try:
+            return [Attachment(a.name, a.media_type, bytes(a.data))
+                    for a in self._reader.iter_attachments()]
+        except Exception as e:
+            raise _wrap(self.path, "cannot read attachments", e) from None
+
+    @cached_property
+    def dbc(self) -> Attachment | None:
+        """The CAN database the bench decoded this recording's frames with (None: no
+        gateway, or a recording from before prvbench kept it), checked against the
+        SHA-256 in metadata prvbench.can: the raw frames decode with it, not with
+        whatever DBC the rig folder holds today."""
+        meta = self.metadata.get(sc.CAN_METADATA, {})
+        name = meta.get("dbc_attachment")
+        found = [a for a in self.attachments if a.media_type == sc.DBC_MEDIA_TYPE
+                 and (name is None or a.name == name)]
+        if not found:
+            if name:
+                raise RecordingError(f"{self.path}: metadata {sc.CAN_METADATA} names the "
+                                     f"DBC attachment {name!r}, which the file does not hold")
+            return None
+        want = meta.get("dbc_sha256")
+        if want and hashlib.sha256(found[0].data).hexdigest() != want:
+            raise RecordingError(f"{self.path}: attachment {found[0].name}: its SHA-256 is "
+                                 f"not the {want} metadata {sc.CAN_METADATA} recorded")
+        return found[0]
+
+    @cached_property
+    def can_database(self):
+        """The attached DBC parsed by cantools (None without one)."""
+        a = self.dbc
+        if a is None:
+            return None
+        import cantools
+
+        try:
+            return cantools.database.load_string(a.data.decode(sc.DBC_ENCODING),
+                                                 database_format="dbc")
+        except Exception as e:
+            raise RecordingError(f"{self.path}: attachment {a.name}: not a readable DBC "
+                                 f"({type(e).__name__}: {e})") from None
+
+    @cached_property
+    def can_units(self) -> dict[tuple[str, str], str]:
+        """(message, signal) -> unit as the attached DBC states it ({} without one)."""
+        db = self.can_database
+        return {} if db is None else {(m.name, s.name): s.unit or ""
+                                      for m in db.messages for s in m.signals}
+
+    @cached_property
     def loop_stats(self) -> list[dict]:
         return self._json_messages(sc.TOPIC_LOOP_STATS)
 
     def duration_s(self) -> float:
         ends = [c.t_s[-1] + 1.0 / c.rate_hz for c in self.channels.values() if len(c)]
         return max(ends) if ends else 0.0
+
+
+def frame_bytes(frame: np.void) -> bytes:
+    """One row of :attr:`Recording.can_frames` as the bytes on the bus (``dlc`` of them)."""
+    return bytes(frame["data"][: int(frame["dlc"])])
 
 
 def _number(v: Any, what: str) -> float:
@@ -335,7 +403,8 @@ def _frames(b: dict) -> list[tuple]:
                              "data bytes")
         iface = c["interface_timestamp"][i]
         rows.append((_number(c["t_s"][i], "t_s"), int(c["arbitration_id"][i]),
-                     bool(c["is_extended_id"][i]), len(data), data, c["direction"][i] == "rx",
+                     bool(c["is_extended_id"][i]), len(data),
+                     np.frombuffer(data.ljust(64, b"\0"), np.uint8), c["direction"][i] == "rx",
                      bool(c["decoded"][i]),
                      math.nan if iface is None else _number(iface, "interface_timestamp"),
                      bool(c["error_frame"][i])))

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -79,7 +79,7 @@ def _scan(path: Path) -> tuple[list, CheckReport]:
                         rep.last_log_time_ns = max(rep.last_log_time_ns, r.log_time)
             elif isinstance(rec, Footer):
                 saw_footer = True
-            elif isinstance(rec, Header | Schema | Channel | Message | Metadata):
+            elif isinstance(rec, Header | Schema | Channel | Message | Metadata | Attachment):
                 records.append(rec)
                 if isinstance(rec, Message):
                     rep.messages += 1
@@ -138,6 +138,8 @@ def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> Ch
                               r.sequence)
             elif isinstance(r, Metadata):
                 w.add_metadata(r.name, dict(r.metadata))
+            elif isinstance(r, Attachment):     # the CAN database, kept whole
+                w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
         w.add_metadata("prvbench.recovered", {
             "source": str(src), "chunks_kept": str(rep.chunks),
             "problems": "; ".join(rep.problems)})

@@ -29,6 +29,11 @@ TOPIC_EVENTS = "/events"
 TOPIC_CAN_FRAMES = "/can/frames"
 TOPIC_CAN_SIGNALS = "/can/signals"
 TOPIC_LOOP_STATS = "/loop/stats"
+# the CAN database the frames were decoded with, kept in the recording as an attachment
+# (metadata prvbench.can names it and its SHA-256), so its frames decode without the rig
+DBC_MEDIA_TYPE = "text/x-dbc"
+DBC_ENCODING = "cp1252"       # how a DBC's bytes are text (cantools' default for DBC)
+CAN_METADATA = "prvbench.can"
 SAMPLE_SOURCES = ("daq", "twin", "residual")  # topic prefix of sample blocks
 
 # SampleBlock field numbers (wire format written by recordings.encoding).

@@ -184,6 +184,12 @@ class Recorder:
     def loop_stats(self, t_s: float, **fields: float) -> None:
         self._json(sc.TOPIC_LOOP_STATS, t_s, {"t_s": float(t_s), **fields})
 
+    def attachment(self, name: str, media_type: str, data: bytes) -> None:
+        """A file kept whole in the recording (the CAN database its frames were decoded
+        with); written at once, outside the chunks, so a cut-off file keeps it."""
+        self._check()
+        self._q.put(("attach", name, media_type, bytes(data)))
+
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         """Key-value metadata; nested values are stored as JSON text."""
         flat = {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
@@ -274,6 +280,10 @@ class Recorder:
                 self._max_log = max(self._max_log, t)
             elif kind == "meta":
                 self._w.add_metadata(item[1], item[2])
+            elif kind == "attach":
+                _, name, media_type, data = item
+                self._w.add_attachment(time.time_ns(), self.start_time_ns, name, media_type,
+                                       data)
 
     def _emit(self, cid: int) -> None:
         """Encode and add channel ``cid``'s samples of this chunk (blocks of MAX_BLOCK_S)."""

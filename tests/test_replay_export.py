@@ -73,7 +73,8 @@ def test_export_csv_and_parquet(tmp_path, synthetic):
     from recordings.export import export_tables
 
     rec = recordings.open(synthetic)
-    csv_path, events_path = export_tables(rec, "csv", tmp_path)
+    csv_path, events_path, signals_path = export_tables(rec, "csv", tmp_path)
+    assert signals_path.name == "syn_can_signals.csv"     # the decoded CAN signals
     # the events beside the samples: the knock's time and the trip keep their data
     with events_path.open(newline="") as fh:
         events = list(csv.DictReader(fh))
@@ -92,7 +93,7 @@ def test_export_csv_and_parquet(tmp_path, synthetic):
     assert np.array_equal(data[:, 0], rec.signal("x_mm").index)     # lossless, as read
     assert np.allclose(data[:, 1], rec.signal("x_mm").index / rec.signal("x_mm").rate_hz,
                        rtol=0, atol=1e-12)
-    pq_path, pq_events = export_tables(rec, "parquet", tmp_path)
+    pq_path, pq_events, _ = export_tables(rec, "parquet", tmp_path)
     assert pq.read_table(pq_events).column("kind").to_pylist() == [e.kind for e in rec.events]
     table = pq.read_table(pq_path)
     assert np.array_equal(table.column("twin_p2v_bar").to_numpy(),
@@ -103,6 +104,7 @@ def test_export_csv_and_parquet(tmp_path, synthetic):
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
 def test_export_can_frames_read_back_by_python_can(tmp_path, synthetic, suffix):
     from recordings.export import export_can
+    from recordings.reader import frame_bytes
 
     rec = recordings.open(synthetic)
     out = tmp_path / f"frames{suffix}"
@@ -112,7 +114,32 @@ def test_export_can_frames_read_back_by_python_can(tmp_path, synthetic, suffix):
     assert len(back) == n
     f = rec.can_frames
     assert [m.arbitration_id for m in back] == list(f["arbitration_id"])
-    assert bytes(back[3].data) == bytes(f["data"][3])[: f["dlc"][3]]
+    assert bytes(back[3].data) == frame_bytes(f[3])
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_frames_ending_in_zero_bytes_keep_every_byte(tmp_path, suffix):
+    """A frame of zeros (GW_Pressures at 0 bar, the pump off) read back as a frame of no
+    data: the reader kept the bytes as a numpy string, which drops trailing zeros, and
+    the .asc/.blf export wrote what it read."""
+    from recordings import Recorder
+    from recordings.export import export_can
+    from recordings.reader import frame_bytes
+
+    sent = [bytes(7), b"\x01\x00\x00", b"\x00\x05", b"\x10" + bytes(63), b""]
+    path = tmp_path / "zeros.mcap"
+    with Recorder(path) as rec:
+        rec.metadata("prvbench.run", {"case_id": "x"})
+        rec.can_frames([(0.1 * (i + 1), 0x180 + i, d, "rx", False, True, None, False)
+                        for i, d in enumerate(sent)])
+    with recordings.open(path) as rec:
+        assert [frame_bytes(f) for f in rec.can_frames] == sent
+        assert list(rec.can_frames["dlc"]) == [len(d) for d in sent]
+        out = tmp_path / f"frames{suffix}"
+        assert export_can(rec, out) == len(sent)
+    back = list(can.LogReader(out))
+    assert [bytes(m.data) for m in back] == sent
+    assert [m.dlc for m in back] == [len(d) for d in sent]
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
