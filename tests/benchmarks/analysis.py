@@ -19,6 +19,10 @@ report_12_speedup_2   1- vs 2-worker time on the 12 recordings (never below ~1: 
 cpu_scaling_2         this machine's own ceiling in the same run: pure-Python work in 2
                       forked processes vs the same work serially, best of 3 (2.0 on two
                       idle cores; a shared VM gives less)
+workers2_of_ceiling_120
+                      workers2_speedup_120 / cpu_scaling_2: how much of what this
+                      machine's two cores give at that moment the report reaches (1.0:
+                      all of it; the 1.6 goal assumes cores that scale ~2.0)
 calibration_seconds   6 parameters fitted to 3 recordings (one knock per Fig.4 volume)
 The recordings are made first on the simulated rig at full speed (not timed).
 """
@@ -139,7 +143,8 @@ def main() -> int:
            "workers2_speedup_120": times[120, 1] / times[120, 2],
            "workers2_speedup_120_fresh": fresh["1"] / fresh["2"],
            "report_12_speedup_2": times[12, 1] / times[12, 2],
-           "cpu_scaling_2": cpu_scaling_2(),
+           "cpu_scaling_2": (ceiling := cpu_scaling_2()),
+           "workers2_of_ceiling_120": times[120, 1] / times[120, 2] / ceiling,
            "calibration_seconds": cal_s,
            "calibration_nfev": cal.nfev, "recordings": len(r.recordings),
            "workers": args.workers}
