@@ -181,6 +181,31 @@ class KnockReplay:
     channels: dict[str, Channel]
     events: list[Event]
     run: dict = field(default_factory=dict)
+    # the gateway's redundant readings of DAQ signals: signal -> (t_s, values)
+    can: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+def redundant_can(recording: Recording, channels: Iterable[str]
+                  ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The CAN gateway's readings of the signals the DAQ also measures (``channels``:
+    ``daq/p1_bar`` ...), by the channel map metadata prvbench.can recorded; {} for a
+    recording without one (no gateway, or from before prvbench kept it)."""
+    mapping = recording.metadata.get("prvbench.can", {}).get("map")
+    if not isinstance(mapping, dict):
+        return {}
+    daq = {k.split("/", 1)[1] for k in channels if k.startswith("daq/")}
+    wanted = {}
+    for name, ref in mapping.items():
+        if name in daq and isinstance(ref, str) and ref.count(".") == 1:
+            wanted.setdefault(ref.split(".")[0], []).append((name, ref.split(".")[1]))
+    rows: dict[str, list[tuple[float, float]]] = {}
+    for d in recording.can_signals:
+        for name, sig in wanted.get(d["message"], ()):
+            v = d["signals"].get(sig)
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                rows.setdefault(name, []).append((d["t_s"], float(v)))
+    return {name: (np.array([t for t, _ in r]), np.array([v for _, v in r]))
+            for name, r in rows.items()}
 
 
 def read_replay(recording: Recording, window: tuple[float, float] | None = None
@@ -199,11 +224,14 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
     if not any(k.startswith("residual/") for k in chans):
         chans.update(residuals(chans))
     events = recording.events
+    can = redundant_can(recording, chans)
     if span is not None:
         chans = {k: _trim(c, *span) for k, c in chans.items()}
         events = [e for e in events if span[0] <= e.t_s <= span[1]]
+        can = {k: (t[keep], v[keep]) for k, (t, v) in can.items()
+               if (keep := (t >= span[0]) & (t <= span[1])).any()}
     return KnockReplay(recording_name(recording), t_knock, chans, events,
-                       recording.metadata.get("prvbench.run", {}))
+                       recording.metadata.get("prvbench.run", {}), can)
 
 
 def _trim(c: Channel, t0_s: float, t1_s: float) -> Channel:
@@ -223,7 +251,9 @@ def log_replay(rec: rr.RecordingStream, kr: KnockReplay,
             if points_per_s:
                 t, v = envelope(t, v, points_per_s)
             send_scalars(rec, f"/{key}", t, v, kr.t_knock_s)
-    log_styles(rec, kr.channels)
+    for name, (t, v) in kr.can.items():
+        send_scalars(rec, f"{style.CAN_ROOT}/{name}", t, v, kr.t_knock_s)
+    log_styles(rec, [*kr.channels, *(f"can/{name}" for name in kr.can)])
     if kr.events:
         send_events(rec, [e.t_s for e in kr.events], [event_text(e) for e in kr.events],
                     [event_level(e.kind) for e in kr.events], kr.t_knock_s)
@@ -236,7 +266,8 @@ def log_replay(rec: rr.RecordingStream, kr: KnockReplay,
 
 def blueprint_inputs(kr: KnockReplay) -> dict:
     """What the knock blueprint needs from a recording (plain data: a worker sends it)."""
-    present = {f"/{k}" for k in kr.channels} | {"/markers/knock"}
+    present = ({f"/{k}" for k in kr.channels} | {f"{style.CAN_ROOT}/{n}" for n in kr.can}
+               | {"/markers/knock"})
     if kr.events:
         present |= {"/events", "/markers/events"}
     return {"present": sorted(present), "knock": kr.t_knock_s is not None,

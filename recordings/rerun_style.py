@@ -34,6 +34,16 @@ def lighter(c: Rgb, f: float = 0.5) -> Rgb:
     return tuple(round(v + (255 - v) * f) for v in c)  # type: ignore[return-value]
 
 
+def darker(c: Rgb, f: float = 0.4) -> Rgb:
+    """``c`` mixed with black: the same hue, deeper."""
+    return tuple(round(v * (1.0 - f)) for v in c)  # type: ignore[return-value]
+
+
+# the CAN gateway's redundant readings of the DAQ's signals (/can/<signal>), drawn in the
+# measured signal's view: a drift trip ("DAQ 22.1 vs CAN 20.0 bar") is seen, not told
+CAN_ROOT = "/can"
+
+
 @dataclass(frozen=True)
 class SignalStyle:
     label: str      # the one spelling used everywhere (p2V, not p2v)
@@ -80,13 +90,14 @@ def series_name(name: str, source: str) -> str:
         unit = unit_label(suffix)
     else:
         label, unit = name, ""
-    kind = {"daq": "measured"}.get(source, source)
+    kind = {"daq": "measured", "can": "CAN gateway"}.get(source, source)
     return f"{label} {kind} [{unit}]" if unit else f"{label} {kind}"
 
 
 def series_style(name: str, source: str) -> rr.SeriesLines:
     st = SIGNALS.get(name)
-    colour = (st.twin if source == "twin" else st.measured) if st else (120, 120, 120)
+    colour = ({"twin": st.twin, "can": darker(st.measured)}.get(source, st.measured)
+              if st else (120, 120, 120))
     width = TWIN_WIDTH if source == "twin" else MEASURED_WIDTH
     return rr.SeriesLines(names=series_name(name, source), colors=[colour], widths=[width],
                           aggregation_policy=AGGREGATION)
@@ -152,9 +163,10 @@ MM_VIEW = "x (PRV spool), x_rv (relief valve) [mm]"
 KNOCK_VIEW = "knock line [V] and the detected knock"
 KNOCK_VIEWS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # (title, entity paths): bar and mm never share a view
-    (P2V_VIEW, ("/daq/p2v_bar", "/twin/p2v_bar", "/markers/events")),
-    (P1_VIEW, ("/daq/p1_bar", "/twin/p1_bar")),
-    (MM_VIEW, ("/daq/x_mm", "/twin/x_mm", "/daq/x_rv_mm", "/twin/x_rv_mm")),
+    (P2V_VIEW, ("/daq/p2v_bar", "/twin/p2v_bar", "/can/p2v_bar", "/markers/events")),
+    (P1_VIEW, ("/daq/p1_bar", "/twin/p1_bar", "/can/p1_bar")),
+    (MM_VIEW, ("/daq/x_mm", "/twin/x_mm", "/can/x_mm", "/daq/x_rv_mm", "/twin/x_rv_mm",
+               "/can/x_rv_mm")),
     ("residual p1, p2V [bar] (measured - twin)", ("/residual/p1_bar", "/residual/p2v_bar")),
     ("residual x, x_rv [mm] (measured - twin)", ("/residual/x_mm", "/residual/x_rv_mm")),
     (KNOCK_VIEW, ("/daq/knock_line_v", "/markers/knock")),

@@ -233,6 +233,44 @@ def test_run_rrd_holds_capture_windows_and_the_fig4_overlay(bench_run):
     assert r.rrd.stat().st_size < 2.0 * mcap_bytes
 
 
+def test_the_gateways_redundant_readings_are_drawn_beside_the_daqs(tmp_path, bench_run):
+    """A drift trip says "DAQ 22.1 vs CAN 20.0 bar": the CAN readings the interlock
+    compared are in the replay, in the measured signal's own view, on both timelines, with
+    the values the recording decoded; in the run's .rrd over the capture window."""
+    _, r = bench_run
+    rec = recordings.open(r.recordings[0])
+    want = [(d["t_s"], d["signals"]["p2V"]) for d in rec.can_signals
+            if d["message"] == "GW_Pressures"]
+    (back,) = recordings_of(to_rrd(rec, tmp_path / "one.rrd"))
+    assert {p for p in back.batches if p.startswith(style.CAN_ROOT)} == {
+        "/can/p1_bar", "/can/p2v_bar", "/can/x_mm", "/can/x_rv_mm"}   # the DAQ's signals
+    assert back.timelines("/can/p2v_bar") == {style.TIMELINE, style.KNOCK_TIMELINE}
+    assert list(back.column("/can/p2v_bar", style.TIMELINE)) == pytest.approx(
+        [t for t, _ in want], abs=1e-9)
+    assert list(back.column("/can/p2v_bar", "Scalars:scalars")) == pytest.approx(
+        [v for _, v in want])
+    assert back.static("/can/p2v_bar", "SeriesLines:names") == ["p2V CAN gateway [bar]"]
+    series = {v.name: v for v in views_of(tmp_path / "one.rrd")[style.APP]["views"]}
+    assert "/can/p2v_bar" in series[style.P2V_VIEW].contents
+    assert "/can/p1_bar" in series[style.P1_VIEW].contents
+    assert {"/can/x_mm", "/can/x_rv_mm"} <= set(series[style.MM_VIEW].contents)
+    for k in (b for b in recordings_of(r.rrd) if b.application_id == style.APP):
+        tk = k.column("/can/p2v_bar", style.KNOCK_TIMELINE)
+        assert len(tk) > 10 and tk.min() >= -0.0501 and tk.max() <= 0.2501, k.name
+
+
+def test_a_recording_without_a_gateway_map_replays_without_can_views(tmp_path):
+    from tests.recording_helpers import write_synthetic
+
+    rec = recordings.open(write_synthetic(tmp_path / "syn.mcap"))
+    assert rec.can_signals                       # decoded signals, but no prvbench.can map
+    rrd = to_rrd(rec, tmp_path / "syn.rrd")
+    (back,) = recordings_of(rrd)
+    assert not [p for p in back.batches if p.startswith(style.CAN_ROOT)]
+    views = views_of(rrd)[style.APP]["views"]
+    assert not [c for v in views for c in v.contents if c.startswith(style.CAN_ROOT)]
+
+
 def test_per_knock_rrd_only_on_request(tmp_path, bench_run):
     plan, r = bench_run
     import shutil
