@@ -72,9 +72,10 @@ class KnockAnalysis:
         return None if not flags else all(flags)
 
 
-def data_source(md: dict, start_time_ns: int = 0) -> dict:
+def data_source(md: dict, start_time_ns: int = 0, can: dict | None = None) -> dict:
     """What made a recording, from its metadata: the run, the rig and its backend (and
-    what its data are: simulated, replayed or measured), the valve, the operator."""
+    what its data are: simulated, replayed or measured), the valve, the operator, and
+    the CAN database its frames were decoded with (``can``: metadata prvbench.can)."""
     from drivers.backends import BACKENDS, UNKNOWN_SOURCE
 
     backend = str(md.get("backend") or "")
@@ -91,7 +92,10 @@ def data_source(md: dict, start_time_ns: int = 0) -> dict:
             "valve_serial": str(valve.get("serial") or ""),
             "valve_type": str(valve.get("type") or ""),
             "operator": str(md.get("operator") or ""), "started": started,
-            "certificates": certificates(md) if entry and entry.measures_a_valve else []}
+            "certificates": certificates(md) if entry and entry.measures_a_valve else [],
+            "can_database": ({"name": str(can.get("dbc_attachment") or ""),
+                              "sha256": str(can.get("dbc_sha256") or "")}
+                             if isinstance(can, dict) and can.get("dbc_sha256") else None)}
 
 
 def _certificates(md: dict) -> list:
@@ -339,7 +343,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.case_id = str(md.get("case_id", md.get("case_label", Path(path).stem)))
         a.repetition = int(md.get("repetition", 0) or 0)
         a.run_uid = str(md.get("run_uid", "") or "")
-        a.source = data_source(md, rec.start_time_ns)
+        a.source = data_source(md, rec.start_time_ns, rec.metadata.get("prvbench.can"))
         a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
         tol = dict(md.get("tolerances", {}) or {})
         a.recorded_tolerances = dict(tol)

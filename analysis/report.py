@@ -175,9 +175,11 @@ def source_line(src: dict) -> str:
     certs = "; transducers: " + ", ".join(
         f"{c['channel']} {c['serial'] or '(no serial)'} due {c['due'] or '?'}"
         for c in src["certificates"]) if src.get("certificates") else ""
+    dbc = src.get("can_database")
+    can = f"; CAN database {dbc['name']} (SHA-256 {dbc['sha256'][:12]})" if dbc else ""
     return (f"{src['rig'] or 'rig not named'} ({src['backend'] or 'backend not named'}): "
             f"{what}; valve {valve}; run {src['run_uid'] or '-'}, operator "
-            f"{src['operator'] or '-'}, started {src['started'] or '-'}{certs}")
+            f"{src['operator'] or '-'}, started {src['started'] or '-'}{certs}{can}")
 
 
 def tolerance_changes(applied: dict, results: list[KnockAnalysis]) -> list[dict]:

@@ -3,6 +3,7 @@ Dask; and the page as a person sees it, rendered in headless Chromium."""
 
 from __future__ import annotations
 
+import hashlib
 import html
 import json
 import shutil
@@ -263,7 +264,11 @@ def test_the_report_says_what_made_its_data(tmp_path, fig4_run):
     assert (src["backend"], src["rig"], src["valve_serial"], src["run_uid"]) == (
         "sim", "Fig.2 bench, simulated", "R900-0001", fig4_run.run_uid)
     assert src["data_source"].startswith("simulated rig: ") and src["started"]
+    with recordings.open(fig4_run.recordings[0]) as rec:   # the DBC its frames decode with
+        sha = hashlib.sha256(rec.dbc.data).hexdigest()
+    assert src["can_database"] == {"name": "fig2_gateway.dbc", "sha256": sha}
     page = fig4_run.report.read_text()
+    assert f"CAN database fig2_gateway.dbc (SHA-256 {sha[:12]})" in page
     assert "Not a measurement of a valve" in page and "Data: Fig.2 bench, simulated (sim)" \
         in page
     one = fig4_run.recordings[0]
