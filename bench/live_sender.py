@@ -147,7 +147,7 @@ class SenderCore:
                     self.styled.add(path)
             for t_gap in gaps:    # the viewer breaks a series' line at a Clear
                 self.rec.set_time(style.TIMELINE, duration=t_gap)
-                for root in style.SAMPLE_ROOTS:
+                for root in (*style.SAMPLE_ROOTS, style.CAN_ROOT):
                     self.rec.log(root, rr.Clear(recursive=True))
                 self.rec.reset_time()
             if events:

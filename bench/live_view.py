@@ -8,6 +8,7 @@ viewer and runs no numpy for it."""
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import subprocess
@@ -109,6 +110,17 @@ class LiveView:
         self.sender.block("/daq/", tuple(c.names), c.first_index, c.rate_hz,
                           c.values[:, : c.n], self.offset_s)
         self.t_end_s = (c.first_index + c.n - 1) / c.rate_hz + self.offset_s
+
+    def can(self, c: Chunk, names: tuple[str, ...], latest: dict[str, tuple[float, float]]
+            ) -> None:
+        """The CAN gateway's redundant readings of ``names`` (DAQ signals it also sends)
+        as the interlocks compare them with this chunk: each one's latest value, one
+        sample at the chunk's last sample (NaN before its first frame)."""
+        if not c.n or not names:
+            return
+        values = np.array([[latest.get(n, (math.nan, 0.0))[0]] for n in names])
+        self.sender.block("/can/", names, c.first_index + c.n - 1, c.rate_hz, values,
+                          self.offset_s)
 
     def twin(self, names: tuple[str, ...], first_index: int, rate_hz: float,
              pred: np.ndarray, res: np.ndarray) -> None:

@@ -138,6 +138,7 @@ class CaseRun:
         self.use_gateway = gateway and rig.can is not None
         self.daq: DAQBackend | None = None
         self.gw: CanGateway | None = None
+        self._can_names: tuple[str, ...] | None = None
         self.rec: Recorder | None = None
         self.twin: LiveTwin | None = None
         self.monitor: InterlockMonitor | None = None
@@ -278,6 +279,8 @@ class CaseRun:
             self.gw.service()
         if self.live is not None:
             self.live.chunk(c)
+            if self.gw is not None:
+                self.live.can(c, self._can_shown(c), self.gw.latest())
         self.stats.proc.append(time.perf_counter() - t0)
         t_end = float(c.t_s[-1])
         if self.rec is not None and t_end - self._last_stats_t >= STATS_EVERY_S:
@@ -289,6 +292,12 @@ class CaseRun:
         if self.status is not None:
             self.status(self, c)
         return c
+
+    def _can_shown(self, c: Chunk) -> tuple[str, ...]:
+        """The DAQ signals the gateway also sends, in the chunk's order (once)."""
+        if self._can_names is None:
+            self._can_names = tuple(n for n in c.names if n in self.gw.mapping)
+        return self._can_names
 
     def _check_knock_line_low(self, c: Chunk) -> None:
         """Armed, the knock has not been fired: its loop-back must read low, else an edge

@@ -386,7 +386,7 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     # and no line drawn across it: a recursive Clear of every sample root inside the gap
     # (the viewer breaks a series at a Clear; a NaN sample lost the next case's samples)
     i = int(np.flatnonzero(np.diff(t) > 0.4)[0])
-    for root in style.SAMPLE_ROOTS:
+    for root in (*style.SAMPLE_ROOTS, style.CAN_ROOT):
         (t_clear,) = back.column(root, style.TIMELINE)
         assert t[i] < t_clear < t[i + 1], root
         assert back.column(root, "Clear:is_recursive").tolist() == [True], root
@@ -395,9 +395,19 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     texts = [str(x) for x in back.column("/events", "TextLog:text")]
     assert sum("knock_detected" in x for x in texts) == 2
     assert "/twin/p2v_bar" in back.batches and "/residual/p2v_bar" in back.batches
-    # the hand-over rings (the chunks', the twin's) are removed at close
+    # the gateway's redundant readings as the interlocks compared them: one a chunk, at
+    # its last sample, within the p2V range the DAQ saw, named as the replay names them
+    tc = back.column("/can/p2v_bar", style.TIMELINE)
+    vc = back.column("/can/p2v_bar", "Scalars:scalars").astype(float)
+    assert len(tc) > 0.8 * sum(durations) / 0.01 and np.all(np.diff(tc) > 0)
+    daq = back.column("/daq/p2v_bar", "Scalars:scalars").astype(float)
+    ok = np.isfinite(vc)
+    assert ok.mean() > 0.95 and vc[ok].max() > 40.0
+    assert daq.min() - 1.0 <= vc[ok].min() and vc[ok].max() <= daq.max() + 1.0
+    assert back.static("/can/p2v_bar", "SeriesLines:names") == ["p2V CAN gateway [bar]"]
+    # the hand-over rings (the chunks', the twin's, the gateway's) are removed at close
     segments = [w.shm.name.lstrip("/") for w in live.sender.rings.values()]
-    assert len(segments) == 2
+    assert len(segments) == 3
     assert not any((Path("/dev/shm") / n).exists() for n in segments)
 
 
