@@ -5,10 +5,8 @@ from __future__ import annotations
 import difflib
 from pathlib import Path
 
-import cantools
-
 from drivers.errors import CanGatewayError, ConfigError
-from recordings.schemas import DBC_ENCODING
+from recordings.dbc import parse_dbc
 
 # a stopped sender is one silent for this many of its cycles (the heartbeat's own
 # ratio: a 0.35 s timeout on its 100 ms cycle)
@@ -31,8 +29,7 @@ def read_dbc(path: Path):
     except OSError as e:
         raise CanGatewayError(f"{path}: cannot read DBC ({e.strerror})") from None
     try:
-        return cantools.database.load_string(data.decode(DBC_ENCODING),
-                                             database_format="dbc"), data
+        return parse_dbc(data), data
     except Exception as e:
         raise CanGatewayError(f"{path}: cannot load DBC ({type(e).__name__}: {e})") from None
 

@@ -329,11 +329,10 @@ class Recording:
         a = self.dbc
         if a is None:
             return None
-        import cantools
+        from recordings.dbc import parse_dbc
 
         try:
-            return cantools.database.load_string(a.data.decode(sc.DBC_ENCODING),
-                                                 database_format="dbc")
+            return parse_dbc(a.data)
         except Exception as e:
             raise RecordingError(f"{self.path}: attachment {a.name}: not a readable DBC "
                                  f"({type(e).__name__}: {e})") from None
