@@ -91,17 +91,20 @@ def test_a_folder_given_for_a_recording_is_named(tmp_path):
         assert_user_error(cli_in_process(*argv), "is a folder")
 
 
-@pytest.mark.slow
-def test_an_unreachable_dask_scheduler_is_a_message_at_once(recording, tmp_path):
-    """Nothing listening is said on the first refusal, not after dask's 8 s of retries."""
+def test_an_unreachable_dask_scheduler_is_a_message_at_once(recording, tmp_path,
+                                                            monkeypatch):
+    """Nothing listening is said on the first refusal, never after dask's 8 s of
+    retries: dask's client is not even asked (no timing, so no load can fail it)."""
+    import distributed
+
+    asked = []
+    monkeypatch.setattr(distributed, "Client", lambda *a, **k: asked.append(a))
     port = free_port()
-    t = time.monotonic()
-    r = cli("report", str(recording), "-o", str(tmp_path / "rep"), "--dask",
-            f"tcp://127.0.0.1:{port}", timeout=60)
-    took = time.monotonic() - t
+    r = cli_in_process("report", str(recording), "-o", str(tmp_path / "rep"), "--dask",
+                       f"tcp://127.0.0.1:{port}")
     assert_user_error(r, f"cannot reach the Dask scheduler at tcp://127.0.0.1:{port}",
                       f"nothing listens on 127.0.0.1 port {port}")
-    assert took < 6, took   # interpreter start-up and imports; the probe itself is ms
+    assert asked == [], "the refusal waited on dask's own connection retries"
 
 
 def test_the_dask_probe_refuses_only_what_it_knows_is_not_there():
