@@ -179,3 +179,22 @@ def test_info_says_the_dbc_is_kept(kept):
     r = cli_in_process("recordings", "info", str(kept[0]))
     assert r.returncode == 0, r.stderr
     assert "CAN database: fig2_gateway.dbc kept in the recording" in r.stdout
+
+
+def test_a_damaged_dbc_or_signal_is_a_clear_error_naming_it(tmp_path):
+    """Bad input in a recording is named (attachment, topic, signal, time), never a
+    traceback or a table that is silently wrong."""
+    bad_dbc = _recording(tmp_path / "bad_dbc.mcap", b"garbage, not a DBC",
+                         None)
+    r = cli_in_process("recordings", "export", str(bad_dbc), "-o", str(tmp_path / "a"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "attachment fig2_gateway.dbc: not a readable DBC" in r.stderr
+    text = tmp_path / "text.mcap"
+    with recordings.Recorder(text) as w:
+        h = w.add_channel("p1_bar", "bar", 1000.0)
+        w.write_block(h, 0, np.zeros(10, dtype=np.float32))
+        w.can_signals(0.0025, "GW_Heartbeat", {"State": "ready"})
+    r = cli_in_process("recordings", "export", str(text), "-o", str(tmp_path / "b"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "/can/signals: signal State of GW_Heartbeat at t = 0.002500 s is not a number" \
+        in r.stderr
