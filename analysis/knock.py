@@ -20,6 +20,7 @@ from prvbench.files import file_hash
 from recordings import RecordingError
 from recordings import open as open_recording
 from recordings.envelope import envelope
+from recordings.schemas import CAN_METADATA
 
 WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
@@ -343,7 +344,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.case_id = str(md.get("case_id", md.get("case_label", Path(path).stem)))
         a.repetition = int(md.get("repetition", 0) or 0)
         a.run_uid = str(md.get("run_uid", "") or "")
-        a.source = data_source(md, rec.start_time_ns, rec.metadata.get("prvbench.can"))
+        a.source = data_source(md, rec.start_time_ns, rec.metadata.get(CAN_METADATA))
         a.case = md.get("case", {}) if isinstance(md.get("case"), dict) else {}
         tol = dict(md.get("tolerances", {}) or {})
         a.recorded_tolerances = dict(tol)

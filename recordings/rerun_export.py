@@ -23,6 +23,7 @@ import numpy as np
 import rerun as rr
 
 from recordings import rerun_style as style
+from recordings import schemas as sc
 from recordings.envelope import envelope
 from recordings.errors import RecordingError
 from recordings.reader import Channel, Event, Recording
@@ -190,7 +191,7 @@ def redundant_can(recording: Recording, channels: Iterable[str]
     """The CAN gateway's readings of the signals the DAQ also measures (``channels``:
     ``daq/p1_bar`` ...), by the channel map metadata prvbench.can recorded; {} for a
     recording without one (no gateway, or from before prvbench kept it)."""
-    mapping = recording.metadata.get("prvbench.can", {}).get("map")
+    mapping = recording.metadata.get(sc.CAN_METADATA, {}).get("map")
     if not isinstance(mapping, dict):
         return {}
     daq = {k.split("/", 1)[1] for k in channels if k.startswith("daq/")}
