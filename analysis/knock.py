@@ -14,6 +14,7 @@ import numpy as np
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
+from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
 from analysis.uncertainty import features_u95
 from analysis.verdict import Judgement, knock_verdict
 from prvbench.files import file_hash
@@ -55,6 +56,8 @@ class KnockAnalysis:
     recorded_tolerances: dict = field(default_factory=dict)   # the run's plan's
     prediction: dict = field(default_factory=dict)  # the twin's, before the knock
     source: dict = field(default_factory=dict)   # the run: rig, backend, valve, operator
+    # DAQ - CAN gateway before the knock, per redundant signal (analysis.redundancy)
+    daq_vs_can: dict[str, dict[str, float]] = field(default_factory=dict)
     sha256: str = ""              # the bytes judged (summary.json names them)
     size_bytes: int = 0
 
@@ -328,6 +331,16 @@ def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np
     return te.astype(np.float32), ye.astype(np.float32)
 
 
+def _daq_vs_can(rec, t_knock_s: float) -> dict[str, dict[str, float]]:
+    """DAQ against the gateway's redundant readings before the knock (steady state)."""
+    can = rec.redundant_readings(SIGNALS)
+    if not can:
+        return {}
+    win = rec.read_window(t_knock_s + STEADY_BEFORE_S[0], t_knock_s + STEADY_BEFORE_S[1])
+    daq = {s: (ch.t_s, ch.values) for s in can if (ch := win.get(f"daq/{s}")) is not None}
+    return steady_agreement(daq, can, t_knock_s)
+
+
 def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             settle_band: float = 0.05) -> KnockAnalysis:
     """Analyse one recording; never raises for a bad file (see ``problems``)."""
@@ -388,6 +401,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         a.problems += untraceable_signals(md, rec.start_time_ns)
+        a.daq_vs_can = _daq_vs_can(rec, tk)
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
         l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))

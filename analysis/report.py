@@ -28,6 +28,7 @@ from pathlib import Path
 from analysis.dask_client import connect as connect_dask
 from analysis.feature_specs import FEATURES, UNITS, tolerance_unit
 from analysis.features import aggregate
+from analysis.figures import SIGNALS as FIGURE_SIGNALS
 from analysis.figures import case_figure, overlay_figure
 from analysis.junit import write_junit
 from analysis.knock import KnockAnalysis, analyse
@@ -333,6 +334,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             else None
         cases_json[cid]["model_error"] = {"p2v_rmse_bar": cases_json[cid]["rmse"]["p2v_bar"],
                                           "p2v_peak_error_bar": peak_err}
+        agree = _daq_vs_can_range(ks)
+        cases_json[cid]["daq_vs_can"] = agree
         sections.append(
             f'<section class="case" id="case-{html.escape(cid)}"><h2>Case {html.escape(cid)}: '
             f"V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
@@ -342,6 +345,7 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             f"<p>Model error (measured &minus; twin): p2V RMSE "
             f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
             f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"
+            f"{_daq_vs_can_line(agree)}"
             "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
             "<th>twin</th><th>tolerance (measured vs twin)</th>"
             "<th>measurement uncertainty U95 (|error| + U within the tolerance)</th>"
@@ -384,7 +388,7 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                                "repetition": a.repetition, "passed": j.passed,
                                "verdict": j.verdict.value, "verdict_cause": j.cause,
                                "ended": (a.end or {}).get("status"),
-                               "problems": a.problems}
+                               "problems": a.problems, "daq_vs_can": a.daq_vs_can}
                               for a, j in zip(results, judged, strict=True)],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "events": events}
@@ -484,6 +488,32 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
     with written_then_renamed(index) as part:
         part.write_text(page, encoding="utf-8")
     return index
+
+
+def _daq_vs_can_range(ks: list[KnockAnalysis]) -> dict[str, dict[str, float]]:
+    """Per redundant signal, the smallest and largest DAQ - CAN difference over a case's
+    knocks (analysis.redundancy), first knock's and last knock's too: a drift shows."""
+    out: dict[str, dict[str, float]] = {}
+    for s in dict.fromkeys(n for k in ks for n in k.daq_vs_can):
+        d = [k.daq_vs_can[s]["difference"] for k in ks if s in k.daq_vs_can]
+        out[s] = {"min": min(d), "max": max(d), "first": d[0], "last": d[-1]}
+    return out
+
+
+def _daq_vs_can_line(agree: dict[str, dict[str, float]]) -> str:
+    """``p1 +0.254 (first knock) .. +0.26 (last) bar, ...`` for the case's section."""
+    if not agree:
+        return ""
+    labels = {name: label for name, label, *_ in FIGURE_SIGNALS}
+    parts = []
+    for s, r in agree.items():
+        unit = s.rsplit("_", 1)[-1]
+        span = (f"{r['first']:+.3g} {unit}" if r["first"] == r["last"] else
+                f"{r['first']:+.3g} (first knock) .. {r['last']:+.3g} (last) {unit}")
+        parts.append(f"{html.escape(labels.get(s, s))} {span}")
+    return ("<p>DAQ &minus; CAN gateway before each knock (steady state; the interlock "
+            "trips on its drift tolerance, this shows the way there): "
+            + ", ".join(parts) + "</p>")
 
 
 def _clear_earlier_report(out: Path, figs: Path) -> None:

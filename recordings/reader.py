@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -343,6 +344,29 @@ class Recording:
         db = self.can_database
         return {} if db is None else {(m.name, s.name): s.unit or ""
                                       for m in db.messages for s in m.signals}
+
+    def redundant_readings(self, names: Iterable[str]) -> dict[str, tuple[np.ndarray,
+                                                                           np.ndarray]]:
+        """The CAN gateway's own readings of bench signals (``names``: ``p1_bar`` ...) as
+        (t_s, values), by the channel map metadata prvbench.can recorded; {} for a
+        recording without one (no gateway, or from before prvbench kept it)."""
+        mapping = self.metadata.get(sc.CAN_METADATA, {}).get("map")
+        if not isinstance(mapping, dict):
+            return {}
+        wanted: dict[str, list[tuple[str, str]]] = {}
+        for name in names:
+            ref = mapping.get(name)
+            if isinstance(ref, str) and ref.count(".") == 1:
+                msg, sig = ref.split(".")
+                wanted.setdefault(msg, []).append((name, sig))
+        rows: dict[str, list[tuple[float, float]]] = {}
+        for d in self.can_signals:
+            for name, sig in wanted.get(d["message"], ()):
+                v = d["signals"].get(sig)
+                if isinstance(v, int | float) and not isinstance(v, bool):
+                    rows.setdefault(name, []).append((d["t_s"], float(v)))
+        return {name: (np.array([t for t, _ in r]), np.array([v for _, v in r]))
+                for name, r in rows.items()}
 
     @cached_property
     def loop_stats(self) -> list[dict]:

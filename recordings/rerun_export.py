@@ -23,7 +23,6 @@ import numpy as np
 import rerun as rr
 
 from recordings import rerun_style as style
-from recordings import schemas as sc
 from recordings.envelope import envelope
 from recordings.errors import RecordingError
 from recordings.reader import Channel, Event, Recording
@@ -186,29 +185,6 @@ class KnockReplay:
     can: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
-def redundant_can(recording: Recording, channels: Iterable[str]
-                  ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The CAN gateway's readings of the signals the DAQ also measures (``channels``:
-    ``daq/p1_bar`` ...), by the channel map metadata prvbench.can recorded; {} for a
-    recording without one (no gateway, or from before prvbench kept it)."""
-    mapping = recording.metadata.get(sc.CAN_METADATA, {}).get("map")
-    if not isinstance(mapping, dict):
-        return {}
-    daq = {k.split("/", 1)[1] for k in channels if k.startswith("daq/")}
-    wanted = {}
-    for name, ref in mapping.items():
-        if name in daq and isinstance(ref, str) and ref.count(".") == 1:
-            wanted.setdefault(ref.split(".")[0], []).append((name, ref.split(".")[1]))
-    rows: dict[str, list[tuple[float, float]]] = {}
-    for d in recording.can_signals:
-        for name, sig in wanted.get(d["message"], ()):
-            v = d["signals"].get(sig)
-            if isinstance(v, int | float) and not isinstance(v, bool):
-                rows.setdefault(name, []).append((d["t_s"], float(v)))
-    return {name: (np.array([t for t, _ in r]), np.array([v for _, v in r]))
-            for name, r in rows.items()}
-
-
 def read_replay(recording: Recording, window: tuple[float, float] | None = None
                 ) -> KnockReplay:
     """The recording's channels (only ``window`` around the knock, s from it, if given:
@@ -225,7 +201,8 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
     if not any(k.startswith("residual/") for k in chans):
         chans.update(residuals(chans))
     events = recording.events
-    can = redundant_can(recording, chans)
+    can = recording.redundant_readings(k.split("/", 1)[1] for k in chans
+                                       if k.startswith("daq/"))
     if span is not None:
         chans = {k: _trim(c, *span) for k, c in chans.items()}
         events = [e for e in events if span[0] <= e.t_s <= span[1]]

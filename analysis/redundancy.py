@@ -1,0 +1,41 @@
+"""DAQ against the CAN gateway's redundant reading in the steady state before each knock.
+
+The interlock trips when the two disagree by more than its drift tolerance; below it
+nothing was said, so a transducer drifting knock after knock stayed invisible until the
+run it tripped. Each knock's difference (DAQ - CAN), in the signal's unit, goes into the
+report and summary.json: the trend is seen runs before the trip. Informational: the
+verdict rests on the tolerances and the interlocks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# the steady state before the knock: its last 100 ms, up to 2 ms before it (the knock
+# line's own edge and the CAN latency stay out)
+STEADY_BEFORE_S = (-0.10, -0.002)
+MIN_CAN_VALUES = 3          # fewer in the window: no difference stated
+
+
+def steady_agreement(daq: dict[str, tuple[np.ndarray, np.ndarray]],
+                     can: dict[str, tuple[np.ndarray, np.ndarray]], t_knock_s: float
+                     ) -> dict[str, dict[str, float]]:
+    """Per signal measured by both (each as (t_s, values)): the DAQ's mean and the
+    gateway's median over the steady window before the knock, and DAQ - CAN."""
+    lo, hi = t_knock_s + STEADY_BEFORE_S[0], t_knock_s + STEADY_BEFORE_S[1]
+    out = {}
+    for name, (tc, vc) in can.items():
+        if name not in daq:
+            continue
+        td, vd = daq[name]
+        d = vd[(td >= lo) & (td <= hi)]
+        c = vc[(tc >= lo) & (tc <= hi)]
+        d, c = d[np.isfinite(d)], c[np.isfinite(c)]
+        if len(c) < MIN_CAN_VALUES or not len(d):
+            continue
+        m, r = float(np.mean(d)), float(np.median(c))
+        out[name] = {"daq": m, "can": r, "difference": m - r}
+    return out
+
+
+__all__ = ["STEADY_BEFORE_S", "steady_agreement"]
