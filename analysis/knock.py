@@ -14,7 +14,7 @@ import numpy as np
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
-from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
+from analysis.redundancy import steady_agreement
 from analysis.uncertainty import features_u95
 from analysis.verdict import Judgement, knock_verdict
 from prvbench.files import file_hash
@@ -331,12 +331,11 @@ def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np
     return te.astype(np.float32), ye.astype(np.float32)
 
 
-def _daq_vs_can(rec, t_knock_s: float) -> dict[str, dict[str, float]]:
-    """DAQ against the gateway's redundant readings before the knock (steady state)."""
-    can = rec.redundant_readings(SIGNALS)
-    if not can:
-        return {}
-    win = rec.read_window(t_knock_s + STEADY_BEFORE_S[0], t_knock_s + STEADY_BEFORE_S[1])
+def _daq_vs_can(rec, t_knock_s: float, win: dict, can_rows: list[dict]
+                ) -> dict[str, dict[str, float]]:
+    """DAQ against the gateway's redundant readings before the knock (steady state),
+    both from the knock window already read (``win``, ``can_rows``)."""
+    can = rec.redundant_readings(SIGNALS, can_rows)
     daq = {s: (ch.t_s, ch.values) for s in can if (ch := win.get(f"daq/{s}")) is not None}
     return steady_agreement(daq, can, t_knock_s)
 
@@ -384,7 +383,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             return a
         tk = float(det[0].data.get("t_knock_s", det[0].t_s))
         a.t_knock_s = tk
-        win = rec.read_window(tk + WINDOW[0], tk + WINDOW[1])
+        win, can_rows = rec.read_window_with_can(tk + WINDOW[0], tk + WINDOW[1])
         meas = {s: _samples(win.get(f"daq/{s}")) for s in SIGNALS}
         if meas["p2v_bar"] is None or meas["p1_bar"] is None:
             a.problems.append("no measured p1/p2V channels in the knock window")
@@ -401,7 +400,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         a.problems += untraceable_signals(md, rec.start_time_ns)
-        a.daq_vs_can = _daq_vs_can(rec, tk)
+        a.daq_vs_can = _daq_vs_can(rec, tk, win, can_rows)
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
         l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))

@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-# the steady state before the knock: its last 100 ms, up to 2 ms before it (the knock
-# line's own edge and the CAN latency stay out)
-STEADY_BEFORE_S = (-0.10, -0.002)
-MIN_CAN_VALUES = 3          # fewer in the window: no difference stated
+from analysis.feature_specs import KNOCK_WINDOW_S
+
+# the steady state before the knock: the knock window's pre-trigger part (no chunk is
+# decoded again for it), up to 2 ms before the knock (its line's edge and CAN's latency
+# stay out): 18 ms, ~170 DAQ samples and 18 frames of a 1 ms CAN message
+STEADY_BEFORE_S = (KNOCK_WINDOW_S[0], -0.002)
+MIN_CAN_VALUES = 2          # fewer in the window: no difference stated
 
 
 def steady_agreement(daq: dict[str, tuple[np.ndarray, np.ndarray]],

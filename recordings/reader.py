@@ -193,11 +193,19 @@ class Recording:
             raise _wrap(self.path, "cannot read messages", e) from None
 
     def _channels(self, topics: list[str], t0_s: float | None = None,
-                  t1_s: float | None = None) -> dict[str, Channel]:
+                  t1_s: float | None = None, can_rows: list | None = None
+                  ) -> dict[str, Channel]:
+        """Sample channels of ``topics``; with ``can_rows``, the decoded CAN frames of the
+        same chunks are appended to it (each chunk decoded once for both)."""
         parts: dict[str, list[tuple[int, np.ndarray]]] = {t: [] for t in topics}
         if topics:
             self.format_version  # noqa: B018 (refuses a format this reader does not know)
-        for _schema, ch, msg in self._iter(topics, t0_s, t1_s, ordered=False):
+        extra = [sc.TOPIC_CAN_SIGNALS] if can_rows is not None and \
+            sc.TOPIC_CAN_SIGNALS in self.topics else []
+        for _schema, ch, msg in self._iter(topics + extra, t0_s, t1_s, ordered=False):
+            if ch.topic == sc.TOPIC_CAN_SIGNALS:
+                can_rows.append(self._json_row(msg, sc.TOPIC_CAN_SIGNALS, _signals))
+                continue
             try:
                 fields, values = decode_block(msg.data)
             except RecordingError as e:
@@ -260,19 +268,34 @@ class Recording:
             raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
         return self._channels(topics, t0_s, t1_s)
 
+    def read_window_with_can(self, t0_s: float, t1_s: float, names: list[str] | None = None
+                             ) -> tuple[dict[str, Channel], list[dict]]:
+        """:meth:`read_window`, and the decoded CAN frames of the same window (as
+        :attr:`can_signals` gives them), in one pass: each chunk there decoded once."""
+        topics = self.sample_topics if names is None else [f"/{n}" for n in names]
+        missing = [t for t in topics if t not in self.topics]
+        if missing:
+            raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
+        rows: list = []
+        chans = self._channels(topics, t0_s, t1_s, rows)
+        rows = [r for blk in rows for r in blk if t0_s <= r["t_s"] <= t1_s]
+        rows.sort(key=lambda d: d["t_s"])
+        return chans, rows
+
+    def _json_row(self, msg, topic: str, build=None):
+        """One JSON message turned into a row by ``build`` (default: the object itself);
+        a malformed payload raises RecordingError naming it."""
+        with self._malformed(f"{topic} message at log time {msg.log_time}", "payload"):
+            obj = json.loads(msg.data)
+            if not isinstance(obj, dict):
+                raise TypeError(f"expected a JSON object, got {type(obj).__name__}")
+            return obj if build is None else build(obj)
+
     def _json_messages(self, topic: str, build=None) -> list:
-        """Every message of a JSON topic, each turned into a row by ``build`` (default:
-        the object itself); a malformed payload raises RecordingError naming it."""
+        """Every message of a JSON topic, each a row (:meth:`_json_row`)."""
         if topic not in self.topics:
             return []
-        out = []
-        for _s, _ch, msg in self._iter([topic]):
-            with self._malformed(f"{topic} message at log time {msg.log_time}", "payload"):
-                obj = json.loads(msg.data)
-                if not isinstance(obj, dict):
-                    raise TypeError(f"expected a JSON object, got {type(obj).__name__}")
-                out.append(obj if build is None else build(obj))
-        return out
+        return [self._json_row(msg, topic, build) for _s, _ch, msg in self._iter([topic])]
 
     @cached_property
     def events(self) -> list[Event]:
@@ -345,11 +368,12 @@ class Recording:
         return {} if db is None else {(m.name, s.name): s.unit or ""
                                       for m in db.messages for s in m.signals}
 
-    def redundant_readings(self, names: Iterable[str]) -> dict[str, tuple[np.ndarray,
-                                                                           np.ndarray]]:
+    def redundant_readings(self, names: Iterable[str], frames: list[dict] | None = None
+                           ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """The CAN gateway's own readings of bench signals (``names``: ``p1_bar`` ...) as
-        (t_s, values), by the channel map metadata prvbench.can recorded; {} for a
-        recording without one (no gateway, or from before prvbench kept it)."""
+        (t_s, values), from ``frames`` (decoded CAN frames, default: every one) by the
+        channel map metadata prvbench.can recorded; {} for a recording without one (no
+        gateway, or from before prvbench kept it)."""
         mapping = self.metadata.get(sc.CAN_METADATA, {}).get("map")
         if not isinstance(mapping, dict):
             return {}
@@ -360,7 +384,7 @@ class Recording:
                 msg, sig = ref.split(".")
                 wanted.setdefault(msg, []).append((name, sig))
         rows: dict[str, list[tuple[float, float]]] = {}
-        for d in self.can_signals:
+        for d in self.can_signals if frames is None else frames:
             for name, sig in wanted.get(d["message"], ()):
                 v = d["signals"].get(sig)
                 if isinstance(v, int | float) and not isinstance(v, bool):

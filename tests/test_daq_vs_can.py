@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import recordings
-from analysis.redundancy import steady_agreement
+from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
 from bench.run import run
 from drivers.config import FaultConfig
 from tests.plan_helpers import first_case
@@ -54,12 +54,13 @@ def test_the_report_shows_a_drift_the_interlock_did_not_trip_on(drifting):
 
 
 def test_steady_agreement_uses_only_the_steady_window_before_the_knock():
+    lo, hi = 0.5 + STEADY_BEFORE_S[0], 0.5 + STEADY_BEFORE_S[1]     # knock at 0.5 s
     t = np.arange(0.0, 1.0, 1e-4)
-    daq = np.where(t < 0.5, 20.0, 60.0) + np.where(t < 0.39, 5.0, 0.0)   # knock at 0.5 s
+    daq = np.where(t <= hi, 20.0, 60.0) + np.where(t < lo - 1e-3, 5.0, 0.0)
     tc = np.arange(0.0, 1.0, 1e-3)
-    can = np.where(tc < 0.5, 19.9, 59.0)
+    can = np.where(tc <= hi, 19.9, 59.0)
     out = steady_agreement({"p2v_bar": (t, daq)}, {"p2v_bar": (tc, can)}, 0.5)
-    assert out["p2v_bar"]["difference"] == pytest.approx(0.1)   # 0.40 .. 0.498 s only
+    assert out["p2v_bar"]["difference"] == pytest.approx(0.1)   # the window alone
     # too few CAN values in the window: nothing is stated rather than a guess
     few = steady_agreement({"p2v_bar": (t, daq)}, {"p2v_bar": (tc[::60], can[::60])}, 0.5)
     assert few == {}
