@@ -14,7 +14,7 @@ import numpy as np
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
-from analysis.redundancy import steady_agreement
+from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
 from analysis.uncertainty import features_u95
 from analysis.verdict import Judgement, knock_verdict
 from prvbench.files import file_hash
@@ -383,7 +383,8 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             return a
         tk = float(det[0].data.get("t_knock_s", det[0].t_s))
         a.t_knock_s = tk
-        win, can_rows = rec.read_window_with_can(tk + WINDOW[0], tk + WINDOW[1])
+        win, can_rows = rec.read_window_with_can(
+            tk + WINDOW[0], tk + WINDOW[1], (tk + STEADY_BEFORE_S[0], tk + STEADY_BEFORE_S[1]))
         meas = {s: _samples(win.get(f"daq/{s}")) for s in SIGNALS}
         if meas["p2v_bar"] is None or meas["p1_bar"] is None:
             a.problems.append("no measured p1/p2V channels in the knock window")

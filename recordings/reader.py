@@ -193,10 +193,14 @@ class Recording:
             raise _wrap(self.path, "cannot read messages", e) from None
 
     def _channels(self, topics: list[str], t0_s: float | None = None,
-                  t1_s: float | None = None, can_rows: list | None = None
+                  t1_s: float | None = None, can_rows: list | None = None,
+                  can_span: tuple[float, float] = (-math.inf, math.inf)
                   ) -> dict[str, Channel]:
-        """Sample channels of ``topics``; with ``can_rows``, the decoded CAN frames of the
-        same chunks are appended to it (each chunk decoded once for both)."""
+        """Sample channels of ``topics``; with ``can_rows``, the blocks of decoded CAN
+        frames of the same chunks logged in ``can_span`` (s) are appended to it (each
+        chunk decoded once for both)."""
+        lo_ns = self.start_time_ns + (can_span[0] - MAX_BLOCK_S) * 1e9
+        hi_ns = self.start_time_ns + can_span[1] * 1e9
         parts: dict[str, list[tuple[int, np.ndarray]]] = {t: [] for t in topics}
         if topics:
             self.format_version  # noqa: B018 (refuses a format this reader does not know)
@@ -204,7 +208,8 @@ class Recording:
             sc.TOPIC_CAN_SIGNALS in self.topics else []
         for _schema, ch, msg in self._iter(topics + extra, t0_s, t1_s, ordered=False):
             if ch.topic == sc.TOPIC_CAN_SIGNALS:
-                can_rows.append(self._json_row(msg, sc.TOPIC_CAN_SIGNALS, _signals))
+                if lo_ns <= msg.log_time <= hi_ns:
+                    can_rows.append(self._json_row(msg, sc.TOPIC_CAN_SIGNALS, _signals))
                 continue
             try:
                 fields, values = decode_block(msg.data)
@@ -268,17 +273,21 @@ class Recording:
             raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
         return self._channels(topics, t0_s, t1_s)
 
-    def read_window_with_can(self, t0_s: float, t1_s: float, names: list[str] | None = None
+    def read_window_with_can(self, t0_s: float, t1_s: float,
+                             can_span: tuple[float, float] | None = None,
+                             names: list[str] | None = None
                              ) -> tuple[dict[str, Channel], list[dict]]:
-        """:meth:`read_window`, and the decoded CAN frames of the same window (as
-        :attr:`can_signals` gives them), in one pass: each chunk there decoded once."""
+        """:meth:`read_window`, and the decoded CAN frames of ``can_span`` (s, inside the
+        window; default: all of it) as :attr:`can_signals` gives them, in one pass: each
+        chunk there decoded once, only the CAN blocks of ``can_span`` parsed."""
+        c0, c1 = (t0_s, t1_s) if can_span is None else can_span
         topics = self.sample_topics if names is None else [f"/{n}" for n in names]
         missing = [t for t in topics if t not in self.topics]
         if missing:
             raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
         rows: list = []
-        chans = self._channels(topics, t0_s, t1_s, rows)
-        rows = [r for blk in rows for r in blk if t0_s <= r["t_s"] <= t1_s]
+        chans = self._channels(topics, t0_s, t1_s, rows, (c0, c1))
+        rows = [r for blk in rows for r in blk if c0 <= r["t_s"] <= c1]
         rows.sort(key=lambda d: d["t_s"])
         return chans, rows
 
