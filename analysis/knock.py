@@ -336,7 +336,8 @@ def _daq_vs_can(rec, t_knock_s: float, win: dict, can_rows: list[dict]
     """DAQ against the gateway's redundant readings before the knock (steady state),
     both from the knock window already read (``win``, ``can_rows``)."""
     can = rec.redundant_readings(SIGNALS, can_rows)
-    daq = {s: (ch.t_s, ch.values) for s in can if (ch := win.get(f"daq/{s}")) is not None}
+    daq = {s: (ch.t_s, ch.values) for s in SIGNALS
+           if s in can and (ch := win.get(f"daq/{s}")) is not None}
     return steady_agreement(daq, can, t_knock_s)
 
 

@@ -27,10 +27,10 @@ def steady_agreement(daq: dict[str, tuple[np.ndarray, np.ndarray]],
     gateway's median over the steady window before the knock, and DAQ - CAN."""
     lo, hi = t_knock_s + STEADY_BEFORE_S[0], t_knock_s + STEADY_BEFORE_S[1]
     out = {}
-    for name, (tc, vc) in can.items():
-        if name not in daq:
+    for name, (td, vd) in daq.items():          # in the order the DAQ's are given
+        if name not in can:
             continue
-        td, vd = daq[name]
+        tc, vc = can[name]
         d = vd[(td >= lo) & (td <= hi)]
         c = vc[(tc >= lo) & (tc <= hi)]
         d, c = d[np.isfinite(d)], c[np.isfinite(c)]
