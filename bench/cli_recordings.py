@@ -36,9 +36,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     k.set_defaults(func=run_convert)
     e = rs.add_parser("export", help="tables as csv/parquet (samples, events, decoded CAN "
                                     "signals with their DBC units); CAN frames as .asc/.blf")
-    e.add_argument("file", type=Path)
+    e.add_argument("file", type=Path, help="a recording, or a run's folder (each of its "
+                                            "recordings)")
     e.add_argument("--format", choices=("csv", "parquet"), default="csv")
-    add_output(e, "DIR", "output folder (default: beside FILE)")
+    add_output(e, "DIR", "output folder (default: beside FILE, or the run's folder)")
     e.add_argument("--can", type=Path, metavar="ASC_OR_BLF", help="also write CAN frames")
     e.set_defaults(func=run_export)
 
@@ -140,15 +141,24 @@ def run_export(args: argparse.Namespace) -> int:
     from recordings import RecordingError, open_recording
     from recordings.export import export_can, export_tables
 
+    files = sorted(args.file.glob("*.mcap")) if args.file.is_dir() else [args.file]
+    if args.file.is_dir():
+        if not files:
+            return error(f"{args.file}: is a folder with no recordings (.mcap) to export")
+        if args.can:
+            return error(f"--can writes one recording's frames to {args.can}: give it with "
+                         f"one recording, not the folder {args.file}")
     try:
-        rec = open_recording(args.file)
-        out = ensure_writable_dir(args.out or args.file.parent)
+        out = ensure_writable_dir(args.out or (args.file if args.file.is_dir()
+                                               else args.file.parent))
         if args.can:
             ensure_writable_file(args.can)
-        for path in export_tables(rec, args.format, out):
-            print(f"wrote {path}")
-        if args.can:
-            print(f"wrote {export_can(rec, args.can)} CAN frames to {args.can}")
+        for f in files:              # one at a time: a run's folder in bounded memory
+            with open_recording(f) as rec:
+                for path in export_tables(rec, args.format, out):
+                    print(f"wrote {path}")
+                if args.can:
+                    print(f"wrote {export_can(rec, args.can)} CAN frames to {args.can}")
     except RecordingError as e:
         return error(str(e))
     except OSError as e:

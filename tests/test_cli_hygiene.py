@@ -87,8 +87,27 @@ def test_unwritable_outputs_are_refused_before_work(recording, blocked, args):
 
 def test_a_folder_given_for_a_recording_is_named(tmp_path):
     for argv in (["calibrate", str(tmp_path), "-o", str(tmp_path / "p.toml")],
-                 ["recordings", "export", str(tmp_path)]):
+                 ["recordings", "export", str(tmp_path)]):      # export: with nothing in it
         assert_user_error(cli_in_process(*argv), "is a folder")
+
+
+def test_export_takes_a_runs_folder_recording_by_recording(recording, tmp_path):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    for name in ("a_r1.mcap", "a_r2.mcap"):
+        shutil.copy(recording, run_dir / name)
+    r = cli_in_process("recordings", "export", str(run_dir), "-o", str(tmp_path / "x"))
+    assert r.returncode == 0, r.stderr
+    for stem in ("a_r1", "a_r2"):
+        assert f"wrote {tmp_path / 'x' / stem}_events.csv" in r.stdout
+        assert list((tmp_path / "x").glob(f"{stem}_*Hz.csv"))
+    # --can names one file: with a folder it is refused before anything is written
+    r = cli_in_process("recordings", "export", str(run_dir), "-o", str(tmp_path / "y"),
+                       "--can", str(tmp_path / "f.asc"))
+    assert_user_error(r, "--can writes one recording's frames", str(run_dir))
+    assert not (tmp_path / "y").exists() and not (tmp_path / "f.asc").exists()
 
 
 def test_an_unreachable_dask_scheduler_is_a_message_at_once(recording, tmp_path,
