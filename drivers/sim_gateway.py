@@ -5,9 +5,11 @@ pressures and displacements at 1 kHz, each with its alive counter. Like a real
 interface, it stamps frames on its own clock, not on the DAQ's: epoch seconds of the
 host's clock with an offset and a slow drift (``sim.can_clock_offset_s``,
 ``sim.can_clock_drift_ppm``), and a frame goes out after the samples it carries exist
-(up to a chunk of bus and gateway latency). It obeys BENCH_Command (pump, dump, knock)
-and echoes it in GW_CommandAck. Faults: ``can_silence`` (nothing sent), ``can_bus_off``
-(a last heartbeat in fault state with the bus-off flag, then nothing),
+(up to a chunk of bus and gateway latency). Its own transducers read with a static,
+seeded gain and offset error each (READING_ERROR_BOUNDS), as a real gateway's do. It
+obeys BENCH_Command (pump, dump, knock) and echoes it in GW_CommandAck. Faults:
+``can_silence`` (nothing sent), ``can_bus_off`` (a last heartbeat in fault state with
+the bus-off flag, then nothing),
 ``can_data_silence`` (data frames stop, the heartbeat goes on), ``can_frozen``
 (hung firmware: the controller's cyclic transmission repeats each message's last frame,
 alive counter and values frozen, and commands are neither obeyed nor acknowledged), and
@@ -34,6 +36,24 @@ from drivers.errors import CanGatewayError
 from drivers.rig_model import RigModel
 
 DATA_MESSAGES = ("GW_Pressures", "GW_Displacements", "GW_Aux")
+# The gateway's own transducers are no better than the DAQ's: each reading carries a
+# static gain and offset error, drawn once per rig (sim.seed) within these bounds (gain
+# as a fraction, offset in the signal's unit; assumed: a 0.25 % class pressure
+# transducer, an LVDT of the DAQ's class). A simulated world "twin" reads them exactly.
+READING_ERROR_BOUNDS: dict[str, tuple[float, float]] = {
+    "p1_bar": (0.0025, 0.05), "p2v_bar": (0.0025, 0.03), "p3_bar": (0.0025, 0.03),
+    "x_mm": (0.003, 0.002), "x_rv_mm": (0.003, 0.001)}
+
+
+def reading_errors(sim) -> dict[str, tuple[float, float]]:
+    """Each gateway reading's (gain error, offset), seeded by the rig's ``sim.seed``."""
+    if sim.world == "twin":
+        return {name: (0.0, 0.0) for name in READING_ERROR_BOUNDS}
+    import numpy as np
+
+    rng = np.random.default_rng([sim.seed, 0x6A7E])     # its own stream: the rig's stay
+    return {name: (float(rng.uniform(-g, g)), float(rng.uniform(-o, o)))
+            for name, (g, o) in READING_ERROR_BOUNDS.items()}
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -72,6 +92,7 @@ class SimGateway:
         self._last: dict[str, dict] = {}     # each message's last frame (can_frozen repeats)
         self._error_frames_sent: set[str] = set()
         self.oil_temp_degc = config.sim.oil_temp_degc
+        self.reading_error = reading_errors(config.sim)
         self.host_time = host_time
         # the adapter's clock: epoch seconds, offset and drifting against the host
         self._epoch = time.time() - time.monotonic() + config.sim.can_clock_offset_s
@@ -196,14 +217,20 @@ class SimGateway:
         for k, _, name in due:
             self._send(name, self._payload(name, true, k - k0), k / self.rate)
 
+    def read(self, signal: str, true: dict, i: int) -> float:
+        """What the gateway's transducer of ``signal`` reads at sample ``i``."""
+        gain, offset = self.reading_error[signal]
+        return float(true[signal][i]) * (1.0 + gain) + offset
+
     def _payload(self, name: str, true: dict, i: int) -> dict:
         """A cyclic message's signals at sample ``i`` of the chunk (alive counters
         advanced)."""
+        r = self.read
         if name == "GW_Pressures":
-            return {"p1": float(true["p1_bar"][i]), "p2V": float(true["p2v_bar"][i]),
-                    "p3": float(true["p3_bar"][i]), "AliveCounter": self._tick(name)}
+            return {"p1": r("p1_bar", true, i), "p2V": r("p2v_bar", true, i),
+                    "p3": r("p3_bar", true, i), "AliveCounter": self._tick(name)}
         if name == "GW_Displacements":
-            return {"x_prv": float(true["x_mm"][i]), "x_rv": float(true["x_rv_mm"][i]),
+            return {"x_prv": r("x_mm", true, i), "x_rv": r("x_rv_mm", true, i),
                     "AliveCounter": self._tick(name)}
         if name == "GW_Heartbeat":
             return {"State": 1, "ErrorFlags": 0, "AliveCounter": self._tick(name)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import can
 import numpy as np
@@ -25,10 +26,25 @@ def wait_for(pred, timeout=3.0):
 
 
 def fresh_channel(name: str):
-    from dataclasses import replace
-
     cfg = load_rig_config("sim")
     return replace(cfg, can=replace(cfg.can, channel=name))
+
+
+def test_the_gateways_transducers_have_errors_of_their_own():
+    """The simulated gateway is not kinder than a real one: its readings carry a static
+    gain and offset error per signal, drawn per rig within a transducer's class (the
+    drift check must live with two imperfect transducers); world "twin" reads exactly."""
+    from drivers.sim_gateway import READING_ERROR_BOUNDS, reading_errors
+
+    cfg = load_rig_config("sim")
+    errs = reading_errors(cfg.sim)
+    assert errs == reading_errors(cfg.sim)                       # seeded: one rig, one draw
+    assert errs != reading_errors(replace(cfg.sim, seed=cfg.sim.seed + 1))
+    for ch, (g, o) in errs.items():
+        gb, ob = READING_ERROR_BOUNDS[ch]
+        assert abs(g) <= gb and abs(o) <= ob and (g, o) != (0.0, 0.0), ch
+    twin = reading_errors(replace(cfg.sim, world="twin"))
+    assert set(twin.values()) == {(0.0, 0.0)}
 
 
 def test_live_frames_decode_to_the_rigs_values():
@@ -42,9 +58,16 @@ def test_live_frames_decode_to_the_rigs_values():
         read_for(daq, 0.2)
         assert wait_for(lambda: gw.counters.frames >= 0.6 * 2020 * 0.6)
         truth = daq.model.last_true
-        assert wait_for(lambda: abs(gw.value("p1_bar") - truth["p1_bar"]) < 0.02)
-        assert gw.value("p2v_bar") == pytest.approx(truth["p2v_bar"], abs=0.02)
-        assert gw.value("x_mm") == pytest.approx(truth["x_mm"], abs=2e-4)
+        # what the gateway's own transducers read: the true value with their errors
+        err = daq.gateway.reading_error
+
+        def reads(ch: str) -> float:
+            return truth[ch] * (1.0 + err[ch][0]) + err[ch][1]
+
+        assert wait_for(lambda: abs(gw.value("p1_bar") - reads("p1_bar")) < 0.02)
+        assert gw.value("p2v_bar") == pytest.approx(reads("p2v_bar"), abs=0.02)
+        assert gw.value("x_mm") == pytest.approx(reads("x_mm"), abs=2e-4)
+        assert abs(gw.value("p1_bar") - truth["p1_bar"]) > 0.05   # not the truth itself
         assert gw.state.gateway_state == 1
         assert gw.check_heartbeat()
         c = gw.counters
