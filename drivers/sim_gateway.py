@@ -31,7 +31,7 @@ from drivers.can_gateway import (
     CAN_ERR_CRTL_RX_PASSIVE,
     CAN_ERR_CRTL_TX_PASSIVE,
 )
-from drivers.config import RigConfig
+from drivers.config import RigConfig, SimConfig
 from drivers.errors import CanGatewayError
 from drivers.rig_model import RigModel
 
@@ -45,7 +45,7 @@ READING_ERROR_BOUNDS: dict[str, tuple[float, float]] = {
     "x_mm": (0.003, 0.002), "x_rv_mm": (0.003, 0.001)}
 
 
-def reading_errors(sim) -> dict[str, tuple[float, float]]:
+def reading_errors(sim: SimConfig) -> dict[str, tuple[float, float]]:
     """Each gateway reading's (gain error, offset), seeded by the rig's ``sim.seed``."""
     if sim.world == "twin":
         return {name: (0.0, 0.0) for name in READING_ERROR_BOUNDS}
