@@ -334,11 +334,20 @@ def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np
 def _daq_vs_can(rec, t_knock_s: float, win: dict, can_rows: list[dict]
                 ) -> dict[str, dict[str, float]]:
     """DAQ against the gateway's redundant readings before the knock (steady state),
-    both from the knock window already read (``win``, ``can_rows``)."""
+    both from the knock window already read (``win``, ``can_rows``), with the drift
+    tolerance the interlock used (from the recorded calibrations)."""
+    from drivers.health import drift_tolerance_of
+
     can = rec.redundant_readings(SIGNALS, can_rows)
     daq = {s: (ch.t_s, ch.values) for s in SIGNALS
            if s in can and (ch := win.get(f"daq/{s}")) is not None}
-    return steady_agreement(daq, can, t_knock_s)
+    cals = rec.metadata.get("prvbench.run", {}).get("calibrations")
+    tolerances = {}
+    for s in daq:
+        cal = cals.get(s) if isinstance(cals, dict) else None
+        with contextlib.suppress(TypeError, ValueError, KeyError):   # a foreign file: none
+            tolerances[s] = drift_tolerance_of(cal["coeffs"], tuple(cal["range_v"]))
+    return steady_agreement(daq, can, t_knock_s, tolerances)
 
 
 def analyse(path: str | Path, tolerances: dict[str, float] | None = None,

@@ -21,10 +21,13 @@ MIN_CAN_VALUES = 2          # fewer in the window: no difference stated
 
 
 def steady_agreement(daq: dict[str, tuple[np.ndarray, np.ndarray]],
-                     can: dict[str, tuple[np.ndarray, np.ndarray]], t_knock_s: float
+                     can: dict[str, tuple[np.ndarray, np.ndarray]], t_knock_s: float,
+                     tolerances: dict[str, float] | None = None
                      ) -> dict[str, dict[str, float]]:
     """Per signal measured by both (each as (t_s, values)): the DAQ's mean and the
-    gateway's median over the steady window before the knock, and DAQ - CAN."""
+    gateway's median over the steady window before the knock, DAQ - CAN, and where
+    ``tolerances`` has the interlock's drift tolerance, it and the difference's share
+    of it (1.0: where the interlock trips)."""
     lo, hi = t_knock_s + STEADY_BEFORE_S[0], t_knock_s + STEADY_BEFORE_S[1]
     out = {}
     for name, (td, vd) in daq.items():          # in the order the DAQ's are given
@@ -38,6 +41,9 @@ def steady_agreement(daq: dict[str, tuple[np.ndarray, np.ndarray]],
             continue
         m, r = float(np.mean(d)), float(np.median(c))
         out[name] = {"daq": m, "can": r, "difference": m - r}
+        tol = (tolerances or {}).get(name)
+        if tol:
+            out[name] |= {"tolerance": tol, "share": abs(m - r) / tol}
     return out
 
 

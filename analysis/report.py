@@ -497,6 +497,11 @@ def _daq_vs_can_range(ks: list[KnockAnalysis]) -> dict[str, dict[str, float]]:
     for s in dict.fromkeys(n for k in ks for n in k.daq_vs_can):
         d = [k.daq_vs_can[s]["difference"] for k in ks if s in k.daq_vs_can]
         out[s] = {"min": min(d), "max": max(d), "first": d[0], "last": d[-1]}
+        shares = [k.daq_vs_can[s]["share"] for k in ks if "share" in k.daq_vs_can.get(s, {})]
+        if shares:        # how far toward the interlock's trip the worst knock came
+            out[s] |= {"max_share": max(shares),
+                       "tolerance": next(k.daq_vs_can[s]["tolerance"] for k in ks
+                                         if "tolerance" in k.daq_vs_can.get(s, {}))}
     return out
 
 
@@ -510,9 +515,11 @@ def _daq_vs_can_line(agree: dict[str, dict[str, float]]) -> str:
         unit = s.rsplit("_", 1)[-1]
         span = (f"{r['first']:+.3g} {unit}" if r["first"] == r["last"] else
                 f"{r['first']:+.3g} (first knock) .. {r['last']:+.3g} (last) {unit}")
+        if "max_share" in r:
+            span += f" (at most {100 * r['max_share']:.0f} % of its {r['tolerance']:g} {unit})"
         parts.append(f"{html.escape(labels.get(s, s))} {span}")
     return ("<p>DAQ &minus; CAN gateway before each knock (steady state; the interlock "
-            "trips on its drift tolerance, this shows the way there): "
+            "trips at 100 % of its drift tolerance, this shows the way there): "
             + ", ".join(parts) + "</p>")
 
 

@@ -89,7 +89,14 @@ class ChannelHealth:
 def drift_tolerance(ch: ChannelConfig) -> float:
     """How far DAQ and CAN may disagree on a channel: a fraction of its input range in
     engineering units."""
-    lo, hi = ch.calibration.to_eng(np.array([ch.min_v, ch.max_v]))
+    return drift_tolerance_of(ch.calibration.coeffs, (ch.min_v, ch.max_v))
+
+
+def drift_tolerance_of(coeffs, range_v: tuple[float, float]) -> float:
+    """:func:`drift_tolerance` from a calibration's coefficients (eng = sum c_i v^i) and
+    input range (V), as a recording's metadata keeps them."""
+    lo, hi = np.polynomial.polynomial.polyval(np.array([float(v) for v in range_v]),
+                                              [float(c) for c in coeffs])
     return DRIFT_TOLERANCE_FRACTION * abs(float(hi - lo))
 
 

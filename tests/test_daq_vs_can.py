@@ -12,7 +12,8 @@ import pytest
 import recordings
 from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
 from bench.run import run
-from drivers.config import FaultConfig
+from drivers.config import FaultConfig, load_rig_config
+from drivers.health import drift_tolerance, drift_tolerance_of
 from tests.plan_helpers import first_case
 from tests.rig_helpers import rig_config
 
@@ -47,10 +48,18 @@ def test_the_report_shows_a_drift_the_interlock_did_not_trip_on(drifting):
     # p1 is not drifting: its difference stays where it was (the transducers' own errors)
     p1 = [x["daq_vs_can"]["p1_bar"]["difference"] for x in recs]
     assert max(p1) - min(p1) < 0.05
+    # how far toward the trip: the interlock's own drift tolerance, from the recording
+    tol = [x["daq_vs_can"]["p2v_bar"]["tolerance"] for x in recs]
+    assert tol == [drift_tolerance(ch) for ch in load_rig_config("sim").channels
+                   if ch.name == "p2v_bar"] * 3 == [2.0] * 3
+    share = [x["daq_vs_can"]["p2v_bar"]["share"] for x in recs]
+    assert share == pytest.approx([abs(d) / 2.0 for d in diff])
     case = s["cases"]["V105_q10"]["daq_vs_can"]["p2v_bar"]
     assert (case["first"], case["last"]) == (diff[0], diff[2])
+    assert case["max_share"] == max(share) < 1.0          # it never reached the trip
     page = drifting.report.read_text()
-    assert f"p2V {diff[0]:+.3g} (first knock) .. {diff[2]:+.3g} (last) bar" in page
+    assert (f"p2V {diff[0]:+.3g} (first knock) .. {diff[2]:+.3g} (last) bar (at most "
+            f"{100 * max(share):.0f} % of its 2 bar)") in page
 
 
 def test_steady_agreement_uses_only_the_steady_window_before_the_knock():
@@ -64,3 +73,13 @@ def test_steady_agreement_uses_only_the_steady_window_before_the_knock():
     # too few CAN values in the window: nothing is stated rather than a guess
     few = steady_agreement({"p2v_bar": (t, daq)}, {"p2v_bar": (tc[::60], can[::60])}, 0.5)
     assert few == {}
+
+
+def test_the_drift_tolerance_from_a_recordings_calibration_is_the_interlocks():
+    for ch in load_rig_config("sim").channels:       # one definition, two inputs
+        assert drift_tolerance_of(ch.calibration.coeffs, (ch.min_v, ch.max_v)) == \
+            drift_tolerance(ch), ch.name
+    out = steady_agreement({"p1_bar": (np.array([0.0, 0.49]), np.array([81.0, 81.0]))},
+                           {"p1_bar": (np.array([0.485, 0.49, 0.495]), np.full(3, 80.0))},
+                           0.5, {"p1_bar": 5.0})
+    assert out["p1_bar"]["share"] == pytest.approx(0.2)
