@@ -267,11 +267,15 @@ class Recording:
                     ) -> dict[str, Channel]:
         """Channels between t0_s and t1_s (s since acquisition start), decoding only the
         chunks that overlap the window."""
+        return self._channels(self._window_topics(names), t0_s, t1_s)
+
+    def _window_topics(self, names: list[str] | None) -> list[str]:
+        """The sample topics of ``names`` (default: every one); a missing one is named."""
         topics = self.sample_topics if names is None else [f"/{n}" for n in names]
         missing = [t for t in topics if t not in self.topics]
         if missing:
             raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
-        return self._channels(topics, t0_s, t1_s)
+        return topics
 
     def read_window_with_can(self, t0_s: float, t1_s: float,
                              can_span: tuple[float, float] | None = None,
@@ -281,12 +285,8 @@ class Recording:
         window; default: all of it) as :attr:`can_signals` gives them, in one pass: each
         chunk there decoded once, only the CAN blocks of ``can_span`` parsed."""
         c0, c1 = (t0_s, t1_s) if can_span is None else can_span
-        topics = self.sample_topics if names is None else [f"/{n}" for n in names]
-        missing = [t for t in topics if t not in self.topics]
-        if missing:
-            raise RecordingError(f"{self.path}: no channel(s) {', '.join(missing)}")
         rows: list = []
-        chans = self._channels(topics, t0_s, t1_s, rows, (c0, c1))
+        chans = self._channels(self._window_topics(names), t0_s, t1_s, rows, (c0, c1))
         rows = [r for blk in rows for r in blk if c0 <= r["t_s"] <= c1]
         rows.sort(key=lambda d: d["t_s"])
         return chans, rows

@@ -193,21 +193,21 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
     span = None
     if window is not None and t_knock is not None:
         span = (t_knock + window[0], t_knock + window[1])
-        chans = dict(recording.read_window(*span))
+        # the CAN frames from the same pass over the window's chunks, not the whole file
+        chans, can_rows = recording.read_window_with_can(*span)
+        chans = dict(chans)
     else:
-        chans = dict(recording.channels)
+        chans, can_rows = dict(recording.channels), None
     if not chans:
         raise RecordingError(f"{recording.path}: no sample channels to replay")
     if not any(k.startswith("residual/") for k in chans):
         chans.update(residuals(chans))
     events = recording.events
-    can = recording.redundant_readings(k.split("/", 1)[1] for k in chans
-                                       if k.startswith("daq/"))
+    can = recording.redundant_readings([k.split("/", 1)[1] for k in chans
+                                        if k.startswith("daq/")], can_rows)
     if span is not None:
         chans = {k: _trim(c, *span) for k, c in chans.items()}
         events = [e for e in events if span[0] <= e.t_s <= span[1]]
-        can = {k: (t[keep], v[keep]) for k, (t, v) in can.items()
-               if (keep := (t >= span[0]) & (t <= span[1])).any()}
     return KnockReplay(recording_name(recording), t_knock, chans, events,
                        recording.metadata.get("prvbench.run", {}), can)
 
