@@ -47,22 +47,11 @@ def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
         path = out_dir / f"{rec.path.stem}_{rate:g}Hz.{fmt}"
         t = idx / rate
         table = pa.table({"sample_index": idx, "t_s": t, **cols})
-        if fmt == "csv":
-            # pyarrow writes the columns vectorised (~3.5x a Python row loop) and each
-            # value as the shortest text that reads back to the same float: lossless
-            import pyarrow.csv as pc
-
-            with path.open("wb") as fh:
-                fh.write((",".join(table.column_names) + "\n").encode())
-                pc.write_csv(table, fh, pc.WriteOptions(include_header=False))
-        else:
-            import pyarrow.parquet as pq
-
+        if fmt == "parquet":
             units = {k.replace("/", "_"): c.unit for k, c in rec.channels.items()}
             table = table.replace_schema_metadata({
                 "prvbench.units": str(units), "prvbench.rate_hz": repr(rate)})
-            pq.write_table(table, path)
-        written.append(path)
+        written.append(_write_table(table, path, fmt))
     written.append(export_events(rec, fmt, out_dir))
     if rec.can_signals:
         written.append(export_can_signals(rec, fmt, out_dir))
@@ -88,12 +77,18 @@ def export_can_signals(rec: Recording, fmt: str, out_dir: Path) -> Path:
     table = pa.table({n: pa.array(list(c), type=t) for n, c, t in zip(
         names, cols, (pa.float64(), pa.string(), pa.string(), pa.float64(), pa.string()),
         strict=True)})
-    path = out_dir / f"{rec.path.stem}_can_signals.{fmt}"
+    return _write_table(table, out_dir / f"{rec.path.stem}_can_signals.{fmt}", fmt)
+
+
+def _write_table(table, path: Path, fmt: str) -> Path:
+    """``table`` (pyarrow) as CSV or Parquet at ``path``. CSV: pyarrow writes the columns
+    vectorised (~3.5x a Python row loop) and each value as the shortest text that reads
+    back to the same float (lossless), under a plain header line of the column names."""
     if fmt == "csv":
         import pyarrow.csv as pc
 
         with path.open("wb") as fh:
-            fh.write((",".join(names) + "\n").encode())
+            fh.write((",".join(table.column_names) + "\n").encode())
             pc.write_csv(table, fh, pc.WriteOptions(include_header=False))
     else:
         import pyarrow.parquet as pq
