@@ -331,17 +331,16 @@ def _decimate(t: np.ndarray, y: np.ndarray, rate: float) -> tuple[np.ndarray, np
     return te.astype(np.float32), ye.astype(np.float32)
 
 
-def _daq_vs_can(rec, t_knock_s: float, win: dict, can_rows: list[dict]
+def _daq_vs_can(rec, t_knock_s: float, win: dict, can_rows: list[dict], cals
                 ) -> dict[str, dict[str, float]]:
     """DAQ against the gateway's redundant readings before the knock (steady state),
     both from the knock window already read (``win``, ``can_rows``), with the drift
-    tolerance the interlock used (from the recorded calibrations)."""
+    tolerance the interlock used (from ``cals``, the recorded calibrations)."""
     from drivers.health import drift_tolerance_of
 
     can = rec.redundant_readings(SIGNALS, can_rows)
     daq = {s: (ch.t_s, ch.values) for s in SIGNALS
            if s in can and (ch := win.get(f"daq/{s}")) is not None}
-    cals = rec.metadata.get("prvbench.run", {}).get("calibrations")
     tolerances = {}
     for s in daq:
         cal = cals.get(s) if isinstance(cals, dict) else None
@@ -411,7 +410,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
         a.problems += untraceable_signals(md, rec.start_time_ns)
-        a.daq_vs_can = _daq_vs_can(rec, tk, win, can_rows)
+        a.daq_vs_can = _daq_vs_can(rec, tk, win, can_rows, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
         l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.calibration import RAIL_MARGIN_V
+from drivers.calibration import RAIL_MARGIN_V, readable_range
 from drivers.config import ChannelConfig, RigConfig
 from drivers.daq import Chunk
 
@@ -95,9 +95,8 @@ def drift_tolerance(ch: ChannelConfig) -> float:
 def drift_tolerance_of(coeffs, range_v: tuple[float, float]) -> float:
     """:func:`drift_tolerance` from a calibration's coefficients (eng = sum c_i v^i) and
     input range (V), as a recording's metadata keeps them."""
-    lo, hi = np.polynomial.polynomial.polyval(np.array([float(v) for v in range_v]),
-                                              [float(c) for c in coeffs])
-    return DRIFT_TOLERANCE_FRACTION * abs(float(hi - lo))
+    lo, hi = readable_range(coeffs, range_v, margin_v=0.0)
+    return DRIFT_TOLERANCE_FRACTION * (hi - lo)
 
 
 def _disagreement(chunk: Chunk, ch: ChannelConfig, ref: float, tol: float
