@@ -62,6 +62,12 @@ def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
 
 def run_record(sources: Iterable[str | Path] | str | Path) -> dict | None:
     """The run record (run.json) of the first source folder that has one."""
+    found = _run_record_at(sources)
+    return None if found is None else found[1]
+
+
+def _run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dict] | None:
+    """(its folder, the run record) of the first source folder that has one."""
     items = [sources] if isinstance(sources, str | Path) else list(sources)
     for s in items:
         p = Path(s) / RUN_RECORD
@@ -71,8 +77,53 @@ def run_record(sources: Iterable[str | Path] | str | Path) -> dict | None:
             except (OSError, ValueError):
                 continue
             if isinstance(data, dict):
-                return data
+                return Path(s), data
     return None
+
+
+def recorded_knocks(results: list[KnockAnalysis], found: tuple[Path, dict] | None
+                    ) -> list[KnockAnalysis]:
+    """Ties each knock the run record lists to its recording in the record's folder, so
+    a knock that ran is never reported as one that did not. A recording that cannot be
+    read takes its case and repetition from the record (its case's verdict then names
+    the file and its damage); a recording missing from the folder is returned as a knock
+    of its own whose problem says so (for the verdict, not as a recording). A knock that
+    a readable recording already holds is left as it is."""
+    if found is None:
+        return []
+    folder, record = found
+    knocks = record.get("knocks")
+    if not isinstance(knocks, list):
+        return []
+    uid = str(record.get("run_uid", "") or "")
+    by_path = {_resolved(a.path): a for a in results}
+    held = {(a.run_uid, a.case_id, a.repetition) for a in results if a.case_id}
+    missing = []
+    for k in knocks:
+        if not isinstance(k, dict) or not k.get("recording") or not k.get("case_id"):
+            continue
+        cid, rep = str(k["case_id"]), int(k.get("repetition", 0) or 0)
+        if (uid, cid, rep) in held:
+            continue
+        name = Path(str(k["recording"])).name
+        a = by_path.get(_resolved(folder / name))
+        if a is None:
+            a = KnockAnalysis(str(folder / name), problems=[
+                f"the recording is missing: {RUN_RECORD} lists {name} for case {cid} "
+                f"r{rep} (a knock the run recorded), and {folder} has no such file"])
+            missing.append(a)
+        elif a.case_id:
+            continue        # readable: its own metadata says what it is
+        a.case_id, a.repetition, a.run_uid = cid, rep, uid
+        held.add((uid, cid, rep))
+    return missing
+
+
+def _resolved(p: str | Path) -> Path:
+    try:
+        return Path(p).resolve()
+    except OSError:
+        return Path(p).absolute()
 
 
 def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 0,
@@ -237,7 +288,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     figs = ensure_writable_dir(out / "figures")
     _clear_earlier_report(out, figs)
     paths = collect(sources)
-    record = run_record(sources)
+    found = _run_record_at(sources)
+    record = None if found is None else found[1]
     tol = dict(plan.tolerances) if plan is not None else {}
     if not tol and record and isinstance(record.get("tolerances"), dict):
         tol = dict(record["tolerances"])
@@ -247,10 +299,12 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         tol = next((a.tolerances for a in results if a.tolerances), {})
     if end is None and record and isinstance(record.get("end"), dict):
         end = run_end(str(record["end"].get("status", "")), str(record["end"].get("cause", "")))
+    missing = recorded_knocks(results, found)
     planned = _planned(plan, record, results)
     originals = copies_of(results)     # once: it reads every file's age
     judged = knock_judgements(results, originals)
-    verdict, case_verdicts = judge(results, planned, end, judgements=judged)
+    verdict, case_verdicts = judge(results + missing, planned, end,
+                                   judgements=judged + [a.judgement for a in missing])
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
     copies = {id(a): orig for a, orig in zip(results, originals, strict=True)
               if orig is not None}
@@ -259,7 +313,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         if a.features and id(a) not in copies:
             groups.setdefault(a.case_id, []).append(a)
     case_ids = list(dict.fromkeys([c for c in order if c in groups] + sorted(groups)))
-    problems = [{"recording": a.path, "problem": p} for a in results for p in a.problems]
+    problems = [{"recording": a.path, "problem": p} for a in results + missing
+                for p in a.problems]
     problems += [{"recording": a.path, "problem": f"the same knock as {Path(o.path).name} "
                   "(a copy): counted once, left out of the case's features"}
                  for a in results if (o := copies.get(id(a))) is not None]

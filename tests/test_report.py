@@ -115,8 +115,11 @@ def test_a_copied_recording_never_stands_in_for_a_missing_knock(tmp_path, fig4_r
     write_report([folder], tmp_path / "rep")
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 11, 12)
-    assert s["verdict_cause"] == ("case V105_q10: 1 of 3 planned knocks of case V105_q10 "
-                                  "did not run"), s["verdict_cause"]
+    # the knock that ran is named as missing (run.json lists it), not as one not run
+    assert s["verdict_cause"] == (
+        "case V105_q10: r3: the recording is missing: run.json lists fig4_V105_q10_r3.mcap "
+        f"for case V105_q10 r3 (a knock the run recorded), and {folder} has no such file"
+    ), s["verdict_cause"]
     # the copy is the newer file (its name sorts first here: the age decides, not it)
     pair = {Path(r["path"]).name: r for r in s["recordings"]
             if Path(r["path"]).name.startswith("fig4_V105_q10_r1")}

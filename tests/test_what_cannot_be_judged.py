@@ -393,3 +393,51 @@ def test_an_unreadable_recording_is_not_a_planned_knock_of_its_own(tmp_path, one
                                  "did not run"
     assert [Path(p["recording"]).name for p in s["problems"]] == ["fig4_V105_q10_r2.mcap"]
     assert s["problems"][0]["problem"].startswith("cannot read the recording: ")
+
+
+def test_a_knock_that_ran_is_never_reported_as_one_that_did_not(tmp_path):
+    """A run folder whose second recording is cut off read 'INCOMPLETE: ... 1 of 2
+    planned knocks did not run', though run.json lists the knock and its file: the
+    technician was sent to look for a knock that never fired. The case's cause now names
+    the file and its damage; a recording deleted from the folder is named as missing."""
+    from analysis.report import write_report
+
+    out = tmp_path / "run"
+    r = run(first_case(2), load_rig_config("sim").with_sim(speed="max"), out, report=False,
+            rrd=False)
+    assert r.verdict.verdict is Verdict.PASS, r.verdict.line()
+    second = out / "fig4_V105_q10_r2.mcap"
+    data = second.read_bytes()
+    second.write_bytes(data[: len(data) // 2])
+    write_report([out], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 1, 2)
+    assert s["verdict_cause"].startswith(
+        "case V105_q10: r2: cannot read the recording: "), s["verdict_cause"]
+    assert "no closing magic" in s["verdict_cause"] and "did not run" not in s["verdict_cause"]
+    rec2 = next(x for x in s["recordings"] if x["path"].endswith("_r2.mcap"))
+    assert (rec2["case_id"], rec2["repetition"], rec2["verdict"]) == ("V105_q10", 2,
+                                                                      "INCOMPLETE")
+
+    # recovered under another name, the cut file removed: the recovered recording holds
+    # the knock (its own cause), and the name run.json lists is no problem of its own
+    from recordings.recovery import recover
+
+    recover(second, out / "fig4_V105_q10_r2_recovered.mcap")
+    second.unlink()
+    write_report([out], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 1, 2)
+    assert s["verdict_cause"].startswith("case V105_q10: r2: "), s["verdict_cause"]
+    assert "missing" not in s["verdict_cause"] and "did not run" not in s["verdict_cause"]
+    assert not any("is missing" in p["problem"] for p in s["problems"])
+
+    (out / "fig4_V105_q10_r2_recovered.mcap").unlink()
+    write_report([out], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 1, 2)
+    assert s["verdict_cause"] == (
+        "case V105_q10: r2: the recording is missing: run.json lists fig4_V105_q10_r2.mcap "
+        f"for case V105_q10 r2 (a knock the run recorded), and {out} has no such file")
+    assert s["n_recordings"] == 1 and len(s["recordings"]) == 1
+    assert [Path(p["recording"]).name for p in s["problems"]] == ["fig4_V105_q10_r2.mcap"]
