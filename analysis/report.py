@@ -33,6 +33,7 @@ from analysis.figures import case_figure, overlay_figure
 from analysis.junit import write_junit
 from analysis.knock import KnockAnalysis, analyse
 from analysis.pool import WorkerPool, frozen_heap
+from analysis.run_record import RUN_RECORD, listed_knocks, resolved, run_record_at
 from analysis.verdict import (
     MEANING,
     Judgement,
@@ -47,7 +48,6 @@ from sim.paper import cross_case_figures, paper_note, paper_values
 
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
                 "t_relief_end_s", "x_max_mm", "p1_swing_bar")
-RUN_RECORD = "run.json"
 AUTO_WORKERS_MAX = 4
 
 
@@ -62,23 +62,8 @@ def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
 
 def run_record(sources: Iterable[str | Path] | str | Path) -> dict | None:
     """The run record (run.json) of the first source folder that has one."""
-    found = _run_record_at(sources)
+    found = run_record_at(sources)
     return None if found is None else found[1]
-
-
-def _run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dict] | None:
-    """(its folder, the run record) of the first source folder that has one."""
-    items = [sources] if isinstance(sources, str | Path) else list(sources)
-    for s in items:
-        p = Path(s) / RUN_RECORD
-        if Path(s).is_dir() and p.is_file():
-            try:
-                data = json.loads(p.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                continue
-            if isinstance(data, dict):
-                return Path(s), data
-    return None
 
 
 def recorded_knocks(results: list[KnockAnalysis], found: tuple[Path, dict] | None
@@ -89,27 +74,21 @@ def recorded_knocks(results: list[KnockAnalysis], found: tuple[Path, dict] | Non
     the file and its damage); a recording missing from the folder is returned as a knock
     of its own whose problem says so (for the verdict, not as a recording). A knock that
     a readable recording already holds is left as it is."""
-    if found is None:
+    listed = listed_knocks(found)
+    if not listed:
         return []
     folder, record = found
-    knocks = record.get("knocks")
-    if not isinstance(knocks, list):
-        return []
     uid = str(record.get("run_uid", "") or "")
-    by_path = {_resolved(a.path): a for a in results}
+    by_path = {resolved(a.path): a for a in results}
     held = {(a.run_uid, a.case_id, a.repetition) for a in results if a.case_id}
     missing = []
-    for k in knocks:
-        if not isinstance(k, dict) or not k.get("recording") or not k.get("case_id"):
-            continue
-        cid, rep = str(k["case_id"]), int(k.get("repetition", 0) or 0)
+    for path, (cid, rep) in listed.items():
         if (uid, cid, rep) in held:
             continue
-        name = Path(str(k["recording"])).name
-        a = by_path.get(_resolved(folder / name))
+        a = by_path.get(path)
         if a is None:
-            a = KnockAnalysis(str(folder / name), problems=[
-                f"the recording is missing: {RUN_RECORD} lists {name} for case {cid} "
+            a = KnockAnalysis(str(folder / path.name), problems=[
+                f"the recording is missing: {RUN_RECORD} lists {path.name} for case {cid} "
                 f"r{rep} (a knock the run recorded), and {folder} has no such file"])
             missing.append(a)
         elif a.case_id:
@@ -117,13 +96,6 @@ def recorded_knocks(results: list[KnockAnalysis], found: tuple[Path, dict] | Non
         a.case_id, a.repetition, a.run_uid = cid, rep, uid
         held.add((uid, cid, rep))
     return missing
-
-
-def _resolved(p: str | Path) -> Path:
-    try:
-        return Path(p).resolve()
-    except OSError:
-        return Path(p).absolute()
 
 
 def analyse_all(paths: list[Path], tolerances: dict | None = None, workers: int = 0,
@@ -288,7 +260,7 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     figs = ensure_writable_dir(out / "figures")
     _clear_earlier_report(out, figs)
     paths = collect(sources)
-    found = _run_record_at(sources)
+    found = run_record_at(sources)
     record = None if found is None else found[1]
     tol = dict(plan.tolerances) if plan is not None else {}
     if not tol and record and isinstance(record.get("tolerances"), dict):

@@ -30,7 +30,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_catalogue_option(w)
     w.set_defaults(func=run_where)
 
-    i = cs.add_parser("ingest", help="add recordings (files or run folders); idempotent")
+    i = cs.add_parser("ingest", help="add recordings (files or run folders); idempotent; "
+                          "exit 1 if a recording cannot be read")
     i.add_argument("sources", nargs="+", type=Path, metavar="DIR_OR_FILE")
     add_catalogue_option(i)
     i.set_defaults(func=run_ingest)
@@ -147,9 +148,14 @@ def run_where(args) -> int:
 
 def run_ingest(args) -> int:
     cat = open_catalogue(args.catalogue)
-    added, skipped = cat.ingest(args.sources)
+    added, skipped, unreadable = cat.ingest(args.sources)
     print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")
-    return 0
+    for path, why in unreadable:
+        print(f"warning: {why if path in why else f'{path}: {why}'}; catalogued as an "
+              "INCOMPLETE knock without features", file=sys.stderr)
+    if unreadable:
+        print(f"{len(unreadable)} recording(s) could not be read (exit 1)", file=sys.stderr)
+    return 1 if unreadable else 0
 
 
 def run_runs(args) -> int:

@@ -324,7 +324,7 @@ def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: flo
         "end": {"status": result.end_status, "cause": result.message},
         "exit_code": result.exit_code, "plan": plan.name, "plan_file": plan.origin,
         "planned": {c.id: c.repetitions for c in plan.cases}, "tolerances": plan.tolerances,
-        "rig": rig.name, "started": started, "ended": time.time(),
+        "rig": rig.name, "backend": rig.backend, "started": started, "ended": time.time(),
         "recordings": [str(p) for p in result.recordings],
         "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
         "warnings": result.warnings, "refused": result.refused,

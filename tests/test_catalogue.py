@@ -192,7 +192,7 @@ def test_only_a_rig_that_measures_a_valve_files_it_under_its_own_serial(tmp_path
     rewrite(rec, tmp_path / "ni" / rec.name, run_metadata={**md, "backend": "nidaqmx",
                                                             "run_uid": "on-the-bench"})
     with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
-        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0)
+        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0, [])
         assert [k["run_uid"] for k in cat.knocks("R900-7")] == ["on-the-bench"]
         assert [k["run_uid"] for k in cat.knocks("sim:R900-7")] == [r.run_uid]
     assert catalogue_serial("R900-7", "replay") == "replay:R900-7"
@@ -200,6 +200,48 @@ def test_only_a_rig_that_measures_a_valve_files_it_under_its_own_serial(tmp_path
     assert catalogue_serial("", "sim") == ""
     assert catalogue_serial("LAB:12", "sim") == "sim:LAB:12"   # a colon is no escape
     assert catalogue_serial("sim:LAB:12", "sim") == "sim:LAB:12"
+
+
+def test_an_unreadable_recording_is_its_knock_under_its_runs_valve_and_said(tmp_path):
+    """A simulated run's folder whose first recording is cut off: ingest filed that knock
+    (and, being first, the whole run and a new valve) under the *real* serial R900-7, as
+    case "?", said nothing and exited 0. Now the run and every knock are under
+    sim:R900-7, the damaged knock under the case run.json lists, named on stderr, exit 1;
+    with no readable recording at all, run.json's backend files it (an old run.json
+    without one: under no valve, never a real one)."""
+    r = run(short_plan(2), sim(), tmp_path / "a", report=False, rrd=False,
+            catalogue=False, valve=("R900-7", "NG6"))
+    first = r.recordings[0]
+    data = first.read_bytes()
+    first.write_bytes(data[: len(data) // 2])
+    url = f"sqlite:///{tmp_path / 'c.sqlite'}"
+    rc = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
+    assert rc.returncode == 1 and "ingested 2 knock(s)" in rc.stdout
+    assert f"warning: {first}: incomplete or damaged MCAP" in rc.stderr, rc.stderr
+    assert "no closing magic" in rc.stderr and "INCOMPLETE knock without features" in \
+        rc.stderr and "1 recording(s) could not be read (exit 1)" in rc.stderr
+    with Catalogue(url) as cat:
+        assert [v["serial"] for v in cat.valves()] == ["sim:R900-7"]
+        assert [x["valve_serial"] for x in cat.runs()] == ["sim:R900-7"]
+        ks = {(k["case_id"], k["repetition"]): k["verdict"] for k in cat.knocks("sim:R900-7")}
+        assert ks == {("V105_q10", 1): "INCOMPLETE", ("V105_q10", 2): "PASS"}
+
+    # only unreadable recordings: the run record's backend says what made them
+    only = tmp_path / "only"
+    only.mkdir()
+    shutil.copy(first, only / first.name)
+    shutil.copy(tmp_path / "a" / "run.json", only / "run.json")
+    record = json.loads((only / "run.json").read_text())
+    assert record["backend"] == "sim"
+    for name, rec, serials in (("c2", record, ["sim:R900-7"]),
+                               ("c3", {k: v for k, v in record.items() if k != "backend"},
+                                [])):
+        (only / "run.json").write_text(json.dumps(rec))
+        with Catalogue(f"sqlite:///{tmp_path / name}.sqlite") as cat:
+            added, skipped, bad = cat.ingest([only])
+            assert (added, skipped, [Path(b[0]).name for b in bad]) == (1, 0, [first.name])
+            assert [v["serial"] for v in cat.valves()] == serials
+            assert cat.knocks("R900-7") == []
 
 
 def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):

@@ -20,7 +20,7 @@ import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from prvbench.errors import PrvbenchError
 from prvbench.files import file_hash
@@ -55,6 +55,12 @@ def _num(v: Any) -> float | None:
     except (TypeError, ValueError):
         return None
     return f if math.isfinite(f) else None
+
+
+class Ingested(NamedTuple):
+    added: int
+    skipped: int              # already in the catalogue
+    unreadable: list[tuple[str, str]]    # (file, why): catalogued INCOMPLETE, no features
 
 
 @dataclass
@@ -277,18 +283,29 @@ class Catalogue:
                 for n in res.names])
 
     # -- ingesting recordings -------------------------------------------------------
-    def ingest(self, sources: Iterable[str | Path]) -> tuple[int, int]:
-        """Recordings (files or run folders) into the catalogue; (added, already there)."""
+    def ingest(self, sources: Iterable[str | Path]) -> Ingested:
+        """Recordings (files or run folders) into the catalogue; idempotent.
+
+        A recording that cannot be read is catalogued as the INCOMPLETE knock it is,
+        without features, under the case and repetition its run record lists, and filed
+        under its run's valve (the serial a readable recording of the run, or the run
+        record with its backend, gives; none if neither does), so a simulated run's
+        damaged file never joins a real valve's history. Each is listed in ``unreadable``
+        (file, why)."""
         from analysis.knock import analyse
-        from analysis.report import collect, run_record
+        from analysis.report import collect
+        from analysis.run_record import listed_knocks, resolved, run_record_at
         from recordings import RecordingError
         from recordings import open as open_recording
 
         added = skipped = 0
+        unreadable: list[tuple[str, str]] = []
         runs_by_uid: dict[str, int] = {}
         for src in sources:
-            record = run_record([src]) if Path(src).is_dir() else run_record(
-                [Path(src).parent])
+            found = run_record_at([src] if Path(src).is_dir() else [Path(src).parent])
+            record = None if found is None else found[1]
+            listed = listed_knocks(found)
+            todo = []
             for path in collect([src]):
                 digest = file_hash(path)
                 if self._has(digest):
@@ -299,18 +316,36 @@ class Catalogue:
                         md = rec.metadata.get("prvbench.run", {})
                         tw = rec.metadata.get("prvbench.twin_parameters", {})
                         start = rec.start_time_ns / 1e9
-                except RecordingError:
-                    md, tw, start = {}, {}, None
+                    todo.append((path, digest, md, tw, start, None))
+                except RecordingError as e:
+                    todo.append((path, digest, {}, {}, None, str(e)))
+            # the readable first: a run's row and its valve come from a recording that
+            # says what made it, never from a file that cannot be read
+            for path, digest, md, tw, start, why in sorted(todo, key=lambda t: t[5] is not None):
                 info = _run_info(md, record, path)
                 if info.run_uid not in runs_by_uid:
                     runs_by_uid[info.run_uid] = self._ingested_run(info, tw)
+                run_id = runs_by_uid[info.run_uid]
                 a = analyse(path, md.get("tolerances") or None)
-                if self.add_knock(runs_by_uid[info.run_uid], a, start, info.valve_serial,
-                                  digest):
+                serial = info.valve_serial
+                if why is not None:
+                    unreadable.append((str(path), why))
+                    serial = self._run_serial(run_id)
+                    if not a.case_id and resolved(path) in listed:
+                        a.case_id, a.repetition = listed[resolved(path)]
+                if self.add_knock(run_id, a, start, serial, digest):
                     added += 1
                 else:
                     skipped += 1
-        return added, skipped
+        return Ingested(added, skipped, unreadable)
+
+    def _run_serial(self, run_id: int) -> str:
+        from analysis.catalogue.schema import runs
+
+        with self.engine.connect() as conn:
+            row = conn.execute(self.sa.select(runs.c.valve_serial).where(
+                runs.c.id == run_id)).first()
+        return (row[0] or "") if row is not None else ""
 
     def _has(self, digest: str) -> bool:
         from analysis.catalogue.schema import knocks
@@ -415,8 +450,12 @@ class Catalogue:
 
 def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
     """The run a recording belongs to: its run_uid, else its run folder's record, else a
-    run per folder (recordings from before run ids)."""
+    run per folder (recordings from before run ids). The valve's serial as catalogued
+    (:func:`catalogue_serial`) needs the backend: the recording's, else the record's; a
+    recording that says nothing (unreadable) with a record that does not either is filed
+    under no valve."""
     rec = record or {}
+    backend = md.get("backend") or rec.get("backend")
     uid = md.get("run_uid") or rec.get("run_uid") or "folder-" + hashlib.sha256(
         str(Path(path).resolve().parent).encode()).hexdigest()[:16]
     verdict = rec.get("verdict", {}) if isinstance(rec.get("verdict"), dict) else {}
@@ -424,9 +463,9 @@ def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
     return RunInfo(
         run_uid=str(uid), plan=str(md.get("plan") or rec.get("plan", "")),
         rig=str(md.get("rig") or rec.get("rig", "")), operator=str(md.get("operator", "")),
-        valve_serial=catalogue_serial(
+        valve_serial="" if not md and not backend else catalogue_serial(
             str(valve.get("serial") or rec.get("valve", {}).get("serial", "")
-                if isinstance(rec.get("valve", {}), dict) else ""), md.get("backend")),
+                if isinstance(rec.get("valve", {}), dict) else ""), backend),
         valve_type=str(valve.get("type", "")),
         software_version=str(md.get("software_version", "")),
         started=_num(rec.get("started")), ended=_num(rec.get("ended")),
@@ -453,5 +492,5 @@ def new_run_uid() -> str:
     return uuid.uuid4().hex
 
 
-__all__ = ["Catalogue", "CatalogueError", "RunInfo", "catalogue_serial", "data_dir",
-           "default_url", "file_hash", "new_run_uid"]
+__all__ = ["Catalogue", "CatalogueError", "Ingested", "RunInfo", "catalogue_serial",
+           "data_dir", "default_url", "file_hash", "new_run_uid"]
