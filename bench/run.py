@@ -259,6 +259,10 @@ def _judge(plan: Plan, result: RunResult) -> list:
     from analysis.knock import analyse
 
     knocks = [analyse(p, plan.tolerances) for p in result.recordings]
+    ran = {str(o.recording): o for o in result.knocks}
+    for a in knocks:     # a recording that cannot be read is still the knock it recorded
+        if not a.case_id and (o := ran.get(a.path)) is not None:
+            a.case_id, a.repetition, a.run_uid = o.case_id, o.repetition, result.run_uid
     result.verdict, result.cases = judge(knocks, {c.id: c.repetitions for c in plan.cases},
                                          run_end(result.end_status, result.message),
                                          result.refused)

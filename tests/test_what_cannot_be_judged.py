@@ -409,6 +409,12 @@ def test_a_knock_that_ran_is_never_reported_as_one_that_did_not(tmp_path):
     second = out / "fig4_V105_q10_r2.mcap"
     data = second.read_bytes()
     second.write_bytes(data[: len(data) // 2])
+    # the run's own judgement at its end (a file cut by a full disk) says the same
+    from bench.run import _judge
+
+    _judge(first_case(2), r)
+    assert r.verdict.verdict is Verdict.INCOMPLETE and r.verdict.cause.startswith(
+        "case V105_q10: r2: cannot read the recording: "), r.verdict.cause
     write_report([out], tmp_path / "rep")
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 1, 2)
