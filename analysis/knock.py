@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.can_path import can_path_of
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
@@ -58,6 +59,8 @@ class KnockAnalysis:
     source: dict = field(default_factory=dict)   # the run: rig, backend, valve, operator
     # DAQ - CAN gateway before the knock, per redundant signal (analysis.redundancy)
     daq_vs_can: dict[str, dict[str, float]] = field(default_factory=dict)
+    # the CAN path's counters over the recording (analysis.can_path)
+    can_path: dict[str, int] = field(default_factory=dict)
     sha256: str = ""              # the bytes judged (summary.json names them)
     size_bytes: int = 0
 
@@ -374,8 +377,10 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         tw = rec.metadata.get("prvbench.twin_parameters", {})
         a.twin_parameters = Path(str(tw.get("origin", ""))).name
         a.twin_parameters_hash = _content_hash(tw.get("parameters"))
-        end = rec.metadata.get("prvbench.end")
+        meta = rec.metadata
+        end = meta.get("prvbench.end")
         a.end = end if isinstance(end, dict) else None
+        a.can_path = can_path_of(meta)
         planned = md.get("planned_cases")
         if isinstance(planned, dict):
             a.planned = {str(k): int(v) for k, v in planned.items()}

@@ -25,6 +25,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from analysis.can_path import can_path_line, can_path_warning, summed
 from analysis.dask_client import connect as connect_dask
 from analysis.feature_specs import FEATURES, UNITS, tolerance_unit
 from analysis.features import aggregate
@@ -294,6 +295,9 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                  for a in results if a.end and a.end.get("status") not in (None, "complete")]
     events = [{"recording": a.path, **e} for a in results for e in a.events
               if e["kind"] != "safe_state"]
+    # what does not change a verdict but a technician must see (analysis.can_path)
+    warnings = [{"recording": a.path, "warning": w} for a in results
+                if (w := can_path_warning(a.can_path))]
 
     # every figure first, drawn together (in parallel when it pays), then the HTML
     drawings: list[tuple] = [(case_figure, (cid, groups[cid], figs / f"case_{cid}.png"), {})
@@ -363,6 +367,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                                           "p2v_peak_error_bar": peak_err}
         agree = _daq_vs_can_range(ks)
         cases_json[cid]["daq_vs_can"] = agree
+        can_path = summed([k.can_path for k in ks if k.can_path])
+        cases_json[cid]["can_path"] = can_path
         sections.append(
             f'<section class="case" id="case-{html.escape(cid)}"><h2>Case {html.escape(cid)}: '
             f"V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
@@ -373,7 +379,9 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
             f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"
             f"{_daq_vs_can_line(agree)}"
-            "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
+            + (f"<p class=\"can-path\">CAN path over the case's recordings: "
+               f"{html.escape(can_path_line(can_path))}</p>" if can_path else "")
+            + "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
             "<th>twin</th><th>tolerance (measured vs twin)</th>"
             "<th>measurement uncertainty U95 (|error| + U within the tolerance)</th>"
             "<th>result</th>"
@@ -415,10 +423,11 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                                "repetition": a.repetition, "passed": j.passed,
                                "verdict": j.verdict.value, "verdict_cause": j.cause,
                                "ended": (a.end or {}).get("status"),
-                               "problems": a.problems, "daq_vs_can": a.daq_vs_can}
+                               "problems": a.problems, "daq_vs_can": a.daq_vs_can,
+                               "can_path": a.can_path}
                               for a, j in zip(results, judged, strict=True)],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
-               "problems": problems, "events": events}
+               "problems": problems, "warnings": warnings, "events": events}
     preds = [{"recording": Path(a.path).name, "case_id": a.case_id,
               "repetition": a.repetition, **{k: a.prediction.get(k) for k in (
                   "p2v_max_bar", "measured_p2v_max_bar", "error_bar", "wall_s")},
@@ -469,6 +478,9 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     prob_html = "".join(f"<li><code>{html.escape(Path(p['recording']).name)}</code>: "
                         f"{html.escape(p['problem'])}</li>" for p in problems) or \
         "<li>none</li>"
+    warn_html = "".join(f"<li><code>{html.escape(Path(w['recording']).name)}</code>: "
+                        f"{html.escape(w['warning'])}</li>" for w in warnings) or \
+        "<li>none</li>"
     ev_html = "".join(f"<li><code>{html.escape(Path(e['recording']).name)}</code> "
                       f"t = {e['t_s']:.4f} s <b>{html.escape(e['kind'])}</b>: "
                       f"{html.escape(e['message'])}</li>" for e in events) or "<li>none</li>"
@@ -501,6 +513,7 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 <table class="cases"><tr><th>case</th><th>knocks run / planned</th><th>verdict</th>
 <th>cause</th></tr>{case_rows}</table>
 <h2>Problems</h2><ul class="problems">{prob_html}</ul>
+<h2>Warnings (not part of the verdict)</h2><ul class="warnings">{warn_html}</ul>
 <h2>Faults and interlock events</h2><ul class="events">{ev_html}</ul>
 <h2>Tolerances of the plan</h2>{_tolerance_table(tol)}
 <h2>Twin and calibration</h2><ul>

@@ -76,6 +76,10 @@ def run_report(args: argparse.Namespace) -> int:
           f"{len(s['problems'])} problems)")
     for p in s["problems"]:
         print(f"  problem: {Path(p['recording']).name}: {p['problem']}")
+    for w in s["warnings"][:5]:
+        print(f"  warning: {Path(w['recording']).name}: {w['warning']}")
+    if len(s["warnings"]) > 5:
+        print(f"  warning: ... and {len(s['warnings']) - 5} more (summary.json: warnings)")
     from analysis.report import source_line
 
     for src in s["data"][:3]:

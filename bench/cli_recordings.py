@@ -86,6 +86,13 @@ def run_info(args: argparse.Namespace) -> int:
                           "bytes, its SHA-256 checked)" if dbc is not None else
                           "CAN database: not kept in the recording (made before prvbench "
                           "kept it): its signals have no units here")
+        from analysis.can_path import can_path_line, can_path_of, can_path_warning
+
+        path_counts = can_path_of(rec.metadata)
+        if path_counts:
+            console.print(f"CAN path while recording: {can_path_line(path_counts)}")
+            if warn := can_path_warning(path_counts):
+                console.print(f"warning: {warn}")
         for name, md in rec.metadata.items():
             keys = ", ".join(f"{k}={v}" if isinstance(v, str | int | float) and
                              len(str(v)) < 40 else k for k, v in md.items())

@@ -34,7 +34,7 @@ from drivers.daq import Chunk, DAQBackend, open_daq
 from drivers.errors import DaqOverflowError
 from drivers.health import knock_response
 from recordings import Recorder, RecordingError
-from recordings.schemas import CAN_METADATA, DBC_MEDIA_TYPE
+from recordings.schemas import CAN_METADATA, CAN_PATH_METADATA, DBC_MEDIA_TYPE
 from sim import Parameters, load_parameters
 
 KNOCK_LINE = "knock_line_v"
@@ -138,6 +138,7 @@ class CaseRun:
         self.use_gateway = gateway and rig.can is not None
         self.daq: DAQBackend | None = None
         self.gw: CanGateway | None = None
+        self._can_before: dict[str, int] | None = None   # gateway counters at recording open
         self._can_names: tuple[str, ...] | None = None
         self.rec: Recorder | None = None
         self.twin: LiveTwin | None = None
@@ -513,6 +514,7 @@ class CaseRun:
             "dbc_sha256": hashlib.sha256(self.gw.dbc_bytes).hexdigest(),
             "interface": cfg.interface, "channel": str(cfg.channel), "bitrate": cfg.bitrate,
             "map": dict(cfg.map), "heartbeat_timeout_s": cfg.heartbeat_timeout_s})
+        self._can_before = self.gw.counters.as_dict()
 
     def _burst_event(self, phase: str, w) -> None:
         """A noise burst's start or end as the event the analysis reads
@@ -537,6 +539,8 @@ class CaseRun:
                 "can_t_s": "host arrival time mapped onto the sample clock",
                 "can_interface_timestamp": "the CAN interface's own timestamp, as given",
                 **self.clock_map.as_dict()})
+            if self.gw is not None and self._can_before is not None:
+                self.rec.metadata(CAN_PATH_METADATA, self.gw.counters.since(self._can_before))
             self.rec.metadata("prvbench.end", {
                 "status": status, "cause": cause, "ended_s": self._now(),
                 "trip": None if self.trip is None else _finite(asdict(self.trip))})

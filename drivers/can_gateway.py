@@ -41,6 +41,8 @@ SEND_ATTEMPTS = 3
 CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x004, 0x040, 0x100
 CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_TX_PASSIVE = 0x10, 0x20
 CAN_ERR_CRTL_RX_WARNING, CAN_ERR_CRTL_TX_WARNING = 0x04, 0x08
+CAN_ERR_CRTL_RX_OVERFLOW = 0x01     # the controller's receive buffer overran: frames lost
+ALIVE_MODULO = 16                   # the DBC's 4-bit alive counters
 BUS_STATES = ("active", "error_passive", "bus_off")
 
 
@@ -66,6 +68,9 @@ class CanCounters:
     wrong_dlc: int = 0
     decode_errors: int = 0
     counter_gaps: int = 0
+    # frames the alive counters say never arrived (a lower bound: a gap of 16 or more of
+    # one message's frames reads as fewer)
+    frames_lost: int = 0
     stale_frames: int = 0       # alive counter not advanced: a repeat, no sign of life
     heartbeat_timeouts: int = 0
     receive_errors: int = 0
@@ -74,12 +79,20 @@ class CanCounters:
     error_frames: int = 0
     bus_off_events: int = 0
     error_passive_events: int = 0
+    rx_overflows: int = 0       # error frames: the receive buffer overran (frames lost)
     sent: int = 0
     send_failures: int = 0
     consecutive_send_failures: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+    def since(self, before: dict[str, int]) -> dict[str, int]:
+        """What was counted after ``before`` (an earlier :meth:`as_dict`); the running
+        ``consecutive_*`` counts as they are now."""
+        now = self.as_dict()
+        return {k: v if k.startswith("consecutive_") else v - before.get(k, 0)
+                for k, v in now.items()}
 
 
 @dataclass
@@ -111,7 +124,8 @@ class CanHealth:
 
 
 def classify_error_frame(msg: can.Message) -> str:
-    """'bus_off', 'error_passive', 'error_warning' or 'other' (SocketCAN encoding)."""
+    """'bus_off', 'error_passive', 'rx_overflow', 'error_warning' or 'other' (SocketCAN
+    encoding)."""
     cls = msg.arbitration_id
     d = bytes(msg.data)
     if cls & CAN_ERR_BUSOFF:
@@ -119,6 +133,8 @@ def classify_error_frame(msg: can.Message) -> str:
     if cls & CAN_ERR_CRTL and len(d) > 1:
         if d[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
             return "error_passive"
+        if d[1] & CAN_ERR_CRTL_RX_OVERFLOW:
+            return "rx_overflow"
         if d[1] & (CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING):
             return "error_warning"
     return "other"
@@ -282,6 +298,8 @@ class CanGateway:
             c.error_passive_events += 1
             if self.state.bus_state != "bus_off":
                 self.state.bus_state = "error_passive"
+        elif kind == "rx_overflow":
+            c.rx_overflows += 1
         elif msg.arbitration_id & CAN_ERR_RESTARTED:
             self.state.bus_state = "active"
 
@@ -298,8 +316,9 @@ class CanGateway:
                 if name == HEARTBEAT:
                     st.stale_heartbeats += 1
                 return
-            if prev is not None and (cnt - prev) % 16 != 1:
+            if prev is not None and (cnt - prev) % ALIVE_MODULO != 1:
                 self.counters.counter_gaps += 1
+                self.counters.frames_lost += (cnt - prev - 1) % ALIVE_MODULO
             self._alive[fid] = cnt
         if name == HEARTBEAT:
             st.stale_heartbeats = 0

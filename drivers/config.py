@@ -382,9 +382,15 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         check_rig(origin, product(daq.product, origin), daq.rate_hz, chans)
     names = [c.name for c in chans]
     for i, fault in enumerate(f.sim.faults):
-        if FAULT_KINDS[fault.kind].on_channel and fault.channel not in names:
+        kind = FAULT_KINDS[fault.kind]
+        if kind.on_channel and fault.channel not in names:
             raise ConfigError(f"{origin}: sim.faults[{i}].channel: {fault.kind} needs one of "
                               f"the channels ({', '.join(names)}), got {fault.channel!r}")
+        if kind.magnitude is not None and not \
+                kind.magnitude[0] <= fault.magnitude <= kind.magnitude[1]:
+            raise ConfigError(f"{origin}: sim.faults[{i}].magnitude: {fault.kind} takes "
+                              f"{kind.magnitude[0]:g} .. {kind.magnitude[1]:g} (0: "
+                              f"{kind.default_magnitude:g}), got {fault.magnitude:g}")
     if f.sim.perturbed or f.sim.true_parameters:
         from sim.parameters import SCHEMA
 

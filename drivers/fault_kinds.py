@@ -14,6 +14,9 @@ class FaultKind:
     on_channel: bool
     acts_on: str          # transducer | daq | gateway | adapter | actuator
     seen_as: str
+    # the range ``magnitude`` must lie in, and what 0 (not given) stands for; None: any
+    magnitude: tuple[float, float] | None = None
+    default_magnitude: float = 0.0
 
 
 FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
@@ -56,6 +59,14 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "can_error_passive trip"),
     FaultKind("can_adapter_bus_off", False, "adapter",
               "a bus-off error frame, adapter state ERROR, sends fail: can_bus_off trip"),
+    FaultKind("can_rx_overrun", False, "adapter",
+              "the adapter's receive buffer overruns (the host takes frames too late, a "
+              "busy USB adapter): frames lost in bursts, the fraction ``magnitude`` of them "
+              "(0 < m <= 1), each burst reported as an error frame (controller problem: RX "
+              "buffer overflow); counted (frames lost from the alive counters, overflows) "
+              "in each recording (metadata prvbench.can_path) and warned in the report; a "
+              "heartbeat lost for can.heartbeat_timeout_s trips heartbeat_lost as any "
+              "silence does", magnitude=(0.0, 1.0), default_magnitude=0.3),
     FaultKind("can_tx_full", False, "adapter",
               "sends fail with 'Transmit buffer full': retried, counted, can_send trip after "
               "can.max_send_failures in a row"),
@@ -67,4 +78,9 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "failure"),
 )}
 
-__all__ = ["FAULT_KINDS", "FaultKind"]
+def magnitude_of(fault) -> float:
+    """A fault's magnitude, or its kind's default when the config gives none (0)."""
+    return fault.magnitude or FAULT_KINDS[fault.kind].default_magnitude
+
+
+__all__ = ["FAULT_KINDS", "FaultKind", "magnitude_of"]

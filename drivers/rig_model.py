@@ -150,6 +150,7 @@ class RigModel:
         k = next(_INSTANCES) if config.sim.noise_run is None else config.sim.noise_run
         self._rng = np.random.default_rng([config.sim.seed, 1000, case_key, k])
         self._knock_rng = np.random.default_rng([config.sim.seed, 2000, case_key, k])
+        self.draw_key = (config.sim.seed, case_key, k)   # for other parts' own streams
         first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
         self.op_point = {k: float(v[0]) for k, v in first.items()}
         self.op_point["q2_lpm"] = self.derived.q20 * 6e4

@@ -71,6 +71,7 @@ class SimRigBackend(DAQBackend):
         # the DAQ's crystal is off from the host's clock by a few tens of ppm
         self._clock_hz = self.rate_hz * (1.0 + config.sim.daq_clock_drift_ppm * 1e-6)
         self.gateway = None
+        self._adapter = None       # the bench's CAN adapter, once can_bus() made it
         self.configure_case(case, params)
 
     # -- optional hooks of DAQBackend ------------------------------------------------
@@ -117,8 +118,9 @@ class SimRigBackend(DAQBackend):
             return None
         from drivers.sim_adapter import SimAdapterBus
 
-        return SimAdapterBus(self.config.can, lambda kind: self.model.fault_active(
-            kind, self._produced / self.rate_hz))
+        self._adapter = SimAdapterBus(self.config.can, lambda kind: self.model.fault_active(
+            kind, self._produced / self.rate_hz), seed=self.model.draw_key)
+        return self._adapter
 
     def sync(self, frames_received: Callable[[], int], timeout_s: float = 1.0) -> None:
         """At full speed, wait until the bench's reader has taken every frame the
@@ -127,7 +129,11 @@ class SimRigBackend(DAQBackend):
         if self.gateway is None or self.speed != "max":
             return
         deadline = time.monotonic() + timeout_s
-        while frames_received() < self.gateway.sent and time.monotonic() < deadline:
+        adapter = self._adapter     # frames its overruns lost never arrive
+
+        def lost() -> int:
+            return 0 if adapter is None else adapter.dropped - adapter.reported
+        while frames_received() + lost() < self.gateway.sent and time.monotonic() < deadline:
             time.sleep(0.0002)
 
     wait_for_reader = sync      # the name the driver tests use

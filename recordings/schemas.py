@@ -34,6 +34,9 @@ TOPIC_LOOP_STATS = "/loop/stats"
 DBC_MEDIA_TYPE = "text/x-dbc"
 DBC_ENCODING = "cp1252"       # how a DBC's bytes are text (cantools' default for DBC)
 CAN_METADATA = "prvbench.can"
+# how the bench's CAN path fared while a recording was open: the gateway reader's
+# counters over it (frames, frames lost by the alive counters, undecodable, error frames)
+CAN_PATH_METADATA = "prvbench.can_path"
 SAMPLE_SOURCES = ("daq", "twin", "residual")  # topic prefix of sample blocks
 
 # SampleBlock field numbers (wire format written by recordings.encoding).

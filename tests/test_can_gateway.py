@@ -150,7 +150,23 @@ def test_alive_counter_gaps_and_heartbeat_timeout():
         gw.handle(can.Message(arbitration_id=0x180, data=msg.encode(
             {"p1": 80, "p2V": 20, "p3": 0, "AliveCounter": i % 16}), timestamp=i * 1e-3,
             is_extended_id=False))
-    assert gw.counters.counter_gaps == 1
+    assert gw.counters.counter_gaps == 1 and gw.counters.frames_lost == 2
+    before = gw.counters.as_dict()
+    for i in (6 + 15, 6 + 16):     # 7 .. 20 lost (14): the counter wrapped round to 5
+        gw.handle(can.Message(arbitration_id=0x180, data=msg.encode(
+            {"p1": 80, "p2V": 20, "p3": 0, "AliveCounter": i % 16}), timestamp=i * 1e-3,
+            is_extended_id=False))
+    since = gw.counters.since(before)
+    assert (since["frames"], since["counter_gaps"], since["frames_lost"]) == (2, 1, 14)
+    # an overrun as SocketCAN reports it: controller problem, RX buffer overflow
+    from drivers.can_gateway import CAN_ERR_CRTL, CAN_ERR_CRTL_RX_OVERFLOW, classify_error_frame
+
+    err = can.Message(arbitration_id=CAN_ERR_CRTL, is_error_frame=True,
+                      data=bytes([0, CAN_ERR_CRTL_RX_OVERFLOW, 0, 0, 0, 0, 0, 0]))
+    assert classify_error_frame(err) == "rx_overflow"
+    gw.handle(err)
+    assert gw.counters.rx_overflows == 1 and gw.counters.error_frames == 1
+    assert gw.state.bus_state == "active"       # an overrun is no bus state
     hb = gw.db.get_message_by_name("GW_Heartbeat")
     now[0] = 1.0
     gw.handle(can.Message(arbitration_id=0x80, data=hb.encode(
