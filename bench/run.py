@@ -263,6 +263,12 @@ def _judge(plan: Plan, result: RunResult) -> list:
     for a in knocks:     # a recording that cannot be read is still the knock it recorded
         if not a.case_id and (o := ran.get(a.path)) is not None:
             a.case_id, a.repetition, a.run_uid = o.case_id, o.repetition, result.run_uid
+    from analysis.can_path import can_path_warning, summed
+
+    troubled = [a.can_path for a in knocks if can_path_warning(a.can_path)]
+    if troubled:     # not the verdict's business, but the technician's
+        result.warnings.append(f"{can_path_warning(summed(troubled))} (in {len(troubled)} "
+                               f"of {len(knocks)} recordings; the report lists each)")
     result.verdict, result.cases = judge(knocks, {c.id: c.repetitions for c in plan.cases},
                                          run_end(result.end_status, result.message),
                                          result.refused)

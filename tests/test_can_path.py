@@ -31,6 +31,9 @@ def lossy(tmp_path_factory) -> Path:
                                                    magnitude=0.05)]), out, rrd=False,
             catalogue=False)
     assert r.verdict.verdict is Verdict.PASS, r.verdict.line()   # the DAQ is untouched
+    # the technician hears of it at the run's end (and run.json keeps it)
+    assert any(w.startswith("CAN path: ") and "(in 2 of 2 recordings; the report lists "
+               "each)" in w for w in r.warnings), r.warnings
     return out
 
 
@@ -83,6 +86,7 @@ def test_a_clean_path_is_counted_and_warns_nothing(tmp_path):
         c = {k: int(v) for k, v in rec.metadata[CAN_PATH_METADATA].items()}
     assert c["frames"] > 1000 and c["frames_lost"] == c["rx_overflows"] == 0
     assert c["decoded"] == c["frames"] and c["sent"] > 0
+    assert not any("CAN path" in w for w in r.warnings)
     s = json.loads((tmp_path / "clean" / "report" / "summary.json").read_text())
     assert s["warnings"] == [] and s["recordings"][0]["can_path"]["frames"] == c["frames"]
 
