@@ -45,6 +45,48 @@ def stated_cycle_s(msg) -> float | None:
     return ms / 1e3 if ms and ms > 0 else None
 
 
+# The share of a bus the DBC's cyclic frames may take before the lowest-priority ones
+# are delayed past their cycle (a common CAN design limit; assumed, not a standard's).
+BUS_LOAD_WARN = 0.8
+
+
+def frame_bits(length: int, extended: bool = False) -> int:
+    """Bits a classic CAN data frame of ``length`` bytes takes on the bus at worst:
+    SOF, arbitration, control, data, CRC, ACK, EOF and the 3-bit intermission, plus the
+    most stuff bits its stuffed part can need (Davis et al., Real-Time Systems 35, 2007:
+    frame 8n + 47 bits standard, 8n + 67 extended; stuffed 34 + 8n or 54 + 8n bits,
+    one stuff bit per 4 at worst)."""
+    fixed, stuffed = (67, 54) if extended else (47, 34)
+    return 8 * length + fixed + (stuffed + 8 * length - 1) // 4
+
+
+def bus_load(db, bitrate: int) -> tuple[float, list[tuple[str, float]]]:
+    """(share of ``bitrate`` the DBC's cyclic messages take at worst, [(message, bits per
+    second)] largest first). A message over 8 bytes (CAN FD) is counted as classic bits
+    at the nominal rate: an upper bound."""
+    per = []
+    for m in db.messages:
+        cycle = stated_cycle_s(m)
+        if cycle is not None:
+            per.append((m.name, frame_bits(m.length, bool(m.is_extended_frame)) / cycle))
+    per.sort(key=lambda x: -x[1])
+    return sum(b for _, b in per) / bitrate, per
+
+
+def check_bus_load(db, bitrate: int, origin: str) -> float:
+    """The share the cyclic messages take; a DBC whose frames cannot all fit the bus at
+    ``bitrate`` is refused: its lowest-priority messages would never go out on time (the
+    bench's own commands among them)."""
+    load, per = bus_load(db, bitrate)
+    if load > 1.0:
+        top = ", ".join(f"{n} {b / 1e3:.0f} kbit/s" for n, b in per[:3])
+        raise ConfigError(f"{origin}: can.bitrate: the DBC's cyclic messages need "
+                          f"{load * bitrate / 1e3:.0f} kbit/s at worst ({100 * load:.0f} % of "
+                          f"{bitrate / 1e3:g} kbit/s: {top}); the bus cannot carry them, so "
+                          "the gateway's frames would arrive late or not at all")
+    return load
+
+
 def cycle_time_s(msg, dbc: Path | str = "the DBC") -> float:
     """A cyclic message's period (s): one the DBC must state."""
     cycle = stated_cycle_s(msg)

@@ -331,13 +331,20 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
             raise ConfigError(f"{origin}: can.map.{k}: expected 'Message.Signal', got {v!r}")
     # every mapped signal in the DBC, checked at load: before, a misspelt one passed
     # `plan check` and stopped the run at its first case, the pump already asked for
-    from drivers.can_codec import check_heartbeat_timeout, check_map, cycle_time_s, load_dbc
+    from drivers.can_codec import (
+        check_bus_load,
+        check_heartbeat_timeout,
+        check_map,
+        cycle_time_s,
+        load_dbc,
+    )
     from drivers.errors import CanGatewayError
 
     try:
         db = load_dbc(dbc)
         check_map(db, can.map, origin)
         check_heartbeat_timeout(db, can.heartbeat_timeout_s, origin)
+        check_bus_load(db, can.bitrate, origin)
         for name in cyclic:
             cycle_time_s(db.get_message_by_name(name), dbc.name)
     except KeyError as e:

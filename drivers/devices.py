@@ -82,6 +82,8 @@ def check_can(config: RigConfig) -> list[DeviceCheck]:
                                                  "channels matches"))
     except Exception as e:
         out.append(DeviceCheck("can: dbc", False, str(e)))
+    else:
+        out.append(bus_load_check(db, config.can.bitrate))
     try:
         bus = open_bus(config.can)
         bus.shutdown()
@@ -90,6 +92,23 @@ def check_can(config: RigConfig) -> list[DeviceCheck]:
     except Exception as e:
         out.append(DeviceCheck(f"can: {config.can.interface}", False, str(e)))
     return out
+
+
+def bus_load_check(db, bitrate: int) -> DeviceCheck:
+    """How much of the bus the DBC's cyclic frames take at worst: past BUS_LOAD_WARN the
+    lowest-priority frames are delayed past their cycle (a warning), past the bus it
+    cannot work (refused at load already)."""
+    from drivers.can_codec import BUS_LOAD_WARN, bus_load
+
+    load, per = bus_load(db, bitrate)
+    top = ", ".join(f"{n} {b / 1e3:.1f}" for n, b in per[:3])
+    detail = (f"the DBC's cyclic frames take {100 * load:.1f} % of {bitrate / 1e3:g} kbit/s "
+              f"at worst (bit stuffing counted; kbit/s: {top})")
+    if load > BUS_LOAD_WARN:
+        return DeviceCheck("can: bus load", load <= 1.0, detail + f": above "
+                           f"{100 * BUS_LOAD_WARN:.0f} %, the lowest-priority frames "
+                           "(commands, acks) wait behind the cyclic ones")
+    return DeviceCheck("can: bus load", True, detail, info=True)
 
 
 def check_calibrations(config: RigConfig, on: dt.date | None = None) -> DeviceCheck:

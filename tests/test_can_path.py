@@ -15,7 +15,7 @@ import recordings
 from analysis.report import write_report
 from analysis.verdict import Verdict
 from bench.run import run
-from drivers.config import ConfigError, FaultConfig, load_rig_config
+from drivers.config import FaultConfig
 from recordings.schemas import CAN_PATH_METADATA
 from tests.cli_helpers import cli_in_process
 from tests.plan_helpers import first_case
@@ -98,13 +98,3 @@ def test_an_overrun_the_heartbeat_cannot_outlive_trips(tmp_path):
     assert r.exit_code == 3 and r.verdict.verdict is Verdict.INCOMPLETE
     assert "heartbeat_lost" in r.verdict.cause, r.verdict.cause
 
-
-def test_a_loss_fraction_outside_0_to_1_is_refused_by_name(tmp_path):
-    src = Path(load_rig_config("sim").origin)
-    text = src.read_text().replace(
-        "faults = []", 'faults = [{ kind = "can_rx_overrun", start_s = 0.0, magnitude = 1.5 }]')
-    (tmp_path / "fig2_gateway.dbc").write_bytes((src.parent / "fig2_gateway.dbc").read_bytes())
-    (tmp_path / "rig.toml").write_text(text)
-    with pytest.raises(ConfigError, match=r"rig.toml: sim.faults\[0\].magnitude: "
-                                          r"can_rx_overrun takes 0 .. 1 \(0: 0.3\), got 1.5"):
-        load_rig_config(str(tmp_path / "rig.toml"))

@@ -80,6 +80,13 @@ def shipped() -> dict:
      "sim.faults[0].kind: must be one of open_wire"),
     (lambda d: d["sim"].update(faults=[{"kind": "stuck", "start_s": 1, "channel": "nope"}]),
      "sim.faults[0].channel: stuck needs one of the channels"),
+    # a bus too slow for the DBC's cyclic frames (a gateway set to 125 kbit/s)
+    (lambda d: d["can"].update(bitrate=125000),
+     "can.bitrate: the DBC's cyclic messages need 233 kbit/s at worst (186 % of 125 "
+     "kbit/s: GW_Pressures 125 kbit/s, GW_Displacements 105 kbit/s, GW_Aux 1 kbit/s)"),
+    (lambda d: d["sim"].update(faults=[{"kind": "can_rx_overrun", "start_s": 0,
+                                        "magnitude": 1.5}]),
+     "sim.faults[0].magnitude: can_rx_overrun takes 0 .. 1 (0: 0.3), got 1.5"),
     (lambda d: d["sim"].update(speed="warp"),
      "sim.speed: must be one of realtime, max, got 'warp'"),
     (lambda d: d["daq"]["channels"][1]["transducer"].update(gain_u95=float("nan")),
@@ -183,3 +190,21 @@ def test_a_heartbeat_timeout_shorter_than_two_heartbeats_is_refused_at_load(tmp_
     (tmp_path / "ok.toml").write_text(ok.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
                                       + str(load_rig_config("sim").can.dbc) + '"'))
     assert load_rig_config(tmp_path / "ok.toml").can.heartbeat_timeout_s == 0.2
+
+
+def test_worst_case_frame_lengths_and_the_bus_load_a_device_check_shows():
+    """Bits of a classic frame at worst (Davis et al. 2007: 135 for 8 bytes standard,
+    160 extended, 55 for none) and the shipped DBC's load: 46.5 % of 500 kbit/s (info),
+    93 % of 250 kbit/s (a warning: commands wait behind the cyclic frames)."""
+    from drivers.can_codec import frame_bits, load_dbc
+    from drivers.devices import bus_load_check
+
+    assert (frame_bits(8), frame_bits(8, extended=True), frame_bits(0)) == (135, 160, 55)
+    db = load_dbc(load_rig_config("sim").can.dbc)
+    ok = bus_load_check(db, 500_000)
+    assert ok.ok and ok.info and ok.detail.startswith(
+        "the DBC's cyclic frames take 46.5 % of 500 kbit/s at worst")
+    busy = bus_load_check(db, 250_000)
+    assert busy.ok and not busy.info and "93.0 % of 250 kbit/s" in busy.detail and \
+        "above 80 %" in busy.detail
+    assert not bus_load_check(db, 125_000).ok
