@@ -27,9 +27,10 @@ DATA_IDS = (0x180, 0x181)       # GW_Pressures, GW_Displacements: 1 kHz each (th
 @pytest.fixture(scope="module")
 def lossy(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("lossy")
+    # the draws pinned: a 5 % loss can, rarely, take three heartbeats in a row (a trip)
     r = run(first_case(2), rig_config([FaultConfig("can_rx_overrun", start_s=0.0,
-                                                   magnitude=0.05)]), out, rrd=False,
-            catalogue=False)
+                                                   magnitude=0.05)], noise_run=0), out,
+            rrd=False, catalogue=False)
     assert r.verdict.verdict is Verdict.PASS, r.verdict.line()   # the DAQ is untouched
     # the technician hears of it at the run's end (and run.json keeps it)
     assert any(w.startswith("CAN path: ") and "(in 2 of 2 recordings; the report lists "
