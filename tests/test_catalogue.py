@@ -242,6 +242,13 @@ def test_an_unreadable_recording_is_its_knock_under_its_runs_valve_and_said(tmp_
             assert (added, skipped, [Path(b[0]).name for b in bad]) == (1, 0, [first.name])
             assert [v["serial"] for v in cat.valves()] == serials
             assert cat.knocks("R900-7") == []
+    # an unreadable file the record does not list is not taken for its run's knock
+    (only / "run.json").write_text(json.dumps(record))
+    (only / first.name).rename(only / "stray.mcap")
+    with Catalogue(f"sqlite:///{tmp_path / 'c4'}.sqlite") as cat:
+        assert cat.ingest([only]).unreadable[0][0].endswith("stray.mcap")
+        assert cat.valves() == [] and [r["run_uid"] for r in cat.runs()] != [
+            record["run_uid"]]
 
 
 def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):

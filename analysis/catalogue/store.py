@@ -322,7 +322,10 @@ class Catalogue:
             # the readable first: a run's row and its valve come from a recording that
             # says what made it, never from a file that cannot be read
             for path, digest, md, tw, start, why in sorted(todo, key=lambda t: t[5] is not None):
-                info = _run_info(md, record, path)
+                # an unreadable file the record does not list is not known to be its run's
+                # (a folder may hold several runs): a run of its own folder, no valve
+                mine = why is None or not listed or resolved(path) in listed
+                info = _run_info(md, record if mine else None, path)
                 if info.run_uid not in runs_by_uid:
                     runs_by_uid[info.run_uid] = self._ingested_run(info, tw)
                 run_id = runs_by_uid[info.run_uid]
