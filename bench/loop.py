@@ -552,6 +552,7 @@ class CaseRun:
             pass
         finally:
             self.rec = None
+            self._can_before = None
 
     def _repetition(self, rep: int) -> None:
         w = self.plan.windows
