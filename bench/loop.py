@@ -41,6 +41,8 @@ KNOCK_LINE = "knock_line_v"
 KNOCK_THRESHOLD_V = 2.5
 KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5
+# at most one "can_path" event this often: the counts lost or garbled since the last
+CAN_PATH_EVENT_EVERY_S = 0.5
 # a question asked while the rig is armed (--force) is declined when nobody answers
 LIVE_ANSWER_TIMEOUT_S = 120.0
 
@@ -139,6 +141,8 @@ class CaseRun:
         self.daq: DAQBackend | None = None
         self.gw: CanGateway | None = None
         self._can_before: dict[str, int] | None = None   # gateway counters at recording open
+        self._can_seen: dict[str, int] = {}     # counters at the last can_path event
+        self._can_event_t = -math.inf
         self._can_names: tuple[str, ...] | None = None
         self.rec: Recorder | None = None
         self.twin: LiveTwin | None = None
@@ -188,6 +192,7 @@ class CaseRun:
             with self.daq:
                 if self.gw is not None:
                     self.gw.start()
+                    self._can_seen = self.gw.counters.as_dict()
                 self.buf = Chunk.allocate(self.rig)
                 self._bring_up()
                 for rep in range(1, self.pcase.repetitions + 1):
@@ -278,6 +283,7 @@ class CaseRun:
             self.stats.twin_lag_max_s = max(self.stats.twin_lag_max_s, self.twin.lag_s)
         if self.gw is not None:
             self.gw.service()
+            self._watch_can_path(float(c.t_s[-1]) if c.n else 0.0)
         if self.live is not None:
             self.live.chunk(c)
             if self.gw is not None:
@@ -293,6 +299,23 @@ class CaseRun:
         if self.status is not None:
             self.status(self, c)
         return c
+
+    def _watch_can_path(self, t_s: float) -> None:
+        """Frames the CAN path lost or garbled, as an event (recording, live view, replay
+        timeline) at most every CAN_PATH_EVENT_EVERY_S: where on the run it happened."""
+        if t_s - self._can_event_t < CAN_PATH_EVENT_EVERY_S:
+            return
+        from analysis.can_path import TROUBLE
+
+        now = self.gw.counters.as_dict()
+        more = {k: now[k] - self._can_seen.get(k, 0) for k in TROUBLE
+                if now.get(k, 0) > self._can_seen.get(k, 0)}
+        if not more:
+            return
+        self._event("can_path", "CAN path: " + ", ".join(
+            f"{n:,} {TROUBLE[k]}" for k, n in more.items()) + " since the last report",
+            **more)
+        self._can_seen, self._can_event_t = now, t_s
 
     def _can_shown(self, c: Chunk) -> tuple[str, ...]:
         """The DAQ signals the gateway also sends, in the chunk's order (once)."""

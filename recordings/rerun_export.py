@@ -29,7 +29,7 @@ from recordings.reader import Channel, Event, Recording
 
 TIMELINE, KNOCK_TIMELINE = style.TIMELINE, style.KNOCK_TIMELINE
 WARN_KINDS = frozenset({"interlock_trip", "abort", "fault", "fault_injected", "warning",
-                        "sensor_fault", "overflow"})
+                        "sensor_fault", "overflow", "can_path"})
 
 
 def knock_time_s(recording: Recording) -> float | None:

@@ -5,6 +5,7 @@ heartbeat cannot outlive trips it; a clean path shows its counts and warns nothi
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -99,3 +100,24 @@ def test_an_overrun_the_heartbeat_cannot_outlive_trips(tmp_path):
     assert r.exit_code == 3 and r.verdict.verdict is Verdict.INCOMPLETE
     assert "heartbeat_lost" in r.verdict.cause, r.verdict.cause
 
+
+
+def test_where_frames_were_lost_is_on_the_replay_timeline(lossy, tmp_path):
+    """Each recording's can_path events (at most one per 0.5 s) add up to no more than
+    its metadata's count, and `prvbench replay` puts them on the timeline as warnings."""
+    from tests.rrd_helpers import recordings_of
+
+    f = lossy / "fig4_V105_q10_r1.mcap"
+    with recordings.open(f) as rec:
+        ev = [e for e in rec.events if e.kind == "can_path"]
+        total = int(rec.metadata[CAN_PATH_METADATA]["frames_lost"])
+    assert ev and all(e.message.startswith("CAN path: ") for e in ev)
+    assert all(b.t_s - a.t_s >= 0.5 - 1e-9 for a, b in itertools.pairwise(ev))
+    assert 0 < sum(int(e.data.get("frames_lost", 0)) for e in ev) <= total + 3 * 15
+    out = tmp_path / "r.rrd"
+    assert cli_in_process("replay", str(f), "-o", str(out)).returncode == 0
+    [back] = recordings_of(out)
+    texts = [str(t) for t in back.column("/events", "TextLog:text")]
+    levels = [str(x) for x in back.column("/events", "TextLog:level")]
+    shown = [lv for t, lv in zip(texts, levels, strict=True) if "can_path: CAN path: " in t]
+    assert len(shown) == len(ev) and set(shown) == {"WARN"}, shown
