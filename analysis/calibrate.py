@@ -97,6 +97,8 @@ class Target:
     delay0: float
     rate_hz: float
     transducers: dict[str, Transducer] = field(default_factory=dict)
+    # each signal's samples were taken this much after ``t`` (a multiplexed ADC's scan)
+    offsets_s: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -198,30 +200,38 @@ def _target(rec, path: str) -> Target:
         # Every D-th sample on the DAQ's clock: interpolating between samples would
         # smooth the measurement and bias damping-like parameters.
         stride = max(1, round(ch.rate_hz / GRID_HZ))
-        tr = ch.t_s - tk
+        tr = ch.index / ch.rate_hz - tk     # the sample clock's ticks (offsets below)
         sel = np.flatnonzero((tr >= WINDOW[0]) & (tr <= WINDOW[1]))[::stride]
         t = tr[sel] if t is None else t
         meas[name] = np.asarray(ch.values[sel], dtype=float)
         rate = ch.rate_hz / stride
+    offsets = {name: chans[name].offset_s for name in SIGNALS if chans[name].offset_s}
     pre = t < 0
     c = Case(volume_cm3=case.get("volume_cm3"), q20_lpm=case.get("q20_lpm"),
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
-                  rate, _transducers(md, str(path)))
+                  rate, _transducers(md, str(path)), offsets)
 
 
 def simulate_target(params: Parameters, tg: Target, delay_s: float,
                     case: Case | None = None) -> dict[str, np.ndarray]:
-    """The twin's true signals on the target's samples (no transducer applied)."""
+    """The twin's true signals on the target's samples (no transducer applied): each
+    signal at the moment its samples were taken (``tg.offsets_s`` after the sample
+    clock's tick; linear between the twin's samples, one simulated past the last)."""
     _, ss, p, u = prepare(case or tg.case, params)
     s = FastSolver(p, ss.y, u, float(tg.t[0]), tg.rate_hz, **PRECISE)
     s.knock(max(delay_s, float(tg.t[0]) + 1e-6))
-    out = s.advance(len(tg.t) - 1)
+    n = len(tg.t)
+    out = s.advance(n if tg.offsets_s else n - 1)
     y = np.vstack([ss.y[None, :], out.y])
     aux = np.vstack([out.aux[:1], out.aux])
     sig = signals_from(y, aux, p)
-    return {k: sig[k] for k in SIGNALS}
+    if not tg.offsets_s:
+        return {k: sig[k] for k in SIGNALS}
+    grid = np.arange(n + 1, dtype=float)
+    return {k: sig[k][:n] if not tg.offsets_s.get(k) else
+            np.interp(grid[:n] + tg.offsets_s[k] * tg.rate_hz, grid, sig[k]) for k in SIGNALS}
 
 
 def through_transducer(x: np.ndarray, tr: Transducer, rate_hz: float, gain: float = 0.0,

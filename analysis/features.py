@@ -47,8 +47,10 @@ def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float = FILTER_HZ,
 def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
                    x_mm: np.ndarray | None, *, rate_hz: float, l0_mm: float = 0.1,
                    p20_bar: float | None = None, settle_band: float = 0.05,
-                   filtered: bool = True) -> dict[str, float]:
-    """Features of one knock; ``t_s`` is 0 at the knock. NaN where a feature is absent."""
+                   filtered: bool = True, x_after_s: float = 0.0) -> dict[str, float]:
+    """Features of one knock; ``t_s`` is 0 at the knock (p2V's sample times). NaN where a
+    feature is absent. ``x_after_s``: how much later than p2V's each x sample was taken
+    (a multiplexed ADC's scan), so x's times are its own."""
     f = (lambda y: lowpass(y, rate_hz)) if filtered else (lambda y: np.asarray(y, float))
     p2v = f(p2v_bar)
     p1 = f(p1_bar)
@@ -81,8 +83,9 @@ def knock_features(t_s: np.ndarray, p1_bar: np.ndarray, p2v_bar: np.ndarray,
     })
     if x_mm is not None:
         x = f(x_mm)
-        tp, xp = t_s[post], x[post]
-        start, end = relief_episode(t_s, x, l0_mm)     # the first relief episode
+        tx = t_s + x_after_s if x_after_s else t_s
+        tp, xp = tx[post], x[post]
+        start, end = relief_episode(tx, x, l0_mm)     # the first relief episode
         out.update({
             "t_x_zero_s": crossing_time(tp, xp, 0.0, rising=True),
             "t_relief_start_s": start, "t_relief_end_s": end,

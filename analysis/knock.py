@@ -424,6 +424,9 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             else None
         with np.errstate(invalid="ignore"):     # NaN samples: a problem above already
             a.features = knock_features(t, meas["p1_bar"].values, meas["p2v_bar"].values, x,
+                                        x_after_s=(meas["x_mm"].offset_s -
+                                                   meas["p2v_bar"].offset_s)
+                                        if x is not None else 0.0,
                                         rate_hz=rate, l0_mm=l0, p20_bar=p20,
                                         settle_band=settle_band)
         for s, ch in meas.items():

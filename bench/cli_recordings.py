@@ -86,6 +86,10 @@ def run_info(args: argparse.Namespace) -> int:
                           "bytes, its SHA-256 checked)" if dbc is not None else
                           "CAN database: not kept in the recording (made before prvbench "
                           "kept it): its signals have no units here")
+        if any(rec.sample_offsets_s.values()):
+            console.print("scan: each channel converted after the sample clock by " + ", ".join(
+                f"{k} {v * 1e6:.1f} us" for k, v in rec.sample_offsets_s.items()) + " (its "
+                "times include it)")
         from analysis.can_path import can_path_line, can_path_of, can_path_warning
 
         path_counts = can_path_of(rec.metadata)

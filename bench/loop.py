@@ -142,6 +142,7 @@ class CaseRun:
         self.gw: CanGateway | None = None
         self._can_before: dict[str, int] | None = None   # gateway counters at recording open
         self._can_seen: dict[str, int] = {}     # counters at the last can_path event
+        self._line_offset_s = 0.0      # the knock line's conversion after the sample clock
         self._can_event_t = -math.inf
         self._can_names: tuple[str, ...] | None = None
         self.rec: Recorder | None = None
@@ -194,6 +195,7 @@ class CaseRun:
                     self.gw.start()
                     self._can_seen = self.gw.counters.as_dict()
                 self.buf = Chunk.allocate(self.rig)
+                self._line_offset_s = self.daq.sample_offsets_s().get(KNOCK_LINE, 0.0)
                 self._bring_up()
                 for rep in range(1, self.pcase.repetitions + 1):
                     self._repetition(rep)
@@ -358,7 +360,8 @@ class CaseRun:
                                  f"sample {from_index}: another source drives it or the "
                                  "loop-back is miswired")
         frac = (b - KNOCK_THRESHOLD_V) / (b - a)
-        return float(c.t_s[i] - frac / self.daq.rate_hz)
+        # on the knock line's own conversion times (later in the scan than its index)
+        return float(c.t_s[i] - frac / self.daq.rate_hz) + self._line_offset_s
 
     def _detect_knock(self, c: Chunk) -> None:
         """The knock line's rising edge; the twin gets it before it is fed this chunk, so
@@ -512,6 +515,9 @@ class CaseRun:
                                        "terminal": ch.terminal}
                              for ch in self.rig.channels},
             "transducers": {ch.name: asdict(ch.transducer) for ch in self.rig.channels},
+            # each channel's conversion after the sample clock (a multiplexed ADC's scan)
+            "sample_offsets_s": self.daq.sample_offsets_s(),
+            "sample_offsets_source": self.daq.convert_interval_s()[1],
         })
         self.rec.metadata("prvbench.twin_parameters", {
             "origin": self.params.origin, "parameters": self.params.to_table()})

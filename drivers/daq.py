@@ -223,6 +223,26 @@ class DAQBackend(ABC):
         the configured interface."""
         return None
 
+    def convert_interval_s(self) -> tuple[float, str]:
+        """(time from one channel's conversion to the next within a scan, where that
+        figure comes from): the declared product's NI-DAQmx default
+        (drivers.products.convert_interval_s); 0 for an undeclared product."""
+        from drivers.products import PRODUCTS, convert_interval_s
+
+        prod = PRODUCTS.get(self.config.product or "")
+        if prod is None:
+            return 0.0, "no product declared: channels taken as simultaneous"
+        dt = convert_interval_s(prod, self.rate_hz, len(self.config.channels))
+        return dt, (f"{prod.name}: " + ("simultaneous sampling" if prod.simultaneous else
+                                        "NI-DAQmx's default convert clock (assumed)"))
+
+    def sample_offsets_s(self) -> dict[str, float]:
+        """How much later than its index says each channel's samples are taken: a
+        multiplexed ADC converts the scan list in order, channel k at k convert intervals
+        after the sample clock. A recording keeps these; its reader adds them to t_s."""
+        dt, _ = self.convert_interval_s()
+        return {c.name: k * dt for k, c in enumerate(self.config.channels)}
+
     def sync(self, frames_received) -> None:
         """Wait for consumers the backend outruns (the simulated rig at full speed)."""
         return None

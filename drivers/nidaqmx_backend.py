@@ -116,6 +116,23 @@ class NidaqmxBackend(DAQBackend):
             for t in tasks:
                 t.close()
 
+    def _read_conv_rate(self, task) -> float | None:
+        """The convert clock the task got (multiplexed devices), or None where the device
+        does not report one (a USB-600x, a simultaneous device)."""
+        try:
+            rate = float(task.timing.ai_conv_rate)
+        except Exception:      # not supported by this device or driver: the product's
+            return None
+        return rate if rate > 0 and rate == rate else None
+
+    def convert_interval_s(self) -> tuple[float, str]:
+        """The interval between the scan's conversions as NI-DAQmx set it (ai_conv_rate,
+        read when the task starts), else the product's default."""
+        rate = getattr(self, "_conv_rate_hz", None)
+        if rate is None or len(self.config.channels) <= 1:
+            return super().convert_interval_s()
+        return 1.0 / rate, f"NI-DAQmx ai_conv_rate {rate:g} Hz (read from the task)"
+
     def _start_impl(self) -> None:
         nx = self._nx
         try:
@@ -127,6 +144,7 @@ class NidaqmxBackend(DAQBackend):
             self._ai = nx.Task("prvbench_ai")
             self._add_ai(self._ai)
             self.rate_hz = float(self._ai.timing.samp_clk_rate)       # as coerced
+            self._conv_rate_hz = self._read_conv_rate(self._ai)
             self.buffer_samples = int(self._ai.in_stream.input_buf_size)
             self._reader = nx.stream_readers.AnalogMultiChannelReader(self._ai.in_stream)
             self._ai.start()

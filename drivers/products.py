@@ -97,8 +97,26 @@ def check_rig(origin: str, prod: Product, rate_hz: float, channels) -> None:
                               f"{prod.name} {term} range ({ranges})")
 
 
+# NI-DAQmx's default convert clock on a multiplexed device: as fast as the ADC allows
+# plus this much settling between channels, when the sample period leaves room; else the
+# conversions spread evenly over it (round-robin). ("How Is the AI Convert Clock Rate
+# Determined in NI-DAQmx?", NI; assumed for the USB-600x, whose convert clock is not
+# exposed.) A task can read the rate it got (ai_conv_rate): the nidaqmx backend does.
+CONVERT_SETTLING_S = 10e-6
+
+
+def convert_interval_s(prod: Product, rate_hz: float, n_channels: int) -> float:
+    """Time from one channel's conversion to the next within a scan (0 on a device with
+    an ADC per channel): channel k of the scan list is sampled k of these after the sample
+    clock's tick, so its samples are that much later than their index says."""
+    if prod.simultaneous or n_channels <= 1:
+        return 0.0
+    return min(1.0 / prod.aggregate_hz + CONVERT_SETTLING_S, 1.0 / (rate_hz * n_channels))
+
+
 def resolution_bits(prod: Product, terminal: str) -> int:
     return prod.bits.get("RSE" if terminal == "DEFAULT" else terminal, max(prod.bits.values()))
 
 
-__all__ = ["PRODUCTS", "Product", "check_rig", "product", "resolution_bits"]
+__all__ = ["CONVERT_SETTLING_S", "PRODUCTS", "Product", "check_rig", "convert_interval_s",
+           "product", "resolution_bits"]

@@ -21,6 +21,9 @@ class EndOfRecordingError(DaqError):
 
 
 class ReplayBackend(DAQBackend):
+    """Each sample at its recorded index: the conversion offsets it was taken with are the
+    source recording's (its metadata), not this config's product's."""
+
     def __init__(self, config: RigConfig, recording: str | Path | None = None,
                  speed: str = "max", **_ignored):
         super().__init__(config)
@@ -51,6 +54,13 @@ class ReplayBackend(DAQBackend):
 
         r = cls(config)
         return DeviceCheck("daq: replay", True, f"{r.recording.path}: {r.n_samples} samples")
+
+    def sample_offsets_s(self) -> dict[str, float]:
+        offsets = self.recording.sample_offsets_s
+        return {c.name: offsets.get(c.name, 0.0) for c in self.config.channels}
+
+    def convert_interval_s(self) -> tuple[float, str]:
+        return 0.0, f"as recorded in {Path(self.recording.path).name}"
 
     def _start_impl(self) -> None:
         self._t0 = time.monotonic()

@@ -125,8 +125,9 @@ def perturbed_parameters(params: Parameters, seed: int, spread: float,
 class KnockRecord:
     """When the knock line rose (sample index) and when the valve really started closing."""
 
-    line_index: int
+    line_index: int           # the first sample of the knock line that reads it high
     valve_t_s: float | None   # None when the actuator did not fire (fault)
+    line_t_s: float = math.nan   # when the line really rose (s; between two samples)
 
 
 class RigModel:
@@ -171,22 +172,37 @@ class RigModel:
         self._filters = [transducer_filter(c.sensor, self.rate) for c in config.channels]
         self._stuck: dict[str, float] = {}
         self.faults_fired: set[int] = set()
-        self._pending: list[tuple[int, int, str, bool]] = []
+        self._pending: list[tuple[int, int, str, bool, float]] = []
+        # each channel's conversion after the sample clock, in samples (a multiplexed
+        # ADC's scan: drivers.daq.DAQBackend.sample_offsets_s; set by the backend)
+        self.shift = {c.name: 0.0 for c in config.channels}
         self._seq = 0
         self._lsb = [(c.max_v - c.min_v) / 2 ** adc_bits(config, c) for c in config.channels]
 
     # -- inputs: scheduled at the sample where they take effect ------------------------
-    def schedule(self, line: str, state: bool, index: int) -> None:
+    def schedule(self, line: str, state: bool, index: int, at: float | None = None) -> None:
         """An output change that reaches the rig at sample ``index`` (DO latency applied
-        by the caller); applied in sample order while producing."""
+        by the caller); applied in sample order while producing. ``at``: when it really
+        happens, in samples (between two; the knock line's loop-back and the valve take
+        it), else ``index``."""
         self._seq += 1
-        heapq.heappush(self._pending, (int(index), self._seq, line, bool(state)))
+        heapq.heappush(self._pending, (int(index), self._seq, line, bool(state),
+                                       float(index if at is None else at)))
+
+    def line_index(self, at: float) -> int:
+        """The first sample of the knock line's input that sees a change at ``at``
+        (samples): its conversion comes ``shift`` after the sample clock."""
+        name = next((c.name for c in self.config.channels if c.signal == "knock_line_v"),
+                    None)
+        return math.ceil(at - (self.shift.get(name, 0.0) if name else 0.0) - 1e-9)
 
     def _apply_due(self, index: int) -> None:
-        setter = {"knock": self.set_knock_line, "pump": self.set_pump, "dump": self.set_dump}
         while self._pending and self._pending[0][0] <= index:
-            _, _, line, state = heapq.heappop(self._pending)
-            setter[line](state, index)   # a change due before this sample acts now
+            _, _, line, state, at = heapq.heappop(self._pending)
+            if line == "knock":     # a change due before this sample acts now
+                self.set_knock_line(state, index, at)
+            else:
+                {"pump": self.set_pump, "dump": self.set_dump}[line](state, index)
 
     def _next_event(self, after: int) -> int | None:
         return self._pending[0][0] if self._pending and self._pending[0][0] > after else None
@@ -205,7 +221,8 @@ class RigModel:
         if not on and self.pump_on and self.mode in ("idle", "stopping"):
             self._enter("starting", index)
 
-    def set_knock_line(self, high: bool, index: int) -> None:
+    def set_knock_line(self, high: bool, index: int, at: float | None = None) -> None:
+        t_line = (index if at is None else at) / self.rate    # the edge, between samples
         if high and not self.knock_line and self.mode == "starting":
             # Knocked before the scripted rise had fully settled: hand over to the twin
             # now (the residual rise is below the bench's steady band), so the knock acts.
@@ -218,12 +235,12 @@ class RigModel:
                 sim = self.config.sim
                 delay = sim.knock_delay_s + sim.knock_jitter_s * float(
                     np.clip(self._knock_rng.standard_normal(), -3, 3))
-                t_valve = index / self.rate + max(delay, 0.0)
+                t_valve = t_line + max(delay, 0.0)
                 if self._solver is not None:
                     self._solver.knock(max(self._twin_time(t_valve), self._solver.t))
-            self.knocks.append(KnockRecord(index, t_valve))
+            self.knocks.append(KnockRecord(index, t_valve, t_line))
         elif not high and self.knock_line and self._solver is not None:
-            self._solver.set_valve(self.derived.q20, max(self._twin_time(index / self.rate),
+            self._solver.set_valve(self.derived.q20, max(self._twin_time(t_line),
                                                          self._solver.t), t_ramp=REOPEN_RAMP_S)
         self.knock_line = bool(high)
 
@@ -260,7 +277,10 @@ class RigModel:
         v["x_mm"] = self.op_point["x_mm"]
         return v
 
-    def _true(self, k0: int, n: int, names: set[str]) -> dict[str, np.ndarray]:
+    def _true(self, k0: int, n: int, keys: set[tuple[str, float]]
+              ) -> dict[tuple[str, float], np.ndarray]:
+        """Each (signal, shift) of ``keys`` at samples k0 .. k0+n-1, each taken ``shift``
+        samples after its sample clock tick (a multiplexed ADC's scan; 0: at the tick)."""
         idx = k0 + np.arange(n)
         if self.mode == "starting" and (k0 - self._mode_index) / self.rate >= RISE_SETTLE_S:
             self._enter("running", k0)
@@ -268,21 +288,22 @@ class RigModel:
         if self.mode == "stopping" and (k0 - self._mode_index) / self.rate >= 8 * STOP_TAU_S:
             self._enter("idle", k0)
         if self.mode == "running":
-            return self._twin_signals(idx, names)
+            return self._twin_signals(idx, keys)
         idle = self._idle_values()
         out = {}
-        dt = (idx - self._mode_index) / self.rate
-        for name in names:
+        for key in keys:
+            name, shift = key
+            dt = (idx + shift - self._mode_index) / self.rate
             if self.mode == "idle":
-                out[name] = np.full(n, idle.get(name, 0.0))
+                out[key] = np.full(n, idle.get(name, 0.0))
             elif self.mode == "starting":
                 a = self._from_values.get(name, 0.0)
                 b = self.op_point.get(name, 0.0)
-                out[name] = b + (a - b) * np.exp(-dt / RISE_TAU_S)
+                out[key] = b + (a - b) * np.exp(-np.maximum(dt, 0.0) / RISE_TAU_S)
             else:  # stopping
                 a = self._from_values.get(name, 0.0)
                 b = idle.get(name, 0.0)
-                out[name] = b + (a - b) * np.exp(-dt / STOP_TAU_S)
+                out[key] = b + (a - b) * np.exp(-np.maximum(dt, 0.0) / STOP_TAU_S)
         return out
 
     def _start_twin(self, k0: int) -> None:
@@ -293,19 +314,24 @@ class RigModel:
         if self.knock_line:  # valve already closed: start it closed
             self._solver.set_valve(0.0, 0.0)
 
-    def _twin_signals(self, idx: np.ndarray, names: set[str]) -> dict[str, np.ndarray]:
-        f = (idx - self._run_index) / self.decim          # fractional twin index
-        need = math.ceil(f[-1] - 1e-9)
+    def _twin_signals(self, idx: np.ndarray, keys: set[tuple[str, float]]
+                      ) -> dict[tuple[str, float], np.ndarray]:
+        """The twin's signals at fractional twin indices: one sample ahead of the latest
+        sample clock tick when a channel is converted after it (the solver runs ahead)."""
+        base = (idx - self._run_index) / self.decim          # fractional twin index
+        need = math.ceil(base[-1] + max(sh for _, sh in keys) / self.decim - 1e-9)
         s = self._solver
         new = s.advance(max(0, need - s.k))
         sig = signals_from(new.y, new.aux, self._p) if len(new) else {}
         j0, prev = self._prev
         js = np.concatenate([[j0], new.index.astype(float)])
         out = {}
-        for name in names:
+        for key in keys:
+            name, shift = key
+            f = base + shift / self.decim
             vals = np.concatenate([[prev.get(name, 0.0)], sig[name]]) if len(new) else \
                 np.array([prev.get(name, 0.0)])
-            out[name] = np.interp(f, js, vals) if len(js) > 1 else np.full(len(f), vals[0])
+            out[key] = np.interp(f, js, vals) if len(js) > 1 else np.full(len(f), vals[0])
         if len(new):
             self._prev = (float(new.index[-1]), {k: float(v[-1]) for k, v in sig.items()})
             self._prev[1]["q2_lpm"] = float(sig["q2_lpm"][-1])
@@ -315,28 +341,32 @@ class RigModel:
     def produce(self, k0: int, n: int, out: np.ndarray) -> None:
         """Volts of samples k0 .. k0+n-1 for every configured channel into out (nch, n)."""
         chans = self.config.channels
-        names = {c.signal for c in chans if c.signal != "knock_line_v"}
-        names |= {"p1_bar", "p2v_bar", "p3_bar", "x_mm", "x_rv_mm", "q2_lpm"}
-        parts: list[dict[str, np.ndarray]] = []
+        # at the sample clock (the gateway's own readings), and each channel at its own
+        # conversion time in the scan
+        keys = {(n, 0.0) for n in ("p1_bar", "p2v_bar", "p3_bar", "x_mm", "x_rv_mm",
+                                   "q2_lpm")}
+        keys |= {(c.signal, self.shift[c.name]) for c in chans if c.signal != "knock_line_v"}
+        parts: list[dict[tuple[str, float], np.ndarray]] = []
         line = np.zeros(n)
         a, end = k0, k0 + n
         while a < end:   # segments between output changes, each applied at its sample
             self._apply_due(a)
             nxt = self._next_event(a)
             b = end if nxt is None else min(nxt, end)
-            seg = self._true(a, b - a, names)
+            seg = self._true(a, b - a, keys)
             parts.append(seg)
             line[a - k0:b - k0] = KNOCK_HIGH_V if self.knock_line else 0.0
-            self.last_true = {k: float(v[-1]) for k, v in seg.items()}
+            self.last_true = {k: float(v[-1]) for (k, sh), v in seg.items() if sh == 0.0}
             a = b
         true = parts[0] if len(parts) == 1 else {
             k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        self.chunk_true = true          # the gateway samples its own values from these
+        # the gateway samples its own values from these (its own ADC, at the tick)
+        self.chunk_true = {k: v for (k, sh), v in true.items() if sh == 0.0}
         for i, ch in enumerate(chans):
             if ch.signal == "knock_line_v":
                 v = line.copy()
             else:
-                x = true[ch.signal]
+                x = true[(ch.signal, self.shift[ch.name])]
                 if ch.sensor.bandwidth_hz > 0:
                     b, a = self._filters[i]
                     if self._zi[i] is None:

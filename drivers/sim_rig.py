@@ -67,7 +67,7 @@ class SimRigBackend(DAQBackend):
         self._produced = 0
         self._io_rng = np.random.default_rng(config.sim.seed + 3000)
         self._lag = 0
-        self._last_do = 0          # USB transfers arrive in order
+        self._last_do = 0.0        # USB transfers arrive in order (samples)
         # the DAQ's crystal is off from the host's clock by a few tens of ppm
         self._clock_hz = self.rate_hz * (1.0 + config.sim.daq_clock_drift_ppm * 1e-6)
         self.gateway = None
@@ -91,6 +91,8 @@ class SimRigBackend(DAQBackend):
     def configure_case(self, case: Case | None, params: Parameters | None = None) -> None:
         """Play ``case`` with the rig's own true parameters (before start)."""
         self.model = RigModel(self.config, case, params)
+        # a multiplexed ADC converts the scan list in order: each channel a little later
+        self.model.shift = {k: v * self.rate_hz for k, v in self.sample_offsets_s().items()}
         if self.gateway is not None:
             self.gateway.model = self.model
         elif self._want_gateway and self.config.can is not None:
@@ -214,11 +216,14 @@ class SimRigBackend(DAQBackend):
         latency = sim.do_latency_s if sim.do_latency_s is not None else (
             self.product.do_latency_s if self.product is not None else 0.0)
         jitter = sim.do_jitter_s * float(self._io_rng.random())
-        k = max(hw_index + round((latency + jitter) * self.rate_hz), self._last_do) \
-            if self._running else 0      # written before the acquisition started
-        self._last_do = k
-        if line in ("knock", "pump", "dump"):
-            self.model.schedule(line, state, k)
+        # when the line really changes (between two samples), never before an earlier write
+        at = max(hw_index + (latency + jitter) * self.rate_hz, self._last_do) \
+            if self._running else 0.0      # written before the acquisition started
+        self._last_do = at
+        if line == "knock":      # its loop-back input sees it at its own conversion time
+            self.model.schedule(line, state, max(self.model.line_index(at), 0), at=at)
+        elif line in ("pump", "dump"):
+            self.model.schedule(line, state, round(at))
 
     def _close_impl(self) -> None:
         if self.gateway is not None:

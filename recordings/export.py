@@ -50,7 +50,9 @@ def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
         if fmt == "parquet":
             units = {k.replace("/", "_"): c.unit for k, c in rec.channels.items()}
             table = table.replace_schema_metadata({
-                "prvbench.units": str(units), "prvbench.rate_hz": repr(rate)})
+                "prvbench.units": str(units), "prvbench.rate_hz": repr(rate),
+                # t_s is the sample clock: each measured channel was converted this late
+                "prvbench.sample_offsets_s": str(rec.sample_offsets_s)})
         written.append(_write_table(table, path, fmt))
     written.append(export_events(rec, fmt, out_dir))
     if rec.can_signals:

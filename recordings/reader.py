@@ -46,6 +46,9 @@ class Channel:
     values: np.ndarray                 # as recorded (float32), in ``unit``
     sample_index: np.ndarray | None = None  # int64, when the channel has gaps
     first_index: int = 0
+    # how much later than its index says each sample was taken (a multiplexed ADC
+    # converts the scan list in order; metadata prvbench.run sample_offsets_s)
+    offset_s: float = 0.0
 
     @property
     def index(self) -> np.ndarray:
@@ -55,7 +58,10 @@ class Channel:
 
     @property
     def t_s(self) -> np.ndarray:
-        return self.index / self.rate_hz
+        """When each sample was taken, on the sample clock: index / rate, plus the
+        channel's conversion offset in the scan."""
+        t = self.index / self.rate_hz
+        return t + self.offset_s if self.offset_s else t
 
     def __len__(self) -> int:
         return len(self.values)
@@ -63,7 +69,13 @@ class Channel:
     def as_float64(self) -> Channel:
         """This channel with float64 values (a copy), for arithmetic that needs it."""
         return Channel(self.name, self.source, self.unit, self.rate_hz,
-                       self.values.astype(np.float64), self.sample_index, self.first_index)
+                       self.values.astype(np.float64), self.sample_index, self.first_index,
+                       self.offset_s)
+
+    def selected(self, keep: np.ndarray) -> Channel:
+        """The samples where ``keep`` is true (its time offset kept)."""
+        return Channel(self.name, self.source, self.unit, self.rate_hz, self.values[keep],
+                       self.index[keep], offset_s=self.offset_s)
 
 
 @dataclass(frozen=True)
@@ -238,17 +250,39 @@ class Recording:
                     idx = np.repeat(starts, lens) + offs
             else:
                 val = np.empty(0, dtype=np.float32)
-            ch = Channel(meta.get("name", topic), meta.get("source", ""),
-                         meta.get("unit", ""), rate, val, idx, int(first))
+            source = meta.get("source", "")
+            name = meta.get("name", topic)
+            ch = Channel(name, source, meta.get("unit", ""), rate, val, idx, int(first),
+                         self.sample_offsets_s.get(name, 0.0) if source == "daq" else 0.0)
             if t0_s is not None or t1_s is not None:
-                t = ch.t_s
+                # on the sample clock's ticks: every channel keeps the same samples,
+                # whatever its conversion offset
+                t = ch.index / rate
                 sel = np.ones(len(t), bool)
                 if t0_s is not None:
                     sel &= t >= t0_s
                 if t1_s is not None:
                     sel &= t <= t1_s
-                ch = Channel(ch.name, ch.source, ch.unit, rate, val[sel], ch.index[sel])
+                ch = ch.selected(sel)
             out[topic.lstrip("/")] = ch
+        return out
+
+    @cached_property
+    def sample_offsets_s(self) -> dict[str, float]:
+        """Each measured channel's conversion after the sample clock (s), as the bench
+        recorded it (a multiplexed ADC's scan); {} for a recording that does not say
+        (taken as simultaneous). A value that is not a finite number in [0, 1) s is a
+        RecordingError naming it."""
+        raw = self.metadata.get("prvbench.run", {}).get("sample_offsets_s") or {}
+        out = {}
+        with self._malformed("metadata prvbench.run", "sample_offsets_s"):
+            if not isinstance(raw, dict):
+                raise ValueError(f"expected a table of channel -> s, got {raw!r}")
+            for k, v in raw.items():
+                f = float(v)
+                if not (math.isfinite(f) and 0.0 <= f < 1.0):
+                    raise ValueError(f"{k}: expected a finite number of s in [0, 1), got {v!r}")
+                out[str(k)] = f
         return out
 
     @cached_property
@@ -265,8 +299,9 @@ class Recording:
 
     def read_window(self, t0_s: float, t1_s: float, names: list[str] | None = None
                     ) -> dict[str, Channel]:
-        """Channels between t0_s and t1_s (s since acquisition start), decoding only the
-        chunks that overlap the window."""
+        """Channels between t0_s and t1_s (s since acquisition start, on the sample
+        clock's ticks: each channel the same samples), decoding only the chunks that
+        overlap the window."""
         return self._channels(self._window_topics(names), t0_s, t1_s)
 
     def _window_topics(self, names: list[str] | None) -> list[str]:

@@ -214,8 +214,8 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
 
 def _trim(c: Channel, t0_s: float, t1_s: float) -> Channel:
     """The samples of ``c`` in [t0_s, t1_s] (read_window decodes whole chunks)."""
-    keep = (c.t_s >= t0_s) & (c.t_s <= t1_s)
-    return Channel(c.name, c.source, c.unit, c.rate_hz, c.values[keep], c.index[keep])
+    t = c.t_s
+    return c.selected((t >= t0_s) & (t <= t1_s))
 
 
 def log_replay(rec: rr.RecordingStream, kr: KnockReplay,

@@ -73,6 +73,15 @@ class FakeTiming:
         self.task.timing_args = dict(b.arguments)
         CALLS.append((self.task.name, "cfg_samp_clk_timing"))
 
+    conv_rate: ClassVar[float | None] = None   # None: the device reports none (a USB-600x)
+
+    @property
+    def ai_conv_rate(self):
+        if FakeTiming.conv_rate is None:      # as DAQmx errs on a device without the property
+            raise nidaqmx.errors.DaqError("Specified property is not supported by the "
+                                          "device or is not applicable to the task.", -200452)
+        return FakeTiming.conv_rate
+
     @property
     def samp_clk_rate(self):
         rate = float(self.task.timing_args["rate"])

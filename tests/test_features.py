@@ -120,3 +120,18 @@ def test_settling_and_p1_swing_hold_still_under_sensor_noise(case):
     settle, swing = np.abs(settle), np.asarray(swing)
     assert np.median(settle) < 0.001 and settle.max() < 0.003, settle.max()
     assert abs(swing.mean()) < 0.1 and abs(swing.mean()) < 0.6 * swing.std(), swing.mean()
+
+
+def test_x_sampled_later_in_the_scan_has_its_own_times():
+    """x converted 41.7 us after p2V in a multiplexed scan: its samples are of a later
+    moment, so its crossing times are the truth's only on its own times."""
+    after = 41.7e-6
+    t, p1, p2v, _ = synthetic()
+    x = np.interp(t + after, [-1, 0, 0.011, 0.030, 1], [-0.75, -0.75, 0.35, 0.0, 0.0])
+    ref = truth()
+    own = knock_features(t, p1, p2v, x, rate_hz=RATE, l0_mm=0.1, p20_bar=20.0,
+                         x_after_s=after)
+    shared = knock_features(t, p1, p2v, x, rate_hz=RATE, l0_mm=0.1, p20_bar=20.0)
+    for k in ("t_x_zero_s", "t_relief_start_s", "t_relief_end_s"):
+        assert own[k] == pytest.approx(ref[k], abs=5e-6), k
+        assert shared[k] == pytest.approx(ref[k] - after, abs=5e-6), k

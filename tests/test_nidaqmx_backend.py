@@ -174,3 +174,25 @@ def test_probe_reads_the_product_type_and_verifies_the_task(monkeypatch):
     modes = [m for t in dbl.FakeTask.instances for m in t.controls]
     assert modes == [nidaqmx.constants.TaskMode.TASK_VERIFY] * 2
     assert all(t.closed and not t.started for t in dbl.FakeTask.instances)
+
+
+def test_the_scan_offsets_are_the_tasks_convert_clock_or_the_products(monkeypatch):
+    """Each channel's conversion after the sample clock: from the convert rate NI-DAQmx
+    set (ai_conv_rate, an M-series) when the device reports one, else the product's
+    default (a USB-6009 reports none: 1 / 48 kS/s apart at 5 x 9.6 kS/s)."""
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    cfg = load_rig_config("ni")
+    names = [c.name for c in cfg.channels]
+    monkeypatch.setattr(dbl.FakeTiming, "conv_rate", 40_000.0)
+    with open_daq(cfg) as daq:
+        off = daq.sample_offsets_s()
+        assert [off[n] for n in names] == pytest.approx([k / 40_000 for k in range(len(names))])
+        assert daq.convert_interval_s()[1] == "NI-DAQmx ai_conv_rate 40000 Hz (read from the task)"
+    monkeypatch.setattr(dbl.FakeTiming, "conv_rate", None)
+    with open_daq(cfg) as daq:
+        off = daq.sample_offsets_s()
+        assert (cfg.product, cfg.rate_hz * len(names)) == ("USB-6009", 48_000.0)
+        assert [off[n] for n in names] == pytest.approx([k / 48_000 for k in range(len(names))])
+        assert daq.convert_interval_s()[1].startswith("USB-6009: NI-DAQmx's default")

@@ -188,6 +188,18 @@ def test_knock_detection_is_within_one_sample_over_30_knocks(tmp_path):
     assert min(lat) >= 0.002 * cr.daq.rate_hz - 1 and max(lat) <= 0.003 * cr.daq.rate_hz + 1
     assert any(w.hw_index > w.sample_index for w in fires)     # the hardware was ahead
     np.save(tmp_path / "err.npy", np.array(err))
+    # the edge falls between samples, and the knock line is the scan's last channel: a
+    # USB-6009 converts it 4 x 20.8 us after the sample clock. On its own conversion
+    # times the detection is unbiased against the true edge; on the sample clock it was
+    # 0.8 of a sample early on average
+    line_s = cr.daq.sample_offsets_s()["knock_line_v"]
+    assert line_s == pytest.approx(4 / 48_000)
+    true_s = np.array([k.line_t_s for k in cr.daq.model.knocks])
+    got = np.array([o.knock_detected_s for o in out])
+    bias = float(np.mean(got - true_s)) * cr.daq.rate_hz           # in samples
+    assert abs(bias) < 0.2, bias
+    assert float(np.mean(got - line_s - true_s)) * cr.daq.rate_hz < -0.6
+    assert np.ptp(true_s * cr.daq.rate_hz % 1.0) > 0.5       # edges really between samples
 
 
 def test_a_knock_line_high_while_armed_is_a_procedure_failure(tmp_path, monkeypatch):

@@ -273,3 +273,29 @@ def test_the_redundancy_check_waits_for_a_steady_signal_a_fresh_value_and_a_run(
     fault = check.check(c, off)
     assert fault is not None and fault.kind == "drift" and fault.channel == "p2v_bar"
     assert fault.detail == "p2v_bar: DAQ 20.000 vs CAN 25.000 bar (tolerance 2.000)"
+
+
+def test_each_channel_is_converted_at_its_place_in_the_multiplexed_scan():
+    """A USB-6009 has one ADC: the scan list is converted in order, 20.8 us apart at 5 x
+    9.6 kS/s. The simulated rig samples each channel then (the pump's rise, a first-order
+    approach, read through the same seeded noise: the later conversion reads further up
+    the curve by its shift times the slope), and says so (sample_offsets_s)."""
+    from tests.rig_helpers import make_rig as rig
+
+    def rise(shift: float | None):
+        with rig(noise_run=0) as daq:
+            assert daq.sample_offsets_s()["p2v_bar"] == pytest.approx(1 / 48_000)
+            if shift is not None:
+                daq.model.shift["p2v_bar"] = shift
+            t, p = joined(bring_up(daq), "p2v_bar")
+        return t, p
+
+    t, at_tick = rise(0.0)
+    _, later = rise(0.9)
+    _, shipped = rise(None)
+    k = (t > 0.002) & (t < 0.04)          # the steep part of the rise
+    slope = np.gradient(at_tick, t)[k] / 9600.0      # bar per sample
+    gained = (later - at_tick)[k]
+    assert float(np.mean(gained)) == pytest.approx(0.9 * float(np.mean(slope)), rel=0.2)
+    gained_shipped = float(np.mean((shipped - at_tick)[k]))
+    assert gained_shipped == pytest.approx(0.2 * float(np.mean(slope)), rel=0.3)

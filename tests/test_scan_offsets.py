@@ -1,0 +1,84 @@
+"""A multiplexed ADC (the paper's USB-6009) converts the scan list in order, so each
+channel's samples are later than their index says: the recording keeps each channel's
+offset (metadata prvbench.run sample_offsets_s), the reader's times include it, and a
+replay keeps the offsets its source was taken with."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import recordings
+from bench.run import run
+from drivers.config import load_rig_config
+from drivers.daq import open_daq
+from recordings import RecordingError
+from tests.plan_helpers import first_case
+from tests.recording_helpers import rewrite
+
+SCAN = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm", "knock_line_v")   # the shipped scan list
+
+
+@pytest.fixture(scope="module")
+def knock(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("scan")
+    r = run(first_case(1), load_rig_config("sim").with_sim(speed="max"), out,
+            report=False, rrd=False, catalogue=False)
+    return r.recordings[0]
+
+
+def test_the_recording_keeps_each_channels_conversion_and_the_reader_applies_it(knock):
+    with recordings.open(knock) as rec:
+        off = rec.sample_offsets_s
+        md = rec.metadata["prvbench.run"]
+        meas, twin = rec.channels["daq/x_rv_mm"], rec.channels["twin/x_mm"]
+    assert [off[n] for n in SCAN] == pytest.approx([k / 48_000 for k in range(5)])
+    assert md["sample_offsets_source"] == "USB-6009: NI-DAQmx's default convert clock " \
+                                          "(assumed)"
+    assert meas.offset_s == pytest.approx(3 / 48_000)
+    assert meas.t_s[:3] == pytest.approx(meas.index[:3] / 9600 + 3 / 48_000)
+    assert twin.offset_s == 0.0 and twin.t_s[0] == twin.index[0] / twin.rate_hz
+    # a window keeps the offset (the report reads windows), and is cut on the sample
+    # clock's ticks: every channel the same samples, whatever the window's width
+    with recordings.open(knock) as rec:
+        win = {k: v for k, v in rec.read_window(0.2, 0.30007).items()
+               if k.startswith("daq/")}
+    assert win["daq/x_rv_mm"].offset_s == meas.offset_s
+    assert len({(len(c), int(c.index[0])) for c in win.values()}) == 1
+    # the last tick is inside the window; the knock line, converted last, was read after it
+    assert win["daq/p1_bar"].t_s[0] >= 0.2 and win["daq/knock_line_v"].t_s[-1] > 0.30007
+
+
+@pytest.mark.parametrize("bad", [{"p1_bar": "soon"}, {"p1_bar": -1e-5}, ["p1_bar"],
+                                 {"p1_bar": float("nan")}])
+def test_an_offset_that_is_not_a_time_in_the_scan_names_itself(knock, tmp_path, bad):
+    with recordings.open(knock) as rec:
+        md = dict(rec.metadata["prvbench.run"])
+    f = rewrite(knock, tmp_path / "bad.mcap", run_metadata={**md, "sample_offsets_s": bad})
+    with recordings.open(f) as rec, pytest.raises(
+            RecordingError, match=r"bad\.mcap: metadata prvbench\.run: malformed "
+                                  r"sample_offsets_s"):
+        rec.channels  # noqa: B018
+
+
+def test_a_recording_that_does_not_say_is_taken_as_simultaneous(knock, tmp_path):
+    with recordings.open(knock) as rec:
+        md = {k: v for k, v in rec.metadata["prvbench.run"].items()
+              if k != "sample_offsets_s"}
+    f = rewrite(knock, tmp_path / "old.mcap", run_metadata=md)
+    with recordings.open(f) as rec:
+        ch = rec.channels["daq/knock_line_v"]
+        assert rec.sample_offsets_s == {} and ch.offset_s == 0.0
+
+
+def test_a_replay_keeps_the_offsets_its_source_was_taken_with(knock):
+    cfg = load_rig_config("sim")
+    daq = open_daq(replace(cfg, backend="replay", replay_file=knock), speed="max")
+    with daq:
+        off = daq.sample_offsets_s()
+        assert [off[n] for n in SCAN] == pytest.approx([k / 48_000 for k in range(5)])
+        assert daq.convert_interval_s()[1] == f"as recorded in {knock.name}"
+    assert np.isfinite(list(off.values())).all()
