@@ -64,7 +64,9 @@ def recording_name(recording: Recording) -> str:
 
 
 def residuals(channels: dict[str, Channel]) -> dict[str, Channel]:
-    """measured - twin on the samples both have (same rate and index), per signal."""
+    """measured - twin on the samples both have (same rate and index), per signal, the
+    twin taken at the moment each measured sample was (its conversion offset in the scan:
+    linear to the twin's next sample, where it has one)."""
     out = {}
     for key, meas in channels.items():
         src, name = key.split("/", 1)
@@ -72,9 +74,17 @@ def residuals(channels: dict[str, Channel]) -> dict[str, Channel]:
         if src != "daq" or twin is None or twin.rate_hz != meas.rate_hz:
             continue
         common, im, it = np.intersect1d(meas.index, twin.index, return_indices=True)
+        tv = twin.values[it].astype(np.float64)
+        frac = meas.offset_s * meas.rate_hz
+        if frac and common.size:
+            nxt = np.minimum(it + 1, len(twin.values) - 1)
+            whole = twin.index[nxt] == common + 1        # the twin's next sample exists
+            common, im, tv = common[whole], im[whole], (tv + frac * (
+                twin.values[nxt].astype(np.float64) - tv))[whole]
         if common.size:
             out[f"residual/{name}"] = Channel(name, "residual", meas.unit, meas.rate_hz,
-                                              meas.values[im] - twin.values[it], common)
+                                              meas.values[im] - tv, common,
+                                              offset_s=meas.offset_s)
     return out
 
 

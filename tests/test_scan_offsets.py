@@ -82,3 +82,21 @@ def test_a_replay_keeps_the_offsets_its_source_was_taken_with(knock):
         assert [off[n] for n in SCAN] == pytest.approx([k / 48_000 for k in range(5)])
         assert daq.convert_interval_s()[1] == f"as recorded in {knock.name}"
     assert np.isfinite(list(off.values())).all()
+
+
+def test_the_replays_residual_takes_the_twin_when_the_sample_was_taken():
+    """A measured ramp converted 62.5 us after its tick, against the twin's ramp on the
+    ticks: its residual is zero, not the ramp's slope times the offset."""
+    from recordings.reader import Channel
+    from recordings.rerun_export import residuals
+
+    rate, off = 9600.0, 62.5e-6
+    idx = np.arange(100, 200)
+    twin = Channel("p2v_bar", "twin", "bar", rate, (idx / rate * 1e4).astype(np.float32),
+                   idx)
+    meas = Channel("p2v_bar", "daq", "bar", rate,
+                   ((idx / rate + off) * 1e4).astype(np.float32), idx, offset_s=off)
+    res = residuals({"daq/p2v_bar": meas, "twin/p2v_bar": twin})["residual/p2v_bar"]
+    assert len(res) == len(idx) - 1          # the last has no twin sample after it
+    assert np.abs(res.values).max() < 1e-3 < off * 1e4
+    assert res.offset_s == off and res.t_s[0] == pytest.approx(100 / rate + off)
