@@ -240,8 +240,10 @@ class DAQBackend(ABC):
         """How much later than its index says each channel's samples are taken: a
         multiplexed ADC converts the scan list in order, channel k at k convert intervals
         after the sample clock. A recording keeps these; its reader adds them to t_s."""
-        dt, _ = self.convert_interval_s()
-        return {c.name: k * dt for k, c in enumerate(self.config.channels)}
+        from drivers.products import scan_offsets_s
+
+        return scan_offsets_s([c.name for c in self.config.channels],
+                              self.convert_interval_s()[0])
 
     def sync(self, frames_received) -> None:
         """Wait for consumers the backend outruns (the simulated rig at full speed)."""

@@ -94,6 +94,27 @@ def check_can(config: RigConfig) -> list[DeviceCheck]:
     return out
 
 
+def check_scan(config: RigConfig) -> DeviceCheck:
+    """When each channel is converted after the sample clock on the declared product (a
+    multiplexed ADC converts the scan list in turn; information: the recordings keep the
+    offsets the task really had, and their times include them)."""
+    from drivers.products import PRODUCTS, convert_interval_s, scan_offsets_s
+
+    prod = PRODUCTS.get(config.product or "")
+    if prod is None:
+        return DeviceCheck("daq: scan", True, "no product declared: channels taken as "
+                           "sampled at once", info=True)
+    dt = convert_interval_s(prod, config.rate_hz, len(config.channels))
+    if dt == 0.0:
+        return DeviceCheck("daq: scan", True, f"{prod.name}: every channel sampled at once",
+                           info=True)
+    order = ", ".join(f"{n} +{v * 1e6:.1f} us" for n, v in scan_offsets_s(
+        [c.name for c in config.channels], dt).items())
+    return DeviceCheck("daq: scan", True, f"{prod.name}: one ADC, the channels converted in "
+                       f"turn {dt * 1e6:.1f} us apart (NI-DAQmx's default; a task's own is "
+                       f"recorded): {order}", info=True)
+
+
 def bus_load_check(db, bitrate: int) -> DeviceCheck:
     """How much of the bus the DBC's cyclic frames take at worst: past BUS_LOAD_WARN the
     lowest-priority frames are delayed past their cycle (a warning), past the bus it
@@ -150,8 +171,8 @@ def check_all(config: RigConfig) -> list[DeviceCheck]:
 
     try:       # a rig in use is not probed: verifying its tasks could disturb the run
         with holding(config):
-            checks = [check_daq(config), check_calibrations(config), *check_can(config),
-                      *check_outputs(config)]
+            checks = [check_daq(config), check_scan(config), check_calibrations(config),
+                      *check_can(config), *check_outputs(config)]
     except RigBusyError as e:
         checks = [DeviceCheck("rig", False, e.in_use("not probed") if e.holder else str(e)),
                   check_calibrations(config)]

@@ -114,9 +114,15 @@ def convert_interval_s(prod: Product, rate_hz: float, n_channels: int) -> float:
     return min(1.0 / prod.aggregate_hz + CONVERT_SETTLING_S, 1.0 / (rate_hz * n_channels))
 
 
+def scan_offsets_s(names, interval_s: float) -> dict[str, float]:
+    """Each channel of the scan list ``names`` (in order) -> its conversion after the
+    sample clock, ``interval_s`` apart."""
+    return {n: k * interval_s for k, n in enumerate(names)}
+
+
 def resolution_bits(prod: Product, terminal: str) -> int:
     return prod.bits.get("RSE" if terminal == "DEFAULT" else terminal, max(prod.bits.values()))
 
 
 __all__ = ["CONVERT_SETTLING_S", "PRODUCTS", "Product", "check_rig", "convert_interval_s",
-           "product", "resolution_bits"]
+           "product", "resolution_bits", "scan_offsets_s"]

@@ -100,3 +100,14 @@ def test_the_replays_residual_takes_the_twin_when_the_sample_was_taken():
     assert len(res) == len(idx) - 1          # the last has no twin sample after it
     assert np.abs(res.values).max() < 1e-3 < off * 1e4
     assert res.offset_s == off and res.t_s[0] == pytest.approx(100 / rate + off)
+
+
+def test_devices_says_how_the_scan_is_converted():
+    from drivers.devices import check_scan
+
+    cfg = load_rig_config("sim")
+    row = check_scan(cfg)
+    assert row.ok and row.info and "USB-6009: one ADC, the channels converted in turn " \
+        "20.8 us apart" in row.detail and "knock_line_v +83.3 us" in row.detail
+    assert check_scan(replace(cfg, product="PCIe-6356")).detail == \
+        "PCIe-6356: every channel sampled at once"
