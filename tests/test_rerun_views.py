@@ -360,7 +360,9 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     live = LiveView(url)
     t0 = time.monotonic()
     try:
-        r = run(plan, load_rig_config("sim").with_sim(speed="max"), tmp_path / "o",
+        # at the pace a bench runs (the sender and the viewer run at idle priority: at
+        # full speed a loaded machine starves them, and they drop samples, as designed)
+        r = run(plan, load_rig_config("sim").with_sim(speed="realtime"), tmp_path / "o",
                 live=live, report=False, rrd=False, catalogue=False)
     finally:
         live.close()
