@@ -164,10 +164,19 @@ def run_export(args: argparse.Namespace) -> int:
                                                else args.file.parent))
         if args.can:
             ensure_writable_file(args.can)
+        scan_said = False
         for f in files:              # one at a time: a run's folder in bounded memory
             with open_recording(f) as rec:
                 for path in export_tables(rec, args.format, out):
                     print(f"wrote {path}")
+                if not scan_said and any(rec.sample_offsets_s.values()):
+                    scan_said = True     # the tables' t_s is the sample clock's tick
+                    print("note: t_s is the sample clock's tick; each measured channel was "
+                          "converted later in the scan by " + ", ".join(
+                              f"{k} {v * 1e6:.1f} us" for k, v in
+                              rec.sample_offsets_s.items()) +
+                          (" (kept in the Parquet metadata, prvbench.sample_offsets_s)"
+                           if args.format == "parquet" else ""))
                 if args.can:
                     print(f"wrote {export_can(rec, args.can)} CAN frames to {args.can}")
     except RecordingError as e:

@@ -111,3 +111,28 @@ def test_devices_says_how_the_scan_is_converted():
         "20.8 us apart" in row.detail and "knock_line_v +83.3 us" in row.detail
     assert check_scan(replace(cfg, product="PCIe-6356")).detail == \
         "PCIe-6356: every channel sampled at once"
+
+
+def test_an_export_says_its_times_are_the_ticks_and_parquet_keeps_the_offsets(knock,
+                                                                             tmp_path):
+    import pyarrow.parquet as pq
+
+    from tests.cli_helpers import cli_in_process
+
+    csv = cli_in_process("recordings", "export", str(knock), "--format", "csv", "-o",
+                         str(tmp_path / "csv"))
+    assert csv.returncode == 0 and "note: t_s is the sample clock's tick; each measured " \
+        "channel was converted later in the scan by p1_bar 0.0 us, p2v_bar 20.8 us" in \
+        csv.stdout and "knock_line_v 83.3 us" in csv.stdout
+    pqt = cli_in_process("recordings", "export", str(knock), "--format", "parquet", "-o",
+                         str(tmp_path / "pq"))
+    assert "(kept in the Parquet metadata, prvbench.sample_offsets_s)" in pqt.stdout
+    [table] = sorted((tmp_path / "pq").glob("*Hz.parquet"))
+    meta = pq.read_schema(table).metadata[b"prvbench.sample_offsets_s"].decode()
+    assert "'knock_line_v': 8.33" in meta
+    with recordings.open(knock) as rec:
+        md = {k: v for k, v in rec.metadata["prvbench.run"].items()
+              if k != "sample_offsets_s"}
+    old = rewrite(knock, tmp_path / "old.mcap", run_metadata=md)
+    said = cli_in_process("recordings", "export", str(old), "-o", str(tmp_path / "o"))
+    assert said.returncode == 0 and "note: t_s" not in said.stdout
