@@ -215,17 +215,10 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
     events = recording.events
     can = recording.redundant_readings([k.split("/", 1)[1] for k in chans
                                         if k.startswith("daq/")], can_rows)
-    if span is not None:
-        chans = {k: _trim(c, *span) for k, c in chans.items()}
+    if span is not None:      # the channels are the window's already (cut on its ticks)
         events = [e for e in events if span[0] <= e.t_s <= span[1]]
     return KnockReplay(recording_name(recording), t_knock, chans, events,
                        recording.metadata.get("prvbench.run", {}), can)
-
-
-def _trim(c: Channel, t0_s: float, t1_s: float) -> Channel:
-    """The samples of ``c`` in [t0_s, t1_s] (read_window decodes whole chunks)."""
-    t = c.t_s
-    return c.selected((t >= t0_s) & (t <= t1_s))
 
 
 def log_replay(rec: rr.RecordingStream, kr: KnockReplay,
