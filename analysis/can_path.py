@@ -49,20 +49,31 @@ def summed(counts: list[dict[str, int]]) -> dict[str, int]:
     return out
 
 
+def troubles(c: dict[str, int]) -> dict[str, int]:
+    """The counters of ``c`` that say something went wrong (TROUBLE), those above 0."""
+    return {k: c[k] for k in TROUBLE if c.get(k, 0) > 0}
+
+
+def trouble_text(bad: dict[str, int], received: int | None = None) -> str:
+    """``47 frames lost (alive-counter gaps), 7 receive-buffer overruns``; with
+    ``received``, the frames lost as a share of those sent."""
+    parts = []
+    for k, n in bad.items():
+        part = f"{n:,} {TROUBLE[k]}"
+        if k == "frames_lost" and received is not None and received + n > 0:
+            part += f" ({100 * n / (received + n):.2g} % of those sent)"
+        parts.append(part)
+    return ", ".join(parts)
+
+
 def can_path_warning(c: dict[str, int]) -> str:
     """One sentence naming what went wrong on the CAN path, '' if nothing did."""
-    bad = [(k, c[k]) for k in TROUBLE if c.get(k, 0) > 0]
+    bad = troubles(c)
     if not bad:
         return ""
     arrived = c.get("frames", 0)
-    parts = []
-    for k, n in bad:
-        part = f"{n:,} {TROUBLE[k]}"
-        if k == "frames_lost" and arrived + n > 0:
-            part += f" ({100 * n / (arrived + n):.2g} % of those sent)"
-        parts.append(part)
-    return ("CAN path: " + ", ".join(parts) + f" in {arrived:,} frames received: the "
-            "interlocks saw the gateway's readings and heartbeat less often than it sent "
+    return ("CAN path: " + trouble_text(bad, arrived) + f" in {arrived:,} frames received: "
+            "the interlocks saw the gateway's readings and heartbeat less often than it sent "
             "them (the verdict rests on the DAQ's samples, which this does not touch)")
 
 
@@ -75,4 +86,5 @@ def can_path_line(c: dict[str, int]) -> str:
             f" undecodable, {c.get('error_frames', 0):,} error frames")
 
 
-__all__ = ["TROUBLE", "can_path_line", "can_path_of", "can_path_warning", "summed"]
+__all__ = ["TROUBLE", "can_path_line", "can_path_of", "can_path_warning", "summed",
+           "trouble_text", "troubles"]

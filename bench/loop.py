@@ -307,16 +307,14 @@ class CaseRun:
         timeline) at most every CAN_PATH_EVENT_EVERY_S: where on the run it happened."""
         if t_s - self._can_event_t < CAN_PATH_EVENT_EVERY_S:
             return
-        from analysis.can_path import TROUBLE
+        from analysis.can_path import trouble_text, troubles
 
-        now = self.gw.counters.as_dict()
-        more = {k: now[k] - self._can_seen.get(k, 0) for k in TROUBLE
-                if now.get(k, 0) > self._can_seen.get(k, 0)}
+        now = self.gw.counters.as_dict()     # one snapshot: the reader thread counts on
+        more = troubles(self.gw.counters.since(self._can_seen, now))
         if not more:
             return
-        self._event("can_path", "CAN path: " + ", ".join(
-            f"{n:,} {TROUBLE[k]}" for k, n in more.items()) + " since the last report",
-            **more)
+        self._event("can_path", f"CAN path: {trouble_text(more)} since the last report",
+                    **more)
         self._can_seen, self._can_event_t = now, t_s
 
     def _can_shown(self, c: Chunk) -> tuple[str, ...]:

@@ -87,10 +87,12 @@ class CanCounters:
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
 
-    def since(self, before: dict[str, int]) -> dict[str, int]:
-        """What was counted after ``before`` (an earlier :meth:`as_dict`); the running
-        ``consecutive_*`` counts as they are now."""
-        now = self.as_dict()
+    def since(self, before: dict[str, int], now: dict[str, int] | None = None
+              ) -> dict[str, int]:
+        """What was counted after ``before`` (an earlier :meth:`as_dict`) until ``now``
+        (a later one; default: this moment); the running ``consecutive_*`` counts as
+        they are then."""
+        now = self.as_dict() if now is None else now
         return {k: v if k.startswith("consecutive_") else v - before.get(k, 0)
                 for k, v in now.items()}
 
