@@ -87,9 +87,8 @@ def run_info(args: argparse.Namespace) -> int:
                           "CAN database: not kept in the recording (made before prvbench "
                           "kept it): its signals have no units here")
         if any(rec.sample_offsets_s.values()):
-            console.print("scan: each channel converted after the sample clock by " + ", ".join(
-                f"{k} {v * 1e6:.1f} us" for k, v in rec.sample_offsets_s.items()) + " (its "
-                "times include it)")
+            console.print(f"scan: each channel converted after the sample clock by "
+                          f"{_offsets_text(rec)} (its times include it)")
         from analysis.can_path import can_path_line, can_path_of, can_path_warning
 
         path_counts = can_path_of(rec.metadata)
@@ -148,6 +147,11 @@ def run_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _offsets_text(rec) -> str:
+    """``p1_bar 0.0 us, p2v_bar 20.8 us, ...``: each channel's conversion in the scan."""
+    return ", ".join(f"{k} {v * 1e6:.1f} us" for k, v in rec.sample_offsets_s.items())
+
+
 def run_export(args: argparse.Namespace) -> int:
     from recordings import RecordingError, open_recording
     from recordings.export import export_can, export_tables
@@ -172,9 +176,7 @@ def run_export(args: argparse.Namespace) -> int:
                 if not scan_said and any(rec.sample_offsets_s.values()):
                     scan_said = True     # the tables' t_s is the sample clock's tick
                     print("note: t_s is the sample clock's tick; each measured channel was "
-                          "converted later in the scan by " + ", ".join(
-                              f"{k} {v * 1e6:.1f} us" for k, v in
-                              rec.sample_offsets_s.items()) +
+                          f"converted later in the scan by {_offsets_text(rec)}" +
                           (" (kept in the Parquet metadata, prvbench.sample_offsets_s)"
                            if args.format == "parquet" else ""))
                 if args.can:
