@@ -13,6 +13,7 @@ import numpy as np
 
 from analysis.can_path import can_path_of
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
+from analysis.conditions import CONDITIONS_METADATA, OIL, oil_problem
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
 from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
@@ -61,6 +62,8 @@ class KnockAnalysis:
     daq_vs_can: dict[str, dict[str, float]] = field(default_factory=dict)
     # the CAN path's counters over the recording (analysis.can_path)
     can_path: dict[str, int] = field(default_factory=dict)
+    # the oil's temperature when the knock was armed (analysis.conditions), degC
+    oil_temp_degc: float | None = None
     sha256: str = ""              # the bytes judged (summary.json names them)
     size_bytes: int = 0
 
@@ -381,6 +384,11 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         end = meta.get("prvbench.end")
         a.end = end if isinstance(end, dict) else None
         a.can_path = can_path_of(meta)
+        measured = meta.get(CONDITIONS_METADATA)
+        if isinstance(measured, dict) and isinstance(measured.get(OIL), int | float):
+            a.oil_temp_degc = float(measured[OIL])
+        if problem := oil_problem(md.get("conditions"), measured):
+            a.problems.append(problem)
         planned = md.get("planned_cases")
         if isinstance(planned, dict):
             a.planned = {str(k): int(v) for k, v in planned.items()}

@@ -369,6 +369,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         cases_json[cid]["daq_vs_can"] = agree
         can_path = summed([k.can_path for k in ks if k.can_path])
         cases_json[cid]["can_path"] = can_path
+        oil = [k.oil_temp_degc for k in ks if k.oil_temp_degc is not None]
+        cases_json[cid]["oil_temp_degc"] = [min(oil), max(oil)] if oil else None
         sections.append(
             f'<section class="case" id="case-{html.escape(cid)}"><h2>Case {html.escape(cid)}: '
             f"V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
@@ -379,6 +381,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
             f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"
             f"{_daq_vs_can_line(agree)}"
+            + (f"<p>Oil at the knocks (armed): {min(oil):.1f} &ndash; {max(oil):.1f} "
+               "&deg;C</p>" if oil else "")
             + (f"<p class=\"can-path\">CAN path over the case's recordings: "
                f"{html.escape(can_path_line(can_path))}</p>" if can_path else "")
             + "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
@@ -424,7 +428,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                                "verdict": j.verdict.value, "verdict_cause": j.cause,
                                "ended": (a.end or {}).get("status"),
                                "problems": a.problems, "daq_vs_can": a.daq_vs_can,
-                               "can_path": a.can_path}
+                               "can_path": a.can_path,
+                               "oil_temp_degc": a.oil_temp_degc}
                               for a, j in zip(results, judged, strict=True)],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "warnings": warnings, "events": events}

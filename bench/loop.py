@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.conditions import CONDITIONS_METADATA, OIL, oil_outside
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
@@ -43,6 +44,7 @@ KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5
 # at most one "can_path" event this often: the counts lost or garbled since the last
 CAN_PATH_EVENT_EVERY_S = 0.5
+OIL_NOTE_EVERY_S = 30.0      # a line while the bench waits for the oil's temperature
 # a question asked while the rig is armed (--force) is declined when nobody answers
 LIVE_ANSWER_TIMEOUT_S = 120.0
 
@@ -122,8 +124,10 @@ class CaseRun:
                  prompter: Prompter, *, stop_flag: list, params: Parameters | None = None,
                  live=None, status=None, case_no: int = 1, n_cases: int = 1,
                  gateway: bool = True, run_uid: str = "", valve: tuple[str, str] = ("", ""),
-                 force: bool = False):
+                 force: bool = False, plant: dict | None = None):
         self.rig = rig
+        # the rig's state that outlives a case's DAQ session (DAQBackend.plant_state)
+        self.plant = {} if plant is None else plant
         self.plan = plan
         self.pcase = pcase
         self.out_dir = out_dir
@@ -151,6 +155,7 @@ class CaseRun:
         self.handles: dict = {}
         self.buf: Chunk | None = None
         self.pre = deque()
+        self._oil: tuple[float | None, str] = (None, "none")   # last reading, its source
         self.stats = LoopStats(rig.chunk_s)
         self.outcomes: list[KnockOutcome] = []
         self.warnings: list[str] = []
@@ -177,7 +182,7 @@ class CaseRun:
             self.daq = open_daq(self.rig)
             if self.live is not None:
                 self.live.new_case()        # this DAQ counts from 0 again
-            self.daq.configure_case(self.pcase.case(), self.params)
+            self.daq.configure_case(self.pcase.case(), self.params, self.plant)
             self.clock_map = ClockMap(self.daq.rate_hz)
             # Warm the twin's compiled kernels and root finder here, not at arm time on the
             # twin thread, where the first call would hold the GIL just before the knock.
@@ -217,6 +222,8 @@ class CaseRun:
         finally:
             if self.gw is not None:
                 self.gw.stop()
+            if self.daq is not None:
+                self.plant.update(self.daq.plant_state())
         return self.outcomes
 
     def _go_safe(self, why: str) -> None:
@@ -453,18 +460,58 @@ class CaseRun:
         if self.gw is not None:
             self.gw.command(pump=True, dump=False, knock=False)
 
+    def _oil_reading(self, c: Chunk) -> tuple[float | None, str]:
+        """The oil's temperature now (degC) and where it was read: the DAQ channel, else
+        the gateway's value while it is fresh (None: no reading)."""
+        if OIL in c.names:
+            return float(np.mean(c[OIL])), f"daq/{OIL}"
+        if self.gw is None or self.rig.can is None or OIL not in self.rig.can.map:
+            return None, "none"
+        where = f"can {self.rig.can.map[OIL]}"
+        value = self.gw.latest().get(OIL)
+        max_age_s = max(1.0, 3.5 * (self.gw.cycle_s.get(OIL) or 0.0))
+        if value is None or value[1] > max_age_s:
+            return None, where
+        return float(value[0]), where
+
     def _wait_steady(self) -> None:
-        ss = self.plan.steady
+        """Until p1 and p2V hold their set points for ``hold_s`` and the oil is inside
+        the plan's band. The pressures' timeout counts from when the oil came into band:
+        warming the oil takes minutes (its own timeout), the hydraulics seconds."""
+        ss, cond = self.plan.steady, self.plan.conditions
         self._set_phase("wait-steady")
-        t_start = self._now()
+        t_start = t_oil_ok = self._now()
         ok_since = None
         target = {"p1_bar": self.pcase.p10_bar, "p2v_bar": self.pcase.p20_bar}
         band = {"p1_bar": ss.band_p1_bar, "p2v_bar": ss.band_p2v_bar}
+        oil_band = None if cond.oil_temp_degc is None else (cond.oil_temp_degc,
+                                                            cond.oil_temp_band_degc)
+        told = None
         while True:
             c = self._step()
             means = {k: float(np.mean(c[k])) for k in target}
-            inside = all(abs(means[k] - target[k]) <= band[k] for k in target)
             t = float(c.t_s[-1])
+            self._oil = self._oil_reading(c)
+            oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band)
+            if oil_why is not None:
+                t_oil_ok, ok_since = t, None
+                if told is None or t - told >= OIL_NOTE_EVERY_S:
+                    self._note(f"case {self.pcase.id}: waiting for the oil ({self._oil[1]}): "
+                               f"{oil_why} (pump on; {t - t_start:.0f} s of "
+                               f"{cond.oil_temp_timeout_s:g} s)")
+                    if told is None:
+                        self._event("conditions_wait", oil_why, oil_temp_degc=self._oil[0])
+                    told = t
+                if t - t_start > cond.oil_temp_timeout_s:
+                    raise RunFailedError(
+                        f"the oil did not come into the plan's band within "
+                        f"{cond.oil_temp_timeout_s:g} s: {oil_why} (case {self.pcase.id})")
+                continue
+            if told is not None:
+                self._event("conditions_met", f"oil at {self._oil[0]:.1f} C, inside "
+                            f"{oil_band[0]:g} +- {oil_band[1]:g} C", oil_temp_degc=self._oil[0])
+                told = None
+            inside = all(abs(means[k] - target[k]) <= band[k] for k in target)
             if inside:
                 ok_since = float(c.t_s[0]) if ok_since is None else ok_since
                 if t - ok_since >= ss.hold_s:
@@ -472,7 +519,7 @@ class CaseRun:
                     return
             else:
                 ok_since = None
-            if t - t_start > ss.timeout_s:
+            if t - t_oil_ok > ss.timeout_s:
                 worst = max(target, key=lambda k: abs(means[k] - target[k]) / band[k])
                 raise RunFailedError(
                     f"no steady state within {ss.timeout_s:g} s: {worst} = {means[worst]:.2f} "
@@ -496,6 +543,7 @@ class CaseRun:
             "rate_hz": self.daq.rate_hz, "chunk_s": self.rig.chunk_s,
             "product": self.rig.product,
             "windows": asdict(self.plan.windows), "steady_state": asdict(self.plan.steady),
+            "conditions": asdict(self.plan.conditions),
             "interlocks": asdict(self.plan.interlocks), "tolerances": self.plan.tolerances,
             "operator": getpass.getuser(), "host": platform.node(),
             "run_uid": self.run_uid,
@@ -595,8 +643,13 @@ class CaseRun:
         self.twin = LiveTwin(self.params, self.daq.rate_hz, self.rec, self.rig.knock_delay_s,
                              sink=self.live.twin if self.live is not None else None)
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
-        self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar",
-                    p1_bar=p1, p2v_bar=p2v)
+        oil, where = self._oil
+        self.rec.metadata(CONDITIONS_METADATA, {OIL: None if oil is None else round(oil, 2),
+                                                "source": where,
+                                                "t_s": self._now()})
+        self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar"
+                    + (f", oil {oil:.1f} C" if oil is not None else ""),
+                    p1_bar=p1, p2v_bar=p2v, oil_temp_degc=oil)
         self._predict(p1, p2v)
         # Fill the pre-trigger window with the twin running beside the rig, then trigger.
         t_fire = self._now() + w.pre_trigger_s

@@ -1,5 +1,6 @@
-"""Test plans (TOML): cases, trigger windows, steady-state criteria, interlock limits and
-report tolerances, validated against one declared schema (``prvbench.schema``).
+"""Test plans (TOML): cases, trigger windows, steady-state criteria, test conditions
+(the oil's temperature), interlock limits and report tolerances, validated against one
+declared schema (``prvbench.schema``).
 
 ``load_plan("fig4")`` is the shipped default. Unknown tables and keys, wrong types,
 non-finite numbers and values outside the declared ranges are errors naming the file,
@@ -79,6 +80,19 @@ class SteadyState:
 
 
 @schema
+class Conditions:
+    """[conditions]: what each knock must be fired in. The oil's temperature sets its
+    viscosity (ISO VG 46: ~3 % a kelvin near 40 C: the spool's damping orifice, the
+    pipes), so a knock in oil far from the plan's temperature tests the valve in another
+    fluid than the twin's. The bench waits (pump on: the relief valve's loss warms the
+    oil) until the oil is inside the band, and a knock outside it is never a PASS."""
+
+    oil_temp_degc: number(-20.0, 120.0) | None = None    # None: not a test condition
+    oil_temp_band_degc: number(0.1, 50.0) = 4.0
+    oil_temp_timeout_s: number(0.0, 7200.0) = 600.0      # waiting for the band, per knock
+
+
+@schema
 class Interlocks:
     p1_max_bar: number(1.0, 400.0) = 120.0
     p2v_max_bar: number(1.0, 400.0) = 90.0
@@ -115,6 +129,7 @@ class PlanFile:
     cases: list[dict[str, Any]] | None = None
     windows: Windows = field(default_factory=Windows)
     steady_state: SteadyState = field(default_factory=SteadyState)
+    conditions: Conditions = field(default_factory=Conditions)
     interlocks: Interlocks = field(default_factory=Interlocks)
     report: Tolerances = field(default_factory=Tolerances)
 
@@ -130,6 +145,7 @@ class Plan:
     interlocks: Interlocks
     tolerances: dict[str, float] = field(default_factory=dict)
     valve_type: str = "NG6 three-way PRV"
+    conditions: Conditions = field(default_factory=Conditions)
 
     def knocks(self) -> int:
         return sum(c.repetitions for c in self.cases)
@@ -149,6 +165,9 @@ class Plan:
         out.append(f"  steady: |p1 - p10| <= {s.band_p1_bar:g} bar and |p2V - p20| <= "
                    f"{s.band_p2v_bar:g} bar for {s.hold_s:g} s (timeout {s.timeout_s:g} s); "
                    f"settled within {100 * s.settle_band_fraction:g} % of p2e")
+        if (c := self.conditions).oil_temp_degc is not None:
+            out.append(f"  conditions: oil {c.oil_temp_degc:g} +- {c.oil_temp_band_degc:g} C "
+                       f"at each knock (waits up to {c.oil_temp_timeout_s:g} s for it)")
         out.append(f"  interlocks: p1 <= {i.p1_max_bar:g} bar, p2V <= {i.p2v_max_bar:g} bar, "
                    f"CAN heartbeat checked after {i.heartbeat_grace_s:g} s")
         tol = ", ".join(f"{k} {v:g} {_tol_unit(k)}" for k, v in self.tolerances.items())
@@ -226,7 +245,8 @@ def parse_plan(data: Any, origin: str) -> Plan:
         cases.append(c)
     tol = {k: v for k, v in dataclasses.asdict(f.report).items() if v is not None}
     return Plan(f.plan.name or Path(origin).stem, origin, f.plan.description, tuple(cases),
-                f.windows, f.steady_state, f.interlocks, tol, f.plan.valve_type)
+                f.windows, f.steady_state, f.interlocks, tol, f.plan.valve_type,
+                f.conditions)
 
 
 def load_plan(name_or_path: str | Path = "fig4") -> Plan:
@@ -243,5 +263,5 @@ def shipped_plans() -> list[Plan]:
     return [load_plan(n) for n in SHIPPED]
 
 
-__all__ = ["Interlocks", "Plan", "PlanCase", "PlanError", "SteadyState", "Windows",
+__all__ = ["Conditions", "Interlocks", "Plan", "PlanCase", "PlanError", "SteadyState", "Windows",
            "load_plan", "parse_plan", "shipped_plans"]

@@ -5,6 +5,7 @@ with the pump on (a traceback) or at the report (a knock that cannot be judged).
 
 from __future__ import annotations
 
+from analysis.conditions import OIL
 from analysis.feature_specs import tolerance_signal
 from bench.interlocks import PRESSURE_LIMITS, check_limits_readable
 from bench.live_twin import TWIN_SIGNALS
@@ -39,6 +40,18 @@ def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
                       f"rig has {', '.join(sorted(have))}")
 
 
+def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
+    """Refuse a plan whose test conditions the rig cannot read: a knock it could never
+    show to have been fired in the plan's oil would wait for ever or never PASS."""
+    if plan.conditions.oil_temp_degc is None:
+        return
+    if OIL in {c.name for c in rig.channels} or (rig.can is not None and OIL in rig.can.map):
+        return
+    raise ConfigError(f"{rig.origin}: the plan's conditions.oil_temp_degc ({plan.origin}) "
+                      f"needs the oil's temperature, and the rig reads none: give it a "
+                      f"daq.channels entry or a can.map entry named {OIL}")
+
+
 def _listed(items: list[str]) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
@@ -46,7 +59,9 @@ def _listed(items: list[str]) -> str:
 def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
     """Every check of a plan against a rig: what it measures, and what it can read."""
     check_signals_measured(plan, rig)
+    check_conditions_measured(plan, rig)
     check_limits_readable(plan, rig)
 
 
-__all__ = ["BENCH_READS", "check_plan_on_rig", "check_signals_measured"]
+__all__ = ["BENCH_READS", "check_conditions_measured", "check_plan_on_rig",
+           "check_signals_measured"]

@@ -345,12 +345,13 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                params: Parameters | None, live, status, result: RunResult,
                force: bool = False) -> None:
     flag: list = []
+    plant: dict = {}          # the rig's state from case to case (the oil's temperature)
     with _Signals(flag):
         for k, pcase in enumerate(plan.cases, 1):
             runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
                              params=params, live=live, status=status, case_no=k,
                              n_cases=len(plan.cases), run_uid=result.run_uid,
-                             valve=result.valve, force=force)
+                             valve=result.valve, force=force, plant=plant)
             try:
                 result.knocks += runner.run()
             except CaseRefusedError as e:     # outputs are safe; the next case runs

@@ -173,7 +173,11 @@ class SimConfig:
     faults: tuple[FaultConfig, ...] = ()
     perturbed: tuple[Text, ...] = ()   # twin parameters the rig deviates in (default set)
     world: Literal["rig", "twin"] = "rig"    # rig: effects the twin lacks (drivers.rig_model)
-    oil_temp_degc: number(5.0, 90.0) = 42.0
+    oil_temp_degc: number(5.0, 90.0) = 42.0     # the tank's oil when the run starts
+    # while the pump runs, its flow throttled to tank warms the oil (assumed: ~5 kW into a
+    # tank of ~100 l with its cooler taking most of it) up to the cooler's thermostat
+    oil_warming_degc_per_min: number(0.0, 6000.0) = 0.5
+    oil_cooler_degc: number(5.0, 120.0) = 42.5
     valve_serial: Text = "R900-0001"          # seeds the valve's scatter
     # None: every run draws new noise and actuator jitter, as a real rig never repeats
     # itself; a number: the draws are reproducible (with seed and case), for tests and

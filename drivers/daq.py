@@ -206,9 +206,15 @@ class DAQBackend(ABC):
         return all(self.line_state[k] == v for k, v in SAFE_STATE.items())
 
     # -- optional hooks (no-op defaults; the loop never asks which backend it has) ------
-    def configure_case(self, case, params=None) -> None:
-        """Told the case before start (the simulated rig plays it; hardware ignores it)."""
+    def configure_case(self, case, params=None, plant: dict | None = None) -> None:
+        """Told the case before start (the simulated rig plays it; hardware ignores it).
+        ``plant``: what the previous case's session left (:meth:`plant_state`)."""
         return None
+
+    def plant_state(self) -> dict:
+        """What of the rig outlives this session and the next case's must start from (a
+        simulated tank's oil temperature); a real rig keeps its own: {}."""
+        return {}
 
     def host_time(self) -> float:
         """The host's monotonic clock, on which CAN arrival times are taken."""

@@ -6,8 +6,10 @@ What is modelled and what is not:
     nominal file perturbed by a seeded relative spread (unknown deviations), and, with
     ``sim.world = "rig"`` (the default), effects the twin does not have at all, each of a
     plausible magnitude (:data:`RIG_WORLD`): spool friction (Coulomb and viscous),
-    entrained air, the oil's temperature (ISO VG 46 viscosity at ``sim.oil_temp_degc``,
-    so the damping orifice and the pipes drift with it; the gateway reports it), and
+    entrained air, the oil's temperature (ISO VG 46 viscosity at the oil's temperature
+    when each case starts, so the damping orifice and the pipes drift with it; the oil
+    warms while the pump runs, ``sim.oil_warming_degc_per_min``, up to the cooler's
+    thermostat, ``sim.oil_cooler_degc``; the gateway reports it as it moves), and
     valve-to-valve scatter of the notch geometry and the spring rate, seeded by the
     valve's serial (``sim.valve_serial``). ``world = "twin"`` leaves them out: a rig whose
     structure matches the twin's, for calibration tests.
@@ -47,6 +49,8 @@ STOP_TAU_S = 0.1
 REOPEN_RAMP_S = 0.05
 KNOCK_HIGH_V = 5.0
 MAX_TWIN_RATE = 20_000.0
+OIL_STEP_DEGC = 0.5    # the valve's physics are taken again once the oil moved this much
+QUIET_S = 0.25         # ... and the knock line has been low this long (no transient)
 
 
 def transducer_filter(sensor, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,27 +88,30 @@ SCATTER = {"prv.a": 0.03, "prv.b": 0.03, "prv.c": 0.02}   # valve to valve, rela
 VISCOUS = ("fluid.mu", "prv.r_d", "prv.b_friction")     # scale with the oil's viscosity
 
 
-def true_world(params: Parameters, config: RigConfig) -> Parameters:
+def true_world(params: Parameters, config: RigConfig,
+               oil_temp_degc: float | None = None) -> Parameters:
     """The rig's true parameters: seeded deviations, then (world "rig") the effects the
-    twin does not have, the valve's own scatter and the oil's temperature."""
+    twin does not have, the valve's own scatter and the oil's temperature (``oil_temp_degc``,
+    default the run's starting ``sim.oil_temp_degc``)."""
     sim = config.sim
     p = perturbed_parameters(params, sim.seed, sim.perturbation, sim.perturbed)
     if sim.true_parameters:      # a named true value replaces the seeded deviation
         p = p.with_values("rig-true", **{
             k.replace(".", "__"): params.si(k) * f for k, f in sim.true_parameters.items()})
     if sim.world == "rig":       # scatter and temperature act on top, as on a real valve
-        p = _rig_effects(p, sim)
+        p = _rig_effects(p, sim, sim.oil_temp_degc if oil_temp_degc is None
+                         else oil_temp_degc)
     return p
 
 
-def _rig_effects(p: Parameters, sim) -> Parameters:
+def _rig_effects(p: Parameters, sim, oil_temp_degc: float) -> Parameters:
     from sim.fluid import viscosity_ratio
 
     rng = np.random.default_rng(zlib.crc32(sim.valve_serial.encode()))
     vals = {name: value for name, value in RIG_WORLD.items()}
     for name, sd in SCATTER.items():
         vals[name] = p.si(name) * (1.0 + sd * float(np.clip(rng.standard_normal(), -3, 3)))
-    ratio = viscosity_ratio(sim.oil_temp_degc)
+    ratio = viscosity_ratio(oil_temp_degc)
     for name in VISCOUS:
         vals[name] = vals.get(name, p.si(name)) * ratio
     return p.with_values("rig-true", **{k.replace(".", "__"): v for k, v in vals.items()})
@@ -134,13 +141,16 @@ class RigModel:
     """Produces the rig's transducer voltages sample by sample on its own clock."""
 
     def __init__(self, config: RigConfig, case: Case | None = None,
-                 params: Parameters | None = None):
+                 params: Parameters | None = None, oil_temp_degc: float | None = None):
         self.config = config
         self.case = case or Case()
         self.rate = config.rate_hz
         self.nominal = params or load_parameters()
-        self.true_params = true_world(self.nominal, config)
-        self.derived, self.steady, self._p, self._u = prepare(self.case, self.true_params)
+        # the oil's temperature goes on from case to case (SimRig hands it over); the
+        # valve's physics take it at the case's start, the gateway reports it as it moves
+        self.oil_temp_degc = config.sim.oil_temp_degc if oil_temp_degc is None \
+            else oil_temp_degc
+        self._prepare(self.oil_temp_degc)
         self.decim = max(1, math.ceil(self.rate / MAX_TWIN_RATE - 1e-9))
         self.twin_rate = self.rate / self.decim
         # noise and actuator jitter independent per case (and per repetition: the draws
@@ -152,10 +162,8 @@ class RigModel:
         self._rng = np.random.default_rng([config.sim.seed, 1000, case_key, k])
         self._knock_rng = np.random.default_rng([config.sim.seed, 2000, case_key, k])
         self.draw_key = (config.sim.seed, case_key, k)   # for other parts' own streams
-        first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
-        self.op_point = {k: float(v[0]) for k, v in first.items()}
-        self.op_point["q2_lpm"] = self.derived.q20 * 6e4
         self.mode = "idle"
+        self._line_index = -(2 ** 62)      # the knock line's last change (sample)
         self._mode_index = 0
         self._from_values: dict[str, float] = {}
         self.pump_on = False
@@ -178,6 +186,28 @@ class RigModel:
         self.shift = {c.name: 0.0 for c in config.channels}
         self._seq = 0
         self._lsb = [(c.max_v - c.min_v) / 2 ** adc_bits(config, c) for c in config.channels]
+
+    def _prepare(self, oil_temp_degc: float) -> None:
+        """The rig's true parameters and operating point in oil at ``oil_temp_degc``."""
+        self._params_oil_degc = oil_temp_degc
+        self.true_params = true_world(self.nominal, self.config, oil_temp_degc)
+        self.derived, self.steady, self._p, self._u = prepare(self.case, self.true_params)
+        first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
+        self.op_point = {k: float(v[0]) for k, v in first.items()}
+        self.op_point["q2_lpm"] = self.derived.q20 * 6e4
+
+    def _follow_oil(self, k0: int) -> None:
+        """The valve's physics follow the oil: once it has moved OIL_STEP_DEGC since the
+        parameters were taken, they are taken again and the plant restarts from its new
+        operating point, only while the knock line has been low for QUIET_S (never
+        inside a knock's transient; a step of hundredths of a bar in the pipe losses)."""
+        if self.mode != "running" or self.knock_line or \
+                abs(self.oil_temp_degc - self._params_oil_degc) < OIL_STEP_DEGC or \
+                (k0 - self._line_index) / self.rate < QUIET_S or \
+                self.config.sim.world != "rig":
+            return
+        self._prepare(self.oil_temp_degc)
+        self._start_twin(k0)
 
     # -- inputs: scheduled at the sample where they take effect ------------------------
     def schedule(self, line: str, state: bool, index: int, at: float | None = None) -> None:
@@ -242,6 +272,8 @@ class RigModel:
         elif not high and self.knock_line and self._solver is not None:
             self._solver.set_valve(self.derived.q20, max(self._twin_time(t_line),
                                                          self._solver.t), t_ramp=REOPEN_RAMP_S)
+        if bool(high) != self.knock_line:
+            self._line_index = index
         self.knock_line = bool(high)
 
     def _twin_time(self, t_s: float) -> float:
@@ -348,6 +380,7 @@ class RigModel:
         keys |= {(c.signal, self.shift[c.name]) for c in chans if c.signal != "knock_line_v"}
         parts: list[dict[tuple[str, float], np.ndarray]] = []
         line = np.zeros(n)
+        self._follow_oil(k0)
         a, end = k0, k0 + n
         while a < end:   # segments between output changes, each applied at its sample
             self._apply_due(a)
@@ -379,6 +412,21 @@ class RigModel:
             np.clip(v, ch.min_v, ch.max_v, out=v)
             lsb = self._lsb[i]
             out[i, :n] = np.round(v / lsb) * lsb
+        self._warm_oil(n / self.rate)
+
+    def _warm_oil(self, dt_s: float) -> None:
+        """The tank's oil over ``dt_s``: the pump's flow throttled to tank (the relief valve,
+        the PRV) warms it at ``sim.oil_warming_degc_per_min`` while the pump runs against a
+        closed dump valve, until
+        the cooler's thermostat (``sim.oil_cooler_degc``) takes the heat; oil hotter than
+        that is cooled towards it at the same rate."""
+        sim = self.config.sim
+        rate = sim.oil_warming_degc_per_min / 60.0 * dt_s
+        t, hold = self.oil_temp_degc, sim.oil_cooler_degc
+        if t > hold:
+            self.oil_temp_degc = max(hold, t - rate)
+        elif self.mode in ("starting", "running"):     # dump open: no pressure, no heat
+            self.oil_temp_degc = min(hold, t + rate)
 
     def _apply_faults(self, ch, v: np.ndarray, k0: int, n: int) -> np.ndarray:
         faults = [(i, f) for i, f in enumerate(self.config.sim.faults) if f.channel == ch.name]

@@ -91,7 +91,6 @@ class SimGateway:
         self._bus_off_sent = False
         self._last: dict[str, dict] = {}     # each message's last frame (can_frozen repeats)
         self._error_frames_sent: set[str] = set()
-        self.oil_temp_degc = config.sim.oil_temp_degc
         self.reading_error = reading_errors(config.sim)
         self.host_time = host_time
         # the adapter's clock: epoch seconds, offset and drifting against the host
@@ -235,6 +234,6 @@ class SimGateway:
         if name == "GW_Heartbeat":
             return {"State": 1, "ErrorFlags": 0, "AliveCounter": self._tick(name)}
         running = self.model.mode in ("starting", "running")
-        return {"OilTemp": self.oil_temp_degc,
+        return {"OilTemp": self.model.oil_temp_degc,
                 "Flow": float(true["q2_lpm"][i]) if running else 0.0,
                 "PumpRunning": int(running)}

@@ -88,9 +88,15 @@ class SimRigBackend(DAQBackend):
                            f"{d.model.op_point['p1_bar']:.1f} bar, p2V "
                            f"{d.model.op_point['p2v_bar']:.1f} bar")
 
-    def configure_case(self, case: Case | None, params: Parameters | None = None) -> None:
-        """Play ``case`` with the rig's own true parameters (before start)."""
-        self.model = RigModel(self.config, case, params)
+    def configure_case(self, case: Case | None, params: Parameters | None = None,
+                       plant: dict | None = None) -> None:
+        """Play ``case`` with the rig's own true parameters (before start), its oil as
+        the previous case left it (``plant``, else this session's model, else the run's
+        starting ``sim.oil_temp_degc``)."""
+        before = getattr(self, "model", None)
+        oil = (plant or {}).get("oil_temp_degc", None if before is None
+                                else before.oil_temp_degc)
+        self.model = RigModel(self.config, case, params, oil)
         # a multiplexed ADC converts the scan list in order: each channel a little later
         self.model.shift = {k: v * self.rate_hz for k, v in self.sample_offsets_s().items()}
         if self.gateway is not None:
@@ -99,6 +105,9 @@ class SimRigBackend(DAQBackend):
             from drivers.sim_gateway import SimGateway
 
             self.gateway = SimGateway(self.config, self.model, self.host_time)
+
+    def plant_state(self) -> dict:
+        return {"oil_temp_degc": self.model.oil_temp_degc}
 
     def host_time(self) -> float:
         """The host's monotonic clock; simulated at full speed (the acquisition's time

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 import recordings
+from analysis.conditions import CONDITIONS_METADATA
 from recordings import Recorder
 
 RATE = 10_000.0
@@ -46,7 +47,8 @@ def write_synthetic(path: Path, flush_every_s: float = 0.25,
 
 def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
             end_metadata: dict | None = None, keep: Callable | None = None,
-            values: Callable | None = None, without: tuple[str, ...] = ()) -> Path:
+            values: Callable | None = None, without: tuple[str, ...] = (),
+            conditions: dict | None = None) -> Path:
     """``src`` written again through the Recorder, every channel, event and metadata as
     recorded but: ``run_metadata`` (prvbench.run) and ``end_metadata`` (prvbench.end) if
     given; ``keep(key, channel)``: a
@@ -60,6 +62,8 @@ def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
     with Recorder(dst) as out:
         out.metadata("prvbench.run", run_metadata or md["prvbench.run"])
         out.metadata("prvbench.twin_parameters", md["prvbench.twin_parameters"])
+        if conditions is not None or CONDITIONS_METADATA in md:   # the oil at the knock
+            out.metadata(CONDITIONS_METADATA, conditions or md[CONDITIONS_METADATA])
         for key, ch in chans.items():
             if key in without:
                 continue

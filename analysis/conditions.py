@@ -1,0 +1,58 @@
+"""Test conditions a knock must be fired in (a plan's ``[conditions]``): the oil's
+temperature. One definition of the check, for the bench (it waits until the oil is in
+band before it arms) and the analysis (a knock the recording shows outside the band, or
+without a reading, is never a PASS).
+
+A recording keeps the plan's conditions (metadata ``prvbench.run``, ``conditions``) and
+what was measured when the knock was armed (metadata :data:`CONDITIONS_METADATA`).
+"""
+
+from __future__ import annotations
+
+import math
+
+CONDITIONS_METADATA = "prvbench.conditions"
+OIL = "oil_temp_degc"          # the rig's channel (DAQ) or can.map name of the reading
+
+
+def oil_band(conditions: dict | None) -> tuple[float, float] | None:
+    """(temperature, half-band), degC, that a plan's conditions ask for; None: none asked."""
+    if not isinstance(conditions, dict):
+        return None
+    t, band = conditions.get(OIL), conditions.get("oil_temp_band_degc")
+    if not isinstance(t, int | float) or not isinstance(band, int | float):
+        return None
+    return float(t), float(band)
+
+
+def oil_outside(value_degc: float | None, band: tuple[float, float]) -> str | None:
+    """Why ``value_degc`` does not meet ``band`` (None: it does). A missing or non-finite
+    reading does not meet it: a condition not shown met is not met."""
+    t, half = band
+    asked = f"the plan asks {t:g} +- {half:g} C"
+    if value_degc is None or not math.isfinite(value_degc):
+        return f"no oil temperature reading; {asked}"
+    if abs(value_degc - t) > half:
+        return f"oil at {value_degc:.1f} C; {asked}"
+    return None
+
+
+def oil_problem(conditions: dict | None, measured: dict | None) -> str | None:
+    """The problem a recording's knock has with its plan's oil condition, or None.
+
+    ``conditions``: the plan's, as recorded; ``measured``: metadata
+    :data:`CONDITIONS_METADATA` (None for a recording without it)."""
+    band = oil_band(conditions)
+    if band is None:
+        return None
+    value = measured.get(OIL) if isinstance(measured, dict) else None
+    value = float(value) if isinstance(value, int | float) else None
+    if (why := oil_outside(value, band)) is None:
+        return None
+    if not isinstance(measured, dict):
+        return (f"test condition not shown met: the recording holds no oil temperature "
+                f"at the knock ({why.split('; ', 1)[1]})")
+    return f"test condition not met at the knock: {why}"
+
+
+__all__ = ["CONDITIONS_METADATA", "OIL", "oil_band", "oil_outside", "oil_problem"]

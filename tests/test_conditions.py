@@ -1,0 +1,160 @@
+"""Test conditions: the oil's temperature. The plan asks for a band, the bench waits for
+it with the pump on, each recording keeps what the oil read when the knock was armed,
+and a knock outside the band, or without a reading, is never a PASS. The simulated rig's
+oil warms while its pump runs and carries its temperature from case to case, and the
+valve's physics follow it."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+import recordings
+from analysis.conditions import CONDITIONS_METADATA, OIL, oil_problem
+from analysis.knock import analyse
+from analysis.verdict import Verdict
+from bench.plan import PlanError, load_plan, parse_plan
+from bench.plan_on_rig import check_plan_on_rig
+from bench.run import run
+from drivers.daq import open_daq
+from drivers.errors import ConfigError
+from drivers.rig_model import true_world
+from sim import load_parameters
+from tests.plan_helpers import first_case
+from tests.recording_helpers import rewrite
+from tests.rig_helpers import rig_config
+
+
+def test_the_shipped_plan_asks_for_the_twins_oil_and_says_so():
+    plan = load_plan()
+    c = plan.conditions
+    assert (c.oil_temp_degc, c.oil_temp_band_degc) == (40.0, 4.0)
+    assert "  conditions: oil 40 +- 4 C at each knock (waits up to 600 s for it)" in \
+        plan.describe()
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ({"oil_temp_degc": float("nan")}, "conditions.oil_temp_degc"),
+    ({"oil_temp_degc": 40.0, "oil_temp_band_degc": 0.0}, "conditions.oil_temp_band_degc"),
+    ({"oil_temp_degc": 40.0, "oil_band_degc": 3.0}, "did you mean 'oil_temp_band_degc'"),
+])
+def test_a_bad_condition_is_refused_naming_its_key(table, needle):
+    data = {"cases": [{"id": "a", "volume_cm3": 105.0, "q20_lpm": 10.0, "p10_bar": 80.0,
+                       "p20_bar": 20.0, "repetitions": 1}], "conditions": table}
+    with pytest.raises(PlanError, match=r"^plan\.toml: ") as e:
+        parse_plan(data, "plan.toml")
+    assert needle in str(e.value)
+
+
+def test_a_rig_that_reads_no_oil_temperature_is_refused_for_a_plan_that_asks():
+    rig = rig_config()
+    check_plan_on_rig(load_plan(), rig)        # the shipped rig reads it over CAN
+    blind = replace(rig, can=replace(rig.can, map={k: v for k, v in rig.can.map.items()
+                                                   if k != OIL}))
+    with pytest.raises(ConfigError) as e:
+        check_plan_on_rig(load_plan(), blind)
+    assert str(e.value).startswith(f"{rig.origin}: the plan's conditions.oil_temp_degc")
+    assert "a can.map entry named oil_temp_degc" in str(e.value)
+    no_cond = replace(load_plan(), conditions=replace(load_plan().conditions,
+                                                      oil_temp_degc=None))
+    check_plan_on_rig(no_cond, blind)          # a plan that does not ask: no need
+
+
+def test_a_cold_rig_is_warmed_into_the_band_before_its_knock(tmp_path):
+    rig = rig_config(oil_temp_degc=30.0, oil_warming_degc_per_min=300.0)
+    r = run(first_case(2), rig, tmp_path / "out", report=False, rrd=False, catalogue=False)
+    assert r.verdict.verdict is Verdict.PASS, r.verdict.cause
+    first, second = r.recordings
+    with recordings.open(first) as rec:
+        oil = rec.metadata[CONDITIONS_METADATA]
+        kinds = [e.kind for e in rec.events]
+        wait = next(e for e in rec.events if e.kind == "conditions_wait")
+        armed = next(e for e in rec.events if e.kind == "armed")
+    assert oil["source"] == "can GW_Aux.OilTemp"
+    assert 36.0 <= oil[OIL] <= 37.5, oil      # armed as soon as the oil was in band
+    assert wait.message == "oil at 30.0 C; the plan asks 40 +- 4 C"
+    assert kinds.index("conditions_wait") < kinds.index("conditions_met") < \
+        kinds.index("armed")
+    assert armed.data[OIL] == pytest.approx(oil[OIL], abs=0.01)
+    # the oil went on warming with the pump on, to the cooler's thermostat
+    with recordings.open(second) as rec:
+        later = rec.metadata[CONDITIONS_METADATA][OIL]
+        assert "conditions_wait" not in [e.kind for e in rec.events]
+    assert oil[OIL] < later <= 42.5 + 0.05
+
+
+def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
+    """No cooler: the oil runs away; the bench waits, then stops; never a PASS."""
+    rig = rig_config(oil_warming_degc_per_min=240.0, oil_cooler_degc=90.0)
+    plan = first_case(5)
+    plan = replace(plan, conditions=replace(plan.conditions, oil_temp_timeout_s=1.0))
+    r = run(plan, rig, tmp_path / "out", report=True, rrd=False, catalogue=False)
+    assert r.verdict.verdict is Verdict.INCOMPLETE
+    assert "the oil did not come into the plan's band within 1 s: oil at" in \
+        r.verdict.cause and "the plan asks 40 +- 4 C (case V105_q10)" in r.verdict.cause
+    assert 0 < len(r.knocks) < 5
+    run_json = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert run_json["verdict"]["verdict"] == "INCOMPLETE"
+    summary = json.loads((tmp_path / "out" / "report" / "summary.json").read_text())
+    assert summary["verdict"] == "INCOMPLETE" and summary["overall_pass"] is False
+    temps = [x["oil_temp_degc"] for x in summary["recordings"] if x["oil_temp_degc"]]
+    assert temps == sorted(temps) and all(36.0 <= t <= 44.0 for t in temps), temps
+
+
+@pytest.fixture(scope="module")
+def knock(tmp_path_factory):
+    out = tmp_path_factory.mktemp("oil")
+    r = run(first_case(1), rig_config(noise_run=3), out, report=False, rrd=False,
+            catalogue=False)
+    return r.recordings[0]
+
+
+def test_a_knock_recorded_outside_the_band_or_without_a_reading_is_never_pass(
+        knock, tmp_path):
+    assert analyse(knock).judgement.verdict is Verdict.PASS
+    hot = rewrite(knock, tmp_path / "hot.mcap", conditions={
+        OIL: 46.3, "source": "can GW_Aux.OilTemp", "t_s": 1.0})
+    a = analyse(hot)
+    assert a.judgement.verdict is Verdict.FAIL
+    assert "test condition not met at the knock: oil at 46.3 C; the plan asks 40 +- 4 C" \
+        in a.problems
+    with recordings.open(knock) as rec:
+        md = dict(rec.metadata["prvbench.run"])
+    blind = tmp_path / "blind.mcap"
+    rewrite(knock, blind, conditions={OIL: None, "source": "none", "t_s": 1.0})
+    assert "test condition not met at the knock: no oil temperature reading; the plan " \
+        "asks 40 +- 4 C" in analyse(blind).problems
+    # a recording of a plan that asked nothing (an older one) is judged as before
+    asked_nothing = rewrite(knock, tmp_path / "free.mcap", run_metadata={
+        **md, "conditions": {**md["conditions"], OIL: None}}, conditions={
+        OIL: 46.3, "source": "x", "t_s": 1.0})
+    assert analyse(asked_nothing).judgement.verdict is Verdict.PASS
+    # the plan asked, the recording holds no reading at all
+    assert oil_problem(md["conditions"], None) == (
+        "test condition not shown met: the recording holds no oil temperature at the "
+        "knock (the plan asks 40 +- 4 C)")
+
+
+def test_the_rigs_oil_carries_over_and_its_valve_follows_it():
+    rig = rig_config(oil_temp_degc=30.0, oil_warming_degc_per_min=600.0)
+    daq = open_daq(rig, speed="max")
+    with daq:
+        daq.write_line("dump", False)
+        daq.write_line("pump", True)
+        for _ in range(200):          # 2 s with the pump on: +20 K, held at 42.5
+            daq.read()
+        model = daq.model
+        assert model.oil_temp_degc == pytest.approx(42.5)
+        # the physics were taken again as the oil moved (within a step of it)
+        assert abs(model._params_oil_degc - model.oil_temp_degc) <= 0.5
+        want = true_world(load_parameters(), rig, model._params_oil_degc)
+        assert model.true_params.si("fluid.mu") == pytest.approx(want.si("fluid.mu"))
+        assert model.true_params.si("fluid.mu") < true_world(
+            load_parameters(), rig, 30.0).si("fluid.mu") * 0.7
+        plant = daq.plant_state()
+    assert plant == {OIL: pytest.approx(42.5)}
+    nxt = open_daq(rig, speed="max")
+    nxt.configure_case(None, None, plant)       # the next case starts where this one left
+    assert nxt.model.oil_temp_degc == pytest.approx(42.5)
