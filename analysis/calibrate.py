@@ -31,11 +31,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from analysis.conditions import CONDITIONS_METADATA, OIL
 from prvbench.errors import PrvbenchError
 from recordings import RecordingError
 from recordings import open as open_recording
 from sim import Case, FastSolver, Parameters, prepare
 from sim.fit_paper import FIT_BOUNDS
+from sim.fluid import in_oil
 from sim.parameters import write_fitted_values
 from sim.simulation import signals_from
 from sim.solvers.fast import PRECISE
@@ -99,6 +101,10 @@ class Target:
     transducers: dict[str, Transducer] = field(default_factory=dict)
     # each signal's samples were taken this much after ``t`` (a multiplexed ADC's scan)
     offsets_s: dict[str, float] = field(default_factory=dict)
+    # the oil the knock was fired in (metadata prvbench.conditions; None: not recorded,
+    # taken as the parameter file's): each candidate is simulated in it, so the fitted
+    # values are the file's, at its reference temperature
+    oil_temp_degc: float | None = None
 
 
 @dataclass
@@ -210,15 +216,21 @@ def _target(rec, path: str) -> Target:
     c = Case(volume_cm3=case.get("volume_cm3"), q20_lpm=case.get("q20_lpm"),
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
+    cond = rec.metadata.get(CONDITIONS_METADATA)
+    oil = cond.get(OIL) if isinstance(cond, dict) else None
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
-                  rate, _transducers(md, str(path)), offsets)
+                  rate, _transducers(md, str(path)), offsets,
+                  float(oil) if isinstance(oil, int | float) else None)
 
 
 def simulate_target(params: Parameters, tg: Target, delay_s: float,
                     case: Case | None = None) -> dict[str, np.ndarray]:
     """The twin's true signals on the target's samples (no transducer applied): each
     signal at the moment its samples were taken (``tg.offsets_s`` after the sample
-    clock's tick; linear between the twin's samples, one simulated past the last)."""
+    clock's tick; linear between the twin's samples, one simulated past the last), in the
+    oil the knock was fired in."""
+    if tg.oil_temp_degc is not None:
+        params = in_oil(params, tg.oil_temp_degc)
     _, ss, p, u = prepare(case or tg.case, params)
     s = FastSolver(p, ss.y, u, float(tg.t[0]), tg.rate_hz, **PRECISE)
     s.knock(max(delay_s, float(tg.t[0]) + 1e-6))

@@ -37,6 +37,7 @@ from drivers.health import knock_response
 from recordings import Recorder, RecordingError
 from recordings.schemas import CAN_METADATA, CAN_PATH_METADATA, DBC_MEDIA_TYPE
 from sim import Parameters, load_parameters
+from sim.fluid import REFERENCE_DEGC, in_oil
 
 KNOCK_LINE = "knock_line_v"
 KNOCK_THRESHOLD_V = 2.5
@@ -156,6 +157,7 @@ class CaseRun:
         self.buf: Chunk | None = None
         self.pre = deque()
         self._oil: tuple[float | None, str] = (None, "none")   # last reading, its source
+        self._twin_params = self.params          # the twin's, in the oil at arm
         self.stats = LoopStats(rig.chunk_s)
         self.outcomes: list[KnockOutcome] = []
         self.warnings: list[str] = []
@@ -640,13 +642,17 @@ class CaseRun:
         names = self.buf.names
         p1 = float(np.mean(vals[names.index("p1_bar")]))
         p2v = float(np.mean(vals[names.index("p2v_bar")]))
-        self.twin = LiveTwin(self.params, self.daq.rate_hz, self.rec, self.rig.knock_delay_s,
+        # the twin in the oil the knock is fired in (its file holds the values at 40 C)
+        oil, where = self._oil
+        self._twin_params = self.params if oil is None else in_oil(self.params, oil)
+        self.twin = LiveTwin(self._twin_params, self.daq.rate_hz, self.rec,
+                             self.rig.knock_delay_s,
                              sink=self.live.twin if self.live is not None else None)
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
-        oil, where = self._oil
-        self.rec.metadata(CONDITIONS_METADATA, {OIL: None if oil is None else round(oil, 2),
-                                                "source": where,
-                                                "t_s": self._now()})
+        self.rec.metadata(CONDITIONS_METADATA, {
+            OIL: None if oil is None else round(oil, 2), "source": where, "t_s": self._now(),
+            # what the twin (and its prediction) ran in: its viscous parameters taken there
+            "twin_oil_temp_degc": oil if oil is not None else REFERENCE_DEGC})
         self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar"
                     + (f", oil {oil:.1f} C" if oil is not None else ""),
                     p1_bar=p1, p2v_bar=p2v, oil_temp_degc=oil)
@@ -733,7 +739,8 @@ class CaseRun:
                                                      ("p1", lim.p1_peak_limit_bar))
                    if limit is not None]
         try:
-            pred = predict(self.pcase.case(), self.params, p1, p2v, self.rig.knock_delay_s)
+            pred = predict(self.pcase.case(), self._twin_params, p1, p2v,
+                           self.rig.knock_delay_s)
         except Exception as e:   # no operating point at the measured state, a failed solve
             pred, failed = None, f"{type(e).__name__}: {e}"
         else:

@@ -103,7 +103,8 @@ class Interlocks:
     p2v_peak_limit_bar: number(1.0, 400.0) | None = None
     p1_peak_limit_bar: number(1.0, 400.0) | None = None
     # the twin's known peak error (the default run's p2V,max error on the simulated rig
-    # is <= 1 bar: twice that)
+    # was <= 1 bar with the twin at 40 C, <= 0.3 bar in the oil measured at arm: twice
+    # the first)
     prediction_margin_bar: number(0.0, 100.0) = 2.0
 
 

@@ -85,7 +85,6 @@ RIG_WORLD = {
     "fluid.air_fraction": 0.002,   # well-deaerated hydraulic oil, 0.1-1 %
 }
 SCATTER = {"prv.a": 0.03, "prv.b": 0.03, "prv.c": 0.02}   # valve to valve, relative sd
-VISCOUS = ("fluid.mu", "prv.r_d", "prv.b_friction")     # scale with the oil's viscosity
 
 
 def true_world(params: Parameters, config: RigConfig,
@@ -105,16 +104,14 @@ def true_world(params: Parameters, config: RigConfig,
 
 
 def _rig_effects(p: Parameters, sim, oil_temp_degc: float) -> Parameters:
-    from sim.fluid import viscosity_ratio
+    from sim.fluid import in_oil
 
     rng = np.random.default_rng(zlib.crc32(sim.valve_serial.encode()))
     vals = {name: value for name, value in RIG_WORLD.items()}
     for name, sd in SCATTER.items():
         vals[name] = p.si(name) * (1.0 + sd * float(np.clip(rng.standard_normal(), -3, 3)))
-    ratio = viscosity_ratio(oil_temp_degc)
-    for name in VISCOUS:
-        vals[name] = vals.get(name, p.si(name)) * ratio
-    return p.with_values("rig-true", **{k.replace(".", "__"): v for k, v in vals.items()})
+    p = p.with_values("rig-true", **{k.replace(".", "__"): v for k, v in vals.items()})
+    return in_oil(p, oil_temp_degc, "rig-true")
 
 
 def perturbed_parameters(params: Parameters, seed: int, spread: float,
@@ -150,6 +147,10 @@ class RigModel:
         # valve's physics take it at the case's start, the gateway reports it as it moves
         self.oil_temp_degc = config.sim.oil_temp_degc if oil_temp_degc is None \
             else oil_temp_degc
+        if config.sim.world == "twin":      # the twin's own oil, as its world is the twin's
+            from sim.fluid import REFERENCE_DEGC
+
+            self.oil_temp_degc = REFERENCE_DEGC
         self._prepare(self.oil_temp_degc)
         self.decim = max(1, math.ceil(self.rate / MAX_TWIN_RATE - 1e-9))
         self.twin_rate = self.rate / self.decim
@@ -421,6 +422,8 @@ class RigModel:
         the cooler's thermostat (``sim.oil_cooler_degc``) takes the heat; oil hotter than
         that is cooled towards it at the same rate."""
         sim = self.config.sim
+        if sim.world == "twin":
+            return
         rate = sim.oil_warming_degc_per_min / 60.0 * dt_s
         t, hold = self.oil_temp_degc, sim.oil_cooler_degc
         if t > hold:

@@ -158,3 +158,43 @@ def test_the_rigs_oil_carries_over_and_its_valve_follows_it():
     nxt = open_daq(rig, speed="max")
     nxt.configure_case(None, None, plant)       # the next case starts where this one left
     assert nxt.model.oil_temp_degc == pytest.approx(42.5)
+
+
+def test_in_oil_scales_the_viscous_parameters_from_the_files_40_c():
+    from sim.fluid import REFERENCE_DEGC, VISCOUS_PARAMETERS, in_oil, viscosity_ratio
+
+    p = load_parameters()
+    same = in_oil(p, REFERENCE_DEGC)
+    cold = in_oil(p, 30.0)
+    ratio = viscosity_ratio(30.0)
+    assert 1.3 < ratio < 1.7          # ISO VG 46: ~46 cSt at 40 C, ~70 at 30 C
+    for name in VISCOUS_PARAMETERS:
+        assert same.si(name) == pytest.approx(p.si(name))
+        assert cold.si(name) == pytest.approx(p.si(name) * ratio)
+    assert cold.si("fluid.K") == p.si("fluid.K")     # the rest as in the file
+
+
+def test_the_twin_runs_in_the_oil_measured_at_arm_and_agrees_better_there(tmp_path):
+    """A rig at 36.5 C (12 % thicker oil than the file's): the twin taken to it at arm is
+    closer to the measured p2V than the file's twin at 40 C, on the same knock."""
+    import numpy as np
+
+    from analysis.calibrate import load_target, simulate_target
+
+    rig = rig_config(oil_temp_degc=36.5, oil_warming_degc_per_min=0.0, noise_run=5)
+    r = run(first_case(1), rig, tmp_path / "out", report=False, rrd=False, catalogue=False)
+    [rec_path] = r.recordings
+    with recordings.open(rec_path) as rec:
+        cond = rec.metadata[CONDITIONS_METADATA]
+    assert cond[OIL] == pytest.approx(36.5, abs=0.05)
+    assert cond["twin_oil_temp_degc"] == pytest.approx(cond[OIL], abs=0.01)
+    tg = load_target(str(rec_path))
+    assert tg.oil_temp_degc == pytest.approx(cond[OIL], abs=0.01)
+    params = load_parameters()
+    at_arm = simulate_target(params, tg, tg.delay0)["p2v_bar"]
+    at_40 = simulate_target(params, replace(tg, oil_temp_degc=None), tg.delay0)["p2v_bar"]
+    meas = tg.meas["p2v_bar"]
+    rmse_arm = float(np.sqrt(np.mean((meas - at_arm) ** 2)))
+    rmse_40 = float(np.sqrt(np.mean((meas - at_40) ** 2)))
+    print(f"p2V RMSE: twin in the oil at arm {rmse_arm:.3f} bar, at 40 C {rmse_40:.3f} bar")
+    assert rmse_arm < 0.8 * rmse_40, (rmse_arm, rmse_40)

@@ -5,6 +5,7 @@ confirmation, and every knock's prediction error is kept."""
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -40,7 +41,8 @@ def test_a_knock_over_the_limit_is_refused_and_the_run_goes_on(refused):
     r = refused
     assert r.outcome == "refused" and r.exit_code == 3
     assert list(r.refused) == ["V105_q10"]
-    assert "predicted p2V,max 59" in r.refused["V105_q10"]
+    said = re.search(r"predicted p2V,max (\d+\.\d) bar", r.refused["V105_q10"])
+    assert said and float(said[1]) + 2.0 > 52.0, r.refused["V105_q10"]
     assert "exceeds the p2V limit 52 bar" in r.refused["V105_q10"]
     assert r.cases["V105_q10"].verdict is Verdict.REFUSED
     assert r.cases["V700_q10"].verdict is Verdict.PASS     # the next case ran
@@ -50,6 +52,7 @@ def test_a_knock_over_the_limit_is_refused_and_the_run_goes_on(refused):
     assert "refused" in kinds and "knock_fired" not in kinds
     ev = next(e for e in rec.events if e.kind == "refused")
     assert ev.data["p2v_max_bar"] > 52.0
+    assert f"{ev.data['p2v_max_bar']:.1f}" == said[1]      # the terminal's figure is it
     assert rec.metadata["prvbench.end"]["status"] == "refused"
     safe = [e for e in rec.events if e.kind == "safe_state"]
     assert safe and safe[-1].data["lines"] == {"knock": False, "dump": True, "pump": False}

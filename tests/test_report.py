@@ -49,7 +49,7 @@ def test_run_ends_with_a_complete_report(fig4_run):
     # transducer dynamics): a real, non-zero model error that still passes
     for c in s["cases"].values():
         me = c["model_error"]
-        assert 0.1 < me["p2v_rmse_bar"] < 3.0 and 0.3 < abs(me["p2v_peak_error_bar"]) < 5.0
+        assert 0.1 < me["p2v_rmse_bar"] < 3.0 and 0.05 < abs(me["p2v_peak_error_bar"]) < 5.0
     assert "Model error (measured &minus; twin): p2V RMSE" in page
     assert s["cases"]["V105_q5"]["comparison"]["p2v_max_bar"]["paper"] == 42.0
     for spec in FEATURES:                                  # every table row, every case
