@@ -42,7 +42,9 @@ DATA_MESSAGES = ("GW_Pressures", "GW_Displacements", "GW_Aux")
 # transducer, an LVDT of the DAQ's class). A simulated world "twin" reads them exactly.
 READING_ERROR_BOUNDS: dict[str, tuple[float, float]] = {
     "p1_bar": (0.0025, 0.05), "p2v_bar": (0.0025, 0.03), "p3_bar": (0.0025, 0.03),
-    "x_mm": (0.003, 0.002), "x_rv_mm": (0.003, 0.001)}
+    "x_mm": (0.003, 0.002), "x_rv_mm": (0.003, 0.001),
+    # a Pt100 of class B in the tank: +-(0.3 + 0.005 t) C, 0.5 K near 40 C
+    "oil_temp_degc": (0.0, 0.5)}
 
 
 def reading_errors(sim: SimConfig) -> dict[str, tuple[float, float]]:
@@ -234,6 +236,7 @@ class SimGateway:
         if name == "GW_Heartbeat":
             return {"State": 1, "ErrorFlags": 0, "AliveCounter": self._tick(name)}
         running = self.model.mode in ("starting", "running")
-        return {"OilTemp": self.model.oil_temp_degc,
+        gain, offset = self.reading_error["oil_temp_degc"]
+        return {"OilTemp": self.model.oil_temp_degc * (1.0 + gain) + offset,
                 "Flow": float(true["q2_lpm"][i]) if running else 0.0,
                 "PumpRunning": int(running)}

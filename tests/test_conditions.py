@@ -7,6 +7,7 @@ valve's physics follow it."""
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 import pytest
@@ -74,7 +75,8 @@ def test_a_cold_rig_is_warmed_into_the_band_before_its_knock(tmp_path):
         armed = next(e for e in rec.events if e.kind == "armed")
     assert oil["source"] == "can GW_Aux.OilTemp"
     assert 36.0 <= oil[OIL] <= 37.5, oil      # armed as soon as the oil was in band
-    assert wait.message == "oil at 30.0 C; the plan asks 40 +- 4 C"
+    assert re.fullmatch(r"oil at 30\.\d C; the plan asks 40 \+- 4 C", wait.message), \
+        wait.message                          # the sensor reads within 0.5 K
     assert kinds.index("conditions_wait") < kinds.index("conditions_met") < \
         kinds.index("armed")
     assert armed.data[OIL] == pytest.approx(oil[OIL], abs=0.01)
@@ -82,7 +84,7 @@ def test_a_cold_rig_is_warmed_into_the_band_before_its_knock(tmp_path):
     with recordings.open(second) as rec:
         later = rec.metadata[CONDITIONS_METADATA][OIL]
         assert "conditions_wait" not in [e.kind for e in rec.events]
-    assert oil[OIL] < later <= 42.5 + 0.05
+    assert oil[OIL] < later <= 42.5 + 0.5    # the tank sensor reads within 0.5 K
 
 
 def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
@@ -186,7 +188,7 @@ def test_the_twin_runs_in_the_oil_measured_at_arm_and_agrees_better_there(tmp_pa
     [rec_path] = r.recordings
     with recordings.open(rec_path) as rec:
         cond = rec.metadata[CONDITIONS_METADATA]
-    assert cond[OIL] == pytest.approx(36.5, abs=0.05)
+    assert cond[OIL] == pytest.approx(36.5, abs=0.5)     # the tank sensor: 0.5 K
     assert cond["twin_oil_temp_degc"] == pytest.approx(cond[OIL], abs=0.01)
     tg = load_target(str(rec_path))
     assert tg.oil_temp_degc == pytest.approx(cond[OIL], abs=0.01)
