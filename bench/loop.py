@@ -488,7 +488,7 @@ class CaseRun:
         band = {"p1_bar": ss.band_p1_bar, "p2v_bar": ss.band_p2v_bar}
         oil_band = None if cond.oil_temp_degc is None else (cond.oil_temp_degc,
                                                             cond.oil_temp_band_degc)
-        told = None
+        told = waited = None      # the last line said; the first reading out of band
         while True:
             c = self._step()
             means = {k: float(np.mean(c[k])) for k in target}
@@ -497,26 +497,27 @@ class CaseRun:
             oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band)
             if oil_why is not None:
                 t_oil_ok, ok_since = t, None
+                if waited is None:     # one event a knock, however the reading flickers
+                    waited = oil_why
+                    self._event("conditions_wait", oil_why, oil_temp_degc=self._oil[0])
                 if told is None or t - told >= OIL_NOTE_EVERY_S:
                     self._note(f"case {self.pcase.id}: waiting for the oil ({self._oil[1]}): "
                                f"{oil_why} (pump on; {t - t_start:.0f} s of "
                                f"{cond.oil_temp_timeout_s:g} s)")
-                    if told is None:
-                        self._event("conditions_wait", oil_why, oil_temp_degc=self._oil[0])
                     told = t
                 if t - t_start > cond.oil_temp_timeout_s:
                     raise RunFailedError(
                         f"the oil did not come into the plan's band within "
                         f"{cond.oil_temp_timeout_s:g} s: {oil_why} (case {self.pcase.id})")
                 continue
-            if told is not None:
-                self._event("conditions_met", f"oil at {self._oil[0]:.1f} C, inside "
-                            f"{oil_band[0]:g} +- {oil_band[1]:g} C", oil_temp_degc=self._oil[0])
-                told = None
             inside = all(abs(means[k] - target[k]) <= band[k] for k in target)
             if inside:
                 ok_since = float(c.t_s[0]) if ok_since is None else ok_since
                 if t - ok_since >= ss.hold_s:
+                    if waited is not None:
+                        self._event("conditions_met", f"oil at {self._oil[0]:.1f} C, inside "
+                                    f"{oil_band[0]:g} +- {oil_band[1]:g} C",
+                                    oil_temp_degc=self._oil[0])
                     self._event("steady", f"steady for {ss.hold_s:g} s", **means)
                     return
             else:
