@@ -381,8 +381,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
             f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
             f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"
             f"{_daq_vs_can_line(agree)}"
-            + (f"<p>Oil at the knocks (armed): {min(oil):.1f} &ndash; {max(oil):.1f} "
-               "&deg;C</p>" if oil else "")
+            + (f"<p>Oil at the knocks (when armed; the twin ran in it): {min(oil):.1f} "
+               f"&ndash; {max(oil):.1f} &deg;C</p>" if oil else "")
             + (f"<p class=\"can-path\">CAN path over the case's recordings: "
                f"{html.escape(can_path_line(can_path))}</p>" if can_path else "")
             + "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"

@@ -103,6 +103,10 @@ def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
     assert summary["verdict"] == "INCOMPLETE" and summary["overall_pass"] is False
     temps = [x["oil_temp_degc"] for x in summary["recordings"] if x["oil_temp_degc"]]
     assert temps == sorted(temps) and all(36.0 <= t <= 44.0 for t in temps), temps
+    assert summary["cases"]["V105_q10"]["oil_temp_degc"] == [temps[0], temps[-1]]
+    page = (tmp_path / "out" / "report" / "index.html").read_text()
+    assert f"Oil at the knocks (when armed; the twin ran in it): {temps[0]:.1f} &ndash; " \
+        f"{temps[-1]:.1f} &deg;C" in page
 
 
 @pytest.fixture(scope="module")
