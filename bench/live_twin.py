@@ -1,6 +1,7 @@
 """The twin alongside the rig: initialised at arm time to the case and the measured state
 before the knock, advanced in lock-step with the acquisition clock on its own thread,
-fed the detected knock time; it records its prediction and the residual.
+fed the detected knock time; it records its prediction and the residual, each measured
+signal against the twin when that sample was converted (a multiplexed ADC's scan).
 
 It never blocks the loop: chunks are queued; if it falls behind the run goes on and its
 lag (acquisition time minus twin time) is reported in the loop statistics.
@@ -28,9 +29,23 @@ TwinSink = Callable[[tuple[str, ...], int, float, np.ndarray, np.ndarray], None]
 MAX_TWIN_RATE = 10_000.0
 
 
+def at_conversion(y: np.ndarray, before: float | None, frac: float) -> np.ndarray:
+    """The twin's samples ``y`` taken ``frac`` of a twin step after each tick, linear from
+    the step before (``before``: the sample ahead of ``y[0]``; None: flat). Causal, as the
+    next twin sample is not yet computed: off by a few mbar only where the transient
+    bends within one step."""
+    if not frac or not len(y):
+        return y
+    prev = np.empty_like(y, dtype=float)
+    prev[0] = y[0] if before is None else before
+    prev[1:] = y[:-1]
+    return y + frac * (y - prev)
+
+
 class LiveTwin:
     def __init__(self, params: Parameters, daq_rate_hz: float, recorder: Recorder,
-                 knock_delay_s: float, sink: TwinSink | None = None):
+                 knock_delay_s: float, sink: TwinSink | None = None,
+                 offsets_s: dict[str, float] | None = None):
         self.params = params
         self.rate = daq_rate_hz
         self.decim = max(1, math.ceil(daq_rate_hz / MAX_TWIN_RATE - 1e-9))
@@ -38,6 +53,10 @@ class LiveTwin:
         self.recorder = recorder
         self.knock_delay_s = knock_delay_s
         self.sink = sink
+        # each measured signal's conversion after its tick, in twin steps (the residual
+        # takes the twin then); the twin's last sample of the chunk before
+        self._frac = {s: (offsets_s or {}).get(s, 0.0) * self.twin_rate for s in TWIN_SIGNALS}
+        self._last: dict[str, float] | None = None
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._solver: FastSolver | None = None
         self._j0 = 0                    # twin index of the solver's first sample
@@ -113,6 +132,7 @@ class LiveTwin:
         self._t0 = self._j0 / self.twin_rate
         self._p = p
         self._solver = FastSolver(p, ss.y, u, 0.0, self.twin_rate)
+        self._last = None
         self.knock_t_s = None
 
     def _chunk(self, first: int, meas: dict[str, np.ndarray]) -> None:
@@ -134,8 +154,12 @@ class LiveTwin:
             pred = np.vstack([sig[n] for n in names])
             # one queue item per kind and chunk (see Recorder.write_blocks)
             self.recorder.write_blocks([self._h_twin[n] for n in names], int(j[0]), pred)
+            last = self._last
+            self._last = {n: float(sig[n][-1]) for n in names}
             if sel.all():
-                res = np.vstack([residual(meas[n][daq_idx - first], sig[n]) for n in names])
+                res = np.vstack([residual(meas[n][daq_idx - first], at_conversion(
+                    sig[n], None if last is None else last[n], self._frac[n]))
+                    for n in names])
                 self.recorder.write_blocks([self._h_res[n] for n in names], int(j[0]), res)
                 if self.sink is not None:
                     self.sink(TWIN_SIGNALS, int(j[0]), self.twin_rate, pred, res)

@@ -648,7 +648,8 @@ class CaseRun:
         self._twin_params = self.params if oil is None else in_oil(self.params, oil)
         self.twin = LiveTwin(self._twin_params, self.daq.rate_hz, self.rec,
                              self.rig.knock_delay_s,
-                             sink=self.live.twin if self.live is not None else None)
+                             sink=self.live.twin if self.live is not None else None,
+                             offsets_s=self.daq.sample_offsets_s())
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
         self.rec.metadata(CONDITIONS_METADATA, {
             OIL: None if oil is None else round(oil, 2), "source": where, "t_s": self._now(),
