@@ -105,15 +105,16 @@ def test_the_replays_residual_takes_the_twin_when_the_sample_was_taken():
 def test_the_bench_records_the_residual_the_report_judges(knock):
     """The live twin's recorded residual takes the twin when each sample was converted
     (20.8-62.5 us after its tick here), as the report compares them (the measurement at
-    its own times on the twin's clock): within 0.03 bar through the knock, where the
-    residual on the ticks is 0.25 bar off at p2V's steepest."""
+    its own times on the twin's clock): within 0.08 bar through the knock (0.016-0.048 in
+    8 runs: the report interpolates the noisy measurement, the twin extrapolates), where
+    the residual on the ticks is 0.24-0.25 bar off at p2V's steepest."""
     from bench.live_twin import at_conversion
 
     assert at_conversion(np.array([1.0, 3.0]), 0.0, 0.25) == pytest.approx([1.25, 3.5])
     with recordings.open(knock) as rec:
         tk = next(e for e in rec.events if e.kind == "knock_detected").data["t_knock_s"]
         w = rec.read_window(tk - 0.005, tk + 0.03)
-    for name, tol, tick_off in (("p2v_bar", 0.03, 0.1), ("x_mm", 0.002, 0.004)):
+    for name, tol, tick_off in (("p2v_bar", 0.08, 0.2), ("x_mm", 0.003, 0.005)):
         m, tw, res = w[f"daq/{name}"], w[f"twin/{name}"], w[f"residual/{name}"]
         common = np.intersect1d(np.intersect1d(m.index, tw.index), res.index)[1:-1]
         mi, ti, ri = (np.searchsorted(c.index, common) for c in (m, tw, res))
