@@ -1,8 +1,9 @@
 """The report's "history" section: where this run stands in its valve's history and in
 its type's population, from the run catalogue (analysis.catalogue).
 
-One figure per report: a panel per headline feature, each case's run means over the
-valve's runs with the chart's centre and 3-sigma limits, this run marked; and a table of
+One figure per report: a panel per headline feature, each case's run means of its error
+against the twin (what the drift charts hold) over the valve's runs with the chart's
+centre and 3-sigma limits, this run marked; and a table of
 this run's value against the type's population (the latest run of every other valve of
 the type): its percentile and the population's median.
 """
@@ -18,8 +19,10 @@ from analysis.catalogue.drift import SIGMA_FLOOR, drift, series
 from analysis.catalogue.store import HEADLINE, Catalogue
 
 BASELINE = 5
-LABELS = {"p2v_max_bar": "p2V,max (bar)", "p2e_bar": "p2e (bar)", "settled_s": "settled (s)",
-          "t_x_zero_s": "x reaches 0 (s)", "relief_span_s": "relief span (s)"}
+# what the drift charts hold: each feature's error against the twin in the knock's oil
+LABELS = {"p2v_max_bar": "p2V,max - twin (bar)", "p2e_bar": "p2e - twin (bar)",
+          "settled_s": "settled - twin (s)", "t_x_zero_s": "x reaches 0 - twin (s)",
+          "relief_span_s": "relief span - twin (s)"}
 
 
 def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path) -> tuple[

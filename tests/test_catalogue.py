@@ -15,6 +15,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from analysis.catalogue import Catalogue, CatalogueError
@@ -293,10 +294,13 @@ def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
 
 
 # -- drift and wear -----------------------------------------------------------------------
-def _series(url: str, base: Path, serial: str, factors: list[float]) -> None:
+def _series(url: str, base: Path, serial: str, factors: list[float],
+            oil_degc: list[float] | None = None) -> None:
     plan = short_plan(1)
     for i, f in enumerate(factors):
-        rig = sim(valve_serial=serial, true_parameters={"prv.r_d": f})
+        oil = {} if oil_degc is None else {"oil_temp_degc": oil_degc[i],
+                                           "oil_warming_degc_per_min": 0.0}
+        rig = sim(valve_serial=serial, true_parameters={"prv.r_d": f}, **oil)
         r = run(plan, rig, base / f"{serial}_{i}", report=False, rrd=False, catalogue=url,
                 valve=(serial, "NG6 3-way PRV"))
         assert r.outcome == "done", r.message
@@ -315,7 +319,31 @@ def wear_catalogue(tmp_path_factory):
     url = f"sqlite:///{base / 'wear.sqlite'}"
     _series(url, base, "WORN-1", [1.0] * 6 + [1.0 - 0.03 * k for k in range(1, 7)])
     _series(url, base, "STEADY-1", [1.0] * 20)
+    # unchanged, each run in oil of its own temperature inside the plan's 40 +- 4 C
+    _series(url, base, "WARM-1", [1.0] * 12, list(WARM_OIL_DEGC))
     return url
+
+
+# a baseline in a warm week, then colder mornings (a cooler set lower, or winter)
+WARM_OIL_DEGC = (42.0, 41.5, 42.0, 42.5, 41.8, 38.0, 37.5, 38.5, 37.0, 38.0, 37.5, 38.0)
+
+
+@pytest.mark.slow
+@WEAR_GROUP
+def test_oil_warmer_or_colder_inside_the_band_is_not_wear(wear_catalogue):
+    """The charts hold each feature's error against the twin in the knock's own oil: the
+    measured values move with the oil (their chart would call it wear), the errors do
+    not."""
+    from analysis.catalogue.drift import SIGMA_FLOOR, chart, series
+
+    with Catalogue(wear_catalogue) as cat:
+        signals, charts = drift(cat, "sim:WARM-1")
+        measured = series(cat, "sim:WARM-1", value="measured")
+    assert len([k for k in charts if k[0] == "sim:WARM-1"]) == 5 and not signals, signals
+    peak = np.array([v for _, v in measured[("V105_q10", "p2v_max_bar")]])
+    assert np.ptp(peak) > 3.0                 # bar: the oil moved the valve's peak
+    _, _, hits = chart(peak, 5, SIGMA_FLOOR["p2v_max_bar"])
+    assert hits                               # and a chart of it would call that wear
 
 
 @pytest.mark.slow
@@ -342,8 +370,9 @@ def test_drift_does_not_flag_an_unchanged_valve(wear_catalogue):
 @WEAR_GROUP
 def test_cli_drift_exits_1_and_names_the_run(wear_catalogue):
     r = cli("catalogue", "drift", "--catalogue", wear_catalogue)
-    assert r.returncode == 1 and "DRIFT sim:WORN-1 V105_q10 p2v_max_bar" in r.stdout
+    assert r.returncode == 1 and "DRIFT sim:WORN-1 V105_q10 p2v_max_bar (measured - twin)" \
+        in r.stdout
     assert "STEADY-1" not in r.stdout
     r = cli("catalogue", "valves", "--json", "--catalogue", wear_catalogue)
     flags = {v["serial"]: v["drift"] for v in json.loads(r.stdout)}
-    assert flags == {"sim:WORN-1": "DRIFT", "sim:STEADY-1": "no"}
+    assert flags == {"sim:WORN-1": "DRIFT", "sim:STEADY-1": "no", "sim:WARM-1": "no"}

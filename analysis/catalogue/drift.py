@@ -21,6 +21,12 @@ unchanged valve: in tests/test_catalogue.py's 20 unchanged runs, one of the five
 alarmed by WE4 before this correction, none after).
 
 A signal of drift names the valve, case, feature, rule and the run where it started.
+
+The charts hold each feature's error against the twin (measured - twin, the twin run in
+the oil each knock was fired in), not the measured value: the oil's temperature moves
+the valve's transient within the plan's band (on the simulated rig, 36.5 against
+43.5 C: p2V,max 61.9 against 57.5 bar, 44 sigma floors; its error 0.44 against 0.40
+bar), and a chart of measured values calls that wear.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np
 from analysis.catalogue.store import HEADLINE, Catalogue
 
 LAMBDA = 0.2
+CHARTED = "error"      # measured - twin in the knock's oil (module docstring)
 L_EWMA = 3.0
 # Repeatability of each feature (its unit): below this a change is not wear.
 SIGMA_FLOOR = {"p2v_max_bar": 0.1, "p2e_bar": 0.05, "settled_s": 0.0005,
@@ -52,7 +59,8 @@ class DriftSignal:
     sigma: float
 
     def line(self) -> str:
-        return (f"{self.valve} {self.case_id} {self.feature}: {self.rule} from run "
+        return (f"{self.valve} {self.case_id} {self.feature} (measured - twin): {self.rule} "
+                f"from run "
                 f"{self.run_index} ({self.run_uid[:12]}): {self.value:.5g} vs centre "
                 f"{self.centre:.5g} +- {self.sigma:.3g} (1 sigma)")
 
@@ -124,9 +132,10 @@ def chart(values: np.ndarray, baseline: int, floor: float,
     return centre, sigma, hits
 
 
-def series(cat: Catalogue, valve: str) -> dict[tuple[str, str], list[tuple[str, float]]]:
-    """(case, feature) -> [(run_uid, run mean)] in run order."""
-    rows = cat.knocks(valve, names=HEADLINE)
+def series(cat: Catalogue, valve: str, value: str = CHARTED
+           ) -> dict[tuple[str, str], list[tuple[str, float]]]:
+    """(case, feature) -> [(run_uid, run mean of ``value``)] in run order."""
+    rows = cat.knocks(valve, names=HEADLINE, value=value)
     per: dict[tuple[str, str], dict[str, list[float]]] = {}
     order: dict[str, float] = {}
     for r in rows:
@@ -171,5 +180,5 @@ def drift(cat: Catalogue, valve: str | None = None, baseline: int = 5,
     return signals, charts
 
 
-__all__ = ["SIGMA_FLOOR", "DriftSignal", "chart", "drift", "ewma_signal", "series",
+__all__ = ["CHARTED", "SIGMA_FLOOR", "DriftSignal", "chart", "drift", "ewma_signal", "series",
            "we_rules"]

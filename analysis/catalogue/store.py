@@ -388,9 +388,10 @@ class Catalogue:
         return out
 
     def knocks(self, valve: str, case: str | None = None,
-               names: Iterable[str] | None = None) -> list[dict]:
+               names: Iterable[str] | None = None, value: str = "measured") -> list[dict]:
         """One row per knock of ``valve``: run, case, repetition, verdict and the chosen
-        features (default: the headline ones), measured."""
+        features (default: the headline ones), ``value``: measured, twin or error
+        (measured - twin)."""
         from analysis.catalogue.schema import features, knocks, runs
 
         names = tuple(names or HEADLINE)
@@ -409,7 +410,8 @@ class Catalogue:
                 return []
             ids = [r["id"] for r in rows]
             vals: dict[int, dict[str, float | None]] = {}
-            fq = sa.select(features.c.knock_id, features.c.name, features.c.measured).where(
+            fq = sa.select(features.c.knock_id, features.c.name,
+                           features.c[value]).where(
                 features.c.name.in_(names))
             fq = fq.where(features.c.knock_id.in_(ids)) if len(ids) < 5000 else fq.join(
                 knocks, knocks.c.id == features.c.knock_id).where(
