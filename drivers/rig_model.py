@@ -6,10 +6,11 @@ What is modelled and what is not:
     nominal file perturbed by a seeded relative spread (unknown deviations), and, with
     ``sim.world = "rig"`` (the default), effects the twin does not have at all, each of a
     plausible magnitude (:data:`RIG_WORLD`): spool friction (Coulomb and viscous),
-    entrained air, the oil's temperature (ISO VG 46 viscosity at the oil's temperature
-    when each case starts, so the damping orifice and the pipes drift with it; the oil
-    warms while the pump runs, ``sim.oil_warming_degc_per_min``, up to the cooler's
-    thermostat, ``sim.oil_cooler_degc``; the gateway reports it as it moves), and
+    entrained air, the oil's temperature (ISO VG 46 viscosity, taken again each time the
+    oil has moved OIL_STEP_DEGC while the knock line is quiet, so the damping orifice and
+    the pipes drift with it; the oil warms while the pump runs,
+    ``sim.oil_warming_degc_per_min``, up to the cooler's thermostat,
+    ``sim.oil_cooler_degc``, and goes on from case to case; the gateway reports it), and
     valve-to-valve scatter of the notch geometry and the spring rate, seeded by the
     valve's serial (``sim.valve_serial``). ``world = "twin"`` leaves them out: a rig whose
     structure matches the twin's, for calibration tests.
@@ -143,8 +144,8 @@ class RigModel:
         self.case = case or Case()
         self.rate = config.rate_hz
         self.nominal = params or load_parameters()
-        # the oil's temperature goes on from case to case (SimRig hands it over); the
-        # valve's physics take it at the case's start, the gateway reports it as it moves
+        # the oil's temperature goes on from case to case (the backend hands it over);
+        # the valve's physics follow it (_follow_oil), the gateway reports it
         self.oil_temp_degc = config.sim.oil_temp_degc if oil_temp_degc is None \
             else oil_temp_degc
         if config.sim.world == "twin":      # the twin's own oil, as its world is the twin's
