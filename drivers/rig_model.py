@@ -418,10 +418,9 @@ class RigModel:
 
     def _warm_oil(self, dt_s: float) -> None:
         """The tank's oil over ``dt_s``: the pump's flow throttled to tank (the relief valve,
-        the PRV) warms it at ``sim.oil_warming_degc_per_min`` while the pump runs against a
-        closed dump valve, until
-        the cooler's thermostat (``sim.oil_cooler_degc``) takes the heat; oil hotter than
-        that is cooled towards it at the same rate."""
+        the PRV) warms it at ``sim.oil_warming_degc_per_min`` while the pump runs against
+        the closed dump valve, until the cooler's thermostat (``sim.oil_cooler_degc``)
+        takes the heat; oil hotter than that is cooled towards it at the same rate."""
         sim = self.config.sim
         if sim.world == "twin":
             return
