@@ -177,7 +177,7 @@ class SimConfig:
     # while the pump runs, its flow throttled to tank warms the oil (assumed: ~5 kW into a
     # tank of ~100 l with its cooler taking most of it) up to the cooler's thermostat
     oil_warming_degc_per_min: number(0.0, 6000.0) = 0.5
-    oil_cooler_degc: number(5.0, 120.0) = 42.5
+    oil_cooler_degc: number(5.0, 120.0) = 42.0
     valve_serial: Text = "R900-0001"          # seeds the valve's scatter
     # None: every run draws new noise and actuator jitter, as a real rig never repeats
     # itself; a number: the draws are reproducible (with seed and case), for tests and

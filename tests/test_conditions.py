@@ -84,7 +84,7 @@ def test_a_cold_rig_is_warmed_into_the_band_before_its_knock(tmp_path):
     with recordings.open(second) as rec:
         later = rec.metadata[CONDITIONS_METADATA][OIL]
         assert "conditions_wait" not in [e.kind for e in rec.events]
-    assert oil[OIL] < later <= 42.5 + 0.5    # the tank sensor reads within 0.5 K
+    assert oil[OIL] < later <= 42.0 + 0.5    # the tank sensor reads within 0.5 K
 
 
 def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
@@ -149,10 +149,10 @@ def test_the_rigs_oil_carries_over_and_its_valve_follows_it():
     with daq:
         daq.write_line("dump", False)
         daq.write_line("pump", True)
-        for _ in range(200):          # 2 s with the pump on: +20 K, held at 42.5
+        for _ in range(200):          # 2 s with the pump on: +20 K, held at 42
             daq.read()
         model = daq.model
-        assert model.oil_temp_degc == pytest.approx(42.5)
+        assert model.oil_temp_degc == pytest.approx(42.0)
         # the physics were taken again as the oil moved (within a step of it)
         assert abs(model._params_oil_degc - model.oil_temp_degc) <= 0.5
         want = true_world(load_parameters(), rig, model._params_oil_degc)
@@ -160,10 +160,10 @@ def test_the_rigs_oil_carries_over_and_its_valve_follows_it():
         assert model.true_params.si("fluid.mu") < true_world(
             load_parameters(), rig, 30.0).si("fluid.mu") * 0.7
         plant = daq.plant_state()
-    assert plant == {OIL: pytest.approx(42.5)}
+    assert plant == {OIL: pytest.approx(42.0)}
     nxt = open_daq(rig, speed="max")
     nxt.configure_case(None, None, plant)       # the next case starts where this one left
-    assert nxt.model.oil_temp_degc == pytest.approx(42.5)
+    assert nxt.model.oil_temp_degc == pytest.approx(42.0)
 
 
 def test_in_oil_scales_the_viscous_parameters_from_the_files_40_c():
