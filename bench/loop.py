@@ -46,6 +46,7 @@ STATS_EVERY_S = 0.5
 # at most one "can_path" event this often: the counts lost or garbled since the last
 CAN_PATH_EVENT_EVERY_S = 0.5
 OIL_NOTE_EVERY_S = 30.0      # a line while the bench waits for the oil's temperature
+OIL_FIRST_READING_S = 1.0    # a case's first reading may take this long (GW_Aux: 10 Hz)
 # a question asked while the rig is armed (--force) is declined when nobody answers
 LIVE_ANSWER_TIMEOUT_S = 120.0
 
@@ -497,6 +498,8 @@ class CaseRun:
             oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band)
             if oil_why is not None:
                 t_oil_ok, ok_since = t, None
+                if self._oil[0] is None and t - t_start < OIL_FIRST_READING_S:
+                    continue           # the gateway's first frames of the case: not yet
                 if waited is None:     # one event a knock, however the reading flickers
                     waited = oil_why
                     self._event("conditions_wait", oil_why, oil_temp_degc=self._oil[0])
