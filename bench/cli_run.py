@@ -62,7 +62,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 class StatusLine:
-    """Phase, case k of n, pressures and loop load, refreshed at most 10 times a second."""
+    """Phase, case k of n, pressures, the oil and loop load, refreshed at most 10 times a
+    second."""
 
     def __init__(self, console: Console, n_knocks: int):
         self.console = console
@@ -84,14 +85,16 @@ class StatusLine:
         done = len(run.outcomes)
         msg = (f"case {run.case_no}/{run.n_cases} {run.pcase.id} knock {done + 1}/"
                f"{run.pcase.repetitions} | {run.phase:<11s} | p1 {c['p1_bar'][-1]:6.2f} bar "
-               f"p2V {c['p2v_bar'][-1]:6.2f} bar | load {100 * s['utilisation_p99']:4.1f}%")
+               f"p2V {c['p2v_bar'][-1]:6.2f} bar"
+               + (f" | oil {oil:4.1f} C" if (oil := run.oil_temp_degc) is not None else "")
+               + f" | load {100 * s['utilisation_p99']:4.1f}%")
         self.console.print(msg, end="\r" if self.live else "\n", highlight=False)
         self._phase = run.phase
 
     def clear(self) -> None:
         """Blank the redrawn line before a final line (nothing to blank in a log)."""
         if self.live:
-            self.console.print(" " * 110, end="\r")
+            self.console.print(" " * 120, end="\r")
 
     def note(self, text: str) -> None:
         """A line that stays (the twin's prediction before a knock, the check after)."""

@@ -463,6 +463,11 @@ class CaseRun:
         if self.gw is not None:
             self.gw.command(pump=True, dump=False, knock=False)
 
+    @property
+    def oil_temp_degc(self) -> float | None:
+        """The oil's last reading while waiting for steady state (None: none yet)."""
+        return self._oil[0]
+
     def _oil_reading(self, c: Chunk) -> tuple[float | None, str]:
         """The oil's temperature now (degC) and where it was read: the DAQ channel, else
         the gateway's value while it is fresh (None: no reading)."""

@@ -5,6 +5,7 @@ exit codes; and the verdict rules themselves."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -107,6 +108,10 @@ def test_cli_run_ends_with_the_verdict_line(tmp_path):
     phases = [ln.split("|")[1].strip() for ln in r.stdout.splitlines()
               if ln.startswith("case 1/4 V105_q10 knock 1/3 |")]
     assert phases == ["wait-steady", "armed", "knock", "capture", "release"], phases
+    # the oil as the bench last read it, once it has a reading (the gateway's first
+    # GW_Aux frame comes within 0.1 s)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("case 1/4 V105_q10 knock")]
+    assert all(re.search(r"\| oil 4\d\.\d C \| load", ln) for ln in lines[1:]), lines
 
 
 def test_a_failed_tolerance_is_fail_with_exit_1(tmp_path):
