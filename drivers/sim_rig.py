@@ -45,8 +45,7 @@ DEVICE_NOT_PRESENT = -201003   # DAQmxErrors: the device is not present (USB rem
 
 class SimRigBackend(DAQBackend):
     def __init__(self, config: RigConfig, case: Case | None = None,
-                 params: Parameters | None = None, speed: str | None = None,
-                 gateway: bool = True):
+                 speed: str | None = None, gateway: bool = True):
         super().__init__(config)
         if config.product is not None:     # what NI-DAQmx would refuse at task start
             from drivers.products import check_rig, product
@@ -72,7 +71,7 @@ class SimRigBackend(DAQBackend):
         self._clock_hz = self.rate_hz * (1.0 + config.sim.daq_clock_drift_ppm * 1e-6)
         self.gateway = None
         self._adapter = None       # the bench's CAN adapter, once can_bus() made it
-        self.configure_case(case, params)
+        self.configure_case(case)
 
     # -- optional hooks of DAQBackend ------------------------------------------------
     @classmethod
@@ -92,11 +91,16 @@ class SimRigBackend(DAQBackend):
                        plant: dict | None = None) -> None:
         """Play ``case`` with the rig's own true parameters (before start), its oil as
         the previous case left it (``plant``, else this session's model, else the run's
-        starting ``sim.oil_temp_degc``)."""
+        starting ``sim.oil_temp_degc``).
+
+        The simulated valve is the shipped design (the twin's own file) with this
+        config's deviations (``[sim]``): the twin's ``params`` (a ``--params`` file) never
+        move it, as a real valve does not follow the file it is judged against; a wrong
+        twin file shows as a model error here too."""
         before = getattr(self, "model", None)
         oil = (plant or {}).get("oil_temp_degc", None if before is None
                                 else before.oil_temp_degc)
-        self.model = RigModel(self.config, case, params, oil)
+        self.model = RigModel(self.config, case, None, oil)
         # a multiplexed ADC converts the scan list in order: each channel a little later
         self.model.shift = {k: v * self.rate_hz for k, v in self.sample_offsets_s().items()}
         if self.gateway is not None:

@@ -299,3 +299,29 @@ def test_each_channel_is_converted_at_its_place_in_the_multiplexed_scan():
     assert float(np.mean(gained)) == pytest.approx(0.9 * float(np.mean(slope)), rel=0.2)
     gained_shipped = float(np.mean((shipped - at_tick)[k]))
     assert gained_shipped == pytest.approx(0.2 * float(np.mean(slope)), rel=0.3)
+
+
+def test_a_wrong_twin_file_shows_as_a_model_error_the_valve_does_not_follow_it(tmp_path):
+    """The simulated valve is the shipped design with its config's deviations; a
+    --params file is only what the twin judges it against (it used to move the
+    simulated valve with it, so a wrong twin file could never fail a knock)."""
+    from analysis.knock import analyse
+    from analysis.verdict import Verdict
+    from bench.run import run
+    from sim import load_parameters
+    from tests.plan_helpers import first_case
+    from tests.rig_helpers import rig_config
+
+    p = load_parameters()
+    soft = p.with_values("fitted", fluid__K=p.si("fluid.K") * 0.5)
+    rig = rig_config(noise_run=1)
+    good = run(first_case(1), rig, tmp_path / "good", report=False, rrd=False,
+               catalogue=False)
+    wrong = run(first_case(1), rig, tmp_path / "wrong", report=False, rrd=False,
+                catalogue=False, params=soft)
+    a, b = analyse(good.recordings[0]), analyse(wrong.recordings[0])
+    assert b.features["p2v_max_bar"] == pytest.approx(a.features["p2v_max_bar"], abs=0.05)
+    assert b.twin_features["p2v_max_bar"] < a.twin_features["p2v_max_bar"] - 5.0
+    assert good.verdict.verdict is Verdict.PASS
+    assert wrong.verdict.verdict is Verdict.FAIL
+    assert "tolerance failed: p2v_max_bar error" in wrong.verdict.cause
