@@ -44,7 +44,7 @@ from drivers.errors import ConfigError
 from drivers.rig_lock import holding
 from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError
 from prvbench.files import written_then_renamed
-from sim import Parameters
+from sim import Parameters, load_parameters
 
 SWITCH_INTERVAL_S = 0.0001
 EXIT = {"done": 0, "interlock": 3, "refused": 3, "failed": 4, "error": EXIT_INTERNAL,
@@ -198,7 +198,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype),
                            catalogue_valve=catalogue_serial(serial, rig.backend))
         started = time.time()
-        opened = _catalogue_start(catalogue, plan, rig, result, started)
+        opened = _catalogue_start(catalogue, plan, rig, result, started, params)
         cat, run_id = opened if opened is not None else (None, 0)
         # The consumers (recorder, twin, CAN reader) are Python threads: with the default
         # 5 ms GIL switch interval a busy consumer can hold the loop for half a chunk.
@@ -275,10 +275,13 @@ def _judge(plan: Plan, result: RunResult) -> list:
     return knocks
 
 
-def _catalogue_start(url, plan: Plan, rig: RigConfig, result: RunResult, started: float):
+def _catalogue_start(url, plan: Plan, rig: RigConfig, result: RunResult, started: float,
+                     params: Parameters | None = None):
     """The run enters the catalogue as "running" before its first knock (a killed run
-    stays listed as incomplete). A catalogue that cannot be reached never stops a run:
-    it is a warning, and `prvbench catalogue ingest` adds the run later."""
+    stays listed as incomplete), with the twin parameter set it is judged against (the
+    drift charts start a new baseline with a new one). A catalogue that cannot be reached
+    never stops a run: it is a warning, and `prvbench catalogue ingest` adds the run
+    later."""
     if url is False:
         return None
     import getpass
@@ -292,6 +295,8 @@ def _catalogue_start(url, plan: Plan, rig: RigConfig, result: RunResult, started
             result.run_uid, plan.name, rig.name, getpass.getuser(), result.catalogue_valve,
             result.valve[1], version(), started, out_dir=str(result.out_dir),
             knocks_planned=plan.knocks()))
+        twin = params or load_parameters()
+        cat.set_twin_parameters(run_id, twin.origin, twin.to_table())
     except Exception as e:   # the catalogue is a copy: the files are the run
         result.warnings.append(f"catalogue not written ({type(e).__name__}: {e}); add the "
                                f"run later with `prvbench catalogue ingest {result.out_dir}`")

@@ -295,14 +295,14 @@ def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
 
 # -- drift and wear -----------------------------------------------------------------------
 def _series(url: str, base: Path, serial: str, factors: list[float],
-            oil_degc: list[float] | None = None) -> None:
+            oil_degc: list[float] | None = None, twins: list | None = None) -> None:
     plan = short_plan(1)
     for i, f in enumerate(factors):
         oil = {} if oil_degc is None else {"oil_temp_degc": oil_degc[i],
                                            "oil_warming_degc_per_min": 0.0}
         rig = sim(valve_serial=serial, true_parameters={"prv.r_d": f}, **oil)
         r = run(plan, rig, base / f"{serial}_{i}", report=False, rrd=False, catalogue=url,
-                valve=(serial, "NG6 3-way PRV"))
+                valve=(serial, "NG6 3-way PRV"), params=None if twins is None else twins[i])
         assert r.outcome == "done", r.message
 
 
@@ -321,11 +321,37 @@ def wear_catalogue(tmp_path_factory):
     _series(url, base, "STEADY-1", [1.0] * 20)
     # unchanged, each run in oil of its own temperature inside the plan's 40 +- 4 C
     _series(url, base, "WARM-1", [1.0] * 12, list(WARM_OIL_DEGC))
+    # unchanged, judged against another twin from its 7th run (a calibrated --params)
+    from sim import load_parameters
+
+    shipped = load_parameters()
+    recal = shipped.with_values("fitted", fluid__K=shipped.si("fluid.K") * 0.8)
+    _series(url, base, "RECAL-1", [1.0] * 12, twins=[shipped] * 6 + [recal] * 6)
     return url
 
 
 # a baseline in a warm week, then colder mornings (a cooler set lower, or winter)
 WARM_OIL_DEGC = (42.0, 41.5, 42.0, 42.5, 41.8, 38.0, 37.5, 38.5, 37.0, 38.0, 37.5, 38.0)
+
+
+@pytest.mark.slow
+@WEAR_GROUP
+def test_a_new_twin_parameter_set_starts_a_new_baseline_not_an_alarm(wear_catalogue):
+    """The charts hold errors against the twin: runs judged against another parameter set
+    are another reference. Charted over all twelve runs the shift alarms."""
+    from analysis.catalogue.drift import SIGMA_FLOOR, chart
+
+    with Catalogue(wear_catalogue) as cat:
+        rows = cat.knocks("sim:RECAL-1", value="error")
+        signals, charts = drift(cat, "sim:RECAL-1")
+    hashes = [r["twin_hash"] for r in rows]
+    assert len(set(hashes)) == 2 and None not in hashes and hashes[6:] == [hashes[-1]] * 6
+    assert not signals                     # six runs on the new twin: five its baseline
+    key = ("sim:RECAL-1", "V105_q10", "p2v_max_bar")
+    assert charts[key]["runs"] == list(dict.fromkeys(r["run_uid"] for r in rows[6:]))
+    err = np.array([r["p2v_max_bar"] for r in rows])
+    _, _, hits = chart(err, 5, SIGMA_FLOOR["p2v_max_bar"])
+    assert hits, err                       # one chart over both twins: an alarm
 
 
 @pytest.mark.slow
@@ -375,4 +401,5 @@ def test_cli_drift_exits_1_and_names_the_run(wear_catalogue):
     assert "STEADY-1" not in r.stdout
     r = cli("catalogue", "valves", "--json", "--catalogue", wear_catalogue)
     flags = {v["serial"]: v["drift"] for v in json.loads(r.stdout)}
-    assert flags == {"sim:WORN-1": "DRIFT", "sim:STEADY-1": "no", "sim:WARM-1": "no"}
+    assert flags == {"sim:WORN-1": "DRIFT", "sim:STEADY-1": "no", "sim:WARM-1": "no",
+                     "sim:RECAL-1": "no"}

@@ -26,7 +26,9 @@ The charts hold each feature's error against the twin (measured - twin, the twin
 the oil each knock was fired in), not the measured value: the oil's temperature moves
 the valve's transient within the plan's band (on the simulated rig, 36.5 against
 43.5 C: p2V,max 61.9 against 57.5 bar, 44 sigma floors; its error 0.44 against 0.40
-bar), and a chart of measured values calls that wear.
+bar), and a chart of measured values calls that wear. An error is against one twin:
+only the runs judged against the valve's latest twin parameter set are charted (a
+calibrated ``--params`` file starts a new baseline).
 """
 
 from __future__ import annotations
@@ -134,8 +136,12 @@ def chart(values: np.ndarray, baseline: int, floor: float,
 
 def series(cat: Catalogue, valve: str, value: str = CHARTED
            ) -> dict[tuple[str, str], list[tuple[str, float]]]:
-    """(case, feature) -> [(run_uid, run mean of ``value``)] in run order."""
+    """(case, feature) -> [(run_uid, run mean of ``value``)] in run order, over the runs
+    judged against the valve's latest twin parameter set: an error against another twin
+    (a calibrated ``--params`` file) is another reference, not wear."""
     rows = cat.knocks(valve, names=HEADLINE, value=value)
+    if rows and value != "measured":
+        rows = [r for r in rows if r["twin_hash"] == rows[-1]["twin_hash"]]
     per: dict[tuple[str, str], dict[str, list[float]]] = {}
     order: dict[str, float] = {}
     for r in rows:

@@ -357,6 +357,14 @@ class Catalogue:
             return conn.execute(self.sa.select(knocks.c.id).where(
                 knocks.c.recording_hash == digest)).first() is not None
 
+    def set_twin_parameters(self, run_id: int, origin: str, table: list | None) -> None:
+        """The twin parameter set a run is judged against (by content hash)."""
+        from analysis.catalogue.schema import runs
+
+        with self.engine.begin() as conn:
+            conn.execute(runs.update().where(runs.c.id == run_id).values(
+                twin_parameters_hash=self._twin(conn, origin, table)))
+
     def _ingested_run(self, info: RunInfo, tw: dict) -> int:
         from analysis.catalogue.schema import runs
 
@@ -391,14 +399,15 @@ class Catalogue:
                names: Iterable[str] | None = None, value: str = "measured") -> list[dict]:
         """One row per knock of ``valve``: run, case, repetition, verdict and the chosen
         features (default: the headline ones), ``value``: measured, twin or error
-        (measured - twin)."""
+        (measured - twin); ``twin_hash``: the run's twin parameter set."""
         from analysis.catalogue.schema import features, knocks, runs
 
         names = tuple(names or HEADLINE)
         sa = self.sa
         q = (sa.select(knocks.c.id, runs.c.run_uid, runs.c.started.label("run_started"),
                        knocks.c.case_id, knocks.c.repetition, knocks.c.verdict,
-                       knocks.c.recording_path)
+                       knocks.c.recording_path,
+                       runs.c.twin_parameters_hash.label("twin_hash"))
              .join(runs, runs.c.id == knocks.c.run_id)
              .where(knocks.c.valve_serial == valve)
              .order_by(knocks.c.started, knocks.c.id))
