@@ -49,7 +49,8 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
         return
     raise ConfigError(f"{rig.origin}: the plan's conditions.oil_temp_degc ({plan.origin}) "
                       f"needs the oil's temperature, and the rig reads none: give it a "
-                      f"daq.channels entry or a can.map entry named {OIL}")
+                      f"daq.channels entry or a can.map entry named {OIL}, or leave "
+                      f"conditions.oil_temp_degc out of the plan (no test condition)")
 
 
 def _listed(items: list[str]) -> str:
