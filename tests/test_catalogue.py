@@ -403,3 +403,42 @@ def test_cli_drift_exits_1_and_names_the_run(wear_catalogue):
     flags = {v["serial"]: v["drift"] for v in json.loads(r.stdout)}
     assert flags == {"sim:WORN-1": "DRIFT", "sim:STEADY-1": "no", "sim:WARM-1": "no",
                      "sim:RECAL-1": "no"}
+
+
+def _start_with_twin(url: str, k: int, barrier, results) -> None:
+    from analysis.catalogue import RunInfo
+    from sim import load_parameters
+
+    p = load_parameters()
+    with Catalogue(url) as cat:
+        barrier.wait()
+        try:
+            run_id = cat.start_run(RunInfo(f"race-{k}", "fig4", "rig", "op", f"sim:P-{k}",
+                                           "t", "v", time.time()))
+            cat.set_twin_parameters(run_id, p.origin, p.to_table())
+            results.put("ok")
+        except Exception as e:       # what the run would have turned into a warning
+            results.put(f"{type(e).__name__}: {e}")
+
+
+def test_runs_starting_at_once_record_the_same_twin_set_both(tmp_path):
+    """Two runs enter the catalogue with the same twin parameter set at the same moment:
+    a look-then-insert lost the second run's catalogue to an IntegrityError (9 of 10
+    trials of this test before the insert did nothing on a conflict)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    for trial in range(4):
+        url = f"sqlite:///{tmp_path / f'race{trial}.sqlite'}"
+        Catalogue(url).engine.dispose()       # the schema first, as a first run makes it
+        barrier, results = ctx.Barrier(2), ctx.Queue()
+        procs = [ctx.Process(target=_start_with_twin, args=(url, k, barrier, results))
+                 for k in range(2)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(60)
+        assert [results.get(timeout=5) for _ in procs] == ["ok", "ok"], trial
+        with Catalogue(url) as cat:
+            hashes = {r["twin_parameters_hash"] for r in cat.runs()}
+        assert len(hashes) == 1 and None not in hashes

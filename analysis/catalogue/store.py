@@ -195,10 +195,14 @@ class Catalogue:
         if not table:
             return None
         h = hashlib.sha256(json.dumps(table, sort_keys=True).encode()).hexdigest()[:32]
-        if conn.execute(self.sa.select(twin_parameters.c.hash).where(
-                twin_parameters.c.hash == h)).first() is None:
-            conn.execute(twin_parameters.insert().values(hash=h, origin=origin,
-                                                         content=table))
+        # two runs starting at once insert the same set: the second does nothing (a
+        # look-then-insert raced: the second run's catalogue was lost to an IntegrityError)
+        if conn.dialect.name == "postgresql":
+            from sqlalchemy.dialects.postgresql import insert
+        else:
+            from sqlalchemy.dialects.sqlite import insert
+        conn.execute(insert(twin_parameters).values(hash=h, origin=origin, content=table)
+                     .on_conflict_do_nothing(index_elements=["hash"]))
         return h
 
     def start_run(self, info: RunInfo) -> int:
