@@ -413,8 +413,8 @@ def _start_with_twin(url: str, k: int, barrier, results) -> None:
     with Catalogue(url) as cat:
         barrier.wait()
         try:
-            run_id = cat.start_run(RunInfo(f"race-{k}", "fig4", "rig", "op", f"sim:P-{k}",
-                                           "t", "v", time.time()))
+            run_id = cat.start_run(RunInfo(f"race-{k}", "fig4", "rig", "op", "sim:P-0",
+                                           "t", "v", time.time()))   # one valve, too
             cat.set_twin_parameters(run_id, p.origin, p.to_table())
             results.put("ok")
         except Exception as e:       # what the run would have turned into a warning
@@ -422,9 +422,9 @@ def _start_with_twin(url: str, k: int, barrier, results) -> None:
 
 
 def test_runs_starting_at_once_record_the_same_twin_set_both(tmp_path):
-    """Two runs enter the catalogue with the same twin parameter set at the same moment:
-    a look-then-insert lost the second run's catalogue to an IntegrityError (9 of 10
-    trials of this test before the insert did nothing on a conflict)."""
+    """Two runs of one valve enter the catalogue with the same twin parameter set at the
+    same moment: a look-then-insert lost the second run's catalogue to an IntegrityError
+    (9 of 10 trials before the inserts did nothing on a conflict)."""
     import multiprocessing as mp
 
     ctx = mp.get_context("fork")
@@ -441,4 +441,5 @@ def test_runs_starting_at_once_record_the_same_twin_set_both(tmp_path):
         assert [results.get(timeout=5) for _ in procs] == ["ok", "ok"], trial
         with Catalogue(url) as cat:
             hashes = {r["twin_parameters_hash"] for r in cat.runs()}
+            assert [v["serial"] for v in cat.valves()] == ["sim:P-0"]
         assert len(hashes) == 1 and None not in hashes

@@ -30,6 +30,15 @@ FILE_NAME = "catalogue.sqlite"
 HEADLINE = ("p2v_max_bar", "p2e_bar", "settled_s", "t_x_zero_s", "relief_span_s")
 
 
+
+def _insert(conn):
+    """The dialect's INSERT, which can do nothing on a conflict (SQLite, PostgreSQL)."""
+    if conn.dialect.name == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    else:
+        from sqlalchemy.dialects.sqlite import insert
+    return insert
+
 class CatalogueError(PrvbenchError):
     """The catalogue cannot be opened, is from a newer prvbench, or a query is wrong."""
 
@@ -182,12 +191,10 @@ class Catalogue:
 
         if not serial:
             return
-        row = conn.execute(self.sa.select(valves.c.serial).where(
-            valves.c.serial == serial)).first()
-        if row is None:
-            conn.execute(valves.insert().values(serial=serial,
-                                                valve_type=valve_type or "unknown",
-                                                first_seen=when))
+        # two runs of one valve starting at once: the second does nothing
+        conn.execute(_insert(conn)(valves).values(
+            serial=serial, valve_type=valve_type or "unknown", first_seen=when)
+            .on_conflict_do_nothing(index_elements=["serial"]))
 
     def _twin(self, conn, origin: str, table: list | None) -> str | None:
         from analysis.catalogue.schema import twin_parameters
@@ -197,11 +204,8 @@ class Catalogue:
         h = hashlib.sha256(json.dumps(table, sort_keys=True).encode()).hexdigest()[:32]
         # two runs starting at once insert the same set: the second does nothing (a
         # look-then-insert raced: the second run's catalogue was lost to an IntegrityError)
-        if conn.dialect.name == "postgresql":
-            from sqlalchemy.dialects.postgresql import insert
-        else:
-            from sqlalchemy.dialects.sqlite import insert
-        conn.execute(insert(twin_parameters).values(hash=h, origin=origin, content=table)
+        conn.execute(_insert(conn)(twin_parameters).values(hash=h, origin=origin,
+                                                           content=table)
                      .on_conflict_do_nothing(index_elements=["hash"]))
         return h
 
