@@ -366,6 +366,12 @@ def test_oil_warmer_or_colder_inside_the_band_is_not_wear(wear_catalogue):
         signals, charts = drift(cat, "sim:WARM-1")
         measured = series(cat, "sim:WARM-1", value="measured")
     assert len([k for k in charts if k[0] == "sim:WARM-1"]) == 5 and not signals, signals
+    # each knock keeps the oil it was fired in (its tank sensor: within 0.5 K)
+    from analysis.catalogue.store import OIL_FEATURE
+
+    with Catalogue(wear_catalogue) as cat:
+        oil = [r[OIL_FEATURE] for r in cat.knocks("sim:WARM-1", names=(OIL_FEATURE,))]
+    assert oil == pytest.approx(list(WARM_OIL_DEGC), abs=0.55)
     peak = np.array([v for _, v in measured[("V105_q10", "p2v_max_bar")]])
     assert np.ptp(peak) > 3.0                 # bar: the oil moved the valve's peak
     _, _, hits = chart(peak, 5, SIGMA_FLOOR["p2v_max_bar"])

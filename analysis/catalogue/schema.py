@@ -6,7 +6,9 @@ runs       one `prvbench run` (or one run folder ingested): plan, rig, operator,
 knocks     one recording: its path and content hash (the identity: ingesting twice adds
            nothing), case, repetition, verdict, comparison metrics
 features   every feature of analysis per knock: measured, twin, error (long form, so a
-           query names features without a schema change)
+           query names features without a schema change), the predictive interlock's
+           ``prediction.p2v_max_bar`` and the oil it was fired in
+           (``conditions.oil_temp_degc``, measured; kept for a knock with a problem too)
 events     interlocks, faults, aborts of a run or knock
 valves     serial and type of each valve under test
 calibrations  fitted parameters with intervals (`prvbench calibrate --catalogue`)

@@ -27,6 +27,8 @@ from prvbench.files import file_hash
 
 ENV = "PRVBENCH_CATALOGUE"
 FILE_NAME = "catalogue.sqlite"
+# the oil the knock was fired in (analysis.conditions), a row of the features table
+OIL_FEATURE = "conditions.oil_temp_degc"
 HEADLINE = ("p2v_max_bar", "p2e_bar", "settled_s", "t_x_zero_s", "relief_span_s")
 
 
@@ -268,8 +270,15 @@ class Catalogue:
                              "measured": _num(pred.get("measured_p2v_max_bar")),
                              "twin": _num(pred.get("predicted_p2v_max_bar")),
                              "error": _num(pred.get("error_bar"))})
-            if rows and not analysis.problems:
-                conn.execute(features.insert(), rows)
+            # a knock with a problem keeps no features (not measurements of the valve);
+            # the oil it was fired in stays (an oil out of band is such a problem)
+            keep = [] if analysis.problems else rows
+            if getattr(analysis, "oil_temp_degc", None) is not None:
+                keep = [*keep, {"knock_id": kid, "name": OIL_FEATURE,
+                                "measured": _num(analysis.oil_temp_degc), "twin": None,
+                                "error": None}]
+            if keep:
+                conn.execute(features.insert(), keep)
             ev = [{"run_id": run_id, "knock_id": kid, "kind": e["kind"],
                    "t_s": _num(e.get("t_s")), "message": e.get("message", "")}
                   for e in analysis.events]
@@ -514,5 +523,6 @@ def new_run_uid() -> str:
     return uuid.uuid4().hex
 
 
-__all__ = ["Catalogue", "CatalogueError", "Ingested", "RunInfo", "catalogue_serial",
+__all__ = ["OIL_FEATURE", "Catalogue", "CatalogueError", "Ingested", "RunInfo",
+           "catalogue_serial",
            "data_dir", "default_url", "file_hash", "new_run_uid"]
