@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from analysis.conditions import CONDITIONS_METADATA, OIL
+from analysis.conditions import CONDITIONS_METADATA, oil_at_arm
 from prvbench.errors import PrvbenchError
 from recordings import RecordingError
 from recordings import open as open_recording
@@ -216,11 +216,9 @@ def _target(rec, path: str) -> Target:
     c = Case(volume_cm3=case.get("volume_cm3"), q20_lpm=case.get("q20_lpm"),
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
-    cond = rec.metadata.get(CONDITIONS_METADATA)
-    oil = cond.get(OIL) if isinstance(cond, dict) else None
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
                   rate, _transducers(md, str(path)), offsets,
-                  float(oil) if isinstance(oil, int | float) else None)
+                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)))
 
 
 def simulate_target(params: Parameters, tg: Target, delay_s: float,

@@ -25,6 +25,13 @@ def oil_band(conditions: dict | None) -> tuple[float, float] | None:
     return float(t), float(band)
 
 
+def oil_at_arm(measured: dict | None) -> float | None:
+    """The oil's temperature a recording holds for its knock (metadata
+    :data:`CONDITIONS_METADATA`, as recorded), or None without a number there."""
+    value = measured.get(OIL) if isinstance(measured, dict) else None
+    return float(value) if isinstance(value, int | float) else None
+
+
 def oil_outside(value_degc: float | None, band: tuple[float, float]) -> str | None:
     """Why ``value_degc`` does not meet ``band`` (None: it does). A missing or non-finite
     reading does not meet it: a condition not shown met is not met."""
@@ -45,9 +52,7 @@ def oil_problem(conditions: dict | None, measured: dict | None) -> str | None:
     band = oil_band(conditions)
     if band is None:
         return None
-    value = measured.get(OIL) if isinstance(measured, dict) else None
-    value = float(value) if isinstance(value, int | float) else None
-    if (why := oil_outside(value, band)) is None:
+    if (why := oil_outside(oil_at_arm(measured), band)) is None:
         return None
     if not isinstance(measured, dict):
         return (f"test condition not shown met: the recording holds no oil temperature "
@@ -55,4 +60,5 @@ def oil_problem(conditions: dict | None, measured: dict | None) -> str | None:
     return f"test condition not met at the knock: {why}"
 
 
-__all__ = ["CONDITIONS_METADATA", "OIL", "oil_band", "oil_outside", "oil_problem"]
+__all__ = ["CONDITIONS_METADATA", "OIL", "oil_at_arm", "oil_band", "oil_outside",
+           "oil_problem"]

@@ -13,7 +13,7 @@ import numpy as np
 
 from analysis.can_path import can_path_of
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
-from analysis.conditions import CONDITIONS_METADATA, OIL, oil_problem
+from analysis.conditions import CONDITIONS_METADATA, oil_at_arm, oil_problem
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
 from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
@@ -385,8 +385,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.end = end if isinstance(end, dict) else None
         a.can_path = can_path_of(meta)
         measured = meta.get(CONDITIONS_METADATA)
-        if isinstance(measured, dict) and isinstance(measured.get(OIL), int | float):
-            a.oil_temp_degc = float(measured[OIL])
+        a.oil_temp_degc = oil_at_arm(measured)
         if problem := oil_problem(md.get("conditions"), measured):
             a.problems.append(problem)
         planned = md.get("planned_cases")
