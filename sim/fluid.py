@@ -33,7 +33,7 @@ def kinematic_viscosity_cst(t_degc: float) -> float:
     return 10 ** (10 ** (_A - _B * math.log10(t_degc + 273.15))) - 0.7
 
 
-def viscosity_ratio(t_degc: float, t_ref_degc: float = 40.0) -> float:
+def viscosity_ratio(t_degc: float, t_ref_degc: float = REFERENCE_DEGC) -> float:
     """mu(t) / mu(t_ref): what laminar resistances and damping scale with."""
     return kinematic_viscosity_cst(t_degc) / kinematic_viscosity_cst(t_ref_degc)
 
@@ -41,7 +41,7 @@ def viscosity_ratio(t_degc: float, t_ref_degc: float = 40.0) -> float:
 def in_oil(params, oil_temp_degc: float, source: str = "derived"):
     """``params`` (a :class:`sim.Parameters` at REFERENCE_DEGC) in oil at
     ``oil_temp_degc``: each of VISCOUS_PARAMETERS times the viscosity ratio."""
-    ratio = viscosity_ratio(oil_temp_degc, REFERENCE_DEGC)
+    ratio = viscosity_ratio(oil_temp_degc)
     return params.with_values(source, **{n.replace(".", "__"): params.si(n) * ratio
                                          for n in VISCOUS_PARAMETERS})
 
