@@ -470,15 +470,15 @@ class CaseRun:
 
     def _oil_reading(self, c: Chunk) -> tuple[float | None, str]:
         """The oil's temperature now (degC) and where it was read: the DAQ channel, else
-        the gateway's value while it is fresh (None: no reading)."""
+        the gateway's value while it is fresh, by the gateway's own data timeout (the
+        age past which the interlocks call a value stopped; None: no reading)."""
         if OIL in c.names:
             return float(np.mean(c[OIL])), f"daq/{OIL}"
         if self.gw is None or self.rig.can is None or OIL not in self.rig.can.map:
             return None, "none"
         where = f"can {self.rig.can.map[OIL]}"
         value = self.gw.latest().get(OIL)
-        max_age_s = max(1.0, 3.5 * (self.gw.cycle_s.get(OIL) or 0.0))
-        if value is None or value[1] > max_age_s:
+        if value is None or value[1] > self.gw.data_timeout_s[OIL]:
             return None, where
         return float(value[0]), where
 
