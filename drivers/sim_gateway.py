@@ -220,8 +220,12 @@ class SimGateway:
 
     def read(self, signal: str, true: dict, i: int) -> float:
         """What the gateway's transducer of ``signal`` reads at sample ``i``."""
+        return self._reads(signal, float(true[signal][i]))
+
+    def _reads(self, signal: str, value: float) -> float:
+        """``value`` through the gateway's transducer of ``signal`` (its static error)."""
         gain, offset = self.reading_error[signal]
-        return float(true[signal][i]) * (1.0 + gain) + offset
+        return value * (1.0 + gain) + offset
 
     def _payload(self, name: str, true: dict, i: int) -> dict:
         """A cyclic message's signals at sample ``i`` of the chunk (alive counters
@@ -236,7 +240,6 @@ class SimGateway:
         if name == "GW_Heartbeat":
             return {"State": 1, "ErrorFlags": 0, "AliveCounter": self._tick(name)}
         running = self.model.mode in ("starting", "running")
-        gain, offset = self.reading_error["oil_temp_degc"]
-        return {"OilTemp": self.model.oil_temp_degc * (1.0 + gain) + offset,
+        return {"OilTemp": self._reads("oil_temp_degc", self.model.oil_temp_degc),
                 "Flow": float(true["q2_lpm"][i]) if running else 0.0,
                 "PumpRunning": int(running)}
