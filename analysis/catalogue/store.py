@@ -32,7 +32,6 @@ OIL_FEATURE = "conditions.oil_temp_degc"
 HEADLINE = ("p2v_max_bar", "p2e_bar", "settled_s", "t_x_zero_s", "relief_span_s")
 
 
-
 def _insert(conn):
     """The dialect's INSERT, which can do nothing on a conflict (SQLite, PostgreSQL)."""
     if conn.dialect.name == "postgresql":
@@ -40,6 +39,7 @@ def _insert(conn):
     else:
         from sqlalchemy.dialects.sqlite import insert
     return insert
+
 
 class CatalogueError(PrvbenchError):
     """The catalogue cannot be opened, is from a newer prvbench, or a query is wrong."""
@@ -524,5 +524,4 @@ def new_run_uid() -> str:
 
 
 __all__ = ["OIL_FEATURE", "Catalogue", "CatalogueError", "Ingested", "RunInfo",
-           "catalogue_serial",
-           "data_dir", "default_url", "file_hash", "new_run_uid"]
+           "catalogue_serial", "data_dir", "default_url", "file_hash", "new_run_uid"]
