@@ -205,9 +205,8 @@ class RigModel:
         inside a knock's transient; a step of hundredths of a bar in the pipe losses)."""
         if self.mode != "running" or self.knock_line or \
                 abs(self.oil_temp_degc - self._params_oil_degc) < OIL_STEP_DEGC or \
-                (k0 - self._line_index) / self.rate < QUIET_S or \
-                self.config.sim.world != "rig":
-            return
+                (k0 - self._line_index) / self.rate < QUIET_S:
+            return          # (a world-twin rig's oil never moves: _warm_oil)
         self._prepare(self.oil_temp_degc)
         self._start_twin(k0)
 
