@@ -135,3 +135,37 @@ def test_precise_settings_follow_radau_closer_where_the_twin_takes_coarse_steps(
            for k in ("twin", "precise")}
     assert dev["precise"] < dev["twin"] <= 2e-6
     assert runs["precise"][0].stats["coarse_samples"] < runs["twin"][0].stats["coarse_samples"]
+
+
+def test_the_kept_inverse_is_w_inverse_even_where_w_needs_pivoting():
+    """The solver's small linear algebra against numpy: a W whose first pivot is zero
+    (row exchange needed) and a W from the circuit's own Jacobian at the knock."""
+    from sim.solvers.fast import GAMMA, _factor
+    from sim.solvers.linalg import invert, mat_vec_t
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(c.N_STATE, c.N_STATE))
+    a[0, 0] = 0.0
+    inv_t = np.empty_like(a)
+    invert(np.ascontiguousarray(a.T), inv_t)          # the transpose in: inverse^T out
+    np.testing.assert_allclose(inv_t.T @ a, np.eye(c.N_STATE), atol=1e-12)
+    x = rng.normal(size=c.N_STATE)
+    out = np.empty(c.N_STATE)
+    mat_vec_t(inv_t, x, out)
+    np.testing.assert_allclose(out, np.linalg.solve(a, x), rtol=1e-10, atol=1e-12)
+
+    _, ss, p, u = prepare()
+    f0, _ = c.evaluate(0.0, ss.y, p, u)
+    jac = np.zeros((c.N_STATE, c.N_STATE))
+    c.jacobian(0.0, ss.y, p, u, f0, jac, c.STATE_SCALE.copy())
+    h = 50e-6
+    ref = np.array([p[c.K_TANK], 0.0, p[c.K_TANK], 1.0, 0.0])
+    winv_t = np.empty_like(jac)
+    _factor(np.empty_like(jac), jac, ref, GAMMA * h, winv_t)
+    w = np.eye(c.N_STATE) - GAMMA * h * jac
+    # W mixes Pa with m: judged against LAPACK's inverse and its own rounding
+    lapack = np.linalg.inv(w)
+    ours = np.abs(winv_t.T @ w - np.eye(c.N_STATE)).max()
+    theirs = np.abs(lapack @ w - np.eye(c.N_STATE)).max()
+    assert ours <= 10 * theirs + 1e-12, (ours, theirs)
+    np.testing.assert_allclose(winv_t.T, lapack, rtol=1e-8, atol=1e-10 * np.abs(lapack).max())

@@ -1,12 +1,11 @@
 """Fast fixed-step solver: the two-stage Rosenbrock-W method ROS2 (Verwer et al. 1999).
 
-Why this scheme: it is linearly implicit (one LU of W = I - gamma h J per Jacobian
-refresh, no Newton iteration), L-stable for the stiff parts (bulk modulus over cm3
+Why this scheme: it is linearly implicit (one inversion of W = I - gamma h J per
+Jacobian refresh, no Newton iteration), L-stable for the stiff parts (bulk modulus over cm3
 volumes, penalty contacts) and second order for *any* W, so the Jacobian can be
 refreshed only every few steps while staying accurate. The whole loop runs compiled
 (numba): per step two right-hand sides and two products with W's inverse, which is kept
-from each factorisation (a matrix-vector product is cheaper than two triangular solves
-with pivoting).
+(transposed, see sim.solvers.linalg) from each factorisation.
 
 Two step sizes on the output grid: the fine step (<= 55 us) and, where the solution is
 smooth, one coarse step per sample (<= 110 us), accepted only while its local error
@@ -43,7 +42,7 @@ from numba import njit
 
 from sim import circuit as c
 from sim.solvers.base import Samples, Solver
-from sim.solvers.linalg import lu_factor, lu_inverse, mat_vec
+from sim.solvers.linalg import invert, mat_vec_t
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 # Settings where the solver's own error must stay far below the noise it is compared
@@ -56,17 +55,16 @@ CAVITATION_WATCH_PA = 2e5
 
 
 @njit(cache=True)
-def _build_w(w: np.ndarray, jac: np.ndarray, gh: float, factor: float, diag: float,
-             diag_ref: float) -> None:
-    """W = I - gamma h J, with row P3 of J scaled by ``factor`` and its diagonal
-    d ln K/dp term replaced (``diag`` now, ``diag_ref`` when J was taken)."""
-    n = w.shape[0]
-    for i in range(n):
+def _build_w_t(w_t: np.ndarray, jac: np.ndarray, gh: float, factor: float, diag: float,
+               diag_ref: float) -> None:
+    """W's transpose, W = I - gamma h J, with row P3 of J scaled by ``factor`` and its
+    diagonal d ln K/dp term replaced (``diag`` now, ``diag_ref`` when J was taken)."""
+    for i in range(c.N_STATE):
         f = factor if i == c.P3 else 1.0
-        for k in range(n):
-            w[i, k] = -gh * jac[i, k] * f
-        w[i, i] += 1.0
-    w[c.P3, c.P3] -= gh * (diag - diag_ref * factor)
+        for k in range(c.N_STATE):
+            w_t[k, i] = -gh * jac[i, k] * f
+        w_t[i, i] += 1.0
+    w_t[c.P3, c.P3] -= gh * (diag - diag_ref * factor)
 
 
 # integer solver state kept between chunks (chunked advance equals one long advance)
@@ -77,18 +75,18 @@ FINE_HOLD_SAMPLES = 20
 
 
 @njit(cache=True)
-def _factor(w: np.ndarray, piv: np.ndarray, jac: np.ndarray, ref: np.ndarray, gh: float,
-            winv: np.ndarray) -> None:
-    """winv <- (I - gh J)^-1 with the port-T row's current scaling (ref[3], ref[4])."""
-    _build_w(w, jac, gh, ref[3], ref[4], ref[1])
-    lu_factor(w, piv)
-    lu_inverse(w, piv, winv)
+def _factor(w: np.ndarray, jac: np.ndarray, ref: np.ndarray, gh: float,
+            winv_t: np.ndarray) -> None:
+    """winv_t <- ((I - gh J)^-1)^T with the port-T row's current scaling (ref[3], ref[4]);
+    ``w`` is scratch."""
+    _build_w_t(w, jac, gh, ref[3], ref[4], ref[1])
+    invert(w, winv_t)
 
 
 @njit(cache=True, nogil=True)  # the live twin's thread must not hold the loop's GIL
 def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: int,
               n_coarse: int, rate_hz: float, tol: float, p: np.ndarray, u: np.ndarray,
-              jac_every: int, jac_every_coarse: int, w: np.ndarray, piv: np.ndarray,
+              jac_every: int, jac_every_coarse: int, w: np.ndarray,
               jac: np.ndarray, scale: np.ndarray, ref: np.ndarray, winv_f: np.ndarray,
               winv_c: np.ndarray, st: np.ndarray, out_y: np.ndarray, out_aux: np.ndarray) -> None:
     n = y.shape[0]
@@ -157,12 +155,12 @@ def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: in
                 ok_c = 0
         if coarse:
             if ok_c == 0:
-                _factor(w, piv, jac, ref, gh, winv_c)
+                _factor(w, jac, ref, gh, winv_c)
                 ok_c = 1
             winv = winv_c
         else:
             if ok_f == 0:
-                _factor(w, piv, jac, ref, gh, winv_f)
+                _factor(w, jac, ref, gh, winv_f)
                 ok_f = 1
             winv = winv_f
         # Explicit time dependence: only q_d(t) in the cylinder equation (eq. 5).
@@ -171,7 +169,7 @@ def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: in
         for i in range(n):
             tmp[i] = f0[i]
         tmp[c.P2V] += gh * ft
-        mat_vec(winv, tmp, k1)          # k1 <- W^-1 (f0 + gamma h f_t)
+        mat_vec_t(winv, tmp, k1)        # k1 <- W^-1 (f0 + gamma h f_t)
         for i in range(n):
             y1[i] = y[i] + h * k1[i]
         c.rhs(t + h, y1, p, u, f1, aux)
@@ -179,7 +177,7 @@ def _ros2_run(y: np.ndarray, t_start: float, k0: int, n_samples: int, n_fine: in
         for i in range(n):
             tmp[i] = f1[i] - 2.0 * k1[i]
         tmp[c.P2V] -= gh * ft
-        mat_vec(winv, tmp, k2)
+        mat_vec_t(winv, tmp, k2)
         if coarse:
             # local error: the distance to the embedded first-order solution y + h k1
             err = 0.0
@@ -252,14 +250,13 @@ class FastSolver(Solver):
         self.jac_every_coarse = int(jac_every_coarse)
         self.tol = float(tol)
         self._w = np.eye(c.N_STATE)
-        self._piv = np.zeros(c.N_STATE, dtype=np.int64)
         self._jac = np.zeros((c.N_STATE, c.N_STATE))
         self._scale = c.STATE_SCALE.copy()
         # port-T modulus and d lnK/dp term at the last J, modulus at the last scaling,
         # the row's scale factor and d lnK/dp term now
         self._ref = np.array([p[c.K_TANK], 0.0, p[c.K_TANK], 1.0, 0.0])
-        self._winv_f = np.eye(c.N_STATE)     # W^-1 for each step size, kept from each
-        self._winv_c = np.eye(c.N_STATE)     # factorisation
+        self._winv_f = np.eye(c.N_STATE)     # W^-1 (transposed) for each step size, kept
+        self._winv_c = np.eye(c.N_STATE)     # from each factorisation
         self._st = np.zeros(N_ST, dtype=np.int64)
         self._st[ST_SINCE_J] = 1 << 40       # the first step takes a Jacobian
 
@@ -278,7 +275,7 @@ class FastSolver(Solver):
         if n_samples:
             _ros2_run(self.y, self.t_start, self.k, n_samples, self.substeps,
                       self.coarse_substeps, self.rate_hz, self.tol, self.p, self.u,
-                      self.jac_every, self.jac_every_coarse, self._w, self._piv, self._jac,
+                      self.jac_every, self.jac_every_coarse, self._w, self._jac,
                       self._scale, self._ref, self._winv_f, self._winv_c, self._st, out_y, out_aux)
         idx = np.arange(self.k + 1, self.k + 1 + n_samples, dtype=np.int64)
         return Samples(idx, self.t_start + idx / self.rate_hz, out_y, out_aux)
