@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import pytest
@@ -160,8 +161,7 @@ def test_run_takes_the_twin_parameters_a_calibration_wrote(tmp_path):
     from sim.parameters import default_parameter_path
 
     text = default_parameter_path().read_text()
-    old = "[prv.r_d]\nvalue = 2.50461e+11"
-    assert old in text
+    old = re.search(r"\[prv\.r_d\]\nvalue = [^\n]+", text).group()
     fitted = tmp_path / "valve_fit.toml"
     fitted.write_text(text.replace(old, "[prv.r_d]\nvalue = 3.1e+11"))
     plan = tmp_path / "one.toml"

@@ -19,17 +19,28 @@ def test_fit_paper_reproduces_the_committed_values(tmp_path, params):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     refit = load_parameters(out)
-    from sim.fit_paper import FIT_BOUNDS, GOAL
+    from sim.fit_paper import FIT_BOUNDS, GOAL, identifiability
 
-    # Seeded and derivative-free: bitwise the same on one machine; on another CPU numba's
-    # code may round differently in the last bit, which the step-like rows can turn
-    # into a slightly different path: the same optimum to 1 % of each bound range.
+    # Seeded and derivative-free: bitwise the same on one machine; on another CPU (or
+    # after a solver change that only moves the last bit) numba's code may round
+    # differently, which the step-like rows can turn into a slightly different path.
+    # The parameters the table identifies land on the same optimum to 1 % of each bound
+    # range; those it leaves free slide along their valley (a rounding change in the
+    # twin's linear algebra moved prv.Cd2 by 1.1 % of its range), so for them the table
+    # they give is what must reproduce: each row's residual and the cost.
+    free = set(identifiability(params).unidentified)
+    assert free and free != set(params.meta["fit"]["parameters"])
     for name in params.meta["fit"]["parameters"]:
         lo, hi = FIT_BOUNDS[name]
-        assert abs(refit.si(name) - params.si(name)) <= 0.01 * (hi - lo), name
+        if name not in free:
+            assert abs(refit.si(name) - params.si(name)) <= 0.01 * (hi - lo), name
         assert refit[name].source == "fitted"
+    was = params.meta["fit"]
     fit = refit.meta["fit"]
     assert fit["command"] == "prvbench fit-paper"
     assert "differential evolution" in fit["method"] and "Nelder-Mead" in fit["method"]
     assert all(abs(v) <= GOAL for v in fit["residuals_half_bands"].values())
+    for row, was_r in was["residuals_half_bands"].items():
+        assert abs(fit["residuals_half_bands"][row] - was_r) <= 0.05, row
+    assert abs(fit["cost"] - was["cost"]) <= 0.01 * was["cost"]
     assert "not identified by the table" in r.stdout and "fixed, not fitted" in r.stdout
