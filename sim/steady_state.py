@@ -11,13 +11,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import root
+from numba import njit
 
 from prvbench.errors import PrvbenchError
 from sim import circuit as c
 from sim.derived import Derived, reg_root
 
 NEVER = 1e30  # change time of an input that has not changed
+NEWTON_TOL = 1e-12      # max |scaled residual| taken as solved (the check below: 1e-6)
+NEWTON_ITERATIONS = 60
 
 
 class SteadyStateError(PrvbenchError, RuntimeError):
@@ -68,40 +70,110 @@ def solve_steady_state(d: Derived) -> SteadyState:
     z0 = np.concatenate([y0[idx] / scale[idx], [d.s0_nominal / 1e-3],
                          [] if hold_p1 else [x_pre0 / 1e-3]])
 
-    # The root finder calls this ~20 times per case (the paper fit: ~10^5 times), so
-    # the parameter vector is built once with only the two screws set per call, and
-    # the kernel writes into kept arrays: the same arithmetic, a third of the time.
+    # The paper fit solves ~2x10^4 operating points: a damped Newton iteration compiled
+    # with the circuit (a forward-difference Jacobian, 13 right-hand sides an iteration)
+    # takes ~30 us where MINPACK's hybr calling back into Python took ~450 us. hybr
+    # stays as the fallback for a start Newton cannot bring in.
     n = len(idx)
-    sel = np.array(idx)
-    scale_sel = scale[sel]
+    sel = np.array(idx, dtype=np.int64)
     y_try = y0.copy()
     p_try = d.vector(d.s0_nominal, x_pre0)
     dy = np.empty(c.N_STATE)
     aux = np.empty(c.N_AUX)
+    m = n + (1 if hold_p1 else 2)
+    r = np.empty(m)
+    args = (sel, scale[sel], y_try, p_try, u, hold_p1, d.p20, d.p10, dy, aux)
+    z = z0.copy()
+    how = "Newton"
+    try:
+        solved = _newton(z, *args, r)
+    except np.linalg.LinAlgError:    # a singular Jacobian: no Newton step from here
+        solved = False
+    if not solved:
+        from scipy.optimize import root
 
-    def residual(z: np.ndarray) -> np.ndarray:
-        y_try[sel] = z[:n] * scale_sel
-        p_try[c.S0] = z[n] * 1e-3
-        if not hold_p1:
-            p_try[c.X_PRE_RV] = z[n + 1] * 1e-3
-        c.rhs(-1.0, y_try, p_try, u, dy, aux)
-        r = np.empty(n + (1 if hold_p1 else 2))
-        r[:n] = dy[sel] * 1e-3 / scale_sel
-        r[n] = (y_try[c.P2V] - d.p20) / 1e5
-        if not hold_p1:
-            r[n + 1] = (y_try[c.P1] - d.p10) / 1e5
-        return r
+        def residual(zz: np.ndarray) -> np.ndarray:
+            _residual(zz, *args, r)
+            return r.copy()
 
-    sol = root(residual, z0, method="hybr", options={"xtol": 1e-13})
-    res = float(np.max(np.abs(residual(sol.x))))  # leaves the kept arrays at the solution
+        sol = root(residual, z0, method="hybr", options={"xtol": 1e-13})
+        z, how = sol.x, f"hybr: {sol.message.strip()}"
+    _residual(z, *args, r)            # leaves the kept arrays at the solution
+    res = float(np.max(np.abs(r)))
     if not np.isfinite(res) or res > 1e-6:
         raise SteadyStateError(
             f"no operating point for p10={d.p10 / 1e5:g} bar, p20={d.p20 / 1e5:g} bar, "
-            f"q20={d.q20 * 6e4:g} l/min (root finder: {sol.message.strip()}; "
-            f"residual {res:.2g})")
+            f"q20={d.q20 * 6e4:g} l/min (root finder: {how}; residual {res:.2g})")
     y, s0, x_pre = y_try.copy(), float(p_try[c.S0]), float(p_try[c.X_PRE_RV])
     q_rv = 0.0 if hold_p1 else float(aux[c.QRV])
     q2 = float(aux[c.Q1] - aux[c.Q3])
     balance = abs(d.q0 - q_rv - q2) / d.q0 if not hold_p1 else 0.0
     return SteadyState(y=y, s0=s0, x_pre_rv=x_pre, q_rv=q_rv, q2=q2,
                        balance_error=balance, residual=res)
+
+
+@njit(cache=True)
+def _residual(z: np.ndarray, sel: np.ndarray, scale_sel: np.ndarray, y_try: np.ndarray,
+              p_try: np.ndarray, u: np.ndarray, hold_p1: bool, p20: float, p10: float,
+              dy: np.ndarray, aux: np.ndarray, r: np.ndarray) -> None:
+    """r <- the scaled steady-state equations at z (states, then the two screws, in
+    mm); y_try and p_try are left at z."""
+    n = sel.shape[0]
+    for i in range(n):
+        y_try[sel[i]] = z[i] * scale_sel[i]
+    p_try[c.S0] = z[n] * 1e-3
+    if not hold_p1:
+        p_try[c.X_PRE_RV] = z[n + 1] * 1e-3
+    c.rhs(-1.0, y_try, p_try, u, dy, aux)
+    for i in range(n):
+        r[i] = dy[sel[i]] * 1e-3 / scale_sel[i]
+    r[n] = (y_try[c.P2V] - p20) / 1e5
+    if not hold_p1:
+        r[n + 1] = (y_try[c.P1] - p10) / 1e5
+
+
+@njit(cache=True)
+def _newton(z: np.ndarray, sel: np.ndarray, scale_sel: np.ndarray, y_try: np.ndarray,
+            p_try: np.ndarray, u: np.ndarray, hold_p1: bool, p20: float, p10: float,
+            dy: np.ndarray, aux: np.ndarray, r: np.ndarray) -> bool:
+    """Damped Newton on :func:`_residual` from z (updated in place): the full step
+    while it lowers max |r|, else halved up to 30 times. True once max |r| <=
+    NEWTON_TOL; False when it stalls, leaves the finite, or runs out of iterations."""
+    m = z.shape[0]
+    jac = np.empty((m, m))
+    r1 = np.empty(m)
+    zt = np.empty(m)
+    _residual(z, sel, scale_sel, y_try, p_try, u, hold_p1, p20, p10, dy, aux, r)
+    norm = np.max(np.abs(r))
+    for _ in range(NEWTON_ITERATIONS):
+        if not np.isfinite(norm):
+            return False
+        if norm <= NEWTON_TOL:
+            return True
+        for j in range(m):
+            h = 1e-7 * max(abs(z[j]), 1.0)
+            for i in range(m):
+                zt[i] = z[i]
+            zt[j] += h
+            _residual(zt, sel, scale_sel, y_try, p_try, u, hold_p1, p20, p10, dy, aux, r1)
+            for i in range(m):
+                jac[i, j] = (r1[i] - r[i]) / h
+        step = np.linalg.solve(jac, -r)
+        if not np.all(np.isfinite(step)):
+            return False
+        lam = 1.0
+        for _ in range(30):
+            for i in range(m):
+                zt[i] = z[i] + lam * step[i]
+            _residual(zt, sel, scale_sel, y_try, p_try, u, hold_p1, p20, p10, dy, aux, r1)
+            trial = np.max(np.abs(r1))
+            if trial < norm:
+                break
+            lam *= 0.5
+        else:
+            return False
+        for i in range(m):
+            z[i] = zt[i]
+            r[i] = r1[i]
+        norm = trial
+    return norm <= NEWTON_TOL

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from sim import Case, prepare
@@ -46,3 +47,38 @@ def test_impossible_setpoint_is_a_clear_error(params):
     # p20 above p10: the reducing valve cannot deliver it.
     with pytest.raises(SteadyStateError, match="no operating point"):
         solve_steady_state(derive(params, Case(p20_bar=95)))
+
+
+@pytest.mark.parametrize("case", [Case(), Case(volume_cm3=700, q20_lpm=5),
+                                  Case(p1_constant=True), Case(p10_bar=60, p20_bar=30)])
+def test_the_compiled_newton_finds_minpacks_operating_point(params, case, monkeypatch):
+    """The fast path (a compiled Newton iteration) solves the same equations to the same
+    point as scipy's MINPACK hybr, its fallback, started where it starts."""
+    from scipy.optimize import root
+
+    import sim.steady_state as st
+
+    d = derive(params, case)
+    ss = solve_steady_state(d)
+    seen = {}
+    real = st._newton
+
+    def spy(z, *args):
+        seen["z0"], seen["args"] = z.copy(), args
+        seen["solved"] = real(z, *args)
+        return seen["solved"]
+
+    monkeypatch.setattr(st, "_newton", spy)
+    assert solve_steady_state(d).y.tobytes() == ss.y.tobytes()
+    assert seen["solved"]                    # Newton did it, not the fallback
+    *args, r = seen["args"]
+
+    def residual(z):
+        st._residual(z, *args, r)
+        return r.copy()
+
+    sol = root(residual, seen["z0"], method="hybr", options={"xtol": 1e-13})
+    st._residual(sol.x, *args, r)
+    y_hybr = args[2].copy()                  # y_try, left at hybr's solution
+    assert np.max(np.abs(r)) < 1e-6
+    assert np.max(np.abs(ss.y - y_hybr) / c.STATE_SCALE) < 1e-9
