@@ -177,8 +177,9 @@ def run_export(args: argparse.Namespace) -> int:
                     scan_said = True     # the tables' t_s is the sample clock's tick
                     print("note: t_s is the sample clock's tick; each measured channel was "
                           f"converted later in the scan by {_offsets_text(rec)}" +
-                          (" (kept in the Parquet metadata, prvbench.sample_offsets_s)"
-                           if args.format == "parquet" else ""))
+                          (" (kept in the Parquet metadata, prvbench.table)"
+                           if args.format == "parquet" else
+                           " (kept in each table's .json beside it)"))
                 if args.can:
                     print(f"wrote {export_can(rec, args.can)} CAN frames to {args.can}")
     except RecordingError as e:

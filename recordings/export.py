@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import can
@@ -32,9 +33,26 @@ def _table(chans: dict) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return idx, cols
 
 
+TIME_BASE = ("t_s is the sample clock's tick (sample_index / rate_hz); each measured "
+             "column was converted sample_offset_s later in the DAQ's scan")
+
+
+def table_description(rec: Recording, rate: float, chans: dict) -> dict:
+    """What a sample table's columns are (JSON): unit, source and, for a measured
+    channel, its conversion after the sample clock's tick. One description for both
+    formats: a CSV's sidecar (``<table>.json``) and a Parquet file's schema metadata
+    (``prvbench.table``), since a CSV holds no metadata of its own."""
+    return {"recording": rec.path.name, "rate_hz": rate, "time_base": TIME_BASE,
+            "columns": {"sample_index": {"unit": "1"}, "t_s": {"unit": "s"}, **{
+                name: {"unit": ch.unit, "source": ch.source, "sample_offset_s": ch.offset_s}
+                for name, ch in chans.items()}}}
+
+
 def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
     """Write one table per sample rate (``<stem>_<rate>Hz.csv|parquet``); columns carry
-    their source and unit in the name (``daq_p1_bar``), time is ``t_s``."""
+    their source and unit in the name (``daq_p1_bar``), time is ``t_s``; each table's
+    description (:func:`table_description`) in a CSV's sidecar ``<table>.json`` or in
+    the Parquet file's metadata."""
     if fmt not in ("csv", "parquet"):
         raise RecordingError(f"export format must be csv or parquet, got {fmt!r}")
     out_dir = Path(out_dir)
@@ -47,13 +65,19 @@ def export_tables(rec: Recording, fmt: str, out_dir: str | Path) -> list[Path]:
         path = out_dir / f"{rec.path.stem}_{rate:g}Hz.{fmt}"
         t = idx / rate
         table = pa.table({"sample_index": idx, "t_s": t, **cols})
+        described = table_description(rec, rate, chans)
         if fmt == "parquet":
-            units = {k.replace("/", "_"): c.unit for k, c in rec.channels.items()}
+            columns = described["columns"]
             table = table.replace_schema_metadata({
-                "prvbench.units": str(units), "prvbench.rate_hz": repr(rate),
-                # t_s is the sample clock: each measured channel was converted this late
-                "prvbench.sample_offsets_s": str(rec.sample_offsets_s)})
+                "prvbench.table": json.dumps(described),
+                "prvbench.units": json.dumps({k: c["unit"] for k, c in columns.items()}),
+                "prvbench.rate_hz": repr(rate),
+                "prvbench.sample_offsets_s": json.dumps(rec.sample_offsets_s)})
         written.append(_write_table(table, path, fmt))
+        if fmt == "csv":
+            side = path.with_suffix(".json")
+            side.write_text(json.dumps(described, indent=1) + "\n")
+            written.append(side)
     written.append(export_events(rec, fmt, out_dir))
     if rec.can_signals:
         written.append(export_can_signals(rec, fmt, out_dir))

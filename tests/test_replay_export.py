@@ -73,7 +73,8 @@ def test_export_csv_and_parquet(tmp_path, synthetic):
     from recordings.export import export_tables
 
     rec = recordings.open(synthetic)
-    csv_path, events_path, signals_path = export_tables(rec, "csv", tmp_path)
+    csv_path, side_path, events_path, signals_path = export_tables(rec, "csv", tmp_path)
+    assert side_path == csv_path.with_suffix(".json")    # what a CSV cannot hold itself
     assert signals_path.name == "syn_can_signals.csv"     # the decoded CAN signals
     # the events beside the samples: the knock's time and the trip keep their data
     with events_path.open(newline="") as fh:

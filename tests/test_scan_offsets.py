@@ -5,6 +5,7 @@ replay keeps the offsets its source was taken with."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -145,13 +146,26 @@ def test_an_export_says_its_times_are_the_ticks_and_parquet_keeps_the_offsets(kn
                          str(tmp_path / "csv"))
     assert csv.returncode == 0 and "note: t_s is the sample clock's tick; each measured " \
         "channel was converted later in the scan by p1_bar 0.0 us, p2v_bar 20.8 us" in \
-        csv.stdout and "knock_line_v 83.3 us" in csv.stdout
+        csv.stdout and "knock_line_v 83.3 us (kept in each table's .json beside it)" in \
+        csv.stdout
+    # a CSV holds no metadata: its sidecar says what each column is and when it was taken
+    [table_csv] = sorted((tmp_path / "csv").glob("*Hz.csv"))
+    side = json.loads(table_csv.with_suffix(".json").read_text())
+    header = table_csv.read_text().split("\n", 1)[0].split(",")
+    assert list(side["columns"]) == header and side["recording"] == knock.name
+    assert side["columns"]["daq_p2v_bar"] == {"unit": "bar", "source": "daq",
+                                              "sample_offset_s": pytest.approx(20.833e-6,
+                                                                               rel=1e-3)}
+    assert side["columns"]["twin_p2v_bar"]["sample_offset_s"] == 0.0
+    assert side["rate_hz"] == 9600.0 and "sample clock's tick" in side["time_base"]
     pqt = cli_in_process("recordings", "export", str(knock), "--format", "parquet", "-o",
                          str(tmp_path / "pq"))
-    assert "(kept in the Parquet metadata, prvbench.sample_offsets_s)" in pqt.stdout
+    assert "(kept in the Parquet metadata, prvbench.table)" in pqt.stdout
     [table] = sorted((tmp_path / "pq").glob("*Hz.parquet"))
-    meta = pq.read_schema(table).metadata[b"prvbench.sample_offsets_s"].decode()
-    assert "'knock_line_v': 8.33" in meta
+    meta = pq.read_schema(table).metadata
+    assert json.loads(meta[b"prvbench.table"]) == side      # one description, both formats
+    assert json.loads(meta[b"prvbench.sample_offsets_s"])["knock_line_v"] == \
+        pytest.approx(83.33e-6, rel=1e-3)
     with recordings.open(knock) as rec:
         md = {k: v for k, v in rec.metadata["prvbench.run"].items()
               if k != "sample_offsets_s"}
