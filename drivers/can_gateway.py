@@ -68,8 +68,9 @@ class CanCounters:
     wrong_dlc: int = 0
     decode_errors: int = 0
     counter_gaps: int = 0
-    # frames the alive counters say never arrived (a lower bound: a gap of 16 or more of
-    # one message's frames reads as fewer)
+    # frames the alive counters say never arrived: the counter's gap, plus the whole
+    # turns of its 16 that the adapter's timestamps say passed (with no timestamps, a
+    # lower bound: 16 or more of one message's frames read as fewer)
     frames_lost: int = 0
     stale_frames: int = 0       # alive counter not advanced: a repeat, no sign of life
     heartbeat_timeouts: int = 0
@@ -184,6 +185,7 @@ class CanGateway:
         self.db, self.dbc_bytes = read_dbc(cfg.dbc)
         self.mapping = check_map(self.db, cfg.map, origin)
         self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._cycle_by_id = {fid: stated_cycle_s(m) for fid, m in self._by_id.items()}
         self._map_by_id: dict[int, list[tuple[str, str]]] = {}
         for chan, (fid, sig) in self.mapping.items():
             self._map_by_id.setdefault(fid, []).append((chan, sig))
@@ -198,6 +200,7 @@ class CanGateway:
         self.counters = CanCounters()
         self.state = GatewayState()
         self._alive: dict[int, int] = {}
+        self._alive_t: dict[int, float | None] = {}   # adapter time of each id's last one
         self._frames: deque[RawFrame] = deque(maxlen=max_frames)
         self._decoded: deque[tuple[float, str, dict]] = deque(maxlen=max_frames)
         self._lock = threading.Lock()
@@ -287,7 +290,20 @@ class CanGateway:
                 self._decoded.append((arrival, m.name, sig))
         if ok:
             c.decoded += 1
-            self._on_decoded(fid, m.name, sig, arrival)
+            self._on_decoded(fid, m.name, sig, arrival, iface_t)
+
+    def _lost(self, fid: int, cnt: int, prev: int, iface_t: float | None) -> int:
+        """Frames of one message lost between alive counts ``prev`` and ``cnt``: the
+        counter's gap, plus 16 for each whole turn of the counter the time since the last
+        frame holds (its DBC cycle; the adapter's timestamps only, since frames reach the
+        host in bursts). A repeat (cnt == prev) is not a loss: it never comes here."""
+        gap = (cnt - prev - 1) % ALIVE_MODULO
+        cycle, t0 = self._cycle_by_id.get(fid), self._alive_t.get(fid)
+        if cycle is None or t0 is None or iface_t is None or not iface_t > t0:
+            return gap
+        periods = (iface_t - t0) / cycle        # frames due since the last: lost + 1
+        turns = round((periods - 1 - gap) / ALIVE_MODULO)
+        return gap + ALIVE_MODULO * max(0, turns)
 
     def _on_error_frame(self, msg: can.Message) -> None:
         c = self.counters
@@ -305,7 +321,8 @@ class CanGateway:
         elif msg.arbitration_id & CAN_ERR_RESTARTED:
             self.state.bus_state = "active"
 
-    def _on_decoded(self, fid: int, name: str, sig: dict, t: float) -> None:
+    def _on_decoded(self, fid: int, name: str, sig: dict, t: float,
+                    iface_t: float | None = None) -> None:
         st = self.state
         if "AliveCounter" in sig:
             cnt = int(sig["AliveCounter"])
@@ -320,8 +337,9 @@ class CanGateway:
                 return
             if prev is not None and (cnt - prev) % ALIVE_MODULO != 1:
                 self.counters.counter_gaps += 1
-                self.counters.frames_lost += (cnt - prev - 1) % ALIVE_MODULO
+                self.counters.frames_lost += self._lost(fid, cnt, prev, iface_t)
             self._alive[fid] = cnt
+            self._alive_t[fid] = iface_t
         if name == HEARTBEAT:
             st.stale_heartbeats = 0
             st.heartbeat_t_s = t

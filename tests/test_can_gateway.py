@@ -158,6 +158,16 @@ def test_alive_counter_gaps_and_heartbeat_timeout():
             is_extended_id=False))
     since = gw.counters.since(before)
     assert (since["frames"], since["counter_gaps"], since["frames_lost"]) == (2, 1, 14)
+    # 30 lost: the counter says 14, the adapter's timestamps (31 cycles of 1 ms) one turn
+    # more; without timestamps (an adapter that gives none) it stays the lower bound
+    for stamped, lost in ((True, 30), (False, 14)):
+        before = gw.counters.as_dict()
+        last = 22 if stamped else 53
+        i = last + 31
+        gw.handle(can.Message(arbitration_id=0x180, data=msg.encode(
+            {"p1": 80, "p2V": 20, "p3": 0, "AliveCounter": i % 16}),
+            timestamp=i * 1e-3 if stamped else 0.0, is_extended_id=False))
+        assert gw.counters.since(before)["frames_lost"] == lost, stamped
     # an overrun as SocketCAN reports it: controller problem, RX buffer overflow
     from drivers.can_gateway import CAN_ERR_CRTL, CAN_ERR_CRTL_RX_OVERFLOW, classify_error_frame
 
