@@ -13,6 +13,7 @@ import math
 
 CONDITIONS_METADATA = "prvbench.conditions"
 OIL = "oil_temp_degc"          # the rig's channel (DAQ) or can.map name of the reading
+OIL_U95 = "oil_temp_u95_degc"  # its expanded uncertainty (95 %), K, as the rig states it
 
 
 def oil_band(conditions: dict | None) -> tuple[float, float] | None:
@@ -32,15 +33,29 @@ def oil_at_arm(measured: dict | None) -> float | None:
     return float(value) if isinstance(value, int | float) else None
 
 
-def oil_outside(value_degc: float | None, band: tuple[float, float]) -> str | None:
+def oil_u95(measured: dict | None) -> float:
+    """The expanded uncertainty (K) of the oil reading a recording holds; 0.0 where the
+    rig stated none (a recording from before it kept one: judged on the reading)."""
+    value = measured.get(OIL_U95) if isinstance(measured, dict) else None
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) else 0.0
+
+
+def oil_outside(value_degc: float | None, band: tuple[float, float],
+                u95_degc: float = 0.0) -> str | None:
     """Why ``value_degc`` does not meet ``band`` (None: it does). A missing or non-finite
-    reading does not meet it: a condition not shown met is not met."""
+    reading does not meet it: a condition not shown met is not met. With the reading's
+    expanded uncertainty ``u95_degc`` it must lie that far inside the band (a guard
+    band, as for the features: analysis.uncertainty): a reading within its sensor's
+    uncertainty of the edge does not show the oil inside."""
     t, half = band
     asked = f"the plan asks {t:g} +- {half:g} C"
     if value_degc is None or not math.isfinite(value_degc):
         return f"no oil temperature reading; {asked}"
     if abs(value_degc - t) > half:
         return f"oil at {value_degc:.1f} C; {asked}"
+    if abs(value_degc - t) > half - u95_degc:
+        return (f"oil at {value_degc:.2f} C, within its reading's uncertainty "
+                f"({u95_degc:g} K) of the band's edge; {asked}")
     return None
 
 
@@ -52,7 +67,7 @@ def oil_problem(conditions: dict | None, measured: dict | None) -> str | None:
     band = oil_band(conditions)
     if band is None:
         return None
-    if (why := oil_outside(oil_at_arm(measured), band)) is None:
+    if (why := oil_outside(oil_at_arm(measured), band, oil_u95(measured))) is None:
         return None
     if not isinstance(measured, dict):
         return (f"test condition not shown met: the recording holds no oil temperature "
@@ -60,5 +75,5 @@ def oil_problem(conditions: dict | None, measured: dict | None) -> str | None:
     return f"test condition not met at the knock: {why}"
 
 
-__all__ = ["CONDITIONS_METADATA", "OIL", "oil_at_arm", "oil_band", "oil_outside",
-           "oil_problem"]
+__all__ = ["CONDITIONS_METADATA", "OIL", "OIL_U95", "oil_at_arm", "oil_band", "oil_outside",
+           "oil_problem", "oil_u95"]

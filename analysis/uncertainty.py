@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 from analysis.feature_specs import FEATURES
+from drivers.calibration import level_u95, slope_at
 
 _SPECS = {f.name: f for f in FEATURES}
 
@@ -34,7 +35,7 @@ def datasheet(md: dict, signal: str) -> dict[str, float]:
     sheet = sheets.get(signal) if isinstance(sheets.get(signal), dict) else {}
     cal = cals.get(signal) if isinstance(cals.get(signal), dict) else {}
     coeffs = cal.get("coeffs") or [0.0, 1.0]
-    slope = abs(float(coeffs[1])) if len(coeffs) > 1 else 1.0      # unit per V at 0 V
+    slope = slope_at([float(c) for c in coeffs], 0.0) if len(coeffs) > 1 else 1.0  # at 0 V
     return {"gain_u95": float(sheet.get("gain_u95", 0.0) or 0.0),
             "offset_u95": float(sheet.get("offset_u95_v", 0.0) or 0.0) * slope,
             "bandwidth_hz": float(sheet.get("bandwidth_hz", 0.0) or 0.0),
@@ -63,7 +64,7 @@ def feature_u95(name: str, features: dict[str, float], md: dict, rate_hz: float)
     level = abs(level) if math.isfinite(level) else abs(value)
     if spec.kind == "span":
         return t["gain_u95"] * abs(value)
-    return math.hypot(t["gain_u95"] * level, t["offset_u95"])
+    return level_u95(level, t["gain_u95"], t["offset_u95"])
 
 
 def features_u95(features: dict[str, float], md: dict, rate_hz: float) -> dict[str, float]:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.conditions import CONDITIONS_METADATA, OIL, oil_outside
+from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
@@ -157,7 +157,8 @@ class CaseRun:
         self.handles: dict = {}
         self.buf: Chunk | None = None
         self.pre = deque()
-        self._oil: tuple[float | None, str] = (None, "none")   # last reading, its source
+        # the oil's last reading, where it was read, its expanded uncertainty (K)
+        self._oil: tuple[float | None, str, float] = (None, "none", 0.0)
         self._twin_params = self.params          # the twin's, in the oil at arm
         self.stats = LoopStats(rig.chunk_s)
         self.outcomes: list[KnockOutcome] = []
@@ -468,19 +469,21 @@ class CaseRun:
         """The oil's last reading while waiting for steady state (None: none yet)."""
         return self._oil[0]
 
-    def _oil_reading(self, c: Chunk) -> tuple[float | None, str]:
-        """The oil's temperature now (degC) and where it was read: the DAQ channel, else
-        the gateway's value while it is fresh, by the gateway's own data timeout (the
-        age past which the interlocks call a value stopped; None: no reading)."""
+    def _oil_reading(self, c: Chunk) -> tuple[float | None, str, float]:
+        """The oil's temperature now (degC), where it was read and the reading's expanded
+        uncertainty as the rig states it (K): the DAQ channel, else the gateway's value
+        while it is fresh, by the gateway's own data timeout (the age past which the
+        interlocks call a value stopped; None: no reading)."""
         if OIL in c.names:
-            return float(np.mean(c[OIL])), f"daq/{OIL}"
+            value = float(np.mean(c[OIL]))
+            return value, f"daq/{OIL}", self.rig.reading_u95(OIL, value, "daq")
         if self.gw is None or self.rig.can is None or OIL not in self.rig.can.map:
-            return None, "none"
+            return None, "none", 0.0
         where = f"can {self.rig.can.map[OIL]}"
         value = self.gw.latest().get(OIL)
         if value is None or value[1] > self.gw.data_timeout_s[OIL]:
-            return None, where
-        return float(value[0]), where
+            return None, where, 0.0
+        return float(value[0]), where, self.rig.reading_u95(OIL, float(value[0]), "can")
 
     def _wait_steady(self) -> None:
         """Until p1 and p2V hold their set points for ``hold_s`` and the oil is inside
@@ -500,7 +503,8 @@ class CaseRun:
             means = {k: float(np.mean(c[k])) for k in target}
             t = float(c.t_s[-1])
             self._oil = self._oil_reading(c)
-            oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band)
+            oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band,
+                                                                self._oil[2])
             if oil_why is not None:
                 t_oil_ok, ok_since = t, None
                 if self._oil[0] is None and t - t_start < OIL_FIRST_READING_S:
@@ -524,7 +528,8 @@ class CaseRun:
                 if t - ok_since >= ss.hold_s:
                     if waited is not None:
                         self._event("conditions_met", f"oil at {self._oil[0]:.1f} C, inside "
-                                    f"{oil_band[0]:g} +- {oil_band[1]:g} C",
+                                    f"{oil_band[0]:g} +- {oil_band[1]:g} C by more than its "
+                                    f"reading's uncertainty ({self._oil[2]:g} K)",
                                     oil_temp_degc=self._oil[0])
                     self._event("steady", f"steady for {ss.hold_s:g} s", **means)
                     return
@@ -652,7 +657,7 @@ class CaseRun:
         p1 = float(np.mean(vals[names.index("p1_bar")]))
         p2v = float(np.mean(vals[names.index("p2v_bar")]))
         # the twin in the oil the knock is fired in (its file holds the values at 40 C)
-        oil, where = self._oil
+        oil, where, oil_u95 = self._oil
         self._twin_params = self.params if oil is None else in_oil(self.params, oil)
         self.twin = LiveTwin(self._twin_params, self.daq.rate_hz, self.rec,
                              self.rig.knock_delay_s,
@@ -660,7 +665,8 @@ class CaseRun:
                              offsets_s=self.daq.sample_offsets_s())
         self.twin.arm(self.pcase.case(), p1, p2v, self.daq.read_index)
         self.rec.metadata(CONDITIONS_METADATA, {
-            OIL: None if oil is None else round(oil, 2), "source": where, "t_s": self._now(),
+            OIL: None if oil is None else round(oil, 2), OIL_U95: oil_u95, "source": where,
+            "t_s": self._now(),
             # what the twin (and its prediction) ran in: its viscous parameters taken there
             "twin_oil_temp_degc": oil if oil is not None else REFERENCE_DEGC})
         self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar"

@@ -43,9 +43,20 @@ def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
 def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
     """Refuse a plan whose test conditions the rig cannot read: a knock it could never
     show to have been fired in the plan's oil would wait for ever or never PASS."""
-    if plan.conditions.oil_temp_degc is None:
+    cond = plan.conditions
+    if cond.oil_temp_degc is None:
         return
-    if OIL in {c.name for c in rig.channels} or (rig.can is not None and OIL in rig.can.map):
+    daq = OIL in {c.name for c in rig.channels}
+    if daq or (rig.can is not None and OIL in rig.can.map):
+        # the reading must be its uncertainty inside the band: one as wide leaves none
+        u95 = rig.reading_u95(OIL, cond.oil_temp_degc, "daq" if daq else "can")
+        if u95 >= cond.oil_temp_band_degc:
+            where = f"daq.channels {OIL} [transducer]" if daq else f"can.u95.{OIL}"
+            raise ConfigError(
+                f"{rig.origin}: {where}: the oil reading's uncertainty ({u95:.3g} K) is no "
+                f"smaller than the plan's band (conditions.oil_temp_band_degc = "
+                f"{cond.oil_temp_band_degc:g} C, {plan.origin}): no reading could show the "
+                f"oil inside it; widen the band or read the oil with a better sensor")
         return
     raise ConfigError(f"{rig.origin}: the plan's conditions.oil_temp_degc ({plan.origin}) "
                       f"needs the oil's temperature, and the rig reads none: give it a "

@@ -91,6 +91,18 @@ class Calibration:
         return np.interp(eng, e, v)
 
 
+def level_u95(value: float, gain_u95: float, offset_u95: float) -> float:
+    """A reading's expanded uncertainty (95 %) at ``value``: its transducer's gain
+    (relative) and offset (in the reading's unit) uncertainties, root-sum-square (one
+    definition: the features' guard bands and the test conditions' use it)."""
+    return math.hypot(gain_u95 * value, offset_u95)
+
+
+def slope_at(coeffs, volts: float) -> float:
+    """|d eng / d V| of a calibration's polynomial ``coeffs`` (c0 + c1 v + ...) at ``volts``."""
+    return abs(sum(i * c * volts ** (i - 1) for i, c in enumerate(coeffs) if i))
+
+
 def readable_range(coeffs, range_v, margin_v: float = RAIL_MARGIN_V) -> tuple[float, float]:
     """(low, high) engineering values of a calibration (``coeffs``: c0 + c1 v + ...) over
     ``range_v`` less ``margin_v`` at each end: beyond them a reading is at the rail, not a

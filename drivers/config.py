@@ -14,10 +14,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import Field
 
 from drivers.backends import BACKENDS
-from drivers.calibration import Calibration
+from drivers.calibration import Calibration, level_u95, slope_at
 from drivers.calibration_due import Certificate, check_dates
 from drivers.errors import ConfigError
 from drivers.fault_kinds import FAULT_KINDS
@@ -132,6 +133,9 @@ class CanConfig:
     bitrate: integer(1_000, 8_000_000) = 500_000
     dbc: Path = Path()
     map: dict[Text, Text] = field(default_factory=dict)   # bench channel -> "Message.Signal"
+    # [can.u95]: a mapped reading's expanded uncertainty (95 %), in its channel's unit,
+    # from its sensor's datasheet (the gateway's transducers have no [transducer] table)
+    u95: dict[Text, number(0.0, 1e6)] = field(default_factory=dict)
     heartbeat_timeout_s: number(0.01, 60.0) = 0.35
     receive_own_messages: Flag = False
     max_send_failures: integer(1, 1000) = 5       # in a row, then the interlocks trip
@@ -272,6 +276,20 @@ class RigConfig:
                 return c
         raise KeyError(name)
 
+    def reading_u95(self, name: str, value: float, source: str) -> float:
+        """The expanded uncertainty (95 %) of reading ``name`` at ``value``, in its unit:
+        from the DAQ channel's ``[transducer]`` (gain and offset, root-sum-square, the
+        offset's volts through the calibration's slope there) for ``source`` "daq", from
+        ``[can.u95]`` for "can". 0.0 where the rig states none (taken as exact, as a
+        transducer table's zeros are)."""
+        if source == "can":
+            return float(self.can.u95.get(name, 0.0)) if self.can is not None else 0.0
+        ch = self.channel(name)
+        volts = float(ch.calibration.to_volts(np.array([value]))[0])
+        t = ch.transducer
+        return level_u95(value, t.gain_u95,
+                         t.offset_u95_v * slope_at(ch.calibration.coeffs, volts))
+
     def level(self, name: str, state: bool) -> bool:
         """The electrical level to write so that line ``name`` is in logical ``state``."""
         spec = self.lines[name]
@@ -333,6 +351,10 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
     for k, v in can.map.items():
         if v.count(".") != 1:
             raise ConfigError(f"{origin}: can.map.{k}: expected 'Message.Signal', got {v!r}")
+    for k in can.u95:
+        if k not in can.map:
+            raise ConfigError(f"{origin}: can.u95.{k}: not a channel of can.map (mapped: "
+                              f"{', '.join(can.map) or 'none'})")
     # every mapped signal in the DBC, checked at load: before, a misspelt one passed
     # `plan check` and stopped the run at its first case, the pump already asked for
     from drivers.can_codec import (

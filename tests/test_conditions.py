@@ -13,7 +13,7 @@ from dataclasses import replace
 import pytest
 
 import recordings
-from analysis.conditions import CONDITIONS_METADATA, OIL, oil_problem
+from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_problem
 from analysis.knock import analyse
 from analysis.verdict import Verdict
 from bench.plan import PlanError, load_plan, parse_plan
@@ -87,6 +87,38 @@ def test_a_cold_rig_is_warmed_into_the_band_before_its_knock(tmp_path):
     assert oil[OIL] < later <= 42.0 + 0.5    # the tank sensor reads within 0.5 K
 
 
+def test_a_reading_within_its_uncertainty_of_the_edge_does_not_show_the_oil_inside(
+        tmp_path):
+    """Oil at 43.4 C, read 43.66 (the tank sensor's offset), 0.5 K its U95: inside 40 +- 4
+    C by the reading, not by more than its uncertainty. The bench does not arm; with a
+    sensor of 0.1 K the same oil is shown inside and the knock is fired."""
+    rig = rig_config(oil_temp_degc=43.4, oil_warming_degc_per_min=0.0, oil_cooler_degc=90.0)
+    assert rig.can.u95[OIL] == 0.5                      # the shipped rig states it
+    plan = first_case(1)
+    plan = replace(plan, conditions=replace(plan.conditions, oil_temp_timeout_s=1.0))
+    r = run(plan, rig, tmp_path / "guard", report=False, rrd=False, catalogue=False)
+    assert r.verdict.verdict is Verdict.INCOMPLETE and not r.knocks
+    assert re.search(r"oil at 43\.\d\d C, within its reading's uncertainty \(0\.5 K\) of "
+                     r"the band's edge; the plan asks 40 \+- 4 C \(case V105_q10\)",
+                     r.verdict.cause), r.verdict.cause
+    better = replace(rig, can=replace(rig.can, u95={OIL: 0.1}))
+    r = run(plan, better, tmp_path / "fine", report=False, rrd=False, catalogue=False)
+    assert r.verdict.verdict is Verdict.PASS, r.verdict.cause
+    with recordings.open(r.recordings[0]) as rec:
+        cond = rec.metadata[CONDITIONS_METADATA]
+    assert cond[OIL_U95] == 0.1 and 43.5 < cond[OIL] < 43.9
+
+
+def test_a_sensor_as_uncertain_as_the_band_is_refused_before_any_prompt():
+    rig = rig_config()
+    vague = replace(rig, can=replace(rig.can, u95={OIL: 4.0}))
+    with pytest.raises(ConfigError) as e:
+        check_plan_on_rig(load_plan(), vague)
+    assert str(e.value).startswith(f"{rig.origin}: can.u95.oil_temp_degc: the oil "
+                                   "reading's uncertainty (4 K) is no smaller than the "
+                                   "plan's band (conditions.oil_temp_band_degc = 4 C")
+
+
 def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
     """No cooler: the oil runs away; the bench waits, then stops; never a PASS."""
     rig = rig_config(oil_warming_degc_per_min=240.0, oil_cooler_degc=90.0)
@@ -132,6 +164,15 @@ def test_a_knock_recorded_outside_the_band_or_without_a_reading_is_never_pass(
     rewrite(knock, blind, conditions={OIL: None, "source": "none", "t_s": 1.0})
     assert "test condition not met at the knock: no oil temperature reading; the plan " \
         "asks 40 +- 4 C" in analyse(blind).problems
+    # inside the band by the reading, not by more than the reading's uncertainty
+    edge = {OIL: 43.7, OIL_U95: 0.5, "source": "can GW_Aux.OilTemp", "t_s": 1.0}
+    assert "test condition not met at the knock: oil at 43.70 C, within its reading's " \
+        "uncertainty (0.5 K) of the band's edge; the plan asks 40 +- 4 C" in \
+        analyse(rewrite(knock, tmp_path / "edge.mcap", conditions=edge)).problems
+    sharp = rewrite(knock, tmp_path / "sharp.mcap", conditions={**edge, OIL_U95: 0.2})
+    assert analyse(sharp).judgement.verdict is Verdict.PASS
+    with recordings.open(knock) as rec:
+        assert rec.metadata[CONDITIONS_METADATA][OIL_U95] == 0.5     # the rig's, kept
     # a recording of a plan that asked nothing (an older one) is judged as before
     asked_nothing = rewrite(knock, tmp_path / "free.mcap", run_metadata={
         **md, "conditions": {**md["conditions"], OIL: None}}, conditions={

@@ -76,6 +76,9 @@ def shipped() -> dict:
      "can.map.p1_bar: message 'GW_Pressure' is not in the DBC; did you mean "
      "'GW_Pressures'?"),
     (lambda d: d["can"].update(dbc="missing.dbc"), "can.dbc: file"),
+    (lambda d: d["can"]["u95"].update(oil_temp=0.5),
+     "can.u95.oil_temp: not a channel of can.map (mapped: p1_bar, p2v_bar"),
+    (lambda d: d["can"]["u95"].update(oil_temp_degc=float("nan")), "can.u95.oil_temp_degc: "),
     (lambda d: d["sim"].update(faults=[{"kind": "gremlins", "start_s": 1}]),
      "sim.faults[0].kind: must be one of open_wire"),
     (lambda d: d["sim"].update(faults=[{"kind": "stuck", "start_s": 1, "channel": "nope"}]),

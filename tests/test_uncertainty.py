@@ -75,3 +75,26 @@ def test_the_report_shows_the_guard_band_each_feature_was_judged_with(tmp_path):
     us = [analyse(p).feature_errors["p2v_max_bar"]["u95"] for p in r.recordings]
     assert cmp["p2v_max_bar"]["u95"] == pytest.approx(max(us)) and max(us) > 0.2
     assert "measurement uncertainty U95" in r.report.read_text()
+
+
+def test_a_rigs_reading_uncertainty_is_the_datasheets_as_the_report_takes_it():
+    """One formula for a reading's U95: the rig's (test conditions) and the recording's
+    datasheet (the features' guard bands) agree for the same transducer."""
+    import pytest
+
+    from analysis.uncertainty import datasheet
+    from drivers.calibration import level_u95
+    from drivers.config import load_rig_config
+
+    rig = load_rig_config("sim")
+    ch = rig.channel("p2v_bar")
+    md = {"transducers": {"p2v_bar": {"gain_u95": ch.transducer.gain_u95,
+                                      "offset_u95_v": ch.transducer.offset_u95_v}},
+          "calibrations": {"p2v_bar": {"coeffs": list(ch.calibration.coeffs)}}}
+    t = datasheet(md, "p2v_bar")
+    for value in (20.0, 58.0):
+        assert rig.reading_u95("p2v_bar", value, "daq") == pytest.approx(
+            level_u95(value, t["gain_u95"], t["offset_u95"]))
+    # 0.5 % of 20 bar and 10 mV of a 10 bar/V transducer: 0.14 bar
+    assert rig.reading_u95("p2v_bar", 20.0, "daq") == pytest.approx(0.1414, abs=1e-4)
+    assert rig.reading_u95("oil_temp_degc", 40.0, "can") == 0.5
