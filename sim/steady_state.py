@@ -72,7 +72,7 @@ def solve_steady_state(d: Derived) -> SteadyState:
 
     # The paper fit solves ~2x10^4 operating points: a damped Newton iteration compiled
     # with the circuit (a forward-difference Jacobian, 13 right-hand sides an iteration)
-    # takes ~30 us where MINPACK's hybr calling back into Python took ~450 us. hybr
+    # takes ~45 us where MINPACK's hybr calling back into Python took ~450 us. hybr
     # stays as the fallback for a start Newton cannot bring in.
     n = len(idx)
     sel = np.array(idx, dtype=np.int64)
