@@ -26,11 +26,13 @@ def run_check(args: argparse.Namespace) -> int:
     for line in plan.describe():
         print(line)
     if args.rig:
-        from bench.plan_on_rig import check_plan_on_rig
+        from bench.plan_on_rig import check_plan_on_rig, conditions_on_rig
         from drivers.config import load_rig_config
 
         rig = load_rig_config(args.rig)
         check_plan_on_rig(plan, rig)
+        if line := conditions_on_rig(plan, rig):
+            print(f"  {line}")
         from bench.run import require_traceable
 
         require_traceable(rig)            # no hardware needed: the rig file and today

@@ -40,18 +40,40 @@ def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
                       f"rig has {', '.join(sorted(have))}")
 
 
+def oil_source(rig: RigConfig) -> str | None:
+    """Where the rig reads the oil's temperature: "daq" (a channel, preferred, as the
+    loop reads it), "can" (a can.map entry), or None."""
+    if OIL in {c.name for c in rig.channels}:
+        return "daq"
+    return "can" if rig.can is not None and OIL in rig.can.map else None
+
+
+def conditions_on_rig(plan: Plan, rig: RigConfig) -> str | None:
+    """What the plan's oil condition asks of this rig's reading, for a technician (`plan
+    check --rig`): the band less the reading's uncertainty; None: no condition."""
+    cond = plan.conditions
+    src = oil_source(rig)
+    if cond.oil_temp_degc is None or src is None:
+        return None
+    u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
+    where = f"daq/{OIL}" if src == "daq" else f"can {rig.can.map[OIL]}"
+    return (f"conditions on this rig: the oil read by {where} (U95 {u95:.3g} K); a knock "
+            f"is armed only with it reading {cond.oil_temp_degc:g} +- "
+            f"{cond.oil_temp_band_degc - u95:.3g} C")
+
+
 def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
     """Refuse a plan whose test conditions the rig cannot read: a knock it could never
     show to have been fired in the plan's oil would wait for ever or never PASS."""
     cond = plan.conditions
     if cond.oil_temp_degc is None:
         return
-    daq = OIL in {c.name for c in rig.channels}
-    if daq or (rig.can is not None and OIL in rig.can.map):
+    src = oil_source(rig)
+    if src is not None:
         # the reading must be its uncertainty inside the band: one as wide leaves none
-        u95 = rig.reading_u95(OIL, cond.oil_temp_degc, "daq" if daq else "can")
+        u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
         if u95 >= cond.oil_temp_band_degc:
-            where = f"daq.channels {OIL} [transducer]" if daq else f"can.u95.{OIL}"
+            where = f"daq.channels {OIL} [transducer]" if src == "daq" else f"can.u95.{OIL}"
             raise ConfigError(
                 f"{rig.origin}: {where}: the oil reading's uncertainty ({u95:.3g} K) is no "
                 f"smaller than the plan's band (conditions.oil_temp_band_degc = "
@@ -76,4 +98,4 @@ def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
 
 
 __all__ = ["BENCH_READS", "check_conditions_measured", "check_plan_on_rig",
-           "check_signals_measured"]
+           "check_signals_measured", "conditions_on_rig", "oil_source"]

@@ -109,6 +109,15 @@ def test_a_reading_within_its_uncertainty_of_the_edge_does_not_show_the_oil_insi
     assert cond[OIL_U95] == 0.1 and 43.5 < cond[OIL] < 43.9
 
 
+def test_plan_check_on_a_rig_says_what_the_oil_must_read():
+    from tests.cli_helpers import cli_in_process
+
+    r = cli_in_process("plan", "check", "fig4", "--rig", "sim")
+    assert r.returncode == 0, r.stderr
+    assert "  conditions on this rig: the oil read by can GW_Aux.OilTemp (U95 0.5 K); a " \
+        "knock is armed only with it reading 40 +- 3.5 C" in r.stdout.splitlines()
+
+
 def test_a_sensor_as_uncertain_as_the_band_is_refused_before_any_prompt():
     rig = rig_config()
     vague = replace(rig, can=replace(rig.can, u95={OIL: 4.0}))
