@@ -13,7 +13,7 @@ import numpy as np
 
 from analysis.can_path import can_path_of
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
-from analysis.conditions import CONDITIONS_METADATA, oil_at_arm, oil_problem
+from analysis.conditions import CONDITIONS_METADATA, oil_at_arm, oil_problem, oil_u95
 from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
 from analysis.features import knock_features
 from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
@@ -64,6 +64,7 @@ class KnockAnalysis:
     can_path: dict[str, int] = field(default_factory=dict)
     # the oil's temperature when the knock was armed (analysis.conditions), degC
     oil_temp_degc: float | None = None
+    oil_temp_u95_degc: float = 0.0    # that reading's expanded uncertainty, as the rig said
     sha256: str = ""              # the bytes judged (summary.json names them)
     size_bytes: int = 0
 
@@ -386,6 +387,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.can_path = can_path_of(meta)
         measured = meta.get(CONDITIONS_METADATA)
         a.oil_temp_degc = oil_at_arm(measured)
+        a.oil_temp_u95_degc = oil_u95(measured)
         if problem := oil_problem(md.get("conditions"), measured):
             a.problems.append(problem)
         planned = md.get("planned_cases")

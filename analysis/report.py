@@ -429,7 +429,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
                                "ended": (a.end or {}).get("status"),
                                "problems": a.problems, "daq_vs_can": a.daq_vs_can,
                                "can_path": a.can_path,
-                               "oil_temp_degc": a.oil_temp_degc}
+                               "oil_temp_degc": a.oil_temp_degc,
+                               "oil_temp_u95_degc": a.oil_temp_u95_degc}
                               for a, j in zip(results, judged, strict=True)],
                "figures": [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))],
                "problems": problems, "warnings": warnings, "events": events}

@@ -107,6 +107,7 @@ def test_a_reading_within_its_uncertainty_of_the_edge_does_not_show_the_oil_insi
     with recordings.open(r.recordings[0]) as rec:
         cond = rec.metadata[CONDITIONS_METADATA]
     assert cond[OIL_U95] == 0.1 and 43.5 < cond[OIL] < 43.9
+    assert analyse(r.recordings[0]).oil_temp_u95_degc == 0.1     # summary.json says it
 
 
 def test_plan_check_on_a_rig_says_what_the_oil_must_read():
@@ -143,6 +144,7 @@ def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
     summary = json.loads((tmp_path / "out" / "report" / "summary.json").read_text())
     assert summary["verdict"] == "INCOMPLETE" and summary["overall_pass"] is False
     temps = [x["oil_temp_degc"] for x in summary["recordings"] if x["oil_temp_degc"]]
+    assert {x["oil_temp_u95_degc"] for x in summary["recordings"]} == {0.5}
     assert temps == sorted(temps) and all(36.0 <= t <= 44.0 for t in temps), temps
     assert summary["cases"]["V105_q10"]["oil_temp_degc"] == [temps[0], temps[-1]]
     page = (tmp_path / "out" / "report" / "index.html").read_text()
