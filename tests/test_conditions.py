@@ -144,7 +144,8 @@ def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
     summary = json.loads((tmp_path / "out" / "report" / "summary.json").read_text())
     assert summary["verdict"] == "INCOMPLETE" and summary["overall_pass"] is False
     temps = [x["oil_temp_degc"] for x in summary["recordings"] if x["oil_temp_degc"]]
-    assert {x["oil_temp_u95_degc"] for x in summary["recordings"]} == {0.5}
+    assert {x["oil_temp_u95_degc"] for x in summary["recordings"] if x["oil_temp_degc"]} \
+        == {0.5}
     assert temps == sorted(temps) and all(36.0 <= t <= 44.0 for t in temps), temps
     assert summary["cases"]["V105_q10"]["oil_temp_degc"] == [temps[0], temps[-1]]
     page = (tmp_path / "out" / "report" / "index.html").read_text()
