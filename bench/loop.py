@@ -27,6 +27,7 @@ from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
+from bench.plan_on_rig import oil_source
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
@@ -474,10 +475,11 @@ class CaseRun:
         uncertainty as the rig states it (K): the DAQ channel, else the gateway's value
         while it is fresh, by the gateway's own data timeout (the age past which the
         interlocks call a value stopped; None: no reading)."""
-        if OIL in c.names:
+        src = oil_source(self.rig)
+        if src == "daq":
             value = float(np.mean(c[OIL]))
             return value, f"daq/{OIL}", self.rig.reading_u95(OIL, value, "daq")
-        if self.gw is None or self.rig.can is None or OIL not in self.rig.can.map:
+        if src is None or self.gw is None:
             return None, "none", 0.0
         where = f"can {self.rig.can.map[OIL]}"
         value = self.gw.latest().get(OIL)
