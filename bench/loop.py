@@ -187,7 +187,7 @@ class CaseRun:
             self.daq = open_daq(self.rig)
             if self.live is not None:
                 self.live.new_case()        # this DAQ counts from 0 again
-            self.daq.configure_case(self.pcase.case(), self.params, self.plant)
+            self.daq.configure_case(self.pcase.case(), self.plant)
             self.clock_map = ClockMap(self.daq.rate_hz)
             # Warm the twin's compiled kernels and root finder here, not at arm time on the
             # twin thread, where the first call would hold the GIL just before the knock.

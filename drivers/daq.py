@@ -206,7 +206,7 @@ class DAQBackend(ABC):
         return all(self.line_state[k] == v for k, v in SAFE_STATE.items())
 
     # -- optional hooks (no-op defaults; the loop never asks which backend it has) ------
-    def configure_case(self, case, params=None, plant: dict | None = None) -> None:
+    def configure_case(self, case, plant: dict | None = None) -> None:
         """Told the case before start (the simulated rig plays it; hardware ignores it).
         ``plant``: what the previous case's session left (:meth:`plant_state`)."""
         return None

@@ -139,11 +139,11 @@ class RigModel:
     """Produces the rig's transducer voltages sample by sample on its own clock."""
 
     def __init__(self, config: RigConfig, case: Case | None = None,
-                 params: Parameters | None = None, oil_temp_degc: float | None = None):
+                 oil_temp_degc: float | None = None):
         self.config = config
         self.case = case or Case()
         self.rate = config.rate_hz
-        self.nominal = params or load_parameters()
+        self.nominal = load_parameters()    # the shipped design, never the twin's --params
         # the oil's temperature goes on from case to case (the backend hands it over);
         # the valve's physics follow it (_follow_oil), the gateway reports it
         self.oil_temp_degc = config.sim.oil_temp_degc if oil_temp_degc is None \

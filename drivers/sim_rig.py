@@ -36,7 +36,7 @@ from drivers.config import RigConfig
 from drivers.daq import DAQBackend
 from drivers.errors import DaqError, DaqOverflowError
 from drivers.rig_model import RigModel
-from sim import Case, Parameters
+from sim import Case
 
 USB_LATENCY_S = 0.001     # a chunk reaches the host this long after its last sample
 FIFO_OVERFLOW = -200361   # DAQmxErrors.DEVICE_FIFO_OVERFLOW (onboard memory overflow)
@@ -87,20 +87,19 @@ class SimRigBackend(DAQBackend):
                            f"{d.model.op_point['p1_bar']:.1f} bar, p2V "
                            f"{d.model.op_point['p2v_bar']:.1f} bar")
 
-    def configure_case(self, case: Case | None, params: Parameters | None = None,
-                       plant: dict | None = None) -> None:
+    def configure_case(self, case: Case | None, plant: dict | None = None) -> None:
         """Play ``case`` with the rig's own true parameters (before start), its oil as
         the previous case left it (``plant``, else this session's model, else the run's
         starting ``sim.oil_temp_degc``).
 
         The simulated valve is the shipped design (the twin's own file) with this
-        config's deviations (``[sim]``): the twin's ``params`` (a ``--params`` file) never
-        move it, as a real valve does not follow the file it is judged against; a wrong
+        config's deviations (``[sim]``): the twin's parameter file (``--params``) never
+        moves it, as a real valve does not follow the file it is judged against; a wrong
         twin file shows as a model error here too."""
         before = getattr(self, "model", None)
         oil = (plant or {}).get("oil_temp_degc", None if before is None
                                 else before.oil_temp_degc)
-        self.model = RigModel(self.config, case, None, oil)
+        self.model = RigModel(self.config, case, oil)
         # a multiplexed ADC converts the scan list in order: each channel a little later
         self.model.shift = {k: v * self.rate_hz for k, v in self.sample_offsets_s().items()}
         if self.gateway is not None:

@@ -215,7 +215,7 @@ def test_the_rigs_oil_carries_over_and_its_valve_follows_it():
         plant = daq.plant_state()
     assert plant == {OIL: pytest.approx(42.0)}
     nxt = open_daq(rig, speed="max")
-    nxt.configure_case(None, None, plant)       # the next case starts where this one left
+    nxt.configure_case(None, plant)       # the next case starts where this one left
     assert nxt.model.oil_temp_degc == pytest.approx(42.0)
 
 
