@@ -14,7 +14,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from pydantic import Field
 
 from drivers.backends import BACKENDS
@@ -285,7 +284,7 @@ class RigConfig:
         if source == "can":
             return float(self.can.u95.get(name, 0.0)) if self.can is not None else 0.0
         ch = self.channel(name)
-        volts = float(ch.calibration.to_volts(np.array([value]))[0])
+        volts = float(ch.calibration.to_volts(value))
         t = ch.transducer
         return level_u95(value, t.gain_u95,
                          t.offset_u95_v * slope_at(ch.calibration.coeffs, volts))
