@@ -249,11 +249,11 @@ def through_transducer(x: np.ndarray, tr: Transducer, rate_hz: float, gain: floa
     """What the transducer reads for the true signal ``x``: its response (the same
     discretisation as the simulated rig's, started settled), then gain and offset."""
     if tr.bandwidth_hz > 0:
-        from scipy.signal import lfilter
+        from drivers.transducer_response import respond
 
         b, a, zi = _response(tr.bandwidth_hz * math.exp(log_bw), tr.order, tr.damping,
                              rate_hz)
-        x, _ = lfilter(b, a, x, zi=zi * x[0])
+        x, _ = respond(b, a, x, zi * x[0])
     return x * (1.0 + gain) + offset
 
 
@@ -262,14 +262,12 @@ def _response(bandwidth_hz: float, order: int, damping: float, rate_hz: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The discrete response and its settled state, kept: a fit asks for the same few
     thousands of times (scipy's bilinear took 2/3 of a calibration's time)."""
-    from scipy.signal import lfilter_zi
-
     from drivers.config import TransducerSpec
-    from drivers.rig_model import transducer_filter
+    from drivers.transducer_response import settled_state, transducer_filter
 
     sheet = TransducerSpec(bandwidth_hz=bandwidth_hz, order=order, damping=damping)
     b, a = transducer_filter(sheet, rate_hz)
-    return b, a, lfilter_zi(b, a)
+    return b, a, settled_state(b, a)
 
 
 class _Problem:

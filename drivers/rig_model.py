@@ -36,9 +36,9 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import bilinear, lfilter, lfilter_zi
 
 from drivers.config import FaultConfig, RigConfig
+from drivers.transducer_response import respond, settled_state, transducer_filter
 from sim import Case, FastSolver, Parameters, load_parameters, prepare
 from sim.simulation import signals_from
 from sim.solvers.fast import PRECISE
@@ -52,19 +52,6 @@ KNOCK_HIGH_V = 5.0
 MAX_TWIN_RATE = 20_000.0
 OIL_STEP_DEGC = 0.5    # the valve's physics are taken again once the oil moved this much
 QUIET_S = 0.25         # ... and the knock line has been low this long (no transient)
-
-
-def transducer_filter(sensor, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete (b, a) of a transducer: first order at ``bandwidth_hz``, or second order
-    with natural frequency ``bandwidth_hz`` and ``damping`` (bilinear, pre-warped)."""
-    f = sensor.bandwidth_hz
-    if f <= 0:
-        return np.array([1.0]), np.array([1.0])
-    if sensor.order == 1:
-        a = math.exp(-2 * math.pi * f / rate_hz)
-        return np.array([1 - a]), np.array([1.0, -a])
-    w = 2 * rate_hz * math.tan(math.pi * min(f, 0.45 * rate_hz) / rate_hz)
-    return bilinear([w * w], [1.0, 2 * sensor.damping * w, w * w], fs=rate_hz)
 
 
 def adc_bits(config: RigConfig, ch) -> int:
@@ -404,8 +391,8 @@ class RigModel:
                 if ch.sensor.bandwidth_hz > 0:
                     b, a = self._filters[i]
                     if self._zi[i] is None:
-                        self._zi[i] = lfilter_zi(b, a) * x[0]
-                    x, self._zi[i] = lfilter(b, a, x, zi=self._zi[i])
+                        self._zi[i] = settled_state(b, a) * x[0]
+                    x, self._zi[i] = respond(b, a, x, self._zi[i])
                 v = ch.calibration.to_volts(x) * (1 + ch.sensor.gain_error) + ch.sensor.offset_v
             if ch.sensor.noise_v > 0:
                 v = v + self._rng.normal(0.0, ch.sensor.noise_v, n)

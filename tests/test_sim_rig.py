@@ -3,6 +3,7 @@ overflow, and every injected fault detected."""
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -190,11 +191,42 @@ def test_the_rig_is_a_different_world_from_the_twin():
     assert all(same.si(n) == 0.0 for n in RIG_WORLD)
 
 
+def test_the_transducer_response_is_scipys_bilinear_lfilter_and_lfilter_zi():
+    """Written out to spare a run scipy.signal's import: the same (b, a), the same
+    output and final state chunk by chunk, the same settled start."""
+    from scipy.signal import bilinear, lfilter, lfilter_zi
+
+    from drivers.config import SensorModel
+    from drivers.transducer_response import respond, settled_state, transducer_filter
+
+    rng = np.random.default_rng(7)
+    for rate in (2000.0, 9600.0, 51200.0):
+        for f, order, damping in ((4000.0, 2, 0.5), (300.0, 2, 0.9), (800.0, 1, 0.7),
+                                  (0.0, 1, 0.7)):
+            sensor = SensorModel(bandwidth_hz=f, order=order, damping=damping)
+            b, a = transducer_filter(sensor, rate)
+            if order == 2:
+                w = 2 * rate * math.tan(math.pi * min(f, 0.45 * rate) / rate)
+                bs, as_ = bilinear([w * w], [1.0, 2 * damping * w, w * w], fs=rate)
+                assert np.allclose(b, bs, rtol=1e-12) and np.allclose(a, as_, rtol=1e-12)
+            zi = settled_state(b, a)
+            if len(a) > 1:
+                assert np.allclose(zi, lfilter_zi(b, a), rtol=1e-12, atol=1e-15)
+            x = 20.0 + rng.normal(0.0, 3.0, 700)
+            want, zf = lfilter(b, a, x, zi=zi * x[0])
+            got1, z1 = respond(b, a, x[:333], zi * x[0])
+            got2, z2 = respond(b, a, x[333:], z1)
+            assert np.allclose(np.concatenate([got1, got2]), want, rtol=1e-13, atol=1e-12)
+            assert np.allclose(z2, zf, rtol=1e-12, atol=1e-12)
+            steady, _ = respond(b, a, np.full(50, 7.5), zi * 7.5)
+            assert np.allclose(steady, 7.5, rtol=1e-12)
+
+
 def test_second_order_transducers_ring_and_lag_like_real_ones():
     from scipy.signal import lfilter
 
     from drivers.config import SensorModel
-    from drivers.rig_model import transducer_filter
+    from drivers.transducer_response import transducer_filter
 
     b, a = transducer_filter(SensorModel(bandwidth_hz=4000.0, order=2, damping=0.5), 9600.0)
     step = lfilter(b, a, np.ones(200))
