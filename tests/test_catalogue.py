@@ -252,6 +252,7 @@ def test_an_unreadable_recording_is_its_knock_under_its_runs_valve_and_said(tmp_
             record["run_uid"]]
 
 
+@pytest.mark.slow
 def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
     url = f"sqlite:///{tmp_path / 'shared.sqlite'}"
     procs = [subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "max",
