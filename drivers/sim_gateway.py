@@ -6,7 +6,9 @@ interface, it stamps frames on its own clock, not on the DAQ's: epoch seconds of
 host's clock with an offset and a slow drift (``sim.can_clock_offset_s``,
 ``sim.can_clock_drift_ppm``), and a frame goes out after the samples it carries exist
 (up to a chunk of bus and gateway latency). Its own transducers read with a static,
-seeded gain and offset error each (READING_ERROR_BOUNDS), as a real gateway's do. It
+seeded gain and offset error each (READING_ERROR_BOUNDS) and white noise of their own
+(READING_NOISE_RMS, a new draw each case and run), quantised by the DBC's scaling, as a
+real gateway's do. It
 obeys BENCH_Command (pump, dump, knock) and echoes it in GW_CommandAck. Faults:
 ``can_silence`` (nothing sent), ``can_bus_off`` (a last heartbeat in fault state with
 the bus-off flag, then nothing),
@@ -22,6 +24,7 @@ import time
 from collections.abc import Callable
 
 import can
+import numpy as np
 
 from drivers.can_codec import SIM_GATEWAY_CYCLIC as CYCLIC
 from drivers.can_codec import cycle_time_s, load_dbc
@@ -45,14 +48,19 @@ READING_ERROR_BOUNDS: dict[str, tuple[float, float]] = {
     "x_mm": (0.003, 0.002), "x_rv_mm": (0.003, 0.001),
     # a Pt100 of class B in the tank: +-(0.3 + 0.005 t) C, 0.5 K near 40 C
     "oil_temp_degc": (0.0, 0.5)}
+# ... and each reading's white noise, rms in the signal's unit (assumed: no quieter than
+# the DAQ's transducers of the shipped rig, 1.5 mV on 25 and 10 bar/V; an LVDT's
+# demodulated ripple; a Pt100's 4-wire measurement), drawn per frame
+READING_NOISE_RMS: dict[str, float] = {
+    "p1_bar": 0.03, "p2v_bar": 0.015, "p3_bar": 0.015, "x_mm": 0.0005, "x_rv_mm": 0.0005,
+    "oil_temp_degc": 0.05}
+NOISE_BLOCK = 4096     # standard normals drawn at a time (a draw a reading costs ~1 us)
 
 
 def reading_errors(sim: SimConfig) -> dict[str, tuple[float, float]]:
     """Each gateway reading's (gain error, offset), seeded by the rig's ``sim.seed``."""
     if sim.world == "twin":
         return {name: (0.0, 0.0) for name in READING_ERROR_BOUNDS}
-    import numpy as np
-
     rng = np.random.default_rng([sim.seed, 0x6A7E])     # its own stream: the rig's stay
     return {name: (float(rng.uniform(-g, g)), float(rng.uniform(-o, o)))
             for name, (g, o) in READING_ERROR_BOUNDS.items()}
@@ -94,6 +102,10 @@ class SimGateway:
         self._last: dict[str, dict] = {}     # each message's last frame (can_frozen repeats)
         self._error_frames_sent: set[str] = set()
         self.reading_error = reading_errors(config.sim)
+        self._noisy = config.sim.world != "twin"     # world "twin" reads exactly
+        self._noise_key: tuple | None = None
+        self._noise = np.zeros(0)
+        self._noise_i = 0
         self.host_time = host_time
         # the adapter's clock: epoch seconds, offset and drifting against the host
         self._epoch = time.time() - time.monotonic() + config.sim.can_clock_offset_s
@@ -223,9 +235,26 @@ class SimGateway:
         return self._reads(signal, float(true[signal][i]))
 
     def _reads(self, signal: str, value: float) -> float:
-        """``value`` through the gateway's transducer of ``signal`` (its static error)."""
+        """``value`` through the gateway's transducer of ``signal``: its static error and a
+        draw of its noise."""
         gain, offset = self.reading_error[signal]
-        return value * (1.0 + gain) + offset
+        if not self._noisy:
+            return value * (1.0 + gain) + offset
+        return value * (1.0 + gain) + offset + READING_NOISE_RMS[signal] * self._normal()
+
+    def _normal(self) -> float:
+        """The next standard normal of this case's noise stream (the rig model's draw key:
+        independent per case and run, pinned with ``sim.noise_run``)."""
+        key = self.model.draw_key
+        if key != self._noise_key:
+            self._noise_key = key
+            self._rng = np.random.default_rng([*key, 3000])
+            self._noise_i = len(self._noise)
+        if self._noise_i >= len(self._noise):
+            self._noise = self._rng.standard_normal(NOISE_BLOCK)
+            self._noise_i = 0
+        self._noise_i += 1
+        return float(self._noise[self._noise_i - 1])
 
     def _payload(self, name: str, true: dict, i: int) -> dict:
         """A cyclic message's signals at sample ``i`` of the chunk (alive counters

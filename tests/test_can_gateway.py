@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from drivers.can_gateway import CanGateway, play_log
 from drivers.config import FaultConfig, load_rig_config
+from drivers.sim_gateway import READING_NOISE_RMS
 from tests.rig_helpers import bring_up, read_for, sync_gateway
 
 
@@ -47,6 +48,29 @@ def test_the_gateways_transducers_have_errors_of_their_own():
     assert set(twin.values()) == {(0.0, 0.0)}
 
 
+def test_the_gateways_readings_are_noisy_anew_each_run_unless_pinned():
+    """A real transducer never reads a steady value twice alike: each reading carries its
+    own noise (READING_NOISE_RMS), a new draw each run (sim.noise_run pins it); world
+    "twin" reads exactly."""
+    from sim import Case
+    from tests.rig_helpers import make_rig
+
+    case = Case(volume_cm3=105, q20_lpm=10)
+    true = {"p2v_bar": np.full(1, 20.0)}
+
+    def readings(**kw) -> np.ndarray:
+        gw = make_rig(case=case, gateway=True, **kw).gateway
+        return np.array([gw.read("p2v_bar", true, 0) for _ in range(5000)])
+
+    a, b = readings(), readings()
+    for r in (a, b):
+        assert r.std() == pytest.approx(READING_NOISE_RMS["p2v_bar"], rel=0.05)
+    assert a.mean() == pytest.approx(b.mean(), abs=1e-3)    # one rig: one static error
+    assert not np.array_equal(a, b)                          # two runs: two noise draws
+    assert np.array_equal(readings(noise_run=3), readings(noise_run=3))
+    assert set(readings(world="twin")) == {20.0}
+
+
 def test_live_frames_decode_to_the_rigs_values():
     cfg = fresh_channel("t_live")
     from drivers.sim_rig import SimRigBackend
@@ -64,10 +88,20 @@ def test_live_frames_decode_to_the_rigs_values():
         def reads(ch: str) -> float:
             return truth[ch] * (1.0 + err[ch][0]) + err[ch][1]
 
-        assert wait_for(lambda: abs(gw.value("p1_bar") - reads("p1_bar")) < 0.02)
-        assert gw.value("p2v_bar") == pytest.approx(reads("p2v_bar"), abs=0.02)
-        assert gw.value("x_mm") == pytest.approx(reads("x_mm"), abs=2e-4)
-        assert abs(gw.value("p1_bar") - truth["p1_bar"]) > 0.05   # not the truth itself
+        # the last 150 frames of each (steady): the readings' mean carries the static
+        # error, their scatter the transducer's own noise, each value on the DBC's grid
+        decoded = gw.drain_decoded()
+        for msg, key, ch, lsb in (("GW_Pressures", "p1", "p1_bar", 0.01),
+                                  ("GW_Pressures", "p2V", "p2v_bar", 0.01),
+                                  ("GW_Displacements", "x_prv", "x_mm", 1e-4)):
+            v = np.array([sig[key] for _, name, sig in decoded if name == msg][-150:])
+            noise = READING_NOISE_RMS[ch]
+            assert len(v) == 150, ch
+            assert v.mean() == pytest.approx(reads(ch), abs=4 * noise / np.sqrt(150) + lsb)
+            assert 0.7 * noise < v.std() < 1.4 * noise, (ch, v.std())
+            assert np.allclose(v / lsb, np.round(v / lsb), atol=1e-6), ch
+        p1 = np.array([sig["p1"] for _, name, sig in decoded if name == "GW_Pressures"])
+        assert abs(p1[-150:].mean() - truth["p1_bar"]) > 0.05   # not the truth itself
         assert gw.state.gateway_state == 1
         assert gw.check_heartbeat()
         c = gw.counters
