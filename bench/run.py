@@ -223,22 +223,30 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             if result.refused:        # the run went on, but it is not PASS: exit 3
                 result.outcome = "refused"
                 result.message += "; refused: " + "; ".join(result.refused.values())
-        knocks = _judge(plan, result)
-        _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
-        if cat is not None:
-            _catalogue_finish(cat, run_id, result, knocks, started)
-        if rrd and result.recordings:
-            result.rrd = _or_warn(result, "the run's .rrd", write_run_rrd, plan,
-                                  result.recordings, out / f"{plan.name}.rrd",
-                                  per_knock=rrd_per_knock)
-        if report and result.recordings:
-            from analysis.report import write_report
+        # the .rrd's worker starts first and writes while the verdict and the report are
+        # made (the operator waits for all three)
+        rrd_writer = _or_warn(result, "the run's .rrd", start_run_rrd, plan,
+                              result.recordings, out / f"{plan.name}.rrd",
+                              per_knock=rrd_per_knock) if rrd and result.recordings else None
+        try:
+            knocks = _judge(plan, result)
+            _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
+            if cat is not None:
+                _catalogue_finish(cat, run_id, result, knocks, started)
+            if report and result.recordings:
+                from analysis.report import write_report
 
-            result.report = _or_warn(result, "the report", write_report, result.recordings,
-                                     out / "report", plan=plan,
-                                     end=run_end(result.end_status, result.message),
-                                     history=(cat, result.catalogue_valve, result.run_uid)
-                                     if cat is not None and serial else None)
+                result.report = _or_warn(
+                    result, "the report", write_report, result.recordings, out / "report",
+                    plan=plan, end=run_end(result.end_status, result.message),
+                    history=(cat, result.catalogue_valve, result.run_uid)
+                    if cat is not None and serial else None)
+            if rrd_writer is not None:
+                result.rrd = _or_warn(result, "the run's .rrd", finish_run_rrd, plan,
+                                      rrd_writer)
+        finally:
+            if rrd_writer is not None:
+                rrd_writer.close()
         if cat is not None:
             cat.close()
         return result
@@ -414,21 +422,33 @@ def _keep_traceback(e: BaseException, out: Path) -> str:
         return f"traceback above; {log} not written: {err.strerror}"
 
 
-def write_run_rrd(plan: Plan, recordings: list[Path], out: Path,
-                  per_knock: bool = False) -> Path | None:
-    """The run's .rrd: each knock's capture window (named recordings) and the Fig.4 /
-    Fig.6 overlay of the plan's cases (the report's cross-case figures)."""
+def start_run_rrd(plan: Plan, recordings: list[Path], out: Path, per_knock: bool = False):
+    """The run's .rrd begun (:class:`recordings.rerun_export.RunRrdWriter`): each knock's
+    capture window as a named recording, written by a worker while the caller goes on."""
+    from recordings.rerun_export import RunRrdWriter
+
+    window = (-plan.windows.pre_trigger_s, plan.windows.post_trigger_s)
+    return RunRrdWriter(recordings, out, run_name=plan.name, per_knock=per_knock,
+                        window=window, cases=[c.id for c in plan.cases])
+
+
+def finish_run_rrd(plan: Plan, writer) -> Path | None:
+    """The run's .rrd finished: its knocks and the Fig.4 / Fig.6 overlay of the plan's
+    cases (the report's cross-case figures)."""
     from recordings.rerun_export import OverlayFigure
-    from recordings.rerun_export import write_run_rrd as write
     from sim.paper import cross_case_figures
 
     cases = {c.id: {"volume_cm3": c.volume_cm3, "q20_lpm": c.q20_lpm} for c in plan.cases}
-    figures = [OverlayFigure(f.name, f.title, labels)
-               for f, labels in cross_case_figures(cases)]
-    window = (-plan.windows.pre_trigger_s, plan.windows.post_trigger_s)
-    return write(recordings, out, run_name=plan.name, figures=figures, per_knock=per_knock,
-                 window=window, cases=[c.id for c in plan.cases])
+    return writer.finish([OverlayFigure(f.name, f.title, labels)
+                          for f, labels in cross_case_figures(cases)])
 
 
-__all__ = ["PreflightError", "RunResult", "preflight", "prepare_output", "run",
-           "write_run_rrd"]
+def write_run_rrd(plan: Plan, recordings: list[Path], out: Path,
+                  per_knock: bool = False) -> Path | None:
+    """The run's .rrd, begun and finished here."""
+    with start_run_rrd(plan, recordings, out, per_knock) as writer:
+        return finish_run_rrd(plan, writer)
+
+
+__all__ = ["PreflightError", "RunResult", "finish_run_rrd", "preflight", "prepare_output",
+           "run", "start_run_rrd", "write_run_rrd"]

@@ -434,6 +434,109 @@ def write_parts(job: dict) -> dict:
     return out
 
 
+class RunRrdWriter:
+    """The run's .rrd (see :func:`write_run_rrd`), its first batch of parts started by
+    the constructor in a worker process, so the caller can do other work (the run's
+    report) while it runs; :meth:`finish` collects it, writes the rest and merges. Use as
+    a context manager: leaving it unfinished (an error, Ctrl-C) stops the worker and
+    removes the parts."""
+
+    def __init__(self, recordings: list[Path], out: Path, *, run_name: str = "run",
+                 cases: list[str] = (), per_knock: bool = False,
+                 window: tuple[float, float] = style.CAPTURE_S,
+                 points_per_s: float | None = RUN_RRD_POINTS_PER_S):
+        self.out = Path(out)
+        self.recordings = [Path(p) for p in recordings]
+        self.run_name, self.cases = run_name, list(cases)
+        self.per_knock, self.window, self.points_per_s = per_knock, window, points_per_s
+        self._tmp = tempfile.TemporaryDirectory(prefix=".rrd-parts-", dir=self.out.parent)
+        self.tmp = Path(self._tmp.name)
+        self._worker: tuple[subprocess.Popen, Path] | None = None
+        if self.recordings:
+            self._worker = self._start(0, [])
+
+    def _start(self, b0: int, twin_done: list[str]) -> tuple[subprocess.Popen, Path]:
+        """A worker for the batch from recording ``b0``: its job and result are files in
+        the parts' folder (no pipe to fill while the caller is busy elsewhere)."""
+        import json
+
+        job = {"tmp": str(self.tmp), "window": list(self.window), "run_name": self.run_name,
+               "cases": self.cases, "twin_done": twin_done, "first": b0,
+               "recordings": [str(p) for p in self.recordings[b0:b0 + PARTS_PER_WORKER]],
+               "per_knock": self.per_knock, "points_per_s": self.points_per_s}
+        job_file, result = self.tmp / f"job_{b0:05d}.json", self.tmp / f"result_{b0:05d}.json"
+        job_file.write_text(json.dumps(job))
+        proc = subprocess.Popen([sys.executable, "-m", "recordings.rrd_parts", str(job_file),
+                                 str(result)], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        return proc, result
+
+    def _collect(self) -> dict:
+        import json
+
+        assert self._worker is not None
+        proc, result = self._worker
+        self._worker = None
+        try:
+            _, err = proc.communicate(timeout=3600)
+        except subprocess.TimeoutExpired as e:
+            proc.kill()
+            proc.communicate()
+            raise RecordingError(f"{self.out}: writing the .rrd parts took over an hour") from e
+        if proc.returncode != 0:
+            text = err.decode(errors="replace").strip()
+            last = (text.splitlines() or [f"exit {proc.returncode}"])[-1]
+            raise RecordingError(f"{self.out}: writing the .rrd parts failed: {last}")
+        return json.loads(result.read_text())
+
+    def finish(self, figures: list[OverlayFigure] = ()) -> Path | None:
+        """Every batch's parts, the overlay of ``figures``, merged into ``out``; None if
+        no recording could be read."""
+        parts, overlays, blueprint = [], [], None
+        sums: dict[str, dict] = {}
+        cases = list(self.cases)
+        b0 = 0
+        while self._worker is not None:
+            res = self._collect()
+            b0 += PARTS_PER_WORKER
+            if b0 < len(self.recordings):
+                self._worker = self._start(b0, res["twin_done"])
+            parts += map(Path, res["parts"])
+            overlays.append(Path(res["overlay"]))
+            for c, a in res["sums"].items():
+                acc = sums.setdefault(c, {"rate_hz": a["rate_hz"], "reps": 0,
+                                          "sum": np.zeros(len(a["sum"])),
+                                          "n": np.zeros(len(a["n"]))})
+                acc["reps"] += a["reps"]
+                acc["sum"] += np.asarray(a["sum"])
+                acc["n"] += np.asarray(a["n"])
+                if c not in cases:
+                    cases.append(c)
+            if blueprint is None and res["blueprint"] is not None:
+                blueprint = self.tmp / "knocks.rbl"
+                knock_blueprint_from(res["blueprint"]).save(style.APP, blueprint)
+        if not parts:
+            return None
+        final = self.tmp / "overlay_final.rrd"
+        finish_overlay(final, self.run_name, list(figures), cases, sums, self.window)
+        return merge_rrd([blueprint, *parts, *overlays, final], self.out)
+
+    def close(self) -> None:
+        """Stop a worker still running and remove the parts."""
+        if self._worker is not None:
+            proc, _ = self._worker
+            self._worker = None
+            proc.kill()
+            proc.communicate()
+        self._tmp.cleanup()
+
+    def __enter__(self) -> RunRrdWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
                   figures: list[OverlayFigure] = (), cases: list[str] = (),
                   per_knock: bool = False, window: tuple[float, float] = style.CAPTURE_S,
@@ -445,47 +548,9 @@ def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
     (``python -m recordings.rrd_parts``, PARTS_PER_WORKER recordings each), so memory does
     not grow with the campaign; parts are deleted. ``per_knock``: also each recording's
     full .rrd beside it. Damaged recordings are skipped (analysis reports them)."""
-    import json
-
-    out = Path(out)
-    cases = list(cases)
-    with tempfile.TemporaryDirectory(prefix=".rrd-parts-", dir=out.parent) as tmp:
-        parts, overlays, blueprint = [], [], None
-        sums: dict[str, dict] = {}
-        twin_done: list[str] = []
-        for b0 in range(0, len(recordings), PARTS_PER_WORKER):
-            job = {"tmp": tmp, "window": list(window), "run_name": run_name,
-                   "cases": cases, "twin_done": twin_done, "first": b0,
-                   "recordings": [str(p) for p in recordings[b0:b0 + PARTS_PER_WORKER]],
-                   "per_knock": per_knock, "points_per_s": points_per_s}
-            r = subprocess.run([sys.executable, "-m", "recordings.rrd_parts"],
-                               input=json.dumps(job), capture_output=True, text=True,
-                               timeout=3600)
-            if r.returncode != 0:
-                last = (r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1]
-                raise RecordingError(f"{out}: writing the .rrd parts failed: {last}")
-            res = json.loads(r.stdout)
-            parts += map(Path, res["parts"])
-            overlays.append(Path(res["overlay"]))
-            twin_done = res["twin_done"]
-            for c, a in res["sums"].items():
-                acc = sums.setdefault(c, {"rate_hz": a["rate_hz"], "reps": 0,
-                                          "sum": np.zeros(len(a["sum"])),
-                                          "n": np.zeros(len(a["n"]))})
-                acc["reps"] += a["reps"]
-                acc["sum"] += np.asarray(a["sum"])
-                acc["n"] += np.asarray(a["n"])
-                if c not in cases:
-                    cases.append(c)
-            if blueprint is None and res["blueprint"] is not None:
-                blueprint = Path(tmp) / "knocks.rbl"
-                knock_blueprint_from(res["blueprint"]).save(style.APP, blueprint)
-        if not parts:
-            return None
-        final = Path(tmp) / "overlay_final.rrd"
-        finish_overlay(final, run_name, list(figures), cases, sums, window)
-        merge_rrd([blueprint, *parts, *overlays, final], out)
-    return out
+    with RunRrdWriter(recordings, out, run_name=run_name, cases=cases, per_knock=per_knock,
+                      window=window, points_per_s=points_per_s) as w:
+        return w.finish(figures)
 
 
 def merge_rrd(parts: list[Path], out: Path) -> Path:
@@ -573,7 +638,8 @@ def stop_serving(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         pass
 
 
-__all__ = ["KnockReplay", "OverlayFigure", "OverlayPart", "knock_time_s", "merge_rrd",
+__all__ = ["KnockReplay", "OverlayFigure", "OverlayPart", "RunRrdWriter", "knock_time_s",
+           "merge_rrd",
            "read_replay", "recording_name", "rerun_cli", "residuals", "send_events",
            "send_scalars", "serve", "serve_until_stopped", "stop_serving", "to_rrd", "viewer_link",
            "write_run_rrd"]

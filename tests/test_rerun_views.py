@@ -284,6 +284,57 @@ def test_per_knock_rrd_only_on_request(tmp_path, bench_run):
             recordings.open(p).signal("p2v_bar"))
 
 
+def _rrd_workers(wait_s: float = 0.0) -> list[int]:
+    """This process's children running the .rrd's parts worker (Linux /proc), waited for
+    up to ``wait_s`` (a child's command line reads empty for its first moments)."""
+    deadline = time.monotonic() + wait_s
+    while not (found := _rrd_workers_now()) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return found
+
+
+def _rrd_workers_now() -> list[int]:
+    pids = []
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        for pid in (task / "children").read_text().split():
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue                 # ended meanwhile
+            if b"recordings.rrd_parts" in cmd:
+                pids.append(int(pid))
+    return pids
+
+
+def test_the_run_rrd_is_written_while_the_caller_goes_on_and_an_unfinished_one_leaves_nothing(
+        tmp_path, bench_run):
+    """The run's .rrd worker starts at once and runs beside the caller (the run's verdict
+    and report); finished, the file verifies; left unfinished (an error, Ctrl-C), the
+    worker is stopped and no parts or .rrd are left."""
+    from bench.run import finish_run_rrd, start_run_rrd
+
+    plan, r = bench_run
+    out = tmp_path / "run.rrd"
+    with start_run_rrd(plan, r.recordings, out) as writer:
+        assert _rrd_workers(wait_s=1.0)            # writing before finish() is asked
+        assert finish_run_rrd(plan, writer) == out
+    v = subprocess.run([rerun_cli(), "rrd", "verify", str(out)], capture_output=True,
+                       text=True, timeout=120)
+    assert v.returncode == 0, v.stderr
+    assert len(recordings_of(out)) == len(r.recordings) + 1 and not _rrd_workers()
+    assert not list(tmp_path.glob(".rrd-parts-*"))
+    gone = tmp_path / "gone.rrd"
+    with pytest.raises(KeyboardInterrupt), start_run_rrd(plan, r.recordings, gone):
+        workers = _rrd_workers(wait_s=1.0)
+        assert workers
+        raise KeyboardInterrupt
+    assert not _rrd_workers() and not gone.exists()
+    assert not list(tmp_path.glob(".rrd-parts-*"))
+    for pid in workers:
+        assert not Path(f"/proc/{pid}").exists() or \
+            Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+
+
 def test_envelope_keeps_extremes_and_bounds_points():
     t = np.arange(96_000) / 9600.0
     v = np.sin(2 * np.pi * 3 * t)
