@@ -103,7 +103,8 @@ class SimGateway:
         self._error_frames_sent: set[str] = set()
         self.reading_error = reading_errors(config.sim)
         self._noisy = config.sim.world != "twin"     # world "twin" reads exactly
-        self._noise_key: tuple | None = None
+        self._noise_key: tuple | None = None      # whose stream _rng draws (draw_key)
+        self._rng: np.random.Generator | None = None
         self._noise = np.zeros(0)
         self._noise_i = 0
         self.host_time = host_time

@@ -453,7 +453,11 @@ class RunRrdWriter:
         self.tmp = Path(self._tmp.name)
         self._worker: tuple[subprocess.Popen, Path] | None = None
         if self.recordings:
-            self._worker = self._start(0, [])
+            try:
+                self._worker = self._start(0, [])
+            except BaseException:          # a full disk: no parts folder left behind
+                self._tmp.cleanup()
+                raise
 
     def _start(self, b0: int, twin_done: list[str]) -> tuple[subprocess.Popen, Path]:
         """A worker for the batch from recording ``b0``: its job and result are files in
