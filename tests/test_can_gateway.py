@@ -65,7 +65,8 @@ def test_the_gateways_readings_are_noisy_anew_each_run_unless_pinned():
     a, b = readings(), readings()
     for r in (a, b):
         assert r.std() == pytest.approx(READING_NOISE_RMS["p2v_bar"], rel=0.05)
-    assert a.mean() == pytest.approx(b.mean(), abs=1e-3)    # one rig: one static error
+    # one rig: one static error (the means' difference has sd 0.0003 bar: 6.7 sd)
+    assert a.mean() == pytest.approx(b.mean(), abs=2e-3)
     assert not np.array_equal(a, b)                          # two runs: two noise draws
     assert np.array_equal(readings(noise_run=3), readings(noise_run=3))
     assert set(readings(world="twin")) == {20.0}
