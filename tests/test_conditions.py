@@ -89,10 +89,12 @@ def test_a_cold_rig_is_warmed_into_the_band_before_its_knock(tmp_path):
 
 def test_a_reading_within_its_uncertainty_of_the_edge_does_not_show_the_oil_inside(
         tmp_path):
-    """Oil at 43.4 C, read 43.66 (the tank sensor's offset), 0.5 K its U95: inside 40 +- 4
-    C by the reading, not by more than its uncertainty. The bench does not arm; with a
-    sensor of 0.1 K the same oil is shown inside and the knock is fired."""
-    rig = rig_config(oil_temp_degc=43.4, oil_warming_degc_per_min=0.0, oil_cooler_degc=90.0)
+    """Oil at 43.5 C, read 43.76 (the tank sensor's offset; its noise, 0.05 K rms, and the
+    DBC's 0.1 K grid around that), 0.5 K its U95: inside 40 +- 4 C by the reading, not by
+    more than its uncertainty (a reading would need to fall 4 sd to 43.5 to arm). The
+    bench does not arm; with a sensor of 0.1 K the same oil is shown inside and the knock
+    is fired."""
+    rig = rig_config(oil_temp_degc=43.5, oil_warming_degc_per_min=0.0, oil_cooler_degc=90.0)
     assert rig.can.u95[OIL] == 0.5                      # the shipped rig states it
     plan = first_case(1)
     plan = replace(plan, conditions=replace(plan.conditions, oil_temp_timeout_s=1.0))
@@ -106,7 +108,7 @@ def test_a_reading_within_its_uncertainty_of_the_edge_does_not_show_the_oil_insi
     assert r.verdict.verdict is Verdict.PASS, r.verdict.cause
     with recordings.open(r.recordings[0]) as rec:
         cond = rec.metadata[CONDITIONS_METADATA]
-    assert cond[OIL_U95] == 0.1 and 43.5 < cond[OIL] < 43.9
+    assert cond[OIL_U95] == 0.1 and 43.5 < cond[OIL] <= 43.9 + 1e-9   # armed inside 43.9
     assert analyse(r.recordings[0]).oil_temp_u95_degc == 0.1     # summary.json says it
 
 
