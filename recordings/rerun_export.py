@@ -435,11 +435,18 @@ def write_parts(job: dict) -> dict:
 
 
 class RunRrdWriter:
-    """The run's .rrd (see :func:`write_run_rrd`), its first batch of parts started by
-    the constructor in a worker process, so the caller can do other work (the run's
-    report) while it runs; :meth:`finish` collects it, writes the rest and merges. Use as
-    a context manager: leaving it unfinished (an error, Ctrl-C) stops the worker and
-    removes the parts."""
+    """The run's .rrd: each knock's capture window as its own named recording (a min/max
+    envelope of ``points_per_s``, None for every sample), the knocks' blueprint once, and
+    the overlay recording (``cases``: the plan's order, for colours), merged by `rerun rrd
+    merge` (.rrd files cannot be concatenated). Parts are written by worker processes
+    (``python -m recordings.rrd_parts``, PARTS_PER_WORKER recordings each), so memory does
+    not grow with the campaign; parts are deleted. ``per_knock``: also each recording's
+    full .rrd beside it. Damaged recordings are skipped (analysis reports them).
+
+    The constructor starts the first batch's worker, so the caller can do other work (the
+    run's report) while it runs; :meth:`finish` collects it, writes the rest and merges.
+    Use as a context manager: leaving it unfinished (an error, Ctrl-C) stops the worker
+    and removes the parts."""
 
     def __init__(self, recordings: list[Path], out: Path, *, run_name: str = "run",
                  cases: list[str] = (), per_knock: bool = False,
@@ -541,22 +548,6 @@ class RunRrdWriter:
         self.close()
 
 
-def write_run_rrd(recordings: list[Path], out: Path, *, run_name: str = "run",
-                  figures: list[OverlayFigure] = (), cases: list[str] = (),
-                  per_knock: bool = False, window: tuple[float, float] = style.CAPTURE_S,
-                  points_per_s: float | None = RUN_RRD_POINTS_PER_S) -> Path | None:
-    """The run's .rrd: each knock's capture window as its own named recording (a min/max
-    envelope of ``points_per_s``, None for every sample), the knocks' blueprint once, and
-    the overlay recording (``cases``: the plan's order, for colours), merged by `rerun rrd
-    merge` (.rrd files cannot be concatenated). Parts are written by worker processes
-    (``python -m recordings.rrd_parts``, PARTS_PER_WORKER recordings each), so memory does
-    not grow with the campaign; parts are deleted. ``per_knock``: also each recording's
-    full .rrd beside it. Damaged recordings are skipped (analysis reports them)."""
-    with RunRrdWriter(recordings, out, run_name=run_name, cases=cases, per_knock=per_knock,
-                      window=window, points_per_s=points_per_s) as w:
-        return w.finish(figures)
-
-
 def merge_rrd(parts: list[Path], out: Path) -> Path:
     tmp_out = out.with_name(out.name + ".partial")
     with open(tmp_out, "wb") as fh:
@@ -643,7 +634,6 @@ def stop_serving(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 __all__ = ["KnockReplay", "OverlayFigure", "OverlayPart", "RunRrdWriter", "knock_time_s",
-           "merge_rrd",
-           "read_replay", "recording_name", "rerun_cli", "residuals", "send_events",
-           "send_scalars", "serve", "serve_until_stopped", "stop_serving", "to_rrd", "viewer_link",
-           "write_run_rrd"]
+           "merge_rrd", "read_replay", "recording_name", "rerun_cli", "residuals",
+           "send_events", "send_scalars", "serve", "serve_until_stopped", "stop_serving",
+           "to_rrd", "viewer_link"]
