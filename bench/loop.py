@@ -27,7 +27,7 @@ from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
-from bench.plan_on_rig import oil_source
+from bench.plan_on_rig import oil_label, oil_source
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
@@ -478,10 +478,10 @@ class CaseRun:
         src = oil_source(self.rig)
         if src == "daq":
             value = float(np.mean(c[OIL]))
-            return value, f"daq/{OIL}", self.rig.reading_u95(OIL, value, "daq")
+            return value, oil_label(self.rig, src), self.rig.reading_u95(OIL, value, "daq")
         if src is None or self.gw is None:
             return None, "none", 0.0
-        where = f"can {self.rig.can.map[OIL]}"
+        where = oil_label(self.rig, src)
         value = self.gw.latest().get(OIL)
         if value is None or value[1] > self.gw.data_timeout_s[OIL]:
             return None, where, 0.0

@@ -48,6 +48,12 @@ def oil_source(rig: RigConfig) -> str | None:
     return "can" if rig.can is not None and OIL in rig.can.map else None
 
 
+def oil_label(rig: RigConfig, src: str) -> str:
+    """Where the oil is read, as the recording's conditions and the technician see it:
+    ``daq/oil_temp_degc`` or ``can GW_Aux.OilTemp`` (``src`` from :func:`oil_source`)."""
+    return f"daq/{OIL}" if src == "daq" else f"can {rig.can.map[OIL]}"
+
+
 def conditions_on_rig(plan: Plan, rig: RigConfig) -> str | None:
     """What the plan's oil condition asks of this rig's reading, for a technician (`plan
     check --rig`): the band less the reading's uncertainty; None: no condition."""
@@ -56,9 +62,8 @@ def conditions_on_rig(plan: Plan, rig: RigConfig) -> str | None:
     if cond.oil_temp_degc is None or src is None:
         return None
     u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
-    where = f"daq/{OIL}" if src == "daq" else f"can {rig.can.map[OIL]}"
-    return (f"conditions on this rig: the oil read by {where} (U95 {u95:.3g} K); a knock "
-            f"is armed only with it reading {cond.oil_temp_degc:g} +- "
+    return (f"conditions on this rig: the oil read by {oil_label(rig, src)} (U95 {u95:.3g} "
+            f"K); a knock is armed only with it reading {cond.oil_temp_degc:g} +- "
             f"{cond.oil_temp_band_degc - u95:.3g} C")
 
 
@@ -98,4 +103,4 @@ def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
 
 
 __all__ = ["BENCH_READS", "check_conditions_measured", "check_plan_on_rig",
-           "check_signals_measured", "conditions_on_rig", "oil_source"]
+           "check_signals_measured", "conditions_on_rig", "oil_label", "oil_source"]
