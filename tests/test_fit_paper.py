@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 
 import pytest
 
 from sim.parameters import default_parameter_path, load_parameters
+from tests.cli_helpers import cli_in_process
 
 
 @pytest.mark.slow
 def test_fit_paper_reproduces_the_committed_values(tmp_path, params):
     out = tmp_path / "refit.toml"
     shutil.copy(default_parameter_path(), out)
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "fit-paper", "--params", str(out)],
-                       capture_output=True, text=True, timeout=600)
+    r = cli_in_process("fit-paper", "--params", str(out))
     assert r.returncode == 0, r.stderr
     refit = load_parameters(out)
     from sim.fit_paper import FIT_BOUNDS, GOAL, identifiability
