@@ -15,6 +15,7 @@ or analysed on an existing Dask cluster (``dask="tcp://host:port"``).
 from __future__ import annotations
 
 import base64
+import contextlib
 import datetime as dt
 import functools
 import html
@@ -22,7 +23,9 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Iterable
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from analysis.can_path import can_path_line, can_path_warning, summed
@@ -44,7 +47,7 @@ from analysis.verdict import (
     knock_judgements,
     run_end,
 )
-from prvbench.files import ensure_writable_dir, written_then_renamed
+from prvbench.files import ensure_writable_dir
 from sim.paper import cross_case_figures, paper_note, paper_values
 
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
@@ -258,8 +261,16 @@ def write_report(sources, out_dir: str | Path, *, plan=None, workers: int = 0,
 
 def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) -> Path:
     out = ensure_writable_dir(Path(out_dir))
+    ensure_writable_dir(out / "figures")
+    _clear_earlier_report(out, out / "figures")
+    with staged_report(out) as stage:
+        _compose(stage, sources, plan, pool, dask, tolerances, end, history)
+    return out / "index.html"
+
+
+def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> None:
+    """The report's files, written into ``out`` (the staging folder)."""
     figs = ensure_writable_dir(out / "figures")
-    _clear_earlier_report(out, figs)
     paths = collect(sources)
     found = run_record_at(sources)
     record = None if found is None else found[1]
@@ -461,8 +472,8 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
         cat, serial, run_uid = history
         history_html, summary["history"] = history_section(cat, serial, run_uid, figs)
         summary["figures"] = [f"figures/{p.name}" for p in sorted(figs.glob("*.png"))]
-    with written_then_renamed(out / "summary.json") as part:
-        part.write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2),
+                                      encoding="utf-8")
     # the plan's name: given, else the run record's, else the recordings' own
     named = [plan.name if plan is not None else None, (record or {}).get("plan"),
              *(x.get("plan") for x in sources)]
@@ -530,10 +541,7 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 {history_html}
 {''.join(sections)}
 </body></html>"""
-    index = out / "index.html"
-    with written_then_renamed(index) as part:
-        part.write_text(page, encoding="utf-8")
-    return index
+    (out / "index.html").write_text(page, encoding="utf-8")
 
 
 def _daq_vs_can_range(ks: list[KnockAnalysis]) -> dict[str, dict[str, float]]:
@@ -567,6 +575,32 @@ def _daq_vs_can_line(agree: dict[str, dict[str, float]]) -> str:
     return ("<p>DAQ &minus; CAN gateway before each knock (steady state; the interlock "
             "trips at 100 % of its drift tolerance, this shows the way there): "
             + ", ".join(parts) + "</p>")
+
+
+STAGE_PREFIX = ".report-partial-"
+# published in this order, the page last: whoever finds index.html finds all of it
+REPORT_FILES = ("summary.json", "junit.xml", "index.html")
+
+
+@contextlib.contextmanager
+def staged_report(out: Path) -> Iterator[Path]:
+    """A folder inside ``out`` to write the whole report into; its figures, then
+    summary.json, junit.xml and index.html moved into ``out`` when the block ends
+    without error, the folder removed however it ends. A report stopped half-way (an
+    error, Ctrl-C) leaves no part of itself: no figures without the page that explains
+    them. A folder left by a killed report is removed by the next."""
+    for old in out.glob(STAGE_PREFIX + "*"):
+        shutil.rmtree(old, ignore_errors=True)
+    stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out))
+    try:
+        yield stage
+        for png in sorted((stage / "figures").glob("*.png")):
+            os.replace(png, out / "figures" / png.name)
+        for name in REPORT_FILES:
+            if (stage / name).exists():
+                os.replace(stage / name, out / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _clear_earlier_report(out: Path, figs: Path) -> None:

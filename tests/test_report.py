@@ -244,14 +244,29 @@ def test_a_report_that_fails_leaves_no_earlier_verdict_behind(tmp_path, fig4_run
     write_report(fig4_run.recordings, out)
     assert json.loads((out / "summary.json").read_text())["verdict"] == "PASS"
 
+    drawn, draw = [], report.case_figure
+
     def stopped(*args, **kwargs):
-        raise KeyboardInterrupt       # Ctrl-C while the figures are drawn
+        if drawn:
+            raise KeyboardInterrupt   # Ctrl-C while the figures are drawn: after the first
+        drawn.append(draw(*args, **kwargs))
     monkeypatch.setattr(report, "case_figure", stopped)
+    killed = out / f"{report.STAGE_PREFIX}killed"      # what a SIGKILLed report left
+    (killed / "figures").mkdir(parents=True)
+    (killed / "figures" / "case_x.png").write_bytes(b"png")
     with pytest.raises(KeyboardInterrupt):
-        write_report(fig4_run.recordings[:3], out, workers=1)
+        write_report(fig4_run.recordings, out, workers=1)
+    assert drawn and drawn[0].name.startswith("case_")   # one figure was drawn whole
     assert not (out / "summary.json").exists() and not (out / "index.html").exists()
-    assert not list((out / "figures").glob("*.png"))
-    assert not list(out.glob("*.partial"))
+    assert not (out / "junit.xml").exists()
+    assert not list((out / "figures").glob("*.png"))      # neither it nor the earlier ones
+    assert not list(out.glob("*.partial")) and not list(out.glob(f"{report.STAGE_PREFIX}*"))
+    monkeypatch.undo()
+    write_report(fig4_run.recordings, out)         # and the next report is whole
+    assert json.loads((out / "summary.json").read_text())["verdict"] == "PASS"
+    assert sorted(p.name for p in out.iterdir()) == ["figures", "index.html", "junit.xml",
+                                                    "summary.json"]
+    assert len(list((out / "figures").glob("*.png"))) == 6
 
 
 def test_the_report_says_what_made_its_data(tmp_path, fig4_run):
