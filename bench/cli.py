@@ -24,7 +24,7 @@ from bench import (
 )
 from bench.cli_common import error
 from prvbench import version
-from prvbench.errors import EXIT_INTERNAL, PrvbenchError
+from prvbench.errors import EXIT_INTERNAL, PrvbenchError, StopSignal
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +52,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except PrvbenchError as e:
         return error(str(e), e.exit_code)
+    except StopSignal as e:
+        print(f"prvbench: {e}", file=sys.stderr)
+        return e.exit_code
     except KeyboardInterrupt:
         print("prvbench: interrupted", file=sys.stderr)
         return 130

@@ -42,7 +42,7 @@ from drivers.backends import BACKENDS
 from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
 from drivers.rig_lock import holding
-from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError
+from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError, StopSignal
 from prvbench.files import written_then_renamed
 from sim import Parameters, load_parameters
 
@@ -75,9 +75,12 @@ class RunResult:
     catalogue: str | None = None      # where the run was catalogued (None: not)
     catalogue_valve: str = ""         # the valve's serial there (sim:... when simulated)
     safe_state_error: str | None = None   # the outputs could not be written safe (why)
+    stopped_after: str | None = None  # the signal that cut the run's end short (its name)
 
     @property
     def exit_code(self) -> int:
+        if self.stopped_after is not None:
+            return EXIT[self.stopped_after]
         if self.outcome == "done":
             return 0 if self.verdict.passed else 1
         return EXIT[self.outcome]
@@ -85,11 +88,18 @@ class RunResult:
 
 class _Signals:
     """SIGINT/SIGTERM/SIGHUP set a flag the loop checks every chunk (main thread only):
-    a closed terminal or SSH session stops the run safely, like Ctrl-C."""
+    a closed terminal or SSH session stops the run safely, like Ctrl-C. Held over the
+    run's end as well: from :meth:`cut_short` on (the verdict and run.json written), a
+    stop signal raises :class:`StopSignal` at once, cutting the report and the .rrd short
+    (each leaves nothing half-made), and one that came after the last chunk, which no
+    loop read, does so there. Before, a Ctrl-C in the last case's wrap-up was ignored
+    (exit 0), and a SIGTERM in the end phase killed the process outright: no cleanup,
+    the .rrd's worker left running and its parts folder behind."""
 
     def __init__(self, flag: list):
         self.flag = flag
         self.old = {}
+        self._raise_for: RunResult | None = None     # the run, once cut_short
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -101,8 +111,36 @@ class _Signals:
 
     def _handle(self, signum, frame):
         name = signal.Signals(signum).name
+        if self._raise_for is not None:
+            stopped, self._raise_for = self._stopped(name), None   # once: cleanup runs on
+            raise stopped
         if not self.flag:
             self.flag.append((f"stopped by {name}", EXIT[name]))
+
+    def _stopped(self, name: str) -> StopSignal:
+        result = self._raise_for
+        out = result.out_dir
+        missing = [what for what, made in (("the report", result.report),
+                                           ("the run's .rrd", result.rrd)) if made is None]
+        how = {"the report": f"prvbench report {out} -o {out / 'report'}",
+               "the run's .rrd": f"prvbench replay {out}/RECORDING.mcap for a knock's"}
+        return StopSignal(f"stopped by {name} after the run's knocks: {out / 'run.json'} "
+                          f"holds their verdict; not made: {' and '.join(missing)} ("
+                          + "; ".join(how[m] for m in missing) + ")", EXIT[name])
+
+    def cut_short(self, result: RunResult) -> None:
+        """From here a stop signal ends the run at once; one that arrived after the last
+        chunk of a run that went on to its end (no loop read it) does so now."""
+        self._raise_for = result
+        if self.flag and result.outcome not in STOP_SIGNALS:
+            code = self.flag[0][1]
+            stopped = self._stopped(next(k for k in STOP_SIGNALS if EXIT[k] == code))
+            self._raise_for = None
+            raise stopped
+
+    def hold(self) -> None:
+        """Back to setting the flag only: the cleanup that follows is not cut short."""
+        self._raise_for = None
 
     def __exit__(self, *exc):
         for sig, h in self.old.items():
@@ -212,12 +250,25 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         old_gc = gc.get_threshold()
         gc.freeze()
         gc.set_threshold(old_gc[0], old_gc[1], 1_000_000)
-        try:
-            _run_cases(plan, rig, out, auto, params, live, status, result, force)
-        finally:
-            sys.setswitchinterval(old_switch)
-            gc.set_threshold(*old_gc)
-            gc.unfreeze()
+        flag: list = []
+        with _Signals(flag) as signals:
+            try:
+                _run_cases(plan, rig, out, auto, params, live, status, result, flag, force)
+            finally:
+                sys.setswitchinterval(old_switch)
+                gc.set_threshold(*old_gc)
+                gc.unfreeze()
+            _end_run(plan, rig, out, result, signals, cat, run_id, started, report=report,
+                     rrd=rrd, rrd_per_knock=rrd_per_knock, serial=serial)
+        return result
+
+
+def _end_run(plan: Plan, rig: RigConfig, out: Path, result: RunResult, signals: _Signals,
+             cat, run_id: int, started: float, *, report: bool, rrd: bool,
+             rrd_per_knock: bool, serial: str) -> None:
+    """The verdict, run.json and the catalogue's entry (a stop signal waits for them),
+    then the report and the run's .rrd (a stop signal cuts them short)."""
+    try:
         if result.outcome == "done":
             result.message = f"{len(result.knocks)} knocks in {len(plan.cases)} cases"
             if result.refused:        # the run went on, but it is not PASS: exit 3
@@ -233,23 +284,38 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
             if cat is not None:
                 _catalogue_finish(cat, run_id, result, knocks, started)
-            if report and result.recordings:
-                from analysis.report import write_report
-
-                result.report = _or_warn(
-                    result, "the report", write_report, result.recordings, out / "report",
-                    plan=plan, end=run_end(result.end_status, result.message),
-                    history=(cat, result.catalogue_valve, result.run_uid)
-                    if cat is not None and serial else None)
-            if rrd_writer is not None:
-                result.rrd = _or_warn(result, "the run's .rrd", finish_run_rrd, plan,
-                                      rrd_writer)
+            try:
+                signals.cut_short(result)
+                _report_and_rrd(plan, out, result, cat, report=report, serial=serial,
+                                rrd_writer=rrd_writer)
+            except StopSignal as e:      # the record says so, and the exit is the signal's
+                signals.hold()
+                result.stopped_after = next(k for k in STOP_SIGNALS if EXIT[k] == e.exit_code)
+                _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
+                raise
         finally:
+            signals.hold()
             if rrd_writer is not None:
                 rrd_writer.close()
+    finally:
+        signals.hold()
         if cat is not None:
             cat.close()
-        return result
+
+
+def _report_and_rrd(plan: Plan, out: Path, result: RunResult, cat, *, report: bool,
+                    serial: str, rrd_writer) -> None:
+    if report and result.recordings:
+        from analysis.report import write_report
+
+        result.report = _or_warn(
+            result, "the report", write_report, result.recordings, out / "report",
+            plan=plan, end=run_end(result.end_status, result.message),
+            history=(cat, result.catalogue_valve, result.run_uid)
+            if cat is not None and serial else None)
+    if rrd_writer is not None:
+        result.rrd = _or_warn(result, "the run's .rrd", finish_run_rrd, plan,
+                              rrd_writer)
 
 
 def _or_warn(result: RunResult, what: str, write, *args, **kwargs):
@@ -351,62 +417,61 @@ def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: flo
         "recordings": [str(p) for p in result.recordings],
         "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
         "warnings": result.warnings, "refused": result.refused,
-        "safe_state_error": result.safe_state_error}, indent=2)
+        "safe_state_error": result.safe_state_error,
+        "stopped_after_knocks": result.stopped_after}, indent=2)
 
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
-               params: Parameters | None, live, status, result: RunResult,
+               params: Parameters | None, live, status, result: RunResult, flag: list,
                force: bool = False) -> None:
-    flag: list = []
     plant: dict = {}          # the rig's state from case to case (the oil's temperature)
-    with _Signals(flag):
-        for k, pcase in enumerate(plan.cases, 1):
-            runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
-                             params=params, live=live, status=status, case_no=k,
-                             n_cases=len(plan.cases), run_uid=result.run_uid,
-                             valve=result.valve, force=force, plant=plant)
-            try:
-                result.knocks += runner.run()
-            except CaseRefusedError as e:     # outputs are safe; the next case runs
-                result.refused[pcase.id] = str(e)
-            except InterlockTripError as e:
-                result.outcome, result.message = "interlock", end_status(e)[1]
-                result.trip = {"cause": e.trip.cause, "channel": e.trip.channel,
-                               "sample_index": e.trip.sample_index,
-                               "safe_state_index": runner.safe_index,
-                               "detected_index": e.trip.detected_index,
-                               # outputs safe, counted from the chunk that showed the fault
-                               "latency_chunks": None if runner.safe_index is None else
-                               (runner.safe_index - e.trip.detected_index) / rig.chunk_samples,
-                               # ... and from the fault's first sample (includes any hold
-                               # time a check needs, e.g. 50 ms for a stuck sensor)
-                               "onset_latency_chunks": None if runner.safe_index is None else
-                               (runner.safe_index - e.trip.sample_index) / rig.chunk_samples}
-                result.end_status = "interlock"
-            except RunAbortedError as e:
-                result.outcome = {v: k for k, v in EXIT.items()}.get(e.code, "SIGTERM")
-                result.end_status, result.message = end_status(e)
-            except (RunFailedError, PromptDeclinedError) as e:
-                result.outcome = "failed"
-                result.end_status, result.message = end_status(e)
-            except PrvbenchError as e:   # the run cannot go on: a recording that cannot
-                # be written (a full disk), ...; the outputs are safe, what was taken is kept
-                result.outcome, result.end_status = "failed", "failed"
-                result.message = f"case {pcase.id}: {e}"
-            except Exception as e:   # a defect, or a library's error no check foresaw: the
-                # loop put the outputs in the safe state and closed the recording; the run
-                # still ends with its record and verdict, and the traceback is kept
-                result.outcome, result.end_status = "error", "failed"
-                result.message = (f"internal error in case {pcase.id}: {type(e).__name__}: "
-                                  f"{e} (a defect, not the valve: {_keep_traceback(e, out)})")
-            finally:
-                result.safe_state_error = result.safe_state_error or runner.safe_state_error
-                result.knocks += [o for o in runner.outcomes if o not in result.knocks]
-                result.recordings += [p for p in runner.recordings
-                                      if p not in result.recordings]
-                result.warnings += runner.warnings
-            if result.outcome != "done":
-                break
+    for k, pcase in enumerate(plan.cases, 1):
+        runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
+                         params=params, live=live, status=status, case_no=k,
+                         n_cases=len(plan.cases), run_uid=result.run_uid,
+                         valve=result.valve, force=force, plant=plant)
+        try:
+            result.knocks += runner.run()
+        except CaseRefusedError as e:     # outputs are safe; the next case runs
+            result.refused[pcase.id] = str(e)
+        except InterlockTripError as e:
+            result.outcome, result.message = "interlock", end_status(e)[1]
+            result.trip = {"cause": e.trip.cause, "channel": e.trip.channel,
+                           "sample_index": e.trip.sample_index,
+                           "safe_state_index": runner.safe_index,
+                           "detected_index": e.trip.detected_index,
+                           # outputs safe, counted from the chunk that showed the fault
+                           "latency_chunks": None if runner.safe_index is None else
+                           (runner.safe_index - e.trip.detected_index) / rig.chunk_samples,
+                           # ... and from the fault's first sample (includes any hold
+                           # time a check needs, e.g. 50 ms for a stuck sensor)
+                           "onset_latency_chunks": None if runner.safe_index is None else
+                           (runner.safe_index - e.trip.sample_index) / rig.chunk_samples}
+            result.end_status = "interlock"
+        except RunAbortedError as e:
+            result.outcome = {v: k for k, v in EXIT.items()}.get(e.code, "SIGTERM")
+            result.end_status, result.message = end_status(e)
+        except (RunFailedError, PromptDeclinedError) as e:
+            result.outcome = "failed"
+            result.end_status, result.message = end_status(e)
+        except PrvbenchError as e:   # the run cannot go on: a recording that cannot
+            # be written (a full disk), ...; the outputs are safe, what was taken is kept
+            result.outcome, result.end_status = "failed", "failed"
+            result.message = f"case {pcase.id}: {e}"
+        except Exception as e:   # a defect, or a library's error no check foresaw: the
+            # loop put the outputs in the safe state and closed the recording; the run
+            # still ends with its record and verdict, and the traceback is kept
+            result.outcome, result.end_status = "error", "failed"
+            result.message = (f"internal error in case {pcase.id}: {type(e).__name__}: "
+                              f"{e} (a defect, not the valve: {_keep_traceback(e, out)})")
+        finally:
+            result.safe_state_error = result.safe_state_error or runner.safe_state_error
+            result.knocks += [o for o in runner.outcomes if o not in result.knocks]
+            result.recordings += [p for p in runner.recordings
+                                  if p not in result.recordings]
+            result.warnings += runner.warnings
+        if result.outcome != "done":
+            break
 
 
 def _keep_traceback(e: BaseException, out: Path) -> str:

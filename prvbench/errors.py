@@ -23,4 +23,18 @@ class OutputError(PrvbenchError):
     """An output file or folder cannot be written (checked before long work starts)."""
 
 
-__all__ = ["EXIT_INTERNAL", "OutputError", "PrvbenchError"]
+class StopSignal(KeyboardInterrupt):
+    """A stop signal (SIGINT, SIGTERM, SIGHUP) that cuts short work that was not the
+    acquisition (which stops itself safely at the next chunk): raised like Ctrl-C's
+    KeyboardInterrupt, so ``finally`` blocks clean up and no ``except Exception`` hides
+    it; ``exit_code`` is the signal's (128 + its number)."""
+
+    def __init__(self, message: str, exit_code: int):
+        super().__init__(message, exit_code)    # both in args: it pickles (a worker's)
+        self.exit_code = exit_code
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+__all__ = ["EXIT_INTERNAL", "OutputError", "PrvbenchError", "StopSignal"]
