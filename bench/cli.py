@@ -9,8 +9,11 @@ no script reads it as a FAIL (1).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 
 from bench import (
     cli_analysis,
@@ -45,11 +48,35 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@contextlib.contextmanager
+def stop_signals_unwind() -> Iterator[None]:
+    """SIGTERM and SIGHUP end a command as Ctrl-C does: a :class:`StopSignal` with the
+    signal's exit code, through every ``finally`` (a report's staging folder, a file's
+    ``.partial``, a live viewer cleaned up) where their default ended the process on the
+    spot. A run's acquisition and end hold their own handlers (``bench.run``). Given
+    back when the command returns (main thread only: signals reach no other)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, _frame):
+        name = signal.Signals(signum).name
+        raise StopSignal(f"stopped by {name}", 128 + signum)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with stop_signals_unwind():
+            return int(args.func(args) or 0)
     except PrvbenchError as e:
         return error(str(e), e.exit_code)
     except StopSignal as e:

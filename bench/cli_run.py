@@ -136,9 +136,10 @@ def _run_held(args: argparse.Namespace, console, plan, rig, params) -> int:
     catalogue = False if args.no_catalogue else _catalogue_url(args.catalogue)
     live = None
     if args.live:
-        from bench.live_view import LiveView, exit_on_stop_signals
+        from bench.live_view import LiveView
 
-        exit_on_stop_signals()   # the viewer is stopped (finally below) whenever we stop
+        # the viewer is stopped (finally below) whenever we stop: SIGTERM and SIGHUP
+        # unwind as Ctrl-C does (bench.cli.stop_signals_unwind)
         live = LiveView(args.live, web_port=args.web_port, grpc_port=args.grpc_port)
         console.print(f"live view: {live.link}")
     console.print(f"prvbench run: plan {plan.name} ({plan.knocks()} knocks in "

@@ -152,19 +152,6 @@ class LiveView:
                 stop_serving(self.proc)
 
 
-def exit_on_stop_signals() -> None:
-    """SIGTERM and SIGHUP outside the acquisition (which handles them itself, with a safe
-    abort) exit through ``finally`` blocks, so the served viewer is stopped, not orphaned
-    (SIGINT already does: KeyboardInterrupt)."""
-    import signal
-
-    def leave(signum, _frame):
-        raise SystemExit(128 + signum)
-
-    for s in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(s, leave)
-
-
 def spawn_viewer(grpc_port: int) -> subprocess.Popen:
     """The native viewer, listening on 127.0.0.1 only, detached: it outlives the run.
     It runs at idle priority like the sender, taking only the time the loop leaves
@@ -186,4 +173,4 @@ def serve_empty(web_port: int, grpc_port: int):
                             start_new_session=True, preexec_fn=below_the_loop)
 
 
-__all__ = ["LiveView", "LiveViewError", "exit_on_stop_signals"]
+__all__ = ["LiveView", "LiveViewError"]

@@ -8,6 +8,7 @@ import html
 import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -321,3 +322,25 @@ def test_the_summary_names_the_bytes_it_judged(fig4_run):
     for r in summary["recordings"]:
         data = Path(r["path"]).read_bytes()
         assert r["sha256"] == hashlib.sha256(data).hexdigest() and r["size_bytes"] == len(data)
+
+
+def test_sigterm_ends_prvbench_report_as_ctrl_c_does_leaving_no_half_report(
+        fig4_run, tmp_path):
+    """SIGTERM (a service stopped, a CI job's timeout) unwinds the command like Ctrl-C:
+    exit 143 with a message, the report's staging folder removed; its default action
+    ended the process where it stood, leaving that folder and no word."""
+    out = tmp_path / "rep"
+    probe = ("import signal, sys\nimport analysis.report as r\nimport bench.cli\n"
+             "draw = r.case_figure\n"
+             "def stopped(*a, **k):\n    signal.raise_signal(signal.SIGTERM)\n"
+             "    return draw(*a, **k)\n"
+             "r.case_figure = stopped\n"
+             "sys.exit(bench.cli.main(['report', sys.argv[1], '-o', sys.argv[2], "
+             "'--workers', '1']))\n")
+    p = subprocess.run([sys.executable, "-c", probe, str(fig4_run.out_dir), str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 143, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == "prvbench: stopped by SIGTERM"
+    assert "Traceback" not in p.stderr
+    assert sorted(x.name for x in out.iterdir()) == ["figures"]
+    assert not list((out / "figures").iterdir())
