@@ -296,10 +296,10 @@ def test_no_decoded_row_is_lost_while_the_recorder_drains_under_load():
     ticks = itertools.count()              # arrival times 0, 1, 2, ... in handle order
     gw = CanGateway(cfg.can, cfg.origin, clock=lambda: float(next(ticks)))
     msg = gw.db.get_message_by_name("GW_Pressures")
+    payloads = [msg.encode({"p1": 80.0, "p2V": 20.0, "p3": 1.0, "AliveCounter": n})
+                for n in range(16)]             # the same 16 frames' bytes, encoded once
     frames = [can.Message(arbitration_id=msg.frame_id, is_extended_id=False, timestamp=i,
-                          data=msg.encode({"p1": 80.0, "p2V": 20.0, "p3": 1.0,
-                                           "AliveCounter": i % 16}))
-              for i in range(200_000)]
+                          data=payloads[i % 16]) for i in range(200_000)]
     drained_rows, drained_frames = [], []
     done = threading.Event()
 
