@@ -100,6 +100,7 @@ class _Signals:
         self.flag = flag
         self.old = {}
         self._raise_for: RunResult | None = None     # the run, once cut_short
+        self._wanted: tuple[str, ...] = ()              # what its end was to make
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -120,18 +121,21 @@ class _Signals:
     def _stopped(self, name: str) -> StopSignal:
         result = self._raise_for
         out = result.out_dir
-        missing = [what for what, made in (("the report", result.report),
-                                           ("the run's .rrd", result.rrd)) if made is None]
+        made = {"the report": result.report, "the run's .rrd": result.rrd}
+        missing = [what for what in self._wanted if made[what] is None]
         how = {"the report": f"prvbench report {out} -o {out / 'report'}",
-               "the run's .rrd": f"prvbench replay {out}/RECORDING.mcap for a knock's"}
-        return StopSignal(f"stopped by {name} after the run's knocks: {out / 'run.json'} "
-                          f"holds their verdict; not made: {' and '.join(missing)} ("
-                          + "; ".join(how[m] for m in missing) + ")", EXIT[name])
+               "the run's .rrd": f"prvbench replay {out}/RECORDING.mcap makes a knock's"}
+        text = f"stopped by {name} after the run's knocks: {out / 'run.json'} holds their verdict"
+        if missing:
+            text += (f"; not made: {' and '.join(missing)} ("
+                     + "; ".join(how[m] for m in missing) + ")")
+        return StopSignal(text, EXIT[name])
 
-    def cut_short(self, result: RunResult) -> None:
+    def cut_short(self, result: RunResult, wanted: tuple[str, ...] = ()) -> None:
         """From here a stop signal ends the run at once; one that arrived after the last
-        chunk of a run that went on to its end (no loop read it) does so now."""
-        self._raise_for = result
+        chunk of a run that went on to its end (no loop read it) does so now. ``wanted``:
+        what the end was to make ("the report", "the run's .rrd"), named if not made."""
+        self._raise_for, self._wanted = result, wanted
         if self.flag and result.outcome not in STOP_SIGNALS:
             code = self.flag[0][1]
             stopped = self._stopped(next(k for k in STOP_SIGNALS if EXIT[k] == code))
@@ -285,7 +289,10 @@ def _end_run(plan: Plan, rig: RigConfig, out: Path, result: RunResult, signals: 
             if cat is not None:
                 _catalogue_finish(cat, run_id, result, knocks, started)
             try:
-                signals.cut_short(result)
+                signals.cut_short(result, tuple(
+                    what for what, asked in (("the report", report and result.recordings),
+                                             ("the run's .rrd", rrd_writer is not None))
+                    if asked))
                 _report_and_rrd(plan, out, result, cat, report=report, serial=serial,
                                 rrd_writer=rrd_writer)
             except StopSignal as e:      # the record says so, and the exit is the signal's

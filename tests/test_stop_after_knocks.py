@@ -162,3 +162,23 @@ def _two_knocks(tmp_path: Path) -> Path:
     plan.write_text('[plan]\nname = "two"\n[[cases]]\nid = "V105_q10"\nvolume_cm3 = 105\n'
                     "q20_lpm = 10\nrepetitions = 2\n")
     return plan
+
+
+def test_a_stop_after_the_knocks_of_a_run_asked_for_no_report_names_nothing_missing(
+        tmp_path, monkeypatch):
+    import bench.run as bench_run
+
+    real = bench_run._judge
+
+    def judge(*args, **kwargs):
+        signal.raise_signal(signal.SIGHUP)
+        return real(*args, **kwargs)
+    monkeypatch.setattr(bench_run, "_judge", judge)
+    out = tmp_path / "out"
+    with pytest.raises(StopSignal) as stopped:
+        run(first_case(1), load_rig_config("sim").with_sim(speed="max"), out,
+            report=False, rrd=False, catalogue=False)
+    assert stopped.value.exit_code == 129
+    assert str(stopped.value) == (f"stopped by SIGHUP after the run's knocks: "
+                                  f"{out / 'run.json'} holds their verdict")
+    assert json.loads((out / "run.json").read_text())["stopped_after_knocks"] == "SIGHUP"
