@@ -183,7 +183,7 @@ class CaseRun:
     def run(self) -> list[KnockOutcome]:
         try:
             for text in self.pcase.prompts():
-                self.prompter.confirm(text)
+                self._confirm_stoppable(text)
             self.daq = open_daq(self.rig)
             if self.live is not None:
                 self.live.new_case()        # this DAQ counts from 0 again
@@ -791,6 +791,32 @@ class CaseRun:
             return
         self._event("refused", msg, **(pred.as_dict() if pred is not None else {}))
         raise CaseRefusedError(msg, pred)
+
+    def _confirm_stoppable(self, text: str) -> None:
+        """A set-up step before the case's DAQ opens, asked on a thread while this one
+        watches the stop flag: Ctrl-C, SIGTERM or SIGHUP stop the run at the prompt. On
+        this thread ``input()`` went on waiting, the signal only flagged, until the
+        technician answered (and a closed terminal's EOF read as a defect)."""
+        if self.prompter.auto is not None:              # answered at once
+            self.prompter.confirm(text)
+            return
+        failed: list[BaseException] = []
+
+        def ask() -> None:
+            try:
+                self.prompter.confirm(text)
+            except BaseException as e:   # declined, or no terminal: raised below
+                failed.append(e)
+        asking = threading.Thread(target=ask, name="operator-prompt", daemon=True)
+        asking.start()
+        while asking.is_alive():
+            if self.stop_flag:
+                raise RunAbortedError(*self.stop_flag[0])
+            asking.join(0.05)
+        if self.stop_flag:           # a closed terminal: its SIGHUP, not the EOF it made
+            raise RunAbortedError(*self.stop_flag[0])
+        if failed:
+            raise failed[0]
 
     def _confirm_live(self, text: str) -> None:
         """Ask the operator while the loop runs on (reads, interlocks, watchdog, the

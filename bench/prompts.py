@@ -24,7 +24,10 @@ class Prompter:
             if not sys.stdin or not sys.stdin.isatty():
                 raise PromptDeclinedError(f"operator step needs an answer but stdin is not a "
                                      f"terminal: {text!r} (use --yes to confirm it)")
-            answer = self.ask(f"{text} Done? [y/N] ").strip().lower() or "n"
+            try:
+                answer = self.ask(f"{text} Done? [y/N] ").strip().lower() or "n"
+            except EOFError:         # stdin closed before an answer: no one said yes
+                raise PromptDeclinedError(f"no answer (stdin closed): {text}") from None
         self.log.append((text, answer))
         if record is not None:
             record(text, answer)

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 
@@ -92,6 +93,40 @@ def test_knock_time_is_within_one_sample_of_the_rigs(tmp_path):
     for o, k_true in zip(out, truth, strict=True):
         assert abs(o.knock_detected_s * rate - k_true) <= 1.0
     assert cr.daq.is_safe()
+
+
+@pytest.mark.parametrize("answer", ["stop", "eof"])
+def test_a_technician_at_a_set_up_prompt_can_stop_the_run_there(tmp_path, monkeypatch,
+                                                                answer):
+    """Before a case's DAQ opens the technician is asked to fit its volume; Ctrl-C,
+    SIGTERM or SIGHUP there only set the stop flag, and input() went on waiting until
+    someone answered. Now the run stops at the prompt; a terminal that closes (EOF)
+    is a declined step, not a defect."""
+    from bench import prompts
+    from bench.loop import RunAbortedError
+
+    monkeypatch.setattr(prompts.sys.stdin, "isatty", lambda: True, raising=False)
+    asked, never = threading.Event(), threading.Event()
+    flag: list = []
+
+    def technician(question: str) -> str:
+        asked.set()
+        if answer == "eof":
+            raise EOFError
+        never.wait(30)                        # does not answer
+        return "y"
+    plan = load_plan()
+    cr = CaseRun(sim_rig(), plan, plan.cases[0], tmp_path, Prompter(None, ask=technician),
+                 stop_flag=flag)
+    if answer == "stop":        # what bench.run's handler does with the signal
+        threading.Timer(0.3, lambda: flag.append(("stopped by SIGTERM", 143))).start()
+    t0 = time.monotonic()
+    with pytest.raises(RunAbortedError if answer == "stop" else prompts.PromptDeclinedError,
+                       match="stopped by SIGTERM" if answer == "stop" else "stdin closed"):
+        cr.run()
+    assert asked.is_set() and time.monotonic() - t0 < 2.0
+    assert cr.daq is None                      # stopped before any hardware was touched
+    never.set()
 
 
 def tripped(tmp_path, faults=(), plan=None, **kw):
