@@ -18,6 +18,7 @@ import platform
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -800,23 +801,35 @@ class CaseRun:
         if self.prompter.auto is not None:              # answered at once
             self.prompter.confirm(text)
             return
+
+        def watch(asking: threading.Thread) -> None:
+            if self.stop_flag:
+                raise RunAbortedError(*self.stop_flag[0])
+            asking.join(0.05)
+        failed = self._asked_on_a_thread(text, watch)
+        if self.stop_flag:           # a closed terminal: its SIGHUP, not the EOF it made
+            raise RunAbortedError(*self.stop_flag[0])
+        if failed:
+            raise failed[0]
+
+    def _asked_on_a_thread(self, text: str,
+                           meanwhile: Callable[[threading.Thread], None]
+                           ) -> list[BaseException]:
+        """``text`` asked on a thread (its ``input()`` there) while this one calls
+        ``meanwhile`` until the answer; what the question raised (declined, no
+        terminal), for the caller to raise."""
         failed: list[BaseException] = []
 
         def ask() -> None:
             try:
                 self.prompter.confirm(text)
-            except BaseException as e:   # declined, or no terminal: raised below
+            except BaseException as e:
                 failed.append(e)
         asking = threading.Thread(target=ask, name="operator-prompt", daemon=True)
         asking.start()
         while asking.is_alive():
-            if self.stop_flag:
-                raise RunAbortedError(*self.stop_flag[0])
-            asking.join(0.05)
-        if self.stop_flag:           # a closed terminal: its SIGHUP, not the EOF it made
-            raise RunAbortedError(*self.stop_flag[0])
-        if failed:
-            raise failed[0]
+            meanwhile(asking)
+        return failed
 
     def _confirm_live(self, text: str) -> None:
         """Ask the operator while the loop runs on (reads, interlocks, watchdog, the
@@ -826,23 +839,16 @@ class CaseRun:
         if self.prompter.auto is not None:              # answered at once
             self.prompter.confirm(text, record=self._answer)
             return
-        failed: list[BaseException] = []
-
-        def ask() -> None:
-            try:
-                self.prompter.confirm(text)
-            except BaseException as e:   # declined, or no terminal: raised below
-                failed.append(e)
-        asking = threading.Thread(target=ask, name="operator-prompt", daemon=True)
-        asking.start()
         deadline = time.monotonic() + LIVE_ANSWER_TIMEOUT_S
-        while asking.is_alive():
+
+        def run_on(asking: threading.Thread) -> None:
             self._step()
             if time.monotonic() > deadline and asking.is_alive():
                 # nobody at the bench: the rig is not left armed, pump on, indefinitely
                 self._answer(text, f"(no answer within {LIVE_ANSWER_TIMEOUT_S:g} s)")
                 raise PromptDeclinedError(f"no answer within {LIVE_ANSWER_TIMEOUT_S:g} s: "
                                           f"{text} (not fired)")
+        failed = self._asked_on_a_thread(text, run_on)
         if self.prompter.log and self.prompter.log[-1][0] == text:
             self._answer(*self.prompter.log[-1])
         if failed:
