@@ -607,10 +607,9 @@ def _clear_earlier_report(out: Path, figs: Path) -> None:
     """An earlier report in ``out`` is removed before this one is written: if this one
     fails or is stopped, no earlier verdict (summary.json, index.html) or figure is left
     to be read as this one's."""
-    if not any((out / n).exists() for n in ("summary.json", "index.html", "junit.xml")):
+    if not any((out / n).exists() for n in REPORT_FILES):
         return
-    for p in (out / "summary.json", out / "index.html", out / "junit.xml",
-              *figs.glob("*.png")):
+    for p in (*(out / n for n in REPORT_FILES), *figs.glob("*.png")):
         p.unlink(missing_ok=True)
 
 
