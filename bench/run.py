@@ -86,6 +86,11 @@ class RunResult:
         return EXIT[self.outcome]
 
 
+def _signal_of(exit_code: int) -> str:
+    """The stop signal's name (STOP_SIGNALS) that ``exit_code`` is the exit of."""
+    return next(k for k in STOP_SIGNALS if EXIT[k] == exit_code)
+
+
 class _Signals:
     """SIGINT/SIGTERM/SIGHUP set a flag the loop checks every chunk (main thread only):
     a closed terminal or SSH session stops the run safely, like Ctrl-C. Held over the
@@ -137,8 +142,7 @@ class _Signals:
         what the end was to make ("the report", "the run's .rrd"), named if not made."""
         self._raise_for, self._wanted = result, wanted
         if self.flag and result.outcome not in STOP_SIGNALS:
-            code = self.flag[0][1]
-            stopped = self._stopped(next(k for k in STOP_SIGNALS if EXIT[k] == code))
+            stopped = self._stopped(_signal_of(self.flag[0][1]))
             self._raise_for = None
             raise stopped
 
@@ -296,8 +300,8 @@ def _end_run(plan: Plan, rig: RigConfig, out: Path, result: RunResult, signals: 
                 _report_and_rrd(plan, out, result, cat, report=report, serial=serial,
                                 rrd_writer=rrd_writer)
             except StopSignal as e:      # the record says so, and the exit is the signal's
-                signals.hold()
-                result.stopped_after = next(k for k in STOP_SIGNALS if EXIT[k] == e.exit_code)
+                signals.hold()           # (a report worker's StopSignal left it raising)
+                result.stopped_after = _signal_of(e.exit_code)
                 _or_warn(result, "run.json", _write_run_record, plan, rig, result, started)
                 raise
         finally:
@@ -305,7 +309,6 @@ def _end_run(plan: Plan, rig: RigConfig, out: Path, result: RunResult, signals: 
             if rrd_writer is not None:
                 rrd_writer.close()
     finally:
-        signals.hold()
         if cat is not None:
             cat.close()
 
