@@ -11,15 +11,15 @@ import json
 import sys
 from pathlib import Path
 
+from prvbench.files import written_then_renamed
 from recordings.rerun_export import write_parts
 
 
 def main(argv: list[str]) -> int:
     job, result = map(Path, argv)
     out = write_parts(json.loads(job.read_text()))
-    partial = result.with_name(result.name + ".partial")
-    partial.write_text(json.dumps(out))
-    partial.replace(result)      # whole or absent: a killed worker leaves no half result
+    with written_then_renamed(result) as part:   # whole or absent: no half a result
+        part.write_text(json.dumps(out))
     return 0
 
 
