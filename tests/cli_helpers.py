@@ -3,7 +3,7 @@
 For tests of what a command prints and returns: no interpreter start-up and no repeated
 imports per call (1-3 s of CPU each as a subprocess). Tests of signals, of the process
 exiting, of tracebacks never reaching the user, or of environments the process starts
-with keep running ``python -m bench.cli`` as a subprocess.
+with run it in a process of its own (``tests.cli_process``).
 """
 
 from __future__ import annotations

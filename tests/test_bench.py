@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import replace
@@ -22,6 +21,7 @@ from drivers.config import FaultConfig, load_rig_config
 from drivers.daq import SAFE_STATE
 from prvbench.errors import OutputError
 from recordings import check
+from tests.cli_process import cli_process, cli_run
 from tests.rig_helpers import rig_config as sim_rig
 
 
@@ -258,9 +258,9 @@ def test_steady_state_timeout_names_the_channel(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signals_leave_a_valid_recording_and_safe_outputs(tmp_path, sig):
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "realtime",
-                          "--out", str(out), "--no-report"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    p = cli_process("run", "--speed", "realtime",
+                    "--out", str(out), "--no-report", stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(out.glob("*.mcap")):
         time.sleep(0.05)
@@ -291,12 +291,12 @@ def test_bad_plans_and_rig_configs(tmp_path):
         parse_plan({}, "p.toml")
     bad = tmp_path / "plan.toml"
     bad.write_text("[[cases]]\nvolume_cm3 = 'big'\nq20_lpm = 10\n")
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(bad)],
-                       capture_output=True, text=True, timeout=60)
+    r = cli_run("run", str(bad),
+                capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "plan.toml: cases[0].volume_cm3: expected a number" in r.stderr
     rig = tmp_path / "rig.toml"
     rig.write_text("[daq]\nbackend = 'sim'\n")
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", str(rig)],
-                       capture_output=True, text=True, timeout=60)
+    r = cli_run("run", "--rig", str(rig),
+                capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "rig.toml: daq.rate_hz: missing" in r.stderr
     assert "Traceback" not in r.stderr

@@ -10,7 +10,6 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -24,7 +23,9 @@ from bench.plan import load_plan
 from bench.run import run
 from drivers.config import load_rig_config
 from tests.cli_helpers import cli_in_process
+from tests.cli_process import cli_process
 from tests.net_helpers import free_port
+from tests.plan_helpers import one_case_plan
 
 
 def short_plan(reps: int = 1):
@@ -255,10 +256,12 @@ def test_an_unreadable_recording_is_its_knock_under_its_runs_valve_and_said(tmp_
 @pytest.mark.slow
 def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
     url = f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    procs = [subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "max",
-                               "--no-report", "--out", str(tmp_path / f"r{i}"),
-                               "--valve", f"P-{i}", "--catalogue", url],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plan = tmp_path / "four.toml"
+    plan.write_text(one_case_plan(4, "four", "four knocks"))
+    procs = [cli_process("run", str(plan), "--speed", "max",
+                         "--no-report", "--out", str(tmp_path / f"r{i}"),
+                         "--valve", f"P-{i}", "--catalogue", url,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     verdicts = {}
     for i, p in enumerate(procs):
@@ -271,18 +274,18 @@ def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
     with Catalogue(url) as cat:
         runs = cat.runs()
         assert sorted(r["valve_serial"] for r in runs) == ["sim:P-0", "sim:P-1"]
-        assert all(r["status"] == "complete" and r["knocks_done"] == 12 for r in runs)
+        assert all(r["status"] == "complete" and r["knocks_done"] == 4 for r in runs)
         assert {r["valve_serial"]: r["verdict"] for r in runs} == verdicts
-        assert len(cat.knocks("sim:P-0")) == len(cat.knocks("sim:P-1")) == 12
+        assert len(cat.knocks("sim:P-0")) == len(cat.knocks("sim:P-1")) == 4
 
 
 def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
     url = f"sqlite:///{tmp_path / 'k.sqlite'}"
     out = tmp_path / "killed"
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "realtime",
-                          "--no-report", "--out", str(out), "--valve", "K-1",
-                          "--catalogue", url], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE)
+    p = cli_process("run", "--speed", "realtime",
+                    "--no-report", "--out", str(out), "--valve", "K-1",
+                    "--catalogue", url, stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and len(list(out.glob("*.mcap"))) < 2:
         time.sleep(0.05)

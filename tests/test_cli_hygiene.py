@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.cli_helpers import cli_in_process
+from tests.cli_process import cli_run
 from tests.net_helpers import free_port
 
 
@@ -21,8 +22,8 @@ def cli(*args: str, timeout: float = 120, env: dict | None = None
     """A real `prvbench` process: for runs (signal handlers), a scheduler client's
     threads and start-up environments. The rest call it in this process
     (cli_in_process), where an escaping exception fails the test as a traceback would."""
-    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    return cli_run(*args, capture_output=True,
+                   text=True, timeout=timeout, env=env)
 
 
 @pytest.fixture(scope="module")

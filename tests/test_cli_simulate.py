@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import csv
 import subprocess
-import sys
 
 import numpy as np
 
+from tests.cli_process import cli_run
+
 
 def prvbench(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    return cli_run(*args, capture_output=True,
+                   text=True, timeout=300)
 
 
 def test_simulate_writes_csv_with_units_and_knock_at_zero(tmp_path):

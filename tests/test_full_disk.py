@@ -4,10 +4,7 @@ stops safe, says why, keeps what it took, and never reads as a PASS or a defect.
 from __future__ import annotations
 
 import json
-import resource
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -17,28 +14,28 @@ import recordings
 from analysis.verdict import Verdict
 from bench.run import run
 from drivers.config import FaultConfig
+from tests.cli_process import cli_run
 from tests.plan_helpers import first_case, one_case_plan
 from tests.rig_helpers import rig_config
 
 FILE_LIMIT_BYTES = 100_000    # about half of one knock's recording (~180 kB)
 
 
-def _file_size_limited() -> None:
-    """The child writes files up to FILE_LIMIT_BYTES (RLIMIT_FSIZE): past it the kernel
-    refuses the write (EFBIG) as a full disk refuses it (ENOSPC); SIGXFSZ ignored so the
-    write fails instead of the process being killed."""
-    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (FILE_LIMIT_BYTES, FILE_LIMIT_BYTES))
+# The child writes files up to FILE_LIMIT_BYTES (RLIMIT_FSIZE): past it the kernel refuses
+# the write (EFBIG) as a full disk refuses it (ENOSPC); SIGXFSZ ignored so the write fails
+# instead of the process being killed.
+FILE_SIZE_LIMITED = {"rlimits": {"RLIMIT_FSIZE": (FILE_LIMIT_BYTES, FILE_LIMIT_BYTES)},
+                     "ignore_signals": (signal.SIGXFSZ,)}
 
 
 def test_a_disk_that_fills_mid_run_stops_it_safe_and_keeps_what_was_taken(tmp_path):
     plan = tmp_path / "three.toml"
     plan.write_text(one_case_plan(3, "three", "three knocks"))
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(plan), "--speed",
-                        "max", "--yes", "--no-catalogue", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300,
-                       preexec_fn=_file_size_limited)
+    r = cli_run("run", str(plan), "--speed",
+                "max", "--yes", "--no-catalogue", "--out", str(out),
+                capture_output=True, text=True, timeout=300,
+                **FILE_SIZE_LIMITED)
     # before: the recorder's error escaped the safe-state event as a traceback, no
     # run.json, and exit 1 (a FAIL's code)
     assert r.returncode == 4, r.stderr[-3000:]
@@ -53,9 +50,9 @@ def test_a_disk_that_fills_mid_run_stops_it_safe_and_keeps_what_was_taken(tmp_pa
     # what was written before the disk filled is kept: its intact chunks recover
     cut = out / "three_V105_q10_r1.mcap"
     kept = tmp_path / "kept.mcap"
-    rec = subprocess.run([sys.executable, "-m", "bench.cli", "recordings", "recover",
-                          str(cut), "-o", str(kept)], capture_output=True, text=True,
-                         timeout=120)
+    rec = cli_run("recordings", "recover",
+                  str(cut), "-o", str(kept), capture_output=True, text=True,
+                  timeout=120)
     assert rec.returncode == 0, rec.stderr
     with recordings.open(kept) as k:
         assert len(k.read_window(-1e9, 1e9)["daq/p2v_bar"]) > 1000

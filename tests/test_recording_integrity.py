@@ -4,8 +4,6 @@ a foreign writer with valid CRCs, and property-based fuzzing of the reader."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +18,7 @@ from recordings import Recorder, RecordingError
 from recordings import schemas as sc
 from recordings.encoding import encode_block, encode_block_header
 from tests.cli_helpers import cli_in_process
+from tests.cli_process import cli_run
 from tests.recording_helpers import write_synthetic
 
 
@@ -171,8 +170,8 @@ def test_a_folder_is_not_a_recording(tmp_path):
     with pytest.raises(RecordingError, match=r"is a folder; expected an \.mcap recording"):
         recordings.open(tmp_path)
     for cmd in (["recordings", "info"], ["recordings", "check"], ["replay"]):
-        r = subprocess.run([sys.executable, "-m", "bench.cli", *cmd, str(tmp_path)],
-                           capture_output=True, text=True, timeout=60)
+        r = cli_run(*cmd, str(tmp_path),
+                    capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and "is a folder" in r.stderr and "Traceback" not in r.stderr
 
 

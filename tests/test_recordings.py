@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -15,6 +13,7 @@ from mcap_protobuf.decoder import DecoderFactory
 import recordings
 from recordings import RecordingError
 from tests.cli_helpers import cli_in_process
+from tests.cli_process import cli_run
 from tests.recording_helpers import BLOCK, RATE, N, signal, write_synthetic
 
 
@@ -172,8 +171,8 @@ def test_cli_reports_bad_files_without_traceback(tmp_path):
     f.write_bytes(b"junk")
     for args in (["recordings", "info", str(f)], ["recordings", "check", str(f)],
                  ["replay", str(f)], ["recordings", "export", str(f)]):
-        r = subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True,
-                           text=True, timeout=120)
+        r = cli_run(*args, capture_output=True,
+                    text=True, timeout=120)
         assert r.returncode == 2, args
         assert "junk.mcap: not an MCAP file" in r.stderr and "Traceback" not in r.stderr
 

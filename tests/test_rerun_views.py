@@ -9,7 +9,6 @@ import colorsys
 import os
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,6 +33,7 @@ from recordings.rerun_export import (
     viewer_link,
 )
 from tests.browser_helpers import Chromium, chromium, png_pixels
+from tests.cli_process import cli_process
 from tests.net_helpers import free_port, listening
 from tests.rrd_helpers import recordings_of, views_of
 
@@ -480,9 +480,9 @@ def _wait_listening(ports, proc, timeout=30.0):
 def test_replay_serve_stops_its_viewer_on_signals(tmp_path, bench_run, sig):
     _, r = bench_run
     web, grpc = free_port(), free_port()
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "replay", str(r.rrd), "--serve",
-                          "--web-port", str(web), "--grpc-port", str(grpc)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = cli_process("replay", str(r.rrd), "--serve",
+                    "--web-port", str(web), "--grpc-port", str(grpc),
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_listening((web, grpc), p)
         first = p.stdout.readline() + p.stdout.readline()
@@ -500,10 +500,10 @@ def test_replay_serve_stops_its_viewer_on_signals(tmp_path, bench_run, sig):
 def test_run_live_serve_stops_its_viewer_on_sigterm(tmp_path):
     web, grpc = free_port(), free_port()
     env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "data")}
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--live", "serve",
-                          "--web-port", str(web), "--grpc-port", str(grpc), "--speed",
-                          "realtime", "--no-catalogue", "-o", str(tmp_path / "o")],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    p = cli_process("run", "--live", "serve",
+                    "--web-port", str(web), "--grpc-port", str(grpc), "--speed",
+                    "realtime", "--no-catalogue", "-o", str(tmp_path / "o"),
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         _wait_listening((web, grpc), p)
         head = "".join(p.stdout.readline() for _ in range(2))

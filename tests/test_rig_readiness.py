@@ -9,7 +9,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -25,6 +24,7 @@ from bench.run import run
 from drivers.can_gateway import CanGateway, bus_kwargs
 from drivers.config import SAFE_STATE, FaultConfig, load_rig_config
 from tests.cli_helpers import cli_in_process
+from tests.cli_process import cli_process, cli_run
 from tests.plan_helpers import first_case
 from tests.rig_helpers import rig_config as sim_rig
 
@@ -306,9 +306,9 @@ def test_a_device_fifo_overflow_trips(tmp_path):
 
 def test_sighup_stops_like_sigterm_with_exit_129(tmp_path):
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "realtime",
-                          "--out", str(out), "--no-report"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    p = cli_process("run", "--speed", "realtime",
+                    "--out", str(out), "--no-report", stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(out.glob("*.mcap")):
         time.sleep(0.05)
@@ -324,9 +324,9 @@ def test_sighup_stops_like_sigterm_with_exit_129(tmp_path):
 
 
 def test_a_real_rig_without_its_runtime_stops_before_any_prompt(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", "ni", "--out",
-                        str(tmp_path / "o")], capture_output=True, text=True, timeout=60,
-                       stdin=subprocess.DEVNULL)
+    r = cli_run("run", "--rig", "ni", "--out",
+                str(tmp_path / "o"), capture_output=True, text=True, timeout=60,
+                stdin=subprocess.DEVNULL)
     assert r.returncode == 2 and "the rig is not ready: NI-DAQmx runtime" in r.stderr
     assert "Install the" not in r.stdout + r.stderr       # no operator step was asked
 

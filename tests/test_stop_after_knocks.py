@@ -13,7 +13,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import pytest
 from bench.run import run
 from drivers.config import load_rig_config
 from prvbench.errors import StopSignal
+from tests.cli_process import cli_process
 from tests.plan_helpers import first_case
 
 
@@ -124,9 +124,9 @@ def test_sigterm_after_the_last_knock_from_the_cli(tmp_path):
     """The real process: SIGTERM in its end phase exits 143 with its message, leaves
     run.json and no worker, parts folder or half a report (before: killed outright)."""
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--speed", "max",
-                          "--no-catalogue", "--yes", "--out", str(out), str(_two_knocks(tmp_path))],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = cli_process("run", "--speed", "max",
+                    "--no-catalogue", "--yes", "--out", str(out), str(_two_knocks(tmp_path)),
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     for line in p.stdout:
         if "knock 2/2 | release" in line:
             break

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import copy
 import math
-import subprocess
-import sys
 import tomllib
 from importlib import resources
 
@@ -21,6 +19,7 @@ from bench.plan import PlanError, parse_plan
 from drivers.config import ConfigError, parse_rig_config
 from prvbench.errors import PrvbenchError
 from sim.parameters import ParameterError, parse_parameters
+from tests.cli_process import cli_run
 
 
 def shipped(package: str, name: str) -> dict:
@@ -110,8 +109,8 @@ def test_volume_nan_is_refused_at_load_naming_the_file(tmp_path):
     f = tmp_path / "plan.toml"
     f.write_text((resources.files("bench") / "data" / "fig4.toml").read_text().replace(
         "volume_cm3 = 105.0", "volume_cm3 = nan", 1))
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(f), "--out",
-                        str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    r = cli_run("run", str(f), "--out",
+                str(tmp_path / "out"), capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert f"{f}: cases[0].volume_cm3: must be a finite number, got nan" in r.stderr
     assert not (tmp_path / "out").exists()          # refused before anything ran

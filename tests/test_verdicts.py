@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,6 +18,7 @@ from bench.plan import load_plan
 from bench.run import run
 from drivers.config import FaultConfig, load_rig_config
 from tests.cli_helpers import cli_in_process
+from tests.cli_process import cli_run
 from tests.rig_helpers import rig_config as sim_rig
 
 
@@ -80,9 +79,9 @@ def test_a_report_of_the_recordings_alone_still_knows_the_plan(tmp_path, tripped
 
 
 def test_cli_report_exits_1_and_prints_the_verdict_and_each_problem(tmp_path, tripped):
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(tripped.out_dir),
-                        "-o", str(tmp_path / "cli")], capture_output=True, text=True,
-                       timeout=300)
+    r = cli_run("report", str(tripped.out_dir),
+                "-o", str(tmp_path / "cli"), capture_output=True, text=True,
+                timeout=300)
     assert r.returncode == 1, r.stderr
     assert "verdict: INCOMPLETE: 1/4 knocks; interlock sensor_fault on p2v_bar" in r.stdout
     assert "problem: fig4_V105_q10_r2.mcap: ended early: interlock sensor_fault" in r.stdout
@@ -93,9 +92,9 @@ def test_cli_run_ends_with_the_verdict_line(tmp_path):
     text = Path(load_rig_config("sim").origin).read_text().replace(
         "faults = []", 'faults = [{kind = "open_wire", start_s = 1.0, channel = "p2v_bar"}]')
     rig.write_text(text.replace('speed = "realtime"', 'speed = "max"'))
-    r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--rig", str(rig),
-                        "--out", str(tmp_path / "out"), "--no-report"],
-                       capture_output=True, text=True, timeout=300)
+    r = cli_run("run", "--rig", str(rig),
+                "--out", str(tmp_path / "out"), "--no-report",
+                capture_output=True, text=True, timeout=300)
     assert r.returncode == 3, r.stdout + r.stderr
     # the verdict is the last line, whole (never broken at the console's width)
     last = r.stdout.strip().splitlines()[-1]
