@@ -48,6 +48,7 @@ from analysis.verdict import (
     run_end,
 )
 from prvbench.files import ensure_writable_dir
+from prvbench.names import file_part
 from sim.paper import cross_case_figures, paper_note, paper_values
 
 CMP_FEATURES = ("p2v_max_bar", "t_p2v_max_s", "p2e_bar", "settled_s", "t_x_zero_s",
@@ -268,6 +269,12 @@ def _write_report(sources, out_dir, plan, pool, dask, tolerances, end, history) 
     return out / "index.html"
 
 
+def _case_figure(figs: Path, case_id: str) -> Path:
+    """A case's figure: its id read from a recording is anyone's text (``../x``), made
+    into a file name inside ``figs``."""
+    return figs / f"case_{file_part(case_id)}.png"
+
+
 def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> None:
     """The report's files, written into ``out`` (the staging folder)."""
     figs = ensure_writable_dir(out / "figures")
@@ -311,7 +318,7 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
                 if (w := can_path_warning(a.can_path))]
 
     # every figure first, drawn together (in parallel when it pays), then the HTML
-    drawings: list[tuple] = [(case_figure, (cid, groups[cid], figs / f"case_{cid}.png"), {})
+    drawings: list[tuple] = [(case_figure, (cid, groups[cid], _case_figure(figs, cid)), {})
                              for cid in case_ids]
     cross = []
     for fig, labels in cross_case_figures({cid: ks[0].case for cid, ks in groups.items()}):
@@ -332,7 +339,7 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
         notes = paper_note(case.get("volume_cm3"), case.get("q20_lpm"))
         meas = aggregate([k.features for k in ks])
         twin = aggregate([k.twin_features for k in ks if k.twin_features])
-        fig = figs / f"case_{cid}.png"
+        fig = _case_figure(figs, cid)
         cmp = {}
         for name in CMP_FEATURES:
             errs = [k.feature_errors.get(name, {}) for k in ks]

@@ -17,7 +17,7 @@ from typing import Any
 from analysis.feature_specs import KNOCK_WINDOW_S, TOLERANCE_NAMES, UNITS
 from prvbench.errors import PrvbenchError
 from prvbench.files import read_toml, shipped_or_path
-from prvbench.schema import Text, integer, number, schema, validate
+from prvbench.schema import Name, Text, integer, number, schema, validate
 
 SHIPPED = {"fig4": "fig4.toml"}
 
@@ -30,7 +30,7 @@ class PlanError(PrvbenchError, ValueError):
 class PlanCase:
     """One case of a plan: the circuit's set-up and how often it is knocked."""
 
-    id: Text
+    id: Name          # names the case's recordings and figures
     volume_cm3: number(10.0, 5000.0)
     q20_lpm: number(0.5, 40.0)
     p10_bar: number(10.0, 300.0) = 80.0
@@ -116,8 +116,8 @@ Tolerances = schema(type("Tolerances", (), {
 
 @schema
 class PlanMeta:
-    name: Text | None = None
-    description: Text = ""
+    name: Name | None = None    # names the recordings and the run's .rrd (default: the
+    description: Text = ""      # file's name)
     valve_type: Text = "NG6 three-way PRV"    # of the valve under test, unless --valve-type
 
 

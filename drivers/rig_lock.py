@@ -18,7 +18,6 @@ import fcntl
 import getpass
 import json
 import os
-import re
 import stat
 import tempfile
 import time
@@ -28,6 +27,7 @@ from pathlib import Path
 from drivers.backends import BACKENDS
 from drivers.config import RigConfig
 from prvbench.errors import PrvbenchError
+from prvbench.names import file_part
 
 
 class RigBusyError(PrvbenchError):
@@ -75,7 +75,7 @@ def resources(rig: RigConfig) -> list[str]:
 
 
 def _path(key: str) -> Path:
-    return lock_dir() / (re.sub(r"[^A-Za-z0-9_.-]+", "_", key) + ".lock")
+    return lock_dir() / (file_part(key) + ".lock")
 
 
 def _holder(fd: int) -> str:

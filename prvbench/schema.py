@@ -19,10 +19,11 @@ import types
 import typing
 from typing import Annotated, Any, TypeVar
 
-from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import AfterValidator, ConfigDict, Field, TypeAdapter, ValidationError
 from pydantic.dataclasses import dataclass as _pydantic_dataclass
 
 from prvbench.errors import PrvbenchError
+from prvbench.names import check_name
 
 T = TypeVar("T")
 MAX_LISTED = 8
@@ -31,6 +32,8 @@ _EXTRA = ("extra_forbidden", "unexpected_keyword_argument")
 _TABLE = ("model_type", "dict_type", "dataclass_type", "model_attributes_type")
 
 Text = Annotated[str, Field(strict=True)]
+# a text that names files (a plan's name, a case id): prvbench.names says what it may hold
+Name = Annotated[str, Field(strict=True), AfterValidator(check_name)]
 Flag = Annotated[bool, Field(strict=True)]
 
 
@@ -193,5 +196,5 @@ def validate(tp: type[T], data: Any, origin: str, error: type[PrvbenchError],
         raise error("\n".join(messages(e, tp, origin, prefix))) from None
 
 
-__all__ = ["STRICT", "Flag", "Text", "integer", "key_path", "known_keys", "number", "schema",
-           "unknown_key", "validate"]
+__all__ = ["STRICT", "Flag", "Name", "Text", "integer", "key_path", "known_keys", "number",
+           "schema", "unknown_key", "validate"]

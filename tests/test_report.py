@@ -87,6 +87,28 @@ def _bad_recordings(tmp: Path, good: Path) -> list[Path]:
     return [no_knock, cut, no_twin]
 
 
+def test_a_case_id_read_from_a_recording_never_writes_outside_the_report(tmp_path,
+                                                                         fig4_run):
+    """A recording's case id is anyone's text: its figure is named inside figures/."""
+    from recordings import open as open_recording
+    from tests.recording_helpers import rewrite
+
+    with open_recording(fig4_run.recordings[0]) as rec:
+        md = dict(rec.metadata["prvbench.run"])
+    md["case_id"] = "../../escaped"
+    src = tmp_path / "in"
+    src.mkdir()
+    rewrite(fig4_run.recordings[0], src / "odd.mcap", run_metadata=md)
+    out = tmp_path / "deep" / "er" / "report"
+    write_report([src / "odd.mcap"], out)
+    # before: figures/case_../../escaped.png, i.e. deep/escaped.png beside the report
+    assert all(p.parent == out / "figures" for p in tmp_path.rglob("*.png"))
+    figures = sorted(p.name for p in (out / "figures").glob("case_*.png"))
+    assert len(figures) == 1 and figures[0].startswith("case_escaped-"), figures
+    page = (out / "index.html").read_text()
+    assert f'title="{figures[0][:-4]}"' in page and "../../escaped" in page
+
+
 def test_bad_inputs_are_reported_not_fatal(tmp_path, fig4_run):
     bad = _bad_recordings(tmp_path, fig4_run.recordings[0])
     index = write_report([fig4_run.recordings[0], *bad], tmp_path / "rep")

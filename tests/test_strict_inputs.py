@@ -74,6 +74,25 @@ def test_plan_mistakes_are_named(edit, expected):
     assert expected in str(e.value)
 
 
+@pytest.mark.parametrize("where", ["plan.name", "cases[1].id"])
+@pytest.mark.parametrize("name", ["../up", "a/b", ".hidden", "a b", "c:d*?", "", "x" * 65])
+def test_a_name_that_names_files_is_a_file_name(where, name):
+    """A plan's name and its case ids name the recordings, the .rrd and the figures: a
+    '../' once wrote a run's recordings beside its output folder, not in it."""
+    def named(value: str):
+        def edit(d):
+            (d["plan"] if where == "plan.name" else d["cases"][1]).update(
+                {where.rsplit(".", 1)[-1]: value})
+        return edited(PLAN, edit)
+
+    with pytest.raises(PlanError) as e:
+        parse_plan(named(name), "p.toml")
+    assert str(e.value).startswith(f"p.toml: {where}: must be 1-64 letters, digits, ")
+    assert repr(name) in str(e.value)
+    for fine in ("V999_q10", "fig4.b-2", "x" * 64):
+        parse_plan(named(fine), "p.toml")
+
+
 # every numeric field family of a plan, with each non-finite or absurd value
 PLAN_NUMBERS = [("cases", 0, "volume_cm3"), ("cases", 0, "q20_lpm"), ("defaults", "p10_bar"),
                 ("defaults", "p20_bar"), ("windows", "post_trigger_s"),

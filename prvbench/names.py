@@ -1,0 +1,36 @@
+"""Names that become parts of file names: a plan's name and its case ids name every
+recording, the run's .rrd and the report's figures; a rig's device names its lock.
+
+A plan's names are checked where they are read (``Name`` in ``prvbench.schema``): letters,
+digits, '.', '_' and '-', starting with a letter or digit, so that no plan can write
+outside its output folder ('../x'), hide a file ('.x') or make a name another system's
+file system or a shell cannot take ('a b:c*?'). Names read from elsewhere (a recording's
+metadata, a device string) are made into such a part by ``file_part``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+
+CHARS = "A-Za-z0-9_.-"
+MAX_LENGTH = 64
+_NAME = re.compile(f"[A-Za-z0-9][{CHARS}]{{0,{MAX_LENGTH - 1}}}")
+_NOT_NAME = re.compile(f"[^{CHARS}]+")
+
+
+def check_name(value: str) -> str:
+    """``value`` if it can name files; else ValueError saying what is allowed."""
+    if _NAME.fullmatch(value):
+        return value
+    raise ValueError(f"must be 1-{MAX_LENGTH} letters, digits, '.', '_' or '-', starting "
+                     f"with a letter or digit (it names the run's files), got {value!r}")
+
+
+def file_part(text: str) -> str:
+    """``text`` as it is when it is a valid name; else made into one, with a short hash
+    of the original so that two different texts never become the same file."""
+    if _NAME.fullmatch(text):
+        return text
+    slug = _NOT_NAME.sub("_", text).strip("._-")[:MAX_LENGTH - 9] or "x"
+    return f"{slug}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
