@@ -44,11 +44,19 @@ def _crc(fh, start: int, end: int, crc: int = 0) -> int:
     return crc
 
 
+class DamagedRecordingError(RecordingError):
+    """A recording's bytes are not what its writer wrote; ``what`` says where."""
+
+    def __init__(self, path: Path, what: str):
+        super().__init__(
+            f"{path}: incomplete or damaged MCAP: {what}; run `prvbench recordings check "
+            f"{path}` to see the damage and `prvbench recordings recover {path} -o "
+            "OUT.mcap` to keep every intact chunk")
+        self.what = what
+
+
 def _bad(path: Path, what: str) -> RecordingError:
-    return RecordingError(
-        f"{path}: incomplete or damaged MCAP: {what}; run `prvbench recordings check "
-        f"{path}` to see the damage and `prvbench recordings recover {path} -o OUT.mcap` "
-        "to keep every intact chunk")
+    return DamagedRecordingError(path, what)
 
 
 def verify(path: Path) -> Integrity:

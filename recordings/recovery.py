@@ -18,7 +18,7 @@ from mcap.writer import CompressionType, Writer
 
 from prvbench.files import refuse_existing, written_then_renamed
 from recordings.errors import RecordingError, require_mcap_file
-from recordings.integrity import CRC_MARK
+from recordings.integrity import CRC_MARK, DamagedRecordingError, verify
 
 
 @dataclass
@@ -96,6 +96,12 @@ def check(path: str | Path) -> CheckReport:
     require_mcap_file(p)
     _, rep = _scan(p)
     if rep.complete:
+        try:
+            verify(p)        # what the reader checks first: a file it refuses is not complete
+        except DamagedRecordingError as e:
+            rep.complete = False
+            rep.problems.append(e.what)
+            return rep
         try:
             with p.open("rb") as fh:
                 if make_reader(fh).get_summary() is None:

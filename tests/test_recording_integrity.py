@@ -17,6 +17,7 @@ import recordings
 from recordings import Recorder, RecordingError
 from recordings import schemas as sc
 from recordings.encoding import encode_block, encode_block_header
+from recordings.recovery import check
 from tests.cli_helpers import cli_in_process
 from tests.cli_process import cli_run
 from tests.recording_helpers import write_synthetic
@@ -96,8 +97,12 @@ def test_damage_outside_the_chunks_is_refused(tmp_path, small, where):
            "data_end": summary_start - 2,
            "metadata": data.index(b"V105_q10")}[where]
     data[pos] ^= 0x01
+    f = _damaged(tmp_path, bytes(data))
     with pytest.raises(RecordingError, match="incomplete or damaged MCAP"):
-        read_all(_damaged(tmp_path, bytes(data)))
+        read_all(f)
+    # and `recordings check` says so (it called a file with a damaged summary complete)
+    r = cli_in_process("recordings", "check", str(f))
+    assert r.returncode == 1 and ": INCOMPLETE: " in r.stdout, r.stdout
 
 
 def _foreign(path: Path, topic: str, payload: bytes, meta: dict | None = None) -> Path:
@@ -184,6 +189,11 @@ def _same_or_refused(tmp_path: Path, data: bytes, baseline) -> None:
     try:
         got = read_all(f)
     except RecordingError:
+        try:
+            checked = check(f).complete
+        except RecordingError:           # not even an MCAP file: refused by both
+            checked = False
+        assert not checked, "`recordings check` calls complete a file the reader refuses"
         return
     assert got == baseline, "a damaged file read back different data without an error"
 
