@@ -48,6 +48,40 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.set_defaults(func=run_fit_paper)
 
 
+# What `prvbench simulate` takes: a case as a plan may ask it (bench.plan.CASE_BOUNDS),
+# the directional valve's closing time, and an output the machine can hold.
+CASE_OPTIONS = {"volume": ("volume_cm3", "cm3"), "flow": ("q20_lpm", "l/min"),
+                "p10": ("p10_bar", "bar"), "p20": ("p20_bar", "bar")}
+RUN_OPTIONS = {"t1": (0.1, 1000.0, "ms"), "duration": (1e-4, 60.0, "s"),
+               "pre": (0.0, 10.0, "s"), "rate": (1.0, 1e6, "Hz")}
+MAX_SAMPLES = 5_000_000      # per signal: ~0.4 GB for the ten signals held as float64
+
+
+def option_problem(args: argparse.Namespace, p10_file_bar: float, p20_file_bar: float
+                   ) -> str | None:
+    """What is wrong with the options, naming the option; None when they can be run. A
+    typo (``--duration 1e9``, ``--p10 1e9``) is refused, not run out of memory."""
+    import math
+
+    from bench.plan import CASE_BOUNDS
+
+    bounds = {o: (*CASE_BOUNDS[k], u) for o, (k, u) in CASE_OPTIONS.items()} | RUN_OPTIONS
+    for opt, (lo, hi, unit) in bounds.items():
+        v = getattr(args, opt)
+        if v is not None and not (math.isfinite(v) and lo <= v <= hi):
+            return f"--{opt}: must be a number from {lo:g} to {hi:g} {unit}, got {v!r}"
+    p10 = p10_file_bar if args.p10 is None else args.p10
+    p20 = p20_file_bar if args.p20 is None else args.p20
+    if p20 >= p10:
+        return (f"--p20/--p10: the PRV setting p20 ({p20:g} bar) must be below the relief "
+                f"setting p10 ({p10:g} bar)")
+    n = (args.pre + args.duration) * args.rate
+    if n > MAX_SAMPLES:
+        return (f"--duration/--pre/--rate: {n:.3g} samples per signal; at most "
+                f"{MAX_SAMPLES:,} (shorten --duration or lower --rate)")
+    return None
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
@@ -60,8 +94,10 @@ def run_simulate(args: argparse.Namespace) -> int:
         params = load_parameters(args.params)
         if args.paper:
             return _print_paper_table(console, params, args.solver)
-        if args.duration <= 0:
-            return error(f"--duration must be > 0 s, got {args.duration}")
+        problem = option_problem(args, params.si("relief.p10") / 1e5,
+                                 params.si("prv.p20") / 1e5)
+        if problem:
+            return error(problem)
         case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p10_bar=args.p10,
                     p20_bar=args.p20, t1_ms=args.t1, p1_constant=args.p1_constant,
                     two_way=args.two_way)

@@ -26,15 +26,20 @@ class PlanError(PrvbenchError, ValueError):
     """A test plan is invalid; the message names file, key and reason."""
 
 
+# A case's set-up: the range a plan may ask (and `prvbench simulate` takes), with units
+CASE_BOUNDS = {"volume_cm3": (10.0, 5000.0), "q20_lpm": (0.5, 40.0), "p10_bar": (10.0, 300.0),
+               "p20_bar": (2.0, 200.0)}
+
+
 @schema
 class PlanCase:
     """One case of a plan: the circuit's set-up and how often it is knocked."""
 
     id: Name          # names the case's recordings and figures
-    volume_cm3: number(10.0, 5000.0)
-    q20_lpm: number(0.5, 40.0)
-    p10_bar: number(10.0, 300.0) = 80.0
-    p20_bar: number(2.0, 200.0) = 20.0
+    volume_cm3: number(*CASE_BOUNDS["volume_cm3"])
+    q20_lpm: number(*CASE_BOUNDS["q20_lpm"])
+    p10_bar: number(*CASE_BOUNDS["p10_bar"]) = 80.0
+    p20_bar: number(*CASE_BOUNDS["p20_bar"]) = 20.0
     repetitions: integer(1, 100_000) = 1   # endurance and life tests knock thousands of times
 
     def case(self):
@@ -55,10 +60,10 @@ class PlanCase:
 class CaseDefaults:
     """[defaults]: values every case takes unless it gives its own."""
 
-    volume_cm3: number(10.0, 5000.0) | None = None
-    q20_lpm: number(0.5, 40.0) | None = None
-    p10_bar: number(10.0, 300.0) | None = None
-    p20_bar: number(2.0, 200.0) | None = None
+    volume_cm3: number(*CASE_BOUNDS["volume_cm3"]) | None = None
+    q20_lpm: number(*CASE_BOUNDS["q20_lpm"]) | None = None
+    p10_bar: number(*CASE_BOUNDS["p10_bar"]) | None = None
+    p20_bar: number(*CASE_BOUNDS["p20_bar"]) | None = None
     repetitions: integer(1, 100_000) | None = None
 
 

@@ -97,7 +97,7 @@ def solve_steady_state(d: Derived) -> SteadyState:
             return r.copy()
 
         sol = root(residual, z0, method="hybr", options={"xtol": 1e-13})
-        z, how = sol.x, f"hybr: {sol.message.strip()}"
+        z, how = sol.x, f"hybr: {' '.join(sol.message.split())}"   # scipy wraps it
     _residual(z, *args, r)            # leaves the kept arrays at the solution
     res = float(np.max(np.abs(r)))
     if not np.isfinite(res) or res > 1e-6:

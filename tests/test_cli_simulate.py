@@ -6,7 +6,9 @@ import csv
 import subprocess
 
 import numpy as np
+import pytest
 
+from tests.cli_helpers import cli_in_process
 from tests.cli_process import cli_run
 
 
@@ -48,3 +50,27 @@ def test_bad_parameter_file_is_a_clear_error(tmp_path):
     assert r.returncode == 2
     assert "p.toml: prv.c: unit 'bar' has the wrong dimension" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize(("args", "said"), [
+    (["--duration", "1e9"], "--duration: must be a number from 0.0001 to 60 s, got 1000000000.0"),
+    (["--duration", "inf"], "--duration: must be a number from 0.0001 to 60 s, got inf"),
+    (["--duration", "nan"], "--duration: must be a number from 0.0001 to 60 s, got nan"),
+    (["--pre", "1e9"], "--pre: must be a number from 0 to 10 s"),
+    (["--rate", "1e9"], "--rate: must be a number from 1 to 1e+06 Hz"),
+    (["--p10", "1e9"], "--p10: must be a number from 10 to 300 bar"),
+    (["--volume", "5"], "--volume: must be a number from 10 to 5000 cm3, got 5.0"),
+    (["--flow", "0"], "--flow: must be a number from 0.5 to 40 l/min"),
+    (["--t1", "-1"], "--t1: must be a number from 0.1 to 1000 ms"),
+    (["--p20", "90"], "--p20/--p10: the PRV setting p20 (90 bar) must be below the relief "
+                      "setting p10 (80 bar)"),
+    (["--duration", "60", "--rate", "1e5"], "6e+06 samples per signal; at most 5,000,000"),
+])
+def test_options_a_typo_makes_absurd_are_refused_naming_the_option(args, said):
+    """Before: --duration 1e9, inf or --pre 1e9 ended in a MemoryError's traceback (exit
+    70), --rate 1e9 ran until killed, --p10 1e9 was simulated, and --p20 above p10 gave
+    the root finder's message broken over two lines."""
+    r = cli_in_process("simulate", *args)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("prvbench: error: ") and said in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
