@@ -38,9 +38,10 @@ import numpy as np
 from prvbench.errors import PrvbenchError
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Text, integer, number, schema, unknown_key, validate
+from sim.case import CASE_RANGES
 
 SHIPPED = {"fig4-remedies": "study_fig4_remedies.toml", "tolerance": "study_tolerance.toml"}
-CASE_KEYS = ("volume_cm3", "q20_lpm", "p10_bar", "p20_bar", "t1_ms")
+CASE_KEYS = tuple(CASE_RANGES)      # volume_cm3, q20_lpm, p10_bar, p20_bar, t1_ms
 MAX_CASES = 20_000
 METRICS = ("p2v_max_bar", "t_p2v_max_s", "p2v_final_bar", "settled_s", "t_x_zero_s",
            "t_relief_end_s", "x_max_mm", "p1_swing_bar")
@@ -91,6 +92,19 @@ class Study:
     blocks: list[list[int]] = field(default_factory=list)   # grid: case indices per block
 
 
+def _check_values(name: str, values, origin: str, where: str) -> None:
+    """A case key inside the bench's range (sim.case.CASE_RANGES); a twin parameter's
+    factor above 0. A value outside is a typo or a sampled tail no valve has, refused
+    before the study runs rather than simulated or counted as a failed case."""
+    lo, hi, unit = CASE_RANGES.get(name, (0.0, math.inf, "(factor)"))
+    bad = [float(v) for v in values if not (lo <= v <= hi and (name in CASE_RANGES or v > 0))]
+    if bad:
+        what = f"from {lo:g} to {hi:g} {unit}" if name in CASE_RANGES else \
+            "a factor above 0 on the file's value"
+        raise StudyError(f"{origin}: {where}: must be {what}; {len(bad)} of {len(values)} "
+                         f"value(s) are not (first: {bad[0]:g})")
+
+
 def _check_name(name: str, origin: str, where: str) -> None:
     from sim.parameters import SCHEMA
 
@@ -116,6 +130,7 @@ def parse_study(data: Any, origin: str) -> Study:
                 _check_name(name, origin, f"grid[{b}].{name}")
                 if not values:
                     raise StudyError(f"{origin}: grid[{b}].{name}: empty list of values")
+                _check_values(name, values, origin, f"grid[{b}].{name}")
                 if name not in inputs:
                     inputs.append(name)
             n = math.prod(len(v) for v in block.values())
@@ -147,6 +162,8 @@ def parse_study(data: Any, origin: str) -> Study:
             raise StudyError(f"{origin}: vary[{i}].range: empty range {v.range!r}")
         if v.normal is not None and not v.normal[1] > 0:
             raise StudyError(f"{origin}: vary[{i}].normal: the sd must be > 0")
+        if v.range is not None:
+            _check_values(v.name, v.range, origin, f"vary[{i}].range")
     u = _unit_sample(f.study.method, len(f.vary), f.study.samples, f.study.seed)
     from scipy.stats import norm
 
@@ -160,6 +177,10 @@ def parse_study(data: Any, origin: str) -> Study:
                 c[v.name] = float(v.normal[0] + v.normal[1] * norm.ppf(np.clip(x, 1e-9,
                                                                           1 - 1e-9)))
         cases.append(c)
+    for i, v in enumerate(f.vary):          # a normal's samples: its tails, as drawn
+        if v.normal is not None:
+            _check_values(v.name, [c[v.name] for c in cases], origin,
+                          f"vary[{i}].normal (its samples)")
     return Study(f.study.name, origin, f.study.description, f.study.method, f.study.seed,
                  f.study.duration_s, [v.name for v in f.vary], cases, dict(f.limits))
 

@@ -48,12 +48,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.set_defaults(func=run_fit_paper)
 
 
-# What `prvbench simulate` takes: a case as a plan may ask it (bench.plan.CASE_BOUNDS),
-# the directional valve's closing time, and an output the machine can hold.
-CASE_OPTIONS = {"volume": ("volume_cm3", "cm3"), "flow": ("q20_lpm", "l/min"),
-                "p10": ("p10_bar", "bar"), "p20": ("p20_bar", "bar")}
-RUN_OPTIONS = {"t1": (0.1, 1000.0, "ms"), "duration": (1e-4, 60.0, "s"),
-               "pre": (0.0, 10.0, "s"), "rate": (1.0, 1e6, "Hz")}
+# What `prvbench simulate` takes: a case in the bench's range (sim.case.CASE_RANGES) and
+# an output the machine can hold.
+CASE_OPTIONS = {"volume": "volume_cm3", "flow": "q20_lpm", "p10": "p10_bar", "p20": "p20_bar",
+                "t1": "t1_ms"}
+RUN_OPTIONS = {"duration": (1e-4, 60.0, "s"), "pre": (0.0, 10.0, "s"),
+               "rate": (1.0, 1e6, "Hz")}
 MAX_SAMPLES = 5_000_000      # per signal: ~0.4 GB for the ten signals held as float64
 
 
@@ -63,9 +63,9 @@ def option_problem(args: argparse.Namespace, p10_file_bar: float, p20_file_bar: 
     typo (``--duration 1e9``, ``--p10 1e9``) is refused, not run out of memory."""
     import math
 
-    from bench.plan import CASE_BOUNDS
+    from sim.case import CASE_RANGES
 
-    bounds = {o: (*CASE_BOUNDS[k], u) for o, (k, u) in CASE_OPTIONS.items()} | RUN_OPTIONS
+    bounds = {o: CASE_RANGES[k] for o, k in CASE_OPTIONS.items()} | RUN_OPTIONS
     for opt, (lo, hi, unit) in bounds.items():
         v = getattr(args, opt)
         if v is not None and not (math.isfinite(v) and lo <= v <= hi):

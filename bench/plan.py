@@ -18,6 +18,7 @@ from analysis.feature_specs import KNOCK_WINDOW_S, TOLERANCE_NAMES, UNITS
 from prvbench.errors import PrvbenchError
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Name, Text, integer, number, schema, validate
+from sim.case import CASE_RANGES
 
 SHIPPED = {"fig4": "fig4.toml"}
 
@@ -26,9 +27,8 @@ class PlanError(PrvbenchError, ValueError):
     """A test plan is invalid; the message names file, key and reason."""
 
 
-# A case's set-up: the range a plan may ask (and `prvbench simulate` takes), with units
-CASE_BOUNDS = {"volume_cm3": (10.0, 5000.0), "q20_lpm": (0.5, 40.0), "p10_bar": (10.0, 300.0),
-               "p20_bar": (2.0, 200.0)}
+# a case's set-up: the range a plan may ask (sim.case.CASE_RANGES: low, high, unit)
+CASE_BOUNDS = {k: (lo, hi) for k, (lo, hi, _) in CASE_RANGES.items()}
 
 
 @schema

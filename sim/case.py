@@ -4,6 +4,13 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+# The set-ups the bench is run and the twin is asked at (low, high, unit): what a test
+# plan may ask, `prvbench simulate` and a design study take. Outside them a value is a
+# typo (1e9 cm3), not a case.
+CASE_RANGES = {"volume_cm3": (10.0, 5000.0, "cm3"), "q20_lpm": (0.5, 40.0, "l/min"),
+               "p10_bar": (10.0, 300.0, "bar"), "p20_bar": (2.0, 200.0, "bar"),
+               "t1_ms": (0.1, 1000.0, "ms")}
+
 
 @dataclass(frozen=True)
 class Case:

@@ -78,6 +78,16 @@ def test_an_interrupted_study_resumes_without_recomputing(tmp_path, monkeypatch)
     (lambda d: d["study"].update(samples=10**6), "study.samples: must be <= 20000"),
     (lambda d: d["limits"].update(p2v_max_ba=3), "limits.p2v_max_ba: unknown key; did "
                                                   "you mean 'p2v_max_bar'?"),
+    # values outside the bench's range were simulated (1e9 cm3 read "ok") or counted as
+    # failed cases (a factor below 0)
+    (lambda d: d["vary"][1].update(range=[5.0, 1e9]), "vary[1].range: must be from 0.5 to "
+                                                      "40 l/min; 1 of 2 value(s) are not"),
+    (lambda d: d["vary"][0].update(normal=[1.0, 5.0]), "vary[0].normal (its samples): must be "
+                                                       "a factor above 0"),
+    (lambda d: (d["study"].update(method="grid"), d.update(grid=[{"volume_cm3": [105.0, 1e9]}])),
+     "grid[0].volume_cm3: must be from 10 to 5000 cm3; 1 of 2 value(s) are not (first: 1e+09)"),
+    (lambda d: (d["study"].update(method="grid"), d.update(grid=[{"prv.r_d": [0.0, 1.0]}])),
+     "grid[0].prv.r_d: must be a factor above 0 on the file's value"),
 ])
 def test_bad_specs_are_refused_with_file_key_and_reason(edit, expected):
     import copy
