@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from bench.cli_common import add_output, error, wide_console
+from bench.cli_common import add_output, error, int_in, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -18,7 +18,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                required=True)
     r.add_argument("--plan", default=None, help="plan (name or TOML) for case order and "
                                                 "tolerances (default: from the recordings)")
-    r.add_argument("--workers", type=int, default=0, metavar="N",
+    r.add_argument("--workers", type=int_in(0, 256), default=0, metavar="N",
                    help="analyse recordings and draw figures on N local processes "
                         "(default 0: one per core, up to 4; a batch too small to gain "
                         "runs in one process)")

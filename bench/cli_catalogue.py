@@ -12,7 +12,7 @@ from pathlib import Path
 
 from rich.table import Table
 
-from bench.cli_common import wide_console
+from bench.cli_common import error, wide_console
 
 
 def add_catalogue_option(p: argparse.ArgumentParser) -> None:
@@ -202,7 +202,10 @@ def run_drift(args) -> int:
 
     cat = open_catalogue(args.catalogue)
     known_valve(cat, args.valve)
-    signals, charts = drift(cat, args.valve, args.baseline, args.population)
+    try:
+        signals, charts = drift(cat, args.valve, args.baseline, args.population)
+    except ValueError as e:          # the library's own bounds, one definition
+        return error(f"--{e}")
     rows = [s.__dict__ for s in signals]
     if args.json or args.csv:
         _emit(args, rows, ["valve", "case_id", "feature", "rule", "run_index", "run_uid",

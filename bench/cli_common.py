@@ -27,6 +27,21 @@ def wide_console(min_width: int = 120) -> Console:
     return Console(width=max(Console().width, min_width), soft_wrap=True)
 
 
+def int_in(lo: int, hi: int):
+    """An argparse type: an integer from ``lo`` to ``hi``, else the usage error naming the
+    option (a drift baseline of 0 runs read "no drift"; --workers -3 was a traceback)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be from {lo} to {hi}, got {v}")
+        return v
+    parse.__name__ = "integer"        # argparse names the type in its messages
+    return parse
+
+
 def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,
                required: bool = False, default: Path | None = None) -> None:
     """``-o/--out`` on every command that writes (``--output`` kept as an alias)."""

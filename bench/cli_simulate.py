@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.cli_common import add_output, error, wide_console
+from bench.cli_common import add_output, error, int_in, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--params", type=Path, metavar="TOML",
                    help="start from this file (default: the shipped one)")
     add_output(f, "TOML", "write here (default: overwrite --params / the shipped file)")
-    f.add_argument("--iterations", type=int, default=None, metavar="N",
+    f.add_argument("--iterations", type=int_in(1, 100_000), default=None, metavar="N",
                    help="differential-evolution generations (default: the committed fit's)")
     f.add_argument("--no-fit", action="store_true",
                    help="only print the identifiability of the file's fitted parameters")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.cli_common import add_output
+from bench.cli_common import add_output, int_in
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +15,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "and DIR/index.html. An interrupted study resumes.")
     s.add_argument("spec", help="shipped study name or a study TOML")
     add_output(s, "DIR", "output folder", required=True)
-    s.add_argument("--workers", type=int, default=1, metavar="N",
+    s.add_argument("--workers", type=int_in(1, 256), default=1, metavar="N",
                    help="local processes (warm workers; used for batches large enough)")
     s.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
                    help="run on an existing Dask cluster")

@@ -189,3 +189,39 @@ def test_run_refuses_an_earlier_run_folder_on_the_cli(tmp_path):
     r = cli("run", "--out", str(out), "--speed", "max")
     assert_user_error(r, "holds an earlier run (1 recordings, run.json)", "--overwrite")
     assert (out / "fig4_V105_q10_r1.mcap").read_bytes() == b"x"
+
+
+@pytest.mark.parametrize(("args", "said"), [
+    (["report", "{tmp}/x", "-o", "{tmp}/y", "--workers", "-3"],
+     "argument --workers: must be from 0 to 256, got -3"),
+    (["report", "{tmp}/x", "-o", "{tmp}/y", "--workers", "two"],
+     "argument --workers: expected an integer, got 'two'"),
+    (["study", "tolerance", "-o", "{tmp}/y", "--workers", "0"],
+     "argument --workers: must be from 1"),
+    (["fit-paper", "--params", "{tmp}/p.toml", "-o", "{tmp}/o.toml", "--iterations", "0"],
+     "argument --iterations: must be from 1 to 100000, got 0"),
+    (["fit-paper", "--params", "{tmp}/p.toml", "-o", "{tmp}/o.toml", "--iterations", "-1"],
+     "argument --iterations: must be from 1"),
+])
+def test_a_count_outside_its_range_is_a_usage_error(args, said, tmp_path):
+    """Before: --workers -3 a traceback (exit 70), --workers 0 for a study and
+    --iterations 0 or -1 ran (fit-paper wrote a 'fitted' file from no generation). Every
+    path is the test's own: a regression writes nothing of the project's."""
+    import shutil
+
+    from sim.parameters import default_parameter_path
+
+    shutil.copy(default_parameter_path(), tmp_path / "p.toml")
+    r = cli_in_process(*[a.format(tmp=tmp_path) for a in args])
+    assert r.returncode == 2 and said in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("baseline", ["0", "1", "-1"])
+def test_a_drift_baseline_too_short_for_a_sigma_is_refused(baseline, tmp_path):
+    """A baseline of 0 runs read 'no drift' on every valve (no chart had a sigma), -1 took
+    every run but the last as the baseline and alarmed."""
+    url = f"sqlite:///{tmp_path / 'c.sqlite'}"
+    r = cli_in_process("catalogue", "drift", "--baseline", baseline, "--catalogue", url)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.startswith("prvbench: error: --baseline: at least 2 runs set a chart's "
+                               f"centre and sigma, got {baseline}") and "no drift" not in r.stdout

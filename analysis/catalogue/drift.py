@@ -67,6 +67,9 @@ class DriftSignal:
                 f"{self.centre:.5g} +- {self.sigma:.3g} (1 sigma)")
 
 
+MIN_BASELINE = 2      # runs: a sigma needs two
+
+
 def we_rules(z: np.ndarray, start: int, side: float = 0.0) -> list[tuple[int, str]]:
     """(first index, rule) of each Western Electric rule that fires from ``start`` on;
     ``side``: the dead band around the centre for WE3 and WE4 (its uncertainty)."""
@@ -157,6 +160,9 @@ def series(cat: Catalogue, valve: str, value: str = CHARTED
 def drift(cat: Catalogue, valve: str | None = None, baseline: int = 5,
           population: bool = False) -> tuple[list[DriftSignal], dict]:
     """Signals of drift for one valve (or every valve) and the charts behind them."""
+    if baseline < MIN_BASELINE:   # no sigma from fewer: every chart would read "no drift"
+        raise ValueError(f"baseline: at least {MIN_BASELINE} runs set a chart's centre and "
+                         f"sigma, got {baseline}")
     valves = cat.valves()
     chosen = [v for v in valves if valve is None or v["serial"] == valve]
     pop: dict[tuple[str, str, str], tuple[float, float]] = {}
