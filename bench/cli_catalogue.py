@@ -187,10 +187,12 @@ def run_valves(args) -> int:
 
     cat = open_catalogue(args.catalogue)
     rows = cat.valves()
-    signals, _ = drift(cat)
+    signals, charts = drift(cat)
     drifting = {s.valve for s in signals}
-    for r in rows:
-        r["drift"] = "DRIFT" if r["serial"] in drifting else "no"
+    charted = {key[0] for key in charts}
+    for r in rows:      # "no" only where a chart says so: a valve without one is not judged
+        r["drift"] = "DRIFT" if r["serial"] in drifting else "no" if r["serial"] in charted \
+            else "not charted yet"
     _emit(args, rows, ["serial", "valve_type", "runs", "last_verdict", "drift"],
           f"valves in {cat.display_url}")
     return 0
@@ -215,6 +217,11 @@ def run_drift(args) -> int:
               f"{', type population' if args.population else ''}) in {cat.display_url}")
         for s in signals:
             print(f"DRIFT {s.line()}")
+        charted = {key[0] for key in charts}
+        for v in cat.valves():
+            if (args.valve is None or v["serial"] == args.valve) and v["serial"] not in charted:
+                print(f"not charted yet: {v['serial']} ({v['runs']} run(s); a chart starts "
+                      f"after {args.baseline} judged runs of a case)")
         if not signals:
-            print("no drift")
+            print("no drift" if charts else "no drift judged: no chart yet")
     return 1 if signals else 0

@@ -146,7 +146,11 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     assert csv.splitlines()[0].startswith("run_uid,started_utc,plan,valve_serial")
     assert len(csv.splitlines()) == 2
     v = json.loads(cli("catalogue", "valves", "--json", "--catalogue", url).stdout)
-    assert v[0]["serial"] == "sim:V-7" and v[0]["drift"] == "no"
+    # one run: no chart yet, so not judged (it read "no", a claim no chart made)
+    assert v[0]["serial"] == "sim:V-7" and v[0]["drift"] == "not charted yet"
+    d = cli("catalogue", "drift", "--valve", "sim:V-7", "--catalogue", url)
+    assert d.returncode == 0 and "no drift judged: no chart yet" in d.stdout
+    assert "not charted yet: sim:V-7 (1 run(s)" in d.stdout and "\nno drift\n" not in d.stdout
     feats = cli("catalogue", "knocks", "--valve", "sim:V-7", "--feature", "x_max_mm",
                 "--catalogue", url)
     assert feats.returncode == 0 and "x_max_mm" in feats.stdout
