@@ -35,7 +35,7 @@ def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path)
     ser = series(cat, valve)
     if not ser:
         return "", {}
-    signals, _ = drift(cat, valve, BASELINE)
+    signals, charts = drift(cat, valve, BASELINE)
     valves = cat.valves()
     vtype = next((v["valve_type"] for v in valves if v["serial"] == valve), "")
     peers = [v["serial"] for v in valves if v["valve_type"] == vtype and v["serial"] != valve]
@@ -45,7 +45,7 @@ def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path)
             peer_last.setdefault(key, []).append(s[-1][1])
     cases = sorted({c for c, _ in ser})
     rows, summary = [], {"valve": valve, "valve_type": vtype, "signals": [
-        s.line() for s in signals], "features": {}}
+        s.line() for s in signals], "charted": bool(charts), "features": {}}
     with matplotlib.rc_context(FONT):
         fig = figure(figsize=(10, 2.0 * len(HEADLINE)))
         axes = fig.subplots(len(HEADLINE), 1, sharex=True)
@@ -92,8 +92,11 @@ def history_section(cat: Catalogue, valve: str, run_uid: str | None, figs: Path)
         f"<tr><td>{html.escape(c)}</td><td>{f}</td><td>{fmt(v)}</td><td>{fmt(m)} &plusmn; "
         f"{fmt(3 * s)}</td><td>{n}</td><td>{fmt(med)}</td><td>{fmt(p, ' %')}</td></tr>"
         for c, f, v, m, s, n, med, p in rows)
-    drift_html = "".join(f"<li>{html.escape(s.line())}</li>" for s in signals) or \
-        "<li>no drift</li>"
+    runs = max(len(s) for s in ser.values())
+    drift_html = "".join(f"<li>{html.escape(s.line())}</li>" for s in signals) or (
+        "<li>no drift</li>" if charts else   # no chart: not judged, never "no drift"
+        f"<li>not charted yet: a chart starts after {BASELINE} judged runs of a case "
+        f"({runs} so far)</li>")
     from analysis.report import _img
 
     page = (f'<section id="history"><h2>History of valve {html.escape(valve)}</h2>'

@@ -61,6 +61,11 @@ def test_run_ends_with_a_complete_report(fig4_run):
     assert '<section id="history"><h2>History of valve sim:R900-0001</h2>' in page
     assert s["history"]["valve"] == "sim:R900-0001" and "V105_q10/p2v_max_bar" in \
         s["history"]["features"]
+    # "no drift" only where a chart judged it (this session's catalogue holds however many
+    # runs of the valve the tests made so far: either way is one of the two)
+    assert not s["history"]["signals"]
+    assert ("<li>no drift</li>" in page) == s["history"]["charted"] != \
+        ("<li>not charted yet: a chart starts after 5 judged runs of a case" in page)
     assert "src=\"http" not in page and "<link" not in page   # self-contained
     figs = sorted(p.name for p in (index.parent / "figures").glob("*.png"))
     assert "fig4_volumes.png" in figs and "fig6_flow.png" in figs and len(figs) == 7
