@@ -40,7 +40,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "H1-H13 and write them with source 'fitted'.")
     f.add_argument("--params", type=Path, metavar="TOML",
                    help="start from this file (default: the shipped one)")
-    add_output(f, "TOML", "write here (default: overwrite --params / the shipped file)")
+    add_output(f, "TOML", "write here (default: --params / the shipped file itself)")
+    f.add_argument("--overwrite", action="store_true",
+                   help="replace the output if it exists (always so when it is --params or "
+                        "the shipped file): the values it holds are lost")
     f.add_argument("--iterations", type=int_in(1, 100_000), default=None, metavar="N",
                    help="differential-evolution generations (default: the committed fit's)")
     f.add_argument("--no-fit", action="store_true",
@@ -163,19 +166,23 @@ def _print_paper_table(console, params, solver: str) -> int:
 
 
 def run_fit_paper(args: argparse.Namespace) -> int:
+    from prvbench.files import refuse_existing, written_then_renamed
     from sim import load_parameters
     from sim.fit_paper import DE_ITERATIONS, fit_paper, write_fitted
     from sim.parameters import default_parameter_path
 
-    src = args.params or default_parameter_path()
-    out = args.out or src
+    src = Path(args.params or default_parameter_path())
+    out = Path(args.out or src)
     params = load_parameters(src)
     console = wide_console(132)
     if not args.no_fit:
+        # before the fit's minute: the file's values (a calibration of a valve, the
+        # committed fit) are replaced only when asked
+        refuse_existing(out, args.overwrite)
         fit = fit_paper(params, iterations=args.iterations or DE_ITERATIONS)
-        if out != src:
-            Path(out).write_text(Path(src).read_text(encoding="utf-8"), encoding="utf-8")
-        write_fitted(out, params, fit, command="prvbench fit-paper")
+        with written_then_renamed(out) as part:    # never half a parameter file
+            part.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+            write_fitted(part, params, fit, command="prvbench fit-paper")
         console.print(f"fit-paper: {fit.nfev} evaluations, cost {fit.cost:.4g} "
                       f"({fit.message})")
         console.print("residuals (half-bands; goal |r| <= 0.5): " + ", ".join(

@@ -14,7 +14,7 @@ from tests.cli_helpers import cli_in_process
 def test_fit_paper_reproduces_the_committed_values(tmp_path, params):
     out = tmp_path / "refit.toml"
     shutil.copy(default_parameter_path(), out)
-    r = cli_in_process("fit-paper", "--params", str(out))
+    r = cli_in_process("fit-paper", "--params", str(out), "--overwrite")
     assert r.returncode == 0, r.stderr
     refit = load_parameters(out)
     from sim.fit_paper import FIT_BOUNDS, GOAL, identifiability
@@ -42,3 +42,18 @@ def test_fit_paper_reproduces_the_committed_values(tmp_path, params):
         assert abs(fit["residuals_half_bands"][row] - was_r) <= 0.05, row
     assert abs(fit["cost"] - was["cost"]) <= 0.01 * was["cost"]
     assert "not identified by the table" in r.stdout and "fixed, not fitted" in r.stdout
+
+
+def test_fit_paper_replaces_a_parameter_file_only_when_asked(tmp_path):
+    """Its default output is the file it starts from: a valve's calibrated --params file
+    was overwritten with the paper's fit without a word. Refused before the fit runs."""
+    mine = tmp_path / "calibrated.toml"
+    shutil.copy(default_parameter_path(), mine)
+    before = mine.read_bytes()
+    for args in (("--params", str(mine)), ("--params", str(mine), "-o", str(mine)),
+                 ("-o", str(mine))):
+        r = cli_in_process("fit-paper", *args, "--iterations", "1")
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert f"{mine}: exists; choose another output or add --overwrite" in r.stderr
+        assert "evaluations" not in r.stdout          # refused before fitting
+    assert mine.read_bytes() == before
