@@ -203,6 +203,9 @@ def run_replay(args: argparse.Namespace) -> int:
         else:
             rec = open_recording(args.file)
             out = args.out or args.file.with_suffix(".rrd")
+            if out.suffix != ".rrd":     # `-o run.mcap` replaced the recording with an .rrd
+                return error(f"-o {out}: the Rerun file to write must end in .rrd (an .rrd "
+                             f"is written there, replacing what it holds)")
             ensure_writable_file(out)
             t = time.perf_counter()
             to_rrd(rec, out)

@@ -31,6 +31,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--csv", type=Path, metavar="FILE", help="write the time series")
     s.add_argument("--mcap", type=Path, metavar="FILE",
                    help="write a prvbench recording of the simulated run")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace --csv / --mcap files that exist (else refused: one may be a "
+                        "measured recording)")
     s.add_argument("--paper", action="store_true",
                    help="print the whole H1-H13 table; exit 1 if a row fails")
     s.set_defaults(func=run_simulate)
@@ -88,6 +91,7 @@ def option_problem(args: argparse.Namespace, p10_file_bar: float, p20_file_bar: 
 def run_simulate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
+    from prvbench.files import refuse_existing
     from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
     from sim.features import knock_features
     from sim.paper import REFERENCE_CASE, paper_values
@@ -101,6 +105,9 @@ def run_simulate(args: argparse.Namespace) -> int:
                                  params.si("prv.p20") / 1e5)
         if problem:
             return error(problem)
+        for path in (args.csv, args.mcap):     # before simulating: a typo's target may be
+            if path is not None:               # a measured recording
+                refuse_existing(path, args.overwrite)
         case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p10_bar=args.p10,
                     p20_bar=args.p20, t1_ms=args.t1, p1_constant=args.p1_constant,
                     two_way=args.two_way)

@@ -74,3 +74,23 @@ def test_options_a_typo_makes_absurd_are_refused_naming_the_option(args, said):
     assert r.returncode == 2, r.stderr
     assert r.stderr.startswith("prvbench: error: ") and said in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
+
+
+def test_simulate_never_writes_over_a_file_unless_asked(tmp_path):
+    """--mcap onto a measured recording replaced it with a simulated one, silently."""
+    import shutil
+
+    from tests.recording_helpers import write_synthetic
+
+    measured = write_synthetic(tmp_path / "measured.mcap")
+    keep = tmp_path / "kept.mcap"
+    shutil.copy(measured, keep)
+    table = tmp_path / "run.csv"
+    table.write_text("mine\n")
+    for opt, path in (("--mcap", keep), ("--csv", table)):
+        r = cli_in_process("simulate", "--duration", "0.05", opt, str(path))
+        assert r.returncode == 2 and f"{path}: exists; choose another output or add " \
+            "--overwrite" in r.stderr and not r.stdout    # refused before simulating
+    assert keep.read_bytes() == measured.read_bytes() and table.read_text() == "mine\n"
+    r = cli_in_process("simulate", "--duration", "0.05", "--csv", str(table), "--overwrite")
+    assert r.returncode == 0 and table.read_text().startswith("t_s,")

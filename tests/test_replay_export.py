@@ -48,6 +48,23 @@ def test_replay_writes_a_verified_rrd_with_every_signal(tmp_path, synthetic):
     assert "/events" in paths and "/markers/events" in paths
 
 
+def test_replay_never_writes_over_a_recording(tmp_path, synthetic):
+    """`replay run.mcap -o run.mcap` replaced the recording with the .rrd (measured data
+    lost; the next replay read 'not an MCAP file'), and -o of any other file did too."""
+    import shutil
+
+    rec = tmp_path / "run.mcap"
+    shutil.copy(synthetic, rec)
+    other = tmp_path / "notes.csv"
+    other.write_text("t_s,comment\n")
+    before = rec.read_bytes()
+    for target in (rec, other):
+        r = cli_in_process("replay", str(rec), "-o", str(target))
+        assert r.returncode == 2 and "the Rerun file to write must end in .rrd" in r.stderr
+    assert rec.read_bytes() == before and other.read_text() == "t_s,comment\n"
+    assert cli_in_process("replay", str(rec)).returncode == 0 and rec.read_bytes() == before
+
+
 def test_serve_binds_loopback_only(tmp_path, synthetic):
     from recordings.rerun_export import to_rrd
 
