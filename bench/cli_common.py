@@ -42,6 +42,9 @@ def int_in(lo: int, hi: int):
     return parse
 
 
+PORT = int_in(1, 65535)      # a TCP port on 127.0.0.1 (the viewer's link names it)
+
+
 def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,
                required: bool = False, default: Path | None = None) -> None:
     """``-o/--out`` on every command that writes (``--output`` kept as an alias)."""

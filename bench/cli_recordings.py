@@ -7,7 +7,7 @@ import signal
 import time
 from pathlib import Path
 
-from bench.cli_common import add_output, error, wide_console
+from bench.cli_common import PORT, add_output, error, wide_console
 from prvbench.files import ensure_writable_dir, ensure_writable_file
 
 
@@ -50,8 +50,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--serve", action="store_true",
                    help="serve the web viewer on 127.0.0.1 (Ctrl-C, SIGTERM or SIGHUP stop "
                         "it and its viewer)")
-    p.add_argument("--web-port", type=int, default=9090)
-    p.add_argument("--grpc-port", type=int, default=9876, help="the viewer's data port")
+    p.add_argument("--web-port", type=PORT, default=9090)
+    p.add_argument("--grpc-port", type=PORT, default=9876, help="the viewer's data port")
     p.set_defaults(func=run_replay)
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from bench.cli_common import add_output, wide_console
+from bench.cli_common import PORT, add_output, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -26,8 +26,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--live", nargs="?", const="serve", default=None, metavar="MODE",
                    help="stream to Rerun: serve (web viewer on 127.0.0.1, default), spawn, "
                         "or a rerun+http:// URL")
-    r.add_argument("--web-port", type=int, default=9090, help="--live serve: the web viewer")
-    r.add_argument("--grpc-port", type=int, default=9876,
+    r.add_argument("--web-port", type=PORT, default=9090, help="--live serve: the web viewer")
+    r.add_argument("--grpc-port", type=PORT, default=9876,
                    help="--live serve/spawn: the viewer's data port")
     r.add_argument("--yes", action="store_true", help="confirm every operator prompt")
     r.add_argument("--speed", choices=("realtime", "max"), default=None,

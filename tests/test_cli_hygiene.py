@@ -202,6 +202,11 @@ def test_run_refuses_an_earlier_run_folder_on_the_cli(tmp_path):
      "argument --iterations: must be from 1 to 100000, got 0"),
     (["fit-paper", "--params", "{tmp}/p.toml", "-o", "{tmp}/o.toml", "--iterations", "-1"],
      "argument --iterations: must be from 1"),
+    # the viewer's own CLI refused it after prvbench had printed a link to port 70000
+    (["replay", "{tmp}/x.rrd", "--serve", "--web-port", "70000"],
+     "argument --web-port: must be from 1 to 65535, got 70000"),
+    (["run", "--live", "serve", "--grpc-port", "0", "-o", "{tmp}/o"],
+     "argument --grpc-port: must be from 1 to 65535, got 0"),
 ])
 def test_a_count_outside_its_range_is_a_usage_error(args, said, tmp_path):
     """Before: --workers -3 a traceback (exit 70), --workers 0 for a study and
