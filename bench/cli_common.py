@@ -29,7 +29,7 @@ def wide_console(min_width: int = 120) -> Console:
 
 def int_in(lo: int, hi: int):
     """An argparse type: an integer from ``lo`` to ``hi``, else the usage error naming the
-    option (a drift baseline of 0 runs read "no drift"; --workers -3 was a traceback)."""
+    option (--workers -3 was a traceback; fit-paper --iterations 0 wrote a fitted file)."""
     def parse(text: str) -> int:
         try:
             v = int(text)
