@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from bench.cli_common import add_output, error, int_in, wide_console
+from bench.cli_common import add_output, error, int_in, label, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +44,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from bench.cli_catalogue import add_catalogue_option
 
     add_catalogue_option(c)
-    c.add_argument("--valve", metavar="SERIAL",
+    c.add_argument("--valve", metavar="SERIAL", type=label("serial"),
                    help="valve the calibration belongs to (for --catalogue; default: the "
                         "recordings' own)")
     add_output(c, "TOML", "parameter file to write", required=True)

@@ -45,6 +45,20 @@ def int_in(lo: int, hi: int):
 PORT = int_in(1, 65535)      # a TCP port on 127.0.0.1 (the viewer's link names it)
 
 
+def label(what: str):
+    """An argparse type: a valve's serial or type as ``prvbench.names.check_label`` takes
+    it (``--valve ""`` filed a valve 'sim:', 300 characters were filed whole)."""
+    def parse(text: str) -> str:
+        from prvbench.names import check_label
+
+        try:
+            return check_label(text, what)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    parse.__name__ = what
+    return parse
+
+
 def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,
                required: bool = False, default: Path | None = None) -> None:
     """``-o/--out`` on every command that writes (``--output`` kept as an alias)."""

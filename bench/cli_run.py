@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from bench.cli_common import PORT, add_output, wide_console
+from bench.cli_common import PORT, add_output, label, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -43,10 +43,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="also write each recording's full .rrd beside it (the run's .rrd "
                         "holds each knock's capture window; `prvbench replay` makes any "
                         "recording's full .rrd later)")
-    r.add_argument("--valve", metavar="SERIAL",
+    r.add_argument("--valve", metavar="SERIAL", type=label("serial"),
                    help="serial number of the valve under test (asked when omitted on a "
                         "real rig at a terminal; the simulated rig's default otherwise)")
-    r.add_argument("--valve-type", metavar="TYPE", help="its type (default: the plan's)")
+    r.add_argument("--valve-type", metavar="TYPE", type=label("type"),
+                   help="its type (default: the plan's)")
     from bench.cli_catalogue import add_catalogue_option
 
     add_catalogue_option(r)
@@ -197,7 +198,16 @@ def _ask_valve(rig) -> str:
 
     if not BACKENDS[rig.backend].physical or not sys.stdin or not sys.stdin.isatty():
         return ""
-    return input("Serial number of the valve under test (blank: not recorded): ").strip()
+    from prvbench.names import check_label
+
+    while True:
+        text = input("Serial number of the valve under test (blank: not recorded): ")
+        if not text.strip():
+            return ""
+        try:
+            return check_label(text, "serial")
+        except ValueError as e:
+            print(f"  {e}")
 
 
 def _catalogue_url(text: str | None) -> str | None:

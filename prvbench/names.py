@@ -5,7 +5,9 @@ A plan's names are checked where they are read (``Name`` in ``prvbench.schema``)
 digits, '.', '_' and '-', starting with a letter or digit, so that no plan can write
 outside its output folder ('../x'), hide a file ('.x') or make a name another system's
 file system or a shell cannot take ('a b:c*?'). Names read from elsewhere (a recording's
-metadata, a device string) are made into such a part by ``file_part``.
+metadata, a device string) are made into such a part by ``file_part``. A label a person
+types (a valve's serial, its type) is checked by ``check_label``: it files the valve's
+history, so blank, overlong or control-character text is refused rather than filed.
 """
 
 from __future__ import annotations
@@ -34,3 +36,19 @@ def file_part(text: str) -> str:
         return text
     slug = _NOT_NAME.sub("_", text).strip("._-")[:MAX_LENGTH - 9] or "x"
     return f"{slug}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
+
+
+LABEL_MAX = {"serial": 64, "type": 120}
+
+
+def check_label(text: str, what: str = "serial") -> str:
+    """A typed label (``what``: serial or type) with its surrounding blanks dropped: 1 to
+    LABEL_MAX[what] printable characters, else ValueError saying why."""
+    s = text.strip()
+    if not s:
+        raise ValueError(f"empty {what}: give it, or leave the option out")
+    if len(s) > LABEL_MAX[what]:
+        raise ValueError(f"a {what} of at most {LABEL_MAX[what]} characters, got {len(s)}")
+    if not s.isprintable():
+        raise ValueError(f"control characters in the {what} {s!r}")
+    return s

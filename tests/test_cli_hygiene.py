@@ -230,3 +230,22 @@ def test_a_drift_baseline_too_short_for_a_sigma_is_refused(baseline, tmp_path):
     assert r.returncode == 2, r.stdout + r.stderr
     assert r.stderr.startswith("prvbench: error: --baseline: at least 2 runs set a chart's "
                                f"centre and sigma, got {baseline}") and "no drift" not in r.stdout
+
+
+@pytest.mark.parametrize(("valve", "said"), [
+    ("", "argument --valve: empty serial"), ("   ", "argument --valve: empty serial"),
+    ("x" * 65, "argument --valve: a serial of at most 64 characters, got 65"),
+    ("a\tb", "argument --valve: control characters in the serial 'a\\tb'"),
+])
+def test_a_valve_serial_is_a_label_a_person_can_read(valve, said, tmp_path):
+    """A serial files the valve's history: `--valve ""` was filed as a valve 'sim:', a
+    blank one as the simulated rig's default, 300 characters whole."""
+    r = cli_in_process("run", "--valve", valve, "-o", str(tmp_path / "o"), "--speed", "max")
+    assert r.returncode == 2 and said in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()
+    vtype = "x" * 121 if len(valve) > 64 else valve      # a type may be longer
+    r = cli_in_process("run", "--valve-type", vtype, "-o", str(tmp_path / "o"))
+    assert r.returncode == 2 and "argument --valve-type: " in r.stderr, r.stderr
+    from bench.cli_common import label
+
+    assert label("serial")("  SN-12 \n") == "SN-12"      # blanks around it dropped
