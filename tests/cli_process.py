@@ -150,7 +150,9 @@ class _Zygote:
     """The test process's warm interpreter, started at its first use."""
 
     def __init__(self) -> None:
-        self.dir = tempfile.mkdtemp(prefix="prvbench-zygote-")
+        # a socket's path has at most 107 bytes: a long TMPDIR (CI) would not bind
+        short = None if len(tempfile.gettempdir()) < 60 else "/tmp"
+        self.dir = tempfile.mkdtemp(prefix="prvbench-zygote-", dir=short)
         self.path = os.path.join(self.dir, "sock")
         code = (f"import sys; sys.path.insert(0, {str(ROOT)!r})\n"
                 "from tests.cli_process import _serve\n"
