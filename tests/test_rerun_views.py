@@ -538,7 +538,10 @@ def test_headless_chromium_renders_the_replay(tmp_path, bench_run):
             time.sleep(0.2)
         browser = Chromium()
         png = browser.screenshot(viewer_link(web, grpc), wait_s=4)
-        deadline = time.monotonic() + 40     # poll until drawn: the wasm loads first
+        # poll until drawn: the wasm loads first, and the software rasteriser of a loaded
+        # 2-core machine once needed more than 40 s (246 of the 300 pixels asked, then);
+        # drawn, it returns at once (1,490 pixels from the second second on when idle)
+        deadline = time.monotonic() + 90
         while not drawn(png) and time.monotonic() < deadline:
             time.sleep(1.0)
             png = browser.capture()
