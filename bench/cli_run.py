@@ -201,7 +201,10 @@ def _ask_valve(rig) -> str:
     from prvbench.names import check_label
 
     while True:
-        text = input("Serial number of the valve under test (blank: not recorded): ")
+        try:
+            text = input("Serial number of the valve under test (blank: not recorded): ")
+        except EOFError:       # input closed: the first set-up prompt reads it closed too
+            return ""          # and the run stops there, declined, before any hardware
         if not text.strip():
             return ""
         try:

@@ -249,3 +249,30 @@ def test_a_valve_serial_is_a_label_a_person_can_read(valve, said, tmp_path):
     from bench.cli_common import label
 
     assert label("serial")("  SN-12 \n") == "SN-12"      # blanks around it dropped
+
+
+def test_the_serial_prompt_asks_again_for_a_bad_serial_and_takes_a_closed_input(
+        monkeypatch, capsys):
+    """On a real rig at a terminal the operator types the serial: a control character is
+    asked again, a closed input (Ctrl-D) is no serial (the set-up prompt after it then
+    stops the run, declined), never a traceback."""
+    import io
+
+    from bench.cli_run import _ask_valve
+    from drivers.config import load_rig_config
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr("sys.stdin", Terminal())
+    answers = iter(["SN\x07-9", "  SN-9  "])
+    monkeypatch.setattr("builtins.input", lambda _prompt: next(answers))
+    rig = load_rig_config("ni")
+    assert _ask_valve(rig) == "SN-9"
+    assert "control characters in the serial" in capsys.readouterr().out
+
+    def closed(_prompt):
+        raise EOFError
+    monkeypatch.setattr("builtins.input", closed)
+    assert _ask_valve(rig) == ""
