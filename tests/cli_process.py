@@ -95,14 +95,11 @@ def _serve(path: str) -> None:
             conn = waiting.pop(pid, None)
             if conn is not None:
                 with contextlib.suppress(OSError):
-                    conn.send(json.dumps({"returncode": _returncode(status)}).encode())
+                    # as subprocess reports it: the exit status, or minus the signal
+                    conn.send(json.dumps(
+                        {"returncode": os.waitstatus_to_exitcode(status)}).encode())
                 conn.close()
     os._exit(0)
-
-
-def _returncode(status: int) -> int:
-    """As subprocess reports it: the exit status, or minus the signal that ended it."""
-    return -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
 
 
 def _become_cli(req: dict, fds: list[int]) -> None:
