@@ -143,15 +143,20 @@ def classify_error_frame(msg: can.Message) -> str:
     return "other"
 
 
-def _in_range(msg, values: dict) -> bool:
-    """Every decoded value inside the [min|max] range the DBC declares for its signal (a
-    heartbeat State of 7 in a 0..2 signal is corruption, not a gateway state)."""
-    for s in msg.signals:
-        v = values.get(s.name)
-        if v is None:
-            continue
-        lo, hi = s.minimum, s.maximum
-        if (lo is not None and v < lo - 1e-9) or (hi is not None and v > hi + 1e-9):
+def signal_ranges(msg) -> tuple[tuple[str, float, float], ...]:
+    """Each signal's [min|max] range the DBC declares (open ends infinite), with the
+    1e-9 a decoded float may stray past it."""
+    inf = float("inf")
+    return tuple((s.name, -inf if s.minimum is None else s.minimum - 1e-9,
+                  inf if s.maximum is None else s.maximum + 1e-9) for s in msg.signals)
+
+
+def _in_range(ranges: tuple[tuple[str, float, float], ...], values: dict) -> bool:
+    """Every decoded value inside its signal's range (``signal_ranges``: a heartbeat
+    State of 7 in a 0..2 signal is corruption, not a gateway state)."""
+    for name, lo, hi in ranges:
+        v = values.get(name)
+        if v is not None and not lo <= v <= hi:
             return False
     return True
 
@@ -185,6 +190,7 @@ class CanGateway:
         self.db, self.dbc_bytes = read_dbc(cfg.dbc)
         self.mapping = check_map(self.db, cfg.map, origin)
         self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._ranges_by_id = {fid: signal_ranges(m) for fid, m in self._by_id.items()}
         self._cycle_by_id = {fid: stated_cycle_s(m) for fid, m in self._by_id.items()}
         self._map_by_id: dict[int, list[tuple[str, str]]] = {}
         for chan, (fid, sig) in self.mapping.items():
@@ -278,7 +284,7 @@ class CanGateway:
         else:
             try:
                 sig = m.decode(data, decode_choices=False)
-                ok = _in_range(m, sig)
+                ok = _in_range(self._ranges_by_id[fid], sig)
             except Exception:
                 ok = False
             if not ok:     # undecodable, or a value outside the DBC's range: not state

@@ -73,6 +73,25 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return min(max(x, lo), hi)
 
 
+class _Frame(can.Message):
+    """A frame as sent, whose deep copy is cheap. python-can's virtual bus deep-copies
+    each frame for each receiver, and ``Message.__deepcopy__`` runs ``copy.deepcopy`` on
+    its data and channel: a third of the gateway's cost of a frame, at 1,500 frames a
+    knock. Every field but the data is immutable, so a copy with its own bytearray is
+    as deep; the receiver gets a plain ``can.Message``, as from any bus."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict | None) -> can.Message:
+        return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id,
+                           is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame, channel=self.channel,
+                           dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd,
+                           is_rx=self.is_rx, bitrate_switch=self.bitrate_switch,
+                           error_state_indicator=self.error_state_indicator, check=False)
+
+
 class SimGateway:
     def __init__(self, config: RigConfig, model: RigModel,
                  host_time: Callable[[], float] = time.monotonic):
@@ -84,10 +103,12 @@ class SimGateway:
         self.config = config
         self.model = model
         self.db = load_dbc(config.can.dbc)
-        # each message's signal ranges, from the DBC: what a value saturates to
-        self._ranges = {m.name: {sg.name: (sg.minimum, sg.maximum) for sg in m.signals
-                                 if sg.minimum is not None and sg.maximum is not None}
-                        for m in self.db.messages}
+        # each message, its id and its signals' ranges from the DBC (what a value
+        # saturates to), looked up once: a frame costs tens of microseconds in all
+        self._messages = {m.name: (m, m.frame_id, tuple(
+            (sg.name, sg.minimum, sg.maximum) for sg in m.signals
+            if sg.minimum is not None and sg.maximum is not None))
+            for m in self.db.messages}
         self.rate = config.rate_hz
         self.bus: can.BusABC | None = None
         self._counters = {"GW_Heartbeat": 0, "GW_Pressures": 0, "GW_Displacements": 0}
@@ -188,12 +209,13 @@ class SimGateway:
         self._send_raw(name, data, t)
 
     def _send_raw(self, name: str, data: dict, t: float) -> None:
-        msg = self.db.get_message_by_name(name)
-        ranges = self._ranges[name]
-        data = {k: _clamp(v, *ranges[k]) if k in ranges else v for k, v in data.items()}
-        frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=False,
-                            data=msg.encode(data, strict=False),
-                            timestamp=self.adapter_time())
+        msg, frame_id, ranges = self._messages[name]
+        data = dict(data)
+        for k, lo, hi in ranges:
+            if k in data:
+                data[k] = _clamp(data[k], lo, hi)
+        frame = _Frame(arbitration_id=frame_id, is_extended_id=False,
+                       data=msg.encode(data, strict=False), timestamp=self.adapter_time())
         self.bus.send(frame)
         self.sent += 1
 

@@ -344,3 +344,28 @@ def test_values_outside_the_dbc_range_are_decode_errors_not_state():
     frames = gw.drain_frames()
     assert [f.decoded for f in frames] == [True, False]
     assert len(gw.drain_decoded()) == 1
+
+
+def test_a_sent_frame_arrives_as_a_plain_message_with_data_of_its_own():
+    """The simulated gateway's frames copy cheaply on python-can's virtual bus (it
+    deep-copies each for each receiver); what arrives must still be an independent,
+    plain ``can.Message`` with every field the sender set."""
+    from drivers.sim_gateway import _Frame
+
+    tx = can.Bus(interface="virtual", channel="frame-copy", preserve_timestamps=True)
+    rx = can.Bus(interface="virtual", channel="frame-copy", preserve_timestamps=True)
+    try:
+        sent = _Frame(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02\x03",
+                      timestamp=12.5, channel="gw")
+        tx.send(sent)
+        got = rx.recv(timeout=1.0)
+        sent.data[0] = 0xFF                  # the sender's buffer reused: not the copy
+        assert type(got) is can.Message
+        assert bytes(got.data) == b"\x01\x02\x03" and got.dlc == 3
+        assert got.arbitration_id == 0x181 and not got.is_extended_id
+        assert got.timestamp == 12.5 and got.is_rx and not got.is_error_frame
+        assert got.channel == "frame-copy"   # the virtual bus stamps its own channel
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
