@@ -41,6 +41,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--format", choices=("csv", "parquet"), default="csv")
     add_output(e, "DIR", "output folder (default: beside FILE, or the run's folder)")
     e.add_argument("--can", type=Path, metavar="ASC_OR_BLF", help="also write CAN frames")
+    e.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --can file (a CAN log may be another "
+                        "tool's measurement)")
     e.set_defaults(func=run_export)
 
     p = sub.add_parser("replay", help="convert a recording to Rerun (.rrd) and/or serve it "
@@ -154,7 +157,7 @@ def _offsets_text(rec) -> str:
 
 def run_export(args: argparse.Namespace) -> int:
     from recordings import RecordingError, open_recording
-    from recordings.export import export_can, export_tables
+    from recordings.export import check_can_log_name, export_can, export_tables
 
     files = sorted(args.file.glob("*.mcap")) if args.file.is_dir() else [args.file]
     if args.file.is_dir():
@@ -163,6 +166,15 @@ def run_export(args: argparse.Namespace) -> int:
         if args.can:
             return error(f"--can writes one recording's frames to {args.can}: give it with "
                          f"one recording, not the folder {args.file}")
+    if args.can:        # before any table is written: a typo leaves nothing behind
+        try:
+            check_can_log_name(args.can)
+        except RecordingError as e:
+            return error(str(e))
+        if args.can.exists() and not args.overwrite:
+            return error(f"{args.can}: exists (a CAN log, perhaps another tool's "
+                         "measurement); give another --can name, or --overwrite to replace "
+                         "it")
     try:
         out = ensure_writable_dir(args.out or (args.file if args.file.is_dir()
                                                else args.file.parent))

@@ -149,12 +149,22 @@ def export_events(rec: Recording, fmt: str, out_dir: Path) -> Path:
     return path
 
 
+CAN_LOG_SUFFIXES = (".asc", ".blf")     # python-can's ASCWriter and BLFWriter
+
+
+def check_can_log_name(out: str | Path) -> Path:
+    """``out`` if it names a CAN log this export writes (.asc or .blf), else the error
+    saying so: checked before any work, so a typo leaves nothing half written."""
+    out = Path(out)
+    if out.suffix.lower() not in CAN_LOG_SUFFIXES:
+        raise RecordingError(f"{out}: CAN export needs a .asc or .blf file name")
+    return out
+
+
 def export_can(rec: Recording, out: str | Path) -> int:
     """Write the recorded CAN frames with python-can's .asc or .blf writer."""
-    out = Path(out)
+    out = check_can_log_name(out)
     frames = rec.can_frames
-    if out.suffix.lower() not in (".asc", ".blf"):
-        raise RecordingError(f"{out}: CAN export needs a .asc or .blf file name")
     writer = can.ASCWriter(out) if out.suffix.lower() == ".asc" else can.BLFWriter(out)
     try:
         for f in frames:

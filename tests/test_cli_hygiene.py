@@ -111,6 +111,32 @@ def test_export_takes_a_runs_folder_recording_by_recording(recording, tmp_path):
     assert not (tmp_path / "y").exists() and not (tmp_path / "f.asc").exists()
 
 
+def test_export_checks_its_can_log_before_any_work_and_keeps_an_existing_one(recording,
+                                                                            tmp_path):
+    """A --can name that is no CAN log was refused only after the tables were written,
+    and an existing .blf (another tool's measurement, say) was replaced silently."""
+    import can
+
+    out = tmp_path / "x"
+    r = cli_in_process("recordings", "export", str(recording), "-o", str(out),
+                       "--can", str(recording))           # the recording itself, by a typo
+    assert_user_error(r, "CAN export needs a .asc or .blf file name")
+    assert not out.exists() and recording.stat().st_size > 0
+    theirs = tmp_path / "theirs.blf"
+    with can.BLFWriter(theirs) as w:
+        w.on_message_received(can.Message(arbitration_id=0x7FF, data=b"\x01", timestamp=1.0))
+    before = theirs.read_bytes()
+    r = cli_in_process("recordings", "export", str(recording), "-o", str(out),
+                       "--can", str(theirs))
+    assert_user_error(r, str(theirs), "exists", "--overwrite")
+    assert theirs.read_bytes() == before and not out.exists()
+    r = cli_in_process("recordings", "export", str(recording), "-o", str(out),
+                       "--can", str(theirs), "--overwrite")
+    assert r.returncode == 0, r.stderr
+    assert f"CAN frames to {theirs}" in r.stdout      # replaced: a simulation has none
+    assert 0x7FF not in {f.arbitration_id for f in can.BLFReader(theirs)}
+
+
 def test_an_unreachable_dask_scheduler_is_a_message_at_once(recording, tmp_path,
                                                             monkeypatch):
     """Nothing listening is said on the first refusal, never after dask's 8 s of
