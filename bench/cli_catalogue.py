@@ -101,10 +101,33 @@ def known_valve(cat, serial: str | None) -> None:
         return
     near = [s for s in serials if s.split(":", 1)[-1] == serial] or \
         difflib.get_close_matches(serial, serials, n=3, cutoff=0.6)
-    hint = f"; did you mean {', '.join(repr(n) for n in near)}?" if near else ""
-    listed = ", ".join(serials[:8]) + (" ..." if len(serials) > 8 else "") or "none"
-    raise CatalogueError(f"--valve {serial!r}: no such valve in {cat.display_url}{hint} "
-                         f"(valves: {listed})")
+    raise CatalogueError(f"--valve {serial!r}: no such valve in {cat.display_url}"
+                         f"{_did_you_mean(near)} (valves: {_listed(serials)})")
+
+
+def known_names(option: str, asked: list[str], known: list[str], where: str) -> None:
+    """Refuse ``asked`` names (``--case``, ``--feature``) that ``where`` does not hold,
+    naming the closest: a misspelt one read as an empty table or an empty column, exit
+    0, which automation took as data."""
+    import difflib
+
+    from analysis.catalogue import CatalogueError
+
+    for name in asked:
+        if name in known:
+            continue
+        near = [k for k in known if k.lower() == name.lower()] or \
+            difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+        raise CatalogueError(f"{option} {name!r}: not in {where}{_did_you_mean(near)} "
+                             f"({_listed(known, 30)})")
+
+
+def _did_you_mean(near: list[str]) -> str:
+    return f"; did you mean {', '.join(repr(n) for n in near)}?" if near else ""
+
+
+def _listed(names: list[str], most: int = 8) -> str:
+    return ", ".join(names[:most]) + (" ..." if len(names) > most else "") or "none"
 
 
 def _emit(args, rows: list[dict], columns: list[str], title: str) -> None:
@@ -176,6 +199,11 @@ def run_knocks(args) -> int:
     cat = open_catalogue(args.catalogue)
     names = args.feature or list(HEADLINE)
     known_valve(cat, args.valve)
+    cases, features = cat.names_of(args.valve)
+    known_names("--case", [args.case] if args.case else [], cases,
+                f"the cases of valve {args.valve}'s knocks")
+    known_names("--feature", args.feature or [], features,
+                f"the features of valve {args.valve}'s knocks")
     rows = cat.knocks(args.valve, args.case, names)
     _emit(args, rows, ["run_uid", "case_id", "repetition", "verdict", *names],
           f"knocks of valve {args.valve}")

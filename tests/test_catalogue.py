@@ -161,6 +161,21 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
         assert r.returncode == 2, (action, r.stdout, r.stderr)
         assert "--valve 'V-7': no such valve in" in r.stderr and \
             "did you mean 'sim:V-7'?" in r.stderr and "Traceback" not in r.stderr
+    # ... and so is a case or a feature its knocks do not have: a misspelt one read as
+    # an empty table or an empty column, exit 0, in the CSV or JSON automation reads
+    for option, asked, hint in (("--case", "v105_q10", "did you mean 'V105_q10'?"),
+                                ("--case", "V999", "(V105_q10)"),
+                                ("--feature", "p2v_max", "'p2v_max_bar'"),
+                                ("--feature", "x_max_mm nonsense", "(")):
+        r = cli("catalogue", "knocks", "--valve", "sim:V-7", "--csv", "--catalogue", url,
+                option, *asked.split())
+        assert r.returncode == 2 and r.stdout == "", (option, asked, r.stdout, r.stderr)
+        bad = asked.split()[-1]
+        assert f"{option} {bad!r}: not in the " in r.stderr and hint in r.stderr, r.stderr
+    r = cli("catalogue", "knocks", "--valve", "sim:V-7", "--csv", "--catalogue", url,
+            "--case", "V105_q10", "--feature", "p2v_max_bar", "x_max_mm")
+    assert r.returncode == 0 and len(r.stdout.splitlines()) == 3, r.stderr
+    assert all(line.split(",")[-1] for line in r.stdout.splitlines()[1:])
 
 
 def test_where_honours_the_environment(tmp_path):

@@ -450,6 +450,20 @@ class Catalogue:
                 r[n] = f.get(n)
         return rows
 
+    def names_of(self, valve: str) -> tuple[list[str], list[str]]:
+        """The case ids and the feature names ``valve``'s knocks have, sorted: what a
+        query of its knocks can name."""
+        from analysis.catalogue.schema import features, knocks
+
+        sa = self.sa
+        with self.engine.connect() as conn:
+            cases = conn.execute(sa.select(knocks.c.case_id).distinct()
+                                 .where(knocks.c.valve_serial == valve)).scalars().all()
+            names = conn.execute(sa.select(features.c.name).distinct()
+                                 .join(knocks, knocks.c.id == features.c.knock_id)
+                                 .where(knocks.c.valve_serial == valve)).scalars().all()
+        return sorted(c for c in cases if c is not None), sorted(names)
+
     def valves(self) -> list[dict]:
         from analysis.catalogue.schema import runs, valves
 
