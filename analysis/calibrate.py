@@ -442,6 +442,29 @@ def _long_run_meat(G: np.ndarray, lag: int) -> np.ndarray:
     return S
 
 
+def check_names(names: tuple[str, ...], base: Parameters) -> None:
+    """Each parameter to fit named once and known to ``base``: a name given twice was
+    fitted as two free parameters of one value (a singular problem, filed as a fit of
+    both); a misspelt one is named with the closest."""
+    import difflib
+
+    if not names:
+        raise CalibrationError("--params: no parameter to fit")
+    seen: set[str] = set()
+    for n in names:
+        if not n.strip():
+            raise CalibrationError(f"--params: an empty name in {','.join(names)!r} (a comma "
+                                   "too many?)")
+        if n in seen:
+            raise CalibrationError(f"--params: {n}: given twice")
+        seen.add(n)
+        if n not in base:
+            near = [k for k in base if k.lower() == n.lower()] or \
+                difflib.get_close_matches(n, list(base), n=1, cutoff=0.6)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise CalibrationError(f"--params: {n}: unknown parameter{hint}")
+
+
 def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
               base: Parameters | None = None, max_nfev: int = 60,
               progress: Callable[[str], None] | None = None) -> CalibrationResult:
@@ -450,9 +473,7 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
     from sim import load_parameters
 
     base = base or load_parameters()
-    for n in names:
-        if n not in base:
-            raise CalibrationError(f"--params: {n}: unknown parameter")
+    check_names(names, base)
     if not paths:
         raise CalibrationError("no recordings given")
     targets = [load_target(p) for p in paths]

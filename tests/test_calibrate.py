@@ -152,6 +152,19 @@ def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
         calibrate([str(f)])
     with pytest.raises(CalibrationError, match=r"prv\.nope: unknown parameter"):
         calibrate(rig_recordings[:1], ("prv.nope",))
+    # a name given twice was fitted as two free parameters of one value and filed so;
+    # a wrong case or an empty name (two commas) is named, with the closest
+    with pytest.raises(CalibrationError, match=r"fluid\.K: given twice"):
+        calibrate(rig_recordings[:1], ("fluid.K", "prv.r_d", "fluid.K"))
+    with pytest.raises(CalibrationError, match=r"fluid\.k: unknown parameter; did you "
+                                               r"mean 'fluid\.K'\?"):
+        calibrate(rig_recordings[:1], ("fluid.k",))
+    with pytest.raises(CalibrationError, match=r"an empty name in 'fluid\.K,,prv\.r_d'"):
+        calibrate(rig_recordings[:1], ("fluid.K", "", "prv.r_d"))
+    r = cli_in_process("calibrate", rig_recordings[0], "--params", "fluid.K,fluid.K",
+                       "-o", tmp_path / "twice.toml")
+    assert r.returncode == 2 and "--params: fluid.K: given twice" in r.stderr, r.stderr
+    assert not (tmp_path / "twice.toml").exists()
 
 
 def test_run_takes_the_twin_parameters_a_calibration_wrote(tmp_path):
