@@ -57,11 +57,23 @@ AUTO_WORKERS_MAX = 4
 
 
 def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
+    """The recordings of ``sources`` (files, and each folder's .mcap files), each file
+    once: one given twice, or as a file and in its folder, is one recording, not a copy
+    of itself (a copy is another file; ``copies_of`` judges those)."""
     items = [sources] if isinstance(sources, str | Path) else list(sources)
     out: list[Path] = []
+    seen: set[tuple[int, int] | Path] = set()
     for s in items:
         p = Path(s)
-        out += sorted(p.glob("*.mcap")) if p.is_dir() else [p]
+        for f in sorted(p.glob("*.mcap")) if p.is_dir() else [p]:
+            try:
+                st = f.stat()
+                key: tuple[int, int] | Path = (st.st_dev, st.st_ino)
+            except OSError:          # missing or unreadable: reported where it is read
+                key = f.absolute()
+            if key not in seen:
+                seen.add(key)
+                out.append(f)
     return out
 
 

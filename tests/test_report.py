@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import html
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -159,6 +160,23 @@ def test_a_copied_recording_never_stands_in_for_a_missing_knock(tmp_path, fig4_r
     assert s["n_knocks_analysed"] == 11 and s["cases"]["V105_q10"]["repetitions"] == 2
     assert [p["problem"] for p in s["problems"] if p["recording"].endswith(name)] == [
         f"the same knock as {other} (a copy): counted once, left out of the case's features"]
+
+
+def test_one_file_given_twice_is_one_recording_not_a_copy_of_itself(tmp_path, fig4_run):
+    """`prvbench report run/a.mcap run` (a file and its folder, or a path twice) read the
+    file twice and failed the run: "a.mcap is the same knock as a.mcap (a copy)". One
+    file is one recording, by its inode (a hard link too); a copy stays a copy (above)."""
+    folder = fig4_run.out_dir
+    first = folder / "fig4_V105_q10_r1.mcap"
+    linked = tmp_path / "linked.mcap"
+    os.link(first, linked)
+    r = cli_in_process("report", first, folder, f"{folder}/./{first.name}", linked,
+                       "-o", tmp_path / "rep")
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("PASS", 12, 12), \
+        s["verdict_cause"]
+    assert len(s["recordings"]) == 12 and not s["problems"]
 
 
 def test_each_run_in_a_folder_is_held_to_its_own_plan(tmp_path, fig4_run):
