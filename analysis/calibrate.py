@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
+import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -105,6 +106,9 @@ class Target:
     # taken as the parameter file's): each candidate is simulated in it, so the fitted
     # values are the file's, at its reference temperature
     oil_temp_degc: float | None = None
+    # the fitted samples' digest: one knock, however many files hold it (a copy, a
+    # converted recording), is fitted once
+    samples_sha256: str = ""
 
 
 @dataclass
@@ -216,9 +220,30 @@ def _target(rec, path: str) -> Target:
     c = Case(volume_cm3=case.get("volume_cm3"), q20_lpm=case.get("q20_lpm"),
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
+    digest = hashlib.sha256(b"".join(meas[n].tobytes() for n in SIGNALS)).hexdigest()
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
                   rate, _transducers(md, str(path)), offsets,
-                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)))
+                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest)
+
+
+def _each_knock_once(targets: list[Target]) -> None:
+    """A knock fitted twice counts as two independent measurements: the intervals
+    shrink by sqrt(2) with no new information. Refused, naming both files."""
+    import os
+
+    first: dict[str, Target] = {}
+    for tg in targets:
+        was = first.setdefault(tg.samples_sha256, tg)
+        if was is tg:
+            continue
+        try:
+            same = os.path.samefile(was.path, tg.path)
+        except OSError:
+            same = False
+        how = "given twice" if same else f"the same knock as {was.path} (a copy: the same " \
+            "samples)"
+        raise CalibrationError(f"{tg.path}: {how}; give each knock once (a knock fitted "
+                               "twice would narrow the intervals with no new information)")
 
 
 def simulate_target(params: Parameters, tg: Target, delay_s: float,
@@ -477,6 +502,7 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
     if not paths:
         raise CalibrationError("no recordings given")
     targets = [load_target(p) for p in paths]
+    _each_knock_once(targets)
     say = progress or (lambda _msg: None)
     res, bent = _fit(targets, tuple(names), base, max_nfev, say)
     if res.model_error and bent:

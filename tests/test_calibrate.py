@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -165,6 +166,32 @@ def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
                        "-o", tmp_path / "twice.toml")
     assert r.returncode == 2 and "--params: fluid.K: given twice" in r.stderr, r.stderr
     assert not (tmp_path / "twice.toml").exists()
+
+
+def test_each_knock_is_fitted_once_however_many_files_hold_it(tmp_path, rig_recordings):
+    """The same recording given twice was fitted as two measurements: the fluid.K
+    interval shrank by sqrt(2) (3.23e7 -> 2.28e7 Pa on a Fig.4 knock) with no new
+    information. So were a copy and a codec-converted copy (the same samples)."""
+    import shutil
+
+    first = Path(rig_recordings[0])
+    copy = shutil.copy(first, tmp_path / "copy.mcap")
+    small = tmp_path / "small.mcap"
+    r = cli_in_process("recordings", "convert", first, "-o", small, "--sample-codec",
+                       "f32delta")
+    assert r.returncode == 0, r.stderr
+    one = ("fluid.K",)
+    with pytest.raises(CalibrationError, match=r"given twice; give each knock once"):
+        calibrate([str(first), str(first)], one)
+    for other in (copy, small):
+        with pytest.raises(CalibrationError, match=rf"{Path(other).name}: the same knock as "
+                                                   rf".*{first.name} \(a copy"):
+            calibrate([str(first), str(other)], one)
+    r = cli_in_process("calibrate", first, small, "--params", "fluid.K",
+                       "-o", tmp_path / "twice.toml")
+    assert r.returncode == 2 and "the same knock as" in r.stderr, r.stderr
+    assert not (tmp_path / "twice.toml").exists()
+    assert calibrate([str(first), str(rig_recordings[1])], one).ci95["fluid.K"] > 0
 
 
 def test_run_takes_the_twin_parameters_a_calibration_wrote(tmp_path):
