@@ -139,6 +139,15 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     r1 = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
     r2 = cli("catalogue", "ingest", str(tmp_path / "a"), "--catalogue", url)
     assert "ingested 2 knock(s)" in r1.stdout and "ingested 0 knock(s)" in r2.stdout
+    # a knock is counted once whatever file holds it: a copy converted to another codec
+    # (other bytes) was ingested as a second knock of the valve's history
+    small = tmp_path / "archive" / "small.mcap"
+    small.parent.mkdir()
+    conv = cli("recordings", "convert", str(next((tmp_path / "a").glob("*_r1.mcap"))),
+               "-o", str(small), "--sample-codec", "f32delta")
+    assert conv.returncode == 0, conv.stderr
+    r3 = cli("catalogue", "ingest", str(small.parent), "--catalogue", url)
+    assert "ingested 0 knock(s)" in r3.stdout and "(1 already there)" in r3.stdout, r3.stdout
     j = json.loads(cli("catalogue", "knocks", "--valve", "sim:V-7", "--json", "--catalogue",
                        url).stdout)
     assert len(j) == 2 and {k["case_id"] for k in j} == {"V105_q10"}

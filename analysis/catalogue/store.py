@@ -240,17 +240,28 @@ class Catalogue:
 
     def add_knock(self, run_id: int, analysis, started: float | None = None,
                   valve_serial: str = "", digest: str | None = None) -> bool:
-        """One analysed recording (analysis.knock.KnockAnalysis); False if its content
-        is already in the catalogue. A knock with a problem (a clipped signal, a window or
-        twin trace cut short, ...) keeps its verdict and cause but not its features: they
-        are not measurements, and drift and history must not read them as such."""
+        """One analysed recording (analysis.knock.KnockAnalysis); False if its knock is
+        already in the catalogue: its content, or its run's case and repetition (a copy
+        made by ``recordings convert`` has other bytes and is the same knock; a valve's
+        history and drift charts must count it once). A knock with a problem (a clipped
+        signal, a window or twin trace cut short, ...) keeps its verdict and cause but
+        not its features: they are not measurements, and drift and history must not
+        read them as such."""
         from analysis.catalogue.schema import events, features, knocks
 
         digest = digest or analysis.sha256 or file_hash(analysis.path)
         j = analysis.judgement
+        sa = self.sa
         with self.engine.begin() as conn:
-            if conn.execute(self.sa.select(knocks.c.id).where(
+            if conn.execute(sa.select(knocks.c.id).where(
                     knocks.c.recording_hash == digest)).first() is not None:
+                return False
+            # a knock is its run's case and repetition, whatever file holds it (a file
+            # that does not say which knock it is has only its content)
+            if analysis.case_id and int(analysis.repetition) > 0 and conn.execute(
+                    sa.select(knocks.c.id).where(
+                        knocks.c.run_id == run_id, knocks.c.case_id == analysis.case_id,
+                        knocks.c.repetition == int(analysis.repetition))).first() is not None:
                 return False
             res = conn.execute(knocks.insert().values(
                 run_id=run_id, recording_path=str(Path(analysis.path).resolve()),
