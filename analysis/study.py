@@ -18,7 +18,8 @@ parameters by name (prv.r_d, prv.c, prv.a, prv.b, ...), which take a factor on t
 value. Results go to ``DIR/study.parquet`` (inputs, every feature, solver status) and
 ``DIR/index.html`` (line plots or heat maps of each metric over the varied inputs, the
 sensitivity table); finished cases are kept in ``DIR/cases.jsonl`` as they end, so an
-interrupted study resumes where it stopped.
+interrupted study resumes where it stopped (only a kept case of the same inputs,
+duration, twin and software: ``case_keys``).
 
 Sensitivity: standardised regression coefficients (SRC) of each feature on the varied
 inputs, with the regression's R^2 (SRC^2 sums to R^2 for a linear response; a low R^2
@@ -256,6 +257,21 @@ def _run_indexed(item: tuple[int, dict[str, float], float]) -> tuple[int, dict]:
 
 
 # -- the study ------------------------------------------------------------------------
+def case_keys(study: Study) -> list[str]:
+    """What each case's result depends on, as a digest: its inputs, the simulated
+    duration, the twin's parameter set and the software. A kept result is reused only
+    under the same key, so an edited spec, a new parameter fit or another version
+    recomputes."""
+    import hashlib
+
+    from prvbench import version
+
+    common = json.dumps({"duration_s": study.duration_s, "software": version(),
+                         "twin": _params().to_table()}, sort_keys=True, default=str)
+    return [hashlib.sha256((common + json.dumps(c, sort_keys=True)).encode()).hexdigest()
+            for c in study.cases]
+
+
 def run_study(study: Study, out_dir: Path, workers: int = 1, dask: str | None = None,
               progress=None) -> list[dict]:
     """Every case (resuming from DIR/cases.jsonl), then study.parquet and index.html."""
@@ -263,21 +279,25 @@ def run_study(study: Study, out_dir: Path, workers: int = 1, dask: str | None = 
 
     out = ensure_writable_dir(Path(out_dir))
     log = out / "cases.jsonl"
+    keys = case_keys(study)
     done: dict[int, dict] = {}
     if log.exists():
         for line in log.read_text(encoding="utf-8").splitlines():
             try:
                 row = json.loads(line)
-            except ValueError:
+                i = int(row["case"])
+            except (ValueError, KeyError, TypeError):
                 continue              # a line cut by the interruption: redone
-            if row.get("study") == study.name and row.get("n") == len(study.cases):
-                done[int(row["case"])] = row["result"]
+            # only a result of this very case: an edited spec of the same name and size
+            # (q20 10 -> 12 l/min) was given the old case's numbers
+            if 0 <= i < len(keys) and row.get("key") == keys[i]:
+                done[i] = row["result"]
     todo = [(i, c, study.duration_s) for i, c in enumerate(study.cases) if i not in done]
     with log.open("a", encoding="utf-8") as fh:
         def keep(i: int, res: dict) -> None:
             done[i] = res
             fh.write(json.dumps({"study": study.name, "n": len(study.cases), "case": i,
-                                 "result": res}) + "\n")
+                                 "key": keys[i], "result": res}) + "\n")
             fh.flush()
             if progress is not None:
                 progress(len(done), len(study.cases))

@@ -71,6 +71,31 @@ def test_an_interrupted_study_resumes_without_recomputing(tmp_path, monkeypatch)
     assert again == first
 
 
+def test_an_edited_spec_in_the_same_folder_recomputes_what_changed(tmp_path, monkeypatch):
+    """A spec edited between two runs into one folder (same name, same number of cases)
+    got the old cases' numbers: q20 = 12 l/min reported the 10 l/min peak, 59.4 bar
+    for 65.6. A kept result is reused only for the same case, duration, twin and
+    software; the rest is recomputed and equals a fresh study."""
+    grid = {"study": {"name": "g", "method": "grid", "duration_s": 0.06},
+            "grid": [{"volume_cm3": [105.0, 250.0], "q20_lpm": [5.0, 10.0]}]}
+    run_study(parse_study(grid, "g.toml"), tmp_path / "dir")
+    edited = json.loads(json.dumps(grid))
+    edited["grid"][0]["q20_lpm"] = [5.0, 12.0]
+    s = parse_study(edited, "g.toml")
+    calls = []
+    real = st.run_case
+    monkeypatch.setattr(st, "run_case", lambda i, d: calls.append(i) or real(i, d))
+    again = run_study(s, tmp_path / "dir")
+    assert sorted(c["q20_lpm"] for c in calls) == [12.0, 12.0]      # the 5 l/min kept
+    monkeypatch.setattr(st, "run_case", real)
+    assert again == run_study(s, tmp_path / "fresh")
+    longer = parse_study({**edited, "study": {**edited["study"], "duration_s": 0.08}},
+                         "g.toml")
+    monkeypatch.setattr(st, "run_case", lambda i, d: calls.append(i) or real(i, d))
+    run_study(longer, tmp_path / "dir")
+    assert len(calls) == 2 + 4                 # another duration: every case again
+
+
 @pytest.mark.parametrize(("edit", "expected"), [
     (lambda d: d["vary"][0].update(name="prv.rd"), "vary[0].name: 'prv.rd' is not a case key "
                                                    "or a twin parameter"),
