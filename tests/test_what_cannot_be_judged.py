@@ -96,11 +96,14 @@ def one_knock(tmp_path_factory) -> Path:
     return r.recordings[0]
 
 
-def declared_p2v_full_scale(src: Path, dst: Path, full_scale_bar: float, clip: bool) -> Path:
+def declared_p2v_full_scale(src: Path, dst: Path, full_scale_bar: float, clip: bool,
+                            **run_changes) -> Path:
     """``src`` with its p2V transducer declared as 0..``full_scale_bar`` (at 10 V) and, if
-    ``clip``, the measured p2V clipped at that full scale as the ADC would."""
+    ``clip``, the measured p2V clipped at that full scale as the ADC would;
+    ``run_changes``: other prvbench.run metadata (``run_uid``: the knock of another
+    run)."""
     with recordings.open(src) as rec:
-        run_md = dict(rec.metadata["prvbench.run"])
+        run_md = {**rec.metadata["prvbench.run"], **run_changes}
     cal = {**run_md["calibrations"]["p2v_bar"], "coeffs": [0.0, full_scale_bar / 10.0]}
     run_md["calibrations"] = {**run_md["calibrations"], "p2v_bar": cal}
 
@@ -204,8 +207,11 @@ def test_the_catalogue_keeps_a_clipped_knocks_verdict_not_its_features(tmp_path,
         peak = float(rec.read_window(-1e9, 1e9)["daq/p2v_bar"].values.max())
     folder = tmp_path / "recs"
     folder.mkdir()
-    declared_p2v_full_scale(one_knock, folder / "clipped.mcap", peak - 1.0, True)
-    declared_p2v_full_scale(one_knock, folder / "whole.mcap", 100.0, False)
+    # two knocks (of two runs: one knock is catalogued once, whatever files hold it)
+    declared_p2v_full_scale(one_knock, folder / "clipped.mcap", peak - 1.0, True,
+                            run_uid="clipped-run")
+    declared_p2v_full_scale(one_knock, folder / "whole.mcap", 100.0, False,
+                            run_uid="whole-run")
     with Catalogue(f"sqlite:///{tmp_path / 'cat.sqlite'}") as cat:
         assert cat.ingest([folder]) == (2, 0, [])
         rows = {Path(r["recording_path"]).name: r for r in cat.knocks("sim:R900-0001")}
