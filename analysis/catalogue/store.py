@@ -257,8 +257,10 @@ class Catalogue:
                     knocks.c.recording_hash == digest)).first() is not None:
                 return False
             # a knock is its run's case and repetition, whatever file holds it (a file
-            # that does not say which knock it is has only its content)
-            if analysis.case_id and int(analysis.repetition) > 0 and conn.execute(
+            # that does not say which run and knock it is, from before run ids, has only
+            # its content: its folder's "run" may hold two runs' files)
+            if getattr(analysis, "run_uid", "") and analysis.case_id and \
+                    int(analysis.repetition) > 0 and conn.execute(
                     sa.select(knocks.c.id).where(
                         knocks.c.run_id == run_id, knocks.c.case_id == analysis.case_id,
                         knocks.c.repetition == int(analysis.repetition))).first() is not None:
