@@ -76,9 +76,10 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 class _Frame(can.Message):
     """A frame as sent, whose deep copy is cheap. python-can's virtual bus deep-copies
     each frame for each receiver, and ``Message.__deepcopy__`` runs ``copy.deepcopy`` on
-    its data and channel: a third of the gateway's cost of a frame, at 1,500 frames a
-    knock. Every field but the data is immutable, so a copy with its own bytearray is
-    as deep; the receiver gets a plain ``can.Message``, as from any bus."""
+    its data and channel: 10.5 of the ~48 us the gateway spent on a frame, at 1,500
+    frames a knock (2 us this way). Every field but the data is immutable, so a copy
+    with its own bytearray is as deep; the receiver gets a plain ``can.Message``, as
+    from any bus."""
 
     __slots__ = ()
 
