@@ -81,11 +81,37 @@ def option_problem(args: argparse.Namespace, p10_file_bar: float, p20_file_bar: 
     if p20 >= p10:
         return (f"--p20/--p10: the PRV setting p20 ({p20:g} bar) must be below the relief "
                 f"setting p10 ({p10:g} bar)")
+    if args.csv and args.mcap and Path(args.csv).absolute() == Path(args.mcap).absolute():
+        return (f"--csv/--mcap: both name {args.csv}: the recording would replace the "
+                "table; give each its own file")
     n = (args.pre + args.duration) * args.rate
     if n > MAX_SAMPLES:
         return (f"--duration/--pre/--rate: {n:.3g} samples per signal; at most "
                 f"{MAX_SAMPLES:,} (shorten --duration or lower --rate)")
     return None
+
+
+# Below this output rate the features are read off a grid too coarse for the transient
+# (the peak comes ~6 ms after the knock, x reaches 0 at ~8 ms): the design study's rate.
+RESOLVING_RATE_HZ = 2000.0
+
+
+def feature_notes(f: dict, duration_s: float, rate_hz: float) -> list[str]:
+    """What the table's features cannot say for this window and rate: a --duration too
+    short to settle made its "final" values the window's end (p2V's 23 bar after 1 ms
+    read as p2e beside the paper's 30), a coarse --rate its peak (30 bar at 10 S/s)."""
+    import math
+
+    out = []
+    if not math.isfinite(f["settled_s"]):
+        out.append(f"p2V did not settle within --duration {duration_s:g} s: p2v_final_bar "
+                   "and p1_final_bar are the window's last 10 ms, not settled values (the "
+                   "reference case settles in ~35 ms)")
+    if rate_hz < RESOLVING_RATE_HZ:
+        out.append(f"--rate {rate_hz:g} Hz samples every {1e3 / rate_hz:g} ms: the peak and "
+                   f"the times are read off that grid (the peak comes ~6 ms after the "
+                   f"knock; {RESOLVING_RATE_HZ:g} Hz or more resolves it)")
+    return out
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -129,6 +155,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         unit = next(u for s, u in units.items() if k.endswith(s))
         t.add_row(k, f"{v:.4g}", unit, f"{paper[k]:g}" if k in paper else "")
     console.print(t)
+    for line in feature_notes(f, args.duration, args.rate):
+        console.print(f"note: {line}")
     ss = r.steady
     console.print(f"operating point: q_rv = {ss.q_rv * 6e4:.3f} l/min, q2 = {ss.q2 * 6e4:.3f} "
                   f"l/min, pump balance error {ss.balance_error:.1e}")

@@ -94,3 +94,24 @@ def test_simulate_never_writes_over_a_file_unless_asked(tmp_path):
     assert keep.read_bytes() == measured.read_bytes() and table.read_text() == "mine\n"
     r = cli_in_process("simulate", "--duration", "0.05", "--csv", str(table), "--overwrite")
     assert r.returncode == 0 and table.read_text().startswith("t_s,")
+
+
+def test_features_a_window_or_rate_cannot_show_are_said_to_be_so(tmp_path):
+    """--duration 0.001 printed p2V's 23 bar at the window's end as p2v_final_bar beside
+    the paper's 30, --rate 10 a 30 bar peak for 60: the table now says which values the
+    window or the grid cannot give; the default run says nothing of the kind."""
+    short = cli_in_process("simulate", "--duration", "0.001")
+    assert short.returncode == 0, short.stderr
+    assert "note: p2V did not settle within --duration 0.001 s: p2v_final_bar and " \
+        "p1_final_bar are the window's last 10 ms" in short.stdout
+    coarse = cli_in_process("simulate", "--rate", "10")
+    assert coarse.returncode == 0, coarse.stderr
+    assert "note: --rate 10 Hz samples every 100 ms: the peak and the times are read off " \
+        "that grid" in coarse.stdout
+    plain = cli_in_process("simulate")
+    assert plain.returncode == 0 and "note:" not in plain.stdout, plain.stdout
+    # one file for both outputs: the recording replaced the table, both "wrote" it
+    same = tmp_path / "both.mcap"
+    r = cli_in_process("simulate", "--csv", str(same), "--mcap", str(same))
+    assert r.returncode == 2 and f"--csv/--mcap: both name {same}" in r.stderr, r.stderr
+    assert not same.exists() and not r.stdout
