@@ -101,7 +101,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from analysis.calibrate import DEFAULT_PARAMS, calibrate, write_calibrated
-    from prvbench.files import ensure_writable_file, refuse_existing
+    from prvbench.files import ensure_writable_file, refuse_existing, refuse_input_as_output
     from recordings.errors import require_mcap_file
     from sim import load_parameters
 
@@ -109,6 +109,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     base = load_parameters(args.base)
     for p in args.recordings:
         require_mcap_file(p)
+    refuse_input_as_output(args.out, args.recordings, "calibrate")
     ensure_writable_file(args.out)
     refuse_existing(args.out, args.overwrite)   # before the work: it may be yesterday's
     from rich.console import Console

@@ -7,7 +7,7 @@ import contextlib
 import hashlib
 import os
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from importlib import resources
 from pathlib import Path
 
@@ -39,6 +39,10 @@ def read_toml(path: Path, error: type[Exception], what: str) -> dict:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise error(f"{path}: cannot read {what} ({e.strerror})") from None
+    except UnicodeDecodeError as e:     # a recording or an image given for a TOML file
+        kind = " (it is an MCAP recording)" if e.object[:5] == b"\x89MCAP" else ""
+        raise error(f"{path}: not a {what} (TOML is UTF-8 text; byte {e.start} is "
+                    f"0x{e.object[e.start]:02x}){kind}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -71,6 +75,20 @@ def ensure_writable_file(path: Path) -> Path:
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{path}: exists and is not writable")
     return path
+
+
+def refuse_input_as_output(out: Path, inputs: Iterable[str | Path], what: str,
+                           error: type[Exception] = OutputError) -> None:
+    """``out`` must not be one of the files the command reads (by path or, for a link,
+    by inode): ``--overwrite`` asks to replace an earlier output, never the input (a
+    calibration written over its recording lost the measurement)."""
+    for src in inputs:
+        src = Path(src)
+        same = src.resolve() == out.resolve()
+        if not same and out.exists() and src.exists():
+            same = os.path.samefile(src, out)
+        if same:
+            raise error(f"{out}: {what} needs a different output file than its input")
 
 
 def refuse_existing(path: Path, overwrite: bool, error: type[Exception] = OutputError) -> None:

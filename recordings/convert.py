@@ -21,7 +21,7 @@ from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, 
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from prvbench.files import refuse_existing, written_then_renamed
+from prvbench.files import refuse_existing, refuse_input_as_output, written_then_renamed
 from recordings import schemas as sc
 from recordings.encoding import (
     SampleCodec,
@@ -119,9 +119,7 @@ def convert(path: str | Path, out: str | Path, codec: str, *,
     the output does not read back equal."""
     src, final = Path(path), Path(out)
     target = sample_codec(codec)
-    if final.exists() and src.resolve() == final.resolve():
-        raise RecordingError(f"{final}: convert needs a different output file than its "
-                             "input")
+    refuse_input_as_output(final, [src], "convert", RecordingError)
     refuse_existing(final, overwrite, RecordingError)
     with open_recording(src) as rec:       # verifies every CRC: damage is refused here
         original = {k: ch.values for k, ch in rec.channels.items()}

@@ -16,7 +16,7 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Me
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from prvbench.files import refuse_existing, written_then_renamed
+from prvbench.files import refuse_existing, refuse_input_as_output, written_then_renamed
 from recordings.errors import RecordingError, require_mcap_file
 from recordings.integrity import CRC_MARK, DamagedRecordingError, verify
 
@@ -118,9 +118,7 @@ def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> Ch
     its name first, renamed when finished (a failure leaves no half file); an existing
     ``out`` is replaced only with ``overwrite``."""
     src, final = Path(path), Path(out)
-    if src.resolve() == final.resolve():
-        raise RecordingError(f"{final}: recover needs a different output file than its "
-                             "input")
+    refuse_input_as_output(final, [src], "recover", RecordingError)
     refuse_existing(final, overwrite, RecordingError)
     require_mcap_file(src)
     records, rep = _scan(src)

@@ -302,3 +302,37 @@ def test_the_serial_prompt_asks_again_for_a_bad_serial_and_takes_a_closed_input(
         raise EOFError
     monkeypatch.setattr("builtins.input", closed)
     assert _ask_valve(rig) == ""
+
+
+@pytest.mark.parametrize("args", [
+    ("simulate", "--params", "{rec}"), ("run", "{rec}", "--yes"),
+    ("run", "--rig", "{rec}", "--yes"), ("plan", "check", "{rec}"),
+    ("study", "{rec}", "-o", "{tmp}/s"), ("calibrate", "{rec}", "--base", "{rec}",
+                                         "-o", "{tmp}/c.toml"),
+])
+def test_a_recording_given_for_a_toml_file_is_named_not_a_traceback(args, recording,
+                                                                    tmp_path):
+    """A recording (binary) given where a plan, rig, parameter or study file goes was
+    UnicodeDecodeError's traceback, exit 70, "a defect in prvbench"."""
+    r = cli_in_process(*(a.format(rec=recording, tmp=tmp_path) for a in args))
+    assert_user_error(r, f"{recording}: not a ", "(TOML is UTF-8 text; byte 0 is 0x89) "
+                      "(it is an MCAP recording)")
+
+
+def test_calibrate_never_writes_over_a_recording_it_reads(recording, tmp_path):
+    """`calibrate rec.mcap -o rec.mcap --overwrite` replaced the measurement with its
+    parameter file; a hard link to it likewise. --overwrite replaces an earlier output,
+    never the input."""
+    import shutil
+
+    rec = tmp_path / "rec.mcap"
+    shutil.copy(recording, rec)
+    before = rec.read_bytes()
+    link = tmp_path / "link.mcap"
+    os.link(rec, link)
+    for out in (rec, link, tmp_path / "." / "rec.mcap"):
+        r = cli_in_process("calibrate", str(rec), "--params", "fluid.K", "-o", str(out),
+                           "--overwrite")
+        assert_user_error(r, f"{out}: calibrate needs a different output file than its "
+                             "input")
+    assert rec.read_bytes() == before
