@@ -117,7 +117,7 @@ def feature_notes(f: dict, duration_s: float, rate_hz: float) -> list[str]:
 def run_simulate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
-    from prvbench.files import refuse_existing
+    from prvbench.files import refuse_existing, refuse_input_as_output
     from sim import Case, ParameterError, SteadyStateError, load_parameters, simulate
     from sim.features import knock_features
     from sim.paper import REFERENCE_CASE, paper_values
@@ -132,7 +132,9 @@ def run_simulate(args: argparse.Namespace) -> int:
         if problem:
             return error(problem)
         for path in (args.csv, args.mcap):     # before simulating: a typo's target may be
-            if path is not None:               # a measured recording
+            if path is not None:               # a measured recording, or --params itself
+                if args.params is not None:
+                    refuse_input_as_output(Path(path), [args.params], "simulate")
                 refuse_existing(path, args.overwrite)
         case = Case(volume_cm3=args.volume, q20_lpm=args.flow, p10_bar=args.p10,
                     p20_bar=args.p20, t1_ms=args.t1, p1_constant=args.p1_constant,

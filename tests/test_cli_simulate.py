@@ -94,6 +94,16 @@ def test_simulate_never_writes_over_a_file_unless_asked(tmp_path):
     assert keep.read_bytes() == measured.read_bytes() and table.read_text() == "mine\n"
     r = cli_in_process("simulate", "--duration", "0.05", "--csv", str(table), "--overwrite")
     assert r.returncode == 0 and table.read_text().startswith("t_s,")
+    # --overwrite replaces an earlier output, never the parameter file it reads
+    from sim.parameters import default_parameter_path
+
+    mine = tmp_path / "mine.toml"
+    shutil.copy(default_parameter_path(), mine)
+    for opt in ("--mcap", "--csv"):
+        r = cli_in_process("simulate", "--params", str(mine), opt, str(mine), "--overwrite")
+        assert r.returncode == 2 and f"{mine}: simulate needs a different output file " \
+            "than its input" in r.stderr, r.stderr
+    assert mine.read_bytes() == default_parameter_path().read_bytes()
 
 
 def test_features_a_window_or_rate_cannot_show_are_said_to_be_so(tmp_path):
