@@ -59,12 +59,18 @@ AUTO_WORKERS_MAX = 4
 def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
     """The recordings of ``sources`` (files, and each folder's .mcap files), each file
     once: one given twice, or as a file and in its folder, is one recording, not a copy
-    of itself (a copy is another file; ``copies_of`` judges those)."""
+    of itself (a copy is another file; ``copies_of`` judges those). A file given that is
+    no recording (``not_recordings``: a shell glob's run.json or .rrd) is left out: it
+    read as a recording that cannot be read, an INCOMPLETE knock."""
+    from recordings.errors import not_a_recording
+
     items = [sources] if isinstance(sources, str | Path) else list(sources)
     out: list[Path] = []
     seen: set[tuple[int, int] | Path] = set()
     for s in items:
         p = Path(s)
+        if not_a_recording(p):
+            continue
         for f in sorted(p.glob("*.mcap")) if p.is_dir() else [p]:
             try:
                 st = f.stat()
@@ -75,6 +81,14 @@ def collect(sources: Iterable[str | Path] | str | Path) -> list[Path]:
                 seen.add(key)
                 out.append(f)
     return out
+
+
+def not_recordings(sources: Iterable[str | Path] | str | Path) -> list[Path]:
+    """The files among ``sources`` that ``collect`` leaves out: no recordings."""
+    from recordings.errors import not_a_recording
+
+    items = [sources] if isinstance(sources, str | Path) else list(sources)
+    return [Path(s) for s in items if not_a_recording(Path(s))]
 
 
 def run_record(sources: Iterable[str | Path] | str | Path) -> dict | None:

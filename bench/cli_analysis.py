@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from bench.cli_common import add_output, error, int_in, label, wide_console
+from bench.cli_common import add_output, error, int_in, label, left_out_note, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -57,12 +57,13 @@ def run_report(args: argparse.Namespace) -> int:
     """Exit 0 only for a PASS verdict (1 otherwise), so automation can gate on it."""
     import json
 
-    from analysis.report import collect, write_report
+    from analysis.report import collect, not_recordings, write_report
     from bench.plan import load_plan
     from prvbench.files import ensure_writable_dir
 
     plan = load_plan(args.plan) if args.plan else None
     paths = collect(args.sources)
+    left_out_note(not_recordings(args.sources))
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         return error(f"not found: {', '.join(missing)}")

@@ -170,6 +170,10 @@ def run_where(args) -> int:
 
 
 def run_ingest(args) -> int:
+    from analysis.report import not_recordings
+    from bench.cli_common import left_out_note
+
+    left_out_note(not_recordings(args.sources))
     cat = open_catalogue(args.catalogue)
     added, skipped, unreadable = cat.ingest(args.sources)
     print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")

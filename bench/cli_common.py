@@ -64,3 +64,11 @@ def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,
     """``-o/--out`` on every command that writes (``--output`` kept as an alias)."""
     p.add_argument("-o", "--out", "--output", dest="out", type=Path, metavar=metavar,
                    required=required, default=default, help=help)
+
+
+def left_out_note(others: list[Path]) -> None:
+    """Say which given files were left out as no recordings (a glob of a run's folder)."""
+    if others:
+        print(f"note: left out, not recordings: {', '.join(map(str, others[:6]))}"
+              + (f" and {len(others) - 6} more" if len(others) > 6 else ""),
+              file=sys.stderr)

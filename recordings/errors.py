@@ -11,6 +11,19 @@ class RecordingError(PrvbenchError):
     """A recording cannot be read or written; the message names the file and the problem."""
 
 
+def not_a_recording(path: Path) -> bool:
+    """A file that is no recording, whole or damaged: not named .mcap and not starting
+    with the MCAP magic (a run's run.json or .rrd in a shell glob of its folder). A
+    missing file or a folder is not judged here (the caller says "not found")."""
+    if path.suffix.lower() == ".mcap" or not path.is_file():
+        return False
+    try:
+        with path.open("rb") as fh:
+            return fh.read(len(MAGIC)) != MAGIC
+    except OSError:
+        return False
+
+
 def require_mcap_file(path: Path) -> None:
     """The file exists, is not empty and starts with the MCAP magic, or RecordingError."""
     if path.is_dir():

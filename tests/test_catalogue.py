@@ -148,6 +148,12 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     assert conv.returncode == 0, conv.stderr
     r3 = cli("catalogue", "ingest", str(small.parent), "--catalogue", url)
     assert "ingested 0 knock(s)" in r3.stdout and "(1 already there)" in r3.stdout, r3.stdout
+    # a shell glob of the run's folder: run.json is no recording, not an INCOMPLETE knock
+    # of a run that "did not finish" (it was filed as one)
+    r4 = cli("catalogue", "ingest", *map(str, sorted((tmp_path / "a").iterdir())),
+             "--catalogue", url)
+    assert r4.returncode == 0 and "ingested 0 knock(s)" in r4.stdout, r4.stdout + r4.stderr
+    assert "note: left out, not recordings: " in r4.stderr and "run.json" in r4.stderr
     j = json.loads(cli("catalogue", "knocks", "--valve", "sim:V-7", "--json", "--catalogue",
                        url).stdout)
     assert len(j) == 2 and {k["case_id"] for k in j} == {"V105_q10"}

@@ -179,6 +179,23 @@ def test_one_file_given_twice_is_one_recording_not_a_copy_of_itself(tmp_path, fi
     assert len(s["recordings"]) == 12 and not s["problems"]
 
 
+def test_a_glob_of_a_run_folder_reports_its_recordings_and_leaves_the_rest(tmp_path,
+                                                                            fig4_run):
+    """`prvbench report run/*` took run.json and the run's .rrd as recordings that
+    cannot be read: INCOMPLETE, "cannot read the recording: run/fig4.rrd". Files that are
+    no recording (not .mcap, no MCAP magic) are left out, and said so."""
+    folder = tmp_path / "run"
+    shutil.copytree(fig4_run.out_dir, folder, ignore=shutil.ignore_patterns("report"))
+    assert (folder / "run.json").exists()
+    (folder / "notes.txt").write_text("oil changed on Monday\n")
+    r = cli_in_process("report", *sorted(folder.iterdir()), "-o", tmp_path / "rep")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "note: left out, not recordings: " in r.stderr and "run.json" in r.stderr and \
+        "notes.txt" in r.stderr
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert (s["verdict"], s["knocks_done"]) == ("PASS", 12) and not s["problems"]
+
+
 def test_each_run_in_a_folder_is_held_to_its_own_plan(tmp_path, fig4_run):
     """Recordings of two runs in one folder: one run's missing knock is not covered by
     the other's knocks of the same case."""
