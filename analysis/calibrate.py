@@ -471,7 +471,7 @@ def check_names(names: tuple[str, ...], base: Parameters) -> None:
     """Each parameter to fit named once and known to ``base``: a name given twice was
     fitted as two free parameters of one value (a singular problem, filed as a fit of
     both); a misspelt one is named with the closest."""
-    import difflib
+    from prvbench.schema import closest
 
     if not names:
         raise CalibrationError("--params: no parameter to fit")
@@ -484,8 +484,7 @@ def check_names(names: tuple[str, ...], base: Parameters) -> None:
             raise CalibrationError(f"--params: {n}: given twice")
         seen.add(n)
         if n not in base:
-            near = [k for k in base if k.lower() == n.lower()] or \
-                difflib.get_close_matches(n, list(base), n=1, cutoff=0.6)
+            near = closest(n, list(base))
             hint = f"; did you mean {near[0]!r}?" if near else ""
             raise CalibrationError(f"--params: {n}: unknown parameter{hint}")
 

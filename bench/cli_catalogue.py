@@ -109,15 +109,13 @@ def known_names(option: str, asked: list[str], known: list[str], where: str) -> 
     """Refuse ``asked`` names (``--case``, ``--feature``) that ``where`` does not hold,
     naming the closest: a misspelt one read as an empty table or an empty column, exit
     0, which automation took as data."""
-    import difflib
-
     from analysis.catalogue import CatalogueError
+    from prvbench.schema import closest
 
     for name in asked:
         if name in known:
             continue
-        near = [k for k in known if k.lower() == name.lower()] or \
-            difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+        near = closest(name, known, n=3)
         raise CatalogueError(f"{option} {name!r}: not in {where}{_did_you_mean(near)} "
                              f"({_listed(known, 30)})")
 

@@ -102,6 +102,13 @@ def key_path(loc: tuple) -> str:
     return out or "(top level)"
 
 
+def closest(name: str, known: list[str] | tuple[str, ...], n: int = 1) -> list[str]:
+    """The known names ``name`` most likely meant: those equal but for case, else the
+    ``n`` closest by difflib (a misspelt case id, feature or parameter)."""
+    same = [k for k in known if k.lower() == name.lower()]
+    return same or difflib.get_close_matches(name, list(known), n=n, cutoff=0.6)
+
+
 def unknown_key(name: str, known: list[str] | tuple[str, ...]) -> str:
     """'unknown key; did you mean ...? (known here: ...)' for a misspelt key."""
     close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
@@ -196,5 +203,5 @@ def validate(tp: type[T], data: Any, origin: str, error: type[PrvbenchError],
         raise error("\n".join(messages(e, tp, origin, prefix))) from None
 
 
-__all__ = ["STRICT", "Flag", "Name", "Text", "integer", "key_path", "known_keys", "number",
-           "schema", "unknown_key", "validate"]
+__all__ = ["STRICT", "Flag", "Name", "Text", "closest", "integer", "key_path", "known_keys",
+           "number", "schema", "unknown_key", "validate"]
