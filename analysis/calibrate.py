@@ -109,6 +109,9 @@ class Target:
     # the fitted samples' digest: one knock, however many files hold it (a copy, a
     # converted recording), is fitted once
     samples_sha256: str = ""
+    # the valve measured, as the catalogue files it (``sim:R900-0001`` when simulated;
+    # "": the recording does not name it): a fitted twin is that valve's
+    valve: str = ""
 
 
 @dataclass
@@ -128,6 +131,8 @@ class CalibrationResult:
     pre_knock: dict[str, dict[str, float]] = field(default_factory=dict)  # p10/p20, +-95 %
     transducers: dict[str, dict[str, float]] = field(default_factory=dict)
     model_error: str = ""          # non-empty: the twin does not explain the recordings
+    # the valves the recordings measured (catalogue serials; "" for one not named)
+    valves: tuple[str, ...] = ()
 
     @property
     def explained(self) -> bool:
@@ -221,9 +226,13 @@ def _target(rec, path: str) -> Target:
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
     digest = hashlib.sha256(b"".join(meas[n].tobytes() for n in SIGNALS)).hexdigest()
+    from analysis.catalogue.store import catalogue_serial
+
+    named = md.get("valve") if isinstance(md.get("valve"), dict) else {}
+    valve = catalogue_serial(str(named.get("serial") or ""), md.get("backend"))
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
                   rate, _transducers(md, str(path)), offsets,
-                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest)
+                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest, valve)
 
 
 def _each_knock_once(targets: list[Target]) -> None:
@@ -511,6 +520,7 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
         say("the twin does not explain the recordings: refitting with the transducers "
             "held at their datasheets")
         res, _ = _fit(targets, tuple(names), base, max_nfev, say, held_because=bent)
+    res.valves = tuple(sorted({tg.valve for tg in targets}))
     return res
 
 
@@ -605,8 +615,12 @@ def _fit(targets: list[Target], names: tuple[str, ...], base: Parameters, max_nf
         transducers=sensors, model_error=model_error), bent
 
 
-def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings: list[str]
-                     ) -> None:
+def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings: list[str],
+                     valve: str = "") -> None:
+    """The base file with the fitted values and a ``[fit]`` table naming the recordings
+    and the valve(s) they measured (``valve``: the one the operator named, for
+    recordings that name none): ``prvbench run --params`` refuses the file for another
+    valve (``bench.run.check_twin_for_valve``)."""
     from pathlib import Path
 
     Path(path).write_text(Path(base.origin).read_text(encoding="utf-8"), encoding="utf-8")
@@ -615,6 +629,7 @@ def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings:
     write_fitted_values(path, base, res.values, {
         "command": "prvbench calibrate", "date": dt.date.today().isoformat(),
         "recordings": list(recordings), "parameters": list(res.names),
+        "valves": sorted({v or valve for v in res.valves}),
         "ci95": {n.replace(".", "_"): f"+-{res.ci95[n] * f[n]:.4g} {unit[n]}"
                  for n in res.names},
         "rms_residual": res.rms, "nfev": res.nfev})

@@ -118,7 +118,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
     with Console(stderr=True).status("calibrate: reading the recordings") as status:
         res = calibrate([str(p) for p in args.recordings], names, base,
                         progress=lambda msg: status.update(f"calibrate: {msg}"))
-    write_calibrated(args.out, base, res, [str(p) for p in args.recordings])
+    write_calibrated(args.out, base, res, [str(p) for p in args.recordings],
+                     valve=args.valve or "")
     if args.catalogue is not None or args.valve:
         from bench.cli_catalogue import open_catalogue
         from recordings import open as open_recording

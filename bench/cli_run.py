@@ -107,6 +107,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
     from bench.plan_on_rig import check_plan_on_rig
     from bench.run import prepare_output
+    from drivers.backends import BACKENDS
     from drivers.config import load_rig_config
     from drivers.rig_lock import holding
 
@@ -122,6 +123,10 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.sample_codec is not None:
         rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
     check_plan_on_rig(plan, rig)
+    if args.valve or not BACKENDS[rig.backend].physical:   # else asked, then checked
+        from bench.run import check_twin_for_valve, run_valve
+
+        check_twin_for_valve(params, run_valve(rig, args.valve or ""), rig)
     # the rig's hardware held from before anything is touched to the run's end: a second
     # run is refused before it clears an output folder or sends a frame
     with holding(rig, args.out):

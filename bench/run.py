@@ -203,6 +203,35 @@ def prepare_output(out: Path, overwrite: bool) -> Path:
     return ensure_writable_dir(out)
 
 
+def run_valve(rig: RigConfig, serial: str) -> str:
+    """The serial of the valve a run tests: the one named, else the simulated rig's own
+    (a real rig's valve is not guessed)."""
+    return serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
+
+
+def check_twin_for_valve(params: Parameters | None, serial: str, rig: RigConfig) -> None:
+    """A twin ``prvbench calibrate`` fitted to one valve's recordings judges that valve
+    only: another valve held to it would pass or fail on valve A's orifices and springs
+    while the report says "twin". Refused, naming both, before any hardware or prompt.
+    The shipped and the paper-fitted twins, and calibrations from before the file named
+    its valves, are a valve type's and taken for any valve."""
+    fit = (params.meta.get("fit") if params is not None else None) or {}
+    named = [v for v in fit.get("valves", []) if isinstance(v, str) and v] \
+        if fit.get("command") == "prvbench calibrate" else []
+    if not named:
+        return
+    from analysis.catalogue import catalogue_serial
+
+    this = catalogue_serial(serial, rig.backend)
+    if this in named:
+        return
+    which = f"valve {this}" if this else "a valve it does not name (give --valve)"
+    raise ConfigError(
+        f"{params.origin}: a twin calibrated on valve {', '.join(named)}; this run tests "
+        f"{which}: give that valve's own calibration, or leave out --params for the "
+        "shipped twin")
+
+
 def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         out_dir: str | Path = "prvbench-out", *, speed: str | None = None,
         yes: bool = False, live=None, params: Parameters | None = None,
@@ -231,12 +260,13 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         if check:            # the CLI checked the plan on the rig itself, before its first output
             check_plan_on_rig(plan, rig)
             preflight(rig)   # before the output folder: a rig that cannot run leaves nothing
-        out = prepare_output(Path(out_dir), overwrite)
         serial, vtype = valve or ("", None)
         vtype = vtype or plan.valve_type
         if serial and not BACKENDS[rig.backend].physical:
             rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
-        serial = serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
+        serial = run_valve(rig, serial)
+        check_twin_for_valve(params, serial, rig)   # before the folder is touched
+        out = prepare_output(Path(out_dir), overwrite)
         auto = "yes (auto: --yes)" if yes else (
             None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
         from analysis.catalogue import catalogue_serial, new_run_uid

@@ -13,6 +13,7 @@ from analysis.calibrate import DEFAULT_PARAMS, CalibrationError, calibrate
 from bench.plan import load_plan
 from bench.run import run
 from drivers.config import load_rig_config
+from drivers.errors import ConfigError
 from drivers.rig_model import perturbed_parameters
 from sim import load_parameters
 from tests.cli_helpers import cli_in_process
@@ -134,6 +135,9 @@ def test_cli_writes_a_fitted_parameter_file_with_provenance(rig_recordings, tmp_
     fit = p.meta["fit"]
     assert fit["command"] == "prvbench calibrate" and fit["recordings"] == rig_recordings
     assert set(fit["parameters"]) == {"fluid.K", "prv.Cd2"}
+    with recordings.open(rig_recordings[0]) as rec:    # the simulated valve, as filed
+        serial = rec.metadata["prvbench.run"]["valve"]["serial"]
+    assert serial and fit["valves"] == [f"sim:{serial}"]
     # an existing parameter file (an earlier calibration) is replaced only when asked
     before = out.read_text()
     r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K", "-o", str(out))
@@ -223,6 +227,43 @@ def test_run_takes_the_twin_parameters_a_calibration_wrote(tmp_path):
                        "--no-catalogue", "--out", out2)
     assert r.returncode == 2 and str(bad) in r.stderr and "prv.r_d" in r.stderr, r.stderr
     assert not out2.exists()
+
+
+def test_a_twin_calibrated_on_one_valve_never_judges_another(rig_recordings, tmp_path):
+    """A calibrated parameter file named its recordings but not their valve: `prvbench
+    run --valve B --params a_fit.toml` held valve B to valve A's twin without a word.
+    Refused before any prompt or output, naming both valves; the valve's own run and the
+    shipped twin go on."""
+    from tests.rig_helpers import ni_rig
+
+    fitted = tmp_path / "a_fit.toml"
+    r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K", "-o", fitted)
+    assert r.returncode == 0, r.stderr
+    params = load_parameters(fitted)
+    (valve,) = params.meta["fit"]["valves"]
+    out = tmp_path / "run"                 # an earlier run there: --overwrite keeps it
+    out.mkdir()
+    (out / "run.json").write_text("{}")
+    r = cli_in_process("run", "--params", fitted, "--valve", "B-2", "--speed", "max",
+                       "--yes", "--no-catalogue", "--overwrite", "--out", out)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"a twin calibrated on valve {valve}; this run tests valve sim:B-2" in r.stderr
+    assert str(fitted) in r.stderr and "prompt" not in r.stdout.lower()
+    assert sorted(p.name for p in out.iterdir()) == ["run.json"]
+    from bench.run import check_twin_for_valve
+
+    with pytest.raises(ConfigError, match="this run tests valve sim:B-2"):
+        run("fig4", "sim", tmp_path / "api", params=params, valve=("B-2", None))
+    assert not (tmp_path / "api").exists()
+    sim_rig, real = load_rig_config("sim"), ni_rig(tmp_path)
+    check_twin_for_valve(params, valve.removeprefix("sim:"), sim_rig)   # its own valve
+    # a real valve of the simulated one's serial is another valve; an unnamed one unknown
+    with pytest.raises(ConfigError, match=rf"tests valve {valve.removeprefix('sim:')}:"):
+        check_twin_for_valve(params, valve.removeprefix("sim:"), real)
+    with pytest.raises(ConfigError, match=r"a valve it does not name \(give --valve\)"):
+        check_twin_for_valve(params, "", real)
+    for generic in (load_parameters(), None):   # the shipped twin: any valve's type
+        check_twin_for_valve(generic, "B-2", real)
 
 
 def test_a_knock_measured_untraceably_or_through_a_noise_burst_is_not_fitted(
