@@ -193,6 +193,51 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     assert all(line.split(",")[-1] for line in r.stdout.splitlines()[1:])
 
 
+def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
+    """The catalogue kept the first file of a knock: a recording ingested while it was
+    still being copied (or its recovered, cut-off copy) stayed an INCOMPLETE knock
+    without features when the whole file came, which was skipped as "already there"."""
+    import shutil
+
+    from recordings import recover
+
+    run(short_plan(1), sim(), tmp_path / "a", report=False, rrd=False, catalogue=False,
+        valve=("V-8", "NG6"))
+    (whole,) = (tmp_path / "a").glob("*.mcap")
+    sync = tmp_path / "sync"                 # a copy to a share, caught half-way
+    sync.mkdir()
+    shutil.copy(tmp_path / "a" / "run.json", sync)
+    data = whole.read_bytes()
+    (sync / whole.name).write_bytes(data[: len(data) // 2])
+    recovered = tmp_path / "recovered" / "r.mcap"
+    recovered.parent.mkdir()
+    recover(sync / whole.name, recovered)
+
+    def knocks():
+        with Catalogue(url) as cat:
+            return cat.knocks("sim:V-8", None, ["p2v_max_bar"])
+
+    for cut in (recovered, sync):
+        cli("catalogue", "ingest", str(cut), "--catalogue", url)
+        (k,) = knocks()
+        assert k["verdict"] == "INCOMPLETE" and k["p2v_max_bar"] is None, k
+        shutil.copy(whole, sync / whole.name)   # the copy completes
+        r = cli("catalogue", "ingest", str(sync), "--catalogue", url)
+        assert "ingested 1 knock(s)" in r.stdout, r.stdout + r.stderr
+        (k,) = knocks()
+        assert k["verdict"] in ("PASS", "FAIL") and k["p2v_max_bar"] > 40.0, k
+        # the cut-off file again is the same knock: never filed over the whole one
+        r = cli("catalogue", "ingest", str(recovered), "--catalogue", url)
+        assert "ingested 0 knock(s)" in r.stdout and len(knocks()) == 1, r.stdout
+        with Catalogue(url) as cat:         # the next round starts from the cut file
+            from analysis.catalogue.schema import metadata
+
+            with cat.engine.begin() as conn:
+                for table in ("events", "features", "knocks"):
+                    conn.execute(metadata.tables[table].delete())
+        (sync / whole.name).write_bytes(data[: len(data) // 2])
+
+
 def test_where_honours_the_environment(tmp_path):
     env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "xdg")}
     env.pop("PRVBENCH_CATALOGUE", None)

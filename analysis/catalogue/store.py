@@ -243,15 +243,19 @@ class Catalogue:
         """One analysed recording (analysis.knock.KnockAnalysis); False if its knock is
         already in the catalogue: its content, or its run's case and repetition (a copy
         made by ``recordings convert`` has other bytes and is the same knock; a valve's
-        history and drift charts must count it once). A knock with a problem (a clipped
+        history and drift charts must count it once); the whole knock replaces an
+        INCOMPLETE entry a cut-off file of it left (``recordings recover``'s copy, or
+        a copy ingested while it was still written). A knock with a problem (a clipped
         signal, a window or twin trace cut short, ...) keeps its verdict and cause but
         not its features: they are not measurements, and drift and history must not
         read them as such."""
         from analysis.catalogue.schema import events, features, knocks
+        from analysis.verdict import Verdict
 
         digest = digest or analysis.sha256 or file_hash(analysis.path)
         j = analysis.judgement
         sa = self.sa
+        path = str(Path(analysis.path).resolve())
         with self.engine.begin() as conn:
             if conn.execute(sa.select(knocks.c.id).where(
                     knocks.c.recording_hash == digest)).first() is not None:
@@ -259,14 +263,25 @@ class Catalogue:
             # a knock is its run's case and repetition, whatever file holds it (a file
             # that does not say which run and knock it is, from before run ids, has only
             # its content: its folder's "run" may hold two runs' files)
+            same = []
             if getattr(analysis, "run_uid", "") and analysis.case_id and \
-                    int(analysis.repetition) > 0 and conn.execute(
-                    sa.select(knocks.c.id).where(
-                        knocks.c.run_id == run_id, knocks.c.case_id == analysis.case_id,
-                        knocks.c.repetition == int(analysis.repetition))).first() is not None:
-                return False
+                    int(analysis.repetition) > 0:
+                same = conn.execute(sa.select(knocks.c.id, knocks.c.verdict).where(
+                    knocks.c.run_id == run_id, knocks.c.case_id == analysis.case_id,
+                    knocks.c.repetition == int(analysis.repetition))).all()
+            if same:
+                # the whole knock replaces what a cut-off file of it left (recovered,
+                # or copied while it was written: INCOMPLETE, no features); any other
+                # second copy is not filed
+                if j.verdict is Verdict.INCOMPLETE or \
+                        any(v != Verdict.INCOMPLETE.value for _id, v in same):
+                    return False
+                gone = [kid for kid, _v in same]
+                conn.execute(features.delete().where(features.c.knock_id.in_(gone)))
+                conn.execute(events.delete().where(events.c.knock_id.in_(gone)))
+                conn.execute(knocks.delete().where(knocks.c.id.in_(gone)))
             res = conn.execute(knocks.insert().values(
-                run_id=run_id, recording_path=str(Path(analysis.path).resolve()),
+                run_id=run_id, recording_path=path,
                 recording_hash=digest, valve_serial=valve_serial or None,
                 case_id=analysis.case_id or "?", repetition=int(analysis.repetition),
                 started=started, verdict=j.verdict.value, cause=j.cause,
