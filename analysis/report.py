@@ -365,6 +365,11 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
         notes = paper_note(case.get("volume_cm3"), case.get("q20_lpm"))
         meas = aggregate([k.features for k in ks])
         twin = aggregate([k.twin_features for k in ks if k.twin_features])
+        # two valves' knocks of one case are two measurements: a mean and spread over
+        # both would read valve-to-valve scatter as one valve's repeatability
+        valves = by_valve(ks)
+        per_valve = {v: aggregate([k.features for k in kv]) for v, kv in valves.items()} \
+            if len(valves) > 1 else {}
         fig = _case_figure(figs, cid)
         cmp = {}
         for name in CMP_FEATURES:
@@ -380,6 +385,11 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
         rmse = {s: [k.metrics[s]["rmse"] for k in ks if s in k.metrics]
                 for s in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")}
         cases_json[cid] = {"case": case, "repetitions": len(ks), "features": meas,
+                           **({"features_pooled_over_valves": sorted(per_valve),
+                               "by_valve": {v: {"repetitions": len(valves[v]),
+                                                "features": a}
+                                            for v, a in per_valve.items()}}
+                              if per_valve else {}),
                            "twin_features": twin, "comparison": cmp,
                            "rmse": {s: (sum(v) / len(v) if v else None)
                                     for s, v in rmse.items()},
@@ -388,17 +398,17 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
                            "passed": bool(cv and cv.passed), "figure": f"figures/{fig.name}"}
         rows = []
         for spec in FEATURES:
-            m = meas[spec.name]
             c = cmp.get(spec.name, {})
             flag = c.get("passed")
             mark = {True: '<td class="pass">pass</td>', False: '<td class="fail">FAIL</td>',
                     None: "<td>&ndash;</td>"}[flag]
-            std = "" if not math.isfinite(m["std"]) else f" &plusmn; {_fmt(m['std'], spec.unit)}"
+            measured = "".join(f"<td>{_mean_std(a[spec.name], spec.unit)}</td>"
+                               for a in (per_valve or {"": meas}).values())
             ref = _fmt(paper.get(spec.name), spec.unit) if spec.name in paper else \
                 html.escape(notes.get(spec.name, "")) or "&ndash;"
             rows.append(
                 f"<tr><td>{html.escape(spec.description)}</td><td><code>{spec.name}</code></td>"
-                f"<td>{_fmt(m['mean'], spec.unit)}{std}</td>"
+                f"{measured}"
                 f"<td>{_fmt(twin.get(spec.name, {}).get('mean'), spec.unit)}</td>"
                 f"<td>{_fmt(tol.get(spec.name), spec.unit)}</td>"
                 f"<td>{_fmt(c.get('u95'), spec.unit)}</td>{mark}<td>{ref}</td></tr>")
@@ -429,8 +439,11 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
                f"&ndash; {max(oil):.1f} &deg;C</p>" if oil else "")
             + (f"<p class=\"can-path\">CAN path over the case's recordings: "
                f"{html.escape(can_path_line(can_path))}</p>" if can_path else "")
-            + "<table><tr><th>feature</th><th>name</th><th>measured (mean &plusmn; std)</th>"
-            "<th>twin</th><th>tolerance (measured vs twin)</th>"
+            + "<table><tr><th>feature</th><th>name</th>"
+            + ("".join(f"<th>measured, valve {html.escape(v)} (mean &plusmn; std)</th>"
+                       for v in per_valve) if per_valve else
+               "<th>measured (mean &plusmn; std)</th>")
+            + "<th>twin</th><th>tolerance (measured vs twin)</th>"
             "<th>measurement uncertainty U95 (|error| + U within the tolerance)</th>"
             "<th>result</th>"
             "<th>paper (reference value, not a pass criterion)</th></tr>"
@@ -575,6 +588,24 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 {''.join(sections)}
 </body></html>"""
     (out / "index.html").write_text(page, encoding="utf-8")
+
+
+def by_valve(ks: list[KnockAnalysis]) -> dict[str, list[KnockAnalysis]]:
+    """A case's knocks per valve measured (its catalogue serial: ``sim:A-1`` for a
+    simulated one; "not named" for a run that named none), in the order first met."""
+    from analysis.catalogue.store import catalogue_serial
+
+    out: dict[str, list[KnockAnalysis]] = {}
+    for k in ks:
+        src = k.source or {}
+        serial = catalogue_serial(src.get("valve_serial") or "", src.get("backend"))
+        out.setdefault(serial or "not named", []).append(k)
+    return out
+
+
+def _mean_std(m: dict, unit: str) -> str:
+    std = "" if not math.isfinite(m["std"]) else f" &plusmn; {_fmt(m['std'], unit)}"
+    return f"{_fmt(m['mean'], unit)}{std}"
 
 
 def _daq_vs_can_range(ks: list[KnockAnalysis]) -> dict[str, dict[str, float]]:

@@ -406,3 +406,41 @@ def test_sigterm_ends_prvbench_report_as_ctrl_c_does_leaving_no_half_report(
     assert "Traceback" not in p.stderr
     assert sorted(x.name for x in out.iterdir()) == ["figures"]
     assert not list((out / "figures").iterdir())
+
+
+def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path):
+    """A report of two valves' runs pooled a case's knocks into one mean and standard
+    deviation: valve B's 2 bar higher peak read as valve A's repeatability (a 1 bar
+    spread from knocks 0.01 bar apart). Each valve's mean and spread are shown, and kept
+    in summary.json beside the pooled figures, which say what they pool."""
+    import recordings
+    from tests.recording_helpers import rewrite
+
+    mine = sorted(p for p in fig4_run.recordings if "V105_q10" in Path(p).name)
+    assert len(mine) == 3
+    other = tmp_path / "valve_b"
+    other.mkdir()
+    for p in mine:
+        with recordings.open(p) as rec:
+            md = dict(rec.metadata["prvbench.run"])
+        md.update(run_uid="b" * 32, valve={"serial": "B-2", "type": md["valve"]["type"]})
+        rewrite(Path(p), other / Path(p).name, run_metadata=md,
+                values=lambda key, ch: ch.values + 2.0 if key == "daq/p2v_bar" else ch.values)
+    write_report([*mine, other], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    case = s["cases"]["V105_q10"]
+    valve_a = f"sim:{fig4_run.valve[0]}"
+    assert case["features_pooled_over_valves"] == sorted([valve_a, "sim:B-2"])
+    a, b = (case["by_valve"][v] for v in (valve_a, "sim:B-2"))
+    assert a["repetitions"] == b["repetitions"] == 3 and case["repetitions"] == 6
+    peak_a, peak_b = a["features"]["p2v_max_bar"], b["features"]["p2v_max_bar"]
+    assert abs(peak_b["mean"] - peak_a["mean"] - 2.0) < 0.2
+    assert max(peak_a["std"], peak_b["std"]) < 0.1 < 0.5 < case["features"]["p2v_max_bar"]["std"]
+    page = (tmp_path / "rep" / "index.html").read_text()
+    for v in (valve_a, "sim:B-2"):
+        assert f"<th>measured, valve {v} (mean &plusmn; std)</th>" in page
+    # one valve: one column, and no per-valve entry
+    write_report(mine, tmp_path / "one")
+    one = json.loads((tmp_path / "one" / "summary.json").read_text())["cases"]["V105_q10"]
+    assert "by_valve" not in one and "features_pooled_over_valves" not in one
+    assert "measured, valve" not in (tmp_path / "one" / "index.html").read_text()
