@@ -188,9 +188,11 @@ def _badge(v: Verdict | None) -> str:
 
 def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[str, int] | None:
     """Knocks planned per case over every run the recordings come from (a folder may hold
-    several): each run's own plan (``plan`` if given, else run.json for its run, else
-    its recordings' metadata; a run that does not say: the knocks it recorded), summed,
-    so one run's missing knock is never covered by another run's. None: no run."""
+    several): each run's own plan (run.json for its run, else its recordings' metadata;
+    a run that does not say: ``plan`` if given, else the knocks it recorded), summed,
+    so one run's missing knock is never covered by another run's. ``plan`` (``report
+    --plan``) brings tolerances, never fewer knocks: a run stopped between knocks
+    reported against a plan of one knock a case read PASS. None: no run."""
     runs: dict[str, dict[str, int]] = {}
     present: dict[str, dict[str, set[int]]] = {}     # distinct repetitions recorded
     for a in results:
@@ -198,13 +200,13 @@ def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[st
             if not runs.get(a.run_uid):
                 runs[a.run_uid] = dict(a.planned)
             present.setdefault(a.run_uid, {}).setdefault(a.case_id, set()).add(a.repetition)
-    runs = {uid: planned or {cid: len(reps) for cid, reps in present[uid].items()}
-            for uid, planned in runs.items()}
     if record and isinstance(record.get("planned"), dict):
         runs[str(record.get("run_uid", ""))] = {str(k): int(v)
                                                for k, v in record["planned"].items()}
-    if plan is not None:
-        runs = {uid: {c.id: c.repetitions for c in plan.cases} for uid in runs or [""]}
+    given = {c.id: c.repetitions for c in plan.cases} if plan is not None else {}
+    runs = {uid: planned or given or {cid: len(reps) for cid, reps in
+                                      present.get(uid, {}).items()}
+            for uid, planned in (runs or ({"": {}} if given else {})).items()}
     total: dict[str, int] = {}
     for per_case in runs.values():
         for cid, n in per_case.items():

@@ -444,3 +444,33 @@ def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path
     one = json.loads((tmp_path / "one" / "summary.json").read_text())["cases"]["V105_q10"]
     assert "by_valve" not in one and "features_pooled_over_valves" not in one
     assert "measured, valve" not in (tmp_path / "one" / "index.html").read_text()
+
+
+def test_another_plan_brings_tolerances_never_fewer_knocks(fig4_run, tmp_path):
+    """`report --plan` replaced each run's planned knocks with the plan's: ten of a
+    twelve-knock run's recordings (a run stopped between knocks, its run.json not
+    copied) reported against a plan of one knock a case read PASS 10/4."""
+    from dataclasses import replace
+
+    from bench.plan import load_plan
+
+    plan = load_plan()
+    one_each = replace(plan, cases=tuple(replace(c, repetitions=1) for c in plan.cases))
+    kept = sorted(fig4_run.recordings)[:10]
+    write_report(kept, tmp_path / "rep", plan=one_each)
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE" and s["knocks_planned"] == 12, s["verdict_cause"]
+    assert s["knocks_done"] == 10
+    # recordings that do not say what their run planned take the plan's counts
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    import recordings
+    from tests.recording_helpers import rewrite
+
+    p = next(r for r in kept if "V105_q10" in Path(r).name)
+    with recordings.open(p) as rec:
+        md = {k: v for k, v in rec.metadata["prvbench.run"].items() if k != "planned_cases"}
+    rewrite(Path(p), bare / Path(p).name, run_metadata=md)
+    write_report([bare], tmp_path / "rep_bare", plan=one_each)
+    s = json.loads((tmp_path / "rep_bare" / "summary.json").read_text())
+    assert s["knocks_planned"] == 4 and s["verdict"] == "INCOMPLETE", s
