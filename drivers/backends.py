@@ -18,6 +18,9 @@ class BackendEntry:
     # what a recording made on this backend is, as a report states it beside its verdict
     data_source: str = "measured on the bench"
     measures_a_valve: bool = True   # its verdict is about a valve, not the software
+    # it brings its own CAN gateway counterpart (drivers.sim_gateway), which sends the
+    # DBC's cyclic messages at their stated cycle times: a DBC for it must state them
+    simulates_gateway: bool = False
 
     def load(self) -> type:
         mod, cls = self.target.split(":")
@@ -28,7 +31,8 @@ BACKENDS: dict[str, BackendEntry] = {
     "sim": BackendEntry("drivers.sim_rig:SimRigBackend",
                         "simulated Fig.2 rig (the twin behind an NI-style DAQ)", physical=False,
                         data_source="simulated rig: a model of the bench, not a measurement "
-                                    "of a valve", measures_a_valve=False),
+                                    "of a valve", measures_a_valve=False,
+                        simulates_gateway=True),
     "nidaqmx": BackendEntry("drivers.nidaqmx_backend:NidaqmxBackend",
                             "NI hardware through NI-DAQmx (extra `ni`)",
                             data_source="measured on the bench (NI hardware)"),

@@ -440,7 +440,8 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         from drivers.can_codec import SIM_GATEWAY_CYCLIC
 
         can = _resolve_dbc(f.can, origin, base_dir,
-                           SIM_GATEWAY_CYCLIC if daq.backend == "sim" else ())
+                           SIM_GATEWAY_CYCLIC if BACKENDS[daq.backend].simulates_gateway
+                           else ())
     return RigConfig(
         name=f.rig.name or Path(origin).stem, origin=origin, backend=daq.backend,
         device=daq.device, rate_hz=daq.rate_hz, chunk_s=daq.chunk_s, buffer_s=daq.buffer_s,
