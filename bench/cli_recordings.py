@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -92,6 +93,13 @@ def run_info(args: argparse.Namespace) -> int:
         if any(rec.sample_offsets_s.values()):
             console.print(f"scan: each channel converted after the sample clock by "
                           f"{_offsets_text(rec)} (its times include it)")
+        from recordings.export import recording_end
+
+        ended = recording_end(rec)
+        if ended["note"]:        # a recovered, cut-off knock reads whole in the table above
+            console.print(f"[bold]warning:[/] {ended['note']}", highlight=False)
+        elif ended["status"] == "complete":
+            console.print("end: complete (its writer closed it with an end record)")
         from analysis.can_path import can_path_line, can_path_of, can_path_warning
 
         path_counts = can_path_of(rec.metadata)
@@ -157,7 +165,7 @@ def _offsets_text(rec) -> str:
 
 def run_export(args: argparse.Namespace) -> int:
     from recordings import RecordingError, open_recording
-    from recordings.export import check_can_log_name, export_can, export_tables
+    from recordings.export import check_can_log_name, export_can, export_tables, recording_end
 
     files = sorted(args.file.glob("*.mcap")) if args.file.is_dir() else [args.file]
     if args.file.is_dir():
@@ -185,6 +193,11 @@ def run_export(args: argparse.Namespace) -> int:
             with open_recording(f) as rec:
                 for path in export_tables(rec, args.format, out):
                     print(f"wrote {path}")
+                ended = recording_end(rec)
+                if ended["note"]:       # kept in each table's description too
+                    print(f"warning: {f}: {ended['note']}; its tables end where the "
+                          "recording does (recording_end in each table's description)",
+                          file=sys.stderr)
                 if not scan_said and any(rec.sample_offsets_s.values()):
                     scan_said = True     # the tables' t_s is the sample clock's tick
                     print("note: t_s is the sample clock's tick; each measured channel was "

@@ -37,12 +37,29 @@ TIME_BASE = ("t_s is the sample clock's tick (sample_index / rate_hz); each meas
              "column was converted sample_offset_s later in the DAQ's scan")
 
 
+def recording_end(rec: Recording) -> dict:
+    """How the recording ended, kept with each table: a table of a knock cut off (a
+    recovered file) or ended early (an interlock) must say so to whoever reads it
+    without the recording. ``cut_off``: the recording stops where its writer was
+    stopped; ``note``: what to tell (empty for a whole, completed knock)."""
+    from recordings.recovery import END, RECOVERED, ending
+
+    end = rec.metadata.get(END) if isinstance(rec.metadata.get(END), dict) else {}
+    cut, said = ending(rec.metadata)
+    out = {"status": end.get("status"), "cause": end.get("cause") or "", "cut_off": cut,
+           "note": said}
+    if isinstance(rec.metadata.get(RECOVERED), dict):
+        out["recovered_from"] = str(rec.metadata[RECOVERED].get("source") or "")
+    return out
+
+
 def table_description(rec: Recording, rate: float, chans: dict) -> dict:
     """What a sample table's columns are (JSON): unit, source and, for a measured
     channel, its conversion after the sample clock's tick. One description for both
     formats: a CSV's sidecar (``<table>.json``) and a Parquet file's schema metadata
     (``prvbench.table``), since a CSV holds no metadata of its own."""
     return {"recording": rec.path.name, "rate_hz": rate, "time_base": TIME_BASE,
+            "recording_end": recording_end(rec),
             "columns": {"sample_index": {"unit": "1"}, "t_s": {"unit": "s"}, **{
                 name: {"unit": ch.unit, "source": ch.source, "sample_offset_s": ch.offset_s}
                 for name, ch in chans.items()}}}

@@ -24,19 +24,58 @@ from recordings.integrity import CRC_MARK, DamagedRecordingError, verify
 @dataclass
 class CheckReport:
     path: Path
-    complete: bool
+    complete: bool        # the MCAP file whole and the recording in it not cut off
     chunks: int = 0
     messages: int = 0
     last_log_time_ns: int = 0
     problems: list[str] = field(default_factory=list)
+    # the metadata records found (name -> key -> text): a prvbench recording's writer
+    # writes prvbench.end when it closes; prvbench.recovered marks a rebuilt file
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)     # what the file's content says
+    intact: bool = False  # the MCAP file itself is whole (footer, summary, CRCs)
 
     def text(self) -> str:
         state = "complete" if self.complete else "INCOMPLETE"
         lines = [f"{self.path}: {state}: {self.chunks} chunks, {self.messages} messages"]
-        lines += [f"  - {p}" for p in self.problems]
-        if not self.complete and self.chunks:
+        lines += [f"  - {p}" for p in self.problems + self.notes]
+        if not self.complete and self.chunks and RECOVERED not in self.metadata:
             lines.append(f"  recover with: prvbench recordings recover {self.path} -o OUT.mcap")
         return "\n".join(lines)
+
+
+RECORDING = "prvbench.recording"   # every prvbench recording's first metadata record
+END = "prvbench.end"               # how it ended, written when its writer closes
+RECOVERED = "prvbench.recovered"   # a file rebuilt by recover()
+RUN = "prvbench.run"               # a knock's (kind: bench or simulation)
+
+
+def ending(md: dict[str, dict]) -> tuple[bool, str]:
+    """(cut off, what to say) from a recording's metadata records (name -> keys). A
+    whole MCAP file can hold a recording that was cut off: one rebuilt from the chunks
+    a killed writer left has no end record, and its knock is INCOMPLETE wherever it is
+    read. A knock that ended early but whose writer closed (an interlock) is a whole
+    recording of it: said, not cut off. ("", False): nothing to say."""
+    end, recovered = md.get(END), md.get(RECOVERED)
+    knock = RECORDING in md and bool((md.get(RUN) or {}).get("kind"))   # bench or twin
+    if end is None and (recovered is not None or knock):
+        how = (f"rebuilt by `prvbench recordings recover` from {recovered.get('source')} "
+               f"({recovered.get('chunks_kept')} chunks kept)" if recovered is not None
+               else "its writer did not close it")
+        return True, f"the recording was cut off: no end record ({how}); its knock is INCOMPLETE"
+    status = (end or {}).get("status", "complete")
+    if status != "complete":
+        return False, f"the knock ended early ({status}: {(end or {}).get('cause') or status})"
+    return False, ""
+
+
+def _content(rep: CheckReport) -> None:
+    cut, said = ending(rep.metadata)
+    if cut:
+        rep.complete = False
+        rep.problems.append(f"the MCAP file is whole, but {said}")
+    elif said:
+        rep.notes.append(said)
 
 
 def _scan(path: Path) -> tuple[list, CheckReport]:
@@ -81,6 +120,8 @@ def _scan(path: Path) -> tuple[list, CheckReport]:
                 saw_footer = True
             elif isinstance(rec, Header | Schema | Channel | Message | Metadata | Attachment):
                 records.append(rec)
+                if isinstance(rec, Metadata):
+                    rep.metadata[rec.name] = dict(rec.metadata)
                 if isinstance(rec, Message):
                     rep.messages += 1
         if saw_footer and not rep.problems:
@@ -110,6 +151,9 @@ def check(path: str | Path) -> CheckReport:
         except Exception as e:
             rep.complete = False
             rep.problems.append(f"summary unreadable ({type(e).__name__}: {e})")
+    rep.intact = rep.complete
+    if rep.complete:
+        _content(rep)
     return rep
 
 
@@ -144,7 +188,7 @@ def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> Ch
                 w.add_metadata(r.name, dict(r.metadata))
             elif isinstance(r, Attachment):     # the CAN database, kept whole
                 w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
-        w.add_metadata("prvbench.recovered", {
+        w.add_metadata(RECOVERED, {
             "source": str(src), "chunks_kept": str(rep.chunks),
             "problems": "; ".join(rep.problems)})
         w.finish()

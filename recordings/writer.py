@@ -279,6 +279,11 @@ class Recorder:
                 self.messages_written += 1
                 self._max_log = max(self._max_log, t)
             elif kind == "meta":
+                # after every sample and message recorded before it, in the file too:
+                # written ahead of the chunk still open, the end record survived a cut
+                # that lost that chunk, and a cut-off knock read as complete
+                self._emit_all()
+                self._w.flush()
                 self._w.add_metadata(item[1], item[2])
             elif kind == "attach":
                 _, name, media_type, data = item

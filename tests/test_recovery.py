@@ -59,7 +59,8 @@ def test_truncation_anywhere_recovers_every_complete_chunk(tmp_path, source, fra
     with open(out, "rb") as fh:
         got = sum(1 for _ in __import__("mcap.reader").reader.make_reader(fh).iter_messages())
     assert got >= expected
-    assert check(out).complete
+    rep = check(out)        # a whole MCAP file of a recording that was cut off
+    assert rep.intact and not rep.complete and "recording was cut off" in rep.problems[0]
     rec = recordings.open(out)
     assert rec.metadata["prvbench.recovered"]["source"] == str(src)
 
@@ -112,7 +113,8 @@ def test_cli_check_and_recover(tmp_path, source):
     r = cli_in_process("recordings", "recover", str(src), "-o", str(out))
     assert r.returncode == 0, r.stderr
     r = cli_in_process("recordings", "check", str(out))
-    assert r.returncode == 0 and "complete" in r.stdout
+    assert r.returncode == 1 and "the MCAP file is whole, but the recording was cut off" \
+        in r.stdout and "recover with" not in r.stdout, r.stdout
     assert len(recordings.open(out).signal("p1_bar")) > 0
     _ = np  # numpy used above in helpers
 
@@ -127,4 +129,62 @@ def test_recover_never_replaces_a_file_unasked(tmp_path, source):
     assert keep.read_bytes() == source[1]
     r = cli_in_process("recordings", "recover", str(src), "-o", str(keep), "--overwrite")
     assert r.returncode == 0, r.stderr
-    assert recordings.check(keep).complete and not list(tmp_path.glob("*.partial"))
+    assert recordings.check(keep).intact and not list(tmp_path.glob("*.partial"))
+
+
+def test_a_recovered_knock_never_checks_or_exports_as_whole(tmp_path):
+    """`recordings check` called a recovered, cut-off knock "complete" (exit 0): the
+    MCAP file was whole, the knock in it was not; `export` wrote its tables, cut where
+    the writer was killed, without a word, and `info` did not say how it ended."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    from tests.recording_helpers import rewrite
+
+    whole = tmp_path / "knock.mcap"
+    r = cli_in_process("simulate", "--mcap", str(whole))
+    assert r.returncode == 0, r.stderr
+    r = cli_in_process("recordings", "check", str(whole))
+    assert r.returncode == 0 and "complete" in r.stdout and " - " not in r.stdout, r.stdout
+    assert "end: complete" in cli_in_process("recordings", "info", str(whole)).stdout
+    from mcap.records import Metadata
+
+    spans = []                           # (record, start, end) in file order
+    with whole.open("rb") as fh:
+        start = fh.tell()
+        for r in StreamReader(fh, emit_chunks=True).records:
+            spans.append((r, start, fh.tell()))
+            start = fh.tell()
+    end_at = next(s for r, s, _ in spans if isinstance(r, Metadata) and r.name == "prvbench.end")
+    # the end record follows every chunk of the samples recorded before it: it was
+    # written ahead of the chunk still open, so a cut that lost that chunk kept it
+    assert end_at >= max(e for r, _, e in spans if isinstance(r, Chunk))
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:end_at])       # killed as it closed: every sample, no end
+    rec = tmp_path / "recovered.mcap"
+    assert cli_in_process("recordings", "recover", str(cut), "-o", str(rec)).returncode == 0
+    r = cli_in_process("recordings", "check", str(rec))
+    assert r.returncode == 1 and "INCOMPLETE" in r.stdout, r.stdout
+    assert f"rebuilt by `prvbench recordings recover` from {cut}" in r.stdout
+    r = cli_in_process("recordings", "info", str(rec))
+    assert "warning: the recording was cut off: no end record" in r.stdout, r.stdout
+    for fmt in ("csv", "parquet"):
+        out = tmp_path / fmt
+        r = cli_in_process("recordings", "export", str(rec), "--format", fmt, "-o", str(out))
+        assert r.returncode == 0, r.stderr
+        assert f"warning: {rec}: the recording was cut off" in r.stderr, r.stderr
+        (table,) = out.glob(f"*Hz.{fmt}")
+        described = json.loads(table.with_suffix(".json").read_text()) if fmt == "csv" \
+            else json.loads(pq.read_schema(table).metadata[b"prvbench.table"])
+        end = described["recording_end"]
+        assert end["cut_off"] and end["status"] is None and end["recovered_from"] == str(cut)
+    # a knock an interlock stopped is a whole recording of it: complete, and said
+    tripped = rewrite(whole, tmp_path / "tripped.mcap", end_metadata={
+        "status": "interlock", "cause": "p2V over-pressure"})
+    r = cli_in_process("recordings", "check", str(tripped))
+    assert r.returncode == 0 and "the knock ended early (interlock: p2V over-pressure)" \
+        in r.stdout, r.stdout
+    r = cli_in_process("recordings", "export", str(tripped), "-o", str(tmp_path / "t"))
+    assert "warning: " in r.stderr and "ended early (interlock" in r.stderr, r.stderr
