@@ -635,12 +635,13 @@ class CaseRun:
                 **self.clock_map.as_dict()})
             if self.gw is not None and self._can_before is not None:
                 self.rec.metadata(CAN_PATH_METADATA, self.gw.counters.since(self._can_before))
-            self.rec.metadata("prvbench.end", {
-                "status": status, "cause": cause, "ended_s": self._now(),
-                "trip": None if self.trip is None else _finite(asdict(self.trip))})
             s = self.stats.summary()
             s["queue_depth"] = self.rec.queue_depth
             self.rec.loop_stats(self._now(), **s)
+            # last: a file cut anywhere before it holds no end record, so reads INCOMPLETE
+            self.rec.metadata("prvbench.end", {
+                "status": status, "cause": cause, "ended_s": self._now(),
+                "trip": None if self.trip is None else _finite(asdict(self.trip))})
             self.rec.close()
         except RecordingError:
             pass

@@ -80,3 +80,26 @@ def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
             out.event(e.kind, e.t_s, e.message, e.sample_index, **e.data)
         out.metadata("prvbench.end", end_metadata or md["prvbench.end"])
     return dst
+
+
+def record_spans(path: Path) -> list[tuple[object, int, int]]:
+    """Every top-level MCAP record of ``path`` with its (start, end) byte offsets."""
+    from mcap.stream_reader import StreamReader
+
+    spans = []
+    with Path(path).open("rb") as fh:
+        start = fh.tell()
+        for r in StreamReader(fh, emit_chunks=True).records:
+            spans.append((r, start, fh.tell()))
+            start = fh.tell()
+    return spans
+
+
+def end_record_is_last(path: Path) -> bool:
+    """The end record (metadata prvbench.end) follows every chunk and message: a file
+    cut anywhere before it has none, and reads INCOMPLETE."""
+    from mcap.records import Chunk, Message, Metadata
+
+    spans = record_spans(path)
+    end_at = next(s for r, s, _ in spans if isinstance(r, Metadata) and r.name == "prvbench.end")
+    return end_at >= max(e for r, _, e in spans if isinstance(r, Chunk | Message))

@@ -22,6 +22,7 @@ from drivers.daq import SAFE_STATE
 from prvbench.errors import OutputError
 from recordings import check
 from tests.cli_process import cli_process, cli_run
+from tests.recording_helpers import end_record_is_last
 from tests.rig_helpers import rig_config as sim_rig
 
 
@@ -39,6 +40,7 @@ def test_default_plan_runs_every_knock_and_records_it(default_run):
     assert (r.out_dir / "run.json").exists()
     for path in r.recordings:
         assert check(path).complete
+        assert end_record_is_last(path), path.name    # a cut before it: INCOMPLETE
         rec = recordings.open(path)
         kinds = [e.kind for e in rec.events]
         for k in ("operator_prompt", "operator_answer", "steady", "armed", "knock_fired",

@@ -150,16 +150,13 @@ def test_a_recovered_knock_never_checks_or_exports_as_whole(tmp_path):
     assert "end: complete" in cli_in_process("recordings", "info", str(whole)).stdout
     from mcap.records import Metadata
 
-    spans = []                           # (record, start, end) in file order
-    with whole.open("rb") as fh:
-        start = fh.tell()
-        for r in StreamReader(fh, emit_chunks=True).records:
-            spans.append((r, start, fh.tell()))
-            start = fh.tell()
-    end_at = next(s for r, s, _ in spans if isinstance(r, Metadata) and r.name == "prvbench.end")
+    from tests.recording_helpers import end_record_is_last, record_spans
+
     # the end record follows every chunk of the samples recorded before it: it was
     # written ahead of the chunk still open, so a cut that lost that chunk kept it
-    assert end_at >= max(e for r, _, e in spans if isinstance(r, Chunk))
+    assert end_record_is_last(whole)
+    end_at = next(s for r, s, _ in record_spans(whole)
+                  if isinstance(r, Metadata) and r.name == "prvbench.end")
     data = whole.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[:end_at])       # killed as it closed: every sample, no end
