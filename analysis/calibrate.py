@@ -226,13 +226,19 @@ def _target(rec, path: str) -> Target:
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
     digest = hashlib.sha256(b"".join(meas[n].tobytes() for n in SIGNALS)).hexdigest()
-    from analysis.catalogue.store import catalogue_serial
-
-    named = md.get("valve") if isinstance(md.get("valve"), dict) else {}
-    valve = catalogue_serial(str(named.get("serial") or ""), md.get("backend"))
+    valve = valve_measured(md)
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
                   rate, _transducers(md, str(path)), offsets,
                   oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest, valve)
+
+
+def valve_measured(md: dict, serial: str = "") -> str:
+    """The valve a recording measured (its metadata prvbench.run), or the one named
+    ``serial``, as the catalogue files it: ``sim:R900-0001`` when simulated; "": none."""
+    from analysis.catalogue.store import catalogue_serial
+
+    named = md.get("valve") if isinstance(md.get("valve"), dict) else {}
+    return catalogue_serial(serial or str(named.get("serial") or ""), md.get("backend"))
 
 
 def _each_knock_once(targets: list[Target]) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from bench.cli_common import add_output, error, int_in, label, left_out_note, wide_console
@@ -51,6 +52,34 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--overwrite", action="store_true",
                    help="replace TOML if it exists (an earlier calibration, or --base)")
     c.set_defaults(func=run_calibrate)
+
+
+def _valve_named(args: argparse.Namespace) -> str:
+    """``--valve`` as the catalogue and `run --params` name it (a simulated valve's
+    serial in its backend's name space: filed as "R900-0001", a simulated valve's
+    calibration joined a real valve's history); refused where the recordings name
+    another valve. "": not given."""
+    if not args.valve:
+        return ""
+    from analysis.calibrate import CalibrationError, valve_measured
+    from recordings import RecordingError
+    from recordings import open as open_recording
+
+    serial, said = "", {}
+    for p in args.recordings:
+        try:
+            with open_recording(p) as rec:
+                md = rec.metadata.get("prvbench.run", {})
+        except RecordingError:
+            continue                     # the fit names the damage
+        serial = serial or valve_measured(md, args.valve)
+        if (own := valve_measured(md)) and own != valve_measured(md, args.valve):
+            said.setdefault(own, p)
+    if said:
+        own, p = next(iter(said.items()))
+        raise CalibrationError(f"--valve {args.valve}: {p} measured valve {own}; a calibration "
+                            "is of the valve its recordings measured (leave out --valve)")
+    return serial
 
 
 def run_report(args: argparse.Namespace) -> int:
@@ -113,22 +142,24 @@ def run_calibrate(args: argparse.Namespace) -> int:
     refuse_input_as_output(args.out, args.recordings, "calibrate")
     ensure_writable_file(args.out)
     refuse_existing(args.out, args.overwrite)   # before the work: it may be yesterday's
+    valve = _valve_named(args)       # before the fit: a contradiction is refused now
     from rich.console import Console
 
     with Console(stderr=True).status("calibrate: reading the recordings") as status:
         res = calibrate([str(p) for p in args.recordings], names, base,
                         progress=lambda msg: status.update(f"calibrate: {msg}"))
-    write_calibrated(args.out, base, res, [str(p) for p in args.recordings],
-                     valve=args.valve or "")
+    named = [v for v in res.valves if v]
+    serial = valve or (named[0] if len(named) == 1 else "")
+    write_calibrated(args.out, base, res, [str(p) for p in args.recordings], valve=serial)
+    if len(named) > 1:
+        print(f"note: the recordings measured {len(named)} valves ({', '.join(named)}): the "
+              "fitted twin is theirs together, and `prvbench run --params` takes it for "
+              "each of them", file=sys.stderr)
     if args.catalogue is not None or args.valve:
         from bench.cli_catalogue import open_catalogue
-        from recordings import open as open_recording
 
-        serial = args.valve or open_recording(args.recordings[0]).metadata.get(
-            "prvbench.run", {}).get("valve", {}).get("serial", "")
         with open_catalogue(args.catalogue) as cat:
-            cat.add_calibration(serial, res, [str(p) for p in args.recordings],
-                                {n: base[n].unit for n in names})
+            cat.add_calibration(serial, res, [str(p) for p in args.recordings], base)
             print(f"catalogued the calibration of valve {serial or '-'} in "
                   f"{cat.display_url}")
     t = Table(title=f"calibrate: {len(args.recordings)} recording(s), {res.nfev} evaluations, "

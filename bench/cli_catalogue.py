@@ -8,6 +8,7 @@ import datetime as dt
 import io
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from rich.table import Table
@@ -40,13 +41,16 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                  ("knocks", "a valve's knocks with their features",
                                   run_knocks),
                                  ("valves", "every valve: type, runs, last verdict, drift",
-                                  run_valves)):
+                                  run_valves),
+                                 ("calibrations", "the twin parameters `prvbench calibrate "
+                                  "--catalogue` fitted, per valve, oldest first",
+                                  run_calibrations)):
         q = cs.add_parser(name, help=helptext)
         add_catalogue_option(q)
         fmt = q.add_mutually_exclusive_group()
         fmt.add_argument("--json", action="store_true", help="JSON on stdout")
         fmt.add_argument("--csv", action="store_true", help="CSV on stdout")
-        if name in ("runs", "knocks"):
+        if name in ("runs", "knocks", "calibrations"):
             q.add_argument("--valve", required=name == "knocks", metavar="SERIAL")
         if name == "runs":
             q.add_argument("--since", type=_date, metavar="DATE",
@@ -87,16 +91,17 @@ def open_catalogue(url: str | None):
     return Catalogue(url)
 
 
-def known_valve(cat, serial: str | None) -> None:
-    """Refuse a ``--valve`` the catalogue does not hold, naming the closest ones: a
-    misspelt serial must not read as "no drift" (exit 0) or an empty table."""
+def known_valve(cat, serial: str | None, also: Sequence[str] = ()) -> None:
+    """Refuse a ``--valve`` the catalogue does not hold (its valves, and ``also``: the
+    serials of its calibrations), naming the closest ones: a misspelt serial must not
+    read as "no drift" (exit 0) or an empty table."""
     import difflib
 
     from analysis.catalogue import CatalogueError
 
     if serial is None:
         return
-    serials = [v["serial"] for v in cat.valves()]
+    serials = sorted({v["serial"] for v in cat.valves()} | set(also))
     if serial in serials:
         return
     near = [s for s in serials if s.split(":", 1)[-1] == serial] or \
@@ -209,6 +214,20 @@ def run_knocks(args) -> int:
     rows = cat.knocks(args.valve, args.case, names)
     _emit(args, rows, ["run_uid", "case_id", "repetition", "verdict", *names],
           f"knocks of valve {args.valve}")
+    return 0
+
+
+def run_calibrations(args) -> int:
+    cat = open_catalogue(args.catalogue)
+    known_valve(cat, args.valve, cat.calibrated_valves())
+    rows = cat.calibrations(args.valve)
+    for r in rows:
+        r["created_utc"] = _when(r["created"])
+        r["n_recordings"] = len(r["recordings"] or [])
+    _emit(args, rows, ["valve_serial", "created_utc", "parameter", "value", "ci95", "unit",
+                       "explained", "n_recordings"],
+          f"calibrations in {cat.display_url}" + (f" of valve {args.valve}" if args.valve
+                                                  else ""))
     return 0
 
 

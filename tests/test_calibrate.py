@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -290,3 +291,34 @@ def test_a_knock_measured_untraceably_or_through_a_noise_burst_is_not_fitted(
             rrd=False, catalogue=False)
     with pytest.raises(CalibrationError, match=r"_r2\.mcap: p1_bar noise .* a noise burst"):
         calibrate([str(r.recordings[1])])
+
+
+def test_a_catalogued_calibration_is_filed_in_file_units_under_its_valve(
+        rig_recordings, tmp_path):
+    """`calibrate --catalogue` filed SI values under file units (prv.V_A 4.8e-06 "cm3")
+    and a simulated valve's calibration under the bare serial a real valve has; nothing
+    read them back. `catalogue calibrations` lists them; a --valve the recordings
+    contradict is refused before the fit."""
+    url = f"sqlite:///{tmp_path / 'cal.sqlite'}"
+    out = tmp_path / "fit.toml"
+    r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K,prv.V_A", "-o", out,
+                       "--catalogue", url)
+    assert r.returncode == 0, r.stderr
+    fitted = load_parameters(out)
+    (valve,) = fitted.meta["fit"]["valves"]
+    assert valve.startswith("sim:") and f"calibration of valve {valve}" in r.stdout
+    rows = json.loads(cli_in_process("catalogue", "calibrations", "--valve", valve, "--json",
+                                     "--catalogue", url).stdout)
+    got = {row["parameter"]: row for row in rows}
+    assert set(got) == {"fluid.K", "prv.V_A"}
+    for name, row in got.items():
+        assert row["unit"] == fitted[name].unit and row["n_recordings"] == len(rig_recordings)
+        assert row["value"] == pytest.approx(fitted[name].file_value, rel=1e-5), name
+    assert 1.0 <= got["prv.V_A"]["value"] <= 20.0          # cm3, not m3
+    bare = cli_in_process("catalogue", "calibrations", "--valve", valve.removeprefix("sim:"),
+                          "--catalogue", url)
+    assert bare.returncode == 2 and f"did you mean {valve!r}" in bare.stderr, bare.stderr
+    r = cli_in_process("calibrate", rig_recordings[0], "--valve", "B-2", "-o",
+                       tmp_path / "b.toml")
+    assert r.returncode == 2 and f"measured valve {valve}" in r.stderr, r.stderr
+    assert not (tmp_path / "b.toml").exists() and "evaluations" not in r.stdout

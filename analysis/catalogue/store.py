@@ -314,18 +314,40 @@ class Catalogue:
                 conn.execute(events.insert(), ev)
         return True
 
-    def add_calibration(self, valve_serial: str, res, recordings: list[str],
-                        units: dict[str, str]) -> None:
+    def add_calibration(self, valve_serial: str, res, recordings: list[str], base) -> None:
+        """One calibration (analysis.calibrate.CalibrationResult): a row per fitted
+        parameter, its value and 95 % interval in the unit of the parameter file
+        ``base`` (the fit works in SI: prv.V_A was filed as 4.8e-06 "cm3")."""
         from analysis.catalogue.schema import calibrations
 
         now = time.time()
+        rows = []
+        for n in res.names:
+            f = base[n].file_value / base[n].value if base[n].value else 1.0
+            rows.append({"valve_serial": valve_serial or None, "created": now,
+                         "recordings": list(recordings), "parameter": n,
+                         "value": float(res.values[n] * f), "ci95": _num(res.ci95[n] * f),
+                         "unit": base[n].unit, "explained": bool(res.explained)})
         with self.engine.begin() as conn:
-            conn.execute(calibrations.insert(), [
-                {"valve_serial": valve_serial or None, "created": now,
-                 "recordings": list(recordings), "parameter": n,
-                 "value": float(res.values[n]), "ci95": _num(res.ci95[n]),
-                 "unit": units.get(n, ""), "explained": bool(res.explained)}
-                for n in res.names])
+            conn.execute(calibrations.insert(), rows)
+
+    def calibrations(self, valve: str | None = None) -> list[dict]:
+        """The calibrations filed (``prvbench calibrate --catalogue``), oldest first: a
+        row per fitted parameter, in its parameter file's unit."""
+        from analysis.catalogue.schema import calibrations
+
+        q = self.sa.select(calibrations).order_by(calibrations.c.created, calibrations.c.id)
+        if valve:
+            q = q.where(calibrations.c.valve_serial == valve)
+        with self.engine.connect() as conn:
+            return [dict(r._mapping) for r in conn.execute(q)]
+
+    def calibrated_valves(self) -> list[str]:
+        from analysis.catalogue.schema import calibrations
+
+        with self.engine.connect() as conn:
+            return sorted(s for (s,) in conn.execute(
+                self.sa.select(calibrations.c.valve_serial).distinct()) if s)
 
     # -- ingesting recordings -------------------------------------------------------
     def ingest(self, sources: Iterable[str | Path]) -> Ingested:
