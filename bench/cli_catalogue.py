@@ -44,17 +44,22 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                   run_valves),
                                  ("calibrations", "the twin parameters `prvbench calibrate "
                                   "--catalogue` fitted, per valve, oldest first",
-                                  run_calibrations)):
+                                  run_calibrations),
+                                 ("events", "interlock trips, faults, aborts and refusals "
+                                  "of the knocks, oldest first", run_events)):
         q = cs.add_parser(name, help=helptext)
         add_catalogue_option(q)
         fmt = q.add_mutually_exclusive_group()
         fmt.add_argument("--json", action="store_true", help="JSON on stdout")
         fmt.add_argument("--csv", action="store_true", help="CSV on stdout")
-        if name in ("runs", "knocks", "calibrations"):
+        if name in ("runs", "knocks", "calibrations", "events"):
             q.add_argument("--valve", required=name == "knocks", metavar="SERIAL")
         if name == "runs":
             q.add_argument("--since", type=_date, metavar="DATE",
                            help="runs started on or after (YYYY-MM-DD)")
+        if name == "events":
+            q.add_argument("--kind", metavar="KIND",
+                           help="one kind only (interlock_trip, fault, abort, refused, ...)")
         if name == "knocks":
             q.add_argument("--case", metavar="ID")
             q.add_argument("--feature", nargs="+", metavar="NAME",
@@ -214,6 +219,23 @@ def run_knocks(args) -> int:
     rows = cat.knocks(args.valve, args.case, names)
     _emit(args, rows, ["run_uid", "case_id", "repetition", "verdict", *names],
           f"knocks of valve {args.valve}")
+    return 0
+
+
+def run_events(args) -> int:
+    cat = open_catalogue(args.catalogue)
+    known_valve(cat, args.valve)
+    from analysis.knock import NOTABLE_EVENTS
+
+    # a kind that can be filed and was not (no trip yet) is an empty table, not an error
+    known_names("--kind", [args.kind] if args.kind else [], list(NOTABLE_EVENTS),
+                "the kinds of event the catalogue files")
+    rows = cat.events(args.valve, args.kind)
+    for r in rows:
+        r["run_started_utc"] = _when(r["run_started"])
+    _emit(args, rows, ["run_uid", "run_started_utc", "valve_serial", "case_id", "repetition",
+                       "kind", "t_s", "message"],
+          f"events in {cat.display_url}" + (f" of valve {args.valve}" if args.valve else ""))
     return 0
 
 

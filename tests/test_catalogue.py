@@ -238,6 +238,33 @@ def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
         (sync / whole.name).write_bytes(data[: len(data) // 2])
 
 
+def test_a_valves_interlock_trips_are_read_back(tmp_path):
+    """The catalogue filed every knock's trips, faults and aborts, and nothing read them:
+    "how often did valve X trip?" had no answer. `catalogue events` gives them, by valve
+    and kind; a kind that can be filed and was not is an empty table, a misspelt one an
+    error naming the closest."""
+    from drivers.config import FaultConfig
+    from tests.rig_helpers import rig_config
+
+    url = f"sqlite:///{tmp_path / 'ev.sqlite'}"
+    rig = rig_config([FaultConfig("open_wire", start_s=1.0, channel="p2v_bar")])
+    r = run(short_plan(2), rig, tmp_path / "a", report=False, rrd=False, catalogue=url,
+            valve=("OW-1", "NG6"))
+    assert r.outcome == "interlock", r.message
+    rows = json.loads(cli("catalogue", "events", "--valve", "sim:OW-1", "--kind",
+                          "interlock_trip", "--json", "--catalogue", url).stdout)
+    (trip,) = rows
+    assert trip["run_uid"] == r.run_uid and trip["case_id"] == "V105_q10"
+    assert "open wire" in trip["message"] and "p2v_bar" in trip["message"]
+    every = json.loads(cli("catalogue", "events", "--json", "--catalogue", url).stdout)
+    assert {e["kind"] for e in every} >= {"interlock_trip", "safe_state"}
+    none = cli("catalogue", "events", "--kind", "refused", "--csv", "--catalogue", url)
+    assert none.returncode == 0 and none.stdout.splitlines() == [
+        "run_uid,run_started_utc,valve_serial,case_id,repetition,kind,t_s,message"]
+    bad = cli("catalogue", "events", "--kind", "interlock", "--catalogue", url)
+    assert bad.returncode == 2 and "did you mean 'interlock_trip'?" in bad.stderr, bad.stderr
+
+
 def test_where_honours_the_environment(tmp_path):
     env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "xdg")}
     env.pop("PRVBENCH_CATALOGUE", None)

@@ -342,6 +342,26 @@ class Catalogue:
         with self.engine.connect() as conn:
             return [dict(r._mapping) for r in conn.execute(q)]
 
+    def events(self, valve: str | None = None, kind: str | None = None) -> list[dict]:
+        """The notable events filed with the knocks (interlock trips, faults, aborts,
+        refusals, sensor warnings: analysis.knock.NOTABLE_EVENTS), oldest run first:
+        run, case, repetition, kind, time in the recording and message."""
+        from analysis.catalogue.schema import events, knocks, runs
+
+        sa = self.sa
+        q = (sa.select(runs.c.run_uid, runs.c.started.label("run_started"),
+                       runs.c.valve_serial, knocks.c.case_id, knocks.c.repetition,
+                       events.c.kind, events.c.t_s, events.c.message)
+             .join(runs, runs.c.id == events.c.run_id)
+             .join(knocks, knocks.c.id == events.c.knock_id, isouter=True)
+             .order_by(runs.c.started, runs.c.id, events.c.id))
+        if valve:
+            q = q.where(runs.c.valve_serial == valve)
+        if kind:
+            q = q.where(events.c.kind == kind)
+        with self.engine.connect() as conn:
+            return [dict(r._mapping) for r in conn.execute(q)]
+
     def calibrated_valves(self) -> list[str]:
         from analysis.catalogue.schema import calibrations
 
