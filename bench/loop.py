@@ -169,6 +169,7 @@ class CaseRun:
         self.phase = "setup"
         self._last_stats_t = 0.0
         self.safe_index: int | None = None
+        self._safe_said = False        # the safe_state event is logged once, however often
         self.safe_state_error: str | None = None   # the outputs could not be made safe
         self.trip: Trip | None = None
         self._watch_knock = False
@@ -247,10 +248,14 @@ class CaseRun:
                 # The DO lines are already safe; CAN is the second path and may be down.
                 with contextlib.suppress(Exception):
                     self.gw.command(knock=False, pump=False, dump=True)
-            if not self.daq.safe_state_error:    # else never "safe": said by the caller
+            # else never "safe": said by the caller. Once: a trip goes safe, then its
+            # error's handler re-asserts the outputs (logged twice, the second naming the
+            # exception that carried the first's cause)
+            if not self.daq.safe_state_error and not self._safe_said:
                 with contextlib.suppress(RecordingError):
                     self._event("safe_state", f"outputs safe: {why}", lines=dict(
                         self.daq.line_state))
+                    self._safe_said = True
 
     def _now(self) -> float:
         return self.daq.read_index / self.daq.rate_hz if self.daq else 0.0

@@ -148,7 +148,8 @@ def assert_safe_and_recorded(r, cause, onset_chunks=2.0):
     trips = [e for e in rec.events if e.kind == "interlock_trip"]
     assert trips and trips[0].data["cause"] == cause
     safe = [e for e in rec.events if e.kind == "safe_state"]
-    assert safe and safe[-1].data["lines"] == SAFE_STATE
+    # once: the trip's handler re-asserts the outputs without a second "outputs safe"
+    assert len(safe) == 1 and safe[0].data["lines"] == SAFE_STATE, [e.message for e in safe]
 
 
 def test_over_pressure_trips(tmp_path):
