@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+from bench.plan_outlook import DEFAULT_KNOCK_DELAY_S, plan_outlook
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -14,6 +17,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                   "Exit 2 with every problem named if either is invalid.")
     c.add_argument("plan", help="shipped plan name or a plan TOML")
     c.add_argument("--rig", default=None, help="also validate this rig (sim, ni or a TOML)")
+    c.add_argument("--params", type=Path, default=None, metavar="TOML",
+                   help="the twin parameter file the run will use, for the predicted peaks "
+                        "(default: the shipped one)")
     c.set_defaults(func=run_check)
     ls = ps.add_parser("list", help="the plans shipped with prvbench, a line each")
     ls.set_defaults(func=run_list)
@@ -23,13 +29,20 @@ def run_check(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
 
     plan = load_plan(args.plan)
+    params = None
+    if args.params is not None:
+        from sim import load_parameters
+
+        params = load_parameters(args.params)
     for line in plan.describe():
         print(line)
+    delay_s = DEFAULT_KNOCK_DELAY_S
     if args.rig:
         from bench.plan_on_rig import check_plan_on_rig, conditions_on_rig
         from drivers.config import load_rig_config
 
         rig = load_rig_config(args.rig)
+        delay_s = rig.knock_delay_s
         check_plan_on_rig(plan, rig)
         if line := conditions_on_rig(plan, rig):
             print(f"  {line}")
@@ -45,7 +58,15 @@ def run_check(args: argparse.Namespace) -> int:
         print(f"rig {rig.name} ({rig.origin}): backend {rig.backend}, "
               f"{len(rig.channels)} channels at {rig.rate_hz:g} S/s, chunk {rig.chunk_s:g} s, "
               f"CAN {rig.can.interface + ':' + str(rig.can.channel) if rig.can else 'none'}")
-    print("ok")
+    # the twin ahead of the bench: a limit a case's peak is over, said before the run
+    outlook = plan_outlook(plan, params, delay_s)
+    warnings = [w for o in outlook for w in o.warnings]
+    for o in outlook:
+        print(f"  {o.line()}")
+    for w in warnings:
+        print(f"warning: {w}")
+    print(f"ok ({len(warnings)} warning(s): the plan is valid, but see above)" if warnings
+          else "ok")
     return 0
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -57,6 +58,37 @@ def test_a_knock_over_the_limit_is_refused_and_the_run_goes_on(refused):
     safe = [e for e in rec.events if e.kind == "safe_state"]
     assert safe and safe[-1].data["lines"] == {"knock": False, "dump": True, "pump": False}
     assert json.loads((r.out_dir / "run.json").read_text())["refused"] == r.refused
+
+
+def test_plan_check_says_beforehand_which_cases_the_bench_refuses_or_trips_on(refused,
+                                                                              tmp_path):
+    """`plan check` said "ok" for a plan whose limits the twin knows a case's peak is
+    over: the run refused the case, or tripped at its first knock. It now says which,
+    from the same twin; here exactly the case the run refused."""
+    from bench.plan_outlook import plan_outlook
+    from tests.cli_helpers import cli_in_process
+
+    said = {o.case_id: o.warnings for o in plan_outlook(plan_with_limit(52.0))}
+    assert [c for c, w in said.items() if any("will be refused" in x for x in w)] == \
+        list(refused.refused)
+    plan = plan_with_limit(None)            # an over-pressure interlock under the spike
+    plan = replace(plan, interlocks=replace(plan.interlocks, p2v_max_bar=50.0))
+    (v105, v700) = plan_outlook(plan)
+    assert v105.p2v_max_bar > 52.0 and "will trip the run" in v105.warnings[0]
+    assert v700.warnings == () and v700.p2v_max_bar < 48.0
+    r = run(plan, sim(), tmp_path / "tripped", rrd=False, report=False, catalogue=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "over_pressure"
+    assert "V105_q10" in Path(r.recordings[-1]).name and len(r.knocks) == 0
+    # from the CLI: the lines and warnings, still exit 0 (the plan itself is valid)
+    toml = tmp_path / "p.toml"
+    text = Path(load_plan().origin).read_text()
+    toml.write_text(text.replace("\np2v_max_bar = 90.0", "\np2v_max_bar = 50.0"))
+    assert toml.read_text() != text
+    c = cli_in_process("plan", "check", str(toml))
+    assert c.returncode == 0 and "case V105_q10: the twin predicts p2V,max" in c.stdout
+    assert "warning: case V105_q10: the predicted p2V peak" in c.stdout, c.stdout
+    assert c.stdout.rstrip().endswith("warning(s): the plan is valid, but see above)")
+    assert "warning" not in cli_in_process("plan", "check", "fig4").stdout
 
 
 def test_the_prediction_error_is_kept_in_the_report_and_the_catalogue(refused):

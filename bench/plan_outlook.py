@@ -1,0 +1,67 @@
+"""What the twin says a plan's knocks will do against its own limits, before a run.
+
+`plan check` called a plan "ok" whose over-pressure interlock sat below the peak every
+knock of a case makes (p2V <= 50 bar at V = 105 cm3, where the spike is ~58 bar): the
+run tripped and stopped at its first knock. The predictive interlock refuses such a
+knock at the bench; this says it before anyone installs a cylinder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_KNOCK_DELAY_S = 0.0015   # the rig schema's default (drivers.config)
+
+
+@dataclass(frozen=True)
+class CaseOutlook:
+    case_id: str
+    p2v_max_bar: float
+    p1_max_bar: float
+    warnings: tuple[str, ...]
+
+    def line(self) -> str:
+        return (f"case {self.case_id}: the twin predicts p2V,max {self.p2v_max_bar:.1f} bar, "
+                f"p1 max {self.p1_max_bar:.1f} bar")
+
+
+def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
+                 ) -> list[CaseOutlook]:
+    """Each case's predicted peaks (the twin from the case's nominal p10 and p20) and
+    what they mean for the plan's limits: an interlock limit below a predicted peak by
+    more than the prediction margin (the twin's known peak error) trips the run at that
+    case's first knock; within the margin it may; a
+    predictive peak limit under the peak plus the margin refuses the case."""
+    from sim import load_parameters
+    from sim.predict import predict
+
+    params = params or load_parameters()
+    lim = plan.interlocks
+    m = lim.prediction_margin_bar
+    out = []
+    for c in plan.cases:
+        pred = predict(c.case(), params, c.p10_bar, c.p20_bar, knock_delay_s)
+        peaks = {"p2V": pred.p2v_max_bar, "p1": pred.p1_max_bar}
+        warn = []
+        for name, key in (("p2V", "p2v_max_bar"), ("p1", "p1_max_bar")):
+            limit = getattr(lim, key)
+            if peaks[name] - m > limit:
+                warn.append(f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar is "
+                            f"over the interlock's {name} limit {limit:g} bar by more than the "
+                            f"twin's {m:g} bar margin (interlocks.{key}): its first knock "
+                            "will trip the run")
+            elif peaks[name] + m > limit:
+                warn.append(f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar is "
+                            f"within the twin's {m:g} bar margin of the interlock's {name} "
+                            f"limit {limit:g} bar (interlocks.{key}): a knock may trip the run")
+        for name, key in (("p2V", "p2v_peak_limit_bar"), ("p1", "p1_peak_limit_bar")):
+            limit = getattr(lim, key)
+            if limit is not None and peaks[name] + m > limit:
+                warn.append(f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar plus "
+                            f"the {m:g} bar margin exceeds the peak limit {limit:g} bar "
+                            f"(interlocks.{key}): its knocks will be refused (REFUSED)")
+        out.append(CaseOutlook(c.id, pred.p2v_max_bar, pred.p1_max_bar, tuple(warn)))
+    return out
+
+
+__all__ = ["CaseOutlook", "plan_outlook"]
