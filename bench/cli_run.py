@@ -127,6 +127,13 @@ def run_cli(args: argparse.Namespace) -> int:
         from bench.run import check_twin_for_valve, run_valve
 
         check_twin_for_valve(params, run_valve(rig, args.valve or ""), rig)
+    # the twin ahead of the bench: a case whose predicted peak is over a limit is said
+    # before the first prompt (its first knock would trip the run, or be refused)
+    from bench.plan_outlook import plan_outlook
+
+    for o in plan_outlook(plan, params, rig.knock_delay_s):
+        for w in o.warnings:
+            console.print(f"[yellow]warning:[/] {w}", highlight=False)
     # the rig's hardware held from before anything is touched to the run's end: a second
     # run is refused before it clears an output folder or sends a frame
     with holding(rig, args.out):

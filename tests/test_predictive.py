@@ -76,14 +76,19 @@ def test_plan_check_says_beforehand_which_cases_the_bench_refuses_or_trips_on(re
     (v105, v700) = plan_outlook(plan)
     assert v105.p2v_max_bar > 52.0 and "will trip the run" in v105.warnings[0]
     assert v700.warnings == () and v700.p2v_max_bar < 48.0
-    r = run(plan, sim(), tmp_path / "tripped", rrd=False, report=False, catalogue=False)
-    assert r.outcome == "interlock" and r.trip["cause"] == "over_pressure"
-    assert "V105_q10" in Path(r.recordings[-1]).name and len(r.knocks) == 0
-    # from the CLI: the lines and warnings, still exit 0 (the plan itself is valid)
+    # from the CLI: the lines and warnings, still exit 0 (the plan itself is valid); the
+    # run says it before its first prompt, and trips where it said
     toml = tmp_path / "p.toml"
     text = Path(load_plan().origin).read_text()
     toml.write_text(text.replace("\np2v_max_bar = 90.0", "\np2v_max_bar = 50.0"))
     assert toml.read_text() != text
+    r = cli_in_process("run", str(toml), "--speed", "max", "--yes", "--no-catalogue",
+                       "--no-report", "--out", str(tmp_path / "tripped"))
+    assert r.returncode == 3 and "interlock over_pressure on p2v_bar" in r.stdout, r.stdout
+    said = r.stdout.index("warning: case V105_q10: the predicted p2V peak")
+    assert said < r.stdout.index("preflight:")
+    assert sorted(p.name for p in (tmp_path / "tripped").glob("*.mcap")) == \
+        ["fig4_V105_q10_r1.mcap"]
     c = cli_in_process("plan", "check", str(toml))
     assert c.returncode == 0 and "case V105_q10: the twin predicts p2V,max" in c.stdout
     assert "warning: case V105_q10: the predicted p2V peak" in c.stdout, c.stdout
