@@ -20,6 +20,31 @@ class EndOfRecordingError(DaqError):
     """The replayed recording has no more samples."""
 
 
+def _contiguous(path, key: str, rc, first: int | None) -> int:
+    """The replay plays samples in order, one per tick: a gap in a channel (a chunk a
+    recovery dropped, samples an overflow lost) or channels that start apart would be
+    spliced together, the knock shifted in time against the other channels, without a
+    word. Refused, naming the channel and where; returns the first sample index."""
+    idx = np.asarray(rc.index)
+    if not idx.size:
+        raise ConfigError(f"{path}: {key} holds no samples to replay")
+    start = int(idx[0]) if first is None else first
+    if int(idx[0]) != start:
+        raise ConfigError(f"{path}: {key} starts at sample {int(idx[0])}, the channels before "
+                          f"it at {start}: a replay would play them out of step")
+    jumps = np.flatnonzero(np.diff(idx) != 1)
+    if jumps.size:
+        j = int(jumps[0])
+        a, b = int(idx[j]) + 1, int(idx[j + 1])
+        what = (f"samples {a} .. {b - 1} are missing ({(b - a) / rc.rate_hz:.3g} s at "
+                f"t = {a / rc.rate_hz:.3f} s)" if b > a else
+                f"sample {b} comes after sample {a - 1}")
+        raise ConfigError(f"{path}: {key}: {what}: a replay would splice across the gap, "
+                          "the rest of the recording shifted in time; replay a whole "
+                          "recording")
+    return start
+
+
 class ReplayBackend(DAQBackend):
     """Each sample at its recorded index: the conversion offsets it was taken with are the
     source recording's (its metadata), not this config's product's."""
@@ -36,6 +61,7 @@ class ReplayBackend(DAQBackend):
         self.recording = recordings.open(path)
         self.speed = speed
         self._volts = []
+        first: int | None = None
         for ch in config.channels:
             key = f"daq/{ch.name}"
             if key not in self.recording.channels:
@@ -44,6 +70,7 @@ class ReplayBackend(DAQBackend):
             if rc.rate_hz != config.rate_hz:
                 raise ConfigError(f"{path}: {key} was sampled at {rc.rate_hz:g} S/s, the rig "
                                   f"config says {config.rate_hz:g}")
+            first = _contiguous(path, key, rc, first)
             self._volts.append(ch.calibration.to_volts(rc.values))
         self.n_samples = min(len(v) for v in self._volts)
         self._t0 = 0.0

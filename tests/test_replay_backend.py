@@ -88,3 +88,31 @@ def test_a_replayed_reading_that_is_not_a_number_trips_never_passes_a_limit(tmp_
     assert (t.cause, t.channel, t.sample_index) == ("sensor_fault", "p2v_bar",
                                                     chunks[-3].first_index)
     assert t.message.startswith("sensor fault (not a number): p2v_bar read nan at t = ")
+
+
+def test_a_recording_with_a_gap_is_refused_never_spliced(tmp_path):
+    """Samples are replayed in order, one per tick: a recording missing a stretch (a
+    chunk its recovery dropped, samples an overflow lost) was played with the gap closed,
+    everything after it early by the gap's length, without a word."""
+    path = tmp_path / "rig.mcap"
+    cfg, chunks = record_rig(path)
+    gone = chunks[len(chunks) // 2]
+    holed = tmp_path / "holed.mcap"
+    late = tmp_path / "late.mcap"
+    with Recorder(holed) as rec, Recorder(late) as rec2:
+        hs = {c.name: rec.add_channel(c.name, c.unit, cfg.rate_hz) for c in cfg.channels}
+        hs2 = {c.name: rec2.add_channel(c.name, c.unit, cfg.rate_hz) for c in cfg.channels}
+        for c in chunks:
+            for name in hs:
+                if c is not gone:              # every channel's block of one chunk lost
+                    rec.write_block(hs[name], c.first_index, c[name])
+                if c is not chunks[0] or name != "x_mm":   # one channel starts later
+                    rec2.write_block(hs2[name], c.first_index, c[name])
+    a, n = gone.first_index, gone.n
+    with pytest.raises(ConfigError, match=rf"holed\.mcap: daq/p1_bar: samples {a} \.\. "
+                                          rf"{a + n - 1} are missing .*splice across"):
+        open_daq(replace(cfg, backend="replay", replay_file=holed))
+    with pytest.raises(ConfigError, match=r"late\.mcap: daq/x_mm starts at sample \d+, the "
+                                          r"channels before it at \d+"):
+        open_daq(replace(cfg, backend="replay", replay_file=late))
+    open_daq(replace(cfg, backend="replay", replay_file=path)).close()   # whole: plays
