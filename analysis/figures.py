@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure  # no pyplot: no GUI backend, a faster import
 
-from analysis.knock import KnockAnalysis
+from analysis.knock import KnockAnalysis, by_valve
 
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 DPI = 100
@@ -27,6 +27,7 @@ SIGNALS = (("p2v_bar", "p2V", 0, COLORS[0]), ("p1_bar", "p1", 1, COLORS[1]),
            ("x_mm", "x (PRV spool)", 2, COLORS[2]), ("x_rv_mm", "x_rv (relief valve)", 2,
                                                      COLORS[3]))
 PANELS = ("p2V (bar)", "p1 (bar)", "displacement (mm)")
+VALVE_STYLES = ("solid", (0, (1, 1.5)), (0, (6, 1.5, 1, 1.5)))   # a case's valves apart
 # fixed margins (fractions of the figure) for 10 in wide figures with 11 pt labels
 CASE_MARGINS = {"left": 0.075, "right": 0.985, "top": 0.955, "bottom": 0.065, "hspace": 0.1}
 OVERLAY_MARGINS = {"left": 0.075, "right": 0.985, "top": 0.92, "bottom": 0.11}
@@ -59,14 +60,20 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
         fig = figure(figsize=(10, 8.5), margins=CASE_MARGINS)
         axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2, 2]})
         # one collection per signal and kind, not a line per repetition: a case of 30
-        # knocks is 8 artists, not 240 (half the drawing time)
+        # knocks is 8 artists, not 240 (half the drawing time); a line style per valve
+        # when the knocks come from more than one (two valves' bundles told apart)
+        valves = by_valve(knocks)
         for name, label, panel, color in SIGNALS:
             ax = axes[panel]
-            meas = [_ms(k.traces[name]) for k in knocks if name in k.traces]
+            for (valve, ks), ls in zip(valves.items(), VALVE_STYLES * len(valves),
+                                       strict=False):
+                meas = [_ms(k.traces[name]) for k in ks if name in k.traces]
+                which = f", valve {valve}" if len(valves) > 1 else ""
+                if meas:
+                    ax.add_collection(LineCollection(meas, colors=color, linewidths=1.2,
+                                                     linestyles=[ls], alpha=0.8,
+                                                     label=f"{label} measured{which}"))
             twin = [_ms(k.twin_traces[name]) for k in knocks if name in k.twin_traces]
-            if meas:
-                ax.add_collection(LineCollection(meas, colors=color, linewidths=1.2,
-                                                 alpha=0.8, label=f"{label} measured"))
             if twin:
                 style = dict(TWIN_STYLE, color="black" if name != "x_rv_mm" else "dimgrey")
                 ax.add_collection(LineCollection(
@@ -80,8 +87,9 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(loc="upper right", ncols=2)
         axes[-1].set_xlabel("t from the knock (ms)")
-        axes[0].set_title(f"Case {case_id}: {len(knocks)} knock(s), measured (colour) vs "
-                          "twin (black dashed)", y=1.0)  # fixed y: no title auto-layout
+        of = f" of {len(valves)} valves" if len(valves) > 1 else ""
+        axes[0].set_title(f"Case {case_id}: {len(knocks)} knock(s){of}, measured (colour) "
+                          "vs twin (black dashed)", y=1.0)  # fixed y: no title auto-layout
         return _save(fig, path)
 
 

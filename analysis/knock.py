@@ -484,3 +484,16 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
     finally:
         rec.close()
     return a
+
+
+def by_valve(ks: list[KnockAnalysis]) -> dict[str, list[KnockAnalysis]]:
+    """A case's knocks per valve measured (its catalogue serial: ``sim:A-1`` for a
+    simulated one; "not named" for a run that named none), in the order first met."""
+    from analysis.catalogue.store import catalogue_serial
+
+    out: dict[str, list[KnockAnalysis]] = {}
+    for k in ks:
+        src = k.source or {}
+        serial = catalogue_serial(src.get("valve_serial") or "", src.get("backend"))
+        out.setdefault(serial or "not named", []).append(k)
+    return out

@@ -35,7 +35,7 @@ from analysis.features import aggregate
 from analysis.figures import SIGNALS as FIGURE_SIGNALS
 from analysis.figures import case_figure, overlay_figure
 from analysis.junit import write_junit
-from analysis.knock import KnockAnalysis, analyse
+from analysis.knock import KnockAnalysis, analyse, by_valve
 from analysis.pool import WorkerPool, frozen_heap
 from analysis.run_record import RUN_RECORD, listed_knocks, resolved, run_record_at
 from analysis.verdict import (
@@ -590,19 +590,6 @@ Generated {meta['generated']} by prvbench {html.escape(meta['software_version'])
 {''.join(sections)}
 </body></html>"""
     (out / "index.html").write_text(page, encoding="utf-8")
-
-
-def by_valve(ks: list[KnockAnalysis]) -> dict[str, list[KnockAnalysis]]:
-    """A case's knocks per valve measured (its catalogue serial: ``sim:A-1`` for a
-    simulated one; "not named" for a run that named none), in the order first met."""
-    from analysis.catalogue.store import catalogue_serial
-
-    out: dict[str, list[KnockAnalysis]] = {}
-    for k in ks:
-        src = k.source or {}
-        serial = catalogue_serial(src.get("valve_serial") or "", src.get("backend"))
-        out.setdefault(serial or "not named", []).append(k)
-    return out
 
 
 def _mean_std(m: dict, unit: str) -> str:

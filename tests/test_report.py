@@ -408,7 +408,8 @@ def test_sigterm_ends_prvbench_report_as_ctrl_c_does_leaving_no_half_report(
     assert not list((out / "figures").iterdir())
 
 
-def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path):
+def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path,
+                                                               monkeypatch):
     """A report of two valves' runs pooled a case's knocks into one mean and standard
     deviation: valve B's 2 bar higher peak read as valve A's repeatability (a 1 bar
     spread from knocks 0.01 bar apart). Each valve's mean and spread are shown, and kept
@@ -439,6 +440,19 @@ def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path
     page = (tmp_path / "rep" / "index.html").read_text()
     for v in (valve_a, "sim:B-2"):
         assert f"<th>measured, valve {v} (mean &plusmn; std)</th>" in page
+    # ... and drawn apart: a line style and a legend entry per valve
+    from analysis import figures
+    from analysis.knock import analyse
+
+    drawn = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig) or path)
+    figures.case_figure("V105_q10", [analyse(p) for p in [*mine, *sorted(other.iterdir())]],
+                        tmp_path / "f.png")
+    labels = drawn[0].axes[0].get_legend_handles_labels()[1]
+    assert [x for x in labels if "measured" in x] == [
+        f"p2V measured, valve {valve_a}", "p2V measured, valve sim:B-2"]
+    assert "of 2 valves" in drawn[0].axes[0].get_title()
+    monkeypatch.undo()
     # one valve: one column, and no per-valve entry
     write_report(mine, tmp_path / "one")
     one = json.loads((tmp_path / "one" / "summary.json").read_text())["cases"]["V105_q10"]
