@@ -83,6 +83,9 @@ class KnockAnalysis:
         return None if not flags else all(flags)
 
 
+SIMULATION_SOURCE = "the twin alone (a simulated knock): no rig, no measurement of a valve"
+
+
 def data_source(md: dict, start_time_ns: int = 0, can: dict | None = None) -> dict:
     """What made a recording, from its metadata: the run, the rig and its backend (and
     what its data are: simulated, replayed or measured), the valve, the operator, and
@@ -92,12 +95,16 @@ def data_source(md: dict, start_time_ns: int = 0, can: dict | None = None) -> di
     backend = str(md.get("backend") or "")
     entry = BACKENDS.get(backend)
     valve = md.get("valve") if isinstance(md.get("valve"), dict) else {}
+    # `prvbench simulate --mcap` names no rig: it is the twin alone, which it says
+    # (kind), not a recording of unknown origin
+    simulated = entry is None and md.get("kind") == "simulation"
     started = (dt.datetime.fromtimestamp(start_time_ns / 1e9, dt.UTC)
                .isoformat(timespec="seconds") if start_time_ns else None)
     return {"run_uid": str(md.get("run_uid") or ""), "plan": str(md.get("plan") or ""),
-            "rig": str(md.get("rig") or ""),
+            "rig": str(md.get("rig") or ("no rig: `prvbench simulate`" if simulated else "")),
             "backend": backend or None,
-            "data_source": entry.data_source if entry else UNKNOWN_SOURCE,
+            "data_source": entry.data_source if entry else SIMULATION_SOURCE if simulated
+            else UNKNOWN_SOURCE,
             "measures_a_valve": bool(entry and entry.measures_a_valve),
             "replay_file": md.get("replay_file"),
             "valve_serial": str(valve.get("serial") or ""),

@@ -4,6 +4,7 @@ before long work), an unreachable Dask scheduler, a missing display or viewer; p
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -336,3 +337,16 @@ def test_calibrate_never_writes_over_a_recording_it_reads(recording, tmp_path):
         assert_user_error(r, f"{out}: calibrate needs a different output file than its "
                              "input")
     assert rec.read_bytes() == before
+
+
+def test_a_report_of_a_simulated_knock_says_what_it_is_and_never_passes(recording, tmp_path):
+    """`prvbench simulate --mcap` writes the twin alone; its report said "unknown: the
+    recording does not say which rig made it" although the recording says it is a
+    simulation. It names it, and is never a PASS (nothing was measured)."""
+    r = cli_in_process("report", str(recording), "-o", str(tmp_path / "rep"))
+    assert r.returncode == 1 and "verdict: FAIL" in r.stdout, r.stdout
+    assert "data: no rig: `prvbench simulate`" in r.stdout and "the twin alone" in r.stdout
+    assert "unknown: the recording does not say" not in r.stdout
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert s["measures_a_valve"] is False and s["data"][0]["data_source"].startswith(
+        "the twin alone")
