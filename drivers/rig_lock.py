@@ -8,7 +8,8 @@ refuses nothing. So a run on a physical backend holds an advisory lock (``flock`
 each hardware resource it drives, taken before its preflight touches the device, and a
 second run is refused naming who holds it. The kernel drops the lock when the holding
 process ends, however it ends (a kill -9 leaves no stale lock). Simulated and replayed
-rigs are each their process's own: they take none.
+rigs are each their process's own: they take none. Every run also holds its output
+folder the same way (:func:`output_resource`), on any rig.
 """
 
 from __future__ import annotations
@@ -49,8 +50,19 @@ class RigBusyError(PrvbenchError):
 
 
 def _in_use(key: str, holder: str, consequence: str) -> str:
-    return (f"the rig's {key} is in use by another prvbench run ({holder}): {consequence}; "
+    what = f"the {key}" if key.startswith(OUTPUT) else f"the rig's {key}"
+    return (f"{what} is in use by another prvbench run ({holder}): {consequence}; "
             "wait for it to end or stop it")
+
+
+OUTPUT = "output folder "
+
+
+def output_resource(out: str | Path) -> str:
+    """A run's output folder, held like hardware on every rig, simulated too: a second
+    run into it (with --overwrite) removed the first one's recordings while it wrote
+    them, and two runs started together wrote each other's files."""
+    return OUTPUT + str(Path(out).resolve())
 
 
 _HELD: dict[str, tuple[int, int]] = {}     # key -> (fd, depth): re-entrant in a process
@@ -149,10 +161,11 @@ def _release(key: str) -> None:
 
 @contextlib.contextmanager
 def holding(rig: RigConfig, out: str | Path = "") -> Iterator[None]:
-    """Hold every resource of ``rig`` for the block, or raise RigBusyError at once."""
+    """Hold every resource of ``rig``, and the output folder ``out``, for the block, or
+    raise RigBusyError at once."""
     taken: list[str] = []
     try:
-        for key in resources(rig):
+        for key in resources(rig) + ([output_resource(out)] if out else []):
             _acquire(key, str(out))
             taken.append(key)
         yield
@@ -161,4 +174,4 @@ def holding(rig: RigConfig, out: str | Path = "") -> Iterator[None]:
             _release(key)
 
 
-__all__ = ["RigBusyError", "holding", "lock_dir", "resources"]
+__all__ = ["RigBusyError", "holding", "lock_dir", "output_resource", "resources"]

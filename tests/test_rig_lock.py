@@ -27,13 +27,13 @@ def lock_dir(tmp_path, monkeypatch):
     return d
 
 
-def hold_in_another_process(rig_path) -> subprocess.Popen:
+def hold_in_another_process(rig_path, out: str = "/data/first-run") -> subprocess.Popen:
     """A second process holding the rig (as a run would), until killed."""
     code = textwrap.dedent(f"""
         import sys, time
         from drivers.config import load_rig_config
         from drivers.rig_lock import holding
-        with holding(load_rig_config({str(rig_path)!r}), "/data/first-run"):
+        with holding(load_rig_config({str(rig_path)!r}), {str(out)!r}):
             print("held", flush=True)
             time.sleep(120)
     """)
@@ -97,6 +97,35 @@ def test_the_lock_is_held_for_the_run_and_reentrant_in_its_process(tmp_path, loc
         pass
 
 
+def test_a_run_writing_a_folder_holds_it_on_any_rig(tmp_path, lock_dir):
+    """A second run into the folder of a run still writing (a second terminal, with
+    --overwrite) removed that run's recordings under it; two started together wrote
+    each other's files. The folder is held for the run, simulated rig too; the second
+    is refused before it touches the folder."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "fig4_V105_q10_r1.mcap").write_bytes(b"the first run's knock")
+    holder = hold_in_another_process("sim", str(out))
+    try:
+        with pytest.raises(RigBusyError, match=rf"the output folder {out} is in use by "
+                                               rf"another prvbench run \(pid {holder.pid}"):
+            run(first_case(), load_rig_config("sim"), out, overwrite=True, report=False,
+                rrd=False, catalogue=False)
+        r = cli_in_process("run", "--speed", "max", "--yes", "--no-catalogue", "--overwrite",
+                           "--out", out)
+        assert r.returncode == 2 and f"the output folder {out} is in use" in r.stderr
+        assert [p.name for p in out.iterdir()] == ["fig4_V105_q10_r1.mcap"]
+        # another folder on the same simulated rig is free: concurrent runs stay a feature
+        other = run(first_case(), load_rig_config("sim").with_sim(speed="max"),
+                    tmp_path / "other", report=False, rrd=False, catalogue=False)
+        assert other.outcome == "done"
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(10)
+    with holding(load_rig_config("sim"), out):      # its holder gone: free again
+        pass
+
+
 def test_simulated_rigs_take_no_lock(lock_dir):
     """Each simulated rig is its own process's (its virtual CAN bus too): concurrent
     simulated runs are a feature (tests, studies), not a hazard."""
@@ -120,7 +149,7 @@ def test_a_lock_file_this_user_cannot_write_still_locks(tmp_path, lock_dir, monk
             raise PermissionError(13, "Permission denied", str(path))
         return real_open(path, flags, *mode)
 
-    with holding(rig):
+    with holding(rig, "x"):
         pass                                       # the files exist, as another's would
     monkeypatch.setattr(rl.os, "open", open_as_another_user)
     with holding(rig, "x"):                        # free: taken read-only
