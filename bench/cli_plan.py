@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.plan_outlook import DEFAULT_KNOCK_DELAY_S, plan_outlook
-
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="check a test plan, list the shipped plans")
@@ -27,6 +25,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 def run_check(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
+    from bench.plan_outlook import DEFAULT_KNOCK_DELAY_S, plan_outlook
 
     plan = load_plan(args.plan)
     params = None

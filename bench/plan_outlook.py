@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-DEFAULT_KNOCK_DELAY_S = 0.0015   # the rig schema's default (drivers.config)
+from drivers.config import NOMINAL_KNOCK_DELAY_S as DEFAULT_KNOCK_DELAY_S
 
 
 @dataclass(frozen=True)

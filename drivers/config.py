@@ -160,6 +160,10 @@ class LineSpec:
     safe: Literal["de-energised", "energised"] = "de-energised"
 
 
+# the knock's nominal actuator delay (knock line to the valve starting to close), s
+NOMINAL_KNOCK_DELAY_S = 0.0015
+
+
 @schema
 class SimConfig:
     seed: integer(0, 2**32 - 1) = 1
@@ -211,7 +215,7 @@ class RigMeta:
     name: Text | None = None
     # nominal actuator delay from the knock line to the valve starting to close: the
     # twin's, on every rig (the simulated rig's true delay is sim.knock_delay_s)
-    knock_delay_s: number(0.0, 1.0) = 0.0015
+    knock_delay_s: number(0.0, 1.0) = NOMINAL_KNOCK_DELAY_S
 
 
 @schema
@@ -262,7 +266,7 @@ class RigConfig:
     sim: SimConfig
     replay_file: Path | None = None
     product: str | None = None
-    knock_delay_s: float = 0.0015
+    knock_delay_s: float = NOMINAL_KNOCK_DELAY_S
     sample_codec: str = DEFAULT_SAMPLE_CODEC
 
     @property
