@@ -238,7 +238,7 @@ def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
         (sync / whole.name).write_bytes(data[: len(data) // 2])
 
 
-def test_a_valves_interlock_trips_are_read_back(tmp_path):
+def test_a_valves_interlock_trips_are_read_back(url, tmp_path):
     """The catalogue filed every knock's trips, faults and aborts, and nothing read them:
     "how often did valve X trip?" had no answer. `catalogue events` gives them, by valve
     and kind; a kind that can be filed and was not is an empty table, a misspelt one an
@@ -246,7 +246,6 @@ def test_a_valves_interlock_trips_are_read_back(tmp_path):
     from drivers.config import FaultConfig
     from tests.rig_helpers import rig_config
 
-    url = f"sqlite:///{tmp_path / 'ev.sqlite'}"
     rig = rig_config([FaultConfig("open_wire", start_s=1.0, channel="p2v_bar")])
     r = run(short_plan(2), rig, tmp_path / "a", report=False, rrd=False, catalogue=url,
             valve=("OW-1", "NG6"))
