@@ -232,6 +232,16 @@ def _target(rec, path: str) -> Target:
                   oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest, valve)
 
 
+def calibrated_valves(params: Parameters | None) -> list[str]:
+    """The valves a parameter file ``prvbench calibrate`` wrote was fitted to (its
+    ``[fit] valves``, catalogue serials); [] for any other (the shipped twin, the paper
+    fit, a calibration from before files named their valves): a valve type's twin."""
+    fit = (params.meta.get("fit") if params is not None else None) or {}
+    if fit.get("command") != "prvbench calibrate":
+        return []
+    return [v for v in fit.get("valves", []) if isinstance(v, str) and v]
+
+
 def valve_measured(md: dict, serial: str = "") -> str:
     """The valve a recording measured (its metadata prvbench.run), or the one named
     ``serial``, as the catalogue files it: ``sim:R900-0001`` when simulated; "": none."""

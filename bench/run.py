@@ -215,9 +215,9 @@ def check_twin_for_valve(params: Parameters | None, serial: str, rig: RigConfig)
     while the report says "twin". Refused, naming both, before any hardware or prompt.
     The shipped and the paper-fitted twins, and calibrations from before the file named
     its valves, are a valve type's and taken for any valve."""
-    fit = (params.meta.get("fit") if params is not None else None) or {}
-    named = [v for v in fit.get("valves", []) if isinstance(v, str) and v] \
-        if fit.get("command") == "prvbench calibrate" else []
+    from analysis.calibrate import calibrated_valves
+
+    named = calibrated_valves(params)
     if not named:
         return
     from analysis.catalogue import catalogue_serial

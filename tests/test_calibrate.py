@@ -265,6 +265,18 @@ def test_a_twin_calibrated_on_one_valve_never_judges_another(rig_recordings, tmp
         check_twin_for_valve(params, "", real)
     for generic in (load_parameters(), None):   # the shipped twin: any valve's type
         check_twin_for_valve(generic, "B-2", real)
+    # nor does a calibration of valve B start from valve A's: its values not refitted
+    # would be A's, filed as B's
+    from tests.recording_helpers import rewrite
+
+    with recordings.open(rig_recordings[0]) as rec:
+        md = dict(rec.metadata["prvbench.run"], valve={"serial": "B-2", "type": "NG6"})
+    b = rewrite(Path(rig_recordings[0]), tmp_path / "b.mcap", run_metadata=md)
+    r = cli_in_process("calibrate", b, "--base", fitted, "--params", "prv.r_d", "-o",
+                       tmp_path / "b_fit.toml")
+    assert r.returncode == 2 and f"--base {fitted}: a twin calibrated on valve {valve}" in \
+        r.stderr and "measured valve sim:B-2" in r.stderr, r.stderr
+    assert not (tmp_path / "b_fit.toml").exists()
 
 
 def test_a_knock_measured_untraceably_or_through_a_noise_burst_is_not_fitted(
