@@ -20,7 +20,7 @@ from recordings.encoding import (
 )
 from tests.cli_helpers import cli_in_process
 from tests.plan_helpers import one_case_plan
-from tests.recording_helpers import signal, write_synthetic
+from tests.recording_helpers import RATE, N, signal, write_synthetic
 
 HEADER = encode_block_header("p2v_bar", "bar", 1000.0, "daq")
 
@@ -82,7 +82,11 @@ def test_an_f32delta_recording_reads_as_the_float32_one_and_is_smaller(pair):
     assert len(w) and np.array_equal(
         w.values, f32.read_window(1.0, 1.2, ["daq/p2v_bar"])["daq/p2v_bar"].values)
     assert [e.kind for e in delta.events] == [e.kind for e in f32.events]
-    assert _chunks(pair[1]) == _chunks(pair[0])          # the same loss bound
+    # the same loss bound: at least a chunk per flush_every_s (0.25 s) of the 3 s of
+    # samples in both (not equal counts: the writer also closes a chunk after 0.25 s of
+    # wall time, so a loaded machine makes more of the same data; equal counts compared
+    # across two files failed under load, 13 against 14)
+    assert min(_chunks(p) for p in pair) >= N / RATE / 0.25
     assert pair[1].stat().st_size < 0.9 * pair[0].stat().st_size
 
 
