@@ -213,6 +213,14 @@ def run_fit_paper(args: argparse.Namespace) -> int:
     params = load_parameters(src)
     console = wide_console(132)
     if not args.no_fit:
+        from analysis.calibrate import calibrated_valves
+
+        if of := calibrated_valves(params):
+            # a paper fit of a valve's calibration kept that valve's values for what it
+            # does not fit, under a [fit] that names no valve: taken for any valve
+            return error(f"--params {src}: a twin calibrated on valve {', '.join(of)} "
+                         "(prvbench calibrate); fit-paper fits the paper's valve: start "
+                         "from the shipped file (no --params)")
         # before the fit's minute: the file's values (a calibration of a valve, the
         # committed fit) are replaced only when asked
         refuse_existing(out, args.overwrite)

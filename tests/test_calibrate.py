@@ -277,6 +277,12 @@ def test_a_twin_calibrated_on_one_valve_never_judges_another(rig_recordings, tmp
     assert r.returncode == 2 and f"--base {fitted}: a twin calibrated on valve {valve}" in \
         r.stderr and "measured valve sim:B-2" in r.stderr, r.stderr
     assert not (tmp_path / "b_fit.toml").exists()
+    # nor a paper fit from it: that kept valve A's values under a [fit] naming no valve,
+    # so the result was taken for any valve
+    r = cli_in_process("fit-paper", "--params", fitted, "-o", tmp_path / "paper.toml",
+                       "--iterations", "1")
+    assert r.returncode == 2 and f"a twin calibrated on valve {valve}" in r.stderr, r.stderr
+    assert not (tmp_path / "paper.toml").exists() and "evaluations" not in r.stdout
 
 
 def test_a_knock_measured_untraceably_or_through_a_noise_burst_is_not_fitted(
