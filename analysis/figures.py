@@ -110,17 +110,25 @@ def _mean_trace(knocks: list[KnockAnalysis], name: str, twin: bool = False):
 
 def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Path,
                    labels: dict[str, str] | None = None) -> Path:
-    """Mean p2V of each case, measured solid and twin dashed in the same colour."""
+    """Mean p2V of each case, measured solid and twin dashed in the same colour (the
+    measured mean per valve, dotted or dash-dotted for the second and third, when a
+    case's knocks come from more than one)."""
     labels = labels or {}
     with matplotlib.rc_context(FONT):
         fig = figure(figsize=(10, 5), margins=OVERLAY_MARGINS)
         ax = fig.subplots()
         for i, (cid, ks) in enumerate(groups.items()):
-            m = _mean_trace(ks, "p2v_bar")
             tw = _mean_trace(ks, "p2v_bar", twin=True)
             c = COLORS[i % len(COLORS)]
-            if m is not None:
-                ax.plot(m[0] * 1e3, m[1], color=c, lw=1.6, label=f"{labels.get(cid, cid)} measured")
+            # a mean per valve: one mean over two valves is neither valve's transient
+            valves = by_valve(ks)
+            for (valve, kv), ls in zip(valves.items(), VALVE_STYLES * len(valves),
+                                       strict=False):
+                m = _mean_trace(kv, "p2v_bar")
+                which = f", valve {valve}" if len(valves) > 1 else ""
+                if m is not None:
+                    ax.plot(m[0] * 1e3, m[1], color=c, lw=1.6, ls=ls,
+                            label=f"{labels.get(cid, cid)} measured{which}")
             if tw is not None:
                 ax.plot(tw[0] * 1e3, tw[1], color=c, lw=1.4, ls=(0, (4, 2)), zorder=5,
                         label=f"{labels.get(cid, cid)} twin")

@@ -452,6 +452,10 @@ def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path
     assert [x for x in labels if "measured" in x] == [
         f"p2V measured, valve {valve_a}", "p2V measured, valve sim:B-2"]
     assert "of 2 valves" in drawn[0].axes[0].get_title()
+    ks = [analyse(p) for p in [*mine, *sorted(other.iterdir())]]
+    figures.overlay_figure({"V105_q10": ks}, "Fig.4", tmp_path / "o.png")  # a mean per valve
+    assert [x for x in drawn[1].axes[0].get_legend_handles_labels()[1] if "measured" in x] \
+        == [f"V105_q10 measured, valve {valve_a}", "V105_q10 measured, valve sim:B-2"]
     monkeypatch.undo()
     # one valve: one column, and no per-valve entry
     write_report(mine, tmp_path / "one")
