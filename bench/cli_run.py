@@ -107,7 +107,6 @@ def run_cli(args: argparse.Namespace) -> int:
     from bench.plan import load_plan
     from bench.plan_on_rig import check_plan_on_rig
     from bench.run import prepare_output
-    from drivers.backends import BACKENDS
     from drivers.config import load_rig_config
     from drivers.rig_lock import holding
 
@@ -123,10 +122,12 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.sample_codec is not None:
         rig = rig.with_sample_codec(args.sample_codec)   # refused before any prompt
     check_plan_on_rig(plan, rig)
-    if args.valve or not BACKENDS[rig.backend].physical:   # else asked, then checked
-        from bench.run import check_twin_for_valve, run_valve
+    # a valve's own twin, checked before the output folder is touched: on a real rig it
+    # needs --valve (the serial asked at the prompt comes after the folder is cleared,
+    # and a refusal then left an --overwrite folder emptied)
+    from bench.run import check_twin_for_valve, run_valve
 
-        check_twin_for_valve(params, run_valve(rig, args.valve or ""), rig)
+    check_twin_for_valve(params, run_valve(rig, args.valve or ""), rig)
     # the twin ahead of the bench: a case whose predicted peak is over a limit is said
     # before the first prompt (its first knock would trip the run, or be refused)
     from bench.plan_outlook import plan_outlook

@@ -251,6 +251,13 @@ def test_a_twin_calibrated_on_one_valve_never_judges_another(rig_recordings, tmp
     assert f"a twin calibrated on valve {valve}; this run tests valve sim:B-2" in r.stderr
     assert str(fitted) in r.stderr and "prompt" not in r.stdout.lower()
     assert sorted(p.name for p in out.iterdir()) == ["run.json"]
+    # a real rig asks the serial after clearing the folder: the valve's own twin needs
+    # --valve there, refused before any output
+    r = cli_in_process("run", "--rig", ni_rig(tmp_path, name="ni.toml").origin, "--params",
+                       fitted, "--yes", "--no-catalogue", "--overwrite", "--out", out)
+    assert r.returncode == 2 and "a valve it does not name (give --valve)" in r.stderr, \
+        r.stdout + r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["run.json"]
     from bench.run import check_twin_for_valve
 
     with pytest.raises(ConfigError, match="this run tests valve sim:B-2"):
