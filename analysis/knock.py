@@ -28,6 +28,8 @@ from recordings.schemas import CAN_METADATA
 WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
 PLOT_POINTS_PER_S = 4000.0  # 2000 min/max bins per second: 0.5 ms, finer than the figures
+# the problem of a file that cannot be read: its knock is INCOMPLETE and records nothing
+UNREADABLE = "cannot read the recording"
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
                   "prediction_override", "fault_not_fired", "fault_unseen", "sensor_warning",
                   "safe_state_failed")
@@ -372,7 +374,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
     try:
         rec = open_recording(path)
     except RecordingError as e:
-        a.problems.append(f"cannot read the recording: {e}")
+        a.problems.append(f"{UNREADABLE}: {e}")
         return a
     try:
         md = rec.metadata.get("prvbench.run", {})
@@ -484,7 +486,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
                                           features_u95(a.features, md, rate))
         a.checks = metric_checks(a.metrics, tol)
     except RecordingError as e:
-        a.problems.append(f"cannot read the recording: {e}")
+        a.problems.append(f"{UNREADABLE}: {e}")
     except Exception as e:   # a file no check above foresaw: one knock's FAIL, not a crash
         a.problems.append(f"the analysis could not judge this recording ({type(e).__name__}: "
                           f"{e}); please report it with the file")

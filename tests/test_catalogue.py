@@ -236,6 +236,28 @@ def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
                 for table in ("events", "features", "knocks"):
                     conn.execute(metadata.tables[table].delete())
         (sync / whole.name).write_bytes(data[: len(data) // 2])
+    # ... and without run.json beside it (a sync that copies it last): the half file is
+    # an unreadable INCOMPLETE entry of its folder's run, replaced when it reads whole
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / whole.name).write_bytes(data[: len(data) // 2])
+
+    def every():
+        from analysis.catalogue.schema import metadata
+
+        with Catalogue(url) as cat, cat.engine.connect() as conn:
+            t = metadata.tables["knocks"]
+            return conn.execute(cat.sa.select(t.c.verdict, t.c.valve_serial, t.c.cause)
+                                ).all()
+
+    cli("catalogue", "ingest", str(bare), "--catalogue", url)
+    ((verdict, _serial, cause),) = every()
+    assert verdict == "INCOMPLETE" and cause.startswith("cannot read the recording"), cause
+    shutil.copy(whole, bare / whole.name)
+    r = cli("catalogue", "ingest", str(bare), "--catalogue", url)
+    assert "ingested 1 knock(s)" in r.stdout, r.stdout + r.stderr
+    ((verdict, serial, _cause),) = every()
+    assert verdict in ("PASS", "FAIL") and serial == "sim:V-8"
 
 
 def test_a_valves_interlock_trips_are_read_back(url, tmp_path):

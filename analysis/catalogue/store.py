@@ -250,6 +250,7 @@ class Catalogue:
         not its features: they are not measurements, and drift and history must not
         read them as such."""
         from analysis.catalogue.schema import events, features, knocks
+        from analysis.knock import UNREADABLE
         from analysis.verdict import Verdict
 
         digest = digest or analysis.sha256 or file_hash(analysis.path)
@@ -263,20 +264,34 @@ class Catalogue:
             # a knock is its run's case and repetition, whatever file holds it (a file
             # that does not say which run and knock it is, from before run ids, has only
             # its content: its folder's "run" may hold two runs' files)
-            same = []
+            same: list = []          # (id, verdict, cause) of entries of this knock
             if getattr(analysis, "run_uid", "") and analysis.case_id and \
                     int(analysis.repetition) > 0:
-                same = conn.execute(sa.select(knocks.c.id, knocks.c.verdict).where(
-                    knocks.c.run_id == run_id, knocks.c.case_id == analysis.case_id,
-                    knocks.c.repetition == int(analysis.repetition))).all()
+                same = conn.execute(sa.select(knocks.c.id, knocks.c.verdict, knocks.c.cause)
+                                    .where(knocks.c.run_id == run_id,
+                                           knocks.c.case_id == analysis.case_id,
+                                           knocks.c.repetition == int(analysis.repetition))
+                                    ).all()
+            # ... and the file at this path, read before it was whole (a copy caught
+            # half-way, no run.json beside it: filed under a run of its folder): an entry
+            # of a file that could not be read records no knock
+            readable = not any(p.startswith(UNREADABLE) for p in analysis.problems)
+            if readable:
+                same += conn.execute(sa.select(knocks.c.id, knocks.c.verdict, knocks.c.cause)
+                                     .where(knocks.c.recording_path == path,
+                                            knocks.c.verdict == Verdict.INCOMPLETE.value,
+                                            knocks.c.cause.like(f"{UNREADABLE}%"))).all()
+                same = list({row[0]: row for row in same}.values())
             if same:
-                # the whole knock replaces what a cut-off file of it left (recovered,
-                # or copied while it was written: INCOMPLETE, no features); any other
+                # the whole knock replaces what a cut-off file of it left (recovered, or
+                # copied while it was written: INCOMPLETE, no features), and a file that
+                # reads replaces the entry of its unreadable earlier self; any other
                 # second copy is not filed
-                if j.verdict is Verdict.INCOMPLETE or \
-                        any(v != Verdict.INCOMPLETE.value for _id, v in same):
+                unread = all((c or "").startswith(UNREADABLE) for _i, _v, c in same)
+                better = j.verdict is not Verdict.INCOMPLETE or (readable and unread)
+                if not better or any(v != Verdict.INCOMPLETE.value for _i, v, _c in same):
                     return False
-                gone = [kid for kid, _v in same]
+                gone = [kid for kid, _v, _c in same]
                 conn.execute(features.delete().where(features.c.knock_id.in_(gone)))
                 conn.execute(events.delete().where(events.c.knock_id.in_(gone)))
                 conn.execute(knocks.delete().where(knocks.c.id.in_(gone)))
