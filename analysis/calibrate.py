@@ -112,6 +112,7 @@ class Target:
     # the valve measured, as the catalogue files it (``sim:R900-0001`` when simulated;
     # "": the recording does not name it): a fitted twin is that valve's
     valve: str = ""
+    backend: str = ""              # the rig's (metadata prvbench.run), for a --valve
 
 
 @dataclass
@@ -131,7 +132,8 @@ class CalibrationResult:
     pre_knock: dict[str, dict[str, float]] = field(default_factory=dict)  # p10/p20, +-95 %
     transducers: dict[str, dict[str, float]] = field(default_factory=dict)
     model_error: str = ""          # non-empty: the twin does not explain the recordings
-    # the valves the recordings measured (catalogue serials; "" for one not named)
+    # the valves the recordings measured (catalogue serials, sorted; "" for one not
+    # named and given no --valve)
     valves: tuple[str, ...] = ()
 
     @property
@@ -226,10 +228,10 @@ def _target(rec, path: str) -> Target:
              p10_bar=float(np.mean(meas["p1_bar"][pre])),
              p20_bar=float(np.mean(meas["p2v_bar"][pre])))
     digest = hashlib.sha256(b"".join(meas[n].tobytes() for n in SIGNALS)).hexdigest()
-    valve = valve_measured(md)
     return Target(str(path), c, t, meas, float(md.get("knock_delay_s", DEFAULT_DELAY_S)),
                   rate, _transducers(md, str(path)), offsets,
-                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest, valve)
+                  oil_at_arm(rec.metadata.get(CONDITIONS_METADATA)), digest,
+                  valve_measured(md), str(md.get("backend") or ""))
 
 
 def calibrated_valves(params: Parameters | None) -> list[str]:
@@ -242,13 +244,41 @@ def calibrated_valves(params: Parameters | None) -> list[str]:
     return [v for v in fit.get("valves", []) if isinstance(v, str) and v]
 
 
-def valve_measured(md: dict, serial: str = "") -> str:
-    """The valve a recording measured (its metadata prvbench.run), or the one named
-    ``serial``, as the catalogue files it: ``sim:R900-0001`` when simulated; "": none."""
+def valve_measured(md: dict) -> str:
+    """The valve a recording measured (its metadata prvbench.run), as the catalogue
+    files it: ``sim:R900-0001`` when simulated; "": none named."""
     from analysis.catalogue.store import catalogue_serial
 
     named = md.get("valve") if isinstance(md.get("valve"), dict) else {}
-    return catalogue_serial(serial or str(named.get("serial") or ""), md.get("backend"))
+    return catalogue_serial(str(named.get("serial") or ""), md.get("backend"))
+
+
+def _valves(targets: list[Target], valve: str, base: Parameters) -> tuple[str, ...]:
+    """The valve each knock measured, ``valve`` (``--valve``, as the catalogue names it
+    on the knock's rig: a simulated valve's serial in its backend's name space) for a
+    recording that names none. Refused, before the fit: a ``valve`` a recording
+    contradicts, and a ``base`` calibrated on another valve than theirs (its values not
+    refitted would be that valve's, filed as this one's)."""
+    from analysis.catalogue.store import catalogue_serial
+
+    out = []
+    for tg in targets:
+        named = catalogue_serial(valve, tg.backend) if valve else ""
+        if named and tg.valve and tg.valve != named:
+            raise CalibrationError(f"--valve {valve}: {tg.path} measured valve {tg.valve}; a "
+                                   "calibration is of the valve its recordings measured "
+                                   "(leave out --valve)")
+        out.append(tg.valve or named)
+    if of := calibrated_valves(base):
+        other = next(((tg, v) for tg, v in zip(targets, out, strict=True)
+                      if v and v not in of), None)
+        if other is not None:
+            raise CalibrationError(
+                f"--base {base.origin}: a twin calibrated on valve {', '.join(of)}; "
+                f"{other[0].path} measured valve {other[1]}: the values not fitted now "
+                "would be the other valve's; start from the shipped twin (no --base) or "
+                "this valve's own calibration")
+    return tuple(sorted(set(out)))
 
 
 def _each_knock_once(targets: list[Target]) -> None:
@@ -516,9 +546,11 @@ def check_names(names: tuple[str, ...], base: Parameters) -> None:
 
 def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
               base: Parameters | None = None, max_nfev: int = 60,
-              progress: Callable[[str], None] | None = None) -> CalibrationResult:
+              progress: Callable[[str], None] | None = None,
+              valve: str = "") -> CalibrationResult:
     """Fit ``names`` to the recordings ``paths``; ``progress`` hears what stage it is at
-    (a fit of many recordings takes tens of seconds)."""
+    (a fit of many recordings takes tens of seconds); ``valve``: the serial of the valve
+    they measured where they name none (``--valve``)."""
     from sim import load_parameters
 
     base = base or load_parameters()
@@ -527,6 +559,7 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
         raise CalibrationError("no recordings given")
     targets = [load_target(p) for p in paths]
     _each_knock_once(targets)
+    valves = _valves(targets, valve, base)
     say = progress or (lambda _msg: None)
     res, bent = _fit(targets, tuple(names), base, max_nfev, say)
     if res.model_error and bent:
@@ -536,7 +569,7 @@ def calibrate(paths: list[str], names: tuple[str, ...] = DEFAULT_PARAMS,
         say("the twin does not explain the recordings: refitting with the transducers "
             "held at their datasheets")
         res, _ = _fit(targets, tuple(names), base, max_nfev, say, held_because=bent)
-    res.valves = tuple(sorted({tg.valve for tg in targets}))
+    res.valves = valves
     return res
 
 
@@ -631,12 +664,11 @@ def _fit(targets: list[Target], names: tuple[str, ...], base: Parameters, max_nf
         transducers=sensors, model_error=model_error), bent
 
 
-def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings: list[str],
-                     valve: str = "") -> None:
+def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings: list[str]
+                     ) -> None:
     """The base file with the fitted values and a ``[fit]`` table naming the recordings
-    and the valve(s) they measured (``valve``: the one the operator named, for
-    recordings that name none): ``prvbench run --params`` refuses the file for another
-    valve (``bench.run.check_twin_for_valve``)."""
+    and the valve(s) they measured: ``prvbench run --params`` refuses the file for
+    another valve (``bench.run.check_twin_for_valve``)."""
     from pathlib import Path
 
     Path(path).write_text(Path(base.origin).read_text(encoding="utf-8"), encoding="utf-8")
@@ -645,7 +677,7 @@ def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings:
     write_fitted_values(path, base, res.values, {
         "command": "prvbench calibrate", "date": dt.date.today().isoformat(),
         "recordings": list(recordings), "parameters": list(res.names),
-        "valves": sorted({v or valve for v in res.valves}),
+        "valves": list(res.valves),
         "ci95": {n.replace(".", "_"): f"+-{res.ci95[n] * f[n]:.4g} {unit[n]}"
                  for n in res.names},
         "rms_residual": res.rms, "nfev": res.nfev})

@@ -54,42 +54,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_calibrate)
 
 
-def _valve_named(args: argparse.Namespace, base) -> str:
-    """``--valve`` as the catalogue and `run --params` name it (a simulated valve's
-    serial in its backend's name space: filed as "R900-0001", a simulated valve's
-    calibration joined a real valve's history); refused where the recordings name
-    another valve, and a ``--base`` calibrated on another valve than theirs (its values
-    not refitted would be that valve's, filed as this one's). "": none given."""
-    from analysis.calibrate import CalibrationError, calibrated_valves, valve_measured
-    from recordings import RecordingError
-    from recordings import open as open_recording
-
-    serial, said, measured = "", {}, {}
-    for p in args.recordings:
-        try:
-            with open_recording(p) as rec:
-                md = rec.metadata.get("prvbench.run", {})
-        except RecordingError:
-            continue                     # the fit names the damage
-        named = valve_measured(md, args.valve or "")
-        serial = serial or (named if args.valve else "")
-        if named:
-            measured.setdefault(named, p)
-        if args.valve and (own := valve_measured(md)) and own != named:
-            said.setdefault(own, p)
-    if said:
-        own, p = next(iter(said.items()))
-        raise CalibrationError(f"--valve {args.valve}: {p} measured valve {own}; a calibration "
-                               "is of the valve its recordings measured (leave out --valve)")
-    if (of := calibrated_valves(base)) and (other := [v for v in measured if v not in of]):
-        raise CalibrationError(
-            f"--base {base.origin}: a twin calibrated on valve {', '.join(of)}; "
-            f"{measured[other[0]]} measured valve {other[0]}: the values not fitted now "
-            "would be the other valve's; start from the shipped twin (no --base) or this "
-            "valve's own calibration")
-    return serial
-
-
 def run_report(args: argparse.Namespace) -> int:
     """Exit 0 only for a PASS verdict (1 otherwise), so automation can gate on it."""
     import json
@@ -150,15 +114,15 @@ def run_calibrate(args: argparse.Namespace) -> int:
     refuse_input_as_output(args.out, args.recordings, "calibrate")
     ensure_writable_file(args.out)
     refuse_existing(args.out, args.overwrite)   # before the work: it may be yesterday's
-    valve = _valve_named(args, base)   # before the fit: a contradiction is refused now
     from rich.console import Console
 
     with Console(stderr=True).status("calibrate: reading the recordings") as status:
         res = calibrate([str(p) for p in args.recordings], names, base,
-                        progress=lambda msg: status.update(f"calibrate: {msg}"))
+                        progress=lambda msg: status.update(f"calibrate: {msg}"),
+                        valve=args.valve or "")
     named = [v for v in res.valves if v]
-    serial = valve or (named[0] if len(named) == 1 else "")
-    write_calibrated(args.out, base, res, [str(p) for p in args.recordings], valve=serial)
+    serial = named[0] if len(named) == 1 else ""
+    write_calibrated(args.out, base, res, [str(p) for p in args.recordings])
     if len(named) > 1:
         print(f"note: the recordings measured {len(named)} valves ({', '.join(named)}): the "
               "fitted twin is theirs together, and `prvbench run --params` takes it for "
