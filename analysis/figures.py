@@ -62,13 +62,11 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
         # one collection per signal and kind, not a line per repetition: a case of 30
         # knocks is 8 artists, not 240 (half the drawing time); a line style per valve
         # when the knocks come from more than one (two valves' bundles told apart)
-        valves = by_valve(knocks)
+        valves = _per_valve(knocks)
         for name, label, panel, color in SIGNALS:
             ax = axes[panel]
-            for (valve, ks), ls in zip(valves.items(), VALVE_STYLES * len(valves),
-                                       strict=False):
+            for which, ks, ls in valves:
                 meas = [_ms(k.traces[name]) for k in ks if name in k.traces]
-                which = f", valve {valve}" if len(valves) > 1 else ""
                 if meas:
                     ax.add_collection(LineCollection(meas, colors=color, linewidths=1.2,
                                                      linestyles=[ls], alpha=0.8,
@@ -91,6 +89,15 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
         axes[0].set_title(f"Case {case_id}: {len(knocks)} knock(s){of}, measured (colour) "
                           "vs twin (black dashed)", y=1.0)  # fixed y: no title auto-layout
         return _save(fig, path)
+
+
+def _per_valve(knocks: list[KnockAnalysis]) -> list[tuple[str, list[KnockAnalysis], object]]:
+    """(label suffix, knocks, line style) per valve measured: one group, unlabelled and
+    solid, when the knocks come from one valve."""
+    valves = by_valve(knocks)
+    which = (lambda v: f", valve {v}") if len(valves) > 1 else (lambda _v: "")
+    return [(which(v), ks, VALVE_STYLES[i % len(VALVE_STYLES)])
+            for i, (v, ks) in enumerate(valves.items())]
 
 
 def _ms(trace: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -121,11 +128,8 @@ def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Pat
             tw = _mean_trace(ks, "p2v_bar", twin=True)
             c = COLORS[i % len(COLORS)]
             # a mean per valve: one mean over two valves is neither valve's transient
-            valves = by_valve(ks)
-            for (valve, kv), ls in zip(valves.items(), VALVE_STYLES * len(valves),
-                                       strict=False):
+            for which, kv, ls in _per_valve(ks):
                 m = _mean_trace(kv, "p2v_bar")
-                which = f", valve {valve}" if len(valves) > 1 else ""
                 if m is not None:
                     ax.plot(m[0] * 1e3, m[1], color=c, lw=1.6, ls=ls,
                             label=f"{labels.get(cid, cid)} measured{which}")
