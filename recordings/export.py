@@ -42,14 +42,15 @@ def recording_end(rec: Recording) -> dict:
     recovered file) or ended early (an interlock) must say so to whoever reads it
     without the recording. ``cut_off``: the recording stops where its writer was
     stopped; ``note``: what to tell (empty for a whole, completed knock)."""
-    from recordings.recovery import END, RECOVERED, ending
+    from recordings.recovery import ending
 
-    end = rec.metadata.get(END) if isinstance(rec.metadata.get(END), dict) else {}
+    end = rec.metadata.get(sc.END_METADATA)
+    end = end if isinstance(end, dict) else {}
     cut, said = ending(rec.metadata)
     out = {"status": end.get("status"), "cause": end.get("cause") or "", "cut_off": cut,
            "note": said}
-    if isinstance(rec.metadata.get(RECOVERED), dict):
-        out["recovered_from"] = str(rec.metadata[RECOVERED].get("source") or "")
+    if isinstance(rec.metadata.get(sc.RECOVERED_METADATA), dict):
+        out["recovered_from"] = str(rec.metadata[sc.RECOVERED_METADATA].get("source") or "")
     return out
 
 

@@ -17,6 +17,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from prvbench.files import refuse_existing, refuse_input_as_output, written_then_renamed
+from recordings import schemas as sc
 from recordings.errors import RecordingError, require_mcap_file
 from recordings.integrity import CRC_MARK, DamagedRecordingError, verify
 
@@ -39,15 +40,9 @@ class CheckReport:
         state = "complete" if self.complete else "INCOMPLETE"
         lines = [f"{self.path}: {state}: {self.chunks} chunks, {self.messages} messages"]
         lines += [f"  - {p}" for p in self.problems + self.notes]
-        if not self.complete and self.chunks and RECOVERED not in self.metadata:
+        if not self.complete and self.chunks and sc.RECOVERED_METADATA not in self.metadata:
             lines.append(f"  recover with: prvbench recordings recover {self.path} -o OUT.mcap")
         return "\n".join(lines)
-
-
-RECORDING = "prvbench.recording"   # every prvbench recording's first metadata record
-END = "prvbench.end"               # how it ended, written when its writer closes
-RECOVERED = "prvbench.recovered"   # a file rebuilt by recover()
-RUN = "prvbench.run"               # a knock's (kind: bench or simulation)
 
 
 def ending(md: dict[str, dict]) -> tuple[bool, str]:
@@ -55,9 +50,10 @@ def ending(md: dict[str, dict]) -> tuple[bool, str]:
     whole MCAP file can hold a recording that was cut off: one rebuilt from the chunks
     a killed writer left has no end record, and its knock is INCOMPLETE wherever it is
     read. A knock that ended early but whose writer closed (an interlock) is a whole
-    recording of it: said, not cut off. ("", False): nothing to say."""
-    end, recovered = md.get(END), md.get(RECOVERED)
-    knock = RECORDING in md and bool((md.get(RUN) or {}).get("kind"))   # bench or twin
+    recording of it: said, not cut off. (False, ""): nothing to say."""
+    end, recovered = md.get(sc.END_METADATA), md.get(sc.RECOVERED_METADATA)
+    run = md.get(sc.RUN_METADATA) or {}
+    knock = sc.RECORDING_METADATA in md and bool(run.get("kind"))   # bench or twin
     if end is None and (recovered is not None or knock):
         how = (f"rebuilt by `prvbench recordings recover` from {recovered.get('source')} "
                f"({recovered.get('chunks_kept')} chunks kept)" if recovered is not None
@@ -188,7 +184,7 @@ def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> Ch
                 w.add_metadata(r.name, dict(r.metadata))
             elif isinstance(r, Attachment):     # the CAN database, kept whole
                 w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
-        w.add_metadata(RECOVERED, {
+        w.add_metadata(sc.RECOVERED_METADATA, {
             "source": str(src), "chunks_kept": str(rep.chunks),
             "problems": "; ".join(rep.problems)})
         w.finish()

@@ -34,6 +34,10 @@ TOPIC_LOOP_STATS = "/loop/stats"
 DBC_MEDIA_TYPE = "text/x-dbc"
 DBC_ENCODING = "cp1252"       # how a DBC's bytes are text (cantools' default for DBC)
 CAN_METADATA = "prvbench.can"
+RECORDING_METADATA = "prvbench.recording"   # every recording's first: format, codec, start
+RUN_METADATA = "prvbench.run"               # a knock's run (kind: bench or simulation)
+END_METADATA = "prvbench.end"               # how it ended, written when its writer closes
+RECOVERED_METADATA = "prvbench.recovered"   # a file rebuilt by recordings.recover
 # how the bench's CAN path fared while a recording was open: the gateway reader's
 # counters over it (frames, frames lost by the alive counters, undecodable, error frames)
 CAN_PATH_METADATA = "prvbench.can_path"
