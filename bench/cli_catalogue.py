@@ -241,7 +241,7 @@ def run_events(args) -> int:
 
 def run_calibrations(args) -> int:
     cat = open_catalogue(args.catalogue)
-    known_valve(cat, args.valve, cat.calibrated_valves())
+    known_valve(cat, args.valve, cat.valves_with_calibrations())
     rows = cat.calibrations(args.valve)
     for r in rows:
         r["created_utc"] = _when(r["created"])

@@ -377,7 +377,7 @@ class Catalogue:
         with self.engine.connect() as conn:
             return [dict(r._mapping) for r in conn.execute(q)]
 
-    def calibrated_valves(self) -> list[str]:
+    def valves_with_calibrations(self) -> list[str]:
         from analysis.catalogue.schema import calibrations
 
         with self.engine.connect() as conn:
