@@ -198,3 +198,25 @@ def test_a_damaged_dbc_or_signal_is_a_clear_error_naming_it(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "/can/signals: signal State of GW_Heartbeat at t = 0.002500 s is not a number" \
         in r.stderr
+
+
+def test_a_dbc_edited_in_place_is_read_as_edited_in_the_same_process(kept):
+    """Parsed databases are shared per process (one parse per distinct DBC); the key is
+    the file's bytes, so a DBC revised at the same path between two runs of one process
+    decodes with its new scaling, and the recording's own copy with the old."""
+    from drivers.can_codec import load_dbc
+
+    path, original, dbc = kept
+
+    def scale(db) -> float:
+        return db.get_message_by_name("GW_Pressures").get_signal_by_name("p2V").scale
+
+    assert scale(load_dbc(dbc)) == 0.02                       # the edited file
+    with recordings.open(path) as rec:
+        assert scale(rec.can_database) == 0.01                      # the copy the run kept
+    dbc.write_bytes(original)
+    try:
+        assert scale(load_dbc(dbc)) == 0.01                   # edited back: read again
+    finally:
+        dbc.write_bytes(original.replace(b'SG_ p2V : 16|16@1+ (0.01,0)',
+                                         b'SG_ p2V : 16|16@1+ (0.02,0)'))
