@@ -130,19 +130,20 @@ def run_cli(args: argparse.Namespace) -> int:
     check_twin_for_valve(params, run_valve(rig, args.valve or ""), rig)
     # the twin ahead of the bench: a case whose predicted peak is over a limit is said
     # before the first prompt (its first knock would trip the run, or be refused)
-    from bench.plan_outlook import plan_outlook
+    from bench.plan_outlook import outlook_warnings
 
-    for o in plan_outlook(plan, params, rig.knock_delay_s):
-        for w in o.warnings:
-            console.print(f"[yellow]warning:[/] {w}", highlight=False)
+    outlook = outlook_warnings(plan, params, rig.knock_delay_s)
+    for w in outlook:
+        console.print(f"[yellow]warning:[/] {w}", highlight=False)
     # the rig's hardware held from before anything is touched to the run's end: a second
     # run is refused before it clears an output folder or sends a frame
     with holding(rig, args.out):
         prepare_output(args.out, args.overwrite)
-        return _run_held(args, console, plan, rig, params)
+        return _run_held(args, console, plan, rig, params, outlook)
 
 
-def _run_held(args: argparse.Namespace, console, plan, rig, params) -> int:
+def _run_held(args: argparse.Namespace, console, plan, rig, params,
+              outlook: list[str]) -> int:
     from bench.run import preflight, run
 
     console.print(f"preflight: {preflight(rig)}", highlight=False)
@@ -164,7 +165,8 @@ def _run_held(args: argparse.Namespace, console, plan, rig, params) -> int:
         res = run(plan, rig, args.out, speed=args.speed, yes=args.yes, live=live,
                   params=params, status=status, report=not args.no_report,
                   overwrite=True, check=False, valve=(serial or "", args.valve_type),
-                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock)
+                  catalogue=catalogue, force=args.force, rrd_per_knock=args.rrd_per_knock,
+                  outlook=outlook)
     finally:
         if live is not None:
             live.close()

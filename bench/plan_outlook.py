@@ -64,4 +64,12 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
     return out
 
 
-__all__ = ["CaseOutlook", "plan_outlook"]
+def outlook_warnings(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
+                     ) -> list[str]:
+    """Every case's warnings of :func:`plan_outlook`, in the plan's order: what a run
+    keeps in run.json (the terminal's lines before the preflight were read by no
+    automation)."""
+    return [w for o in plan_outlook(plan, params, knock_delay_s) for w in o.warnings]
+
+
+__all__ = ["CaseOutlook", "outlook_warnings", "plan_outlook"]

@@ -238,13 +238,16 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         status=None, report: bool = True, rrd: bool = True, rrd_per_knock: bool = False,
         overwrite: bool = False, check: bool = True,
         valve: tuple[str, str | None] | None = None,
-        catalogue: str | bool | None = None, force: bool = False) -> RunResult:
+        catalogue: str | bool | None = None, force: bool = False,
+        outlook: list[str] | None = None) -> RunResult:
     """Run ``plan`` on ``rig`` into ``out_dir``; ``check``: check the plan against the rig
     (what it measures, the limits it can read) and run the rig's preflight first (the CLI
     does both itself, before its first prompt). ``valve``: (serial, type)
     of the valve under test (type default: the plan's). ``catalogue``: its URL (None:
     PRVBENCH_CATALOGUE or the user's data folder; False: none). The recordings' sample
-    codec is the rig's (``[recording] sample_codec``, ``rig.with_sample_codec``)."""
+    codec is the rig's (``[recording] sample_codec``, ``rig.with_sample_codec``).
+    ``outlook``: the plan outlook's warnings as the caller already said them (None: made
+    here); the run keeps them among its warnings (run.json)."""
     plan = plan if isinstance(plan, Plan) else load_plan(plan)
     rig = rig if isinstance(rig, RigConfig) else load_rig_config(rig)
     if speed is not None:
@@ -266,13 +269,16 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
         serial = run_valve(rig, serial)
         check_twin_for_valve(params, serial, rig)   # before the folder is touched
+        if outlook is None:
+            outlook = _outlook(plan, params, rig)
         out = prepare_output(Path(out_dir), overwrite)
         auto = "yes (auto: --yes)" if yes else (
             None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
         from analysis.catalogue import catalogue_serial, new_run_uid
 
         result = RunResult("done", "", out, run_uid=new_run_uid(), valve=(serial, vtype),
-                           catalogue_valve=catalogue_serial(serial, rig.backend))
+                           catalogue_valve=catalogue_serial(serial, rig.backend),
+                           warnings=list(outlook))
         started = time.time()
         opened = _catalogue_start(catalogue, plan, rig, result, started, params)
         cat, run_id = opened if opened is not None else (None, 0)
@@ -299,6 +305,19 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             _end_run(plan, rig, out, result, signals, cat, run_id, started, report=report,
                      rrd=rrd, rrd_per_knock=rrd_per_knock, serial=serial)
         return result
+
+
+def _outlook(plan: Plan, params: Parameters | None, rig: RigConfig) -> list[str]:
+    """The plan outlook's warnings (bench.plan_outlook); a twin that cannot predict a
+    case ahead is a warning too, never a reason not to run (each knock's own prediction
+    then says what it says)."""
+    from bench.plan_outlook import outlook_warnings
+
+    try:
+        return outlook_warnings(plan, params, rig.knock_delay_s)
+    except Exception as e:
+        return [f"plan outlook not made: the twin could not predict the plan's cases ahead "
+                f"({type(e).__name__}: {e})"]
 
 
 def _end_run(plan: Plan, rig: RigConfig, out: Path, result: RunResult, signals: _Signals,

@@ -94,6 +94,25 @@ def test_plan_check_says_beforehand_which_cases_the_bench_refuses_or_trips_on(re
     assert "warning: case V105_q10: the predicted p2V peak" in c.stdout, c.stdout
     assert c.stdout.rstrip().endswith("warning(s): the plan is valid, but see above)")
     assert "warning" not in cli_in_process("plan", "check", "fig4").stdout
+    # and the run keeps what it said: automation reads run.json, not the terminal
+    kept = json.loads((tmp_path / "tripped" / "run.json").read_text())["warnings"]
+    from bench.plan_outlook import outlook_warnings
+
+    said = outlook_warnings(load_plan(toml))
+    assert any("V105_q10: the predicted p2V peak" in w for w in said)
+    assert [w for w in kept if "the predicted" in w] == said      # once each, in order
+
+
+def test_a_run_keeps_the_plan_outlook_among_its_warnings(refused):
+    """The warnings `plan check` and the CLI print before the preflight were in no
+    record: run.json (and the API's result) now carry them, once each."""
+    from bench.plan_outlook import outlook_warnings
+
+    said = outlook_warnings(plan_with_limit(52.0))
+    assert said and any("will be refused" in w for w in said)
+    kept = json.loads((refused.out_dir / "run.json").read_text())["warnings"]
+    assert kept[:len(said)] == said and refused.warnings[:len(said)] == said
+    assert all(kept.count(w) == 1 for w in said)
 
 
 def test_the_prediction_error_is_kept_in_the_report_and_the_catalogue(refused):
