@@ -31,6 +31,49 @@ def fig4_run(tmp_path_factory):
     return r
 
 
+def test_a_figure_drawn_after_others_is_the_figure_drawn_alone(fig4_run, tmp_path):
+    """The report's figures are drawn on kept axes (analysis.figures._Canvas); nothing of
+    an earlier figure (its traces, legend, title, limits, a panel's data another case
+    lacks) may reach the next: each figure is pixel for pixel the one drawn on new axes,
+    whatever was drawn before it, in any order."""
+    import copy
+    import threading
+
+    from PIL import Image
+
+    import analysis.figures as figures
+    from analysis.knock import analyse
+
+    knocks = [analyse(p) for p in fig4_run.recordings]
+    cases: dict[str, list] = {}
+    for k in knocks:
+        cases.setdefault(k.case_id, []).append(k)
+    no_x = [copy.copy(cases["V105_q10"][0])]     # a knock without displacements: one
+    for attr in ("traces", "twin_traces"):        # panel empty, no legend, no limits
+        setattr(no_x[0], attr, {n: t for n, t in getattr(no_x[0], attr).items()
+                                if not n.startswith("x")})
+    drawings = [("case", cid, ks) for cid, ks in cases.items()] + [("case", "no_x", no_x)]
+    drawings += [("overlay", "fig4", {c: cases[c] for c in list(cases)[:3]}),
+                 ("overlay", "two", {c: cases[c] for c in list(cases)[2:]})]
+
+    def draw(kind: str, name: str, what, path: Path) -> np.ndarray:
+        if kind == "case":
+            figures.case_figure(name, what, path)
+        else:
+            figures.overlay_figure(what, name, path)
+        return np.asarray(Image.open(path))
+
+    alone = {}
+    for kind, name, what in drawings:
+        figures._canvases = threading.local()          # new axes for each
+        alone[name] = draw(kind, name, what, tmp_path / f"alone_{name}.png")
+    figures._canvases = threading.local()
+    for kind, name, what in drawings[::-1] + drawings:   # each after every other
+        again = draw(kind, name, what, tmp_path / f"again_{name}.png")
+        assert again.shape == alone[name].shape and np.array_equal(again, alone[name]), name
+    assert not np.array_equal(alone["no_x"], alone["V105_q10"])    # the check can see
+
+
 def test_run_ends_with_a_complete_report(fig4_run):
     index = fig4_run.report
     page = index.read_text()
