@@ -258,6 +258,12 @@ def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
     assert "ingested 1 knock(s)" in r.stdout, r.stdout + r.stderr
     ((verdict, serial, _cause),) = every()
     assert verdict in ("PASS", "FAIL") and serial == "sim:V-8"
+    # the run made up for the unreadable file's folder went with its only knock: the
+    # valve's history lists the run that made it, once, and no run of nothing
+    with Catalogue(url) as cat:
+        runs = cat.runs()
+    uid = json.loads((tmp_path / "a" / "run.json").read_text())["run_uid"]
+    assert [r["run_uid"] for r in runs] == [uid], runs
 
 
 def test_a_valves_interlock_trips_are_read_back(url, tmp_path):

@@ -292,9 +292,12 @@ class Catalogue:
                 if not better or any(v != Verdict.INCOMPLETE.value for _i, v, _c in same):
                     return False
                 gone = [kid for kid, _v, _c in same]
+                their_runs = {r[0] for r in conn.execute(
+                    sa.select(knocks.c.run_id).where(knocks.c.id.in_(gone)))}
                 conn.execute(features.delete().where(features.c.knock_id.in_(gone)))
                 conn.execute(events.delete().where(events.c.knock_id.in_(gone)))
                 conn.execute(knocks.delete().where(knocks.c.id.in_(gone)))
+                self._drop_made_up_runs(conn, their_runs - {run_id})
             res = conn.execute(knocks.insert().values(
                 run_id=run_id, recording_path=path,
                 recording_hash=digest, valve_serial=valve_serial or None,
@@ -385,6 +388,23 @@ class Catalogue:
                 self.sa.select(calibrations.c.valve_serial).distinct()) if s)
 
     # -- ingesting recordings -------------------------------------------------------
+    def _drop_made_up_runs(self, conn, run_ids: set[int]) -> None:
+        """The runs of ``run_ids`` that ingest made up for a folder (a file that could not
+        say its run: ``folder-...``) and that hold no knock any more: their file, read
+        whole, is filed under its own run, and a run of nothing listed beside it would
+        be a run that never happened in the valve's history."""
+        from analysis.catalogue.schema import events, knocks, runs
+
+        sa = self.sa
+        for rid in run_ids:
+            made_up = conn.execute(sa.select(runs.c.id).where(
+                runs.c.id == rid, runs.c.run_uid.like(f"{FOLDER_RUN_PREFIX}%"))).first()
+            empty = conn.execute(sa.select(knocks.c.id).where(knocks.c.run_id == rid)
+                                 ).first() is None
+            if made_up is not None and empty:
+                conn.execute(events.delete().where(events.c.run_id == rid))
+                conn.execute(runs.delete().where(runs.c.id == rid))
+
     def ingest(self, sources: Iterable[str | Path]) -> Ingested:
         """Recordings (files or run folders) into the catalogue; idempotent.
 
@@ -578,6 +598,11 @@ class Catalogue:
         self.close()
 
 
+# the run uid ingest makes up for a folder whose files say no run (before run ids, or
+# unreadable without a run record)
+FOLDER_RUN_PREFIX = "folder-"
+
+
 def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
     """The run a recording belongs to: its run_uid, else its run folder's record, else a
     run per folder (recordings from before run ids). The valve's serial as catalogued
@@ -586,7 +611,7 @@ def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
     under no valve."""
     rec = record or {}
     backend = md.get("backend") or rec.get("backend")
-    uid = md.get("run_uid") or rec.get("run_uid") or "folder-" + hashlib.sha256(
+    uid = md.get("run_uid") or rec.get("run_uid") or FOLDER_RUN_PREFIX + hashlib.sha256(
         str(Path(path).resolve().parent).encode()).hexdigest()[:16]
     verdict = rec.get("verdict", {}) if isinstance(rec.get("verdict"), dict) else {}
     valve = md.get("valve", {}) if isinstance(md.get("valve"), dict) else {}
