@@ -8,6 +8,7 @@ knock at the bench; this says it before anyone installs a cylinder.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from drivers.config import NOMINAL_KNOCK_DELAY_S as DEFAULT_KNOCK_DELAY_S
@@ -43,6 +44,14 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
         pred = predict(c.case(), params, c.p10_bar, c.p20_bar, knock_delay_s)
         peaks = {"p2V": pred.p2v_max_bar, "p1": pred.p1_max_bar}
         warn = []
+        blind = [n for n, v in peaks.items() if not math.isfinite(v)]
+        if blind:        # a NaN compares as under every limit: never a silent "ok"
+            limited = any(getattr(lim, k) is not None
+                          for k in ("p2v_peak_limit_bar", "p1_peak_limit_bar"))
+            warn.append(f"case {c.id}: the twin predicts no finite {' or '.join(blind)} "
+                        "peak: nothing says how its knocks compare with the limits"
+                        + ("; under the predictive peak limit they will be refused "
+                           "(REFUSED)" if limited else ""))
         for name, key in (("p2V", "p2v_max_bar"), ("p1", "p1_max_bar")):
             limit = getattr(lim, key)
             if peaks[name] - m > limit:
@@ -67,9 +76,14 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
 def outlook_warnings(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
                      ) -> list[str]:
     """Every case's warnings of :func:`plan_outlook`, in the plan's order: what a run
-    keeps in run.json (the terminal's lines before the preflight were read by no
-    automation)."""
-    return [w for o in plan_outlook(plan, params, knock_delay_s) for w in o.warnings]
+    says before its preflight and keeps in run.json (the terminal's lines were read by
+    no automation). A twin that cannot predict a case ahead is a warning too, never a
+    reason not to run: each knock's own prediction then says what it says."""
+    try:
+        return [w for o in plan_outlook(plan, params, knock_delay_s) for w in o.warnings]
+    except Exception as e:
+        return [f"plan outlook not made: the twin could not predict the plan's cases ahead "
+                f"({type(e).__name__}: {e})"]
 
 
 __all__ = ["CaseOutlook", "outlook_warnings", "plan_outlook"]

@@ -270,7 +270,9 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         serial = run_valve(rig, serial)
         check_twin_for_valve(params, serial, rig)   # before the folder is touched
         if outlook is None:
-            outlook = _outlook(plan, params, rig)
+            from bench.plan_outlook import outlook_warnings
+
+            outlook = outlook_warnings(plan, params, rig.knock_delay_s)
         out = prepare_output(Path(out_dir), overwrite)
         auto = "yes (auto: --yes)" if yes else (
             None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")
@@ -305,19 +307,6 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             _end_run(plan, rig, out, result, signals, cat, run_id, started, report=report,
                      rrd=rrd, rrd_per_knock=rrd_per_knock, serial=serial)
         return result
-
-
-def _outlook(plan: Plan, params: Parameters | None, rig: RigConfig) -> list[str]:
-    """The plan outlook's warnings (bench.plan_outlook); a twin that cannot predict a
-    case ahead is a warning too, never a reason not to run (each knock's own prediction
-    then says what it says)."""
-    from bench.plan_outlook import outlook_warnings
-
-    try:
-        return outlook_warnings(plan, params, rig.knock_delay_s)
-    except Exception as e:
-        return [f"plan outlook not made: the twin could not predict the plan's cases ahead "
-                f"({type(e).__name__}: {e})"]
 
 
 def _end_run(plan: Plan, rig: RigConfig, out: Path, result: RunResult, signals: _Signals,

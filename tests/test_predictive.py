@@ -191,6 +191,13 @@ def test_a_knock_the_twin_cannot_predict_is_refused_under_a_limit(tmp_path, monk
     with recordings.open(r.recordings[0]) as rec:
         kinds = [e.kind for e in rec.events]
     assert "refused" in kinds and "knock_fired" not in kinds
+    # the outlook before the run said so (a NaN peak read as under every limit: "ok"),
+    # and a twin that raised is a warning of the run, never a run that does not start
+    ahead = {"_diverged": "V105_q10: the twin predicts no finite p2V or p1 peak",
+             "_no_operating_point": "plan outlook not made: the twin could not predict"}
+    said = [w for w in r.warnings if ahead[twin.__name__] in w]
+    assert said and all("will be refused" in w for w in said) == \
+        (twin is _diverged), r.warnings
     # without a predictive limit the prediction is a note: the knocks run and are judged
     free = run(plan_with_limit(None), sim(), tmp_path / "free", report=False, rrd=False,
                catalogue=False)
