@@ -214,6 +214,42 @@ def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[st
     return total or None
 
 
+def verdicts_by_valve(knocks: list, judgements: list[Judgement], plan, record: dict | None
+                      ) -> dict[str, dict[str, Judgement]]:
+    """{case: {valve: its verdict}} for each case whose knocks come from more than one
+    valve: the case verdict over both said which case failed, not which valve. Each
+    valve's is judged on all its knocks of the case (a knock without features, a copy,
+    a missing one among them) against the knocks its own runs planned, so a valve short
+    of a knock is never a PASS because the other valve made up the count."""
+    out: dict[str, dict[str, Judgement]] = {}
+    judged = {id(k): j for k, j in zip(knocks, judgements, strict=True)}
+    cases: dict[str, list] = {}
+    for k in knocks:
+        if k.case_id:
+            cases.setdefault(k.case_id, []).append(k)
+    # a knock that says no valve (a recording that cannot be read, one missing from
+    # its folder) is its run's: the valve a readable recording of the run names
+    run_valve = {k.run_uid: v for v, kv in by_valve([k for k in knocks if k.source]).items()
+                 for k in kv}
+    for cid, ks in cases.items():
+        valves: dict[str, list] = {}
+        for v, kv in by_valve([k for k in ks if k.source]).items():
+            valves.setdefault(v, []).extend(kv)
+        for k in ks:
+            if not k.source:
+                valves.setdefault(run_valve.get(k.run_uid, "not named"), []).append(k)
+        if len(valves) < 2:
+            continue
+        for v, kv in valves.items():
+            uids = {k.run_uid for k in kv}
+            own = record if record and str(record.get("run_uid", "")) in uids else None
+            planned = (_planned(plan, own, kv) or {}).get(cid)
+            _, per_case = judge(kv, {cid: planned} if planned else None,
+                                judgements=[judged[id(k)] for k in kv])
+            out.setdefault(cid, {})[v] = per_case[cid]
+    return out
+
+
 def data_sources(results: list[KnockAnalysis]) -> list[dict]:
     """One entry per run the recordings come from (what made them, see
     :func:`analysis.knock.data_source`), in the order first met."""
@@ -324,6 +360,8 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     judged = knock_judgements(results, originals)
     verdict, case_verdicts = judge(results + missing, planned, end,
                                    judgements=judged + [a.judgement for a in missing])
+    valve_verdicts = verdicts_by_valve(results + missing,
+                                       judged + [a.judgement for a in missing], plan, record)
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
     copies = {id(a): orig for a, orig in zip(results, originals, strict=True)
               if orig is not None}
@@ -386,12 +424,17 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
                          "passed": None if not flags else all(flags)}
         rmse = {s: [k.metrics[s]["rmse"] for k in ks if s in k.metrics]
                 for s in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm")}
+        vv = valve_verdicts.get(cid, {})
         cases_json[cid] = {"case": case, "repetitions": len(ks), "features": meas,
-                           **({"features_pooled_over_valves": sorted(per_valve),
-                               "by_valve": {v: {"repetitions": len(valves[v]),
-                                                "features": a}
-                                            for v, a in per_valve.items()}}
+                           **({"features_pooled_over_valves": sorted(per_valve)}
                               if per_valve else {}),
+                           **({"by_valve": {v: {"repetitions": len(valves.get(v, [])),
+                                                "features": per_valve.get(v),
+                                                **({"verdict": vv[v].verdict.value,
+                                                    "verdict_cause": vv[v].cause}
+                                                   if v in vv else {})}
+                                            for v in dict.fromkeys([*per_valve, *vv])}}
+                              if per_valve or vv else {}),
                            "twin_features": twin, "comparison": cmp,
                            "rmse": {s: (sum(v) / len(v) if v else None)
                                     for s, v in rmse.items()},
@@ -432,7 +475,9 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
             f"V = {case.get('volume_cm3')} cm3, q20 = {case.get('q20_lpm')} l/min, "
             f"{len(ks)} knock(s) {_badge(cv.verdict if cv else None)}</h2>"
             f"<p class=\"cause\">{html.escape(cv.line()) if cv else ''}</p>"
-            f"{_img(fig, f'Case {cid}: measured and twin traces')}"
+            + "".join(f'<p class="cause">valve {html.escape(v)}: {_badge(j.verdict)} '
+                      f"{html.escape(j.line())}</p>" for v, j in vv.items())
+            + f"{_img(fig, f'Case {cid}: measured and twin traces')}"
             f"<p>Model error (measured &minus; twin): p2V RMSE "
             f"{_fmt(cases_json[cid]['rmse']['p2v_bar'], 'bar')}, p2V,max error "
             f"{_fmt(peak_err, 'bar')}; RMSE of every signal: {rm or '&ndash;'}</p>"

@@ -451,6 +451,54 @@ def test_sigterm_ends_prvbench_report_as_ctrl_c_does_leaving_no_half_report(
     assert not list((out / "figures").iterdir())
 
 
+def test_each_valve_of_a_case_has_its_own_verdict(fig4_run, tmp_path):
+    """A case's verdict over two valves' knocks said which case failed, never which
+    valve: each valve's own (on all its knocks, against what its own run planned) is in
+    summary.json's by_valve and on the page; a valve short of a knock is INCOMPLETE even
+    where the other valve's knocks make up the case's count."""
+    import recordings
+    from tests.recording_helpers import rewrite
+
+    mine = sorted(p for p in fig4_run.recordings if "V105_q10" in Path(p).name)
+    valve_a = f"sim:{fig4_run.valve[0]}"
+
+    def valve_b(name: str, shift_bar: float, keep: int) -> Path:
+        d = tmp_path / name
+        d.mkdir()
+        for p in mine[:keep]:
+            with recordings.open(p) as rec:
+                md = dict(rec.metadata["prvbench.run"])
+            md.update(run_uid=name[0] * 32, valve={"serial": "B-2", "type": md["valve"]["type"]})
+            rewrite(Path(p), d / Path(p).name, run_metadata=md,
+                    values=lambda key, ch: ch.values + shift_bar if key == "daq/p2v_bar"
+                    else ch.values)
+        return d
+
+    def case(*sources) -> dict:
+        out = tmp_path / f"rep{len(list(tmp_path.iterdir()))}"
+        write_report(list(sources), out)
+        return json.loads((out / "summary.json").read_text())["cases"]["V105_q10"], \
+            (out / "index.html").read_text()
+
+    high, page = case(*mine, valve_b("high", 8.0, 3))    # 8 bar over the 5 bar tolerance
+    assert high["verdict"] == "FAIL"
+    assert high["by_valve"][valve_a]["verdict"] == "PASS", high["by_valve"][valve_a]
+    assert high["by_valve"]["sim:B-2"]["verdict"] == "FAIL"
+    assert "p2v_max_bar" in high["by_valve"]["sim:B-2"]["verdict_cause"]
+    assert "valve sim:B-2: " in page and "valve " + valve_a + ": " in page
+    short, _ = case(*mine, valve_b("short", 0.0, 2))     # B's run planned 3, recorded 2
+    assert short["verdict"] == "INCOMPLETE"
+    assert short["by_valve"][valve_a]["verdict"] == "PASS"
+    assert short["by_valve"]["sim:B-2"]["verdict"] == "INCOMPLETE", short["by_valve"]
+    assert "1 of 3 planned knocks" in short["by_valve"]["sim:B-2"]["verdict_cause"]
+    # one valve, a recording missing from its run folder: no second "valve" of nothing
+    gone = tmp_path / "one_valve"
+    shutil.copytree(fig4_run.out_dir, gone, ignore=shutil.ignore_patterns("report", "*.rrd"))
+    (gone / Path(mine[0]).name).unlink()
+    alone, _ = case(gone)
+    assert alone["verdict"] == "INCOMPLETE" and "by_valve" not in alone, alone.keys()
+
+
 def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path,
                                                                monkeypatch):
     """A report of two valves' runs pooled a case's knocks into one mean and standard
