@@ -9,7 +9,8 @@ each hardware resource it drives, taken before its preflight touches the device,
 second run is refused naming who holds it. The kernel drops the lock when the holding
 process ends, however it ends (a kill -9 leaves no stale lock). Simulated and replayed
 rigs are each their process's own: they take none. Every run also holds its output
-folder the same way (:func:`output_resource`), on any rig.
+folder the same way (:func:`output_resource`), on any rig; that lock file is removed as
+its run ends (a killed run's stays, harmless: a lock file is only locked by a process).
 """
 
 from __future__ import annotations
@@ -100,11 +101,34 @@ def _holder(fd: int) -> str:
             f"writing {info.get('out', '?')}")
 
 
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` is still the file ``fd`` has open (its last holder removes an
+    output folder's lock file on release: a lock taken on the removed file locks
+    nothing anyone else will open)."""
+    try:
+        a, b = os.fstat(fd), os.stat(path, follow_symlinks=False)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
 def _acquire(key: str, out: str) -> None:
     if key in _HELD:
         fd, depth = _HELD[key]
         _HELD[key] = (fd, depth + 1)
         return
+    for _ in range(100):          # a lock file removed under us: open the new one
+        fd = _locked(key, out)
+        if fd is not None:
+            _HELD[key] = (fd, 1)
+            return
+    raise RigBusyError(f"the lock {_path(key)} was removed and made again 100 times while "
+                       "it was taken: whether another run holds it is unknown")
+
+
+def _locked(key: str, out: str) -> int | None:
+    """The lock file of ``key`` opened and locked (its descriptor), None if it was
+    removed between the open and the lock (take it again), or RigBusyError."""
     d = lock_dir()
     path = _path(key)
     try:
@@ -141,13 +165,16 @@ def _acquire(key: str, out: str) -> None:
     except OSError:
         os.close(fd)
         raise
+    if not _same_file(fd, path):
+        os.close(fd)
+        return None
     with contextlib.suppress(OSError):       # who holds it, for the next one refused
         if os.fstat(fd).st_uid != os.geteuid():
             raise OSError("another user's file: not written")
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps({"pid": os.getpid(), "user": getpass.getuser(),
                                   "since": time.time(), "out": out}).encode(), 0)
-    _HELD[key] = (fd, 1)
+    return fd
 
 
 def _release(key: str) -> None:
@@ -156,6 +183,13 @@ def _release(key: str) -> None:
         _HELD[key] = (fd, depth - 1)
         return
     del _HELD[key]
+    # an output folder's lock file goes with its run, removed while still locked (one
+    # per folder ever written piled up in the lock folder); a run that opened it in the
+    # meantime sees it removed and takes the next (_same_file). A rig's few stay.
+    path = _path(key)
+    if key.startswith(OUTPUT) and _same_file(fd, path):
+        with contextlib.suppress(OSError):   # another user's, in a sticky folder
+            path.unlink()
     os.close(fd)                             # closing the descriptor drops the flock
 
 

@@ -145,7 +145,9 @@ def test_a_lock_file_this_user_cannot_write_still_locks(tmp_path, lock_dir, monk
     real_open = os.open
 
     def open_as_another_user(path, flags, *mode):
-        if str(path).startswith(str(lock_dir)) and flags & os.O_RDWR:
+        # another user's existing file (one that is not there is made, and ours)
+        if str(path).startswith(str(lock_dir)) and flags & os.O_RDWR and \
+                os.path.lexists(path):
             raise PermissionError(13, "Permission denied", str(path))
         return real_open(path, flags, *mode)
 
@@ -193,3 +195,50 @@ def test_a_planted_symlink_or_link_is_refused_and_its_target_untouched(tmp_path,
     with pytest.raises(RigBusyError, match="not a plain lock file"), holding(rig):
         pass
     assert victim.read_text() == "keep me"
+
+
+def test_an_output_folders_lock_file_goes_with_its_run(tmp_path, lock_dir, monkeypatch):
+    """One lock file per output folder ever written piled up in the lock folder: it is
+    removed as its run releases it (a rig's hardware locks stay). A run that opened the
+    file just before it went locks the file made after it, never the removed one, so two
+    runs can never both hold one folder."""
+    import fcntl
+
+    import drivers.rig_lock as rl
+
+    rig = ni_rig(tmp_path)
+    with holding(rig, tmp_path / "out"):
+        held = sorted(p.name for p in lock_dir.iterdir())
+        assert len(held) == 3 and any(n.startswith("output_folder") for n in held)
+    assert sorted(p.name for p in lock_dir.iterdir()) == \
+        [n for n in held if not n.startswith("output_folder")]
+    r = run(first_case(), load_rig_config("sim").with_sim(speed="max"), tmp_path / "o",
+            report=False, rrd=False, catalogue=False)
+    assert r.outcome == "done" and not [p for p in lock_dir.iterdir()
+                                        if p.name.startswith("output_folder")]
+    # the race: the file this run opened is removed by its last holder and made anew by
+    # a third run before this one locks it
+    real_flock, raced = fcntl.flock, []
+
+    def flock(fd, op):
+        if not raced and op & fcntl.LOCK_EX:
+            raced.append(fd)
+            path = rl._path(rl.output_resource(tmp_path / "raced"))
+            path.unlink()
+            path.write_text("")
+        return real_flock(fd, op)
+
+    monkeypatch.setattr(rl.fcntl, "flock", flock)
+    with holding(load_rig_config("sim"), tmp_path / "raced"):
+        monkeypatch.setattr(rl.fcntl, "flock", real_flock)
+        assert raced
+        probe = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
+            from drivers.config import load_rig_config
+            from drivers.rig_lock import RigBusyError, holding
+            try:
+                with holding(load_rig_config("sim"), {str(tmp_path / "raced")!r}):
+                    print("taken")
+            except RigBusyError:
+                print("busy")
+        """)], capture_output=True, text=True, timeout=60)
+        assert probe.stdout.strip() == "busy", probe.stdout + probe.stderr
