@@ -36,6 +36,7 @@ from analysis.conditions import CONDITIONS_METADATA, oil_at_arm
 from prvbench.errors import PrvbenchError
 from recordings import RecordingError
 from recordings import open as open_recording
+from recordings.schemas import END_METADATA, RUN_METADATA
 from sim import Case, FastSolver, Parameters, prepare
 from sim.fit_paper import FIT_BOUNDS
 from sim.fluid import in_oil
@@ -185,10 +186,10 @@ def _target(rec, path: str) -> Target:
     if not det:
         raise CalibrationError(f"{path}: no knock_detected event: not a bench knock recording")
     tk = float(det[0].data.get("t_knock_s", det[0].t_s))
-    md = rec.metadata.get("prvbench.run", {})
+    md = rec.metadata.get(RUN_METADATA, {})
     # only whole, unclipped knocks: a fit to a cut-off or clipped trace would bend the
     # parameters to the range's end or to half a transient
-    end = rec.metadata.get("prvbench.end")
+    end = rec.metadata.get(END_METADATA)
     status = end.get("status") if isinstance(end, dict) else None
     if status is None or END_VERDICT.get(status, Verdict.INCOMPLETE) is not None:
         how = "has no end record" if status is None else \

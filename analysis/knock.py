@@ -23,7 +23,12 @@ from prvbench.files import file_hash
 from recordings import RecordingError
 from recordings import open as open_recording
 from recordings.envelope import envelope
-from recordings.schemas import CAN_METADATA
+from recordings.schemas import (
+    CAN_METADATA,
+    END_METADATA,
+    RUN_METADATA,
+    TWIN_PARAMETERS_METADATA,
+)
 
 WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
@@ -377,7 +382,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.problems.append(f"{UNREADABLE}: {e}")
         return a
     try:
-        md = rec.metadata.get("prvbench.run", {})
+        md = rec.metadata.get(RUN_METADATA, {})
         a.case_id = str(md.get("case_id", md.get("case_label", Path(path).stem)))
         a.repetition = int(md.get("repetition", 0) or 0)
         a.run_uid = str(md.get("run_uid", "") or "")
@@ -387,11 +392,11 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.recorded_tolerances = dict(tol)
         tol.update(tolerances or {})
         a.tolerances = tol
-        tw = rec.metadata.get("prvbench.twin_parameters", {})
+        tw = rec.metadata.get(TWIN_PARAMETERS_METADATA, {})
         a.twin_parameters = Path(str(tw.get("origin", ""))).name
         a.twin_parameters_hash = _content_hash(tw.get("parameters"))
         meta = rec.metadata
-        end = meta.get("prvbench.end")
+        end = meta.get(END_METADATA)
         a.end = end if isinstance(end, dict) else None
         a.can_path = can_path_of(meta)
         measured = meta.get(CONDITIONS_METADATA)
@@ -436,7 +441,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.daq_vs_can = _daq_vs_can(rec, tk, win, can_rows, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz
         t = meas["p2v_bar"].t_s - tk
-        l0 = _overlap_mm(rec.metadata.get("prvbench.twin_parameters", {}))
+        l0 = _overlap_mm(rec.metadata.get(TWIN_PARAMETERS_METADATA, {}))
         p20 = a.case.get("p20_bar")
         x = meas["x_mm"].values if meas["x_mm"] is not None and len(meas["x_mm"]) == len(t) \
             else None

@@ -37,7 +37,14 @@ from drivers.daq import Chunk, DAQBackend, open_daq
 from drivers.errors import DaqOverflowError
 from drivers.health import knock_response
 from recordings import Recorder, RecordingError
-from recordings.schemas import CAN_METADATA, CAN_PATH_METADATA, DBC_MEDIA_TYPE
+from recordings.schemas import (
+    CAN_METADATA,
+    CAN_PATH_METADATA,
+    DBC_MEDIA_TYPE,
+    END_METADATA,
+    RUN_METADATA,
+    TWIN_PARAMETERS_METADATA,
+)
 from sim import Parameters, load_parameters
 from sim.fluid import REFERENCE_DEGC, in_oil
 
@@ -559,7 +566,7 @@ class CaseRun:
             self.live.begin(self.pcase.id, rep, path.stem)
         self.handles = {ch.name: self.rec.add_channel(ch.name, ch.unit, self.daq.rate_hz)
                         for ch in self.rig.channels}
-        self.rec.metadata("prvbench.run", {
+        self.rec.metadata(RUN_METADATA, {
             "kind": "bench", "plan": self.plan.name, "plan_file": self.plan.origin,
             "case": asdict(self.pcase), "case_id": self.pcase.id, "repetition": rep,
             "rig": self.rig.name, "rig_file": self.rig.origin, "backend": self.rig.backend,
@@ -589,7 +596,7 @@ class CaseRun:
             "sample_offsets_s": self.daq.sample_offsets_s(),
             "sample_offsets_source": self.daq.convert_interval_s()[1],
         })
-        self.rec.metadata("prvbench.twin_parameters", {
+        self.rec.metadata(TWIN_PARAMETERS_METADATA, {
             "origin": self.params.origin, "parameters": self.params.to_table()})
         if self.gw is not None:
             self._record_can_database()
@@ -644,7 +651,7 @@ class CaseRun:
             s["queue_depth"] = self.rec.queue_depth
             self.rec.loop_stats(self._now(), **s)
             # last: a file cut anywhere before it holds no end record, so reads INCOMPLETE
-            self.rec.metadata("prvbench.end", {
+            self.rec.metadata(END_METADATA, {
                 "status": status, "cause": cause, "ended_s": self._now(),
                 "trip": None if self.trip is None else _finite(asdict(self.trip))})
             self.rec.close()

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from recordings import Recorder
+from recordings.schemas import END_METADATA, RUN_METADATA, TWIN_PARAMETERS_METADATA
 from sim.simulation import SimResult
 
 TWIN_CHANNELS = ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm", "p2_bar", "p3_bar", "q2_lpm",
@@ -23,12 +24,12 @@ def write_sim_recording(r: SimResult, path: str | Path, operator: str | None = N
     i_knock = int(np.argmin(np.abs(r.t_s)))
     t0 = float(r.t_s[0])
     with Recorder(path) as rec:
-        rec.metadata("prvbench.run", {
+        rec.metadata(RUN_METADATA, {
             "kind": "simulation", "case": r.case.to_dict(), "case_label": r.case.label(),
             "solver": r.solver, "rate_hz": r.rate_hz, "t_first_sample_s": t0,
             "operator": operator or getpass.getuser(), "host": platform.node(),
         })
-        rec.metadata("prvbench.twin_parameters", {
+        rec.metadata(TWIN_PARAMETERS_METADATA, {
             "origin": r.params.origin, "parameters": r.params.to_table(),
             "derived": r.derived.as_dict(), "s0_m": r.steady.s0,
             "x_pre_rv_m": r.steady.x_pre_rv})
@@ -42,6 +43,6 @@ def write_sim_recording(r: SimResult, path: str | Path, operator: str | None = N
                 rec.write_block(h, s, r[name][s:s + BLOCK])
         rec.event("phase", (n - 1) / r.rate_hz, "simulation end", sample_index=n - 1,
                   phase="done")
-        rec.metadata("prvbench.end", {"status": "complete", "cause": "",
+        rec.metadata(END_METADATA, {"status": "complete", "cause": "",
                                       "ended_s": (n - 1) / r.rate_hz})
     return path

@@ -75,7 +75,7 @@ class _Rewriter:
                                r.publish_time, r.sequence)
         elif isinstance(r, Metadata):
             md = dict(r.metadata)
-            if r.name == "prvbench.recording":
+            if r.name == sc.RECORDING_METADATA:
                 md.update(format_version=self.target.format_version,
                           sample_codec=self.target.name, converted_from=self.converted_from)
             self.w.add_metadata(r.name, md)
@@ -123,7 +123,7 @@ def convert(path: str | Path, out: str | Path, codec: str, *,
     refuse_existing(final, overwrite, RecordingError)
     with open_recording(src) as rec:       # verifies every CRC: damage is refused here
         original = {k: ch.values for k, ch in rec.channels.items()}
-        codec_from = str(rec.metadata.get("prvbench.recording", {}).get("sample_codec",
+        codec_from = str(rec.metadata.get(sc.RECORDING_METADATA, {}).get("sample_codec",
                                                                         "float32"))
     with written_then_renamed(final) as dst:
         rw = _rewrite(src, dst, (target, f"{src.name} ({codec_from})"))

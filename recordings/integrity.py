@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from recordings.errors import MAGIC, RecordingError
+from recordings.schemas import RECORDING_METADATA
 
 OP_FOOTER, OP_DATA_END, OP_CHUNK = 0x02, 0x0F, 0x06
 FOOTER_LEN = 1 + 8 + 8 + 8 + 4
@@ -129,7 +130,7 @@ def first_damage(path: Path) -> str:
                 return (f"unreadable record after byte {last_ok} "
                         f"({type(e).__name__}: {e or 'cut inside a record'})")
             start, last_ok = last_ok, fh.tell()
-            if isinstance(rec, Metadata) and rec.name == "prvbench.recording":
+            if isinstance(rec, Metadata) and rec.name == RECORDING_METADATA:
                 try:
                     t0 = int(rec.metadata.get("start_time_ns", ""))
                 except ValueError:

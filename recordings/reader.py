@@ -142,7 +142,7 @@ class Recording:
     # -- summary-level facts ----------------------------------------------------------
     @cached_property
     def start_time_ns(self) -> int:
-        raw = self.metadata.get("prvbench.recording", {}).get("start_time_ns", 0)
+        raw = self.metadata.get(sc.RECORDING_METADATA, {}).get("start_time_ns", 0)
         with self._malformed("metadata prvbench.recording", "start_time_ns"):
             return int(raw)
 
@@ -150,7 +150,7 @@ class Recording:
     def format_version(self) -> str:
         """The recording format the writer declared; a newer one than this reader knows
         is refused (its samples could be in a field read here as nothing)."""
-        v = str(self.metadata.get("prvbench.recording", {}).get("format_version", "1"))
+        v = str(self.metadata.get(sc.RECORDING_METADATA, {}).get("format_version", "1"))
         if v not in sc.KNOWN_FORMAT_VERSIONS:
             raise RecordingError(
                 f"{self.path}: recording format {v!r} is newer than this prvbench reads "
@@ -273,7 +273,7 @@ class Recording:
         recorded it (a multiplexed ADC's scan); {} for a recording that does not say
         (taken as simultaneous). A value that is not a finite number in [0, 1) s is a
         RecordingError naming it."""
-        raw = self.metadata.get("prvbench.run", {}).get("sample_offsets_s") or {}
+        raw = self.metadata.get(sc.RUN_METADATA, {}).get("sample_offsets_s") or {}
         out = {}
         with self._malformed("metadata prvbench.run", "sample_offsets_s"):
             if not isinstance(raw, dict):

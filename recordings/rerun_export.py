@@ -26,6 +26,7 @@ from recordings import rerun_style as style
 from recordings.envelope import envelope
 from recordings.errors import RecordingError
 from recordings.reader import Channel, Event, Recording
+from recordings.schemas import RUN_METADATA
 
 TIMELINE, KNOCK_TIMELINE = style.TIMELINE, style.KNOCK_TIMELINE
 WARN_KINDS = frozenset({"interlock_trip", "abort", "fault", "fault_injected", "warning",
@@ -39,7 +40,7 @@ def knock_time_s(recording: Recording) -> float | None:
     for e in events:
         if e.kind == "knock_detected" and "t_knock_s" in e.data:
             return float(e.data["t_knock_s"])
-    if recording.metadata.get("prvbench.run", {}).get("kind") == "simulation":
+    if recording.metadata.get(RUN_METADATA, {}).get("kind") == "simulation":
         for e in events:
             if e.kind == "knock_fired":
                 return float(e.t_s)
@@ -49,7 +50,7 @@ def knock_time_s(recording: Recording) -> float | None:
 def recording_name(recording: Recording) -> str:
     """'fig4 V105_q10 r1 valve R900-0001 (sim)': what the viewer lists the recording as;
     the backend in brackets, so a simulated or replayed knock is never read as a bench's."""
-    run = recording.metadata.get("prvbench.run", {})
+    run = recording.metadata.get(RUN_METADATA, {})
     parts = [str(run.get("plan") or ""), str(run.get("case_id") or run.get("case_label")
                                              or "")]
     if run.get("repetition") is not None:
@@ -218,7 +219,7 @@ def read_replay(recording: Recording, window: tuple[float, float] | None = None
     if span is not None:      # the channels are the window's already (cut on its ticks)
         events = [e for e in events if span[0] <= e.t_s <= span[1]]
     return KnockReplay(recording_name(recording), t_knock, chans, events,
-                       recording.metadata.get("prvbench.run", {}), can)
+                       recording.metadata.get(RUN_METADATA, {}), can)
 
 
 def log_replay(rec: rr.RecordingStream, kr: KnockReplay,

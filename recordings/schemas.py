@@ -38,6 +38,7 @@ RECORDING_METADATA = "prvbench.recording"   # every recording's first: format, c
 RUN_METADATA = "prvbench.run"               # a knock's run (kind: bench or simulation)
 END_METADATA = "prvbench.end"               # how it ended, written when its writer closes
 RECOVERED_METADATA = "prvbench.recovered"   # a file rebuilt by recordings.recover
+TWIN_PARAMETERS_METADATA = "prvbench.twin_parameters"   # the twin a knock is judged with
 # how the bench's CAN path fared while a recording was open: the gateway reader's
 # counters over it (frames, frames lost by the alive counters, undecodable, error frames)
 CAN_PATH_METADATA = "prvbench.can_path"

@@ -90,7 +90,7 @@ class Recorder:
                               (sc.TOPIC_LOOP_STATS, sc.LOOP_STATS)):
             self._json_channels[topic] = self._w.register_channel(
                 topic, "json", self._json_schemas[schema])
-        self._w.add_metadata("prvbench.recording", {
+        self._w.add_metadata(sc.RECORDING_METADATA, {
             "format_version": self.codec.format_version, "sample_codec": self.codec.name,
             "start_time_ns": str(self.start_time_ns),
             "software_version": software_version(), "host": socket.gethostname()})

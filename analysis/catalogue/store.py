@@ -419,6 +419,7 @@ class Catalogue:
         from analysis.run_record import listed_knocks, resolved, run_record_at
         from recordings import RecordingError
         from recordings import open as open_recording
+        from recordings.schemas import RUN_METADATA, TWIN_PARAMETERS_METADATA
 
         added = skipped = 0
         unreadable: list[tuple[str, str]] = []
@@ -435,8 +436,8 @@ class Catalogue:
                     continue
                 try:
                     with open_recording(path) as rec:
-                        md = rec.metadata.get("prvbench.run", {})
-                        tw = rec.metadata.get("prvbench.twin_parameters", {})
+                        md = rec.metadata.get(RUN_METADATA, {})
+                        tw = rec.metadata.get(TWIN_PARAMETERS_METADATA, {})
                         start = rec.start_time_ns / 1e9
                     todo.append((path, digest, md, tw, start, None))
                 except RecordingError as e:
