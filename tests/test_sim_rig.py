@@ -278,6 +278,57 @@ def test_a_rail_across_a_chunk_boundary_is_one_rail():
             is tripped, (second, then)
 
 
+def test_faults_on_several_channels_of_one_chunk_are_each_their_own():
+    """The checks run on all channels at once (one array per chunk): each channel's fault
+    is named on its own channel, at its own sample, with its own value; its rail tail and
+    stuck history are its own across chunks; the knock line is not checked."""
+    from drivers.config import load_rig_config
+    from drivers.daq import Chunk
+    from drivers.health import ChannelHealth
+
+    cfg = load_rig_config("sim")
+    names = tuple(c.name for c in cfg.channels)
+    n = cfg.chunk_samples
+    health = ChannelHealth(cfg)
+
+    def chunk(k: int, edit) -> Chunk:
+        volts = 2.0 + np.random.default_rng(k).normal(0, 1e-3, (len(names), n))
+        edit(volts)
+        return Chunk(names, tuple(c.unit for c in cfg.channels), cfg.rate_hz, volts,
+                     volts.copy(), k * n, n)
+
+    p1, p2v, x, x_rv = (names.index(c) for c in ("p1_bar", "p2v_bar", "x_mm", "x_rv_mm"))
+    lo_x = cfg.channels[x].min_v
+
+    def first(v):
+        v[p2v, 10:20] = cfg.channels[p2v].max_v          # p2V railed high at sample 10
+        v[x, n - 3:] = lo_x                              # x railed low for its last 3
+        v[x_rv, :] = 1.25                                # x_rv frozen from here on
+        v[p1] += np.random.default_rng(9).normal(0, 0.2, n)   # p1 noisy
+
+    faults = health.check(chunk(0, first))
+    got = {(f.kind, f.channel): f for f in faults}
+    # x's 2 V step onto the rail in its last samples reads as noise, not yet a rail
+    assert set(got) == {("open_wire", "p2v_bar"), ("noise_burst", "p1_bar"),
+                        ("noise_burst", "x_mm")}, faults
+    assert got[("open_wire", "p2v_bar")].t_s == 10 / cfg.rate_hz
+    assert f"({cfg.channels[p2v].max_v:+.2f} V)" in got[("open_wire", "p2v_bar")].detail
+
+    def then(v):
+        v[x, :2] = lo_x                                  # 3 + 2: x's own rail of 5
+        v[x_rv, :] = 1.25
+
+    faults = health.check(chunk(1, then))
+    assert {(f.kind, f.channel) for f in faults} == {("open_wire", "x_mm")}, faults
+    stuck = []
+    for k in range(2, 2 + int(0.06 / cfg.chunk_s) + 1):
+        stuck += [f for f in health.check(chunk(k, lambda v: v.__setitem__(x_rv, 1.25)))
+                  if f.kind == "stuck"]
+    assert stuck and {f.channel for f in stuck} == {"x_rv_mm"}
+    assert stuck[0].t_s == n / cfg.rate_hz               # frozen as seen from chunk 1
+    assert "frozen at +1.2500 V" in stuck[0].detail
+
+
 def test_the_redundancy_check_waits_for_a_steady_signal_a_fresh_value_and_a_run():
     """A knock's rise against a CAN value a chunk old, a value from a gateway that went
     quiet, or one disagreeing chunk are no drift; five steady, fresh ones in a row are."""
