@@ -22,6 +22,8 @@ class CaseOutlook:
     warnings: tuple[str, ...]
 
     def line(self) -> str:
+        if not (math.isfinite(self.p2v_max_bar) and math.isfinite(self.p1_max_bar)):
+            return f"case {self.case_id}: the twin gives no prediction (see its warning)"
         return (f"case {self.case_id}: the twin predicts p2V,max {self.p2v_max_bar:.1f} bar, "
                 f"p1 max {self.p1_max_bar:.1f} bar")
 
@@ -40,18 +42,25 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
     lim = plan.interlocks
     m = lim.prediction_margin_bar
     out = []
+    limited = any(getattr(lim, k) is not None
+                  for k in ("p2v_peak_limit_bar", "p1_peak_limit_bar"))
+    refused = "; under the predictive peak limit they will be refused (REFUSED)" \
+        if limited else ""
     for c in plan.cases:
-        pred = predict(c.case(), params, c.p10_bar, c.p20_bar, knock_delay_s)
+        try:
+            pred = predict(c.case(), params, c.p10_bar, c.p20_bar, knock_delay_s)
+        except Exception as e:   # a case the twin cannot run: said, never a crash
+            out.append(CaseOutlook(c.id, math.nan, math.nan, (
+                f"case {c.id}: the twin could not predict its knocks ({type(e).__name__}: "
+                f"{e}): nothing says how they compare with the limits{refused}",)))
+            continue
         peaks = {"p2V": pred.p2v_max_bar, "p1": pred.p1_max_bar}
         warn = []
         blind = [n for n, v in peaks.items() if not math.isfinite(v)]
         if blind:        # a NaN compares as under every limit: never a silent "ok"
-            limited = any(getattr(lim, k) is not None
-                          for k in ("p2v_peak_limit_bar", "p1_peak_limit_bar"))
             warn.append(f"case {c.id}: the twin predicts no finite {' or '.join(blind)} "
                         "peak: nothing says how its knocks compare with the limits"
-                        + ("; under the predictive peak limit they will be refused "
-                           "(REFUSED)" if limited else ""))
+                        + refused)
         for name, key in (("p2V", "p2v_max_bar"), ("p1", "p1_max_bar")):
             limit = getattr(lim, key)
             if peaks[name] - m > limit:
@@ -77,13 +86,9 @@ def outlook_warnings(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DEL
                      ) -> list[str]:
     """Every case's warnings of :func:`plan_outlook`, in the plan's order: what a run
     says before its preflight and keeps in run.json (the terminal's lines were read by
-    no automation). A twin that cannot predict a case ahead is a warning too, never a
+    no automation). A case the twin cannot predict ahead is a warning too, never a
     reason not to run: each knock's own prediction then says what it says."""
-    try:
-        return [w for o in plan_outlook(plan, params, knock_delay_s) for w in o.warnings]
-    except Exception as e:
-        return [f"plan outlook not made: the twin could not predict the plan's cases ahead "
-                f"({type(e).__name__}: {e})"]
+    return [w for o in plan_outlook(plan, params, knock_delay_s) for w in o.warnings]
 
 
 __all__ = ["CaseOutlook", "outlook_warnings", "plan_outlook"]

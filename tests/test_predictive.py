@@ -193,11 +193,22 @@ def test_a_knock_the_twin_cannot_predict_is_refused_under_a_limit(tmp_path, monk
     assert "refused" in kinds and "knock_fired" not in kinds
     # the outlook before the run said so (a NaN peak read as under every limit: "ok"),
     # and a twin that raised is a warning of the run, never a run that does not start
-    ahead = {"_diverged": "V105_q10: the twin predicts no finite p2V or p1 peak",
-             "_no_operating_point": "plan outlook not made: the twin could not predict"}
+    ahead = {"_diverged": "the twin predicts no finite p2V or p1 peak",
+             "_no_operating_point": "the twin could not predict its knocks (ValueError"}
     said = [w for w in r.warnings if ahead[twin.__name__] in w]
-    assert said and all("will be refused" in w for w in said) == \
-        (twin is _diverged), r.warnings
+    assert [w.split(":")[0] for w in said] == ["case V105_q10", "case V700_q10"], r.warnings
+    assert all("under the predictive peak limit they will be refused" in w for w in said)
+    # ... and so does `plan check`, exit 0 (the plan is valid), never a traceback
+    from tests.cli_helpers import cli_in_process
+
+    toml = tmp_path / "limited.toml"
+    text = Path(load_plan().origin).read_text()
+    toml.write_text(text.replace("[interlocks]", "[interlocks]\np2v_peak_limit_bar = 80.0", 1))
+    assert "p2v_peak_limit_bar = 80.0" in toml.read_text()
+    c = cli_in_process("plan", "check", str(toml))
+    assert c.returncode == 0, c.stdout + c.stderr
+    assert "case V105_q10: the twin gives no prediction (see its warning)" in c.stdout
+    assert f"warning: case V105_q10: {ahead[twin.__name__]}" in c.stdout, c.stdout
     # without a predictive limit the prediction is a note: the knocks run and are judged
     free = run(plan_with_limit(None), sim(), tmp_path / "free", report=False, rrd=False,
                catalogue=False)
