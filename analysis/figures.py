@@ -72,6 +72,7 @@ class _Canvas:
             self.fig, self.axes = make()
 
     def clear(self) -> None:
+        """What a figure drew removed, the limits those of new axes."""
         for ax in self.axes:
             for artist in (*ax.collections, *ax.lines):
                 artist.remove()
@@ -92,8 +93,17 @@ def _canvas(kind: str, make) -> _Canvas:
         canvas = _Canvas(make)
         setattr(_canvases, kind, canvas)
     else:
-        canvas.clear()
+        canvas.clear()        # cleared after its last figure too; a figure cut short
     return canvas
+
+
+def _saved(canvas: _Canvas, path: Path) -> Path:
+    """The canvas's figure written to ``path``, then cleared: a kept canvas holds no
+    report's traces after it (a case of a long campaign's knocks is tens of MB)."""
+    try:
+        return _save(canvas.fig, path)
+    finally:
+        canvas.clear()
 
 
 def _case_axes():
@@ -120,7 +130,7 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
     the twin dashed on top."""
     with matplotlib.rc_context(FONT):
         canvas = _canvas("case", _case_axes)
-        fig, axes = canvas.fig, canvas.axes
+        axes = canvas.axes
         # one collection per signal and kind, not a line per repetition: a case of 30
         # knocks is 8 artists, not 240 (half the drawing time); a line style per valve
         # when the knocks come from more than one (two valves' bundles told apart)
@@ -146,7 +156,7 @@ def case_figure(case_id: str, knocks: list[KnockAnalysis], path: Path) -> Path:
         of = f" of {len(valves)} valves" if len(valves) > 1 else ""
         axes[0].set_title(f"Case {case_id}: {len(knocks)} knock(s){of}, measured (colour) "
                           "vs twin (black dashed)", y=1.0)  # fixed y: no title auto-layout
-        return _save(fig, path)
+        return _saved(canvas, path)
 
 
 def _per_valve(knocks: list[KnockAnalysis]) -> list[tuple[str, list[KnockAnalysis], object]]:
@@ -181,7 +191,7 @@ def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Pat
     labels = labels or {}
     with matplotlib.rc_context(FONT):
         canvas = _canvas("overlay", _overlay_axes)
-        fig, (ax,) = canvas.fig, canvas.axes
+        (ax,) = canvas.axes
         for i, (cid, ks) in enumerate(groups.items()):
             tw = _mean_trace(ks, "p2v_bar", twin=True)
             c = COLORS[i % len(COLORS)]
@@ -196,4 +206,4 @@ def overlay_figure(groups: dict[str, list[KnockAnalysis]], title: str, path: Pat
                         label=f"{labels.get(cid, cid)} twin")
         ax.set_title(title, y=1.0)
         ax.legend(ncols=2)
-        return _save(fig, path)
+        return _saved(canvas, path)

@@ -72,6 +72,10 @@ def test_a_figure_drawn_after_others_is_the_figure_drawn_alone(fig4_run, tmp_pat
         again = draw(kind, name, what, tmp_path / f"again_{name}.png")
         assert again.shape == alone[name].shape and np.array_equal(again, alone[name]), name
     assert not np.array_equal(alone["no_x"], alone["V105_q10"])    # the check can see
+    # and a kept canvas holds none of a report's traces once its figure is written
+    for kind in ("case", "overlay"):
+        axes = getattr(figures._canvases, kind).axes
+        assert not [a for ax in axes for a in (*ax.collections, *ax.lines)], kind
 
 
 def test_run_ends_with_a_complete_report(fig4_run):
@@ -535,17 +539,23 @@ def test_two_valves_knocks_of_a_case_are_summarised_per_valve(fig4_run, tmp_path
     from analysis import figures
     from analysis.knock import analyse
 
-    drawn = []
-    monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig) or path)
+    drawn = []          # (legend labels, title) of each figure's top panel, as saved
+
+    def save(fig, path):
+        ax = fig.axes[0]
+        drawn.append((ax.get_legend_handles_labels()[1], ax.get_title()))
+        return path
+
+    monkeypatch.setattr(figures, "_save", save)
     figures.case_figure("V105_q10", [analyse(p) for p in [*mine, *sorted(other.iterdir())]],
                         tmp_path / "f.png")
-    labels = drawn[0].axes[0].get_legend_handles_labels()[1]
+    labels, title = drawn[0]
     assert [x for x in labels if "measured" in x] == [
         f"p2V measured, valve {valve_a}", "p2V measured, valve sim:B-2"]
-    assert "of 2 valves" in drawn[0].axes[0].get_title()
+    assert "of 2 valves" in title
     ks = [analyse(p) for p in [*mine, *sorted(other.iterdir())]]
     figures.overlay_figure({"V105_q10": ks}, "Fig.4", tmp_path / "o.png")  # a mean per valve
-    assert [x for x in drawn[1].axes[0].get_legend_handles_labels()[1] if "measured" in x] \
+    assert [x for x in drawn[1][0] if "measured" in x] \
         == [f"V105_q10 measured, valve {valve_a}", "V105_q10 measured, valve sim:B-2"]
     monkeypatch.undo()
     # one valve: one column, and no per-valve entry
