@@ -43,6 +43,7 @@ from sim.fluid import in_oil
 from sim.parameters import write_fitted_values
 from sim.simulation import signals_from
 from sim.solvers.fast import PRECISE
+from sim.units import from_si
 
 DEFAULT_PARAMS = ("fluid.K", "prv.r_d", "prv.Cd2", "prv.V_A", "relief.b")
 GRID_HZ = 10000.0   # every sample of a 10 kS/s rig; higher rates are decimated
@@ -674,11 +675,10 @@ def write_calibrated(path, base: Parameters, res: CalibrationResult, recordings:
 
     Path(path).write_text(Path(base.origin).read_text(encoding="utf-8"), encoding="utf-8")
     unit = {n: base[n].unit for n in res.names}
-    f = {n: base[n].file_value / base[n].value if base[n].value else 1.0 for n in res.names}
     write_fitted_values(path, base, res.values, {
         "command": "prvbench calibrate", "date": dt.date.today().isoformat(),
         "recordings": list(recordings), "parameters": list(res.names),
         "valves": list(res.valves),
-        "ci95": {n.replace(".", "_"): f"+-{res.ci95[n] * f[n]:.4g} {unit[n]}"
+        "ci95": {n.replace(".", "_"): f"+-{from_si(res.ci95[n], unit[n]):.4g} {unit[n]}"
                  for n in res.names},
         "rms_residual": res.rms, "nfev": res.nfev})

@@ -106,6 +106,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from prvbench.files import ensure_writable_file, refuse_existing, refuse_input_as_output
     from recordings.errors import require_mcap_file
     from sim import load_parameters
+    from sim.units import from_si
 
     names = tuple(args.params.split(",")) if args.params else DEFAULT_PARAMS
     base = load_parameters(args.base)
@@ -140,9 +141,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
         t.add_column(col)
     for n in names:
         u = base[n].unit
-        f = base[n].file_value / base[n].value if base[n].value else 1.0
-        t.add_row(n, f"{res.values[n] * f:.5g}", f"+- {res.ci95[n] * f:.3g}", u,
-                  f"{base.si(n) * f:.5g}")
+        t.add_row(n, f"{from_si(res.values[n], u):.5g}", f"+- {from_si(res.ci95[n], u):.3g}",
+                  u, f"{base[n].file_value:.5g}")
     wide_console(110).print(t)
     print("residual rms = white noise + model error, by signal: " + ", ".join(
         f"{k} {v:.3g} ({res.noise_by_signal.get(k, float('nan')):.3g} + "

@@ -247,6 +247,7 @@ def _print_identifiability(console, params, names: tuple[str, ...]) -> None:
     from rich.table import Table
 
     from sim.fit_paper import identifiability
+    from sim.units import from_si
 
     idf = identifiability(params, names)
     t = Table(title="fitted parameters: estimate, 95 % interval (from the Jacobian at the "
@@ -255,10 +256,10 @@ def _print_identifiability(console, params, names: tuple[str, ...]) -> None:
             f"r({i + 1})" for i in range(len(names))]):
         t.add_column(col)
     for i, n in enumerate(names):
-        f = params[n].file_value / params[n].value if params[n].value else 1.0
+        u = params[n].unit
         ci = idf.ci95[n]
-        shown = "not identified" if not np.isfinite(ci) else f"+- {ci * f:.3g}"
-        t.add_row(f"({i + 1}) {n}", f"{idf.values[n] * f:.5g}", shown, params[n].unit,
+        shown = "not identified" if not np.isfinite(ci) else f"+- {from_si(ci, u):.3g}"
+        t.add_row(f"({i + 1}) {n}", f"{from_si(idf.values[n], u):.5g}", shown, u,
                   *[f"{idf.correlation[i, j]:+.2f}" for j in range(len(names))])
     console.print(t)
     fixed = [n for n, p in params.items() if n in ("prv.m", "prv.theta2")]

@@ -18,7 +18,7 @@ from typing import Literal
 from prvbench.errors import PrvbenchError
 from prvbench.files import read_toml
 from prvbench.schema import Text, number, schema, unknown_key, validate
-from sim.units import UNITS, dimension, to_si
+from sim.units import UNITS, dimension, from_si, to_si
 
 SOURCES = ("paper", "derived", "assumed", "fitted")
 
@@ -143,7 +143,7 @@ class Parameters(Mapping[str, Parameter]):
             if name not in items:
                 raise ParameterError(f"{self.origin}: {name}: unknown parameter")
             items[name] = _validated(self.origin, replace(
-                items[name], value=float(v), file_value=float(v) / UNITS[items[name].unit][1],
+                items[name], value=float(v), file_value=from_si(float(v), items[name].unit),
                 source=source))
         return Parameters(items, self.origin, self.meta)
 
@@ -179,8 +179,7 @@ def write_fitted_values(path: str | Path, params: Parameters, values_si: dict[st
     p = Path(path)
     text = p.read_text(encoding="utf-8")
     for name, si in values_si.items():
-        unit = params[name].unit
-        value = si / UNITS[unit][1]
+        value = from_si(si, params[name].unit)
         section = re.escape(f"[{name}]")
         pat = re.compile(rf"({section}\s*\nvalue = )([^\n]+)(\nunit = [^\n]+\nsource = )"
                          rf"\"[a-z]+\"")
@@ -202,8 +201,8 @@ def _validated(origin: str, p: Parameter) -> Parameter:
     if not math.isfinite(p.value):
         raise ParameterError(f"{origin}: {p.name}: value must be a finite number")
     if not spec.lo <= p.value <= spec.hi:
-        lo = spec.lo / UNITS[p.unit][1]
-        hi = spec.hi / UNITS[p.unit][1]
+        lo = from_si(spec.lo, p.unit)
+        hi = from_si(spec.hi, p.unit)
         raise ParameterError(
             f"{origin}: {p.name}: {p.file_value:g} {p.unit} is outside the plausible range "
             f"{lo:g} .. {hi:g} {p.unit}")

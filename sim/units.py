@@ -49,6 +49,11 @@ def to_si(value: float, unit: str) -> float:
     return value * UNITS[unit][1]
 
 
+def from_si(value: float, unit: str) -> float:
+    """``value`` (SI) in ``unit``, as a parameter file writes it; KeyError if unknown."""
+    return value / UNITS[unit][1]
+
+
 def dimension(unit: str) -> str:
     """The SI dimension key of ``unit`` (KeyError if unknown)."""
     return UNITS[unit][0]

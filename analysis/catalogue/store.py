@@ -337,15 +337,17 @@ class Catalogue:
         parameter, its value and 95 % interval in the unit of the parameter file
         ``base`` (the fit works in SI: prv.V_A was filed as 4.8e-06 "cm3")."""
         from analysis.catalogue.schema import calibrations
+        from sim.units import from_si
 
         now = time.time()
         rows = []
         for n in res.names:
-            f = base[n].file_value / base[n].value if base[n].value else 1.0
+            u = base[n].unit
             rows.append({"valve_serial": valve_serial or None, "created": now,
                          "recordings": list(recordings), "parameter": n,
-                         "value": float(res.values[n] * f), "ci95": _num(res.ci95[n] * f),
-                         "unit": base[n].unit, "explained": bool(res.explained)})
+                         "value": float(from_si(res.values[n], u)),
+                         "ci95": _num(from_si(res.ci95[n], u)),
+                         "unit": u, "explained": bool(res.explained)})
         with self.engine.begin() as conn:
             conn.execute(calibrations.insert(), rows)
 
