@@ -232,9 +232,7 @@ def verdicts_by_valve(knocks: list, judgements: list[Judgement], plan, record: d
     run_valve = {k.run_uid: v for v, kv in by_valve([k for k in knocks if k.source]).items()
                  for k in kv}
     for cid, ks in cases.items():
-        valves: dict[str, list] = {}
-        for v, kv in by_valve([k for k in ks if k.source]).items():
-            valves.setdefault(v, []).extend(kv)
+        valves = by_valve([k for k in ks if k.source])
         for k in ks:
             if not k.source:
                 valves.setdefault(run_valve.get(k.run_uid, "not named"), []).append(k)
@@ -358,10 +356,9 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     planned = _planned(plan, record, results)
     originals = copies_of(results)     # once: it reads every file's age
     judged = knock_judgements(results, originals)
-    verdict, case_verdicts = judge(results + missing, planned, end,
-                                   judgements=judged + [a.judgement for a in missing])
-    valve_verdicts = verdicts_by_valve(results + missing,
-                                       judged + [a.judgement for a in missing], plan, record)
+    knocks, judgements = results + missing, judged + [a.judgement for a in missing]
+    verdict, case_verdicts = judge(knocks, planned, end, judgements=judgements)
+    valve_verdicts = verdicts_by_valve(knocks, judgements, plan, record)
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
     copies = {id(a): orig for a, orig in zip(results, originals, strict=True)
               if orig is not None}
