@@ -4,6 +4,8 @@ style: the file, then what is wrong. ``tomllib`` only ever parses data (no code 
 from __future__ import annotations
 
 import contextlib
+import copy
+import functools
 import hashlib
 import os
 import tomllib
@@ -33,6 +35,15 @@ def shipped_or_path(name_or_path: str | Path, package: str, shipped: dict[str, s
     return p
 
 
+@functools.lru_cache(maxsize=32)
+def _parsed_toml(text: str) -> dict:
+    """One parse per distinct text (a run read the shipped parameter file six times and
+    its rig config and plan again: 2 ms a parse against 0.2 ms for the copy each caller
+    gets). Keyed on the text, so a file edited in place is read as edited; an invalid
+    text raises every time (errors are not cached)."""
+    return tomllib.loads(text)
+
+
 def read_toml(path: Path, error: type[Exception], what: str) -> dict:
     """Parse ``path``; an unreadable or invalid file raises ``error`` naming the file."""
     try:
@@ -44,7 +55,7 @@ def read_toml(path: Path, error: type[Exception], what: str) -> dict:
         raise error(f"{path}: not a {what} (TOML is UTF-8 text; byte {e.start} is "
                     f"0x{e.object[e.start]:02x}){kind}") from None
     try:
-        return tomllib.loads(text)
+        return copy.deepcopy(_parsed_toml(text))
     except tomllib.TOMLDecodeError as e:
         raise error(f"{path}: not valid TOML ({e})") from None
 

@@ -307,3 +307,23 @@ def test_a_bad_default_is_named_once_not_once_per_case():
     with pytest.raises(PlanError) as e:
         parse_plan(edited(PLAN, lambda d: d["defaults"].update(repetitions=0)), "p.toml")
     assert str(e.value).splitlines() == ["p.toml: defaults.repetitions: must be >= 1, got 0"]
+
+
+def test_a_toml_file_read_again_is_read_as_it_is_now_and_each_caller_gets_its_own(tmp_path):
+    """read_toml parses a text once (a run reads the same files several times): a file
+    edited in place is read as edited, a caller that changes what it got changes nothing
+    another caller gets, and an invalid text is refused every time, naming the file."""
+    from prvbench.files import read_toml
+
+    f = tmp_path / "x.toml"
+    f.write_text('[a]\nb = 1\nc = [1, 2]\n')
+    first = read_toml(f, ValueError, "test file")
+    first["a"]["c"].append(3)
+    first["a"]["b"] = 99
+    assert read_toml(f, ValueError, "test file") == {"a": {"b": 1, "c": [1, 2]}}
+    f.write_text('[a]\nb = 2\n')
+    assert read_toml(f, ValueError, "test file") == {"a": {"b": 2}}
+    f.write_text('[a\n')
+    for _ in range(2):
+        with pytest.raises(ValueError, match=r"x\.toml: not valid TOML"):
+            read_toml(f, ValueError, "test file")
