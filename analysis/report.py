@@ -37,7 +37,13 @@ from analysis.figures import case_figure, overlay_figure
 from analysis.junit import write_junit
 from analysis.knock import KnockAnalysis, analyse, by_valve
 from analysis.pool import WorkerPool, frozen_heap
-from analysis.run_record import RUN_RECORD, listed_knocks, resolved, run_record_at
+from analysis.run_record import (
+    RUN_RECORD,
+    damaged_run_records,
+    listed_knocks,
+    resolved,
+    run_record_at,
+)
 from analysis.verdict import (
     MEANING,
     Judgement,
@@ -350,8 +356,14 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     results = analyse_all(paths, tol or None, dask=dask, pool=pool)
     if not tol:   # the recordings' own (the plan they were run with)
         tol = next((a.tolerances for a in results if a.tolerances), {})
-    if end is None and record and isinstance(record.get("end"), dict):
+    damaged = damaged_run_records(sources)
+    if end is None and not damaged and record and isinstance(record.get("end"), dict):
         end = run_end(str(record["end"].get("status", "")), str(record["end"].get("cause", "")))
+    if damaged and (end is None or end.passed):
+        # the bench's own end (``end`` given) is known; a record damaged since is not
+        path, why = damaged[0]
+        end = Judgement(Verdict.INCOMPLETE, f"{path}: {why}: how that run ended is not "
+                                            "known, so its recordings cannot pass for it")
     missing = recorded_knocks(results, found)
     planned = _planned(plan, record, results)
     originals = copies_of(results)     # once: it reads every file's age
@@ -372,6 +384,8 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     problems += [{"recording": a.path, "problem": f"the same knock as {Path(o.path).name} "
                   "(a copy): counted once, left out of the case's features"}
                  for a in results if (o := copies.get(id(a))) is not None]
+    problems += [{"recording": str(path), "problem": f"{why}: how that run ended is not "
+                  "known"} for path, why in damaged]
     problems += [{"recording": a.path, "problem": f"ended early: {a.end.get('cause')}"}
                  for a in results if a.end and a.end.get("status") not in (None, "complete")]
     events = [{"recording": a.path, **e} for a in results for e in a.events

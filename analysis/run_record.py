@@ -15,17 +15,53 @@ RUN_RECORD = "run.json"
 
 def run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dict] | None:
     """(its folder, the run record) of the first source folder that has a readable one."""
+    for folder, record, _ in _records(sources):
+        if record is not None:
+            return folder, record
+    return None
+
+
+def damaged_run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, str]]:
+    """Each source folder's run record that is there but is not one: (its path, why).
+
+    A run writes its run.json whole, once, at its end (``bench.run``), so a record that
+    does not read, or says no end, was damaged since: how that run ended (a trip after its
+    last knock, say) is not known, and what reads it must say so, never take the
+    recordings alone for the whole run."""
+    return [(folder / RUN_RECORD, why) for folder, _, why in _records(sources)
+            if why is not None]
+
+
+def _records(sources) -> list[tuple[Path, dict | None, str | None]]:
+    """(folder, its record or None, why it is not one or None) for each source folder
+    holding a run record."""
     items = [sources] if isinstance(sources, str | Path) else list(sources)
+    out = []
     for s in items:
         p = Path(s) / RUN_RECORD
         if Path(s).is_dir() and p.is_file():
-            try:
-                data = json.loads(p.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                continue
-            if isinstance(data, dict):
-                return Path(s), data
-    return None
+            record, why = _read(p)
+            out.append((Path(s), record, why))
+    return out
+
+
+def _read(p: Path) -> tuple[dict | None, str | None]:
+    """The record in ``p`` (None and why if it is not one). One that parses but says no
+    end is still read (its knocks and plan are the run's), and said to be damaged."""
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as e:
+        return None, f"the run record cannot be read ({e.strerror})"
+    except UnicodeDecodeError as e:
+        return None, f"the run record is not text (byte {e.start})"
+    except ValueError as e:
+        return None, f"the run record is not valid JSON ({e})"
+    if not isinstance(data, dict):
+        return None, f"the run record is not a JSON object (a {type(data).__name__})"
+    end = data.get("end")
+    if not isinstance(end, dict) or not isinstance(end.get("status"), str):
+        return data, "the run record says no end (no end.status)"
+    return data, None
 
 
 def listed_knocks(found: tuple[Path, dict] | None) -> dict[Path, tuple[str, int]]:
@@ -55,4 +91,4 @@ def resolved(p: str | Path) -> Path:
         return Path(p).absolute()
 
 
-__all__ = ["RUN_RECORD", "listed_knocks", "resolved", "run_record_at"]
+__all__ = ["RUN_RECORD", "damaged_run_records", "listed_knocks", "resolved", "run_record_at"]

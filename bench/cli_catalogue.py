@@ -183,14 +183,19 @@ def run_ingest(args) -> int:
 
     left_out_note(not_recordings(args.sources))
     cat = open_catalogue(args.catalogue)
-    added, skipped, unreadable = cat.ingest(args.sources)
+    added, skipped, unreadable, damaged = cat.ingest(args.sources)
     print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")
     for path, why in unreadable:
         print(f"warning: {why if path in why else f'{path}: {why}'}; catalogued as an "
               "INCOMPLETE knock without features", file=sys.stderr)
+    for path, why in damaged:
+        print(f"warning: {path}: {why}; its run is catalogued INCOMPLETE (how it ended is "
+              "not known)", file=sys.stderr)
     if unreadable:
         print(f"{len(unreadable)} recording(s) could not be read (exit 1)", file=sys.stderr)
-    return 1 if unreadable else 0
+    if damaged:
+        print(f"{len(damaged)} run record(s) could not be read (exit 1)", file=sys.stderr)
+    return 1 if unreadable or damaged else 0
 
 
 def run_runs(args) -> int:

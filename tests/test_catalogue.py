@@ -327,7 +327,7 @@ def test_only_a_rig_that_measures_a_valve_files_it_under_its_own_serial(tmp_path
     rewrite(rec, tmp_path / "ni" / rec.name, run_metadata={**md, "backend": "nidaqmx",
                                                             "run_uid": "on-the-bench"})
     with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
-        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0, [])
+        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0, [], [])
         assert [k["run_uid"] for k in cat.knocks("R900-7")] == ["on-the-bench"]
         assert [k["run_uid"] for k in cat.knocks("sim:R900-7")] == [r.run_uid]
     assert catalogue_serial("R900-7", "replay") == "replay:R900-7"
@@ -373,7 +373,7 @@ def test_an_unreadable_recording_is_its_knock_under_its_runs_valve_and_said(tmp_
                                 [])):
         (only / "run.json").write_text(json.dumps(rec))
         with Catalogue(f"sqlite:///{tmp_path / name}.sqlite") as cat:
-            added, skipped, bad = cat.ingest([only])
+            added, skipped, bad, _ = cat.ingest([only])
             assert (added, skipped, [Path(b[0]).name for b in bad]) == (1, 0, [first.name])
             assert [v["serial"] for v in cat.valves()] == serials
             assert cat.knocks("R900-7") == []

@@ -213,7 +213,7 @@ def test_the_catalogue_keeps_a_clipped_knocks_verdict_not_its_features(tmp_path,
     declared_p2v_full_scale(one_knock, folder / "whole.mcap", 100.0, False,
                             run_uid="whole-run")
     with Catalogue(f"sqlite:///{tmp_path / 'cat.sqlite'}") as cat:
-        assert cat.ingest([folder]) == (2, 0, [])
+        assert cat.ingest([folder]) == (2, 0, [], [])
         rows = {Path(r["recording_path"]).name: r for r in cat.knocks("sim:R900-0001")}
     assert rows["clipped.mcap"]["verdict"] == "FAIL"
     assert rows["clipped.mcap"]["p2v_max_bar"] is None        # not a measurement
@@ -453,3 +453,48 @@ def test_a_knock_that_ran_is_never_reported_as_one_that_did_not(tmp_path):
         f"for case V105_q10 r2 (a knock the run recorded), and {out} has no such file")
     assert s["n_recordings"] == 1 and len(s["recordings"]) == 1
     assert [Path(p["recording"]).name for p in s["problems"]] == ["fig4_V105_q10_r2.mcap"]
+
+
+DAMAGED_RECORDS = {
+    "cut off": lambda text: text[: len(text) // 2],
+    "not an object": lambda text: "[" + text + "]",
+    "no end": lambda text: json.dumps({k: v for k, v in json.loads(text).items()
+                                       if k != "end"}),
+    "end without a status": lambda text: json.dumps({**json.loads(text), "end": {}}),
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGED_RECORDS)
+def test_a_damaged_run_record_is_said_and_its_run_never_passes(tmp_path, one_knock, damage):
+    """A run writes run.json once, whole, at its end: one that does not read, or says no
+    end, was damaged since, and how the run ended (a trip after its last knock) is not
+    known. The report and the catalogue took such a folder for recordings without a
+    record, without a word: its knocks alone read PASS."""
+    import shutil
+
+    from analysis.catalogue import Catalogue
+    from analysis.report import write_report
+
+    folder = tmp_path / "run"
+    shutil.copytree(one_knock.parent, folder)
+    write_report([folder], tmp_path / "intact")          # the run as it ended: PASS
+    assert json.loads((tmp_path / "intact" / "summary.json").read_text())["verdict"] == "PASS"
+    record = folder / "run.json"
+    record.write_text(DAMAGED_RECORDS[damage](record.read_text()))
+    write_report([folder], tmp_path / "rep")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE", s["verdict_cause"]
+    assert s["verdict_cause"].startswith(f"{record}: the run record ")
+    assert "how that run ended is not known" in s["verdict_cause"]
+    assert [Path(p["recording"]).name for p in s["problems"]] == ["run.json"]
+    with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
+        got = cat.ingest([folder])
+        assert (got.added, got.unreadable) == (1, [])
+        assert [(Path(p).name, why.startswith("the run record ")) for p, why in
+                got.damaged_records] == [("run.json", True)]
+        (row,) = cat.runs()
+        assert row["verdict"] == "INCOMPLETE" and "not known" in row["cause"], row
+    r = cli_in_process("catalogue", "ingest", str(folder), "--catalogue",
+                       f"sqlite:///{tmp_path / 'c2.sqlite'}")
+    assert r.returncode == 1 and f"{record}: the run record " in r.stderr, r.stderr
+    assert "its run is catalogued INCOMPLETE" in r.stderr

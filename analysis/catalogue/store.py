@@ -72,6 +72,9 @@ class Ingested(NamedTuple):
     added: int
     skipped: int              # already in the catalogue
     unreadable: list[tuple[str, str]]    # (file, why): catalogued INCOMPLETE, no features
+    # (run record, why): a run.json damaged since its run wrote it; that run is
+    # catalogued INCOMPLETE (how it ended is not known)
+    damaged_records: list[tuple[str, str]]
 
 
 @dataclass
@@ -415,20 +418,38 @@ class Catalogue:
         under its run's valve (the serial a readable recording of the run, or the run
         record with its backend, gives; none if neither does), so a simulated run's
         damaged file never joins a real valve's history. Each is listed in ``unreadable``
-        (file, why)."""
+        (file, why); a run record damaged since its run wrote it (it does not read, or
+        says no end) in ``damaged_records``, and its run is catalogued INCOMPLETE."""
         from analysis.knock import analyse
         from analysis.report import collect
-        from analysis.run_record import listed_knocks, resolved, run_record_at
+        from analysis.run_record import (
+            damaged_run_records,
+            listed_knocks,
+            resolved,
+            run_record_at,
+        )
         from recordings import RecordingError
         from recordings import open as open_recording
         from recordings.schemas import RUN_METADATA, TWIN_PARAMETERS_METADATA
 
         added = skipped = 0
         unreadable: list[tuple[str, str]] = []
+        damaged: list[tuple[str, str]] = []
         runs_by_uid: dict[str, int] = {}
+        damage_said: set[Path] = set()
         for src in sources:
-            found = run_record_at([src] if Path(src).is_dir() else [Path(src).parent])
+            folder = [src] if Path(src).is_dir() else [Path(src).parent]
+            found = run_record_at(folder)
             record = None if found is None else found[1]
+            for path, why in damaged_run_records(folder):
+                # how the run ended is not known: never a verdict the record no longer
+                # vouches for (its readable fields, knocks and plan, still count)
+                record = {**(record or {}), "verdict": {
+                    "verdict": "INCOMPLETE", "cause": f"{path}: {why}: how the run ended "
+                                                      "is not known"}}
+                if path not in damage_said:
+                    damage_said.add(path)
+                    damaged.append((str(path), why))
             listed = listed_knocks(found)
             todo = []
             for path in collect([src]):
@@ -465,7 +486,7 @@ class Catalogue:
                     added += 1
                 else:
                     skipped += 1
-        return Ingested(added, skipped, unreadable)
+        return Ingested(added, skipped, unreadable, damaged)
 
     def _run_serial(self, run_id: int) -> str:
         from analysis.catalogue.schema import runs
