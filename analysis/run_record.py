@@ -7,6 +7,7 @@ failed CRC) is still known as the knock it was.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -61,7 +62,39 @@ def _read(p: Path) -> tuple[dict | None, str | None]:
     end = data.get("end")
     if not isinstance(end, dict) or not isinstance(end.get("status"), str):
         return data, "the run record says no end (no end.status)"
+    for field, ok, what in FIELDS:
+        if field in data and not ok(data[field]):
+            bad = {k: v for k, v in data.items() if k != field}    # read without it
+            return bad, f"the run record's {field} is not {what}"
     return data, None
+
+
+def _count(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _knock(k) -> bool:
+    return isinstance(k, dict) and isinstance(k.get("case_id"), str) and \
+        _count(k.get("repetition")) and isinstance(k.get("recording"), str | None)
+
+
+# what the report and the catalogue read of a record, and what each must be (as
+# bench.run writes it): a field that is not is damage, never a traceback or a guess
+FIELDS = (
+    ("run_uid", lambda v: isinstance(v, str), "a text"),
+    ("planned", lambda v: isinstance(v, dict) and all(_count(n) for n in v.values()),
+     "a count of knocks per case"),
+    ("knocks", lambda v: isinstance(v, list) and all(_knock(k) for k in v),
+     "a list of knocks (each a case_id, repetition and recording)"),
+    ("tolerances", lambda v: isinstance(v, dict) and all(_number(x) for x in v.values()),
+     "a number per feature"),
+    ("verdict", lambda v: isinstance(v, dict), "a verdict"),
+    ("valve", lambda v: isinstance(v, dict), "a valve (serial, type)"),
+)
 
 
 def listed_knocks(found: tuple[Path, dict] | None) -> dict[Path, tuple[str, int]]:

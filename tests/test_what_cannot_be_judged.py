@@ -461,6 +461,13 @@ DAMAGED_RECORDS = {
     "no end": lambda text: json.dumps({k: v for k, v in json.loads(text).items()
                                        if k != "end"}),
     "end without a status": lambda text: json.dumps({**json.loads(text), "end": {}}),
+    # fields it reads that are not what bench.run writes: a traceback (exit 70) before
+    "planned not a count": lambda text: json.dumps({**json.loads(text),
+                                                    "planned": {"V105_q10": "x"}}),
+    "a knock without its case": lambda text: json.dumps({**json.loads(text), "knocks": [
+        {k: v for k, v in kn.items() if k != "case_id"} for kn in json.loads(text)["knocks"]]}),
+    "a tolerance not a number": lambda text: json.dumps({**json.loads(text), "tolerances": {
+        **json.loads(text)["tolerances"], "p2v_max_bar": "5"}}),
 }
 
 
@@ -484,17 +491,17 @@ def test_a_damaged_run_record_is_said_and_its_run_never_passes(tmp_path, one_kno
     write_report([folder], tmp_path / "rep")
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert s["verdict"] == "INCOMPLETE", s["verdict_cause"]
-    assert s["verdict_cause"].startswith(f"{record}: the run record ")
+    assert s["verdict_cause"].startswith(f"{record}: the run record")
     assert "how that run ended is not known" in s["verdict_cause"]
     assert [Path(p["recording"]).name for p in s["problems"]] == ["run.json"]
     with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
         got = cat.ingest([folder])
         assert (got.added, got.unreadable) == (1, [])
-        assert [(Path(p).name, why.startswith("the run record ")) for p, why in
+        assert [(Path(p).name, why.startswith("the run record")) for p, why in
                 got.damaged_records] == [("run.json", True)]
         (row,) = cat.runs()
         assert row["verdict"] == "INCOMPLETE" and "not known" in row["cause"], row
     r = cli_in_process("catalogue", "ingest", str(folder), "--catalogue",
                        f"sqlite:///{tmp_path / 'c2.sqlite'}")
-    assert r.returncode == 1 and f"{record}: the run record " in r.stderr, r.stderr
+    assert r.returncode == 1 and f"{record}: the run record" in r.stderr, r.stderr
     assert "its run is catalogued INCOMPLETE" in r.stderr
