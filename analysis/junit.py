@@ -4,7 +4,8 @@ build shows each knock as a test case without parsing prvbench's own files.
 
 Mapping, the same judgement as the report's (never more lenient): a testsuite per case,
 a testcase per planned repetition (``r1`` ...) and one for the run itself (how it ended,
-what did not run). PASS is a passing case; FAIL a ``failure`` with its cause; INCOMPLETE
+what did not run), and for a case of several valves one per valve (its own verdict).
+PASS is a passing case; FAIL a ``failure`` with its cause; INCOMPLETE
 and ABORTED an ``error``; a REFUSED knock or one that never ran ``skipped`` with why, and
 then the run's own testcase an ``error`` (never skipped), so a CI server that counts
 failures and errors never reads "all green" for a plan that did not run whole. Data
@@ -46,9 +47,12 @@ def _case(parent: ET.Element, classname: str, name: str, j: Judgement | None,
 
 def write_junit(path: Path, plan_name: str, knocks: list, judgements: list[Judgement],
                 planned: dict[str, int], cases: dict[str, Judgement], run: Judgement,
-                measures_a_valve: bool, data: str) -> Path:
+                measures_a_valve: bool, data: str,
+                valves: dict[str, dict[str, Judgement]] | None = None) -> Path:
     """``knocks``: analysed recordings (case_id, repetition) with their ``judgements``
-    (in order); ``planned``: case -> repetitions; ``cases``, ``run``: the report's."""
+    (in order); ``planned``: case -> repetitions; ``cases``, ``run``: the report's;
+    ``valves``: case -> {valve: its verdict} for a case of several valves (a testcase
+    ``valve SERIAL`` each, never skipped: which valve failed or is short of a knock)."""
     pairs = sorted(((k, j) for k, j in zip(knocks, judgements, strict=True)),
                    key=lambda kj: (kj[0].case_id, kj[0].run_uid, kj[0].repetition))
     several_runs = len({k.run_uid for k in knocks}) > 1
@@ -74,6 +78,9 @@ def write_junit(path: Path, plan_name: str, knocks: list, judgements: list[Judge
         for i in range(max(0, planned.get(cid, 0) - len(mine))):
             outcomes.append(_case(suite, f"prvbench.{plan_name}.{label}",
                                   f"not run {i + 1}", None, why))
+        outcomes += [_case(suite, f"prvbench.{plan_name}.{label}", f"valve {serial}", j,
+                           never_skipped=True)
+                     for serial, j in (valves or {}).get(cid, {}).items()]
         for outcome in outcomes:
             counts["tests"] += 1
             if outcome in _COUNT:

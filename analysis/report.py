@@ -584,7 +584,8 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     write_junit(out / "junit.xml", next((n for n in named if isinstance(n, str) and n),
                                         "prvbench"),
                 results, judged, planned or {}, case_verdicts, verdict,
-                meta["measures_a_valve"], "; ".join(source_line(x) for x in sources))
+                meta["measures_a_valve"], "; ".join(source_line(x) for x in sources),
+                valve_verdicts)
 
     source_html = "".join(f"<p class=\"source\">Data: {html.escape(source_line(x))}</p>"
                           for x in sources)

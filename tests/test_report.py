@@ -495,6 +495,18 @@ def test_each_valve_of_a_case_has_its_own_verdict(fig4_run, tmp_path):
     assert short["by_valve"][valve_a]["verdict"] == "PASS"
     assert short["by_valve"]["sim:B-2"]["verdict"] == "INCOMPLETE", short["by_valve"]
     assert "1 of 3 planned knocks" in short["by_valve"]["sim:B-2"]["verdict_cause"]
+    # and for a CI server: a testcase per valve in the case's suite, read as JUnit XML
+    import xml.etree.ElementTree as ET
+
+    last = max(tmp_path.glob("rep*"), key=lambda d: int(d.name[3:]))
+    suite = next(s for s in ET.parse(last / "junit.xml").getroot()
+                 if s.get("name", "").endswith(".V105_q10"))
+    valves = {tc.get("name"): [c.tag for c in tc] for tc in suite
+              if tc.tag == "testcase" and tc.get("name", "").startswith("valve ")}
+    assert valves == {f"valve {valve_a}": [], "valve sim:B-2": ["error"]}, valves
+    err = next(tc for tc in suite if tc.get("name") == "valve sim:B-2")[0]
+    assert err.get("type") == "INCOMPLETE" and "1 of 3 planned knocks" in err.get("message")
+    assert int(suite.get("tests")) == len(list(suite.iter("testcase")))
     # one valve, a recording missing from its run folder: no second "valve" of nothing
     gone = tmp_path / "one_valve"
     shutil.copytree(fig4_run.out_dir, gone, ignore=shutil.ignore_patterns("report", "*.rrd"))
