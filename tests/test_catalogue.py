@@ -412,6 +412,32 @@ def test_two_runs_writing_one_catalogue_at_once_lose_nothing(tmp_path):
         assert len(cat.knocks("sim:P-0")) == len(cat.knocks("sim:P-1")) == 4
 
 
+def test_a_file_that_is_not_a_catalogue_is_named_and_left_as_it_was(tmp_path):
+    """A damaged SQLite file (or any other file given as the catalogue) ended `prvbench
+    catalogue` in a traceback (exit 70); it is an error naming the catalogue (exit 2), the
+    file untouched, and a run with it goes on and says the catalogue was not written."""
+    bad = tmp_path / "damaged.sqlite"
+    good = tmp_path / "good.sqlite"
+    with Catalogue(f"sqlite:///{good}"):
+        pass
+    bad.write_bytes(good.read_bytes()[:100] + b"\xff" * 3000)   # its header, then junk
+    for content in (b"garbage\n", bad.read_bytes()):
+        bad.write_bytes(content)
+        with pytest.raises(CatalogueError, match=r"damaged\.sqlite: cannot be opened"):
+            Catalogue(f"sqlite:///{bad}")
+        r = cli("catalogue", "runs", "--catalogue", str(bad))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert f"{bad}: cannot be opened" in r.stderr, r.stderr
+        assert bad.read_bytes() == content
+    bad.write_bytes(b"garbage\n")
+    r = run(short_plan(1), sim(), tmp_path / "out", report=False, rrd=False,
+            catalogue=f"sqlite:///{bad}")
+    assert r.outcome == "done" and r.catalogue is None
+    assert any("catalogue not" in w and "cannot be opened" in w for w in r.warnings), \
+        r.warnings
+    assert bad.read_bytes() == b"garbage\n"
+
+
 def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
     url = f"sqlite:///{tmp_path / 'k.sqlite'}"
     out = tmp_path / "killed"

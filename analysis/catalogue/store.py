@@ -177,6 +177,10 @@ class Catalogue:
                 time.sleep(0.2 * (attempt + 1))
             except self.sa.exc.IntegrityError:
                 time.sleep(0.2 * (attempt + 1))     # the other process created it
+            except self.sa.exc.DatabaseError as e:  # a damaged file, or not a database
+                raise CatalogueError(f"catalogue {self.display_url}: cannot be opened "
+                                     f"({e.orig}): a damaged file or not a catalogue; "
+                                     "nothing was changed") from None
 
     @property
     def display_url(self) -> str:
