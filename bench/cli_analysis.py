@@ -7,7 +7,14 @@ import math
 import sys
 from pathlib import Path
 
-from bench.cli_common import add_output, error, int_in, label, left_out_note, wide_console
+from bench.cli_common import (
+    add_output,
+    error,
+    given_recordings,
+    int_in,
+    label,
+    wide_console,
+)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -58,18 +65,14 @@ def run_report(args: argparse.Namespace) -> int:
     """Exit 0 only for a PASS verdict (1 otherwise), so automation can gate on it."""
     import json
 
-    from analysis.report import collect, not_recordings, write_report
+    from analysis.report import write_report
     from bench.plan import load_plan
     from prvbench.files import ensure_writable_dir
 
     plan = load_plan(args.plan) if args.plan else None
-    paths = collect(args.sources)
-    left_out_note(not_recordings(args.sources))
-    missing = [str(p) for p in paths if not p.exists()]
-    if missing:
-        return error(f"not found: {', '.join(missing)}")
-    if not paths:
-        return error(f"no recordings (*.mcap) in {', '.join(map(str, args.sources))}")
+    _, problem = given_recordings(args.sources)
+    if problem:
+        return error(problem)
     ensure_writable_dir(args.out)
     index = write_report(args.sources, args.out, plan=plan, workers=args.workers,
                          dask=args.dask)

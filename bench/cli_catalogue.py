@@ -178,10 +178,11 @@ def run_where(args) -> int:
 
 
 def run_ingest(args) -> int:
-    from analysis.report import not_recordings
-    from bench.cli_common import left_out_note
+    from bench.cli_common import error, given_recordings
 
-    left_out_note(not_recordings(args.sources))
+    _, problem = given_recordings(args.sources)
+    if problem:
+        return error(problem)
     cat = open_catalogue(args.catalogue)
     added, skipped, unreadable, damaged = cat.ingest(args.sources)
     print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")

@@ -66,6 +66,23 @@ def add_output(p: argparse.ArgumentParser, metavar: str, help: str, *,
                    required=required, default=default, help=help)
 
 
+def given_recordings(sources: list) -> tuple[list[Path], str | None]:
+    """The recordings of ``sources`` for a command that reads them (``report``,
+    ``catalogue ingest``), files that are none said on stderr; with what is wrong if a
+    source is not there or none holds a recording (a misspelt folder must not read as
+    nothing to do)."""
+    from analysis.report import collect, not_recordings
+
+    paths = collect(sources)
+    left_out_note(not_recordings(sources))
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        return paths, f"not found: {', '.join(missing)}"
+    if not paths:
+        return paths, f"no recordings (*.mcap) in {', '.join(map(str, sources))}"
+    return paths, None
+
+
 def left_out_note(others: list[Path]) -> None:
     """Say which given files were left out as no recordings (a glob of a run's folder)."""
     if others:

@@ -438,6 +438,20 @@ def test_a_file_that_is_not_a_catalogue_is_named_and_left_as_it_was(tmp_path):
     assert bad.read_bytes() == b"garbage\n"
 
 
+def test_ingest_of_a_path_that_is_not_there_or_holds_no_recording_is_an_error(tmp_path):
+    """`catalogue ingest` of a misspelt path ended in a traceback (exit 70) and of an
+    empty folder read "ingested 0 knock(s)", exit 0: as `report` does, each is an error
+    naming it (exit 2), before the catalogue is touched."""
+    url = tmp_path / "c.sqlite"
+    (tmp_path / "empty").mkdir()
+    for source, said in ((tmp_path / "no_such_run", "not found: "),
+                         (tmp_path / "empty", "no recordings (*.mcap) in ")):
+        r = cli("catalogue", "ingest", str(source), "--catalogue", str(url))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert f"{said}{source}" in r.stderr, r.stderr
+        assert not url.exists()
+
+
 def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
     url = f"sqlite:///{tmp_path / 'k.sqlite'}"
     out = tmp_path / "killed"
