@@ -27,8 +27,9 @@ def not_a_recording(path: Path) -> bool:
 def require_mcap_file(path: Path) -> None:
     """The file exists, is not empty and starts with the MCAP magic, or RecordingError."""
     if path.is_dir():
-        raise RecordingError(f"{path}: is a folder; expected an .mcap recording (prvbench "
-                             "report takes a folder of recordings)")
+        raise RecordingError(f"{path}: is a folder; expected an .mcap recording"
+                             f"{_in_folder(path)} (`prvbench report` and `prvbench "
+                             "catalogue ingest` take a folder of recordings)")
     try:
         size = path.stat().st_size
     except OSError as e:
@@ -38,3 +39,16 @@ def require_mcap_file(path: Path) -> None:
     with path.open("rb") as fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
+
+
+def _in_folder(folder: Path) -> str:
+    """What a folder given for a recording holds that was likely meant: its first
+    recording, how many, and a run's Rerun file (what `prvbench replay` serves)."""
+    try:
+        mcaps = sorted(folder.glob("*.mcap"))
+        rrds = sorted(folder.glob("*.rrd"))
+    except OSError:
+        return ""
+    said = [f"such as {mcaps[0]} (1 of {len(mcaps)} in it)"] if mcaps else []
+    said += [f"the run's Rerun file is {rrds[0]}"] if rrds else []
+    return f": {'; '.join(said)}" if said else ""

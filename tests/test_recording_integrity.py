@@ -178,6 +178,14 @@ def test_a_folder_is_not_a_recording(tmp_path):
         r = cli_run(*cmd, str(tmp_path),
                     capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and "is a folder" in r.stderr and "Traceback" not in r.stderr
+    # a run's folder: the error names a recording in it and the run's Rerun file, what
+    # `replay FOLDER` was likely meant to open
+    for name in ("fig4_V105_q10_r2.mcap", "fig4_V105_q10_r1.mcap", "fig4.rrd"):
+        (tmp_path / name).write_bytes(b"")
+    with pytest.raises(RecordingError) as e:
+        recordings.open(tmp_path)
+    assert f"such as {tmp_path / 'fig4_V105_q10_r1.mcap'} (1 of 2 in it)" in str(e.value)
+    assert f"the run's Rerun file is {tmp_path / 'fig4.rrd'}" in str(e.value)
 
 
 FUZZ = settings(max_examples=150, deadline=None,
