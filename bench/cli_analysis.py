@@ -43,7 +43,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "95 % intervals widen with the model error the residuals "
                                    "show; a twin that does not explain the recordings is "
                                    "flagged.")
-    c.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING")
+    c.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING_OR_DIR",
+                   help="recordings, or folders of them (a run's output folder)")
     c.add_argument("--params", default=None, metavar="NAME,...",
                    help="parameters to fit (default: fluid.K,prv.r_d,prv.Cd2,"
                         "prv.V_A,relief.b)")
@@ -113,9 +114,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
     names = tuple(args.params.split(",")) if args.params else DEFAULT_PARAMS
     base = load_parameters(args.base)
+    given = args.recordings
+    args.recordings, problem = given_recordings(given)    # a run's folder: its recordings
+    if problem:
+        return error(problem)
     for p in args.recordings:
         require_mcap_file(p)
-    refuse_input_as_output(args.out, args.recordings, "calibrate")
+    refuse_input_as_output(args.out, [*given, *args.recordings], "calibrate")
     ensure_writable_file(args.out)
     refuse_existing(args.out, args.overwrite)   # before the work: it may be yesterday's
     from rich.console import Console

@@ -144,10 +144,16 @@ def test_cli_writes_a_fitted_parameter_file_with_provenance(rig_recordings, tmp_
     r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K", "-o", str(out))
     assert r.returncode == 2 and "fitted.toml: exists" in r.stderr
     assert out.read_text() == before
-    r = cli_in_process("calibrate", *rig_recordings, "--params", "fluid.K", "-o", str(out),
+    # the run's folder, as report takes it: its recordings (the run.json beside them not)
+    folder = Path(rig_recordings[0]).parent
+    assert (folder / "run.json").exists()
+    r = cli_in_process("calibrate", str(folder), "--params", "fluid.K", "-o", str(out),
                        "--overwrite")
     assert r.returncode == 0, r.stderr
-    assert load_parameters(out).meta["fit"]["parameters"] == ["fluid.K"]
+    fit = load_parameters(out).meta["fit"]
+    assert fit["parameters"] == ["fluid.K"]
+    assert sorted(Path(f).name for f in fit["recordings"]) == sorted(
+        Path(f).name for f in rig_recordings) and len(rig_recordings) > 1
 
 
 def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):

@@ -88,9 +88,13 @@ def test_unwritable_outputs_are_refused_before_work(recording, blocked, args):
 
 
 def test_a_folder_given_for_a_recording_is_named(tmp_path):
-    for argv in (["calibrate", str(tmp_path), "-o", str(tmp_path / "p.toml")],
-                 ["recordings", "export", str(tmp_path)]):      # export: with nothing in it
-        assert_user_error(cli_in_process(*argv), "is a folder")
+    assert_user_error(cli_in_process("recordings", "export", str(tmp_path)),  # nothing in it
+                      "is a folder")
+    # calibrate takes a run's folder (its recordings), as report does: one with none is
+    # an error naming it
+    assert_user_error(cli_in_process("calibrate", str(tmp_path), "-o",
+                                     str(tmp_path / "p.toml")),
+                      f"no recordings (*.mcap) in {tmp_path}")
 
 
 def test_export_takes_a_runs_folder_recording_by_recording(recording, tmp_path):
