@@ -144,7 +144,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
 def _run_held(args: argparse.Namespace, console, plan, rig, params,
               outlook: list[str]) -> int:
-    from bench.run import preflight, run
+    from bench.run import outputs_line, preflight, run
 
     console.print(f"preflight: {preflight(rig)}", highlight=False)
     serial = args.valve or _ask_valve(rig)
@@ -190,12 +190,9 @@ def _run_held(args: argparse.Namespace, console, plan, rig, params,
     if res.report:
         console.print(f"report: {res.report}")
     if res.safe_state_error:         # never claimed safe when it could not be written
-        console.print(f"[bold red]the outputs could NOT be put in the safe state: "
-                      f"{res.safe_state_error}; check the bench before touching it[/]",
-                      highlight=False)
+        console.print(f"[bold red]{outputs_line(res)}[/]", highlight=False)
     elif res.outcome != "done":
-        console.print("[bold]outputs are in the safe state (knock released, dump open, "
-                      "pump off)[/]")
+        console.print(f"[bold]{outputs_line(res)}[/]", highlight=False)
     if res.catalogue:
         console.print(f"catalogue: {res.catalogue} (valve {res.catalogue_valve or '-'})",
                       highlight=False)

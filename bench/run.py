@@ -519,7 +519,28 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                                   if p not in result.recordings]
             result.warnings += runner.warnings
         if result.outcome != "done":
+            _say_outputs(status, result)
             break
+
+
+SAFE_STATE_SAID = "outputs are in the safe state (knock released, dump open, pump off)"
+
+
+def outputs_line(result: RunResult) -> str:
+    """What a stopped run's outputs are: safe, or why they could not be written."""
+    if result.safe_state_error:         # never claimed safe when it could not be written
+        return (f"the outputs could NOT be put in the safe state: {result.safe_state_error}; "
+                "check the bench before touching it")
+    return SAFE_STATE_SAID
+
+
+def _say_outputs(status, result: RunResult) -> None:
+    """The outputs' state as soon as the run stops, on the status's own line: its
+    recordings, .rrd and report take seconds more, and the technician who pressed
+    Ctrl-C (or saw a trip) waits for this line first."""
+    note = getattr(status, "note", None)
+    if note is not None:
+        note(f"{outputs_line(result)}; finishing the run's record")
 
 
 def _keep_traceback(e: BaseException, out: Path) -> str:

@@ -272,6 +272,13 @@ def test_signals_leave_a_valid_recording_and_safe_outputs(tmp_path, sig):
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == (130 if sig == signal.SIGINT else 143), stdout + stderr
     assert "safe state" in stdout
+    # said as soon as the run stopped, before its record is finished (the technician who
+    # pressed Ctrl-C waits seconds for the recordings and the .rrd), and once more at the end
+    lines = stdout.splitlines()
+    said = [i for i, line in enumerate(lines) if line.startswith(
+        "outputs are in the safe state (knock released, dump open, pump off)")]
+    assert len(said) == 2 and "finishing the run's record" in lines[said[0]], stdout
+    assert said[0] < next(i for i, line in enumerate(lines) if line.startswith("recordings:"))
     mcaps = sorted(out.glob("*.mcap"))
     assert mcaps
     for m in mcaps:
