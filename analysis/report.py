@@ -42,7 +42,9 @@ from analysis.run_record import (
     damaged_run_records,
     listed_knocks,
     resolved,
+    run_end_of,
     run_record_at,
+    run_records,
 )
 from analysis.verdict import (
     MEANING,
@@ -51,7 +53,6 @@ from analysis.verdict import (
     copies_of,
     judge,
     knock_judgements,
-    run_end,
 )
 from prvbench.files import ensure_writable_dir
 from prvbench.names import file_part
@@ -192,9 +193,10 @@ def _badge(v: Verdict | None) -> str:
     return f'<span class="{cls}">{v.value}</span>'
 
 
-def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[str, int] | None:
+def _planned(plan, records: list[dict], results: list[KnockAnalysis]
+             ) -> dict[str, int] | None:
     """Knocks planned per case over every run the recordings come from (a folder may hold
-    several): each run's own plan (run.json for its run, else its recordings' metadata;
+    several): each run's own plan (its run.json, else its recordings' metadata;
     a run that does not say: ``plan`` if given, else the knocks it recorded), summed,
     so one run's missing knock is never covered by another run's. ``plan`` (``report
     --plan``) brings tolerances, never fewer knocks: a run stopped between knocks
@@ -206,9 +208,10 @@ def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[st
             if not runs.get(a.run_uid):
                 runs[a.run_uid] = dict(a.planned)
             present.setdefault(a.run_uid, {}).setdefault(a.case_id, set()).add(a.repetition)
-    if record and isinstance(record.get("planned"), dict):
-        runs[str(record.get("run_uid", ""))] = {str(k): int(v)
-                                               for k, v in record["planned"].items()}
+    for record in records:
+        if isinstance(record.get("planned"), dict):
+            runs[str(record.get("run_uid", ""))] = {str(k): int(v)
+                                                   for k, v in record["planned"].items()}
     given = {c.id: c.repetitions for c in plan.cases} if plan is not None else {}
     runs = {uid: planned or given or {cid: len(reps) for cid, reps in
                                       present.get(uid, {}).items()}
@@ -220,8 +223,8 @@ def _planned(plan, record: dict | None, results: list[KnockAnalysis]) -> dict[st
     return total or None
 
 
-def verdicts_by_valve(knocks: list, judgements: list[Judgement], plan, record: dict | None
-                      ) -> dict[str, dict[str, Judgement]]:
+def verdicts_by_valve(knocks: list, judgements: list[Judgement], plan,
+                      found: list[tuple[Path, dict]]) -> dict[str, dict[str, Judgement]]:
     """{case: {valve: its verdict}} for each case whose knocks come from more than one
     valve: the case verdict over both said which case failed, not which valve. Each
     valve's is judged on all its knocks of the case (a knock without features, a copy,
@@ -246,12 +249,22 @@ def verdicts_by_valve(knocks: list, judgements: list[Judgement], plan, record: d
             continue
         for v, kv in valves.items():
             uids = {k.run_uid for k in kv}
-            own = record if record and str(record.get("run_uid", "")) in uids else None
+            own = [r for _, r in found if str(r.get("run_uid", "")) in uids]
             planned = (_planned(plan, own, kv) or {}).get(cid)
             _, per_case = judge(kv, {cid: planned} if planned else None,
                                 judgements=[judged[id(k)] for k in kv])
             out.setdefault(cid, {})[v] = per_case[cid]
     return out
+
+
+def _runs_end(found: list[tuple[Path, dict]]) -> Judgement | None:
+    """How the runs ended, from their records: the worst end (None: all complete), named
+    by its run's folder when there are several."""
+    ends = [(folder, j) for folder, r in found if (j := run_end_of(r)) is not None]
+    if not ends:
+        return None
+    folder, j = max(ends, key=lambda fj: fj[1].verdict.rank)
+    return j if len(found) == 1 else Judgement(j.verdict, f"run {folder}: {j.cause}")
 
 
 def data_sources(results: list[KnockAnalysis]) -> list[dict]:
@@ -347,8 +360,9 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     """The report's files, written into ``out`` (the staging folder)."""
     figs = ensure_writable_dir(out / "figures")
     paths = collect(sources)
-    found = run_record_at(sources)
-    record = None if found is None else found[1]
+    found_all = run_records(sources)
+    records = [r for _, r in found_all]
+    record = records[0] if records else None     # the first run's: tolerances, plan name
     tol = dict(plan.tolerances) if plan is not None else {}
     if not tol and record and isinstance(record.get("tolerances"), dict):
         tol = dict(record["tolerances"])
@@ -357,20 +371,20 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     if not tol:   # the recordings' own (the plan they were run with)
         tol = next((a.tolerances for a in results if a.tolerances), {})
     damaged = damaged_run_records(sources)
-    if end is None and not damaged and record and isinstance(record.get("end"), dict):
-        end = run_end(str(record["end"].get("status", "")), str(record["end"].get("cause", "")))
+    if end is None and not damaged:
+        end = _runs_end(found_all)
     if damaged and (end is None or end.passed):
         # the bench's own end (``end`` given) is known; a record damaged since is not
         path, why = damaged[0]
         end = Judgement(Verdict.INCOMPLETE, f"{path}: {why}: how that run ended is not "
                                             "known, so its recordings cannot pass for it")
-    missing = recorded_knocks(results, found)
-    planned = _planned(plan, record, results)
+    missing = [a for found in found_all for a in recorded_knocks(results, found)]
+    planned = _planned(plan, records, results)
     originals = copies_of(results)     # once: it reads every file's age
     judged = knock_judgements(results, originals)
     knocks, judgements = results + missing, judged + [a.judgement for a in missing]
     verdict, case_verdicts = judge(knocks, planned, end, judgements=judgements)
-    valve_verdicts = verdicts_by_valve(knocks, judgements, plan, record)
+    valve_verdicts = verdicts_by_valve(knocks, judgements, plan, found_all)
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
     copies = {id(a): orig for a, orig in zip(results, originals, strict=True)
               if orig is not None}

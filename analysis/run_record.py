@@ -16,10 +16,26 @@ RUN_RECORD = "run.json"
 
 def run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dict] | None:
     """(its folder, the run record) of the first source folder that has a readable one."""
-    for folder, record, _ in _records(sources):
-        if record is not None:
-            return folder, record
-    return None
+    return next(iter(run_records(sources)), None)
+
+
+def run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, dict]]:
+    """(its folder, the run record) of every source folder that has a readable one, in
+    order: a report of two runs' folders is held to how each run ended and what each
+    planned and recorded, never to the first one's alone."""
+    return [(folder, record) for folder, record, _ in _records(sources)
+            if record is not None]
+
+
+def run_end_of(record: dict):
+    """How a record's run ended, as analysis.verdict judges it (None: complete or not
+    said)."""
+    from analysis.verdict import run_end
+
+    end = record.get("end")
+    if not isinstance(end, dict):
+        return None
+    return run_end(str(end.get("status", "")), str(end.get("cause", "")))
 
 
 def damaged_run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, str]]:
@@ -124,4 +140,5 @@ def resolved(p: str | Path) -> Path:
         return Path(p).absolute()
 
 
-__all__ = ["RUN_RECORD", "damaged_run_records", "listed_knocks", "resolved", "run_record_at"]
+__all__ = ["RUN_RECORD", "damaged_run_records", "listed_knocks", "resolved", "run_end_of",
+           "run_record_at", "run_records"]

@@ -293,3 +293,43 @@ def test_every_fault_kind_gets_one_verdict_everywhere_and_never_a_silent_pass(
         (r.verdict.line(), summary["verdict_cause"])
     if r.verdict.passed:
         assert any(f"injected fault {kind}" in w for w in r.warnings), r.warnings
+
+
+def test_a_report_of_several_runs_is_held_to_how_each_ended(tmp_path):
+    """`report runA runB` read the first folder's run.json only: run B stopped by an
+    interlock after its last knock (its recordings complete, its run.json saying so) read
+    PASS after run A, INCOMPLETE before it; and a recording missing from B's folder was
+    known only as a knock that did not run. Every folder's record counts, in any order."""
+    import shutil
+
+    from tests.plan_helpers import first_case
+
+    rig = load_rig_config("sim").with_sim(speed="max")
+    a, b = tmp_path / "A", tmp_path / "B"
+    for out, reps, serial in ((a, 1, "A-1"), (b, 2, "B-1")):
+        r = run(first_case(reps), rig, out, report=False, rrd=False, catalogue=False,
+                valve=(serial, ""))
+        assert r.verdict.verdict is Verdict.PASS, r.verdict.line()
+
+    def report(*folders) -> dict:
+        dest = tmp_path / f"rep{len(list(tmp_path.glob('rep*')))}"
+        write_report(list(folders), dest)
+        return json.loads((dest / "summary.json").read_text())
+
+    assert report(a, b)["verdict"] == "PASS"                 # both runs as they ended
+    intact = tmp_path / "B_intact"
+    shutil.copytree(b, intact)
+    record = json.loads((b / "run.json").read_text())
+    record["end"] = {"status": "interlock",
+                     "cause": "interlock over_pressure on p1_bar after the last knock"}
+    (b / "run.json").write_text(json.dumps(record))
+    for order in ((a, b), (b, a)):
+        s = report(*order)
+        assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 3, 3)
+        assert s["verdict_cause"] == f"run {b}: interlock over_pressure on p1_bar after " \
+                                     "the last knock", s["verdict_cause"]
+    (intact / "fig4_V105_q10_r2.mcap").unlink()
+    s = report(a, intact)
+    assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 2, 3)
+    assert "r2: the recording is missing: run.json lists fig4_V105_q10_r2.mcap" in \
+        s["verdict_cause"], s["verdict_cause"]
