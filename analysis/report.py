@@ -319,6 +319,20 @@ def tolerance_note(changes: list[dict], plan_file: str) -> str:
         "; ".join(parts)
 
 
+def own_tolerances_note(own: list[dict]) -> str:
+    """'' when every knock's own run planned the same tolerances; else a line naming
+    those that differ (each knock is judged against its own run's)."""
+    names = dict.fromkeys(n for t in own for n in t)
+    spread = {n: sorted({float(t[n]) for t in own if isinstance(t.get(n), int | float)})
+              for n in names}
+    differ = [f"{n} {' / '.join(f'{v:g}' for v in vs)} {tolerance_unit(n)}"
+              for n, vs in spread.items() if len(vs) > 1 or any(n not in t for t in own)]
+    if not differ:
+        return ""
+    return ("each knock judged against its own run's plan, and the runs' plans differ: "
+            + "; ".join(differ) + " (the table shows the first run's)")
+
+
 def _tolerance_table(tol: dict) -> str:
     if not tol:
         return "<p>none: no knock can PASS without a tolerance</p>"
@@ -363,13 +377,15 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     found_all = run_records(sources)
     records = [r for _, r in found_all]
     record = records[0] if records else None     # the first run's: tolerances, plan name
-    tol = dict(plan.tolerances) if plan is not None else {}
-    if not tol and record and isinstance(record.get("tolerances"), dict):
-        tol = dict(record["tolerances"])
-    tol.update(tolerances or {})
-    results = analyse_all(paths, tol or None, dask=dask, pool=pool)
-    if not tol:   # the recordings' own (the plan they were run with)
-        tol = next((a.tolerances for a in results if a.tolerances), {})
+    # a plan given (``report --plan``, the bench's own) applies to every knock; else each
+    # knock is judged on its own run's plan, which its recording carries (two runs'
+    # folders: the first run's tolerances judged the second's knocks, a tighter plan's
+    # FAIL read PASS)
+    given = dict(plan.tolerances) if plan is not None else {}
+    given.update(tolerances or {})
+    results = analyse_all(paths, given or None, dask=dask, pool=pool)
+    own = [a.tolerances for a in results if a.tolerances]
+    tol = given or next(iter(own), {})             # the page's table: the first's
     damaged = damaged_run_records(sources)
     if end is None and not damaged:
         end = _runs_end(found_all)
@@ -541,10 +557,11 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     # the verdict is about a valve only if every run measured one (not simulated, not
     # a replay, not a recording that does not say)
     meta["measures_a_valve"] = bool(sources) and all(x["measures_a_valve"] for x in sources)
-    changes = tolerance_changes(tol, results)
+    changes = tolerance_changes(given, results) if given else []
     meta["tolerances_changed"] = changes
     meta["tolerances_note"] = tolerance_note(
-        changes, (meta["plan"] or {}).get("file", "the report's plan"))
+        changes, (meta["plan"] or {}).get("file", "the report's plan")) or \
+        own_tolerances_note(own)
     summary = {**meta, "verdict": verdict.verdict.value, "verdict_cause": verdict.cause,
                "verdict_meaning": MEANING, "overall_pass": verdict.passed,
                "knocks_done": verdict.done, "knocks_planned": verdict.planned,

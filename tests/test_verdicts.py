@@ -333,3 +333,36 @@ def test_a_report_of_several_runs_is_held_to_how_each_ended(tmp_path):
     assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 2, 3)
     assert "r2: the recording is missing: run.json lists fig4_V105_q10_r2.mcap" in \
         s["verdict_cause"], s["verdict_cause"]
+
+
+def test_each_runs_knocks_are_judged_against_their_own_runs_plan(tmp_path):
+    """Without --plan, the first folder's run.json lent its tolerances to every run: a
+    knock its own plan failed (p2V peak within 0.01 bar) read PASS after a run of a
+    looser plan, with a warning that blamed a plan nobody gave. Each knock is judged
+    against its own run's plan, in any order, and the page says the plans differ."""
+    from bench.plan import parse_plan
+    from prvbench.files import read_toml
+    from tests.plan_helpers import one_case_plan
+
+    rig = load_rig_config("sim").with_sim(speed="max")
+    outs = {}
+    for name, p2v in (("loose", "5.0"), ("tight", "0.01")):
+        f = tmp_path / f"{name}.toml"
+        f.write_text(one_case_plan(1, name, name).replace("p2v_max_bar = 5.0",
+                                                          f"p2v_max_bar = {p2v}"))
+        outs[name] = tmp_path / name
+        run(parse_plan(read_toml(f, ValueError, "plan"), str(f)), rig, outs[name],
+            report=False, rrd=False, catalogue=False)
+    for order in (("loose", "tight"), ("tight", "loose")):
+        dest = tmp_path / f"rep_{order[0]}"
+        write_report([outs[n] for n in order], dest)
+        s = json.loads((dest / "summary.json").read_text())
+        assert s["verdict"] == "FAIL" and "exceeds 0.01 bar" in s["verdict_cause"], s
+        assert s["tolerances_changed"] == []
+        assert s["tolerances_note"].startswith("each knock judged against its own run's "
+                                               "plan, and the runs' plans differ: "
+                                               "p2v_max_bar 0.01 / 5 bar"), s
+    dest = tmp_path / "rep_loose_alone"
+    write_report([outs["loose"]], dest)
+    s = json.loads((dest / "summary.json").read_text())
+    assert s["verdict"] == "PASS" and s["tolerances_note"] == "", s["verdict_cause"]
