@@ -41,6 +41,7 @@ from analysis.run_record import (
     RUN_RECORD,
     damaged_run_records,
     listed_knocks,
+    record_folders,
     resolved,
     run_end_of,
     run_record_at,
@@ -374,9 +375,9 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     """The report's files, written into ``out`` (the staging folder)."""
     figs = ensure_writable_dir(out / "figures")
     paths = collect(sources)
-    found_all = run_records(sources)
-    records = [r for _, r in found_all]
-    record = records[0] if records else None     # the first run's: tolerances, plan name
+    given_folders, beside = record_folders(sources)
+    found_all = run_records(given_folders)
+    record = found_all[0][1] if found_all else None     # the first run's: its plan's name
     # a plan given (``report --plan``, the bench's own) applies to every knock; else each
     # knock is judged on its own run's plan, which its recording carries (two runs'
     # folders: the first run's tolerances judged the second's knocks, a tighter plan's
@@ -386,21 +387,25 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     results = analyse_all(paths, given or None, dask=dask, pool=pool)
     own = [a.tolerances for a in results if a.tolerances]
     tol = given or next(iter(own), {})             # the page's table: the first's
-    damaged = damaged_run_records(sources)
+    # the record beside recordings given as files: how their run ended and what it
+    # planned, if it is theirs (its run_uid); the files it lists are not all given
+    uids = {a.run_uid for a in results if a.run_uid}
+    theirs = [(f, r) for f, r in run_records(beside) if str(r.get("run_uid", "")) in uids]
+    damaged = damaged_run_records(given_folders + beside)
     if end is None and not damaged:
-        end = _runs_end(found_all)
+        end = _runs_end(found_all + theirs)
     if damaged and (end is None or end.passed):
         # the bench's own end (``end`` given) is known; a record damaged since is not
         path, why = damaged[0]
         end = Judgement(Verdict.INCOMPLETE, f"{path}: {why}: how that run ended is not "
                                             "known, so its recordings cannot pass for it")
     missing = [a for found in found_all for a in recorded_knocks(results, found)]
-    planned = _planned(plan, records, results)
+    planned = _planned(plan, [r for _, r in found_all + theirs], results)
     originals = copies_of(results)     # once: it reads every file's age
     judged = knock_judgements(results, originals)
     knocks, judgements = results + missing, judged + [a.judgement for a in missing]
     verdict, case_verdicts = judge(knocks, planned, end, judgements=judgements)
-    valve_verdicts = verdicts_by_valve(knocks, judgements, plan, found_all)
+    valve_verdicts = verdicts_by_valve(knocks, judgements, plan, found_all + theirs)
     order = list(planned or {}) + ([c.id for c in plan.cases] if plan is not None else [])
     copies = {id(a): orig for a, orig in zip(results, originals, strict=True)
               if orig is not None}

@@ -19,6 +19,28 @@ def run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dic
     return next(iter(run_records(sources)), None)
 
 
+def record_folders(sources: Iterable[str | Path] | str | Path) -> tuple[list[Path], list[Path]]:
+    """(the folders a report was given: source folders and those of a run.json given
+    itself, as a shell glob ``run/*`` gives it; the folders of recordings given as
+    files), each once, in order. A run.json beside a recording given alone says how its
+    run ended too (``report run/*.mcap`` of a run an interlock stopped after its last
+    knock read PASS)."""
+    items = [sources] if isinstance(sources, str | Path) else list(sources)
+    given: list[Path] = []
+    beside: list[Path] = []
+    for s in items:
+        p = Path(s)
+        if p.is_dir():
+            folder, into = p, given
+        elif p.name == RUN_RECORD:
+            folder, into = p.parent, given
+        else:
+            folder, into = p.parent, beside
+        if all(resolved(folder) != resolved(f) for f in given + beside):
+            into.append(folder)
+    return given, [f for f in beside if all(resolved(f) != resolved(g) for g in given)]
+
+
 def run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, dict]]:
     """(its folder, the run record) of every source folder that has a readable one, in
     order: a report of two runs' folders is held to how each run ended and what each
@@ -140,5 +162,5 @@ def resolved(p: str | Path) -> Path:
         return Path(p).absolute()
 
 
-__all__ = ["RUN_RECORD", "damaged_run_records", "listed_knocks", "resolved", "run_end_of",
-           "run_record_at", "run_records"]
+__all__ = ["RUN_RECORD", "damaged_run_records", "listed_knocks", "record_folders", "resolved",
+           "run_end_of", "run_record_at", "run_records"]

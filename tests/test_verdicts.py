@@ -328,6 +328,13 @@ def test_a_report_of_several_runs_is_held_to_how_each_ended(tmp_path):
         assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 3, 3)
         assert s["verdict_cause"] == f"run {b}: interlock over_pressure on p1_bar after " \
                                      "the last knock", s["verdict_cause"]
+    # its files given as a shell glob gives them (`report B/*`, `report B/*.mcap`), or
+    # one of them: the run.json beside them is theirs (its run_uid) and says the same
+    for files in (sorted(b.iterdir()), sorted(b.glob("*.mcap")), sorted(b.glob("*.mcap"))[:1]):
+        s = report(*files)
+        assert s["verdict"] == "INCOMPLETE" and s["verdict_cause"] == \
+            "interlock over_pressure on p1_bar after the last knock", (files, s)
+    assert report(*a.glob("*.mcap"))["verdict"] == "PASS"
     (intact / "fig4_V105_q10_r2.mcap").unlink()
     s = report(a, intact)
     assert (s["verdict"], s["knocks_done"], s["knocks_planned"]) == ("INCOMPLETE", 2, 3)
