@@ -452,6 +452,31 @@ def test_ingest_of_a_path_that_is_not_there_or_holds_no_recording_is_an_error(tm
         assert not url.exists()
 
 
+def test_a_run_record_of_another_run_beside_a_recording_lends_it_nothing(tmp_path):
+    """A folder holding run B's recording and run A's run.json (files copied together)
+    catalogued run B 'complete, PASS' from A's record: a record is a recording's only if
+    it is of its run (its run_uid); B is catalogued as its recording says."""
+    import shutil
+
+    a = run(short_plan(1), sim(), tmp_path / "A", report=False, rrd=False, catalogue=False)
+    b = run(short_plan(1), sim(), tmp_path / "B", report=False, rrd=False, catalogue=False)
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    shutil.copy(b.recordings[0], mixed)
+    shutil.copy(tmp_path / "A" / "run.json", mixed)
+    assert json.loads((mixed / "run.json").read_text())["verdict"]["verdict"] == "PASS"
+    with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
+        assert cat.ingest([mixed]).added == 1
+        (row,) = cat.runs()
+        assert row["run_uid"] == b.run_uid != a.run_uid
+        assert row["verdict"] != "PASS" and row["status"] != "complete", row
+    with Catalogue(f"sqlite:///{tmp_path / 'whole.sqlite'}") as cat:   # its own: as run
+        cat.ingest([tmp_path / "B"])
+        (row,) = cat.runs()
+        assert (row["run_uid"], row["verdict"], row["status"]) == (b.run_uid, "PASS",
+                                                                   "complete")
+
+
 def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
     url = f"sqlite:///{tmp_path / 'k.sqlite'}"
     out = tmp_path / "killed"

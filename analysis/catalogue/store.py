@@ -473,8 +473,13 @@ class Catalogue:
             # says what made it, never from a file that cannot be read
             for path, digest, md, tw, start, why in sorted(todo, key=lambda t: t[5] is not None):
                 # an unreadable file the record does not list is not known to be its run's
-                # (a folder may hold several runs): a run of its own folder, no valve
-                mine = why is None or not listed or resolved(path) in listed
+                # (a folder may hold several runs): a run of its own folder, no valve; a
+                # readable one is the record's only if it is of the record's run (a run.json
+                # of another run beside it lent that run's verdict)
+                uid = str(md.get("run_uid") or "")
+                of = str((record or {}).get("run_uid") or "")    # none: a damaged record's
+                mine = (not uid or not of or of == uid) if why is None else \
+                    (not listed or resolved(path) in listed)
                 info = _run_info(md, record if mine else None, path)
                 if info.run_uid not in runs_by_uid:
                     runs_by_uid[info.run_uid] = self._ingested_run(info, tw)
