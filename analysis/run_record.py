@@ -26,8 +26,8 @@ def record_folders(sources: Iterable[str | Path] | str | Path) -> tuple[list[Pat
     run ended too (``report run/*.mcap`` of a run an interlock stopped after its last
     knock read PASS)."""
     items = [sources] if isinstance(sources, str | Path) else list(sources)
-    given: list[Path] = []
-    beside: list[Path] = []
+    given: dict[Path, Path] = {}          # resolved -> as given
+    beside: dict[Path, Path] = {}
     for s in items:
         p = Path(s)
         if p.is_dir():
@@ -36,9 +36,8 @@ def record_folders(sources: Iterable[str | Path] | str | Path) -> tuple[list[Pat
             folder, into = p.parent, given
         else:
             folder, into = p.parent, beside
-        if all(resolved(folder) != resolved(f) for f in given + beside):
-            into.append(folder)
-    return given, [f for f in beside if all(resolved(f) != resolved(g) for g in given)]
+        into.setdefault(resolved(folder), folder)
+    return list(given.values()), [f for r, f in beside.items() if r not in given]
 
 
 def run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, dict]]:
