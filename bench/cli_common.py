@@ -84,8 +84,14 @@ def given_recordings(sources: list) -> tuple[list[Path], str | None]:
 
 
 def left_out_note(others: list[Path]) -> None:
-    """Say which given files were left out as no recordings (a glob of a run's folder)."""
-    if others:
-        print(f"note: left out, not recordings: {', '.join(map(str, others[:6]))}"
-              + (f" and {len(others) - 6} more" if len(others) > 6 else ""),
-              file=sys.stderr)
+    """Say which given files were left out as no recordings (a glob of a run's folder);
+    a run.json among them is read as its run's record, and said so."""
+    from analysis.run_record import RUN_RECORD
+
+    records = [p for p in others if p.name == RUN_RECORD]
+    others = [p for p in others if p.name != RUN_RECORD]
+    said = [f"left out, not recordings: {', '.join(map(str, others[:6]))}"
+            + (f" and {len(others) - 6} more" if len(others) > 6 else "")] if others else []
+    said += [f"read as the run's record: {', '.join(map(str, records))}"] if records else []
+    if said:
+        print(f"note: {'; '.join(said)}", file=sys.stderr)

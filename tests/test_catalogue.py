@@ -153,7 +153,7 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     r4 = cli("catalogue", "ingest", *map(str, sorted((tmp_path / "a").iterdir())),
              "--catalogue", url)
     assert r4.returncode == 0 and "ingested 0 knock(s)" in r4.stdout, r4.stdout + r4.stderr
-    assert "note: left out, not recordings: " in r4.stderr and "run.json" in r4.stderr
+    assert "note: read as the run's record: " in r4.stderr and "run.json" in r4.stderr
     j = json.loads(cli("catalogue", "knocks", "--valve", "sim:V-7", "--json", "--catalogue",
                        url).stdout)
     assert len(j) == 2 and {k["case_id"] for k in j} == {"V105_q10"}

@@ -237,8 +237,8 @@ def test_a_glob_of_a_run_folder_reports_its_recordings_and_leaves_the_rest(tmp_p
     (folder / "notes.txt").write_text("oil changed on Monday\n")
     r = cli_in_process("report", *sorted(folder.iterdir()), "-o", tmp_path / "rep")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "note: left out, not recordings: " in r.stderr and "run.json" in r.stderr and \
-        "notes.txt" in r.stderr
+    assert "note: left out, not recordings: " in r.stderr and "notes.txt" in r.stderr
+    assert f"; read as the run's record: {folder / 'run.json'}" in r.stderr, r.stderr
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert (s["verdict"], s["knocks_done"]) == ("PASS", 12) and not s["problems"]
 
