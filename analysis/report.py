@@ -39,13 +39,12 @@ from analysis.knock import KnockAnalysis, analyse, by_valve
 from analysis.pool import WorkerPool, frozen_heap
 from analysis.run_record import (
     RUN_RECORD,
-    damaged_run_records,
     listed_knocks,
+    read_run_records,
     record_folders,
     resolved,
     run_end_of,
     run_record_at,
-    run_records,
 )
 from analysis.verdict import (
     MEANING,
@@ -376,7 +375,7 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     figs = ensure_writable_dir(out / "figures")
     paths = collect(sources)
     given_folders, beside = record_folders(sources)
-    found_all = run_records(given_folders)
+    found_all, damaged = read_run_records(given_folders)
     record = found_all[0][1] if found_all else None     # the first run's: its plan's name
     # a plan given (``report --plan``, the bench's own) applies to every knock; else each
     # knock is judged on its own run's plan, which its recording carries (two runs'
@@ -390,8 +389,9 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     # the record beside recordings given as files: how their run ended and what it
     # planned, if it is theirs (its run_uid); the files it lists are not all given
     uids = {a.run_uid for a in results if a.run_uid}
-    theirs = [(f, r) for f, r in run_records(beside) if str(r.get("run_uid", "")) in uids]
-    damaged = damaged_run_records(given_folders + beside)
+    near = read_run_records(beside)
+    theirs = [(f, r) for f, r in near.found if str(r.get("run_uid", "")) in uids]
+    damaged = damaged + near.damaged
     if end is None and not damaged:
         end = _runs_end(found_all + theirs)
     if damaged and (end is None or end.passed):

@@ -10,13 +10,14 @@ import json
 import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import NamedTuple
 
 RUN_RECORD = "run.json"
 
 
 def run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dict] | None:
     """(its folder, the run record) of the first source folder that has a readable one."""
-    return next(iter(run_records(sources)), None)
+    return next(iter(read_run_records(sources).found), None)
 
 
 def record_folders(sources: Iterable[str | Path] | str | Path) -> tuple[list[Path], list[Path]]:
@@ -40,12 +41,30 @@ def record_folders(sources: Iterable[str | Path] | str | Path) -> tuple[list[Pat
     return list(given.values()), [f for r, f in beside.items() if r not in given]
 
 
-def run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, dict]]:
-    """(its folder, the run record) of every source folder that has a readable one, in
-    order: a report of two runs' folders is held to how each run ended and what each
-    planned and recorded, never to the first one's alone."""
-    return [(folder, record) for folder, record, _ in _records(sources)
-            if record is not None]
+class RunRecords(NamedTuple):
+    """The run records of some folders, each read once."""
+    # (its folder, the record) of every folder with a readable one, in order: a report
+    # of two runs' folders is held to how each run ended and what each planned and
+    # recorded, never to the first one's alone
+    found: list[tuple[Path, dict]]
+    # (its path, why) of every record that is there but is not one. A run writes its
+    # run.json whole, once, at its end (bench.run), so a record that does not read, or
+    # says no end, was damaged since: how that run ended (a trip after its last knock,
+    # say) is not known, and what reads it must say so, never take the recordings alone
+    # for the whole run
+    damaged: list[tuple[Path, str]]
+
+
+def read_run_records(sources: Iterable[str | Path] | str | Path) -> RunRecords:
+    """The run records of the source folders that hold one, each file read once (a
+    damaged one that still parses is among both: read without its bad field)."""
+    found, damaged = [], []
+    for folder, record, why in _records(sources):
+        if record is not None:
+            found.append((folder, record))
+        if why is not None:
+            damaged.append((folder / RUN_RECORD, why))
+    return RunRecords(found, damaged)
 
 
 def run_end_of(record: dict):
@@ -57,17 +76,6 @@ def run_end_of(record: dict):
     if not isinstance(end, dict):
         return None
     return run_end(str(end.get("status", "")), str(end.get("cause", "")))
-
-
-def damaged_run_records(sources: Iterable[str | Path] | str | Path) -> list[tuple[Path, str]]:
-    """Each source folder's run record that is there but is not one: (its path, why).
-
-    A run writes its run.json whole, once, at its end (``bench.run``), so a record that
-    does not read, or says no end, was damaged since: how that run ended (a trip after its
-    last knock, say) is not known, and what reads it must say so, never take the
-    recordings alone for the whole run."""
-    return [(folder / RUN_RECORD, why) for folder, _, why in _records(sources)
-            if why is not None]
 
 
 def _records(sources) -> list[tuple[Path, dict | None, str | None]]:
@@ -161,5 +169,5 @@ def resolved(p: str | Path) -> Path:
         return Path(p).absolute()
 
 
-__all__ = ["RUN_RECORD", "damaged_run_records", "listed_knocks", "record_folders", "resolved",
-           "run_end_of", "run_record_at", "run_records"]
+__all__ = ["RUN_RECORD", "RunRecords", "listed_knocks", "read_run_records", "record_folders",
+           "resolved", "run_end_of", "run_record_at"]

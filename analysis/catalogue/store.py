@@ -426,12 +426,7 @@ class Catalogue:
         says no end) in ``damaged_records``, and its run is catalogued INCOMPLETE."""
         from analysis.knock import analyse
         from analysis.report import collect
-        from analysis.run_record import (
-            damaged_run_records,
-            listed_knocks,
-            resolved,
-            run_record_at,
-        )
+        from analysis.run_record import listed_knocks, read_run_records, resolved
         from recordings import RecordingError
         from recordings import open as open_recording
         from recordings.schemas import RUN_METADATA, TWIN_PARAMETERS_METADATA
@@ -440,20 +435,22 @@ class Catalogue:
         unreadable: list[tuple[str, str]] = []
         damaged: list[tuple[str, str]] = []
         runs_by_uid: dict[str, int] = {}
-        damage_said: set[Path] = set()
+        folders: dict[Path, tuple] = {}    # each folder's record, read once
         for src in sources:
-            folder = [src] if Path(src).is_dir() else [Path(src).parent]
-            found = run_record_at(folder)
-            record = None if found is None else found[1]
-            for path, why in damaged_run_records(folder):
-                # how the run ended is not known: never a verdict the record no longer
-                # vouches for (its readable fields, knocks and plan, still count)
-                record = {**(record or {}), "verdict": {
-                    "verdict": "INCOMPLETE", "cause": f"{path}: {why}: how the run ended "
-                                                      "is not known"}}
-                if path not in damage_said:
-                    damage_said.add(path)
+            folder = Path(src) if Path(src).is_dir() else Path(src).parent
+            if (key := resolved(folder)) not in folders:
+                got = read_run_records([folder])
+                found = next(iter(got.found), None)
+                record = None if found is None else found[1]
+                for path, why in got.damaged:
+                    # how the run ended is not known: never a verdict the record no
+                    # longer vouches for (its readable fields, knocks and plan, still count)
+                    record = {**(record or {}), "verdict": {
+                        "verdict": "INCOMPLETE", "cause": f"{path}: {why}: how the run "
+                                                          "ended is not known"}}
                     damaged.append((str(path), why))
+                folders[key] = found, record
+            found, record = folders[key]
             listed = listed_knocks(found)
             todo = []
             for path in collect([src]):
