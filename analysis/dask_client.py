@@ -34,6 +34,22 @@ def _tcp_endpoint(address: str) -> tuple[str, int] | None:
     return (url.hostname, port) if url.hostname and port else None
 
 
+def address_problem(address: str) -> str | None:
+    """What is wrong with the form of a ``tcp://`` (or scheme-less) address, if anything:
+    dask raised a bare ValueError for ``--dask garbage`` (a traceback). Other schemes are
+    dask's to judge."""
+    url = urlsplit(address if "://" in address else f"tcp://{address}")
+    if url.scheme != "tcp":
+        return None
+    try:
+        port = url.port
+    except ValueError:
+        port = None
+    if not url.hostname or not port:
+        return f"{address!r} is not a scheduler address: expected tcp://HOST:PORT"
+    return None
+
+
 def probe(address: str) -> None:
     """Raise DaskUnavailableError at once when nothing listens at a TCP ``address``."""
     endpoint = _tcp_endpoint(address)
@@ -61,13 +77,20 @@ def connect(address: str):
     except ImportError:
         raise DaskUnavailableError("--dask needs dask.distributed: pip install "
                                    "'prvbench[dask]'") from None
+    problem = address_problem(address)
+    if problem:
+        raise DaskUnavailableError(f"--dask: {problem}")
     probe(address)
     try:
         return Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
+    except ValueError as e:          # a form dask itself refuses (its own schemes)
+        raise DaskUnavailableError(f"--dask: {address!r} is not a scheduler address "
+                                   f"({e})") from None
     except (OSError, TimeoutError) as e:
         raise DaskUnavailableError(
             f"cannot reach the Dask scheduler at {address} within "
             f"{DASK_CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
 
 
-__all__ = ["DASK_CONNECT_TIMEOUT_S", "DaskUnavailableError", "connect", "probe"]
+__all__ = ["DASK_CONNECT_TIMEOUT_S", "DaskUnavailableError", "address_problem", "connect",
+           "probe"]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from bench.cli_common import (
     add_output,
+    dask_address,
     error,
     given_recordings,
     int_in,
@@ -30,7 +31,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="analyse recordings and draw figures on N local processes "
                         "(default 0: one per core, up to 4; a batch too small to gain "
                         "runs in one process)")
-    r.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
+    r.add_argument("--dask", type=dask_address, default=None, metavar="tcp://HOST:PORT",
                    help="analyse on an existing Dask cluster")
     r.set_defaults(func=run_report)
 
@@ -139,7 +140,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     if args.catalogue is not None or args.valve:
         from bench.cli_catalogue import open_catalogue
 
-        with open_catalogue(args.catalogue) as cat:
+        with open_catalogue(args.catalogue, create=True) as cat:
             cat.add_calibration(serial, res, [str(p) for p in args.recordings], base)
             print(f"catalogued the calibration of valve {serial or '-'} in "
                   f"{cat.display_url}")

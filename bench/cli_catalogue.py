@@ -88,12 +88,14 @@ def _date(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a date (YYYY-MM-DD): {text!r}") from None
 
 
-def open_catalogue(url: str | None):
+def open_catalogue(url: str | None, create: bool = False):
+    """The catalogue ``--catalogue`` names; only a command that adds to it (``create``)
+    makes one that is not there."""
     from analysis.catalogue import Catalogue
 
     if url and "://" not in url:
         url = f"sqlite:///{Path(url).expanduser().resolve()}"
-    return Catalogue(url)
+    return Catalogue(url, create=create)
 
 
 def known_valve(cat, serial: str | None, also: Sequence[str] = ()) -> None:
@@ -183,7 +185,7 @@ def run_ingest(args) -> int:
     _, problem = given_recordings(args.sources)
     if problem:
         return error(problem)
-    cat = open_catalogue(args.catalogue)
+    cat = open_catalogue(args.catalogue, create=True)
     added, skipped, unreadable, damaged = cat.ingest(args.sources)
     print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")
     for path, why in unreadable:

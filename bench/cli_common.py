@@ -45,6 +45,36 @@ def int_in(lo: int, hi: int):
 PORT = int_in(1, 65535)      # a TCP port on 127.0.0.1 (the viewer's link names it)
 
 
+def dask_address(text: str) -> str:
+    """An argparse type: a Dask scheduler's address (``--dask garbage`` was a traceback
+    from dask's own parser)."""
+    from analysis.dask_client import address_problem
+
+    problem = address_problem(text)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
+dask_address.__name__ = "address"
+
+LIVE_URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+
+
+def live_mode(text: str) -> str:
+    """An argparse type: ``--live`` serve, spawn, or a Rerun viewer's URL (a mistyped mode
+    failed in the live sender's process, and the run waited 60 s for it to start)."""
+    if text in ("serve", "spawn") or (text.startswith(LIVE_URL_SCHEMES)
+                                      and len(text) > text.index("://") + 3):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"expected serve, spawn or a viewer URL ({', '.join(s + '...' for s in LIVE_URL_SCHEMES)}"
+        f"), got {text!r}")
+
+
+live_mode.__name__ = "mode"
+
+
 def label(what: str):
     """An argparse type: a valve's serial or type as ``prvbench.names.check_label`` takes
     it (``--valve ""`` filed a valve 'sim:', 300 characters were filed whole)."""

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from bench.cli_common import PORT, add_output, label, wide_console
+from bench.cli_common import PORT, add_output, label, live_mode, wide_console
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -24,6 +24,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--overwrite", action="store_true",
                    help="replace an earlier run in the output folder (else it is refused)")
     r.add_argument("--live", nargs="?", const="serve", default=None, metavar="MODE",
+                   type=live_mode,
                    help="stream to Rerun: serve (web viewer on 127.0.0.1, default), spawn, "
                         "or a rerun+http:// URL")
     r.add_argument("--web-port", type=PORT, default=9090, help="--live serve: the web viewer")

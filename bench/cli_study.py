@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.cli_common import add_output, int_in
+from bench.cli_common import add_output, dask_address, int_in
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -17,7 +17,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_output(s, "DIR", "output folder", required=True)
     s.add_argument("--workers", type=int_in(1, 256), default=1, metavar="N",
                    help="local processes (warm workers; used for batches large enough)")
-    s.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
+    s.add_argument("--dask", type=dask_address, default=None, metavar="tcp://HOST:PORT",
                    help="run on an existing Dask cluster")
     s.set_defaults(func=run_study_cli)
 

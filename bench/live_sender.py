@@ -222,9 +222,13 @@ def sender_main(url: str, app: str, q, out, send_hz: float, max_pending_s: float
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # the parent stops us, in order
     below_the_loop()        # on a busy machine the loop's process gets the cores first
     rec = rr.RecordingStream(app)
-    rec.connect_grpc(url)
-    rec.send_recording_name("prvbench live run")
-    rec.send_blueprint(style.live_blueprint(), make_active=True, make_default=True)
+    try:
+        rec.connect_grpc(url)
+        rec.send_recording_name("prvbench live run")
+        rec.send_blueprint(style.live_blueprint(), make_active=True, make_default=True)
+    except Exception as e:      # said by the parent's start(), which is waiting for us
+        out.put(("error", f"{type(e).__name__}: {e}"))
+        return
     core = SenderCore(rec, max_pending_s)
     readers: dict[str, RingReader] = {}
 
@@ -298,13 +302,22 @@ class LiveSender:
         """Start the child and wait until it is connected: its imports (~1 s of CPU)
         happen before the run, not during the first case."""
         self.proc.start()
-        try:
-            msg = self._out.get(timeout=timeout_s)
-        except queue.Empty:
-            msg = None
-        if msg != "ready":
-            self.proc.terminate()
-            raise RuntimeError(f"the live view's sender did not start within {timeout_s:g} s")
+        end = time.monotonic() + timeout_s
+        msg = None
+        while msg is None and time.monotonic() < end:
+            try:
+                msg = self._out.get(timeout=0.2)
+            except queue.Empty:     # a sender that died at start is said at once
+                if not self.proc.is_alive():
+                    self.proc.join()
+                    raise RuntimeError("the live view's sender exited at start (code "
+                                       f"{self.proc.exitcode})") from None
+        if msg == "ready":
+            return
+        self.proc.terminate()
+        if isinstance(msg, tuple) and msg[0] == "error":
+            raise RuntimeError(f"the live view cannot connect to the viewer: {msg[1]}")
+        raise RuntimeError(f"the live view's sender did not start within {timeout_s:g} s")
 
     def _marks(self) -> dict[str, int]:
         return {w.key: w.written for w in list(self.rings.values())}

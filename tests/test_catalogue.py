@@ -438,6 +438,41 @@ def test_a_file_that_is_not_a_catalogue_is_named_and_left_as_it_was(tmp_path):
     assert bad.read_bytes() == b"garbage\n"
 
 
+READ_COMMANDS = (("runs",), ("valves",), ("drift",), ("events",), ("calibrations",),
+                 ("knocks", "--valve", "sim:R900-0001"))
+
+
+def test_a_catalogue_that_is_not_there_is_said_by_every_reading_command(tmp_path):
+    """`catalogue runs --catalogue MISSPELT` created an empty catalogue there and answered
+    an empty table; `catalogue drift` said "no drift judged", exit 0, so automation gating
+    on it passed a typo. A command that only reads refuses a catalogue that is not there
+    (exit 2, naming it) and creates nothing; an empty file or another program's SQLite
+    file is refused as it is, unchanged; one that adds (ingest) still creates it."""
+    import sqlite3
+
+    missing = tmp_path / "no_such_dir" / "cat.sqlite"
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")
+    other = tmp_path / "other.sqlite"
+    with sqlite3.connect(other) as conn:
+        conn.execute("CREATE TABLE t (x)")
+    before = other.read_bytes()
+    for command in READ_COMMANDS:
+        for path, said in ((missing, f"{missing}: no catalogue there"),
+                           (empty, f"{empty}: no catalogue there"),
+                           (other, "holds no prvbench catalogue")):
+            r = cli("catalogue", *command, "--catalogue", str(path))
+            assert r.returncode == 2 and "Traceback" not in r.stderr, (command, r.stderr)
+            assert said in r.stderr, (command, r.stderr)
+        assert not missing.parent.exists(), command
+        assert empty.read_bytes() == b"" and other.read_bytes() == before, command
+    with pytest.raises(CatalogueError, match="no catalogue there"):
+        Catalogue(f"sqlite:///{missing}", create=False)
+    Catalogue(f"sqlite:///{missing}").engine.dispose()     # writing creates it
+    r = cli("catalogue", "runs", "--catalogue", str(missing))
+    assert r.returncode == 0, r.stderr
+
+
 def test_ingest_of_a_path_that_is_not_there_or_holds_no_recording_is_an_error(tmp_path):
     """`catalogue ingest` of a misspelt path ended in a traceback (exit 70) and of an
     empty folder read "ingested 0 knock(s)", exit 0: as `report` does, each is an error

@@ -176,6 +176,40 @@ def test_the_dask_probe_refuses_only_what_it_knows_is_not_there():
         probe("tcp://no-such-host.invalid:8786")
 
 
+def test_a_dask_address_that_is_not_one_is_a_usage_error(tmp_path, recording):
+    """`report --dask garbage` ended in dask's own ValueError (a traceback, exit 70): the
+    form of a tcp:// address is checked as the option is read, by report and study."""
+    from analysis.dask_client import DaskUnavailableError, address_problem, connect
+
+    for bad in ("garbage", "tcp://x", "tcp://127.0.0.1:99999", "tcp://:8786"):
+        assert "not a scheduler address" in address_problem(bad), bad
+        with pytest.raises(DaskUnavailableError, match="not a scheduler address"):
+            connect(bad)
+        for command in (("report", str(recording)), ("study", "tolerance")):
+            r = cli_in_process(*command, "-o", str(tmp_path / "o"), "--dask", bad)
+            assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+            assert f"argument --dask: {bad!r} is not a scheduler address" in r.stderr
+    for good in ("tcp://127.0.0.1:8786", "127.0.0.1:8786", "tls://h:1", "inproc://x"):
+        assert address_problem(good) is None, good
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_live_mode_that_cannot_be_served_is_said_at_once(tmp_path):
+    """`run --live nosuch` failed inside the live sender's process, and the run waited the
+    sender's 60 s start timeout before going on (killed by the test's timeout here). A
+    mode is serve, spawn or a viewer URL (a usage error at once); a URL the viewer's
+    library refuses is said as the run starts (exit 2), before any knock."""
+    r = cli_in_process("run", "--live", "nosuch", "-o", str(tmp_path / "a"))
+    assert r.returncode == 2 and "argument --live: expected serve, spawn or a viewer URL" \
+        in r.stderr, r.stderr
+    t = time.monotonic()
+    r = cli("run", "--live", "rerun://bad host", "--speed", "max", "--yes", "--no-catalogue",
+            "-o", str(tmp_path / "b"), timeout=60)
+    assert_user_error(r, "the live view cannot connect to the viewer", "bad host")
+    assert time.monotonic() - t < 30
+    assert not list((tmp_path / "b").glob("*.mcap"))
+
+
 def test_live_spawn_without_a_display_is_refused_at_once(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = cli("run", "--live", "spawn", "--out", str(tmp_path / "o"), env=env, timeout=60)
@@ -256,7 +290,10 @@ def test_a_count_outside_its_range_is_a_usage_error(args, said, tmp_path):
 def test_a_drift_baseline_too_short_for_a_sigma_is_refused(baseline, tmp_path):
     """A baseline of 0 runs read 'no drift' on every valve (no chart had a sigma), -1 took
     every run but the last as the baseline and alarmed."""
+    from analysis.catalogue import Catalogue
+
     url = f"sqlite:///{tmp_path / 'c.sqlite'}"
+    Catalogue(url).engine.dispose()      # one that is there (reading never creates it)
     r = cli_in_process("catalogue", "drift", "--baseline", baseline, "--catalogue", url)
     assert r.returncode == 2, r.stdout + r.stderr
     assert r.stderr.startswith("prvbench: error: --baseline: at least 2 runs set a chart's "

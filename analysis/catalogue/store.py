@@ -98,7 +98,9 @@ class RunInfo:
 
 
 class Catalogue:
-    def __init__(self, url: str | None = None):
+    def __init__(self, url: str | None = None, create: bool = True):
+        """``create=False`` (the commands that only read) refuses a catalogue that is not
+        there, so a mistyped path is said, not created and answered "no runs"."""
         try:
             import sqlalchemy as sa
         except ImportError:
@@ -110,6 +112,8 @@ class Catalogue:
         if self.url.startswith("sqlite"):
             path = self.url.split("///", 1)[-1]
             if path and path != ":memory:":
+                if not create and (not Path(path).is_file() or not Path(path).stat().st_size):
+                    raise CatalogueError(self._missing(path))
                 try:
                     Path(path).parent.mkdir(parents=True, exist_ok=True)
                 except OSError as e:
@@ -132,11 +136,17 @@ class Catalogue:
             @sa.event.listens_for(self.engine, "connect")
             def _pragmas(dbapi_conn, _record):   # WAL: concurrent readers and a writer
                 cur = dbapi_conn.cursor()
-                cur.execute("PRAGMA journal_mode=WAL")
+                if create:      # persistent in the file: one we only read is left as it is
+                    cur.execute("PRAGMA journal_mode=WAL")
                 cur.execute("PRAGMA busy_timeout=60000")
                 cur.execute("PRAGMA foreign_keys=ON")
                 cur.close()
-        self.migrate()
+        self.migrate(create)
+
+    def _missing(self, where: str) -> str:
+        return (f"{where}: no catalogue there (nothing was created): a run catalogues "
+                "itself, `prvbench catalogue ingest` adds recordings; `prvbench catalogue "
+                "where` prints the default one")
 
     # -- schema ---------------------------------------------------------------------
     def _alembic(self):
@@ -146,8 +156,9 @@ class Catalogue:
         cfg.set_main_option("script_location", str(Path(__file__).parent / "migrations"))
         return cfg
 
-    def migrate(self) -> None:
-        """Bring the schema to this prvbench's head; refuse a newer one."""
+    def migrate(self, create: bool = True) -> None:
+        """Bring the schema to this prvbench's head; refuse a newer one, and (unless
+        ``create``) a database that holds no catalogue."""
         from alembic import command
         from alembic.runtime.migration import MigrationContext
         from alembic.script import ScriptDirectory
@@ -165,6 +176,11 @@ class Catalogue:
                             f"catalogue {self.display_url}: schema revision {current!r} is "
                             f"newer than this prvbench knows (head {head!r}): upgrade "
                             "prvbench to use it; nothing was changed")
+                    if current is None and not create:
+                        raise CatalogueError(self._missing(f"catalogue {self.display_url}")
+                                             if not self.sa.inspect(conn).get_table_names()
+                                             else f"catalogue {self.display_url}: holds no "
+                                             "prvbench catalogue; nothing was changed")
                     if current != head:
                         cfg.attributes["connection"] = conn
                         command.upgrade(cfg, "head")
