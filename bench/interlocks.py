@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.plan import Interlocks, Plan, PlanError
-from drivers.can_gateway import CanGateway
+from drivers.can_codec import said_flags
+from drivers.can_gateway import GATEWAY_FAULT, CanGateway
 from drivers.config import RigConfig
 from drivers.daq import Chunk
 from drivers.health import DRIFT_HOLD_CHUNKS, ChannelHealth, HealthFault, RedundancyCheck
@@ -163,9 +164,18 @@ class InterlockMonitor:
                             f"sensor fault (drift): {drift.detail}: the DAQ and the CAN "
                             f"gateway's redundant reading disagree for "
                             f"{DRIFT_HOLD_CHUNKS} chunks in a row")
-            if self.gateway.state.gateway_state == 2:
-                return Trip("gateway_fault", "can", float(self.gateway.state.error_flags),
+            st = self.gateway.state
+            if st.restarts:
+                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
+                            "CAN gateway restarted (its heartbeat said boot after ready: a "
+                            "watchdog reset or a brown-out): what it read and the commands "
+                            "it obeyed since are not the run's")
+            if st.gateway_state == GATEWAY_FAULT or st.error_flags:
+                flags = said_flags(st.error_flags, self.gateway.flag_names)
+                in_state = "in its fault state" if st.gateway_state == GATEWAY_FAULT else \
+                    "while its state says ready"
+                return Trip("gateway_fault", "can", float(st.error_flags),
                             c.first_index + c.n - 1,
-                            f"CAN gateway reports a fault (error flags "
-                            f"0x{self.gateway.state.error_flags:02x})")
+                            f"CAN gateway reports {flags or 'a fault'} {in_state} (error "
+                            f"flags 0x{st.error_flags:02x})")
         return None

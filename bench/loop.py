@@ -423,16 +423,21 @@ class CaseRun:
         try:
             self.rec.write_blocks([self.handles[n] for n in c.names], c.first_index,
                                   c.values[:, : c.n])
-            if self.gw is not None:   # host arrival times onto the sample clock
-                m = self.clock_map.to_sample
-                self.rec.can_frames([(m(f.host_t_s), f.arbitration_id, f.data, f.direction,
-                                      f.is_extended_id, f.decoded, f.interface_t_s,
-                                      f.error_frame)
-                                     for f in self.gw.drain_frames()])
-                self.rec.can_signals_many([(m(t), name, sig) for t, name, sig in
-                                           self.gw.drain_decoded()])
+            self._record_can()
         except RecordingError as e:     # names the file and says "recorder failed"
             raise RunFailedError(str(e)) from None
+
+    def _record_can(self) -> None:
+        """Every CAN frame received since the last call, host arrival times onto the
+        sample clock."""
+        if self.gw is None:
+            return
+        m = self.clock_map.to_sample
+        self.rec.can_frames([(m(f.host_t_s), f.arbitration_id, f.data, f.direction,
+                              f.is_extended_id, f.decoded, f.interface_t_s, f.error_frame)
+                             for f in self.gw.drain_frames()])
+        self.rec.can_signals_many([(m(t), name, sig) for t, name, sig in
+                                   self.gw.drain_decoded()])
 
     def _trip(self, trip: Trip) -> None:
         self._go_safe(trip.message)
@@ -635,6 +640,9 @@ class CaseRun:
         if self.rec is None:
             return
         try:
+            # the frames that came after the last chunk was recorded: among them the one
+            # a gateway interlock tripped on (its heartbeat), checked after the drain
+            self._record_can()
             status, cause = end_status(error)
             if status in ("aborted", "failed"):    # trips and refusals have their event
                 self._event("abort" if status == "aborted" else "error", cause,

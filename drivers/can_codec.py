@@ -105,6 +105,26 @@ def data_timeout_s(msg, heartbeat_timeout_s: float) -> float:
         max(heartbeat_timeout_s, DATA_TIMEOUT_CYCLES * cycle)
 
 
+def error_flag_names(db) -> dict[int, str]:
+    """Bit -> name of the heartbeat's ErrorFlags, as the DBC's comment on the signal
+    states them ("bit0 bus-off, bit1 sensor fault, ..."): the DBC is their one
+    definition; a bit it does not name is said as "bit N"."""
+    import re
+
+    try:
+        sig = db.get_message_by_name(HEARTBEAT).get_signal_by_name("ErrorFlags")
+    except KeyError:
+        return {}
+    return {int(b): name.strip() for b, name in
+            re.findall(r"bit\s*(\d+)\s*[:=]?\s*([^,;]+)", sig.comment or "")}
+
+
+def said_flags(flags: int, names: dict[int, str]) -> str:
+    """``flags`` as the names of its set bits: 'sensor fault, over-pressure'."""
+    return ", ".join(names.get(b, f"bit {b}") for b in range(flags.bit_length())
+                     if flags >> b & 1)
+
+
 def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
     """ConfigError when ``can.heartbeat_timeout_s`` is shorter than HEARTBEAT_MIN_CYCLES
     of the heartbeat's DBC cycle: every run would trip on a frame a little late."""

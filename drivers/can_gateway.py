@@ -29,7 +29,14 @@ from typing import Any
 
 import can
 
-from drivers.can_codec import HEARTBEAT, check_map, data_timeout_s, read_dbc, stated_cycle_s
+from drivers.can_codec import (
+    HEARTBEAT,
+    check_map,
+    data_timeout_s,
+    error_flag_names,
+    read_dbc,
+    stated_cycle_s,
+)
 from drivers.config import CanConfig
 from drivers.errors import CanGatewayError
 
@@ -104,6 +111,10 @@ class Latest:
     host_t_s: float
 
 
+# the heartbeat's State values (the DBC's VAL_ table: 0 boot, 1 ready, 2 fault)
+GATEWAY_BOOT, GATEWAY_READY, GATEWAY_FAULT = 0, 1, 2
+
+
 @dataclass
 class GatewayState:
     values: dict[str, Latest] = field(default_factory=dict)   # bench channel -> latest
@@ -112,6 +123,9 @@ class GatewayState:
     gateway_state: int | None = None
     error_flags: int = 0
     error_flags_seen: int = 0     # latched OR of every heartbeat's flags since start
+    # the gateway's heartbeat went from ready back to boot (a watchdog reset, a brown-out):
+    # what it read and obeyed since is not the run's
+    restarts: int = 0
     ack: dict[str, int] = field(default_factory=dict)
     bus_state: str = "active"     # the bench adapter: active | error_passive | bus_off
     last_receive_error: str = ""
@@ -189,6 +203,7 @@ class CanGateway:
         self.clock = clock
         self.db, self.dbc_bytes = read_dbc(cfg.dbc)
         self.mapping = check_map(self.db, cfg.map, origin)
+        self.flag_names = error_flag_names(self.db)     # its heartbeat's ErrorFlags bits
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._ranges_by_id = {fid: signal_ranges(m) for fid, m in self._by_id.items()}
         self._cycle_by_id = {fid: stated_cycle_s(m) for fid, m in self._by_id.items()}
@@ -330,6 +345,10 @@ class CanGateway:
     def _on_decoded(self, fid: int, name: str, sig: dict, t: float,
                     iface_t: float | None = None) -> None:
         st = self.state
+        if name == HEARTBEAT and st.gateway_state == GATEWAY_READY and \
+                int(sig["State"]) == GATEWAY_BOOT:
+            st.restarts += 1
+            self._alive.clear()     # its counters start again from 0: no frames were lost
         if "AliveCounter" in sig:
             cnt = int(sig["AliveCounter"])
             prev = self._alive.get(fid)
@@ -352,7 +371,7 @@ class CanGateway:
             st.gateway_state = int(sig["State"])
             st.error_flags = int(sig["ErrorFlags"])
             st.error_flags_seen |= st.error_flags
-            if st.gateway_state == 2:
+            if st.gateway_state == GATEWAY_FAULT or st.error_flags:
                 self.counters.gateway_faults += 1
             self._in_timeout = False
         elif name == "GW_CommandAck":

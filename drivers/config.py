@@ -427,6 +427,9 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
             raise ConfigError(f"{origin}: sim.faults[{i}].magnitude: {fault.kind} takes "
                               f"{kind.magnitude[0]:g} .. {kind.magnitude[1]:g} (0: "
                               f"{kind.default_magnitude:g}), got {fault.magnitude:g}")
+        if kind.whole_magnitude and fault.magnitude != int(fault.magnitude):
+            raise ConfigError(f"{origin}: sim.faults[{i}].magnitude: {fault.kind} takes a "
+                              f"whole number, got {fault.magnitude:g}")
     if f.sim.perturbed or f.sim.true_parameters:
         from sim.parameters import SCHEMA
 

@@ -17,6 +17,7 @@ class FaultKind:
     # the range ``magnitude`` must lie in, and what 0 (not given) stands for; None: any
     magnitude: tuple[float, float] | None = None
     default_magnitude: float = 0.0
+    whole_magnitude: bool = False     # a count or a bit mask, not a measure
 
 
 FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
@@ -54,6 +55,17 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("can_bus_off", False, "gateway",
               "a heartbeat in fault state with the gateway's bus-off flag, then silence: "
               "gateway_fault trip"),
+    FaultKind("can_gateway_flags", False, "gateway",
+              "the gateway's heartbeat goes on saying 'ready' but raises error flags "
+              "(``magnitude``: the ErrorFlags bits, 1..255, default 2 = sensor fault; "
+              "named as the DBC's comment on ErrorFlags names them): gateway_fault trip "
+              "naming them", magnitude=(0.0, 255.0), default_magnitude=2.0,
+              whole_magnitude=True),
+    FaultKind("can_gateway_reset", False, "gateway",
+              "the gateway restarts (a watchdog reset, a brown-out): its heartbeat says "
+              "'boot' for duration_s (default 0.3 s), its data frames stop, commands go "
+              "unanswered and its alive counters start again from 0, then it is 'ready' "
+              "again: gateway_fault trip on its first heartbeat in boot"),
     FaultKind("can_error_passive", False, "adapter",
               "error frames (controller error-passive) and adapter state PASSIVE: "
               "can_error_passive trip"),

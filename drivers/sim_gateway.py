@@ -12,7 +12,9 @@ real gateway's do. It
 obeys BENCH_Command (pump, dump, knock) and echoes it in GW_CommandAck. Faults:
 ``can_silence`` (nothing sent), ``can_bus_off`` (a last heartbeat in fault state with
 the bus-off flag, then nothing),
-``can_data_silence`` (data frames stop, the heartbeat goes on), ``can_frozen``
+``can_data_silence`` (data frames stop, the heartbeat goes on), ``can_gateway_flags``
+(error flags raised in a 'ready' heartbeat), ``can_gateway_reset`` (a restart: 'boot'
+heartbeats, no data, no commands, alive counters from 0), ``can_frozen``
 (hung firmware: the controller's cyclic transmission repeats each message's last frame,
 alive counter and values frozen, and commands are neither obeyed nor acknowledged), and
 the error frames a controller reports on ``can_error_passive`` / ``can_adapter_bus_off``.
@@ -33,12 +35,16 @@ from drivers.can_gateway import (
     CAN_ERR_CRTL,
     CAN_ERR_CRTL_RX_PASSIVE,
     CAN_ERR_CRTL_TX_PASSIVE,
+    GATEWAY_BOOT,
+    GATEWAY_READY,
 )
 from drivers.config import RigConfig, SimConfig
 from drivers.errors import CanGatewayError
+from drivers.fault_kinds import magnitude_of
 from drivers.rig_model import RigModel
 
 DATA_MESSAGES = ("GW_Pressures", "GW_Displacements", "GW_Aux")
+GATEWAY_BOOT_S = 0.3    # a restarted gateway's boot (assumed: firmware and CAN start-up)
 # The gateway's own transducers are no better than the DAQ's: each reading carries a
 # static gain and offset error, drawn once per rig (sim.seed) within these bounds (gain
 # as a fraction, offset in the signal's unit; assumed: a 0.25 % class pressure
@@ -121,6 +127,7 @@ class SimGateway:
         self._next = dict.fromkeys(CYCLIC, 0)
         self.sent = 0
         self._bus_off_sent = False
+        self._restarted: set[float] = set()     # the restarts whose counters were reset
         self._last: dict[str, dict] = {}     # each message's last frame (can_frozen repeats)
         self._error_frames_sent: set[str] = set()
         self.reading_error = reading_errors(config.sim)
@@ -162,8 +169,9 @@ class SimGateway:
                 cmd = self.db.decode_message(msg.arbitration_id, msg.data)
             except Exception:
                 continue
-            if self.model.fault_active("can_frozen", k0 / self.rate):
-                continue                # hung firmware: no command obeyed, none acked
+            if self.model.fault_active("can_frozen", k0 / self.rate) or \
+                    self._booting(k0 / self.rate):
+                continue                # hung or booting firmware: none obeyed, none acked
             self._apply(cmd, k0)
 
     def _apply(self, cmd: dict, k: int) -> None:
@@ -192,6 +200,16 @@ class SimGateway:
             return True
         return False
 
+    def _booting(self, t: float) -> bool:
+        """Within a restart's boot: its alive counters start again from 0 once."""
+        f = self.model.fault_active("can_gateway_reset", t)
+        if f is None or t - f.start_s >= (f.duration_s or GATEWAY_BOOT_S):
+            return False
+        if f.start_s not in self._restarted:
+            self._restarted.add(f.start_s)
+            self._counters = dict.fromkeys(self._counters, 0)
+        return True
+
     def _tick(self, name: str) -> int:
         c = self._counters[name]
         self._counters[name] = (c + 1) % 16
@@ -200,8 +218,9 @@ class SimGateway:
     def _send(self, name: str, data: dict, t: float) -> None:
         if self._silent(t):
             return
-        if name in DATA_MESSAGES and self.model.fault_active("can_data_silence", t):
-            return                 # its acquisition task died; the heartbeat task did not
+        if name in DATA_MESSAGES and (self.model.fault_active("can_data_silence", t)
+                                      or self._booting(t)):
+            return                 # its acquisition task died (or has not started yet)
         if self.model.fault_active("can_frozen", t):
             if name in self._last:        # the controller's mailbox, sent again as it was
                 self._send_raw(name, self._last[name], t)
@@ -252,7 +271,7 @@ class SimGateway:
         due.sort()
         true = self.model.chunk_true
         for k, _, name in due:
-            self._send(name, self._payload(name, true, k - k0), k / self.rate)
+            self._send(name, self._payload(name, true, k - k0, k / self.rate), k / self.rate)
 
     def read(self, signal: str, true: dict, i: int) -> float:
         """What the gateway's transducer of ``signal`` reads at sample ``i``."""
@@ -280,9 +299,9 @@ class SimGateway:
         self._noise_i += 1
         return float(self._noise[self._noise_i - 1])
 
-    def _payload(self, name: str, true: dict, i: int) -> dict:
-        """A cyclic message's signals at sample ``i`` of the chunk (alive counters
-        advanced)."""
+    def _payload(self, name: str, true: dict, i: int, t: float) -> dict:
+        """A cyclic message's signals at sample ``i`` of the chunk, time ``t`` (alive
+        counters advanced)."""
         r = self.read
         if name == "GW_Pressures":
             return {"p1": r("p1_bar", true, i), "p2V": r("p2v_bar", true, i),
@@ -291,7 +310,10 @@ class SimGateway:
             return {"x_prv": r("x_mm", true, i), "x_rv": r("x_rv_mm", true, i),
                     "AliveCounter": self._tick(name)}
         if name == "GW_Heartbeat":
-            return {"State": 1, "ErrorFlags": 0, "AliveCounter": self._tick(name)}
+            flags = self.model.fault_active("can_gateway_flags", t)
+            return {"State": GATEWAY_BOOT if self._booting(t) else GATEWAY_READY,
+                    "ErrorFlags": int(magnitude_of(flags)) if flags else 0,
+                    "AliveCounter": self._tick(name)}
         running = self.model.mode in ("starting", "running")
         return {"OilTemp": self._reads("oil_temp_degc", self.model.oil_temp_degc),
                 "Flow": float(true["q2_lpm"][i]) if running else 0.0,

@@ -138,6 +138,75 @@ def test_a_gateway_whose_data_stop_while_its_heartbeat_goes_on_trips(tmp_path):
         3 * cfg.chunk_s
 
 
+@pytest.mark.parametrize(("flags", "said"), [
+    (0, "sensor fault while its state says ready (error flags 0x02)"),
+    (10, "sensor fault, over-pressure while its state says ready (error flags 0x0a)"),
+    (4, "pump fault while its state says ready (error flags 0x04)")])
+def test_a_ready_gateway_raising_its_error_flags_trips(tmp_path, flags, said):
+    """The gateway's heartbeat said 'ready' with its sensor-fault or over-pressure flag
+    raised: only a heartbeat in the fault state tripped, so the run went on and could
+    read PASS while the gateway itself reported a fault. Any flag trips, named as the
+    DBC's comment on ErrorFlags names its bits; the heartbeat it tripped on is in the
+    recording (frames that came after the last chunk was recorded were dropped)."""
+    r = run(first_case(2), sim_rig([FaultConfig("can_gateway_flags", start_s=0.4,
+                                                magnitude=flags)], f"t_flg{flags}"),
+            tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "gateway_fault", r.message
+    assert r.message == f"interlock gateway_fault on can: CAN gateway reports {said}"
+    assert not r.verdict.passed
+    with recordings.open(r.recordings[-1]) as rec:
+        f = rec.can_frames
+    hb = f["data"][f["rx"] & (f["arbitration_id"] == 0x80)]
+    assert hb[-1, 0] == 1 and hb[-1, 1] == (flags or 2)   # its last: ready, flags raised
+    cfg = load_rig_config("sim")
+    assert r.trip["detected_index"] / cfg.rate_hz - 0.4 <= 0.1 + 2 * cfg.chunk_s
+
+
+def test_a_gateway_that_restarts_trips_and_its_counters_are_no_lost_frames(tmp_path):
+    """A gateway's watchdog reset mid-run: its heartbeat said boot, its data stopped and
+    its commands went unanswered for its boot, then it was ready again with its alive
+    counters from 0, and nothing tripped on it. Its first boot heartbeat trips; the
+    counters it restarted are not counted as frames lost."""
+    r = run(first_case(2), sim_rig([FaultConfig("can_gateway_reset", start_s=0.4)],
+                                   "t_rst"), tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "gateway_fault", r.message
+    assert "CAN gateway restarted (its heartbeat said boot after ready" in r.message
+    cfg = load_rig_config("sim")
+    assert r.trip["detected_index"] / cfg.rate_hz - 0.4 <= 0.1 + 2 * cfg.chunk_s
+    with recordings.open(r.recordings[-1]) as rec:
+        path = rec.metadata["prvbench.can_path"]
+    assert path["frames_lost"] == 0, path
+
+
+def test_the_error_flags_are_named_by_the_dbc():
+    from drivers.can_codec import error_flag_names, said_flags
+
+    cfg = load_rig_config("sim")
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_fn"))
+    assert gw.flag_names == {0: "bus-off", 1: "sensor fault", 2: "pump fault",
+                             3: "over-pressure"}
+    gw.bus.shutdown()
+    assert said_flags(0x21, gw.flag_names) == "bus-off, bit 5"
+    assert said_flags(0, gw.flag_names) == ""
+    import cantools
+
+    bare = cantools.database.load_string('VERSION ""\nBU_: GW\nBO_ 128 GW_Heartbeat: 3 GW\n'
+                                         ' SG_ ErrorFlags : 8|8@1+ (1,0) [0|255] "" GW\n')
+    assert error_flag_names(bare) == {} and said_flags(2, {}) == "bit 1"
+
+
+def test_a_fault_bit_mask_is_a_whole_number(tmp_path):
+    from drivers.config import ConfigError
+
+    text = SHIPPED_RIG.read_text().replace(
+        "faults = []", 'faults = [{ kind = "can_gateway_flags", start_s = 1.0, '
+        'magnitude = 2.5 }]')
+    (tmp_path / "r.toml").write_text(text)
+    with pytest.raises(ConfigError, match=r"magnitude: can_gateway_flags takes a whole "
+                                          r"number, got 2\.5"):
+        load_rig_config(str(tmp_path / "r.toml"))
+
+
 def test_a_daq_that_is_gone_is_never_called_safe_and_its_recording_is_finished(tmp_path):
     """The USB device removed mid-run: every read and line write fails. Before, the
     failed safe state replaced the error that said why, the recording was left without
