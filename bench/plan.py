@@ -250,6 +250,11 @@ def parse_plan(data: Any, origin: str) -> Plan:
                                 f"{c.id}'s steady pressure ({steady:g} bar)")
         cases.append(c)
     tol = {k: v for k, v in dataclasses.asdict(f.report).items() if v is not None}
+    if not tol:     # `plan check` said "ok" of it, and every run of it read FAIL
+        raise PlanError(f"{origin}: report: no tolerances: each knock is judged on them "
+                        "(measured vs twin), so a run of this plan could never PASS; give "
+                        "at least one in [report] (`prvbench plan check fig4` shows the "
+                        "shipped plan's)")
     return Plan(f.plan.name or Path(origin).stem, origin, f.plan.description, tuple(cases),
                 f.windows, f.steady_state, f.interlocks, tol, f.plan.valve_type,
                 f.conditions)

@@ -324,6 +324,36 @@ class RigConfig:
         return replace(self, backend=backend, **kw)
 
 
+# a channel's name carries its unit (p2v_bar, x_mm, knock_line_v): the suffix and the
+# units its `unit` may be written as
+UNIT_SUFFIXES: dict[str, tuple[str, ...]] = {
+    "bar": ("bar",), "mm": ("mm",), "um": ("um", "µm"), "v": ("v",), "degc": ("degc", "°c"),
+    "lpm": ("l/min", "lpm"), "s": ("s",)}
+
+
+def _one_input_one_transducer(spec: ChannelSpec, i: int, origin: str,
+                              before: list[ChannelConfig]) -> None:
+    """A copied channel table left as it was: two channels on one input (the simulated
+    rig read both as their own signals, a real one reads one transducer twice), one
+    transducer's serial on two channels (whose certificate is which?), or a unit its
+    name does not say (p2v_bar in psi was read as bar)."""
+    where = f"{origin}: daq.channels[{i}]"
+    for j, c in enumerate(before):
+        if c.physical_channel.strip().lower() == spec.physical_channel.strip().lower():
+            raise ConfigError(f"{where}.physical_channel: {spec.physical_channel} is also "
+                              f"daq.channels[{j}]'s ({c.name}): one input reads one transducer")
+        serial = spec.calibration.serial.strip()
+        if serial and c.calibration.serial.strip() == serial:
+            raise ConfigError(f"{where}.calibration.serial: {serial!r} is also daq.channels"
+                              f"[{j}]'s ({c.name}): one transducer, one channel; enter each "
+                              "transducer's own certificate")
+    suffix = spec.name.rsplit("_", 1)[-1].lower() if "_" in spec.name else ""
+    allowed = UNIT_SUFFIXES.get(suffix)
+    if allowed and spec.unit.strip().lower() not in allowed:
+        raise ConfigError(f"{where}.unit: {spec.unit!r}, but the channel {spec.name} is in "
+                          f"{allowed[0]} (its name says so, and the bench reads it so)")
+
+
 def _channel(spec: ChannelSpec, i: int, origin: str) -> ChannelConfig:
     where = f"{origin}: daq.channels[{i}]"
     if not spec.min_v < spec.max_v:
@@ -409,6 +439,7 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         if any(c.name == spec.name for c in chans):
             raise ConfigError(f"{origin}: daq.channels[{i}].name: duplicate channel name "
                               f"{spec.name!r}")
+        _one_input_one_transducer(spec, i, origin, chans)
         chans.append(_channel(spec, i, origin))
     if daq.product is None and daq.backend in PRODUCT_NEEDED:
         raise ConfigError(f"{origin}: daq.product: missing (the {daq.backend} backend needs "

@@ -155,8 +155,10 @@ def test_a_differential_only_card_takes_its_eight_differential_channels():
 @pytest.mark.parametrize(("edit", "expected"), [
     # the case: 8 x 100 kS/s on a USB-6009
     (lambda d: (d["daq"].update(rate_hz=100_000.0),
-                d["daq"]["channels"].extend([dict(d["daq"]["channels"][0], name=f"e{i}")
-                                             for i in range(3)])),
+                d["daq"]["channels"].extend([dict(
+                    d["daq"]["channels"][0], name=f"e{i}", physical_channel=f"Dev1/ai{5 + i}",
+                    calibration=dict(d["daq"]["channels"][0]["calibration"], serial=f"E{i}"))
+                    for i in range(3)])),
      "daq.rate_hz: 8 channels x 100000 S/s = 800000 S/s exceeds the USB-6009: 48000 S/s "
      "aggregate (one multiplexed ADC), so at most 6000 S/s per channel for 8 channels"),
     (lambda d: d["daq"].update(rate_hz=10_000.0),

@@ -160,7 +160,7 @@ def _alive(pid: int) -> bool:
 def _two_knocks(tmp_path: Path) -> Path:
     plan = tmp_path / "two.toml"
     plan.write_text('[plan]\nname = "two"\n[[cases]]\nid = "V105_q10"\nvolume_cm3 = 105\n'
-                    "q20_lpm = 10\nrepetitions = 2\n")
+                    "q20_lpm = 10\nrepetitions = 2\n[report]\np2v_max_bar = 5.0\n")
     return plan
 
 

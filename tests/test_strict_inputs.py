@@ -67,6 +67,11 @@ def rename(d: dict, old: str, new: str) -> None:
      "p.toml: defaults.repetitions: expected an integer, got bool True"),
     (lambda d: d["interlocks"].update(p2v_max_bar=19.0),
      "p.toml: interlocks.p2v_max_bar: 19 bar would trip at case V105_q10's steady p2V"),
+    # no [report], or an empty one: `plan check` said "ok", every run of it read FAIL
+    (lambda d: d.pop("report"), "p.toml: report: no tolerances: each knock is judged on "
+                                "them (measured vs twin), so a run of this plan could never "
+                                "PASS"),
+    (lambda d: d.update(report={}), "p.toml: report: no tolerances"),
 ])
 def test_plan_mistakes_are_named(edit, expected):
     with pytest.raises(PlanError) as e:
@@ -149,11 +154,30 @@ def test_volume_nan_is_refused_at_load_naming_the_file(tmp_path):
     (lambda d: d["sim"].update(perturbed=["prv.rd"]),
      "sim.perturbed[0]: 'prv.rd' is not a twin parameter; unknown key; did you mean "
      "'prv.r_d'?"),
+    # a channel table copied and left as it was: each of these ran and read PASS
+    (lambda d: d["daq"]["channels"][1].update(physical_channel="dev1/AI0"),
+     "daq.channels[1].physical_channel: dev1/AI0 is also daq.channels[0]'s (p1_bar): one "
+     "input reads one transducer"),
+    (lambda d: d["daq"]["channels"][1]["calibration"].update(
+        serial=d["daq"]["channels"][0]["calibration"]["serial"]),
+     "daq.channels[1].calibration.serial: 'HM20-250-0412' is also daq.channels[0]'s "
+     "(p1_bar): one transducer, one channel"),
+    (lambda d: d["daq"]["channels"][1].update(unit="psi"),
+     "daq.channels[1].unit: 'psi', but the channel p2v_bar is in bar"),
+    (lambda d: d["daq"]["channels"][2].update(unit="um"),
+     "daq.channels[2].unit: 'um', but the channel x_mm is in mm"),
 ])
 def test_rig_mistakes_are_named(edit, expected):
     with pytest.raises(ConfigError) as e:
         parse_rig_config(edited(RIG, edit), "r.toml")
     assert str(e.value).startswith("r.toml: ") and expected in str(e.value)
+
+
+def test_a_unit_may_be_written_as_its_name_says_it():
+    d = edited(RIG, lambda d: d["daq"]["channels"][4].update(unit="v"))
+    assert parse_rig_config(d, "r.toml").channels[4].unit == "v"
+    for ch in parse_rig_config(RIG, "r.toml").channels:     # the shipped rig as it is
+        assert ch.unit in ("bar", "mm", "V"), ch
 
 
 RIG_NUMBERS = [("daq", "rate_hz"), ("daq", "chunk_s"), ("daq", "buffer_s"),
