@@ -157,6 +157,21 @@ class InterlockMonitor:
                             f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, "
                             f"timeout {timeouts[ch]:g} s) while its heartbeat goes on: the "
                             "redundant readings the interlocks check against are gone")
+            # ... or that never came: a gateway whose data frames the bench cannot take
+            # (another firmware's ids or lengths) while its heartbeat is fine left the
+            # redundancy check nothing to compare, and the run read PASS without it
+            waited = now - self._start_t
+            never = [ch for ch in self.gateway.mapping if ch in self._names and
+                     ch not in latest and waited >= max(self.limits.heartbeat_grace_s,
+                                                        timeouts[ch])]
+            if never:
+                msgs = ", ".join(f"{ch} ({self.gateway.cfg.map[ch]})" for ch in never)
+                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
+                            f"CAN gateway's data never came ({msgs}: no value in "
+                            f"{waited:.3f} s since the start, timeout "
+                            f"{max(timeouts[ch] for ch in never):g} s) while its heartbeat "
+                            "goes on: the redundant readings the interlocks check against "
+                            "are missing")
             drift = self.redundancy.check(c, latest)
             if drift is not None:
                 idx = round(drift.t_s * c.rate_hz)

@@ -138,6 +138,26 @@ def test_a_gateway_whose_data_stop_while_its_heartbeat_goes_on_trips(tmp_path):
         3 * cfg.chunk_s
 
 
+def test_a_gateway_whose_data_never_come_trips_after_the_grace(tmp_path):
+    """Its heartbeat fine from the start, its data frames never taken (another firmware's
+    ids or lengths; here its acquisition task dead from the start): the data timeout
+    judged only readings that had come, so the DAQ-vs-CAN check had nothing to compare
+    and a plan without an oil condition read PASS. It trips once the grace and the data
+    timeout have passed, naming each missing reading and its DBC signal."""
+    plan = first_case(1)
+    plan = replace(plan, conditions=replace(plan.conditions, oil_temp_degc=None))
+    r = run(plan, sim_rig([FaultConfig("can_data_silence", start_s=0.0)], "t_dnev"),
+            tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "gateway_fault", r.message
+    assert "CAN gateway's data never came (p1_bar (GW_Pressures.p1), p2v_bar " \
+           "(GW_Pressures.p2V), x_mm (GW_Displacements.x_prv)" in r.message
+    assert not r.verdict.passed and r.verdict.done == 0
+    cfg = load_rig_config("sim")
+    t_trip = r.trip["detected_index"] / cfg.rate_hz + cfg.chunk_s
+    assert plan.interlocks.heartbeat_grace_s <= t_trip <= \
+        plan.interlocks.heartbeat_grace_s + 2 * cfg.chunk_s
+
+
 @pytest.mark.parametrize(("flags", "said"), [
     (0, "sensor fault while its state says ready (error flags 0x02)"),
     (10, "sensor fault, over-pressure while its state says ready (error flags 0x0a)"),
