@@ -125,6 +125,28 @@ def said_flags(flags: int, names: dict[int, str]) -> str:
                      if flags >> b & 1)
 
 
+# what the interlocks read from every heartbeat (drivers/can_gateway.py)
+HEARTBEAT_SIGNALS = ("State", "ErrorFlags", "AliveCounter")
+
+
+def check_heartbeat_signals(db, dbc_name: str, origin: str) -> None:
+    """ConfigError when the DBC has no heartbeat, or one without a signal the interlocks
+    read: a heartbeat without ErrorFlags was decoded up to the missing signal, its
+    arrival counted, the gateway's fault state never read, and runs read PASS."""
+    try:
+        msg = db.get_message_by_name(HEARTBEAT)
+    except KeyError:
+        raise ConfigError(f"{origin}: can.dbc: {dbc_name}: no message {HEARTBEAT}: the "
+                          "interlocks need the gateway's heartbeat") from None
+    have = {sg.name for sg in msg.signals}
+    missing = [n for n in HEARTBEAT_SIGNALS if n not in have]
+    if missing:
+        raise ConfigError(f"{origin}: can.dbc: {dbc_name}: {HEARTBEAT} has no "
+                          f"{', '.join(missing)}: the interlocks read the gateway's state, "
+                          f"error flags and alive counter from it "
+                          f"({', '.join(HEARTBEAT_SIGNALS)})")
+
+
 def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
     """ConfigError when ``can.heartbeat_timeout_s`` is shorter than HEARTBEAT_MIN_CYCLES
     of the heartbeat's DBC cycle: every run would trip on a frame a little late."""

@@ -392,6 +392,7 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
     # `plan check` and stopped the run at its first case, the pump already asked for
     from drivers.can_codec import (
         check_bus_load,
+        check_heartbeat_signals,
         check_heartbeat_timeout,
         check_map,
         cycle_time_s,
@@ -402,6 +403,7 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
     try:
         db = load_dbc(dbc)
         check_map(db, can.map, origin)
+        check_heartbeat_signals(db, dbc.name, origin)
         check_heartbeat_timeout(db, can.heartbeat_timeout_s, origin)
         check_bus_load(db, can.bitrate, origin)
         for name in cyclic:

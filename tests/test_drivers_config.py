@@ -197,6 +197,28 @@ def test_a_heartbeat_timeout_shorter_than_two_heartbeats_is_refused_at_load(tmp_
     assert load_rig_config(tmp_path / "ok.toml").can.heartbeat_timeout_s == 0.2
 
 
+@pytest.mark.parametrize(("drop", "said"), [
+    (r"( SG_ ErrorFlags |CM_ SG_ 128 ErrorFlags).*\n",
+     "GW_Heartbeat has no ErrorFlags: the interlocks read the gateway's state, error flags "
+     "and alive counter from it"),
+    (r"( SG_ State |VAL_ 128 State).*\n", "GW_Heartbeat has no State"),
+    (r"(BO_ 128 GW_Heartbeat.*\n( SG_ .*\n)*|.*\b128\b.*\n)",
+     "no message GW_Heartbeat: the interlocks need the gateway's heartbeat")])
+def test_a_dbc_whose_heartbeat_the_interlocks_cannot_read_is_refused(tmp_path, drop, said):
+    """A heartbeat without ErrorFlags was decoded up to the missing signal on every
+    frame: its arrival counted (the heartbeat interlock content), the gateway's fault
+    state never read, a decode error counted, and the run read PASS."""
+    shipped_dbc = Path(load_rig_config("sim").can.dbc)
+    (tmp_path / "gw.dbc").write_text(re.sub(drop, "", shipped_dbc.read_text()))
+    text = Path(load_rig_config("sim").origin).read_text()
+    (tmp_path / "rig.toml").write_text(text.replace('dbc = "fig2_gateway.dbc"',
+                                                    'dbc = "gw.dbc"'))
+    with pytest.raises(ConfigError) as e:
+        load_rig_config(tmp_path / "rig.toml")
+    assert str(e.value).startswith(f"{tmp_path / 'rig.toml'}: can.dbc: gw.dbc: ") and \
+        said in str(e.value), str(e.value)
+
+
 def test_worst_case_frame_lengths_and_the_bus_load_a_device_check_shows():
     """Bits of a classic frame at worst (Davis et al. 2007: 135 for 8 bytes standard,
     160 extended, 55 for none) and the shipped DBC's load: 46.5 % of 500 kbit/s (info),
