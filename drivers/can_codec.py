@@ -6,6 +6,7 @@ import difflib
 from pathlib import Path
 
 from drivers.errors import CanGatewayError, ConfigError
+from prvbench.names import unit_is_one_of, units_of_name
 from recordings.dbc import parse_dbc
 
 # a stopped sender is one silent for this many of its cycles (the heartbeat's own
@@ -180,5 +181,12 @@ def check_map(db, mapping: dict[str, str], origin: str) -> dict[str, tuple[int, 
             hint = f"; did you mean {close[0]!r}?" if close else f" ({', '.join(names)})"
             raise ConfigError(f"{origin}: can.map.{chan}: signal {sig!r} is not in message "
                               f"{msg_name}{hint}") from None
+        # a signal of another quantity (oil_temp_degc mapped to the flow) has no drift
+        # check to catch it when no DAQ channel reads the same: its unit must be the name's
+        unit = (msg.get_signal_by_name(sig).unit or "").strip()
+        allowed = units_of_name(chan)
+        if unit and allowed and not unit_is_one_of(unit, allowed):
+            raise ConfigError(f"{origin}: can.map.{chan}: {ref} is in {unit} (the DBC), the "
+                              f"channel in {allowed[0]}: a signal of another quantity")
         out[chan] = (msg.frame_id, sig)
     return out

@@ -324,13 +324,6 @@ class RigConfig:
         return replace(self, backend=backend, **kw)
 
 
-# a channel's name carries its unit (p2v_bar, x_mm, knock_line_v): the suffix and the
-# units its `unit` may be written as
-UNIT_SUFFIXES: dict[str, tuple[str, ...]] = {
-    "bar": ("bar",), "mm": ("mm",), "um": ("um", "µm"), "v": ("v",), "degc": ("degc", "°c"),
-    "lpm": ("l/min", "lpm"), "s": ("s",)}
-
-
 def _one_input_one_transducer(spec: ChannelSpec, i: int, origin: str,
                               before: list[ChannelConfig]) -> None:
     """A copied channel table left as it was: two channels on one input (the simulated
@@ -347,9 +340,10 @@ def _one_input_one_transducer(spec: ChannelSpec, i: int, origin: str,
             raise ConfigError(f"{where}.calibration.serial: {serial!r} is also daq.channels"
                               f"[{j}]'s ({c.name}): one transducer, one channel; enter each "
                               "transducer's own certificate")
-    suffix = spec.name.rsplit("_", 1)[-1].lower() if "_" in spec.name else ""
-    allowed = UNIT_SUFFIXES.get(suffix)
-    if allowed and spec.unit.strip().lower() not in allowed:
+    from prvbench.names import unit_is_one_of, units_of_name
+
+    allowed = units_of_name(spec.name)
+    if allowed and not unit_is_one_of(spec.unit, allowed):
         raise ConfigError(f"{where}.unit: {spec.unit!r}, but the channel {spec.name} is in "
                           f"{allowed[0]} (its name says so, and the bench reads it so)")
 

@@ -52,3 +52,22 @@ def check_label(text: str, what: str = "serial") -> str:
     if not s.isprintable():
         raise ValueError(f"control characters in the {what} {s!r}")
     return s
+
+
+# A quantity's name ends in its unit (p2v_bar, x_mm, oil_temp_degc, knock_line_v): each
+# suffix and the ways its unit is written (a config's `unit`, a DBC signal's unit)
+UNIT_SUFFIXES: dict[str, tuple[str, ...]] = {
+    "bar": ("bar",), "mm": ("mm",), "um": ("um", "µm"), "v": ("V",), "degc": ("degC", "°C"),
+    "lpm": ("l/min", "lpm"), "s": ("s",)}
+
+
+def units_of_name(name: str) -> tuple[str, ...] | None:
+    """The units ``name``'s suffix says (the usual spelling first), or None when it ends
+    in no known unit."""
+    return UNIT_SUFFIXES.get(name.rsplit("_", 1)[-1].lower()) if "_" in name else None
+
+
+def unit_is_one_of(unit: str, units: tuple[str, ...]) -> bool:
+    """``unit`` is one of ``units``, case and blanks aside (a config's "v" is V)."""
+    return unit.strip().lower() in {u.lower() for u in units}
+

@@ -166,6 +166,13 @@ def test_volume_nan_is_refused_at_load_naming_the_file(tmp_path):
      "daq.channels[1].unit: 'psi', but the channel p2v_bar is in bar"),
     (lambda d: d["daq"]["channels"][2].update(unit="um"),
      "daq.channels[2].unit: 'um', but the channel x_mm is in mm"),
+    # a gateway signal of another quantity: the oil read from the flow waited 600 s for
+    # a temperature, the flow read from the oil went unnoticed (no DAQ channel to compare)
+    (lambda d: d["can"]["map"].update(oil_temp_degc="GW_Aux.Flow", q_lpm="GW_Aux.OilTemp"),
+     "can.map.oil_temp_degc: GW_Aux.Flow is in l/min (the DBC), the channel in degC: a "
+     "signal of another quantity"),
+    (lambda d: d["can"]["map"].update(p2v_bar="GW_Displacements.x_prv"),
+     "can.map.p2v_bar: GW_Displacements.x_prv is in mm (the DBC), the channel in bar"),
 ])
 def test_rig_mistakes_are_named(edit, expected):
     with pytest.raises(ConfigError) as e:
