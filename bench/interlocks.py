@@ -145,6 +145,17 @@ class InterlockMonitor:
                 return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
                             f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
+            # a gateway whose command task died answers nothing while its heartbeat and
+            # data go on: the CAN path to the safe state (pump off, dump open) is gone
+            waiting = self.gateway.unanswered_s(host_now)
+            if waiting is not None and waiting > self.gateway.cfg.heartbeat_timeout_s and \
+                    now - self._start_t >= self.limits.heartbeat_grace_s:
+                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
+                            f"CAN gateway does not answer the bench's commands (none "
+                            f"acknowledged in {waiting:.3f} s, timeout "
+                            f"{self.gateway.cfg.heartbeat_timeout_s:g} s) while its heartbeat "
+                            "goes on: the CAN path to the safe state (pump off, dump open) is "
+                            "gone")
             latest = self.gateway.latest()
             timeouts = self.gateway.data_timeout_s
             # the redundant reading most overdue for its own message's timeout

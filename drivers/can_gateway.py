@@ -228,6 +228,8 @@ class CanGateway:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cmd = {"KnockRequest": 0, "PumpEnable": 0, "Dump": 0, "Counter": 0}
+        # BENCH_Command counters sent and not yet echoed in GW_CommandAck -> send time
+        self._unanswered: dict[int, float] = {}
         self._cmd_msg = self.db.get_message_by_name(COMMAND)
         self._last_cmd_t: float | None = None
         self._in_timeout = False
@@ -376,6 +378,7 @@ class CanGateway:
             self._in_timeout = False
         elif name == "GW_CommandAck":
             st.ack = {k: int(v) for k, v in sig.items()}
+            self._answered(int(sig.get("Counter", -1)))
         for chan, s in self._map_by_id.get(fid, ()):
             st.values[chan] = Latest(float(sig[s]), t)
 
@@ -487,7 +490,24 @@ class CanGateway:
         with self._lock:
             self._frames.append(RawFrame(now, frame.arbitration_id, False, bytes(data), "tx",
                                          True, now))
+            self._unanswered[self._cmd["Counter"]] = now
         return True
+
+    def _answered(self, counter: int) -> None:
+        """The gateway echoed command ``counter``: it and every command sent before it
+        are answered (an echo of one not outstanding, a repeat, answers nothing)."""
+        with self._lock:
+            sent = self._unanswered.get(counter)
+            if sent is not None:
+                self._unanswered = {k: t for k, t in self._unanswered.items() if t > sent}
+
+    def unanswered_s(self, now_s: float | None = None) -> float | None:
+        """How long the oldest command the gateway has not echoed has waited (host
+        clock), or None when every one sent is answered."""
+        now = self.clock() if now_s is None else now_s
+        with self._lock:
+            oldest = min(self._unanswered.values(), default=None)
+        return None if oldest is None else now - oldest
 
 
 def play_log(path: str, cfg: CanConfig, realtime: bool = False) -> int:

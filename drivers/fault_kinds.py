@@ -52,6 +52,10 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "heartbeat goes on (its acquisition task died): gateway_fault trip once a "
               "value is older than its data timeout (can.heartbeat_timeout_s, or 3.5 of "
               "its message's DBC cycles when longer)"),
+    FaultKind("can_command_deaf", False, "gateway",
+              "the gateway's command task dies while its heartbeat and data go on: "
+              "BENCH_Command neither obeyed nor acknowledged (GW_CommandAck): gateway_fault "
+              "trip once no command is answered within can.heartbeat_timeout_s"),
     FaultKind("can_bus_off", False, "gateway",
               "a heartbeat in fault state with the gateway's bus-off flag, then silence: "
               "gateway_fault trip"),

@@ -14,7 +14,8 @@ obeys BENCH_Command (pump, dump, knock) and echoes it in GW_CommandAck. Faults:
 the bus-off flag, then nothing),
 ``can_data_silence`` (data frames stop, the heartbeat goes on), ``can_gateway_flags``
 (error flags raised in a 'ready' heartbeat), ``can_gateway_reset`` (a restart: 'boot'
-heartbeats, no data, no commands, alive counters from 0), ``can_frozen``
+heartbeats, no data, no commands, alive counters from 0), ``can_command_deaf``
+(commands neither obeyed nor acknowledged, heartbeat and data on), ``can_frozen``
 (hung firmware: the controller's cyclic transmission repeats each message's last frame,
 alive counter and values frozen, and commands are neither obeyed nor acknowledged), and
 the error frames a controller reports on ``can_error_passive`` / ``can_adapter_bus_off``.
@@ -169,9 +170,10 @@ class SimGateway:
                 cmd = self.db.decode_message(msg.arbitration_id, msg.data)
             except Exception:
                 continue
-            if self.model.fault_active("can_frozen", k0 / self.rate) or \
-                    self._booting(k0 / self.rate):
-                continue                # hung or booting firmware: none obeyed, none acked
+            t = k0 / self.rate
+            if self.model.fault_active("can_frozen", t) or self._booting(t) or \
+                    self.model.fault_active("can_command_deaf", t):
+                continue        # hung, booting or deaf firmware: none obeyed, none acked
             self._apply(cmd, k0)
 
     def _apply(self, cmd: dict, k: int) -> None:

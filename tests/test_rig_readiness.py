@@ -158,6 +158,51 @@ def test_a_gateway_whose_data_never_come_trips_after_the_grace(tmp_path):
         plan.interlocks.heartbeat_grace_s + 2 * cfg.chunk_s
 
 
+def test_a_gateway_that_answers_no_command_trips(tmp_path):
+    """Its command task dead, its heartbeat and data fine: BENCH_Command (the CAN path to
+    the safe state: pump off, dump open) was neither obeyed nor echoed, GW_CommandAck was
+    stored and never looked at, and the run read PASS. No echo within the heartbeat
+    timeout trips; a healthy gateway's echoes keep every command answered."""
+    r = run(first_case(2), sim_rig([FaultConfig("can_command_deaf", start_s=0.4)],
+                                   "t_deaf"), tmp_path, report=False, rrd=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "gateway_fault", r.message
+    assert "CAN gateway does not answer the bench's commands (none acknowledged in " in \
+        r.message and "the CAN path to the safe state (pump off, dump open) is gone" in \
+        r.message
+    cfg = load_rig_config("sim")
+    t_trip = r.trip["detected_index"] / cfg.rate_hz + cfg.chunk_s
+    assert cfg.can.heartbeat_timeout_s < t_trip - 0.4 <= cfg.can.heartbeat_timeout_s + \
+        0.1 + 2 * cfg.chunk_s                  # + one command period (10 Hz)
+    with recordings.open(r.recordings[-1]) as rec:
+        f = rec.can_frames
+    rx = f["rx"] & (f["t_s"] > 0.4 + 0.02)
+    assert (f["arbitration_id"][rx] == 0x80).sum() >= 2        # the heartbeat went on
+    assert not (f["arbitration_id"][rx] == 0x201).any()         # no echo after it died
+    ok = run(first_case(1), sim_rig([], "t_deaf_ok"), tmp_path / "ok", report=False,
+             rrd=False)
+    assert ok.outcome == "done" and ok.verdict.passed, ok.message
+
+
+def test_an_echo_answers_its_command_and_those_before_it_only():
+    cfg = load_rig_config("sim")
+    t = [0.0]
+    gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_echo"),
+                    clock=lambda: t[0])
+    assert gw.unanswered_s() is None
+    for t[0] in (1.0, 1.1, 1.2):
+        assert gw.command(pump=True)         # counters 1, 2, 3
+    t[0] = 1.5
+    assert gw.unanswered_s() == pytest.approx(0.5)
+    gw._answered(2)                          # 1 and 2 answered, 3 waits
+    assert gw.unanswered_s() == pytest.approx(0.3)
+    gw._answered(2)                          # a repeat answers nothing more
+    gw._answered(9)                          # nor an echo of a command never sent
+    assert gw.unanswered_s() == pytest.approx(0.3)
+    gw._answered(3)
+    assert gw.unanswered_s() is None
+    gw.bus.shutdown()
+
+
 @pytest.mark.parametrize(("flags", "said"), [
     (0, "sensor fault while its state says ready (error flags 0x02)"),
     (10, "sensor fault, over-pressure while its state says ready (error flags 0x0a)"),
