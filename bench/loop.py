@@ -529,6 +529,14 @@ class CaseRun:
                 t_oil_ok, ok_since = t, None
                 if self._oil[0] is None and t - t_start < OIL_FIRST_READING_S:
                     continue           # the gateway's first frames of the case: not yet
+                if self._oil[0] is None:
+                    # no reading (none came, or none fresh): warming is waited for, a
+                    # reading that does not come is not (600 s of "waiting for the oil")
+                    raise RunFailedError(
+                        f"no oil temperature reading from {self._oil[1]} after "
+                        f"{t - t_start:.1f} s (none came, or the last is older than its "
+                        f"data timeout): the plan's oil condition cannot be shown met "
+                        f"(case {self.pcase.id})")
                 if waited is None:     # one event a knock, however the reading flickers
                     waited = oil_why
                     self._event("conditions_wait", oil_why, oil_temp_degc=self._oil[0])

@@ -446,6 +446,12 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
     names = [c.name for c in chans]
     for i, fault in enumerate(f.sim.faults):
         kind = FAULT_KINDS[fault.kind]
+        if kind.can_channel and fault.channel and (
+                f.can is None or fault.channel not in f.can.map):
+            raise ConfigError(f"{origin}: sim.faults[{i}].channel: {fault.kind} acts on "
+                              f"the message of a channel of can.map "
+                              f"({', '.join(f.can.map) if f.can else 'none'}), got "
+                              f"{fault.channel!r}")
         if kind.on_channel and fault.channel not in names:
             raise ConfigError(f"{origin}: sim.faults[{i}].channel: {fault.kind} needs one of "
                               f"the channels ({', '.join(names)}), got {fault.channel!r}")

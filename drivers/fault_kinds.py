@@ -18,6 +18,7 @@ class FaultKind:
     magnitude: tuple[float, float] | None = None
     default_magnitude: float = 0.0
     whole_magnitude: bool = False     # a count or a bit mask, not a measure
+    can_channel: bool = False         # ``channel`` may name a channel of can.map
 
 
 FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
@@ -48,10 +49,11 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "repeats its last frames, alive counters frozen, and CAN commands go "
               "unanswered: heartbeat_lost trip (a repeat is no sign of life)"),
     FaultKind("can_data_silence", False, "gateway",
-              "the gateway's data frames (pressures, displacements, aux) stop while its "
+              "the gateway's data frames (pressures, displacements, aux; with ``channel`` a "
+              "bench channel of can.map, only its message) stop while its "
               "heartbeat goes on (its acquisition task died): gateway_fault trip once a "
               "value is older than its data timeout (can.heartbeat_timeout_s, or 3.5 of "
-              "its message's DBC cycles when longer)"),
+              "its message's DBC cycles when longer)", can_channel=True),
     FaultKind("can_command_deaf", False, "gateway",
               "the gateway's command task dies while its heartbeat and data go on: "
               "BENCH_Command neither obeyed nor acknowledged (GW_CommandAck): gateway_fault "

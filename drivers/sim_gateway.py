@@ -202,6 +202,13 @@ class SimGateway:
             return True
         return False
 
+    def _data_silent(self, name: str, t: float) -> bool:
+        """A can_data_silence fault stops every data message, or (its ``channel`` a bench
+        channel of can.map) that channel's message only."""
+        f = self.model.fault_active("can_data_silence", t)
+        return f is not None and (not f.channel or
+                                  self.config.can.map[f.channel].split(".")[0] == name)
+
     def _booting(self, t: float) -> bool:
         """Within a restart's boot: its alive counters start again from 0 once."""
         f = self.model.fault_active("can_gateway_reset", t)
@@ -220,8 +227,7 @@ class SimGateway:
     def _send(self, name: str, data: dict, t: float) -> None:
         if self._silent(t):
             return
-        if name in DATA_MESSAGES and (self.model.fault_active("can_data_silence", t)
-                                      or self._booting(t)):
+        if name in DATA_MESSAGES and (self._data_silent(name, t) or self._booting(t)):
             return                 # its acquisition task died (or has not started yet)
         if self.model.fault_active("can_frozen", t):
             if name in self._last:        # the controller's mailbox, sent again as it was

@@ -155,6 +155,27 @@ def test_oil_that_leaves_the_band_stops_the_run_incomplete_naming_it(tmp_path):
         f"{temps[-1]:.1f} &deg;C" in page
 
 
+def test_an_oil_reading_that_does_not_come_stops_the_run_at_once(tmp_path):
+    """The gateway's aux message silent (its pressures fine): the bench said "waiting for
+    the oil: no oil temperature reading" for the plan's whole oil timeout (600 s) before
+    it stopped. Warming is waited for; a reading that does not come is not."""
+    from drivers.config import FaultConfig
+
+    rig = rig_config([FaultConfig("can_data_silence", start_s=0.0, channel="oil_temp_degc")])
+    plan = first_case(1)
+    plan = replace(plan, conditions=replace(plan.conditions, oil_temp_timeout_s=30.0))
+    r = run(plan, rig, tmp_path / "out", report=False, rrd=False, catalogue=False)
+    assert r.outcome == "failed" and r.verdict.verdict is Verdict.INCOMPLETE, r.message
+    assert "no oil temperature reading from can GW_Aux.OilTemp after 1.0 s (none came, or " \
+           "the last is older than its data timeout): the plan's oil condition cannot be " \
+           "shown met (case V105_q10)" in r.verdict.cause, r.verdict.cause
+    with recordings.open(r.recordings[-1]) as rec:
+        assert rec.metadata["prvbench.end"]["ended_s"] < 2.0     # not the 30 s timeout
+        f = rec.can_frames
+    assert not (f["arbitration_id"][f["rx"]] == 0x182).any()    # GW_Aux never sent
+    assert (f["arbitration_id"][f["rx"]] == 0x180).any()        # GW_Pressures were
+
+
 @pytest.fixture(scope="module")
 def knock(tmp_path_factory):
     out = tmp_path_factory.mktemp("oil")

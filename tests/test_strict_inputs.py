@@ -151,6 +151,10 @@ def test_volume_nan_is_refused_at_load_naming_the_file(tmp_path):
     (lambda d: d["daq"].update(channels={"a": 1}), "daq.channels: expected a list"),
     (lambda d: d["sim"].update(faults=[{"kind": "open_wyre", "start_s": 1}]),
      "sim.faults[0].kind: must be one of open_wire"),
+    (lambda d: d["sim"].update(faults=[{"kind": "can_data_silence", "start_s": 1,
+                                        "channel": "oil"}]),
+     "sim.faults[0].channel: can_data_silence acts on the message of a channel of can.map "
+     "(p1_bar, p2v_bar, p3_bar, x_mm, x_rv_mm, oil_temp_degc, q_lpm), got 'oil'"),
     (lambda d: d["sim"].update(perturbed=["prv.rd"]),
      "sim.perturbed[0]: 'prv.rd' is not a twin parameter; unknown key; did you mean "
      "'prv.r_d'?"),
