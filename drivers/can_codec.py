@@ -16,8 +16,11 @@ DATA_TIMEOUT_CYCLES = 3.5
 # the simulated rig must state them)
 SIM_GATEWAY_CYCLIC = ("GW_Pressures", "GW_Displacements", "GW_Heartbeat", "GW_Aux")
 HEARTBEAT = "GW_Heartbeat"      # the gateway's sign of life
-# a heartbeat timeout shorter than this many of its cycles trips on one late frame
+# a heartbeat timeout shorter than this many of its cycles trips on one late frame ...
 HEARTBEAT_MIN_CYCLES = 2.0
+# ... and one longer than this many lets the gateway (and its readings, whose data timeout
+# is the heartbeat's) go silent for that long untripped (assumed: 1 s on a 100 ms cycle)
+HEARTBEAT_MAX_CYCLES = 10.0
 
 
 def read_dbc(path: Path):
@@ -150,7 +153,9 @@ def check_heartbeat_signals(db, dbc_name: str, origin: str) -> None:
 
 def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
     """ConfigError when ``can.heartbeat_timeout_s`` is shorter than HEARTBEAT_MIN_CYCLES
-    of the heartbeat's DBC cycle: every run would trip on a frame a little late."""
+    of the heartbeat's DBC cycle (every run would trip on a frame a little late), or longer
+    than HEARTBEAT_MAX_CYCLES (a timeout raised to stop nuisance trips: 30 s was taken,
+    300 heartbeats missed before the interlock tripped)."""
     try:
         msg = db.get_message_by_name(HEARTBEAT)
     except KeyError:
@@ -161,6 +166,12 @@ def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
                           f"than {HEARTBEAT_MIN_CYCLES:g} cycles of the gateway's heartbeat "
                           f"({HEARTBEAT} every {cycle:g} s in the DBC): every run would "
                           "trip on one late frame")
+    if cycle is not None and timeout_s > HEARTBEAT_MAX_CYCLES * cycle:
+        raise ConfigError(f"{origin}: can.heartbeat_timeout_s: {timeout_s:g} s is longer "
+                          f"than {HEARTBEAT_MAX_CYCLES:g} cycles of the gateway's heartbeat "
+                          f"({HEARTBEAT} every {cycle:g} s in the DBC): a gateway silent "
+                          f"that long, its readings as old, would not trip the interlock; "
+                          f"at most {HEARTBEAT_MAX_CYCLES * cycle:g} s")
 
 
 def check_map(db, mapping: dict[str, str], origin: str) -> dict[str, tuple[int, str]]:

@@ -181,7 +181,8 @@ def test_device_limits_of_the_declared_product(edit, expected):
 
 def test_a_heartbeat_timeout_shorter_than_two_heartbeats_is_refused_at_load(tmp_path):
     """The DBC says the heartbeat comes every 0.1 s: a 0.15 s timeout would trip every
-    run on one late frame."""
+    run on one late frame; a 30 s one (raised to stop nuisance trips) was taken, the
+    gateway and its readings silent 300 heartbeats before the interlock tripped."""
     text = Path(load_rig_config("sim").origin).read_text()
     assert "heartbeat_timeout_s" in text
     bad = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 0.15", text)
@@ -191,6 +192,13 @@ def test_a_heartbeat_timeout_shorter_than_two_heartbeats_is_refused_at_load(tmp_
                                           r"shorter than 2 cycles of the gateway's heartbeat "
                                           r"\(GW_Heartbeat every 0\.1 s in the DBC\)"):
         load_rig_config(tmp_path / "rig.toml")
+    long = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 30", text)
+    (tmp_path / "long.toml").write_text(long.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
+                                        + str(load_rig_config("sim").can.dbc) + '"'))
+    with pytest.raises(ConfigError, match=r"long\.toml: can\.heartbeat_timeout_s: 30 s is "
+                                          r"longer than 10 cycles of the gateway's heartbeat "
+                                          r".*would not trip the interlock; at most 1 s"):
+        load_rig_config(tmp_path / "long.toml")
     ok = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 0.2", text)
     (tmp_path / "ok.toml").write_text(ok.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
                                       + str(load_rig_config("sim").can.dbc) + '"'))
