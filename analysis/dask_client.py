@@ -21,15 +21,21 @@ class DaskUnavailableError(PrvbenchError):
     """The Dask scheduler named by ``--dask`` cannot be reached."""
 
 
-def _tcp_endpoint(address: str) -> tuple[str, int] | None:
-    """(host, port) of a plain ``tcp://`` (or scheme-less) address, else None (tls://,
+def _tcp_url(address: str):
+    """The split URL of a plain ``tcp://`` (or scheme-less) address, else None (tls://,
     ws://, inproc:// are left to dask)."""
     url = urlsplit(address if "://" in address else f"tcp://{address}")
-    if url.scheme != "tcp":
+    return url if url.scheme == "tcp" else None
+
+
+def _tcp_endpoint(address: str) -> tuple[str, int] | None:
+    """(host, port) of a well-formed tcp address, else None."""
+    url = _tcp_url(address)
+    if url is None:
         return None
     try:
         port = url.port
-    except ValueError:
+    except ValueError:          # out of range, or not a number
         return None
     return (url.hostname, port) if url.hostname and port else None
 
@@ -38,14 +44,7 @@ def address_problem(address: str) -> str | None:
     """What is wrong with the form of a ``tcp://`` (or scheme-less) address, if anything:
     dask raised a bare ValueError for ``--dask garbage`` (a traceback). Other schemes are
     dask's to judge."""
-    url = urlsplit(address if "://" in address else f"tcp://{address}")
-    if url.scheme != "tcp":
-        return None
-    try:
-        port = url.port
-    except ValueError:
-        port = None
-    if not url.hostname or not port:
+    if _tcp_url(address) is not None and _tcp_endpoint(address) is None:
         return f"{address!r} is not a scheduler address: expected tcp://HOST:PORT"
     return None
 

@@ -185,24 +185,23 @@ def test_a_heartbeat_timeout_shorter_than_two_heartbeats_is_refused_at_load(tmp_
     gateway and its readings silent 300 heartbeats before the interlock tripped."""
     text = Path(load_rig_config("sim").origin).read_text()
     assert "heartbeat_timeout_s" in text
-    bad = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 0.15", text)
-    (tmp_path / "rig.toml").write_text(bad.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
-                                       + str(load_rig_config("sim").can.dbc) + '"'))
+    dbc = 'dbc = "' + str(load_rig_config("sim").can.dbc) + '"'
+
+    def rig_with(timeout: str, name: str) -> Path:
+        edited = re.sub(r"heartbeat_timeout_s = [0-9.]+", f"heartbeat_timeout_s = {timeout}",
+                        text)
+        (tmp_path / name).write_text(edited.replace('dbc = "fig2_gateway.dbc"', dbc))
+        return tmp_path / name
+
     with pytest.raises(ConfigError, match=r"rig\.toml: can\.heartbeat_timeout_s: 0\.15 s is "
                                           r"shorter than 2 cycles of the gateway's heartbeat "
                                           r"\(GW_Heartbeat every 0\.1 s in the DBC\)"):
-        load_rig_config(tmp_path / "rig.toml")
-    long = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 30", text)
-    (tmp_path / "long.toml").write_text(long.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
-                                        + str(load_rig_config("sim").can.dbc) + '"'))
+        load_rig_config(rig_with("0.15", "rig.toml"))
     with pytest.raises(ConfigError, match=r"long\.toml: can\.heartbeat_timeout_s: 30 s is "
                                           r"longer than 10 cycles of the gateway's heartbeat "
                                           r".*would not trip the interlock; at most 1 s"):
-        load_rig_config(tmp_path / "long.toml")
-    ok = re.sub(r"heartbeat_timeout_s = [0-9.]+", "heartbeat_timeout_s = 0.2", text)
-    (tmp_path / "ok.toml").write_text(ok.replace('dbc = "fig2_gateway.dbc"', 'dbc = "'
-                                      + str(load_rig_config("sim").can.dbc) + '"'))
-    assert load_rig_config(tmp_path / "ok.toml").can.heartbeat_timeout_s == 0.2
+        load_rig_config(rig_with("30", "long.toml"))
+    assert load_rig_config(rig_with("0.2", "ok.toml")).can.heartbeat_timeout_s == 0.2
 
 
 @pytest.mark.parametrize(("drop", "said"), [
