@@ -28,7 +28,7 @@ from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
-from bench.plan_on_rig import oil_label, oil_source
+from bench.plan_on_rig import KNOCK_LINE, oil_label, oil_source
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
@@ -48,7 +48,6 @@ from recordings.schemas import (
 from sim import Parameters, load_parameters
 from sim.fluid import REFERENCE_DEGC, in_oil
 
-KNOCK_LINE = "knock_line_v"
 KNOCK_THRESHOLD_V = 2.5
 KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5

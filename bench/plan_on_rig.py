@@ -13,8 +13,12 @@ from bench.plan import Plan
 from drivers.config import RigConfig
 from drivers.errors import ConfigError
 
-# read on every chunk: the over-pressure interlocks' channels and the twin alongside's
-BENCH_READS = tuple(dict.fromkeys([name for name, _ in PRESSURE_LIMITS] + list(TWIN_SIGNALS)))
+# the DO line's loop-back on an analog input: the knock is detected and timed on it
+KNOCK_LINE = "knock_line_v"
+# read on every chunk: the over-pressure interlocks' channels, the twin alongside's and
+# the knock line
+BENCH_READS = tuple(dict.fromkeys([name for name, _ in PRESSURE_LIMITS] + list(TWIN_SIGNALS)
+                                  + [KNOCK_LINE]))
 
 
 def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
@@ -30,7 +34,9 @@ def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
     s = missing[0]
     why = [w for w, on in (("the over-pressure interlock", any(n == s for n, _ in
                                                                   PRESSURE_LIMITS)),
-                           ("the twin alongside", s in TWIN_SIGNALS)) if on]
+                           ("the twin alongside", s in TWIN_SIGNALS),
+                           ("the knock's detection and timing (the knock line read back)",
+                            s == KNOCK_LINE)) if on]
     if needs[s]:
         why.append(f"the plan's tolerance{'s' if len(needs[s]) > 1 else ''} "
                    f"{', '.join(needs[s])} ({plan.origin})")

@@ -340,7 +340,8 @@ def _rig_without(tmp_path: Path, channel: str) -> Path:
     file without that transducer."""
     text = SHIPPED_RIG.read_text()
     start = text.index(f'[[daq.channels]]\nname = "{channel}"')
-    end = text.index("[[daq.channels]]", start + 1)
+    nxt = text.find("[[daq.channels]]", start + 1)
+    end = nxt if nxt > 0 else text.index("\n[", start + 1) + 1     # the last channel
     path = tmp_path / f"no_{channel}.toml"
     path.write_text(text[:start] + text[end:])
     return path
@@ -373,6 +374,13 @@ def test_a_rig_without_a_channel_the_bench_or_plan_needs_is_refused_before_the_r
     with pytest.raises(ConfigError, match=r"no channel x_rv_mm: the twin alongside needs "
                                           r"it;"):
         run("fig4", load_rig_config(_rig_without(tmp_path, "x_rv_mm")), out)
+    # without the knock line read back, every run stopped at its first knock, the pump
+    # on and the pressures steady: "knock not detected on knock_line_v"
+    with pytest.raises(ConfigError, match=r"no channel knock_line_v: the knock's detection "
+                                          r"and timing \(the knock line read back\) needs "
+                                          r"it; the rig has p1_bar, p2v_bar, x_mm, x_rv_mm"):
+        run("fig4", load_rig_config(_rig_without(tmp_path, "knock_line_v")), out)
+    assert not out.exists()
     run_check = cli_in_process("plan", "check", "fig4", "--rig", SHIPPED_RIG)
     assert run_check.returncode == 0 and run_check.stdout.strip().endswith("ok")
 
