@@ -455,7 +455,10 @@ def test_live_run_reaches_a_viewer_client_with_events_and_continuous_time(viewer
     assert len(tc) > 0.8 * sum(durations) / 0.01 and np.all(np.diff(tc) > 0)
     daq = back.column("/daq/p2v_bar", "Scalars:scalars").astype(float)
     ok = np.isfinite(vc)
-    assert ok.mean() > 0.95 and vc[ok].max() > 40.0
+    # the knocks show: above the 20 bar set point, at the ~30 bar each settles at for
+    # 0.25 s (the spikes, ~10 ms above 40 bar, fall between one-a-chunk samples when the
+    # gateway's reader thread lags a loaded machine's loop: CI saw 31.4 bar at most)
+    assert ok.mean() > 0.95 and vc[ok].max() > 25.0
     assert daq.min() - 1.0 <= vc[ok].min() and vc[ok].max() <= daq.max() + 1.0
     assert back.static("/can/p2v_bar", "SeriesLines:names") == ["p2V CAN gateway [bar]"]
     # the hand-over rings (the chunks', the twin's, the gateway's) are removed at close
