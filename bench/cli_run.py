@@ -190,10 +190,9 @@ def _run_held(args: argparse.Namespace, console, plan, rig, params,
         console.print(f"rerun: {res.rrd}  (prvbench replay or: rerun {res.rrd})")
     if res.report:
         console.print(f"report: {res.report}")
-    if res.safe_state_error:         # never claimed safe when it could not be written
-        console.print(f"[bold red]{outputs_line(res)}[/]", highlight=False)
-    elif res.outcome != "done":
-        console.print(f"[bold]{outputs_line(res)}[/]", highlight=False)
+    if res.safe_state_error or res.outcome != "done":   # red when they could not be written
+        console.print(f"[bold{' red' if res.safe_state_error else ''}]{outputs_line(res)}[/]",
+                      highlight=False)
     if res.catalogue:
         console.print(f"catalogue: {res.catalogue} (valve {res.catalogue_valve or '-'})",
                       highlight=False)

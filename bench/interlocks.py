@@ -69,6 +69,9 @@ class InterlockMonitor:
         self.health = ChannelHealth(rig)
         self.redundancy = RedundancyCheck(rig)
         self._names = {c.name for c in rig.channels}
+        # the gateway's readings of what the DAQ reads too: the ones the interlocks check
+        self._redundant = () if gateway is None else tuple(
+            ch for ch in gateway.mapping if ch in self._names)
         self._start_t: float | None = None
         # health faults that are no trip (a noise burst: the outputs are safe, the data in
         # it are not the valve's): ("start" | "end", fault) as a burst begins and ends;
@@ -132,10 +135,11 @@ class InterlockMonitor:
             if health.problem is not None:
                 return Trip(health.cause, "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN: {health.problem}")
-            now = float(c.t_s[-1])
+            waited = float(c.t_s[-1]) - self._start_t      # since this case's first chunk
+            past_grace = waited >= self.limits.heartbeat_grace_s
             host_now = self.gateway.clock()   # heartbeats are compared on arrival time
             alive = self.gateway.check_heartbeat(host_now)
-            if not alive and now - self._start_t >= self.limits.heartbeat_grace_s:
+            if not alive and past_grace:
                 hb = self.gateway.state.heartbeat_t_s
                 last = "never" if hb is None else f"{host_now - hb:.3f} s ago"
                 stale = self.gateway.state.stale_heartbeats
@@ -149,7 +153,7 @@ class InterlockMonitor:
             # data go on: the CAN path to the safe state (pump off, dump open) is gone
             waiting = self.gateway.unanswered_s(host_now)
             if waiting is not None and waiting > self.gateway.cfg.heartbeat_timeout_s and \
-                    now - self._start_t >= self.limits.heartbeat_grace_s:
+                    past_grace:
                 return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway does not answer the bench's commands (none "
                             f"acknowledged in {waiting:.3f} s, timeout "
@@ -161,8 +165,7 @@ class InterlockMonitor:
             # the redundant reading most overdue for its own message's timeout
             late = max(((age / timeouts[ch], ch, age) for ch, (_, age) in latest.items()
                         if ch in self._names), default=None)
-            if late is not None and late[0] > 1.0 and \
-                    now - self._start_t >= self.limits.heartbeat_grace_s:
+            if late is not None and late[0] > 1.0 and past_grace:
                 _, ch, age = late
                 return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
                             f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, "
@@ -171,10 +174,8 @@ class InterlockMonitor:
             # ... or that never came: a gateway whose data frames the bench cannot take
             # (another firmware's ids or lengths) while its heartbeat is fine left the
             # redundancy check nothing to compare, and the run read PASS without it
-            waited = now - self._start_t
-            never = [ch for ch in self.gateway.mapping if ch in self._names and
-                     ch not in latest and waited >= max(self.limits.heartbeat_grace_s,
-                                                        timeouts[ch])]
+            never = [ch for ch in self._redundant
+                     if ch not in latest and waited >= timeouts[ch]] if past_grace else []
             if never:
                 msgs = ", ".join(f"{ch} ({self.gateway.cfg.map[ch]})" for ch in never)
                 return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,

@@ -526,9 +526,9 @@ class CaseRun:
                                                                 self._oil[2])
             if oil_why is not None:
                 t_oil_ok, ok_since = t, None
-                if self._oil[0] is None and t - t_start < OIL_FIRST_READING_S:
-                    continue           # the gateway's first frames of the case: not yet
                 if self._oil[0] is None:
+                    if t - t_start < OIL_FIRST_READING_S:
+                        continue       # the gateway's first frames of the case: not yet
                     # no reading (none came, or none fresh): warming is waited for, a
                     # reading that does not come is not (600 s of "waiting for the oil")
                     raise RunFailedError(

@@ -133,10 +133,14 @@ def said_flags(flags: int, names: dict[int, str]) -> str:
 HEARTBEAT_SIGNALS = ("State", "ErrorFlags", "AliveCounter")
 
 
-def check_heartbeat_signals(db, dbc_name: str, origin: str) -> None:
-    """ConfigError when the DBC has no heartbeat, or one without a signal the interlocks
-    read: a heartbeat without ErrorFlags was decoded up to the missing signal, its
-    arrival counted, the gateway's fault state never read, and runs read PASS."""
+def check_heartbeat(db, timeout_s: float, dbc_name: str, origin: str) -> None:
+    """ConfigError when the DBC has no heartbeat, one without a signal the interlocks read
+    (a heartbeat without ErrorFlags was decoded up to the missing signal, its arrival
+    counted, the gateway's fault state never read, and runs read PASS), or when
+    ``can.heartbeat_timeout_s`` is shorter than HEARTBEAT_MIN_CYCLES of its DBC cycle
+    (every run would trip on a frame a little late) or longer than HEARTBEAT_MAX_CYCLES
+    (a timeout raised to stop nuisance trips: 30 s was taken, 300 heartbeats missed
+    before the interlock tripped)."""
     try:
         msg = db.get_message_by_name(HEARTBEAT)
     except KeyError:
@@ -149,24 +153,15 @@ def check_heartbeat_signals(db, dbc_name: str, origin: str) -> None:
                           f"{', '.join(missing)}: the interlocks read the gateway's state, "
                           f"error flags and alive counter from it "
                           f"({', '.join(HEARTBEAT_SIGNALS)})")
-
-
-def check_heartbeat_timeout(db, timeout_s: float, origin: str) -> None:
-    """ConfigError when ``can.heartbeat_timeout_s`` is shorter than HEARTBEAT_MIN_CYCLES
-    of the heartbeat's DBC cycle (every run would trip on a frame a little late), or longer
-    than HEARTBEAT_MAX_CYCLES (a timeout raised to stop nuisance trips: 30 s was taken,
-    300 heartbeats missed before the interlock tripped)."""
-    try:
-        msg = db.get_message_by_name(HEARTBEAT)
-    except KeyError:
-        return
     cycle = stated_cycle_s(msg)
-    if cycle is not None and timeout_s < HEARTBEAT_MIN_CYCLES * cycle:
+    if cycle is None:
+        return
+    if timeout_s < HEARTBEAT_MIN_CYCLES * cycle:
         raise ConfigError(f"{origin}: can.heartbeat_timeout_s: {timeout_s:g} s is shorter "
                           f"than {HEARTBEAT_MIN_CYCLES:g} cycles of the gateway's heartbeat "
                           f"({HEARTBEAT} every {cycle:g} s in the DBC): every run would "
                           "trip on one late frame")
-    if cycle is not None and timeout_s > HEARTBEAT_MAX_CYCLES * cycle:
+    if timeout_s > HEARTBEAT_MAX_CYCLES * cycle:
         raise ConfigError(f"{origin}: can.heartbeat_timeout_s: {timeout_s:g} s is longer "
                           f"than {HEARTBEAT_MAX_CYCLES:g} cycles of the gateway's heartbeat "
                           f"({HEARTBEAT} every {cycle:g} s in the DBC): a gateway silent "

@@ -23,6 +23,7 @@ from drivers.errors import ConfigError
 from drivers.fault_kinds import FAULT_KINDS
 from drivers.products import PRODUCTS, check_rig, product
 from prvbench.files import read_toml, shipped_or_path
+from prvbench.names import unit_is_one_of, units_of_name
 from prvbench.schema import Flag, Text, integer, number, schema, unknown_key, validate
 from recordings.encoding import DEFAULT_SAMPLE_CODEC, SAMPLE_CODECS, sample_codec
 
@@ -324,32 +325,31 @@ class RigConfig:
         return replace(self, backend=backend, **kw)
 
 
-def _one_input_one_transducer(spec: ChannelSpec, i: int, origin: str,
-                              before: list[ChannelConfig]) -> None:
-    """A copied channel table left as it was: two channels on one input (the simulated
-    rig read both as their own signals, a real one reads one transducer twice), one
-    transducer's serial on two channels (whose certificate is which?), or a unit its
-    name does not say (p2v_bar in psi was read as bar)."""
+def _distinct(spec: ChannelSpec, i: int, origin: str, before: list[ChannelConfig]) -> None:
+    """A channel table copied and left as it was: a name already used, two channels on one
+    input (the simulated rig read both as their own signals, a real one reads one
+    transducer twice), or one transducer's serial on two channels (whose certificate is
+    which?)."""
     where = f"{origin}: daq.channels[{i}]"
+    serial = spec.calibration.serial.strip()
     for j, c in enumerate(before):
+        if c.name == spec.name:
+            raise ConfigError(f"{where}.name: duplicate channel name {spec.name!r}")
         if c.physical_channel.strip().lower() == spec.physical_channel.strip().lower():
             raise ConfigError(f"{where}.physical_channel: {spec.physical_channel} is also "
                               f"daq.channels[{j}]'s ({c.name}): one input reads one transducer")
-        serial = spec.calibration.serial.strip()
         if serial and c.calibration.serial.strip() == serial:
             raise ConfigError(f"{where}.calibration.serial: {serial!r} is also daq.channels"
                               f"[{j}]'s ({c.name}): one transducer, one channel; enter each "
                               "transducer's own certificate")
-    from prvbench.names import unit_is_one_of, units_of_name
-
-    allowed = units_of_name(spec.name)
-    if allowed and not unit_is_one_of(spec.unit, allowed):
-        raise ConfigError(f"{where}.unit: {spec.unit!r}, but the channel {spec.name} is in "
-                          f"{allowed[0]} (its name says so, and the bench reads it so)")
 
 
 def _channel(spec: ChannelSpec, i: int, origin: str) -> ChannelConfig:
     where = f"{origin}: daq.channels[{i}]"
+    allowed = units_of_name(spec.name)     # p2v_bar in psi was read as bar
+    if allowed and not unit_is_one_of(spec.unit, allowed):
+        raise ConfigError(f"{where}.unit: {spec.unit!r}, but the channel {spec.name} is in "
+                          f"{allowed[0]} (its name says so, and the bench reads it so)")
     if not spec.min_v < spec.max_v:
         raise ConfigError(f"{where}.min_v: must be below max_v ({spec.max_v:g} V), "
                           f"got {spec.min_v:g}")
@@ -386,8 +386,7 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
     # `plan check` and stopped the run at its first case, the pump already asked for
     from drivers.can_codec import (
         check_bus_load,
-        check_heartbeat_signals,
-        check_heartbeat_timeout,
+        check_heartbeat,
         check_map,
         cycle_time_s,
         load_dbc,
@@ -397,8 +396,7 @@ def _resolve_dbc(can: CanConfig, origin: str, base_dir: Path | None,
     try:
         db = load_dbc(dbc)
         check_map(db, can.map, origin)
-        check_heartbeat_signals(db, dbc.name, origin)
-        check_heartbeat_timeout(db, can.heartbeat_timeout_s, origin)
+        check_heartbeat(db, can.heartbeat_timeout_s, dbc.name, origin)
         check_bus_load(db, can.bitrate, origin)
         for name in cyclic:
             cycle_time_s(db.get_message_by_name(name), dbc.name)
@@ -432,10 +430,7 @@ def parse_rig_config(data: Any, origin: str, base_dir: Path | None = None) -> Ri
         raise ConfigError(f"{origin}: daq.channels: at least one channel is needed")
     chans: list[ChannelConfig] = []
     for i, spec in enumerate(daq.channels):
-        if any(c.name == spec.name for c in chans):
-            raise ConfigError(f"{origin}: daq.channels[{i}].name: duplicate channel name "
-                              f"{spec.name!r}")
-        _one_input_one_transducer(spec, i, origin, chans)
+        _distinct(spec, i, origin, chans)
         chans.append(_channel(spec, i, origin))
     if daq.product is None and daq.backend in PRODUCT_NEEDED:
         raise ConfigError(f"{origin}: daq.product: missing (the {daq.backend} backend needs "

@@ -70,4 +70,3 @@ def units_of_name(name: str) -> tuple[str, ...] | None:
 def unit_is_one_of(unit: str, units: tuple[str, ...]) -> bool:
     """``unit`` is one of ``units``, case and blanks aside (a config's "v" is V)."""
     return unit.strip().lower() in {u.lower() for u in units}
-
