@@ -57,6 +57,9 @@ OIL_NOTE_EVERY_S = 30.0      # a line while the bench waits for the oil's temper
 OIL_FIRST_READING_S = 1.0    # a case's first reading may take this long (GW_Aux: 10 Hz)
 # a question asked while the rig is armed (--force) is declined when nobody answers
 LIVE_ANSWER_TIMEOUT_S = 120.0
+# a contactor drops out in tens of ms; its feedback may say "running" this long after
+# pump off, plus its message's data timeout (assumed, with margin)
+PUMP_DROP_OUT_S = 0.5
 
 
 class RunAbortedError(RuntimeError):
@@ -186,6 +189,10 @@ class CaseRun:
         self._last_line: tuple[int, float] | None = None   # knock line's previous sample
         self.t_det: float | None = None
         self.clock_map: ClockMap | None = None
+        self._pump_on_t: float | None = None   # pump on written (host clock)
+        self._pump_checked = False     # its stop confirmed (or not) once a case
+        self._pump_feedback_wrong: str | None = None   # why its feedback is not believed
+        self._faults_reported = False
 
     # -- lifecycle ------------------------------------------------------------------
     def run(self) -> list[KnockOutcome]:
@@ -214,10 +221,22 @@ class CaseRun:
                     self._can_seen = self.gw.counters.as_dict()
                 self.buf = Chunk.allocate(self.rig)
                 self._line_offset_s = self.daq.sample_offsets_s().get(KNOCK_LINE, 0.0)
-                self._bring_up()
-                for rep in range(1, self.pcase.repetitions + 1):
-                    self._repetition(rep)
-                self._go_safe("case done")
+                try:
+                    self._bring_up()
+                    for rep in range(1, self.pcase.repetitions + 1):
+                        self._repetition(rep)
+                    self._go_safe("case done")
+                    # the case's last recording holds the stop, and what the pump did
+                    self._confirm_pump_stopped()
+                    self._report_faults(completed=True)
+                    self._finish_recording()
+                except BaseException as e:
+                    # the pump's stop read while the DAQ still reads (closed on the way
+                    # out of this block); the error goes on as it came
+                    with contextlib.suppress(Exception):
+                        self._go_safe(f"{type(e).__name__}: {e}")
+                    self._confirm_pump_stopped(after_abort=True)
+                    raise
         except BaseException as e:
             with contextlib.suppress(Exception):    # a failure is in daq.safe_state_error
                 self._go_safe(f"{type(e).__name__}: {e}")
@@ -479,8 +498,92 @@ class CaseRun:
         self.warnings += [m for m in said if m not in self.warnings]    # each said once
         self.daq.write_line("dump", False)
         self.daq.write_line("pump", True)
+        self._pump_on_t = self.daq.host_time()
         if self.gw is not None:
             self.gw.command(pump=True, dump=False, knock=False)
+
+    def _check_pump_feedback(self) -> None:
+        """With the rig steady, pump on, the gateway's pump feedback must say running: a
+        feedback stuck at 0 (a broken auxiliary contact) would confirm any stop. None
+        came: the data timeouts trip on a silent message, and no stop is confirmed
+        without one."""
+        gw = self.gw
+        if gw is None or gw.pump_feedback_timeout_s is None or self._pump_on_t is None:
+            return
+        if gw.pump_running_since(self._pump_on_t) is not False:
+            return
+        name = gw.pump_feedback_name
+        self._pump_feedback_wrong = f"{name} said the pump stopped with the pump on"
+        raise RunFailedError(
+            f"the rig is steady, pump on, but {name} says the pump stopped: the "
+            "feedback that confirms the pump's stop cannot be believed; check the pump "
+            f"contactor's auxiliary contact and the gateway's input (case {self.pcase.id})")
+
+    def _pump_stop_seen(self, limit_s: float) -> bool | None:
+        """After pump off: read on until the pump's feedback says stopped (True), says
+        running in a frame after PUMP_DROP_OUT_S when ``limit_s`` is up (False), or
+        neither (None). Chunks are read and recorded, nothing else: the outputs are
+        safe already, and no interlock is left to act."""
+        gw, daq = self.gw, self.daq
+        t_off = daq.host_time()
+        while True:
+            if gw.pump_running_since(t_off) is False:
+                return True
+            if daq.host_time() - t_off > limit_s:
+                late = gw.pump_running_since(t_off + PUMP_DROP_OUT_S)
+                return None if late is None else False
+            c = daq.read(self.buf)
+            daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
+            daq.sync(lambda: gw.counters.frames)
+            self._record(c)
+
+    def _confirm_pump_stopped(self, after_abort: bool = False) -> None:
+        """Pump off is written on both paths; the gateway's pump feedback says whether
+        the plant obeyed (welded contactor contacts do not). Still running: the outputs
+        are not called safe, the case fails. No feedback: a case fails, an aborted one is
+        warned; never "stopped" unread."""
+        gw, daq = self.gw, self.daq
+        if self._pump_checked or gw is None or gw.bus is None or daq is None or \
+                daq.closed or self._pump_on_t is None:
+            return
+        self._pump_checked = True
+        name = gw.pump_feedback_name
+        if gw.pump_feedback_timeout_s is None:
+            msg = (f"the pump's stop is not confirmed: the CAN database has no {name} "
+                   "(the pump's feedback)")
+            if msg not in self.warnings:
+                self.warnings.append(msg)
+            return
+        limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
+        why = f"no {name} came within {limit:g} s of pump off"
+        try:
+            if self._pump_feedback_wrong is not None:    # it would confirm any stop
+                seen, why = None, f"its feedback is wrong ({self._pump_feedback_wrong})"
+            else:
+                seen = self._pump_stop_seen(limit)
+        except BaseException as e:      # a stopping run: a second Ctrl-C, a DAQ gone
+            if not after_abort:
+                raise
+            seen, why = None, f"it could not be read ({type(e).__name__}: {e})"
+        if seen is True:
+            with contextlib.suppress(RecordingError):
+                self._event("pump_stopped", f"{name} says stopped after pump off")
+            return
+        if seen is False:
+            msg = (f"the pump still runs: {name} says running {limit:g} s after pump off "
+                   "was written (DO line pump, BENCH_Command PumpEnable 0): welded "
+                   "contactor contacts or a bridged output; isolate the pump at its "
+                   "supply")
+            self.safe_state_error = msg
+            with contextlib.suppress(RecordingError):
+                self._event("safe_state_failed", msg)
+        else:
+            msg = (f"the pump's stop is not confirmed: {why}; see that the pump has "
+                   "stopped before touching the bench")
+        if not after_abort:
+            raise RunFailedError(msg)
+        if seen is None:
+            self.warnings.append(f"case {self.pcase.id}: {msg}")
 
     @property
     def oil_temp_degc(self) -> float | None:
@@ -558,6 +661,7 @@ class CaseRun:
                                     f"{oil_band[0]:g} +- {oil_band[1]:g} C by more than its "
                                     f"reading's uncertainty ({self._oil[2]:g} K)",
                                     oil_temp_degc=self._oil[0])
+                    self._check_pump_feedback()
                     self._event("steady", f"steady for {ss.hold_s:g} s", **means)
                     return
             else:
@@ -763,9 +867,8 @@ class CaseRun:
         self._watch_release = False
         self._set_phase("finalise")
         self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
-        if rep == self.pcase.repetitions:
-            self._report_faults(completed=True)
-        self._finish_recording()
+        if rep < self.pcase.repetitions:     # the last is finished when the case is safe
+            self._finish_recording()
 
     def _note(self, text: str) -> None:
         """A line for the operator (terminal) and the live view."""
@@ -905,8 +1008,9 @@ class CaseRun:
         pass, each a warning and an event: one that never acted, and, in a case that
         completed, one that acted and tripped nothing (a drift still inside the
         cross-check's tolerance)."""
-        if self.daq is None:
+        if self.daq is None or self._faults_reported:
             return
+        self._faults_reported = True
         reports = [("fault_not_fired", f"injected fault {text}")
                    for text in self.daq.faults_not_fired()]
         if completed:

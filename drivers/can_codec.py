@@ -16,6 +16,9 @@ DATA_TIMEOUT_CYCLES = 3.5
 # the simulated rig must state them)
 SIM_GATEWAY_CYCLIC = ("GW_Pressures", "GW_Displacements", "GW_Heartbeat", "GW_Aux")
 HEARTBEAT = "GW_Heartbeat"      # the gateway's sign of life
+# the pump's feedback (its contactor's auxiliary contact): what confirms the safe state's
+# "pump off" on the plant, not only on the outputs written
+PUMP_FEEDBACK = ("GW_Aux", "PumpRunning")
 # a heartbeat timeout shorter than this many of its cycles trips on one late frame ...
 HEARTBEAT_MIN_CYCLES = 2.0
 # ... and one longer than this many lets the gateway (and its readings, whose data timeout
@@ -127,6 +130,17 @@ def said_flags(flags: int, names: dict[int, str]) -> str:
     """``flags`` as the names of its set bits: 'sensor fault, over-pressure'."""
     return ", ".join(names.get(b, f"bit {b}") for b in range(flags.bit_length())
                      if flags >> b & 1)
+
+
+def pump_feedback(db):
+    """The DBC's message and signal of the pump's feedback (PUMP_FEEDBACK), or None when
+    it has none (then a stop cannot be confirmed, and the bench says so)."""
+    try:
+        msg = db.get_message_by_name(PUMP_FEEDBACK[0])
+        msg.get_signal_by_name(PUMP_FEEDBACK[1])
+    except KeyError:
+        return None
+    return msg
 
 
 # what the interlocks read from every heartbeat (drivers/can_gateway.py)

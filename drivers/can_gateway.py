@@ -31,9 +31,11 @@ import can
 
 from drivers.can_codec import (
     HEARTBEAT,
+    PUMP_FEEDBACK,
     check_map,
     data_timeout_s,
     error_flag_names,
+    pump_feedback,
     read_dbc,
     stated_cycle_s,
 )
@@ -127,6 +129,7 @@ class GatewayState:
     # what it read and obeyed since is not the run's
     restarts: int = 0
     ack: dict[str, int] = field(default_factory=dict)
+    pump_running: Latest | None = None    # the pump's feedback (PUMP_FEEDBACK), 1 or 0
     bus_state: str = "active"     # the bench adapter: active | error_passive | bus_off
     last_receive_error: str = ""
     last_send_error: str = ""
@@ -204,6 +207,11 @@ class CanGateway:
         self.db, self.dbc_bytes = read_dbc(cfg.dbc)
         self.mapping = check_map(self.db, cfg.map, origin)
         self.flag_names = error_flag_names(self.db)     # its heartbeat's ErrorFlags bits
+        fb = pump_feedback(self.db)
+        self._pump_fb_id = None if fb is None else fb.frame_id
+        # how long the pump's feedback may take to come (its message's data timeout)
+        self.pump_feedback_timeout_s = None if fb is None else \
+            data_timeout_s(fb, cfg.heartbeat_timeout_s)
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._ranges_by_id = {fid: signal_ranges(m) for fid, m in self._by_id.items()}
         self._cycle_by_id = {fid: stated_cycle_s(m) for fid, m in self._by_id.items()}
@@ -379,8 +387,23 @@ class CanGateway:
         elif name == "GW_CommandAck":
             st.ack = {k: int(v) for k, v in sig.items()}
             self._answered(int(sig.get("Counter", -1)))
+        if fid == self._pump_fb_id:
+            st.pump_running = Latest(float(sig[PUMP_FEEDBACK[1]]), t)
         for chan, s in self._map_by_id.get(fid, ()):
             st.values[chan] = Latest(float(sig[s]), t)
+
+    @property
+    def pump_feedback_name(self) -> str:
+        return ".".join(PUMP_FEEDBACK)
+
+    def pump_running_since(self, t_s: float) -> bool | None:
+        """What the pump's feedback said in its last frame that arrived at or after
+        ``t_s`` (host clock): running or not; None when none came since (or the DBC has
+        no feedback: ``pump_feedback_timeout_s`` is None then)."""
+        fb = self.state.pump_running
+        if fb is None or fb.host_t_s < t_s:
+            return None
+        return fb.value >= 0.5
 
     def check_heartbeat(self, now_s: float | None = None) -> bool:
         """True if a heartbeat *arrived* within the timeout before ``now_s`` (host

@@ -91,6 +91,15 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("can_unplugged", False, "adapter",
               "every receive fails (network down): can_receive trip after "
               "can.max_receive_errors in a row"),
+    FaultKind("pump_welded", False, "actuator",
+              "the pump contactor's contacts weld: pump off is written (DO line, CAN "
+              "PumpEnable) and the motor runs on, GW_Aux.PumpRunning 1: the case stops as "
+              "a procedure failure saying the pump still runs, never that the rig is safe"),
+    FaultKind("pump_feedback_lost", False, "gateway",
+              "the gateway's pump feedback (GW_Aux.PumpRunning) reads 0 whatever the pump "
+              "does (a broken auxiliary contact): the pressures come up with the feedback "
+              "saying stopped, so the stop it would confirm cannot be: procedure failure "
+              "once the rig is steady"),
     FaultKind("knock_no_fire", False, "actuator",
               "knock line high but p2V does not rise within the response window: procedure "
               "failure"),

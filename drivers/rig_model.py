@@ -229,6 +229,8 @@ class RigModel:
         if on and not self.pump_on and not self.dump:
             self._enter("starting", index)
         elif not on and self.pump_on:
+            if self.fault_active("pump_welded", index / self.rate):
+                return       # welded contacts: the motor runs on whatever is written
             self._enter("stopping", index)
         self.pump_on = bool(on)
 

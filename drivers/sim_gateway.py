@@ -323,6 +323,8 @@ class SimGateway:
                     "ErrorFlags": int(magnitude_of(flags)) if flags else 0,
                     "AliveCounter": self._tick(name)}
         running = self.model.mode in ("starting", "running")
+        # the motor's contactor, energised or not, whatever the dump does with its flow
+        motor = self.model.pump_on and not self.model.fault_active("pump_feedback_lost", t)
         return {"OilTemp": self._reads("oil_temp_degc", self.model.oil_temp_degc),
                 "Flow": float(true["q2_lpm"][i]) if running else 0.0,
-                "PumpRunning": int(running)}
+                "PumpRunning": int(motor)}
