@@ -191,6 +191,7 @@ class CaseRun:
         self.clock_map: ClockMap | None = None
         self._pump_on_t: float | None = None   # pump on written (host clock)
         self._pump_checked = False     # its stop confirmed (or not) once a case
+        self.pump_stop_seen = False    # ... and confirmed by the pump's feedback
         self._pump_feedback_wrong: str | None = None   # why its feedback is not believed
         self._faults_reported = False
 
@@ -535,7 +536,8 @@ class CaseRun:
             c = daq.read(self.buf)
             daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
             daq.sync(lambda: gw.counters.frames)
-            self._record(c)
+            with contextlib.suppress(RunFailedError):   # a failed recorder: said already
+                self._record(c)
 
     def _confirm_pump_stopped(self, after_abort: bool = False) -> None:
         """Pump off is written on both paths; the gateway's pump feedback says whether
@@ -566,6 +568,7 @@ class CaseRun:
                 raise
             seen, why = None, f"it could not be read ({type(e).__name__}: {e})"
         if seen is True:
+            self.pump_stop_seen = True
             with contextlib.suppress(RecordingError):
                 self._event("pump_stopped", f"{name} says stopped after pump off")
             return

@@ -75,6 +75,7 @@ class RunResult:
     catalogue: str | None = None      # where the run was catalogued (None: not)
     catalogue_valve: str = ""         # the valve's serial there (sim:... when simulated)
     safe_state_error: str | None = None   # the outputs could not be written safe (why)
+    pump_stop_seen: bool = False   # the last case's stop confirmed by the pump's feedback
     stopped_after: str | None = None  # the signal that cut the run's end short (its name)
 
     @property
@@ -514,6 +515,7 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                               f"{e} (a defect, not the valve: {_keep_traceback(e, out)})")
         finally:
             result.safe_state_error = result.safe_state_error or runner.safe_state_error
+            result.pump_stop_seen = runner.pump_stop_seen
             result.knocks += [o for o in runner.outcomes if o not in result.knocks]
             result.recordings += [p for p in runner.recordings
                                   if p not in result.recordings]
@@ -531,7 +533,8 @@ def outputs_line(result: RunResult) -> str:
     if result.safe_state_error:         # never claimed safe when it could not be written
         return (f"the outputs could NOT be put in the safe state: {result.safe_state_error}; "
                 "check the bench before touching it")
-    return SAFE_STATE_SAID
+    return SAFE_STATE_SAID + ("; the pump's feedback says it stopped"
+                              if result.pump_stop_seen else "")
 
 
 def _say_outputs(status, result: RunResult) -> None:

@@ -30,6 +30,8 @@ def test_a_healthy_stop_is_confirmed_by_the_feedback_in_the_case_recording(tmp_p
             rrd=False, catalogue=False)
     assert r.verdict.verdict is Verdict.PASS and r.safe_state_error is None
     assert not any("pump" in w for w in r.warnings), r.warnings
+    assert r.pump_stop_seen and outputs_line(r) == (
+        f"{SAFE_STATE_SAID}; the pump's feedback says it stopped")
     with recordings.open(r.recordings[-1]) as rec:     # the case's last recording
         kinds = [e.kind for e in rec.events]
         safe = next(e for e in rec.events if e.kind == "safe_state")
@@ -100,6 +102,7 @@ def test_a_stop_the_silent_gateway_cannot_confirm_is_said(tmp_path):
     assert any(re.search(r"the pump's stop is not confirmed: no GW_Aux\.PumpRunning came "
                          r"within 0\.85 s of pump off", w) for w in r.warnings), r.warnings
     assert r.safe_state_error is None          # the outputs were written: that is said
+    assert outputs_line(r) == SAFE_STATE_SAID      # ... and no more
     with recordings.open(r.recordings[-1]) as rec:
         assert "pump_stopped" not in [e.kind for e in rec.events]
 
