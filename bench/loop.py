@@ -545,17 +545,18 @@ class CaseRun:
         are not called safe, the case fails. No feedback: a case fails, an aborted one is
         warned; never "stopped" unread."""
         gw, daq = self.gw, self.daq
-        if self._pump_checked or gw is None or gw.bus is None or daq is None or \
-                daq.closed or self._pump_on_t is None:
+        if self._pump_checked or daq is None or daq.closed or self._pump_on_t is None:
             return
         self._pump_checked = True
-        name = gw.pump_feedback_name
-        if gw.pump_feedback_timeout_s is None:
-            msg = (f"the pump's stop is not confirmed: the CAN database has no {name} "
-                   "(the pump's feedback)")
+        unread = None if gw is not None and gw.pump_feedback_timeout_s is not None else (
+            "the rig has no CAN gateway to read the pump's feedback from" if gw is None
+            else f"the CAN database has no {gw.pump_feedback_name} (the pump's feedback)")
+        if unread is not None or gw.bus is None:
+            msg = f"the pump's stop is not confirmed: {unread or 'the CAN bus is closed'}"
             if msg not in self.warnings:
                 self.warnings.append(msg)
             return
+        name = gw.pump_feedback_name
         limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
         why = f"no {name} came within {limit:g} s of pump off"
         try:

@@ -122,3 +122,14 @@ def test_a_dbc_without_the_pump_feedback_says_the_stop_is_unconfirmed(tmp_path):
     assert r.verdict.verdict is Verdict.PASS      # the knocks are judged as before ...
     assert ("the pump's stop is not confirmed: the CAN database has no GW_Aux.PumpRunning "
             "(the pump's feedback)") in r.warnings     # ... and the stop is not claimed
+
+
+def test_a_rig_without_a_gateway_says_the_stop_is_unconfirmed(tmp_path):
+    rig = replace(rig_config(), can=None)
+    plan = first_case(1)      # no oil condition: the oil is read through the gateway
+    plan = replace(plan, conditions=replace(plan.conditions, oil_temp_degc=None))
+    r = run(plan, rig, tmp_path, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "done" and not r.pump_stop_seen
+    assert r.warnings.count("the pump's stop is not confirmed: the rig has no CAN gateway "
+                            "to read the pump's feedback from") == 1, r.warnings
+    assert outputs_line(r) == SAFE_STATE_SAID
