@@ -491,6 +491,7 @@ class CaseRun:
 
     def _bring_up(self) -> None:
         self.phase = "bring-up"
+        self._check_pump_stopped_before()
         said = [f"daq.lines.{line}: the safe state energises this output; a dead process "
                 "or an unplugged USB leaves it as it was (README, 'Wiring the rig safely')"
                 for line in self.rig.energised_in_safe_state()]
@@ -502,6 +503,33 @@ class CaseRun:
         self._pump_on_t = self.daq.host_time()
         if self.gw is not None:
             self.gw.command(pump=True, dump=False, knock=False)
+
+    def _check_pump_stopped_before(self) -> None:
+        """Before pump on: the pump's feedback must not say running with the safe state
+        written (pump off since the task started): a pump the bench does not control
+        (welded contacts, another controller) is no case to start. No frame: the stop at
+        the case's end is confirmed, or said unconfirmed, then."""
+        gw = self.gw
+        if gw is None or gw.pump_feedback_timeout_s is None:
+            return
+        t0 = self.daq.host_time()
+        limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
+        while True:       # the interlocks on: its silence trips as it would after pump on
+            seen, waited = gw.pump_running_since(t0), self.daq.host_time() - t0
+            if seen is False or (seen is None and waited > gw.pump_feedback_timeout_s):
+                return
+            if waited > limit:
+                if gw.pump_running_since(t0 + PUMP_DROP_OUT_S):
+                    break
+                return
+            self._step()
+        msg = (f"the pump runs before the bench switched it on: {gw.pump_feedback_name} "
+               f"says running {limit:g} s into the case with pump off written (DO line "
+               "pump, BENCH_Command PumpEnable 0): welded contactor contacts, another "
+               "controller or a bridged output; no case is started on a pump the bench "
+               "does not control; isolate the pump at its supply")
+        self.safe_state_error = msg
+        raise RunFailedError(msg)
 
     def _check_pump_feedback(self) -> None:
         """With the rig steady, pump on, the gateway's pump feedback must say running: a
@@ -521,10 +549,11 @@ class CaseRun:
             f"contactor's auxiliary contact and the gateway's input (case {self.pcase.id})")
 
     def _pump_stop_seen(self, limit_s: float) -> bool | None:
-        """After pump off: read on until the pump's feedback says stopped (True), says
-        running in a frame after PUMP_DROP_OUT_S when ``limit_s`` is up (False), or
-        neither (None). Chunks are read and recorded, nothing else: the outputs are
-        safe already, and no interlock is left to act."""
+        """With pump off written (after the stop, or before pump on): read on until the
+        pump's feedback says stopped (True), says running in a frame after
+        PUMP_DROP_OUT_S when ``limit_s`` is up (False), or neither (None). Chunks are
+        read and recorded, nothing else: the outputs are safe, and no interlock has
+        anything to act on."""
         gw, daq = self.gw, self.daq
         t_off = daq.host_time()
         while True:
@@ -559,9 +588,15 @@ class CaseRun:
         name = gw.pump_feedback_name
         limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
         why = f"no {name} came within {limit:g} s of pump off"
+        fb = gw.state.pump_running
+        silent_s = None if fb is None else daq.host_time() - fb.host_t_s
         try:
             if self._pump_feedback_wrong is not None:    # it would confirm any stop
                 seen, why = None, f"its feedback is wrong ({self._pump_feedback_wrong})"
+            elif after_abort and (silent_s is None or silent_s > gw.pump_feedback_timeout_s):
+                # stopping on a silent message: not waited for (a trip on it, often)
+                seen, why = None, (f"no {name} came in the case" if silent_s is None else
+                                   f"{name} silent for {silent_s:.2f} s")
             else:
                 seen = self._pump_stop_seen(limit)
         except BaseException as e:      # a stopping run: a second Ctrl-C, a DAQ gone

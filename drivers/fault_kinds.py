@@ -94,7 +94,9 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("pump_welded", False, "actuator",
               "the pump contactor's contacts weld: pump off is written (DO line, CAN "
               "PumpEnable) and the motor runs on, GW_Aux.PumpRunning 1: the case stops as "
-              "a procedure failure saying the pump still runs, never that the rig is safe"),
+              "a procedure failure saying the pump still runs, never that the rig is safe; "
+              "from start_s = 0 the motor runs before the case begins: refused before "
+              "pump on"),
     FaultKind("pump_feedback_lost", False, "gateway",
               "the gateway's pump feedback (GW_Aux.PumpRunning) reads 0 whatever the pump "
               "does (a broken auxiliary contact): the pressures come up with the feedback "

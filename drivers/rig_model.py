@@ -169,6 +169,8 @@ class RigModel:
         self._filters = [transducer_filter(c.sensor, self.rate) for c in config.channels]
         self._stuck: dict[str, float] = {}
         self.faults_fired: set[int] = set()
+        # welded contacts from before the case: the motor runs whatever the outputs say
+        self.pump_on = self.fault_active("pump_welded", 0.0) is not None
         self._pending: list[tuple[int, int, str, bool, float]] = []
         # each channel's conversion after the sample clock, in samples (a multiplexed
         # ADC's scan: drivers.daq.DAQBackend.sample_offsets_s; set by the backend)

@@ -48,7 +48,7 @@ def test_a_healthy_stop_is_confirmed_by_the_feedback_in_the_case_recording(tmp_p
 def test_welded_contacts_are_never_called_safe_and_stop_the_run(tmp_path):
     plan = first_case(1)
     plan = replace(plan, cases=(plan.cases[0], load_plan_case(1)))
-    r = run(plan, rig_config([FaultConfig("pump_welded", start_s=0.0)], "t_pump_weld"),
+    r = run(plan, rig_config([FaultConfig("pump_welded", start_s=0.5)], "t_pump_weld"),
             tmp_path, rrd=False, catalogue=False)
     assert r.outcome == "failed" and r.exit_code == 4
     assert r.verdict.verdict is Verdict.INCOMPLETE and not r.verdict.passed
@@ -99,8 +99,11 @@ def test_a_stop_the_silent_gateway_cannot_confirm_is_said(tmp_path):
                                       "t_pump_sil"), tmp_path, report=False, rrd=False,
             catalogue=False)
     assert r.outcome == "interlock" and r.trip["cause"] == "heartbeat_lost"
-    assert any(re.search(r"the pump's stop is not confirmed: no GW_Aux\.PumpRunning came "
-                         r"within 0\.85 s of pump off", w) for w in r.warnings), r.warnings
+    # the message silent already: not waited for
+    assert any(re.fullmatch(r"case V105_q10: the pump's stop is not confirmed: "
+                            r"GW_Aux\.PumpRunning silent for 0\.3\d s; see that the pump "
+                            r"has stopped before touching the bench", w)
+               for w in r.warnings), r.warnings
     assert r.safe_state_error is None          # the outputs were written: that is said
     assert outputs_line(r) == SAFE_STATE_SAID      # ... and no more
     with recordings.open(r.recordings[-1]) as rec:
@@ -133,3 +136,35 @@ def test_a_rig_without_a_gateway_says_the_stop_is_unconfirmed(tmp_path):
     assert r.warnings.count("the pump's stop is not confirmed: the rig has no CAN gateway "
                             "to read the pump's feedback from") == 1, r.warnings
     assert outputs_line(r) == SAFE_STATE_SAID
+
+
+def test_a_pump_running_before_pump_on_is_no_case_to_start(tmp_path):
+    """Welded before the case (the motor runs with the safe state written): refused
+    before pump on, and never called safe."""
+    r = run(first_case(1), rig_config([FaultConfig("pump_welded", start_s=0.0)],
+                                      "t_pump_before"), tmp_path, report=False, rrd=False,
+            catalogue=False)
+    assert r.outcome == "failed" and r.exit_code == 4 and not r.knocks
+    assert r.verdict.verdict is Verdict.INCOMPLETE
+    assert r.safe_state_error.startswith("the pump runs before the bench switched it on: "
+                                         "GW_Aux.PumpRunning says running 0.85 s into the "
+                                         "case with pump off written"), r.safe_state_error
+    assert outputs_line(r).startswith("the outputs could NOT be put in the safe state")
+    assert not r.recordings            # no knock was begun
+
+
+def test_a_feedback_that_stops_coming_at_the_case_end_fails_the_case(tmp_path):
+    """GW_Aux silent from just before the stop (no interlock could see it yet): the case
+    waits its 0.85 s for the feedback, then fails; never a confirmed stop."""
+    healthy = run(first_case(1), rig_config(channel="t_pump_end0", noise_run=7),
+                  tmp_path / "a", report=False, rrd=False, catalogue=False)
+    with recordings.open(healthy.recordings[-1]) as rec:
+        t_stop = next(e.t_s for e in rec.events if e.kind == "safe_state")
+    fault = FaultConfig("can_data_silence", start_s=t_stop - 0.05, channel="oil_temp_degc")
+    r = run(first_case(1), rig_config([fault], "t_pump_end1", noise_run=7), tmp_path / "b",
+            report=False, rrd=False, catalogue=False)
+    assert r.outcome == "failed" and r.verdict.verdict is Verdict.INCOMPLETE, r.message
+    assert r.message == ("procedure failure: the pump's stop is not confirmed: no "
+                         "GW_Aux.PumpRunning came within 0.85 s of pump off; see that the "
+                         "pump has stopped before touching the bench"), r.message
+    assert r.safe_state_error is None and not r.pump_stop_seen

@@ -106,11 +106,14 @@ def test_cli_run_ends_with_the_verdict_line(tmp_path):
     assert "\r" not in r.stdout and not any(ln.startswith(" ") for ln in r.stdout.splitlines())
     phases = [ln.split("|")[1].strip() for ln in r.stdout.splitlines()
               if ln.startswith("case 1/4 V105_q10 knock 1/3 |")]
-    assert phases == ["wait-steady", "armed", "knock", "capture", "release"], phases
+    # (bring-up: the pump's feedback read before pump on)
+    assert phases == ["bring-up", "wait-steady", "armed", "knock", "capture", "release"], \
+        phases
     # the oil as the bench last read it, once it has a reading (the gateway's first
     # GW_Aux frame comes within 0.1 s)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("case 1/4 V105_q10 knock")]
-    assert all(re.search(r"\| oil 4\d\.\d C \| load", ln) for ln in lines[1:]), lines
+    # (from the line after wait-steady's first: the oil is read there)
+    assert all(re.search(r"\| oil 4\d\.\d C \| load", ln) for ln in lines[2:]), lines
 
 
 def test_a_failed_tolerance_is_fail_with_exit_1(tmp_path):
