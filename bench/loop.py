@@ -28,7 +28,7 @@ from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
-from bench.plan_on_rig import KNOCK_LINE, oil_label, oil_source
+from bench.plan_on_rig import FLOW, KNOCK_LINE, reading_label, reading_source
 from bench.prompts import PromptDeclinedError, Prompter
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
@@ -36,6 +36,7 @@ from drivers.config import RigConfig
 from drivers.daq import Chunk, DAQBackend, open_daq
 from drivers.errors import DaqOverflowError
 from drivers.health import knock_response
+from prvbench.names import units_of_name
 from recordings import Recorder, RecordingError
 from recordings.schemas import (
     CAN_METADATA,
@@ -629,41 +630,54 @@ class CaseRun:
         """The oil's last reading while waiting for steady state (None: none yet)."""
         return self._oil[0]
 
-    def _oil_reading(self, c: Chunk) -> tuple[float | None, str, float]:
-        """The oil's temperature now (degC), where it was read and the reading's expanded
-        uncertainty as the rig states it (K): the DAQ channel, else the gateway's value
-        while it is fresh, by the gateway's own data timeout (the age past which the
-        interlocks call a value stopped; None: no reading)."""
-        src = oil_source(self.rig)
+    def _reading(self, c: Chunk, name: str) -> tuple[float | None, str, float]:
+        """A condition's reading now (the oil's temperature, degC; the flow, l/min), where
+        it was read and the reading's expanded uncertainty as the rig states it: the DAQ
+        channel, else the gateway's value while it is fresh, by the gateway's own data
+        timeout (the age past which the interlocks call a value stopped; None: no
+        reading)."""
+        src = reading_source(self.rig, name)
         if src == "daq":
-            value = float(np.mean(c[OIL]))
-            return value, oil_label(self.rig, src), self.rig.reading_u95(OIL, value, "daq")
+            value = float(np.mean(c[name]))
+            return (value, reading_label(self.rig, name, src),
+                    self.rig.reading_u95(name, value, "daq"))
         if src is None or self.gw is None:
             return None, "none", 0.0
-        where = oil_label(self.rig, src)
-        value = self.gw.latest().get(OIL)
-        if value is None or value[1] > self.gw.data_timeout_s[OIL]:
+        where = reading_label(self.rig, name, src)
+        value = self.gw.latest().get(name)
+        if value is None or value[1] > self.gw.data_timeout_s[name]:
             return None, where, 0.0
-        return float(value[0]), where, self.rig.reading_u95(OIL, float(value[0]), "can")
+        return float(value[0]), where, self.rig.reading_u95(name, float(value[0]), "can")
 
     def _wait_steady(self) -> None:
-        """Until p1 and p2V hold their set points for ``hold_s`` and the oil is inside
-        the plan's band. The pressures' timeout counts from when the oil came into band:
-        warming the oil takes minutes (its own timeout), the hydraulics seconds."""
+        """Until p1 and p2V hold their set points for ``hold_s``, the flow its q20 where
+        the rig reads it (the technician's flow regulator setting: a knock at another
+        flow is another test), and the oil is inside the plan's band. The timeout counts
+        from when the oil came into band: warming the oil takes minutes (its own
+        timeout), the hydraulics seconds."""
         ss, cond = self.plan.steady, self.plan.conditions
         self._set_phase("wait-steady")
         t_start = t_oil_ok = self._now()
         ok_since = None
         target = {"p1_bar": self.pcase.p10_bar, "p2v_bar": self.pcase.p20_bar}
         band = {"p1_bar": ss.band_p1_bar, "p2v_bar": ss.band_p2v_bar}
+        read_flow = reading_source(self.rig, FLOW) is not None
+        if read_flow:
+            target[FLOW], band[FLOW] = self.pcase.q20_lpm, ss.band_q20_lpm
+        else:
+            self._say_once(f"the flow is not checked against each case's q20: the rig "
+                           f"reads no {FLOW} (a daq.channels or can.map entry)")
         oil_band = None if cond.oil_temp_degc is None else (cond.oil_temp_degc,
                                                             cond.oil_temp_band_degc)
         told = waited = None      # the last line said; the first reading out of band
         while True:
             c = self._step()
-            means = {k: float(np.mean(c[k])) for k in target}
+            means = {k: float(np.mean(c[k])) for k in target if k != FLOW}
             t = float(c.t_s[-1])
-            self._oil = self._oil_reading(c)
+            if read_flow:          # NaN until a reading comes: not steady without one
+                flow = self._reading(c, FLOW)
+                means[FLOW] = math.nan if flow[0] is None else flow[0]
+            self._oil = self._reading(c, OIL)
             oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band,
                                                                 self._oil[2])
             if oil_why is not None:
@@ -706,11 +720,25 @@ class CaseRun:
             else:
                 ok_since = None
             if t - t_oil_ok > ss.timeout_s:
-                worst = max(target, key=lambda k: abs(means[k] - target[k]) / band[k])
+                off = {k: abs(means[k] - target[k]) / band[k] for k in target}
+                off = {k: math.inf if math.isnan(v) else v for k, v in off.items()}
+                # one that is out, if any; else (in, not for hold_s) the pressures as before
+                outside = [k for k, v in off.items() if v > 1.0] or \
+                    [k for k in off if k != FLOW]
+                worst = max(outside, key=off.__getitem__)
+                unit = units_of_name(worst)[0]
+                said = "no reading" if math.isnan(means[worst]) else \
+                    f"{means[worst]:.2f} {unit}"
+                hint = f" ({flow[1]}: set the flow regulator)" if worst == FLOW else ""
                 raise RunFailedError(
-                    f"no steady state within {ss.timeout_s:g} s: {worst} = {means[worst]:.2f} "
-                    f"bar, expected {target[worst]:g} +- {band[worst]:g} bar "
+                    f"no steady state within {ss.timeout_s:g} s: {worst} = {said}, expected "
+                    f"{target[worst]:g} +- {band[worst]:g} {unit}{hint} "
                     f"(case {self.pcase.id})")
+
+    def _say_once(self, text: str) -> None:
+        """A warning for the run, once however many cases and knocks say it."""
+        if text not in self.warnings:
+            self.warnings.append(text)
 
     def _open_recording(self, rep: int) -> Path:
         path = self.out_dir / f"{self.plan.name}_{self.pcase.id}_r{rep}.mcap"

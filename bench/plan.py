@@ -79,6 +79,9 @@ class Windows:
 class SteadyState:
     band_p1_bar: number(0.01, 50.0) = 1.5
     band_p2v_bar: number(0.01, 50.0) = 0.7
+    # |q - q20| within this where the rig reads the flow (q_lpm): the flow regulator the
+    # technician sets (a knock at 9 l/min is no test of the 10 l/min case)
+    band_q20_lpm: number(0.01, 20.0) = 0.5
     hold_s: number(0.0, 60.0) = 0.1
     timeout_s: number(0.1, 3600.0) = 10.0
     settle_band_fraction: number(0.001, 0.5) = 0.05

@@ -46,29 +46,37 @@ def check_signals_measured(plan: Plan, rig: RigConfig) -> None:
                       f"rig has {', '.join(sorted(have))}")
 
 
-def oil_source(rig: RigConfig) -> str | None:
-    """Where the rig reads the oil's temperature: "daq" (a channel, preferred, as the
-    loop reads it), "can" (a can.map entry), or None."""
-    if OIL in {c.name for c in rig.channels}:
+# the flow through the PRV before the knock, read where the rig reads it: the plan's
+# q20, which the technician sets on the flow regulator, is checked at steady state
+FLOW = "q_lpm"
+
+
+def reading_source(rig: RigConfig, name: str) -> str | None:
+    """Where the rig reads the condition ``name`` (the oil's temperature, the flow):
+    "daq" (a channel, preferred, as the loop reads it), "can" (a can.map entry), or
+    None."""
+    if name in {c.name for c in rig.channels}:
         return "daq"
-    return "can" if rig.can is not None and OIL in rig.can.map else None
+    return "can" if rig.can is not None and name in rig.can.map else None
 
 
-def oil_label(rig: RigConfig, src: str) -> str:
-    """Where the oil is read, as the recording's conditions and the technician see it:
-    ``daq/oil_temp_degc`` or ``can GW_Aux.OilTemp`` (``src`` from :func:`oil_source`)."""
-    return f"daq/{OIL}" if src == "daq" else f"can {rig.can.map[OIL]}"
+def reading_label(rig: RigConfig, name: str, src: str) -> str:
+    """Where ``name`` is read, as the recording's conditions and the technician see it:
+    ``daq/oil_temp_degc`` or ``can GW_Aux.OilTemp`` (``src`` from
+    :func:`reading_source`)."""
+    return f"daq/{name}" if src == "daq" else f"can {rig.can.map[name]}"
 
 
 def conditions_on_rig(plan: Plan, rig: RigConfig) -> str | None:
     """What the plan's oil condition asks of this rig's reading, for a technician (`plan
     check --rig`): the band less the reading's uncertainty; None: no condition."""
     cond = plan.conditions
-    src = oil_source(rig)
+    src = reading_source(rig, OIL)
     if cond.oil_temp_degc is None or src is None:
         return None
     u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
-    return (f"conditions on this rig: the oil read by {oil_label(rig, src)} (U95 {u95:.3g} "
+    return (f"conditions on this rig: the oil read by {reading_label(rig, OIL, src)} (U95 "
+            f"{u95:.3g} "
             f"K); a knock is armed only with it reading {cond.oil_temp_degc:g} +- "
             f"{cond.oil_temp_band_degc - u95:.3g} C")
 
@@ -79,7 +87,7 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
     cond = plan.conditions
     if cond.oil_temp_degc is None:
         return
-    src = oil_source(rig)
+    src = reading_source(rig, OIL)
     if src is not None:
         # the reading must be its uncertainty inside the band: one as wide leaves none
         u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
@@ -108,5 +116,13 @@ def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
     check_limits_readable(plan, rig)
 
 
-__all__ = ["BENCH_READS", "check_conditions_measured", "check_plan_on_rig",
-           "check_signals_measured", "conditions_on_rig", "oil_label", "oil_source"]
+__all__ = [
+    "BENCH_READS",
+    "FLOW",
+    "check_conditions_measured",
+    "check_plan_on_rig",
+    "check_signals_measured",
+    "conditions_on_rig",
+    "reading_label",
+    "reading_source",
+]

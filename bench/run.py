@@ -519,7 +519,8 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
             result.knocks += [o for o in runner.outcomes if o not in result.knocks]
             result.recordings += [p for p in runner.recordings
                                   if p not in result.recordings]
-            result.warnings += runner.warnings
+            # each said once a run, however many cases say it
+            result.warnings += [w for w in runner.warnings if w not in result.warnings]
         if result.outcome != "done":
             _say_outputs(status, result)
             break

@@ -182,6 +182,8 @@ class SimConfig:
     perturbed: tuple[Text, ...] = ()   # twin parameters the rig deviates in (default set)
     world: Literal["rig", "twin"] = "rig"    # rig: effects the twin lacks (drivers.rig_model)
     oil_temp_degc: number(5.0, 90.0) = 42.0     # the tank's oil when the run starts
+    # the flow regulator as the technician set it: this far off each case's q20 (l/min)
+    q20_error_lpm: number(-20.0, 20.0) = 0.0
     # while the pump runs, its flow throttled to tank warms the oil (assumed: ~5 kW into a
     # tank of ~100 l with its cooler taking most of it) up to the cooler's thermostat
     oil_warming_degc_per_min: number(0.0, 6000.0) = 0.5

@@ -33,7 +33,7 @@ import heapq
 import itertools
 import math
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -131,6 +131,14 @@ class RigModel:
         self.case = case or Case()
         self.rate = config.rate_hz
         self.nominal = load_parameters()    # the shipped design, never the twin's --params
+        if config.sim.q20_error_lpm:      # the flow regulator set off the case's q20
+            from sim.derived import derive
+            from sim.units import LPM
+
+            q20 = self.case.q20_lpm
+            if q20 is None:
+                q20 = derive(self.nominal, self.case).q20 / LPM
+            self.case = replace(self.case, q20_lpm=q20 + config.sim.q20_error_lpm)
         # the oil's temperature goes on from case to case (the backend hands it over);
         # the valve's physics follow it (_follow_oil), the gateway reports it
         self.oil_temp_degc = config.sim.oil_temp_degc if oil_temp_degc is None \

@@ -280,3 +280,41 @@ def test_the_twin_runs_in_the_oil_measured_at_arm_and_agrees_better_there(tmp_pa
     rmse_40 = float(np.sqrt(np.mean((meas - at_40) ** 2)))
     print(f"p2V RMSE: twin in the oil at arm {rmse_arm:.3f} bar, at 40 C {rmse_40:.3f} bar")
     assert rmse_arm < 0.8 * rmse_40, (rmse_arm, rmse_40)
+
+
+# -- the flow: the plan's q20, set by the technician on the flow regulator ---------------
+
+def test_a_flow_regulator_set_off_q20_is_no_steady_state(tmp_path):
+    """Set 1 l/min low, every case was knocked at the wrong flow and judged against the
+    twin at the plan's: a FAIL blamed on the valve's settling (or, nearer, a PASS of
+    another test). Not steady: the run stops naming the regulator."""
+    plan = first_case(1)
+    plan = replace(plan, steady=replace(plan.steady, timeout_s=1.0))
+    r = run(plan, rig_config(channel="t_flow_off", q20_error_lpm=-1.0), tmp_path,
+            report=False, rrd=False, catalogue=False)
+    assert r.outcome == "failed" and not r.knocks, r.message
+    assert r.message == ("procedure failure: no steady state within 1 s: q_lpm = 9.00 "
+                         "l/min, expected 10 +- 0.5 l/min (can GW_Aux.Flow: set the flow "
+                         "regulator) (case V105_q10)"), r.message
+
+
+def test_a_flow_inside_its_band_is_steady_and_recorded(tmp_path):
+    r = run(first_case(1), rig_config(channel="t_flow_in", q20_error_lpm=-0.3), tmp_path,
+            report=False, rrd=False, catalogue=False)
+    assert r.outcome == "done" and len(r.knocks) == 1, r.message
+    with recordings.open(r.recordings[0]) as rec:
+        steady = next(e for e in rec.events if e.kind == "steady")
+    assert steady.data["q_lpm"] == pytest.approx(9.7, abs=0.05)
+
+
+def test_a_rig_that_reads_no_flow_says_q20_is_unchecked_once(tmp_path):
+    cfg = rig_config(channel="t_flow_none")
+    cfg = replace(cfg, can=replace(cfg.can, map={k: v for k, v in cfg.can.map.items()
+                                                 if k != "q_lpm"}))
+    plan = load_plan()
+    plan = replace(plan, cases=tuple(replace(c, repetitions=1) for c in plan.cases[:2]))
+    r = run(plan, cfg, tmp_path, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "done" and len(r.knocks) == 2, r.message
+    said = [w for w in r.warnings if "flow" in w]
+    assert said == ["the flow is not checked against each case's q20: the rig reads no "
+                    "q_lpm (a daq.channels or can.map entry)"], r.warnings
