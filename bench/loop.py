@@ -171,6 +171,7 @@ class CaseRun:
         self.pre = deque()
         # the oil's last reading, where it was read, its expanded uncertainty (K)
         self._oil: tuple[float | None, str, float] = (None, "none", 0.0)
+        self._flow: tuple[float | None, str, float] = (None, "none", 0.0)   # likewise
         self._twin_params = self.params          # the twin's, in the oil at arm
         self.stats = LoopStats(rig.chunk_s)
         self.outcomes: list[KnockOutcome] = []
@@ -675,7 +676,7 @@ class CaseRun:
             means = {k: float(np.mean(c[k])) for k in target if k != FLOW}
             t = float(c.t_s[-1])
             if read_flow:          # NaN until a reading comes: not steady without one
-                flow = self._reading(c, FLOW)
+                flow = self._flow = self._reading(c, FLOW)
                 means[FLOW] = math.nan if flow[0] is None else flow[0]
             self._oil = self._reading(c, OIL)
             oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band,
@@ -869,6 +870,9 @@ class CaseRun:
         self.rec.metadata(CONDITIONS_METADATA, {
             OIL: None if oil is None else round(oil, 2), OIL_U95: oil_u95, "source": where,
             "t_s": self._now(),
+            # the flow at steady state, where the rig reads it (None: it reads none)
+            FLOW: None if self._flow[0] is None else round(self._flow[0], 3),
+            "flow_source": self._flow[1],
             # what the twin (and its prediction) ran in: its viscous parameters taken there
             "twin_oil_temp_degc": oil if oil is not None else REFERENCE_DEGC})
         self._event("armed", f"pre-trigger state p1 {p1:.2f} bar, p2V {p2v:.2f} bar"

@@ -304,7 +304,10 @@ def test_a_flow_inside_its_band_is_steady_and_recorded(tmp_path):
     assert r.outcome == "done" and len(r.knocks) == 1, r.message
     with recordings.open(r.recordings[0]) as rec:
         steady = next(e for e in rec.events if e.kind == "steady")
+        kept = rec.metadata[CONDITIONS_METADATA]
     assert steady.data["q_lpm"] == pytest.approx(9.7, abs=0.05)
+    assert kept["q_lpm"] == pytest.approx(9.7, abs=0.05) and \
+        kept["flow_source"] == "can GW_Aux.Flow"
 
 
 def test_a_rig_that_reads_no_flow_says_q20_is_unchecked_once(tmp_path):
