@@ -662,9 +662,11 @@ class CaseRun:
         ok_since = None
         target = {"p1_bar": self.pcase.p10_bar, "p2v_bar": self.pcase.p20_bar}
         band = {"p1_bar": ss.band_p1_bar, "p2v_bar": ss.band_p2v_bar}
-        read_flow = reading_source(self.rig, FLOW) is not None
-        if read_flow:
-            target[FLOW], band[FLOW] = self.pcase.q20_lpm, ss.band_q20_lpm
+        flow_src = reading_source(self.rig, FLOW)
+        read_flow = flow_src is not None
+        if read_flow:       # guarded by the reading's uncertainty, as the oil's band is
+            flow_u95 = self.rig.reading_u95(FLOW, self.pcase.q20_lpm, flow_src)
+            target[FLOW], band[FLOW] = self.pcase.q20_lpm, ss.band_q20_lpm - flow_u95
         else:
             self._say_once(f"the flow is not checked against each case's q20: the rig "
                            f"reads no {FLOW} (a daq.channels or can.map entry)")
@@ -730,7 +732,9 @@ class CaseRun:
                 unit = units_of_name(worst)[0]
                 said = "no reading" if math.isnan(means[worst]) else \
                     f"{means[worst]:.2f} {unit}"
-                hint = f" ({flow[1]}: set the flow regulator)" if worst == FLOW else ""
+                hint = "" if worst != FLOW else f" ({flow[1]}: set the flow regulator)" + (
+                    f" (the band {ss.band_q20_lpm:g} l/min less the reading's U95 "
+                    f"{flow_u95:g} l/min)" if flow_u95 else "")
                 raise RunFailedError(
                     f"no steady state within {ss.timeout_s:g} s: {worst} = {said}, expected "
                     f"{target[worst]:g} +- {band[worst]:g} {unit}{hint} "

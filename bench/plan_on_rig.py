@@ -83,7 +83,21 @@ def conditions_on_rig(plan: Plan, rig: RigConfig) -> str | None:
 
 def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
     """Refuse a plan whose test conditions the rig cannot read: a knock it could never
-    show to have been fired in the plan's oil would wait for ever or never PASS."""
+    show to have been fired in the plan's oil would wait for ever or never PASS; nor at
+    the plan's flow, when the rig reads it with an uncertainty as wide as the band."""
+    src = reading_source(rig, FLOW)
+    if src is not None:
+        for case in plan.cases:
+            u95 = rig.reading_u95(FLOW, case.q20_lpm, src)
+            if u95 >= plan.steady.band_q20_lpm:
+                where = f"daq.channels {FLOW} [transducer]" if src == "daq" else \
+                    f"can.u95.{FLOW}"
+                raise ConfigError(
+                    f"{rig.origin}: {where}: the flow reading's uncertainty ({u95:.3g} "
+                    f"l/min at q20 = {case.q20_lpm:g} l/min, case {case.id}) is no smaller "
+                    f"than the plan's band (steady_state.band_q20_lpm = "
+                    f"{plan.steady.band_q20_lpm:g} l/min, {plan.origin}): no reading could "
+                    "show the flow inside it; widen the band or read the flow better")
     cond = plan.conditions
     if cond.oil_temp_degc is None:
         return

@@ -321,3 +321,23 @@ def test_a_rig_that_reads_no_flow_says_q20_is_unchecked_once(tmp_path):
     said = [w for w in r.warnings if "flow" in w]
     assert said == ["the flow is not checked against each case's q20: the rig reads no "
                     "q_lpm (a daq.channels or can.map entry)"], r.warnings
+
+
+def test_the_flows_band_is_guarded_by_its_readings_uncertainty(tmp_path):
+    """0.3 l/min off is inside the 0.5 l/min band, not inside it less a 0.4 l/min U95;
+    a U95 as wide as the band is refused before the run."""
+    cfg = rig_config(channel="t_flow_u95", q20_error_lpm=-0.3)
+    plan = first_case(1)
+    plan = replace(plan, steady=replace(plan.steady, timeout_s=1.0))
+    cfg = replace(cfg, can=replace(cfg.can, u95={**cfg.can.u95, "q_lpm": 0.4}))
+    r = run(plan, cfg, tmp_path / "a", report=False, rrd=False, catalogue=False)
+    assert r.outcome == "failed" and not r.knocks
+    assert r.message.startswith("procedure failure: no steady state within 1 s: q_lpm = "
+                                "9.70 l/min, expected 10 +- 0.1 l/min (can GW_Aux.Flow: set "
+                                "the flow regulator) (the band 0.5 l/min less the reading's "
+                                "U95 0.4 l/min)"), r.message
+    wide = replace(cfg, can=replace(cfg.can, u95={**cfg.can.u95, "q_lpm": 0.5}))
+    with pytest.raises(ConfigError, match=r"can\.u95\.q_lpm: the flow reading's uncertainty "
+                                          r"\(0\.5 l/min at q20 = 10 l/min, case V105_q10\) "
+                                          r"is no smaller than the plan's band"):
+        check_plan_on_rig(plan, wide)
