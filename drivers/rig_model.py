@@ -163,7 +163,6 @@ class RigModel:
         self._line_index = -(2 ** 62)      # the knock line's last change (sample)
         self._mode_index = 0
         self._from_values: dict[str, float] = {}
-        self.pump_on = False
         self.dump = False
         self.knock_line = False
         self.knocks: list[KnockRecord] = []
