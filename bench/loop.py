@@ -499,7 +499,8 @@ class CaseRun:
                 for line in self.rig.energised_in_safe_state()]
         if self.gw is not None and self.monitor is not None:
             said += self.monitor.redundancy.blind_to(self.gw.cycle_s)
-        self.warnings += [m for m in said if m not in self.warnings]    # each said once
+        for m in said:
+            self._say_once(m)
         self.daq.write_line("dump", False)
         self.daq.write_line("pump", True)
         self._pump_on_t = self.daq.host_time()
@@ -514,17 +515,12 @@ class CaseRun:
         gw = self.gw
         if gw is None or gw.pump_feedback_timeout_s is None:
             return
-        t0 = self.daq.host_time()
         limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
-        while True:       # the interlocks on: its silence trips as it would after pump on
-            seen, waited = gw.pump_running_since(t0), self.daq.host_time() - t0
-            if seen is False or (seen is None and waited > gw.pump_feedback_timeout_s):
-                return
-            if waited > limit:
-                if gw.pump_running_since(t0 + PUMP_DROP_OUT_S):
-                    break
-                return
-            self._step()
+        # the interlocks on (its silence trips as it would after pump on); none came in
+        # the feedback's own timeout: not waited for further
+        if self._pump_stop_seen(limit, self._step,
+                                silent_after_s=gw.pump_feedback_timeout_s) is not False:
+            return
         msg = (f"the pump runs before the bench switched it on: {gw.pump_feedback_name} "
                f"says running {limit:g} s into the case with pump off written (DO line "
                "pump, BENCH_Command PumpEnable 0): welded contactor contacts, another "
@@ -550,25 +546,33 @@ class CaseRun:
             "feedback that confirms the pump's stop cannot be believed; check the pump "
             f"contactor's auxiliary contact and the gateway's input (case {self.pcase.id})")
 
-    def _pump_stop_seen(self, limit_s: float) -> bool | None:
-        """With pump off written (after the stop, or before pump on): read on until the
-        pump's feedback says stopped (True), says running in a frame after
-        PUMP_DROP_OUT_S when ``limit_s`` is up (False), or neither (None). Chunks are
-        read and recorded, nothing else: the outputs are safe, and no interlock has
-        anything to act on."""
+    def _pump_stop_seen(self, limit_s: float, read: Callable[[], object],
+                        silent_after_s: float | None = None) -> bool | None:
+        """With pump off written (after the stop, or before pump on): ``read`` on, a
+        chunk a call, until the pump's feedback says stopped (True), says running in a
+        frame after PUMP_DROP_OUT_S when ``limit_s`` is up (False), or neither (None;
+        at once when no frame came within ``silent_after_s``)."""
         gw, daq = self.gw, self.daq
         t_off = daq.host_time()
         while True:
-            if gw.pump_running_since(t_off) is False:
+            seen, waited = gw.pump_running_since(t_off), daq.host_time() - t_off
+            if seen is False:
                 return True
-            if daq.host_time() - t_off > limit_s:
+            if seen is None and silent_after_s is not None and waited > silent_after_s:
+                return None
+            if waited > limit_s:
                 late = gw.pump_running_since(t_off + PUMP_DROP_OUT_S)
                 return None if late is None else False
-            c = daq.read(self.buf)
-            daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
-            daq.sync(lambda: gw.counters.frames)
-            with contextlib.suppress(RunFailedError):   # a failed recorder: said already
-                self._record(c)
+            read()
+
+    def _read_after_stop(self) -> None:
+        """One chunk read and recorded, nothing else: the outputs are safe, and no
+        interlock has anything left to act on."""
+        c = self.daq.read(self.buf)
+        self.daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
+        self.daq.sync(lambda: self.gw.counters.frames)
+        with contextlib.suppress(RunFailedError):   # a failed recorder: said already
+            self._record(c)
 
     def _confirm_pump_stopped(self, after_abort: bool = False) -> None:
         """Pump off is written on both paths; the gateway's pump feedback says whether
@@ -579,13 +583,16 @@ class CaseRun:
         if self._pump_checked or daq is None or daq.closed or self._pump_on_t is None:
             return
         self._pump_checked = True
-        unread = None if gw is not None and gw.pump_feedback_timeout_s is not None else (
-            "the rig has no CAN gateway to read the pump's feedback from" if gw is None
-            else f"the CAN database has no {gw.pump_feedback_name} (the pump's feedback)")
-        if unread is not None or gw.bus is None:
-            msg = f"the pump's stop is not confirmed: {unread or 'the CAN bus is closed'}"
-            if msg not in self.warnings:
-                self.warnings.append(msg)
+        if gw is None:
+            unread = "the rig has no CAN gateway to read the pump's feedback from"
+        elif gw.pump_feedback_timeout_s is None:
+            unread = f"the CAN database has no {gw.pump_feedback_name} (the pump's feedback)"
+        elif gw.bus is None:
+            unread = "the CAN bus is closed"
+        else:
+            unread = None
+        if unread is not None:
+            self._say_once(f"the pump's stop is not confirmed: {unread}")
             return
         name = gw.pump_feedback_name
         limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
@@ -600,7 +607,7 @@ class CaseRun:
                 seen, why = None, (f"no {name} came in the case" if silent_s is None else
                                    f"{name} silent for {silent_s:.2f} s")
             else:
-                seen = self._pump_stop_seen(limit)
+                seen = self._pump_stop_seen(limit, self._read_after_stop)
         except BaseException as e:      # a stopping run: a second Ctrl-C, a DAQ gone
             if not after_abort:
                 raise

@@ -75,10 +75,14 @@ def conditions_on_rig(plan: Plan, rig: RigConfig) -> str | None:
     if cond.oil_temp_degc is None or src is None:
         return None
     u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
-    return (f"conditions on this rig: the oil read by {reading_label(rig, OIL, src)} (U95 "
-            f"{u95:.3g} "
-            f"K); a knock is armed only with it reading {cond.oil_temp_degc:g} +- "
-            f"{cond.oil_temp_band_degc - u95:.3g} C")
+    return (f"conditions on this rig: the oil read by {reading_label(rig, OIL, src)} "
+            f"(U95 {u95:.3g} K); a knock is armed only with it reading "
+            f"{cond.oil_temp_degc:g} +- {cond.oil_temp_band_degc - u95:.3g} C")
+
+
+def _u95_stated_in(name: str, src: str) -> str:
+    """Where a rig states the uncertainty of reading ``name`` read from ``src``."""
+    return f"daq.channels {name} [transducer]" if src == "daq" else f"can.u95.{name}"
 
 
 def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
@@ -90,14 +94,13 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
         for case in plan.cases:
             u95 = rig.reading_u95(FLOW, case.q20_lpm, src)
             if u95 >= plan.steady.band_q20_lpm:
-                where = f"daq.channels {FLOW} [transducer]" if src == "daq" else \
-                    f"can.u95.{FLOW}"
                 raise ConfigError(
-                    f"{rig.origin}: {where}: the flow reading's uncertainty ({u95:.3g} "
-                    f"l/min at q20 = {case.q20_lpm:g} l/min, case {case.id}) is no smaller "
-                    f"than the plan's band (steady_state.band_q20_lpm = "
-                    f"{plan.steady.band_q20_lpm:g} l/min, {plan.origin}): no reading could "
-                    "show the flow inside it; widen the band or read the flow better")
+                    f"{rig.origin}: {_u95_stated_in(FLOW, src)}: the flow reading's "
+                    f"uncertainty ({u95:.3g} l/min at q20 = {case.q20_lpm:g} l/min, case "
+                    f"{case.id}) is no smaller than the plan's band "
+                    f"(steady_state.band_q20_lpm = {plan.steady.band_q20_lpm:g} l/min, "
+                    f"{plan.origin}): no reading could show the flow inside it; widen the "
+                    "band or read the flow better")
     cond = plan.conditions
     if cond.oil_temp_degc is None:
         return
@@ -106,12 +109,12 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
         # the reading must be its uncertainty inside the band: one as wide leaves none
         u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
         if u95 >= cond.oil_temp_band_degc:
-            where = f"daq.channels {OIL} [transducer]" if src == "daq" else f"can.u95.{OIL}"
             raise ConfigError(
-                f"{rig.origin}: {where}: the oil reading's uncertainty ({u95:.3g} K) is no "
-                f"smaller than the plan's band (conditions.oil_temp_band_degc = "
-                f"{cond.oil_temp_band_degc:g} C, {plan.origin}): no reading could show the "
-                f"oil inside it; widen the band or read the oil with a better sensor")
+                f"{rig.origin}: {_u95_stated_in(OIL, src)}: the oil reading's "
+                f"uncertainty ({u95:.3g} K) is no smaller than the plan's band "
+                f"(conditions.oil_temp_band_degc = {cond.oil_temp_band_degc:g} C, "
+                f"{plan.origin}): no reading could show the oil inside it; widen the band "
+                f"or read the oil with a better sensor")
         return
     raise ConfigError(f"{rig.origin}: the plan's conditions.oil_temp_degc ({plan.origin}) "
                       f"needs the oil's temperature, and the rig reads none: give it a "

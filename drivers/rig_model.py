@@ -132,12 +132,11 @@ class RigModel:
         self.rate = config.rate_hz
         self.nominal = load_parameters()    # the shipped design, never the twin's --params
         if config.sim.q20_error_lpm:      # the flow regulator set off the case's q20
-            from sim.derived import derive
             from sim.units import LPM
 
-            q20 = self.case.q20_lpm
+            q20 = self.case.q20_lpm           # None: the parameter file's
             if q20 is None:
-                q20 = derive(self.nominal, self.case).q20 / LPM
+                q20 = self.nominal.si("prv.q20") / LPM
             self.case = replace(self.case, q20_lpm=q20 + config.sim.q20_error_lpm)
         # the oil's temperature goes on from case to case (the backend hands it over);
         # the valve's physics follow it (_follow_oil), the gateway reports it
