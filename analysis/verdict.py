@@ -116,7 +116,10 @@ def knock_verdict(end: dict | None, problems: list[str], checks: dict[str, dict]
                          "predates verdicts)")
     bad_end = END_VERDICT.get(status, Verdict.INCOMPLETE)
     if bad_end is not None:
-        return Judgement(bad_end, f"recording ended early: {end.get('cause') or status}")
+        why = end.get("cause") or status
+        if end.get("knock_complete") is True:     # the stop after its knock went wrong
+            return Judgement(bad_end, f"recording ended after its knock: {why}", 1)
+        return Judgement(bad_end, f"recording ended early: {why}")
     if problems:
         return Judgement(Verdict.FAIL, problems[0], 1)
     evaluated = [c for c in checks.values() if c.get("passed") is not None]

@@ -849,8 +849,12 @@ class CaseRun:
             s["queue_depth"] = self.rec.queue_depth
             self.rec.loop_stats(self._now(), **s)
             # last: a file cut anywhere before it holds no end record, so reads INCOMPLETE
+            # its knock ran to completion before the end (a stop that failed after it):
+            # analysis counts that knock done, under the end's verdict all the same
+            complete = bool(self.outcomes) and self.outcomes[-1].recording == self.recordings[-1]
             self.rec.metadata(END_METADATA, {
                 "status": status, "cause": cause, "ended_s": self._now(),
+                "knock_complete": complete,
                 "trip": None if self.trip is None else _finite(asdict(self.trip))})
             self.rec.close()
         except RecordingError:

@@ -11,7 +11,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import recordings
-from analysis.verdict import Verdict
+from analysis.knock import analyse
+from analysis.verdict import Verdict, knock_judgements
 from bench.run import SAFE_STATE_SAID, outputs_line, run
 from drivers.config import FaultConfig, load_rig_config
 from tests.plan_helpers import first_case
@@ -70,6 +71,15 @@ def test_welded_contacts_are_never_called_safe_and_stop_the_run(tmp_path):
         assert failed and failed[0].message == r.safe_state_error
         assert "pump_stopped" not in [e.kind for e in rec.events]
     assert pump_signal(r.recordings[-1])[-1][1] == 1     # it said so to the end
+    # its knock ran to completion before the stop failed: counted done, as the terminal
+    # said ("after 1 complete knocks"), under INCOMPLETE all the same
+    assert r.verdict.done == len(r.knocks) == 1 and record["verdict"]["done"] == 1
+    last = analyse(r.recordings[-1], plan.tolerances)
+    assert last.end["status"] == "failed" and last.end["knock_complete"] is True
+    alone, = knock_judgements([last])     # the recording judged by itself: never PASS
+    assert alone.verdict is Verdict.INCOMPLETE and alone.done == 1
+    assert alone.cause.startswith("recording ended after its knock: procedure failure: "
+                                  "the pump still runs")
 
 
 def load_plan_case(i: int):
