@@ -5,7 +5,43 @@ bench sees it (drivers/health.py, bench/interlocks.py). A rig config names them 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import numpy as np
+
+
+@dataclass
+class Wire:
+    """What a transducer fault acts on: one channel's volts over a chunk, before the
+    ADC's range clip and quantisation (so a rail or a frozen value is what it reads)."""
+
+    v: np.ndarray          # volts, changed in place
+    active: np.ndarray     # the samples the fault is active at (bool)
+    t_s: np.ndarray        # their times on the sample clock
+    max_v: float           # the input range's top
+    rng: np.random.Generator
+    held: dict[str, float]   # this fault's own state from chunk to chunk
+
+
+def _open_wire(w: Wire, fault: Any) -> None:
+    w.v[w.active] = w.max_v + 0.5          # a floating input rails high
+
+
+def _stuck(w: Wire, fault: Any) -> None:
+    if "v" not in w.held:                  # frozen at the value when it stuck
+        w.held["v"] = float(w.v[w.active.argmax()])
+    w.v[w.active] = w.held["v"]
+
+
+def _noise_burst(w: Wire, fault: Any) -> None:
+    w.v[w.active] += w.rng.normal(0.0, magnitude_of(fault), int(w.active.sum()))
+
+
+def _drift(w: Wire, fault: Any) -> None:
+    w.v[w.active] += magnitude_of(fault) * (w.t_s[w.active] - fault.start_s)
 
 
 @dataclass(frozen=True)
@@ -19,20 +55,26 @@ class FaultKind:
     default_magnitude: float = 0.0
     whole_magnitude: bool = False     # a count or a bit mask, not a measure
     can_channel: bool = False         # ``channel`` may name a channel of can.map
+    # a transducer fault: what it does to its channel's volts (the simulated rig)
+    distort: Callable[[Wire, Any], None] | None = None
 
 
 FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("open_wire", True, "transducer",
-              "input at the range rail for >= 5 samples: sensor_fault trip"),
+              "input at the range rail for >= 5 samples: sensor_fault trip",
+              distort=_open_wire),
     FaultKind("stuck", True, "transducer",
-              "raw volts exactly constant for >= 50 ms: sensor_fault trip"),
+              "raw volts exactly constant for >= 50 ms: sensor_fault trip", distort=_stuck),
     FaultKind("noise_burst", True, "transducer",
               "noise estimate from the mean |second difference| far above the channel's: "
               "sensor_warning events at its start and end; a knock window it overlaps is "
-              "not judged (FAIL)"),
+              "not judged (FAIL); magnitude: the noise, V rms",
+              magnitude=(0.0, 100.0), default_magnitude=0.5, distort=_noise_burst),
     FaultKind("drift", True, "transducer",
               "DAQ and CAN gateway readings of the same quantity disagree on 5 steady "
-              "chunks in a row: sensor_fault trip"),
+              "chunks in a row: sensor_fault trip; magnitude: the drift, V/s (negative: "
+              "downwards)", magnitude=(-100.0, 100.0), default_magnitude=0.2,
+              distort=_drift),
     FaultKind("daq_overflow", False, "daq",
               "the host read too late: acquisition stops (DAQmx do-not-overwrite), "
               "DaqOverflowError with the exact samples lost: daq_overflow trip"),
@@ -112,4 +154,4 @@ def magnitude_of(fault) -> float:
     return fault.magnitude or FAULT_KINDS[fault.kind].default_magnitude
 
 
-__all__ = ["FAULT_KINDS", "FaultKind", "magnitude_of"]
+__all__ = ["FAULT_KINDS", "FaultKind", "Wire", "magnitude_of"]

@@ -38,6 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from drivers.config import FaultConfig, RigConfig
+from drivers.fault_kinds import FAULT_KINDS, Wire
 from drivers.transducer_response import respond, settled_state, transducer_filter
 from sim import Case, FastSolver, Parameters, load_parameters, prepare
 from sim.simulation import signals_from
@@ -173,7 +174,8 @@ class RigModel:
         nch = len(config.channels)
         self._zi = [None] * nch
         self._filters = [transducer_filter(c.sensor, self.rate) for c in config.channels]
-        self._stuck: dict[str, float] = {}
+        # each transducer fault's own state and noise draws, by its index
+        self._fault_state: dict[int, tuple[dict[str, float], np.random.Generator]] = {}
         self.faults_fired: set[int] = set()
         # welded contacts from before the case: the motor runs whatever the outputs say
         self.pump_on = self.fault_active("pump_welded", 0.0) is not None
@@ -428,7 +430,8 @@ class RigModel:
             self.oil_temp_degc = min(hold, t + rate)
 
     def _apply_faults(self, ch, v: np.ndarray, k0: int, n: int) -> np.ndarray:
-        faults = [(i, f) for i, f in enumerate(self.config.sim.faults) if f.channel == ch.name]
+        faults = [(i, f) for i, f in enumerate(self.config.sim.faults)
+                  if f.channel == ch.name and FAULT_KINDS[f.kind].distort is not None]
         if not faults:
             return v
         t = (k0 + np.arange(n)) / self.rate
@@ -438,14 +441,9 @@ class RigModel:
             if not act.any():
                 continue
             self.faults_fired.add(i)
-            if f.kind == "open_wire":      # a floating input rails high
-                v[act] = ch.max_v + 0.5
-            elif f.kind == "stuck":        # frozen at the value when it stuck
-                if ch.name not in self._stuck:
-                    self._stuck[ch.name] = float(v[np.argmax(act)])
-                v[act] = self._stuck[ch.name]
-            elif f.kind == "noise_burst":
-                v[act] += self._rng.normal(0.0, f.magnitude or 0.5, int(act.sum()))
-            elif f.kind == "drift":        # magnitude in V/s
-                v[act] += (f.magnitude or 0.2) * (t[act] - f.start_s)
+            if i not in self._fault_state:     # its own draws: the other noise unchanged
+                self._fault_state[i] = ({}, np.random.default_rng(
+                    [self.draw_key[0], 3000, *self.draw_key[1:], i]))
+            held, rng = self._fault_state[i]
+            FAULT_KINDS[f.kind].distort(Wire(v, act, t, ch.max_v, rng, held), f)
         return v

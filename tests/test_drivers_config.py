@@ -90,6 +90,10 @@ def shipped() -> dict:
     (lambda d: d["sim"].update(faults=[{"kind": "can_rx_overrun", "start_s": 0,
                                         "magnitude": 1.5}]),
      "sim.faults[0].magnitude: can_rx_overrun takes 0 .. 1 (0: 0.3), got 1.5"),
+    # a negative noise: the rig's noise draw raised mid-run (numpy: scale < 0)
+    (lambda d: d["sim"].update(faults=[{"kind": "noise_burst", "start_s": 0,
+                                        "channel": "p1_bar", "magnitude": -0.5}]),
+     "sim.faults[0].magnitude: noise_burst takes 0 .. 100 (0: 0.5), got -0.5"),
     (lambda d: d["sim"].update(speed="warp"),
      "sim.speed: must be one of realtime, max, got 'warp'"),
     (lambda d: d["daq"]["channels"][1]["transducer"].update(gain_u95=float("nan")),

@@ -150,6 +150,47 @@ def test_drift_is_detected_against_the_gateway():
     assert all(d.channel == "p1_bar" and d.kind == "drift" for d in drift)
 
 
+def rig_signals(faults=(), seconds: float = 0.4) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(t_s, values) of each pressure and displacement after bring-up and ``seconds``
+    more, with the noise draws pinned (a faulty run against a clean one)."""
+    with make_rig(faults=tuple(faults), noise_run=3) as daq:
+        chunks = bring_up(daq) + read_for(daq, seconds)
+    return {n: joined(chunks, n) for n in ("p1_bar", "p2v_bar", "x_mm")}
+
+
+def test_every_transducer_fault_kind_acts_on_its_channel_alone():
+    """From the registry: each kind that acts on a transducer has its own definition of
+    what it does to the volts (drivers.fault_kinds), and it changes its channel, no other
+    (a kind the rig's switch of kind names did not know was skipped silently)."""
+    from drivers.fault_kinds import FAULT_KINDS
+
+    kinds = [k for k, fk in FAULT_KINDS.items() if fk.acts_on == "transducer"]
+    assert kinds and all(FAULT_KINDS[k].distort is not None and FAULT_KINDS[k].on_channel
+                         for k in kinds)
+    assert all(fk.distort is None for fk in FAULT_KINDS.values() if fk.acts_on != "transducer")
+    clean = rig_signals()
+    t_end = clean["p1_bar"][0][-1]
+    for kind in kinds:
+        got = rig_signals([FaultConfig(kind, start_s=t_end - 0.3, channel="p1_bar")])
+        t, p1 = got["p1_bar"]
+        before, after = t < t_end - 0.3, t >= t_end - 0.25
+        assert np.array_equal(p1[before], clean["p1_bar"][1][before]), kind
+        assert not np.array_equal(p1[after], clean["p1_bar"][1][after]), kind
+        for name in ("p2v_bar", "x_mm"):
+            assert np.array_equal(got[name][1], clean[name][1]), (kind, name)
+
+
+def test_a_negative_drift_drifts_down_at_its_rate():
+    clean = rig_signals(seconds=0.6)
+    t, p1_clean = clean["p1_bar"]
+    start = t[-1] - 0.5
+    _, p1 = rig_signals([FaultConfig("drift", start_s=start, channel="p1_bar",
+                                     magnitude=-2.0)], seconds=0.6)["p1_bar"]   # -50 bar/s
+    late = t >= start + 0.2
+    drop = np.mean(p1_clean[late] - p1[late])
+    assert drop == pytest.approx(50.0 * np.mean(t[late] - start), rel=0.02)
+
+
 def test_injected_daq_overflow_raises_with_lost_samples():
     f = FaultConfig("daq_overflow", start_s=0.2, magnitude=1234)
     daq = make_rig(faults=(f,))
