@@ -7,7 +7,9 @@ the fault (the requirement is two).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -97,112 +99,198 @@ class InterlockMonitor:
             return None
         if self._start_t is None:
             self._start_t = float(c.t_s[0])
-        # A reading that is not a number compares as under every limit: a blind
-        # interlock. No ADC gives one; a backend that does (a replayed damaged file, a
-        # driver's error value) is a sensor fault, never a safe reading.
-        bad = ~np.isfinite(c.values[:, : c.n])
-        if bad.any():
-            ch, i = (int(k[0]) for k in np.nonzero(bad))
-            return Trip("sensor_fault", c.names[ch], float("nan"), c.first_index + i,
-                        f"sensor fault (not a number): {c.names[ch]} read {c.values[ch, i]} "
-                        f"at t = {c.t_s[i]:.4f} s: no limit can be checked on it")
-        # Sensor faults first: a railed input is a broken wire, not an over-pressure.
-        faults = self.health.check(c)
-        for f in faults:
-            if f.kind in SENSOR_FAULTS:
-                idx = round(f.t_s * c.rate_hz)
-                return Trip("sensor_fault", f.channel, float("nan"), idx,
-                            f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
-        noisy = {f.channel: f for f in faults if f.kind == "noise_burst"}
-        self.warnings += [("start", f) for ch, f in noisy.items() if ch not in self._noisy]
-        self.warnings += [("end", HealthFault("noise_burst", ch, float(c.t_s[0]),
-                                              f"{ch} noise back to normal"))
-                          for ch in sorted(set(self._noisy) - set(noisy))]
-        self._noisy = {ch: self._noisy.get(ch, f) for ch, f in noisy.items()}
-        for name, key in PRESSURE_LIMITS:
-            if name not in self._names:
-                continue
-            limit = getattr(self.limits, key)
-            v = c[name]
-            over = np.flatnonzero(v > limit)
-            if over.size:
-                i = int(over[0])
-                return Trip("over_pressure", name, float(v[i]), c.first_index + i,
-                            f"over-pressure: {name} = {v[i]:.1f} bar exceeds the interlock "
-                            f"limit {limit:g} bar at t = {c.t_s[i]:.4f} s")
-        if self.gateway is not None:
-            health = self.gateway.health()
-            if health.problem is not None:
-                return Trip(health.cause, "can", float("nan"), c.first_index + c.n - 1,
-                            f"CAN: {health.problem}")
-            waited = float(c.t_s[-1]) - self._start_t      # since this case's first chunk
-            past_grace = waited >= self.limits.heartbeat_grace_s
-            host_now = self.gateway.clock()   # heartbeats are compared on arrival time
-            alive = self.gateway.check_heartbeat(host_now)
-            if not alive and past_grace:
-                hb = self.gateway.state.heartbeat_t_s
-                last = "never" if hb is None else f"{host_now - hb:.3f} s ago"
-                stale = self.gateway.state.stale_heartbeats
-                frozen = (f"; {stale} repeated since with a frozen alive counter: the "
-                          "gateway hangs while its controller repeats its last frames"
-                          if stale else "")
-                return Trip("heartbeat_lost", "can", float("nan"), c.first_index + c.n - 1,
-                            f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
-                            f"{self.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
-            # a gateway whose command task died answers nothing while its heartbeat and
-            # data go on: the CAN path to the safe state (pump off, dump open) is gone
-            waiting = self.gateway.unanswered_s(host_now)
-            if waiting is not None and waiting > self.gateway.cfg.heartbeat_timeout_s and \
-                    past_grace:
-                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
-                            f"CAN gateway does not answer the bench's commands (none "
-                            f"acknowledged in {waiting:.3f} s, timeout "
-                            f"{self.gateway.cfg.heartbeat_timeout_s:g} s) while its heartbeat "
-                            "goes on: the CAN path to the safe state (pump off, dump open) is "
-                            "gone")
-            latest = self.gateway.latest()
-            timeouts = self.gateway.data_timeout_s
-            # the redundant reading most overdue for its own message's timeout
-            late = max(((age / timeouts[ch], ch, age) for ch, (_, age) in latest.items()
-                        if ch in self._names), default=None)
-            if late is not None and late[0] > 1.0 and past_grace:
-                _, ch, age = late
-                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
-                            f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, "
-                            f"timeout {timeouts[ch]:g} s) while its heartbeat goes on: the "
-                            "redundant readings the interlocks check against are gone")
-            # ... or that never came: a gateway whose data frames the bench cannot take
-            # (another firmware's ids or lengths) while its heartbeat is fine left the
-            # redundancy check nothing to compare, and the run read PASS without it
-            never = [ch for ch in self._redundant
-                     if ch not in latest and waited >= timeouts[ch]] if past_grace else []
-            if never:
-                msgs = ", ".join(f"{ch} ({self.gateway.cfg.map[ch]})" for ch in never)
-                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
-                            f"CAN gateway's data never came ({msgs}: no value in "
-                            f"{waited:.3f} s since the start, timeout "
-                            f"{max(timeouts[ch] for ch in never):g} s) while its heartbeat "
-                            "goes on: the redundant readings the interlocks check against "
-                            "are missing")
-            drift = self.redundancy.check(c, latest)
-            if drift is not None:
-                idx = round(drift.t_s * c.rate_hz)
-                return Trip("sensor_fault", drift.channel, float("nan"), idx,
-                            f"sensor fault (drift): {drift.detail}: the DAQ and the CAN "
-                            f"gateway's redundant reading disagree for "
-                            f"{DRIFT_HOLD_CHUNKS} chunks in a row")
-            st = self.gateway.state
-            if st.restarts:
-                return Trip("gateway_fault", "can", float("nan"), c.first_index + c.n - 1,
-                            "CAN gateway restarted (its heartbeat said boot after ready: a "
-                            "watchdog reset or a brown-out): what it read and the commands "
-                            "it obeyed since are not the run's")
-            if st.gateway_state == GATEWAY_FAULT or st.error_flags:
-                flags = said_flags(st.error_flags, self.gateway.flag_names)
-                in_state = "in its fault state" if st.gateway_state == GATEWAY_FAULT else \
-                    "while its state says ready"
-                return Trip("gateway_fault", "can", float(st.error_flags),
-                            c.first_index + c.n - 1,
-                            f"CAN gateway reports {flags or 'a fault'} {in_state} (error "
-                            f"flags 0x{st.error_flags:02x})")
+        view = ChunkView(self, c)
+        for check in CHUNK_CHECKS + (GATEWAY_CHECKS if self.gateway is not None else ()):
+            if (trip := check(self, view)) is not None:
+                return trip
         return None
+
+
+class ChunkView:
+    """One chunk as the checks see it, and what the gateway said when it came (read
+    once per chunk, by the first check that asks)."""
+
+    def __init__(self, monitor: InterlockMonitor, c: Chunk):
+        self.c = c
+        self._m = monitor
+
+    @property
+    def last_index(self) -> int:
+        return self.c.first_index + self.c.n - 1
+
+    @cached_property
+    def waited_s(self) -> float:
+        """Since this case's first chunk."""
+        return float(self.c.t_s[-1]) - self._m._start_t
+
+    @cached_property
+    def past_grace(self) -> bool:
+        return self.waited_s >= self._m.limits.heartbeat_grace_s
+
+    @cached_property
+    def host_now(self) -> float:
+        return self._m.gateway.clock()      # heartbeats are compared on arrival time
+
+    @cached_property
+    def latest(self) -> dict:
+        return self._m.gateway.latest()
+
+
+Check = Callable[[InterlockMonitor, ChunkView], "Trip | None"]
+
+
+def not_a_number(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """A reading that is not a number compares as under every limit: a blind interlock.
+    No ADC gives one; a backend that does (a replayed damaged file, a driver's error
+    value) is a sensor fault, never a safe reading."""
+    c = v.c
+    bad = ~np.isfinite(c.values[:, : c.n])
+    if not bad.any():
+        return None
+    ch, i = (int(k[0]) for k in np.nonzero(bad))
+    return Trip("sensor_fault", c.names[ch], float("nan"), c.first_index + i,
+                f"sensor fault (not a number): {c.names[ch]} read {c.values[ch, i]} "
+                f"at t = {c.t_s[i]:.4f} s: no limit can be checked on it")
+
+
+def sensor_health(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """Broken wires and frozen inputs trip (before the limits: a railed input is a broken
+    wire, not an over-pressure); a noise burst is no trip (the outputs are safe, the data
+    in it are not the valve's): its start and end go to ``m.warnings``."""
+    c = v.c
+    faults = m.health.check(c)
+    for f in faults:
+        if f.kind in SENSOR_FAULTS:
+            idx = round(f.t_s * c.rate_hz)
+            return Trip("sensor_fault", f.channel, float("nan"), idx,
+                        f"sensor fault ({f.kind.replace('_', ' ')}): {f.detail}")
+    noisy = {f.channel: f for f in faults if f.kind == "noise_burst"}
+    m.warnings += [("start", f) for ch, f in noisy.items() if ch not in m._noisy]
+    m.warnings += [("end", HealthFault("noise_burst", ch, float(c.t_s[0]),
+                                       f"{ch} noise back to normal"))
+                   for ch in sorted(set(m._noisy) - set(noisy))]
+    m._noisy = {ch: m._noisy.get(ch, f) for ch, f in noisy.items()}
+    return None
+
+
+def over_pressure(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    c = v.c
+    for name, key in PRESSURE_LIMITS:
+        if name not in m._names:
+            continue
+        limit = getattr(m.limits, key)
+        values = c[name]
+        over = np.flatnonzero(values > limit)
+        if over.size:
+            i = int(over[0])
+            return Trip("over_pressure", name, float(values[i]), c.first_index + i,
+                        f"over-pressure: {name} = {values[i]:.1f} bar exceeds the interlock "
+                        f"limit {limit:g} bar at t = {c.t_s[i]:.4f} s")
+    return None
+
+
+def gateway_link(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """The bus and the adapter (bus off, error passive, receive and send errors)."""
+    health = m.gateway.health()
+    if health.problem is None:
+        return None
+    return Trip(health.cause, "can", float("nan"), v.last_index, f"CAN: {health.problem}")
+
+
+def heartbeat(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    alive = m.gateway.check_heartbeat(v.host_now)
+    if alive or not v.past_grace:
+        return None
+    hb = m.gateway.state.heartbeat_t_s
+    last = "never" if hb is None else f"{v.host_now - hb:.3f} s ago"
+    stale = m.gateway.state.stale_heartbeats
+    frozen = (f"; {stale} repeated since with a frozen alive counter: the gateway hangs "
+              "while its controller repeats its last frames" if stale else "")
+    return Trip("heartbeat_lost", "can", float("nan"), v.last_index,
+                f"CAN gateway heartbeat lost (last heartbeat {last}, timeout "
+                f"{m.gateway.cfg.heartbeat_timeout_s:g} s{frozen})")
+
+
+def commands_answered(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """A gateway whose command task died answers nothing while its heartbeat and data go
+    on: the CAN path to the safe state (pump off, dump open) is gone."""
+    waiting = m.gateway.unanswered_s(v.host_now)
+    timeout = m.gateway.cfg.heartbeat_timeout_s
+    if waiting is None or not waiting > timeout or not v.past_grace:
+        return None
+    return Trip("gateway_fault", "can", float("nan"), v.last_index,
+                f"CAN gateway does not answer the bench's commands (none acknowledged in "
+                f"{waiting:.3f} s, timeout {timeout:g} s) while its heartbeat goes on: the "
+                "CAN path to the safe state (pump off, dump open) is gone")
+
+
+def data_overdue(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """The redundant reading most overdue for its own message's timeout."""
+    timeouts = m.gateway.data_timeout_s
+    late = max(((age / timeouts[ch], ch, age) for ch, (_, age) in v.latest.items()
+                if ch in m._names), default=None)
+    if late is None or not late[0] > 1.0 or not v.past_grace:
+        return None
+    _, ch, age = late
+    return Trip("gateway_fault", "can", float("nan"), v.last_index,
+                f"CAN gateway's data stopped ({ch} last {age:.3f} s ago, timeout "
+                f"{timeouts[ch]:g} s) while its heartbeat goes on: the redundant readings "
+                "the interlocks check against are gone")
+
+
+def data_never_came(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """A gateway whose data frames the bench cannot take (another firmware's ids or
+    lengths) while its heartbeat is fine left the redundancy check nothing to compare,
+    and the run read PASS without it."""
+    if not v.past_grace:
+        return None
+    timeouts = m.gateway.data_timeout_s
+    never = [ch for ch in m._redundant if ch not in v.latest and v.waited_s >= timeouts[ch]]
+    if not never:
+        return None
+    msgs = ", ".join(f"{ch} ({m.gateway.cfg.map[ch]})" for ch in never)
+    return Trip("gateway_fault", "can", float("nan"), v.last_index,
+                f"CAN gateway's data never came ({msgs}: no value in {v.waited_s:.3f} s "
+                f"since the start, timeout {max(timeouts[ch] for ch in never):g} s) while "
+                "its heartbeat goes on: the redundant readings the interlocks check "
+                "against are missing")
+
+
+def redundancy(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    """The DAQ's reading against the gateway's of the same quantity (a drifting
+    transducer); it counts chunks in a row, so it sees every chunk that gets this far."""
+    drift = m.redundancy.check(v.c, v.latest)
+    if drift is None:
+        return None
+    return Trip("sensor_fault", drift.channel, float("nan"), round(drift.t_s * v.c.rate_hz),
+                f"sensor fault (drift): {drift.detail}: the DAQ and the CAN gateway's "
+                f"redundant reading disagree for {DRIFT_HOLD_CHUNKS} chunks in a row")
+
+
+def gateway_restarted(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    if not m.gateway.state.restarts:
+        return None
+    return Trip("gateway_fault", "can", float("nan"), v.last_index,
+                "CAN gateway restarted (its heartbeat said boot after ready: a watchdog "
+                "reset or a brown-out): what it read and the commands it obeyed since are "
+                "not the run's")
+
+
+def gateway_says_fault(m: InterlockMonitor, v: ChunkView) -> Trip | None:
+    st = m.gateway.state
+    if not (st.gateway_state == GATEWAY_FAULT or st.error_flags):
+        return None
+    flags = said_flags(st.error_flags, m.gateway.flag_names)
+    in_state = "in its fault state" if st.gateway_state == GATEWAY_FAULT else \
+        "while its state says ready"
+    return Trip("gateway_fault", "can", float(st.error_flags), v.last_index,
+                f"CAN gateway reports {flags or 'a fault'} {in_state} (error flags "
+                f"0x{st.error_flags:02x})")
+
+
+# Every interlock, in the order they are decided on a chunk (the first trip wins). A new
+# check is one function above and its place in a list; the gateway's run with one only.
+CHUNK_CHECKS: tuple[Check, ...] = (not_a_number, sensor_health, over_pressure)
+GATEWAY_CHECKS: tuple[Check, ...] = (
+    gateway_link, heartbeat, commands_answered, data_overdue, data_never_came, redundancy,
+    gateway_restarted, gateway_says_fault)

@@ -63,8 +63,11 @@ def _serve(path: str) -> None:
     gc.freeze()
     parent = os.getppid()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    listener.bind(path)
+    # bound and listening before ``path`` exists: the test side waits for the path, and
+    # a connect between bind and listen was refused (a flake under load)
+    listener.bind(path + ".new")
     listener.listen(16)
+    os.rename(path + ".new", path)
     sel = selectors.DefaultSelector()
     sel.register(listener, selectors.EVENT_READ)
     waiting: dict[int, socket.socket] = {}

@@ -213,6 +213,28 @@ def test_a_noise_burst_in_a_knock_is_recorded_and_that_knock_never_passes(
         assert first.events[-1].t_s > start_s if in_first else start_s > first.events[-1].t_s
 
 
+def test_an_interlock_is_one_function_in_the_list_and_trips_the_run(tmp_path, monkeypatch):
+    """The interlocks are a list of checks (bench.interlocks): one added there is
+    decided on every chunk, in its place, and trips the run as the shipped ones do."""
+    import bench.interlocks as il
+
+    def oil_line_burst(m, v):          # a check the bench does not have
+        late = np.flatnonzero(v.c.t_s > 0.4)
+        if not late.size:
+            return None
+        return il.Trip("oil_line_burst", "p1_bar", float("nan"),
+                       v.c.first_index + int(late[0]), "oil line burst (a test's check)")
+
+    monkeypatch.setattr(il, "CHUNK_CHECKS", (*il.CHUNK_CHECKS, oil_line_burst))
+    r = tripped(tmp_path)
+    assert_safe_and_recorded(r, "oil_line_burst")
+    assert r.message.endswith("oil line burst (a test's check)"), r.message
+    assert 0.4 < r.trip["sample_index"] / load_rig_config("sim").rate_hz < 0.41
+    # in its place: a railed input still trips as a broken wire, not as the new check
+    r = tripped(tmp_path / "b", [FaultConfig("open_wire", start_s=0.2, channel="p1_bar")])
+    assert r.trip["cause"] == "sensor_fault"
+
+
 def test_heartbeat_loss_trips(tmp_path):
     r = tripped(tmp_path, [FaultConfig("can_silence", start_s=0.3)])
     # lost = no heartbeat for the 0.35 s timeout after the last one (10 Hz)
