@@ -420,8 +420,13 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
             return a
         tk = float(det[0].data.get("t_knock_s", det[0].t_s))
         a.t_knock_s = tk
+        # the samples after the bench's stop (pump off, dump open) are the shutdown's,
+        # not the knock's: a capture that ended before the window is measured as short
+        stop = min((e.t_s for e in rec.events if e.kind == "safe_state" and e.t_s > tk),
+                   default=math.inf)
         win, can_rows = rec.read_window_with_can(
-            tk + WINDOW[0], tk + WINDOW[1], (tk + STEADY_BEFORE_S[0], tk + STEADY_BEFORE_S[1]))
+            tk + WINDOW[0], min(tk + WINDOW[1], stop),
+            (tk + STEADY_BEFORE_S[0], tk + STEADY_BEFORE_S[1]))
         meas = {s: _samples(win.get(f"daq/{s}")) for s in SIGNALS}
         if meas["p2v_bar"] is None or meas["p1_bar"] is None:
             a.problems.append("no measured p1/p2V channels in the knock window")

@@ -25,11 +25,17 @@ from pathlib import Path
 import numpy as np
 
 from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
-from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
+from bench.interlocks import PRESSURE_LIMITS, InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
 from bench.plan_on_rig import FLOW, KNOCK_LINE, reading_label, reading_source
 from bench.prompts import PromptDeclinedError, Prompter
+from bench.relief import (
+    pressures_read,
+    read_until_relieved,
+    relief_limits,
+    still_under_pressure,
+)
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
 from drivers.config import RigConfig
@@ -194,6 +200,8 @@ class CaseRun:
         self._pump_on_t: float | None = None   # pump on written (host clock)
         self._pump_checked = False     # its stop confirmed (or not) once a case
         self.pump_stop_seen = False    # ... and confirmed by the pump's feedback
+        self._relief_checked = False   # the circuit's pressures read after the stop, once
+        self.relieved: str | None = None   # ... and what they read, relieved
         self._pump_feedback_wrong: str | None = None   # why its feedback is not believed
         self._faults_reported = False
 
@@ -231,6 +239,7 @@ class CaseRun:
                     self._go_safe("case done")
                     # the case's last recording holds the stop, and what the pump did
                     self._confirm_pump_stopped()
+                    self._confirm_relieved()
                     self._report_faults(completed=True)
                     self._finish_recording()
                 except BaseException as e:
@@ -239,6 +248,7 @@ class CaseRun:
                     with contextlib.suppress(Exception):
                         self._go_safe(f"{type(e).__name__}: {e}")
                     self._confirm_pump_stopped(after_abort=True)
+                    self._confirm_relieved(after_abort=True)
                     raise
         except BaseException as e:
             with contextlib.suppress(Exception):    # a failure is in daq.safe_state_error
@@ -332,10 +342,7 @@ class CaseRun:
         if self.gw is not None:
             self.gw.service()
             self._watch_can_path(float(c.t_s[-1]) if c.n else 0.0)
-        if self.live is not None:
-            self.live.chunk(c)
-            if self.gw is not None:
-                self.live.can(c, self._can_shown(c), self.gw.latest())
+        self._show_live(c)
         self.stats.proc.append(time.perf_counter() - t0)
         t_end = float(c.t_s[-1])
         if self.rec is not None and t_end - self._last_stats_t >= STATS_EVERY_S:
@@ -362,6 +369,13 @@ class CaseRun:
         self._event("can_path", f"CAN path: {trouble_text(more)} since the last report",
                     **more)
         self._can_seen, self._can_event_t = now, t_s
+
+    def _show_live(self, c: Chunk) -> None:
+        """A chunk to the live view, with the gateway's readings of the same signals."""
+        if self.live is not None:
+            self.live.chunk(c)
+            if self.gw is not None:
+                self.live.can(c, self._can_shown(c), self.gw.latest())
 
     def _can_shown(self, c: Chunk) -> tuple[str, ...]:
         """The DAQ signals the gateway also sends, in the chunk's order (once)."""
@@ -570,9 +584,11 @@ class CaseRun:
         interlock has anything left to act on."""
         c = self.daq.read(self.buf)
         self.daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
-        self.daq.sync(lambda: self.gw.counters.frames)
+        if self.gw is not None:        # (the relief is read on a rig without one too)
+            self.daq.sync(lambda: self.gw.counters.frames)
         with contextlib.suppress(RunFailedError):   # a failed recorder: said already
             self._record(c)
+        self._show_live(c)             # the viewer sees the stop's run-down too
 
     def _confirm_pump_stopped(self, after_abort: bool = False) -> None:
         """Pump off is written on both paths; the gateway's pump feedback says whether
@@ -632,6 +648,53 @@ class CaseRun:
             raise RunFailedError(msg)
         if seen is None:
             self.warnings.append(f"case {self.pcase.id}: {msg}")
+
+    def _confirm_relieved(self, after_abort: bool = False) -> None:
+        """After the stop every pressure the rig reads must fall below the plan's
+        ``relieved_bar`` within ``relieve_within_s`` (bench.relief). Still above it: the
+        outputs are not called safe and the case fails, an aborted run says it too. Not
+        readable (a DAQ that stopped, a transducer that faulted): said, never relieved."""
+        daq, lim = self.daq, self.plan.interlocks
+        if self._relief_checked or daq is None or daq.closed or self._pump_on_t is None \
+                or self.safe_index is None or self.buf is None:
+            return
+        self._relief_checked = True
+        faulty = {self.trip.channel} if self.trip is not None and \
+            self.trip.cause == "sensor_fault" else set()
+        names = pressures_read(self.buf.names, faulty)
+        unread = [n for n, _ in PRESSURE_LIMITS if n in self.buf.names and n in faulty]
+        limits = relief_limits(self.rig, names, lim.relieved_bar)
+        try:
+            relief = None if not names else read_until_relieved(
+                self.buf, lambda: (self._read_after_stop(), self.buf)[1], limits,
+                self.safe_index / daq.rate_hz, lim.relieve_within_s)
+        except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
+            if not after_abort:
+                raise
+            relief, unread = None, [f"{', '.join(names)} could not be read "
+                                    f"({type(e).__name__}: {e})"]
+        if unread or relief is None:
+            why = "; ".join(f"{n}: its transducer faulted" if n in faulty else n
+                            for n in unread) or "the rig reads no pressure"
+            self._say_once(f"case {self.pcase.id}: the circuit's relief after the stop is "
+                           f"not read on every pressure ({why}); see that it reads 0 "
+                           "before opening it")
+        if relief is None:
+            return
+        if relief.relieved:
+            self.relieved = relief.readings()
+            with contextlib.suppress(RecordingError):
+                self._event("relieved", f"the circuit reads relieved: {self.relieved} "
+                            f"{relief.after_s:.2f} s after the safe state",
+                            **relief.peak_bar)
+            return
+        msg = still_under_pressure(relief, lim.relieved_bar, limits)
+        self.safe_state_error = msg if self.safe_state_error is None else \
+            f"{self.safe_state_error}; and {msg}"
+        with contextlib.suppress(RecordingError):
+            self._event("safe_state_failed", msg, **relief.peak_bar)
+        if not after_abort:
+            raise RunFailedError(msg)
 
     @property
     def oil_temp_degc(self) -> float | None:

@@ -105,6 +105,12 @@ class Interlocks:
     p1_max_bar: number(1.0, 400.0) = 120.0
     p2v_max_bar: number(1.0, 400.0) = 90.0
     heartbeat_grace_s: number(0.0, 60.0) = 0.5
+    # After every stop each pressure must read below relieved_bar within relieve_within_s
+    # of the safe state (bench.relief): a dump valve that did not open with a pump that
+    # still delivers is never called safe. 2 bar: above a healthy transducer's zero
+    # offset at rest, far below the working pressures (assumed).
+    relieved_bar: number(0.1, 50.0) = 2.0
+    relieve_within_s: number(0.1, 60.0) = 1.5
     # Predictive interlock: what the clamped part and the cylinder can take. Before each
     # knock the twin predicts its peaks from the measured state; a knock whose predicted
     # peak plus the margin exceeds a limit is not fired (the case is REFUSED).
@@ -178,7 +184,9 @@ class Plan:
             out.append(f"  conditions: oil {c.oil_temp_degc:g} +- {c.oil_temp_band_degc:g} C "
                        f"at each knock (waits up to {c.oil_temp_timeout_s:g} s for it)")
         out.append(f"  interlocks: p1 <= {i.p1_max_bar:g} bar, p2V <= {i.p2v_max_bar:g} bar, "
-                   f"CAN heartbeat checked after {i.heartbeat_grace_s:g} s")
+                   f"CAN heartbeat checked after {i.heartbeat_grace_s:g} s; after every stop "
+                   f"the pressures below {i.relieved_bar:g} bar within "
+                   f"{i.relieve_within_s:g} s")
         tol = ", ".join(f"{k} {v:g} {_tol_unit(k)}" for k, v in self.tolerances.items())
         out.append(f"  tolerances (measured vs twin): {tol or 'none'}")
         return out

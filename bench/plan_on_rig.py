@@ -10,6 +10,7 @@ from analysis.feature_specs import tolerance_signal
 from bench.interlocks import PRESSURE_LIMITS, check_limits_readable
 from bench.live_twin import TWIN_SIGNALS
 from bench.plan import Plan
+from bench.relief import check_relief_readable
 from drivers.config import RigConfig
 from drivers.errors import ConfigError
 
@@ -131,6 +132,7 @@ def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
     check_signals_measured(plan, rig)
     check_conditions_measured(plan, rig)
     check_limits_readable(plan, rig)
+    check_relief_readable(plan, rig)
 
 
 __all__ = [

@@ -76,6 +76,7 @@ class RunResult:
     catalogue_valve: str = ""         # the valve's serial there (sim:... when simulated)
     safe_state_error: str | None = None   # the outputs could not be written safe (why)
     pump_stop_seen: bool = False   # the last case's stop confirmed by the pump's feedback
+    relieved: str | None = None    # ... and the circuit's pressures read after it
     stopped_after: str | None = None  # the signal that cut the run's end short (its name)
 
     @property
@@ -516,6 +517,7 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
         finally:
             result.safe_state_error = result.safe_state_error or runner.safe_state_error
             result.pump_stop_seen = runner.pump_stop_seen
+            result.relieved = runner.relieved
             result.knocks += [o for o in runner.outcomes if o not in result.knocks]
             result.recordings += [p for p in runner.recordings
                                   if p not in result.recordings]
@@ -535,7 +537,8 @@ def outputs_line(result: RunResult) -> str:
         return (f"the outputs could NOT be put in the safe state: {result.safe_state_error}; "
                 "check the bench before touching it")
     return SAFE_STATE_SAID + ("; the pump's feedback says it stopped"
-                              if result.pump_stop_seen else "")
+                              if result.pump_stop_seen else "") + (
+        f"; the circuit reads relieved ({result.relieved})" if result.relieved else "")
 
 
 def _say_outputs(status, result: RunResult) -> None:

@@ -144,6 +144,12 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "does (a broken auxiliary contact): the pressures come up with the feedback "
               "saying stopped, so the stop it would confirm cannot be: procedure failure "
               "once the rig is steady"),
+    FaultKind("dump_stuck", False, "actuator",
+              "the dump valve does not open when the safe state is written (a burnt "
+              "solenoid, a stuck spool): a stopped pump's circuit still bleeds down "
+              "through the PRV and the open directional valve (nothing seen); with the "
+              "pump still delivering (pump_welded too) the pressures stay: the circuit "
+              "is not read relieved, safe_state_failed, procedure failure"),
     FaultKind("knock_no_fire", False, "actuator",
               "knock line high but p2V does not rise within the response window: procedure "
               "failure"),

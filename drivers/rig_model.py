@@ -245,6 +245,8 @@ class RigModel:
         self.pump_on = bool(on)
 
     def set_dump(self, on: bool, index: int) -> None:
+        if on and self.fault_active("dump_stuck", index / self.rate):
+            return           # its solenoid does not pull: the dump stays closed
         if on and not self.dump and self.mode in ("starting", "running"):
             self._enter("stopping", index)
         self.dump = bool(on)

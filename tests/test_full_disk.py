@@ -41,8 +41,9 @@ def test_a_disk_that_fills_mid_run_stops_it_safe_and_keeps_what_was_taken(tmp_pa
     assert r.returncode == 4, r.stderr[-3000:]
     assert "Traceback" not in r.stdout + r.stderr, r.stderr[-3000:]
     lines = r.stdout.strip().splitlines()
-    assert "outputs are in the safe state (knock released, dump open, pump off); the " \
-        "pump's feedback says it stopped" in lines
+    assert any(line.startswith("outputs are in the safe state (knock released, dump open, "
+                               "pump off); the pump's feedback says it stopped; the circuit "
+                               "reads relieved (p1_bar ") for line in lines), lines
     assert lines[-1].startswith("verdict: INCOMPLETE: 0/3 knocks; procedure failure: ")
     assert "three_V105_q10_r1.mcap: recorder failed: [Errno 27] File too large" in \
         lines[-1], lines[-1]

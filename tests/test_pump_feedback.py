@@ -32,7 +32,8 @@ def test_a_healthy_stop_is_confirmed_by_the_feedback_in_the_case_recording(tmp_p
     assert r.verdict.verdict is Verdict.PASS and r.safe_state_error is None
     assert not any("pump" in w for w in r.warnings), r.warnings
     assert r.pump_stop_seen and outputs_line(r) == (
-        f"{SAFE_STATE_SAID}; the pump's feedback says it stopped")
+        f"{SAFE_STATE_SAID}; the pump's feedback says it stopped; the circuit reads "
+        f"relieved ({r.relieved})")
     with recordings.open(r.recordings[-1]) as rec:     # the case's last recording
         kinds = [e.kind for e in rec.events]
         safe = next(e for e in rec.events if e.kind == "safe_state")
@@ -115,7 +116,8 @@ def test_a_stop_the_silent_gateway_cannot_confirm_is_said(tmp_path):
                             r"has stopped before touching the bench", w)
                for w in r.warnings), r.warnings
     assert r.safe_state_error is None          # the outputs were written: that is said
-    assert outputs_line(r) == SAFE_STATE_SAID      # ... and no more
+    # ... and no more (the pressures' reading is the transducers', not the feedback's)
+    assert outputs_line(r) == f"{SAFE_STATE_SAID}; the circuit reads relieved ({r.relieved})"
     with recordings.open(r.recordings[-1]) as rec:
         assert "pump_stopped" not in [e.kind for e in rec.events]
 
@@ -145,7 +147,7 @@ def test_a_rig_without_a_gateway_says_the_stop_is_unconfirmed(tmp_path):
     assert r.outcome == "done" and not r.pump_stop_seen
     assert r.warnings.count("the pump's stop is not confirmed: the rig has no CAN gateway "
                             "to read the pump's feedback from") == 1, r.warnings
-    assert outputs_line(r) == SAFE_STATE_SAID
+    assert outputs_line(r) == f"{SAFE_STATE_SAID}; the circuit reads relieved ({r.relieved})"
 
 
 def test_a_pump_running_before_pump_on_is_no_case_to_start(tmp_path):
