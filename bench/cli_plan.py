@@ -45,6 +45,10 @@ def run_check(args: argparse.Namespace) -> int:
         check_plan_on_rig(plan, rig)
         if line := conditions_on_rig(plan, rig):
             print(f"  {line}")
+        from bench.relief import relief_on_rig
+
+        if line := relief_on_rig(plan, rig):
+            print(f"  {line}")
         from bench.run import require_traceable
 
         require_traceable(rig)            # no hardware needed: the rig file and today

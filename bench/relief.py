@@ -80,6 +80,20 @@ def still_under_pressure(relief: Relief, relieved_bar: float,
             "supply and relieve it by the dump valve's manual override")
 
 
+def relief_on_rig(plan: Plan, rig: RigConfig) -> str | None:
+    """What a stop's relief asks of this rig's readings, for a technician (`plan check
+    --rig`); None: the rig reads no pressure."""
+    lim = plan.interlocks
+    names = pressures_read([c.name for c in rig.channels], set())
+    if not names:
+        return None
+    below = " and ".join(f"{n} below {v:.2f} bar"
+                         for n, v in relief_limits(rig, names, lim.relieved_bar).items())
+    return (f"relief on this rig: after every stop the circuit reads relieved with {below} "
+            f"({lim.relieved_bar:g} bar less each reading's U95) within "
+            f"{lim.relieve_within_s:g} s")
+
+
 def check_relief_readable(plan: Plan, rig: RigConfig) -> None:
     """Refuse a plan whose ``relieved_bar`` no pressure reading could show: one whose
     uncertainty there is as large would never read the circuit relieved."""
@@ -96,4 +110,4 @@ def check_relief_readable(plan: Plan, rig: RigConfig) -> None:
 
 
 __all__ = ["Relief", "check_relief_readable", "pressures_read", "read_until_relieved",
-           "relief_limits", "still_under_pressure"]
+           "relief_limits", "relief_on_rig", "still_under_pressure"]

@@ -158,3 +158,13 @@ def test_a_plan_s_relief_settings_are_checked(line, edit, expected):
     data = tomllib.loads(text.replace(line, edit))
     with pytest.raises(PlanError, match=expected.replace(".", r"\.")):
         parse_plan(data, "plan.toml")
+
+
+def test_plan_check_on_a_rig_says_what_a_stop_s_relief_must_read():
+    from tests.cli_helpers import cli_in_process
+
+    r = cli_in_process("plan", "check", "fig4", "--rig", "sim")
+    assert r.returncode == 0, r.stderr
+    assert "  relief on this rig: after every stop the circuit reads relieved with p1_bar " \
+        "below 1.75 bar and p2v_bar below 1.90 bar (2 bar less each reading's U95) within " \
+        "1.5 s" in r.stdout.splitlines(), r.stdout
