@@ -673,22 +673,23 @@ class CaseRun:
                 raise
             relief, unread = None, [f"{', '.join(names)} could not be read "
                                     f"({type(e).__name__}: {e})"]
+        why = "; ".join(f"{n}: its transducer faulted" if n in faulty else n
+                        for n in unread) or "the rig reads no pressure"
         if unread or relief is None:
-            why = "; ".join(f"{n}: its transducer faulted" if n in faulty else n
-                            for n in unread) or "the rig reads no pressure"
             self._say_once(f"case {self.pcase.id}: the circuit's relief after the stop is "
                            f"not read on every pressure ({why}); see that it reads 0 "
                            "before opening it")
         if relief is None:
             return
-        if relief.relieved:
-            self.relieved = relief.readings()
+        if relief.relieved:     # what it was not read on is said with it
+            self.relieved = relief.readings() + (f"; not read on {why}" if unread else "")
             with contextlib.suppress(RecordingError):
                 self._event("relieved", f"the circuit reads relieved: {self.relieved} "
                             f"{relief.after_s:.2f} s after the safe state",
                             **relief.peak_bar)
             return
-        msg = still_under_pressure(relief, lim.relieved_bar, limits)
+        msg = still_under_pressure(relief, lim.relieved_bar, limits,
+                                   pump_said=self.safe_state_error is not None)
         self.safe_state_error = msg if self.safe_state_error is None else \
             f"{self.safe_state_error}; and {msg}"
         with contextlib.suppress(RecordingError):

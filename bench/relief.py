@@ -70,14 +70,16 @@ def read_until_relieved(chunk: Chunk, read: Callable[[], Chunk], limits_bar: dic
 
 
 def still_under_pressure(relief: Relief, relieved_bar: float,
-                         limits_bar: dict[str, float]) -> str:
-    """Why a circuit is not called relieved (the run's safe-state error)."""
+                         limits_bar: dict[str, float], pump_said: bool = False) -> str:
+    """Why a circuit is not called relieved (the run's safe-state error); ``pump_said``:
+    after the pump's own error, which already says to isolate it."""
     below = ", ".join(f"{n} {lim:.2f}" for n, lim in limits_bar.items())
     return (f"the circuit is still under pressure: {relief.readings()} "
             f"{relief.after_s:.2f} s after the safe state (relieved: below {relieved_bar:g} "
             f"bar less each reading's U95, {below} bar): the dump valve did not open, or "
-            "the pump still delivers; do not open the circuit: isolate the pump at its "
-            "supply and relieve it by the dump valve's manual override")
+            "the pump still delivers; do not open the circuit: " + (
+                "" if pump_said else "isolate the pump at its supply and ") +
+            "relieve it by the dump valve's manual override")
 
 
 def relief_on_rig(plan: Plan, rig: RigConfig) -> str | None:

@@ -79,6 +79,9 @@ def test_with_the_gateway_both_the_pump_and_the_pressure_are_said(tmp_path):
     assert r.exit_code == 4
     assert r.safe_state_error.startswith("the pump still runs: GW_Aux.PumpRunning")
     assert "; and the circuit is still under pressure: p1_bar 8" in r.safe_state_error
+    assert r.safe_state_error.count("isolate the pump at its supply") == 1    # said once
+    assert r.safe_state_error.endswith("do not open the circuit: relieve it by the dump "
+                                       "valve's manual override")
 
 
 def test_a_stuck_dump_alone_bleeds_down_through_the_valves(tmp_path):
@@ -98,7 +101,8 @@ def test_after_a_broken_wire_the_relief_is_read_on_the_other_pressure(tmp_path):
                                                    channel="p1_bar")], "t_relief_wire"),
             tmp_path, report=False, rrd=False, catalogue=False)
     assert r.outcome == "interlock" and r.exit_code == 3
-    assert r.relieved.startswith("p2v_bar ") and "p1_bar" not in r.relieved
+    assert re.fullmatch(r"p2v_bar \d+\.\d\d bar; not read on p1_bar: its transducer "
+                        r"faulted", r.relieved), r.relieved
     assert ("case V105_q10: the circuit's relief after the stop is not read on every "
             "pressure (p1_bar: its transducer faulted); see that it reads 0 before "
             "opening it") in r.warnings, r.warnings
