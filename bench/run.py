@@ -468,6 +468,9 @@ def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: flo
         "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
         "warnings": result.warnings, "refused": result.refused,
         "safe_state_error": result.safe_state_error,
+        # how the last case's stop was confirmed on the plant: the pump's feedback, and
+        # the pressures that read the circuit relieved (None: not read so)
+        "pump_stop_seen": result.pump_stop_seen, "relieved": result.relieved,
         "stopped_after_knocks": result.stopped_after}, indent=2)
 
 

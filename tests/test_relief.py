@@ -50,6 +50,8 @@ def test_a_healthy_stop_reads_relieved_in_the_case_recording(tmp_path):
     assert said and all(float(v) < 2.0 for v in said.groups()), r.relieved
     assert outputs_line(r) == (f"{SAFE_STATE_SAID}; the pump's feedback says it stopped; "
                                f"the circuit reads relieved ({r.relieved})")
+    record = json.loads((tmp_path / "run.json").read_text())     # for automation too
+    assert record["relieved"] == r.relieved and record["pump_stop_seen"] is True
 
 
 def test_a_stuck_dump_with_a_pump_that_delivers_is_never_called_safe(tmp_path):
@@ -71,6 +73,7 @@ def test_a_stuck_dump_with_a_pump_that_delivers_is_never_called_safe(tmp_path):
     summary = json.loads((tmp_path / "report" / "summary.json").read_text())
     assert record["verdict"]["verdict"] == summary["verdict"] == "INCOMPLETE"
     assert record["safe_state_error"] == r.safe_state_error
+    assert record["relieved"] is None and record["pump_stop_seen"] is False
 
 
 def test_with_the_gateway_both_the_pump_and_the_pressure_are_said(tmp_path):
