@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
-from bench.interlocks import PRESSURE_LIMITS, InterlockMonitor, InterlockTripError, Trip
+from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
 from bench.plan_on_rig import FLOW, KNOCK_LINE, reading_label, reading_source
@@ -579,7 +579,7 @@ class CaseRun:
                 return None if late is None else False
             read()
 
-    def _read_after_stop(self) -> None:
+    def _read_after_stop(self) -> Chunk:
         """One chunk read and recorded, nothing else: the outputs are safe, and no
         interlock has anything left to act on."""
         c = self.daq.read(self.buf)
@@ -589,6 +589,7 @@ class CaseRun:
         with contextlib.suppress(RunFailedError):   # a failed recorder: said already
             self._record(c)
         self._show_live(c)             # the viewer sees the stop's run-down too
+        return c
 
     def _confirm_pump_stopped(self, after_abort: bool = False) -> None:
         """Pump off is written on both paths; the gateway's pump feedback says whether
@@ -661,13 +662,14 @@ class CaseRun:
         self._relief_checked = True
         faulty = {self.trip.channel} if self.trip is not None and \
             self.trip.cause == "sensor_fault" else set()
-        names = pressures_read(self.buf.names, faulty)
-        unread = [n for n, _ in PRESSURE_LIMITS if n in self.buf.names and n in faulty]
+        present = pressures_read(self.buf.names)   # a railed wire reads no pressure
+        names = [n for n in present if n not in faulty]
+        unread = [n for n in present if n in faulty]
         limits = relief_limits(self.rig, names, lim.relieved_bar)
         try:
             relief = None if not names else read_until_relieved(
-                self.buf, lambda: (self._read_after_stop(), self.buf)[1], limits,
-                self.safe_index / daq.rate_hz, lim.relieve_within_s)
+                self.buf, self._read_after_stop, limits, self.safe_index / daq.rate_hz,
+                lim.relieve_within_s)
         except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
             if not after_abort:
                 raise

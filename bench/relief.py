@@ -39,10 +39,9 @@ def _bar(v: float) -> str:
     return f"{v:.2f} bar" if math.isfinite(v) else f"{v} (not a number)"
 
 
-def pressures_read(names: list[str], faulty: set[str]) -> list[str]:
-    """The pressures the relief is read on: the interlocks' channels the rig has, less
-    one whose transducer faulted (a railed wire reads no pressure)."""
-    return [n for n, _ in PRESSURE_LIMITS if n in names and n not in faulty]
+def pressures_read(names: list[str] | tuple[str, ...]) -> list[str]:
+    """The pressures the relief is read on: the interlocks' channels among ``names``."""
+    return [n for n, _ in PRESSURE_LIMITS if n in names]
 
 
 def relief_limits(rig: RigConfig, names: list[str], relieved_bar: float) -> dict[str, float]:
@@ -86,7 +85,7 @@ def relief_on_rig(plan: Plan, rig: RigConfig) -> str | None:
     """What a stop's relief asks of this rig's readings, for a technician (`plan check
     --rig`); None: the rig reads no pressure."""
     lim = plan.interlocks
-    names = pressures_read([c.name for c in rig.channels], set())
+    names = pressures_read([c.name for c in rig.channels])
     if not names:
         return None
     below = " and ".join(f"{n} below {v:.2f} bar"
@@ -101,7 +100,7 @@ def check_relief_readable(plan: Plan, rig: RigConfig) -> None:
     uncertainty there is as large would never read the circuit relieved."""
     lim = plan.interlocks.relieved_bar
     names = [c.name for c in rig.channels]
-    for name, below in relief_limits(rig, pressures_read(names, set()), lim).items():
+    for name, below in relief_limits(rig, pressures_read(names), lim).items():
         if below <= 0:
             raise ConfigError(
                 f"{rig.origin}: daq.channels {name} [transducer]: the reading's uncertainty "
