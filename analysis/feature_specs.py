@@ -58,3 +58,40 @@ def tolerance_signal(name: str) -> str:
 def tolerance_unit(name: str) -> str:
     """The unit of a tolerance: its feature's, or for rmse_<signal> the signal's."""
     return UNITS.get(name) or name.rsplit("_", 1)[-1]
+
+
+# Every time feature is read inside the knock window on both sides (measured and twin),
+# so no two differ by more than the window's length.
+TIME_REACH_S = KNOCK_WINDOW_S[1] - KNOCK_WINDOW_S[0]
+_KIND = {f.name: f.kind for f in FEATURES}
+
+
+def reading_reach(name: str, lo: float, hi: float, unit: str, where: str
+                  ) -> tuple[float, str]:
+    """A channel's reach for unfailable_tolerances: the span it reads (``lo .. hi``,
+    its calibration short of the rails), with ``where`` that is stated."""
+    return hi - lo, (f"{name} reads {lo:.4g} .. {hi:.4g} {unit} ({where}), so no knock is "
+                     "measured that far from the twin")
+
+
+def unfailable_tolerances(tolerances: dict[str, float],
+                          reach: dict[str, tuple[float, str]]) -> list[str]:
+    """The tolerances no knock could fail, a line each saying why: a time as long as the
+    knock window, a signal's as wide as the most it can be measured apart from the twin
+    (``reach``: per signal, that bound and what sets it, for example its interlock or
+    its transducer's readable range). Such a tolerance judges nothing, and a knock
+    "passed" on it is a false PASS."""
+    out = []
+    for name, tol in tolerances.items():
+        if _KIND.get(name) == "time":
+            bound, why = TIME_REACH_S, (f"every time is read inside the knock window "
+                                        f"({KNOCK_WINDOW_S[0]:g} .. {KNOCK_WINDOW_S[1]:g} "
+                                        f"s), so no time is measured {TIME_REACH_S:g} s from the "
+                                        "twin's")
+        elif (r := reach.get(tolerance_signal(name))) is not None:
+            bound, why = r
+        else:
+            continue
+        if tol >= bound:
+            out.append(f"{name}: {tol:g} {tolerance_unit(name)} could never fail: {why}")
+    return out

@@ -14,7 +14,13 @@ import numpy as np
 from analysis.can_path import can_path_of
 from analysis.compare import feature_errors, metric_checks, on_twin_clock, signal_metrics
 from analysis.conditions import CONDITIONS_METADATA, oil_at_arm, oil_problem, oil_u95
-from analysis.feature_specs import COMPARED_SIGNALS, KNOCK_WINDOW_S, tolerance_signal
+from analysis.feature_specs import (
+    COMPARED_SIGNALS,
+    KNOCK_WINDOW_S,
+    reading_reach,
+    tolerance_signal,
+    unfailable_tolerances,
+)
 from analysis.features import knock_features
 from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
 from analysis.uncertainty import features_u95
@@ -222,6 +228,23 @@ def nonfinite_signals(chans: dict, whose: str = "measured") -> list[str]:
             out.append(f"{whose} {name}: {bad} of {len(ch)} samples in the knock window are "
                        "not finite (NaN or inf): it cannot be judged")
     return out
+
+
+def unjudged_tolerances(tolerances: dict, calibrations) -> list[str]:
+    """A problem for each tolerance no reading of this recording could fail: a time as
+    long as the knock window, a signal's as wide as its calibration reads (a recording
+    whose plan was edited, or a tolerance given to the report): a knock passed on it
+    was never judged, so it is never a PASS."""
+    from drivers.calibration import readable_range
+
+    reach = {}
+    for name, cal in (calibrations if isinstance(calibrations, dict) else {}).items():
+        with contextlib.suppress(KeyError, TypeError, ValueError, IndexError):
+            reach[name] = reading_reach(name, *readable_range(cal["coeffs"], cal["range_v"]),
+                                        str(cal.get("unit", "")),
+                                        "the recording's calibration over its input range")
+    return [f"tolerance {line}: the knock is not judged on it"
+            for line in unfailable_tolerances(tolerances, reach)]
 
 
 def missing_signals(chans: dict, tolerances: dict, whose: str = "measured") -> list[str]:
@@ -442,6 +465,7 @@ def analyse(path: str | Path, tolerances: dict[str, float] | None = None,
         a.problems += noise_bursts(rec.events, tk)
         # a clipped signal's peak is the range's end, not the valve's: never a PASS
         a.problems += clipped_signals(meas, md.get("calibrations"))
+        a.problems += unjudged_tolerances(tol, md.get("calibrations"))
         a.problems += untraceable_signals(md, rec.start_time_ns)
         a.daq_vs_can = _daq_vs_can(rec, tk, win, can_rows, md.get("calibrations"))
         rate = meas["p2v_bar"].rate_hz

@@ -13,7 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from bench.plan import Interlocks, Plan, PlanError
+from bench.plan import PRESSURE_LIMITS, Interlocks, Plan, PlanError
 from drivers.can_codec import said_flags
 from drivers.can_gateway import GATEWAY_FAULT, CanGateway
 from drivers.config import RigConfig
@@ -21,9 +21,6 @@ from drivers.daq import Chunk
 from drivers.health import DRIFT_HOLD_CHUNKS, ChannelHealth, HealthFault, RedundancyCheck
 
 SENSOR_FAULTS = ("open_wire", "stuck")
-# the over-pressure interlocks: (channel, field of the plan's [interlocks]) (one list for
-# the check on every chunk and the check of a plan against a rig)
-PRESSURE_LIMITS = (("p1_bar", "p1_max_bar"), ("p2v_bar", "p2v_max_bar"))
 
 
 def check_limits_readable(plan: Plan, rig: RigConfig) -> None:

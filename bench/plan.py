@@ -14,7 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from analysis.feature_specs import KNOCK_WINDOW_S, TOLERANCE_NAMES, UNITS
+from analysis.feature_specs import (
+    KNOCK_WINDOW_S,
+    TOLERANCE_NAMES,
+    UNITS,
+    unfailable_tolerances,
+)
 from prvbench.errors import PrvbenchError
 from prvbench.files import read_toml, shipped_or_path
 from prvbench.schema import Name, Text, integer, number, schema, validate
@@ -122,6 +127,12 @@ class Interlocks:
     prediction_margin_bar: number(0.0, 100.0) = 2.0
 
 
+# the over-pressure interlocks: (channel, field of [interlocks]); one list for the check
+# on every chunk (bench.interlocks), the check of a plan against a rig and the widest
+# report tolerance a signal can have (as wide as its limit, it could never fail)
+PRESSURE_LIMITS = (("p1_bar", "p1_max_bar"), ("p2v_bar", "p2v_max_bar"))
+
+
 # [report]: tolerance of measured vs twin per feature (or rmse_<signal>), each > 0.
 Tolerances = schema(type("Tolerances", (), {
     "__annotations__": {n: number(0.0, 1e6, above=True) | None for n in TOLERANCE_NAMES},
@@ -190,6 +201,15 @@ class Plan:
         tol = ", ".join(f"{k} {v:g} {_tol_unit(k)}" for k, v in self.tolerances.items())
         out.append(f"  tolerances (measured vs twin): {tol or 'none'}")
         return out
+
+
+def interlock_reach(limits: Interlocks) -> dict[str, tuple[float, str]]:
+    """How far each pressure can be measured from the twin's: no further than its
+    over-pressure limit, past which the run stops (for unfailable_tolerances)."""
+    return {name: (getattr(limits, key),
+                   f"the bench reads {name} up to {getattr(limits, key):g} bar "
+                   f"(interlocks.{key}: above it the run stops), so no knock is measured "
+                   f"that far from the twin") for name, key in PRESSURE_LIMITS}
 
 
 def _tol_unit(name: str) -> str:
@@ -266,6 +286,9 @@ def parse_plan(data: Any, origin: str) -> Plan:
                         "(measured vs twin), so a run of this plan could never PASS; give "
                         "at least one in [report] (`prvbench plan check fig4` shows the "
                         "shipped plan's)")
+    if wide := unfailable_tolerances(tol, interlock_reach(f.interlocks)):
+        raise PlanError("\n".join(f"{origin}: report.{line}; a tolerance must be narrower "
+                                  "than that to judge a knock" for line in wide))
     return Plan(f.plan.name or Path(origin).stem, origin, f.plan.description, tuple(cases),
                 f.windows, f.steady_state, f.interlocks, tol, f.plan.valve_type,
                 f.conditions)
@@ -285,5 +308,6 @@ def shipped_plans() -> list[Plan]:
     return [load_plan(n) for n in SHIPPED]
 
 
-__all__ = ["Conditions", "Interlocks", "Plan", "PlanCase", "PlanError", "SteadyState", "Windows",
-           "load_plan", "parse_plan", "shipped_plans"]
+__all__ = ["PRESSURE_LIMITS", "Conditions", "Interlocks", "Plan", "PlanCase", "PlanError",
+           "SteadyState", "Windows", "interlock_reach", "load_plan", "parse_plan",
+           "shipped_plans"]

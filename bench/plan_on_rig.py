@@ -6,7 +6,7 @@ with the pump on (a traceback) or at the report (a knock that cannot be judged).
 from __future__ import annotations
 
 from analysis.conditions import OIL
-from analysis.feature_specs import tolerance_signal
+from analysis.feature_specs import reading_reach, tolerance_signal, unfailable_tolerances
 from bench.interlocks import PRESSURE_LIMITS, check_limits_readable
 from bench.live_twin import TWIN_SIGNALS
 from bench.plan import Plan
@@ -123,6 +123,23 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
                       f"conditions.oil_temp_degc out of the plan (no test condition)")
 
 
+def transducer_reach(rig: RigConfig) -> dict[str, tuple[float, str]]:
+    """How far each channel can be measured from the twin's: no further than the span its
+    calibration reads short of the rails (for unfailable_tolerances)."""
+    return {ch.name: reading_reach(ch.name, *ch.calibration.readable_range(), ch.unit,
+                                   f"{rig.origin}: daq.channels {ch.name}: its calibration "
+                                   f"over {ch.min_v:g} .. {ch.max_v:g} V")
+            for ch in rig.channels}
+
+
+def check_tolerances_judge(plan: Plan, rig: RigConfig) -> None:
+    """Refuse a plan tolerance that no reading of this rig could fail (as wide as its
+    transducer reads): every knock would pass it whatever the valve did."""
+    if wide := unfailable_tolerances(plan.tolerances, transducer_reach(rig)):
+        raise ConfigError("\n".join(f"{plan.origin}: report.{line}; a tolerance must be "
+                                     "narrower than that to judge a knock" for line in wide))
+
+
 def _listed(items: list[str]) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
@@ -130,6 +147,7 @@ def _listed(items: list[str]) -> str:
 def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
     """Every check of a plan against a rig: what it measures, and what it can read."""
     check_signals_measured(plan, rig)
+    check_tolerances_judge(plan, rig)
     check_conditions_measured(plan, rig)
     check_limits_readable(plan, rig)
     check_relief_readable(plan, rig)
@@ -141,7 +159,9 @@ __all__ = [
     "check_conditions_measured",
     "check_plan_on_rig",
     "check_signals_measured",
+    "check_tolerances_judge",
     "conditions_on_rig",
     "reading_label",
     "reading_source",
+    "transducer_reach",
 ]

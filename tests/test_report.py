@@ -303,17 +303,17 @@ def test_a_report_against_looser_tolerances_says_so(tmp_path, fig4_run):
     shipped = Path(load_plan("fig4").origin).read_text()
     loose = tmp_path / "loose.toml"
     assert "\nsettled_s = 0.01\n" in shipped and "\np2e_bar = 1.5\n" in shipped
-    loose.write_text(shipped.replace("\nsettled_s = 0.01\n", "\nsettled_s = 1.0\n")
+    loose.write_text(shipped.replace("\nsettled_s = 0.01\n", "\nsettled_s = 0.2\n")
                      .replace("\np2e_bar = 1.5\n", "\np2e_bar = 1.0\n"))
     r = cli_in_process("report", str(fig4_run.out_dir), "-o", str(tmp_path / "rep"),
                        "--plan", str(loose))
     note = ("warning: judged against the tolerances of loose.toml, not the run's plan: "
-            "settled_s 1 s (the run's plan: 0.01, looser); p2e_bar 1 bar (the run's plan: "
+            "settled_s 0.2 s (the run's plan: 0.01, looser); p2e_bar 1 bar (the run's plan: "
             "1.5, tighter)")
     assert note in r.stdout, r.stdout
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert {c["name"]: (c["planned"], c["applied"], c["looser"])
-            for c in s["tolerances_changed"]} == {"settled_s": (0.01, 1.0, True),
+            for c in s["tolerances_changed"]} == {"settled_s": (0.01, 0.2, True),
                                                   "p2e_bar": (1.5, 1.0, False)}
     assert html.escape(s["tolerances_note"]) in (tmp_path / "rep" / "index.html").read_text()
 
