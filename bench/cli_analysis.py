@@ -113,7 +113,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from sim import load_parameters
     from sim.units import from_si
 
-    names = tuple(args.params.split(",")) if args.params else DEFAULT_PARAMS
+    # given empty, it names nothing to fit (it silently fitted the default set)
+    names = DEFAULT_PARAMS if args.params is None else \
+        tuple(args.params.split(",")) if args.params.strip() else ()
     base = load_parameters(args.base)
     given = args.recordings
     args.recordings, problem = given_recordings(given)    # a run's folder: its recordings

@@ -61,6 +61,7 @@ CASE_OPTIONS = {"volume": "volume_cm3", "flow": "q20_lpm", "p10": "p10_bar", "p2
 RUN_OPTIONS = {"duration": (1e-4, 60.0, "s"), "pre": (0.0, 10.0, "s"),
                "rate": (1.0, 1e6, "Hz")}
 MAX_SAMPLES = 5_000_000      # per signal: ~0.4 GB for the ten signals held as float64
+MIN_SAMPLES_AFTER_KNOCK = 2  # a peak and a final value (one sample leaves no transient)
 
 
 def option_problem(args: argparse.Namespace, p10_file_bar: float, p20_file_bar: float
@@ -84,6 +85,13 @@ def option_problem(args: argparse.Namespace, p10_file_bar: float, p20_file_bar: 
     if args.csv and args.mcap and Path(args.csv).absolute() == Path(args.mcap).absolute():
         return (f"--csv/--mcap: both name {args.csv}: the recording would replace the "
                 "table; give each its own file")
+    from sim.simulation import samples_after_knock
+
+    after = samples_after_knock(args.pre, args.duration, args.rate)
+    if after < MIN_SAMPLES_AFTER_KNOCK:
+        return (f"--duration/--rate: {args.duration:g} s at {args.rate:g} Hz holds {after} "
+                f"sample{'s' if after != 1 else ''} after the knock; its features need at "
+                f"least {MIN_SAMPLES_AFTER_KNOCK} (raise --rate or --duration)")
     n = (args.pre + args.duration) * args.rate
     if n > MAX_SAMPLES:
         return (f"--duration/--pre/--rate: {n:.3g} samples per signal; at most "

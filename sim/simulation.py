@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -93,6 +94,14 @@ def prepare(case: Case | None = None, params: Parameters | None = None
     return d, ss, d.vector(ss.s0, ss.x_pre_rv), inputs_before_knock(d)
 
 
+def samples_after_knock(pre_s: float, duration_s: float, rate_hz: float) -> int:
+    """How many output samples :func:`simulate` gives at or after the knock (t >= 0): its
+    grid starts at -pre_s and holds round((pre_s + duration_s) rate_hz) steps."""
+    n = round((pre_s + duration_s) * rate_hz)
+    first = math.ceil(pre_s * rate_hz - 1e-9)
+    return max(0, n - first + 1)
+
+
 def simulate(case: Case | None = None, params: Parameters | None = None, *,
              duration_s: float = 0.2, pre_s: float = 0.01, rate_hz: float = 10_000.0,
              solver: str = "fast", **solver_kw) -> SimResult:
@@ -101,6 +110,9 @@ def simulate(case: Case | None = None, params: Parameters | None = None, *,
         raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
     if pre_s < 0:
         raise ValueError(f"pre_s must be >= 0, got {pre_s!r}")
+    if not samples_after_knock(pre_s, duration_s, rate_hz):
+        raise ValueError(f"duration_s {duration_s:g} s at rate_hz {rate_hz:g} holds no sample "
+                         "after the knock")
     case = case or Case()
     params = params or load_parameters()
     d, ss, p, u = prepare(case, params)

@@ -177,6 +177,10 @@ def test_bad_inputs_name_the_file_or_parameter(tmp_path, rig_recordings):
                        "-o", tmp_path / "twice.toml")
     assert r.returncode == 2 and "--params: fluid.K: given twice" in r.stderr, r.stderr
     assert not (tmp_path / "twice.toml").exists()
+    r = cli_in_process("calibrate", rig_recordings[0], "--params", "", "-o",
+                       tmp_path / "none.toml")     # it fitted the default set
+    assert r.returncode == 2 and "--params: no parameter to fit" in r.stderr, r.stderr
+    assert not (tmp_path / "none.toml").exists()
 
 
 def test_each_knock_is_fitted_once_however_many_files_hold_it(tmp_path, rig_recordings):

@@ -65,6 +65,11 @@ def test_bad_parameter_file_is_a_clear_error(tmp_path):
     (["--p20", "90"], "--p20/--p10: the PRV setting p20 (90 bar) must be below the relief "
                       "setting p10 (80 bar)"),
     (["--duration", "60", "--rate", "1e5"], "6e+06 samples per signal; at most 5,000,000"),
+    # a grid coarser than the window left nothing after the knock: numpy's "zero-size
+    # array" traceback (exit 70), or one sample and no transient
+    (["--rate", "2"], "--duration/--rate: 0.2 s at 2 Hz holds 0 samples after the knock; "
+                      "its features need at least 2 (raise --rate or --duration)"),
+    (["--rate", "1", "--duration", "1"], "1 s at 1 Hz holds 1 sample after the knock"),
 ])
 def test_options_a_typo_makes_absurd_are_refused_naming_the_option(args, said):
     """Before: --duration 1e9, inf or --pre 1e9 ended in a MemoryError's traceback (exit
@@ -125,3 +130,17 @@ def test_features_a_window_or_rate_cannot_show_are_said_to_be_so(tmp_path):
     r = cli_in_process("simulate", "--csv", str(same), "--mcap", str(same))
     assert r.returncode == 2 and f"--csv/--mcap: both name {same}" in r.stderr, r.stderr
     assert not same.exists() and not r.stdout
+
+
+def test_the_simulation_counts_the_samples_after_the_knock_as_it_makes_them():
+    """The CLI's refusal counts the samples the simulation's grid puts at t >= 0; the
+    simulation itself refuses a grid that puts none there (a ValueError saying so)."""
+    from sim import simulate
+    from sim.simulation import samples_after_knock
+
+    for pre, duration, rate in ((0.01, 0.2, 10.0), (0.0, 0.3, 7.0), (0.05, 0.1, 30.0),
+                                (0.01, 0.2, 1e4)):
+        r = simulate(pre_s=pre, duration_s=duration, rate_hz=rate)
+        assert int((r.t_s >= 0).sum()) == samples_after_knock(pre, duration, rate)
+    with pytest.raises(ValueError, match="holds no sample after the knock"):
+        simulate(rate_hz=2.0)
