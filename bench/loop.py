@@ -201,6 +201,7 @@ class CaseRun:
         self._pump_checked = False     # its stop confirmed (or not) once a case
         self.pump_stop_seen = False    # ... and confirmed by the pump's feedback
         self._relief_checked = False   # the circuit's pressures read after the stop, once
+        self._knock_checked = False    # the knock output read low after the stop, once
         self.relieved: str | None = None   # ... and what they read, relieved
         self._pump_feedback_wrong: str | None = None   # why its feedback is not believed
         self._faults_reported = False
@@ -240,6 +241,7 @@ class CaseRun:
                     # the case's last recording holds the stop, and what the pump did
                     self._confirm_pump_stopped()
                     self._confirm_relieved()
+                    self._confirm_knock_released()
                     self._report_faults(completed=True)
                     self._finish_recording()
                 except BaseException as e:
@@ -249,6 +251,7 @@ class CaseRun:
                         self._go_safe(f"{type(e).__name__}: {e}")
                     self._confirm_pump_stopped(after_abort=True)
                     self._confirm_relieved(after_abort=True)
+                    self._confirm_knock_released(after_abort=True)
                     raise
         except BaseException as e:
             with contextlib.suppress(Exception):    # a failure is in daq.safe_state_error
@@ -586,6 +589,8 @@ class CaseRun:
         self.daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
         if self.gw is not None:        # (the relief is read on a rig without one too)
             self.daq.sync(lambda: self.gw.counters.frames)
+        if KNOCK_LINE in c.names and c.n:
+            self._last_line = (c.first_index + c.n - 1, float(c[KNOCK_LINE][-1]))
         with contextlib.suppress(RunFailedError):   # a failed recorder: said already
             self._record(c)
         self._show_live(c)             # the viewer sees the stop's run-down too
@@ -696,6 +701,42 @@ class CaseRun:
             f"{self.safe_state_error}; and {msg}"
         with contextlib.suppress(RecordingError):
             self._event("safe_state_failed", msg, **relief.peak_bar)
+        if not after_abort:
+            raise RunFailedError(msg)
+
+    def _confirm_knock_released(self, after_abort: bool = False) -> None:
+        """The safe state writes the knock output low; its loop-back says whether the
+        output obeyed (a welded relay does not, and holds the directional valve closed).
+        Read on a chunk that began after the safe state; still high: the outputs are not
+        called safe and the case fails, an aborted run says it too."""
+        daq = self.daq
+        if self._knock_checked or daq is None or daq.closed or self.buf is None or \
+                KNOCK_LINE not in self.buf.names or self.safe_index is None:
+            return
+        self._knock_checked = True
+        try:
+            # its last sample two chunks after the safe state: the write has acted (the
+            # relief's reading has read that far already, as a rule)
+            while self._last_line is None or \
+                    self._last_line[0] < self.safe_index + 2 * self.rig.chunk_samples:
+                self._read_after_stop()
+        except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
+            if not after_abort:
+                raise
+            self._say_once(f"case {self.pcase.id}: the knock output's release after the "
+                           f"stop is not read ({type(e).__name__}: {e})")
+            return
+        v = self._last_line[1]
+        if v <= KNOCK_THRESHOLD_V:
+            return
+        msg = (f"the knock output is still on: {KNOCK_LINE} reads {v:.2f} V after the safe "
+               "state wrote it low (a welded relay, a shorted driver): the directional "
+               "valve may be held closed; cut the knock actuator's supply before opening "
+               "the circuit")
+        self.safe_state_error = msg if self.safe_state_error is None else \
+            f"{self.safe_state_error}; and {msg}"
+        with contextlib.suppress(RecordingError):
+            self._event("safe_state_failed", msg, knock_line_v=v)
         if not after_abort:
             raise RunFailedError(msg)
 
@@ -1016,9 +1057,17 @@ class CaseRun:
         t_rel = self._now() + w.release_wait_s
         while self._now() < t_rel:
             self._step()
-        self._watch_release = False
         self._set_phase("finalise")
+        # captured in full: it counts, whatever its release did
         self.outcomes.append(KnockOutcome(self.pcase.id, rep, path, k_fire, t_det, settled))
+        if self._watch_release:          # no falling edge in all that time
+            self._watch_release = False
+            v = self._last_line[1] if self._last_line is not None else math.nan
+            raise RunFailedError(
+                f"the knock line {KNOCK_LINE} still reads {v:.2f} V {w.release_wait_s:g} s "
+                f"after the knock's release was written: the knock output is stuck on (a "
+                f"welded relay, a shorted driver) or its loop-back is miswired, and the "
+                f"directional valve may be held closed (case {self.pcase.id})")
         if rep < self.pcase.repetitions:     # the last is finished when the case is safe
             self._finish_recording()
 

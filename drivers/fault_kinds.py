@@ -150,6 +150,12 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "through the PRV and the open directional valve (nothing seen); with the "
               "pump still delivering (pump_welded too) the pressures stay: the circuit "
               "is not read relieved, safe_state_failed, procedure failure"),
+    FaultKind("knock_stuck_on", False, "actuator",
+              "the knock output fails on (a welded relay, a shorted driver): once high it "
+              "stays high whatever is written, and the directional valve stays closed: "
+              "its loop-back still high when the release has had time is a procedure "
+              "failure (the knock it captured counts), and after a stop the outputs are "
+              "never called safe while it reads high"),
     FaultKind("knock_no_fire", False, "actuator",
               "knock line high but p2V does not rise within the response window: procedure "
               "failure"),

@@ -254,6 +254,9 @@ class RigModel:
             self._enter("starting", index)
 
     def set_knock_line(self, high: bool, index: int, at: float | None = None) -> None:
+        if not high and self.knock_line and self.fault_active("knock_stuck_on",
+                                                               index / self.rate):
+            return           # its relay's contacts welded: the line stays high
         t_line = (index if at is None else at) / self.rate    # the edge, between samples
         if high and not self.knock_line and self.mode == "starting":
             # Knocked before the scripted rise had fully settled: hand over to the twin

@@ -1,0 +1,75 @@
+"""The knock output read back after it is released, and after every stop: a knock relay
+whose contacts weld keeps the line high and the directional valve closed whatever the
+bench writes. The simulated knock output always obeyed, so nothing looked: the next
+knock waited 10 s for a steady state it could never reach ("p2v_bar = 30 bar"), and a
+stop during a knock's capture called the outputs safe with the knock still on."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import recordings
+from analysis.knock import analyse
+from analysis.verdict import Verdict
+from bench.run import SAFE_STATE_SAID, outputs_line, run
+from drivers.config import FaultConfig
+from tests.plan_helpers import first_case
+from tests.rig_helpers import rig_config
+
+STUCK_ON = [FaultConfig("knock_stuck_on", start_s=0.0)]
+
+
+def events(path, kind):
+    with recordings.open(path) as rec:
+        return [e for e in rec.events if e.kind == kind]
+
+
+def test_a_knock_output_that_does_not_release_stops_the_case_after_its_knock(tmp_path):
+    r = run(first_case(2), rig_config(STUCK_ON, "t_knock_stuck"), tmp_path, rrd=False,
+            catalogue=False)
+    assert r.outcome == "failed" and r.exit_code == 4
+    assert r.message.startswith("procedure failure: the knock line knock_line_v still reads "
+                                "5.00 V 0.3 s after the knock's release was written: the "
+                                "knock output is stuck on"), r.message
+    # the knock it captured counts, under the case's failure; the second never ran
+    assert r.verdict.verdict is Verdict.INCOMPLETE and r.verdict.done == 1
+    assert len(r.recordings) == 1 and not events(r.recordings[0], "released")
+    assert analyse(r.recordings[0]).judgement.verdict is Verdict.INCOMPLETE
+    # the stop that follows wrote the knock low; the loop-back says it did not go
+    assert r.safe_state_error.startswith("the knock output is still on: knock_line_v reads "
+                                         "5.00 V after the safe state wrote it low")
+    assert outputs_line(r).startswith("the outputs could NOT be put in the safe state")
+    failed, = events(r.recordings[0], "safe_state_failed")
+    assert failed.data["knock_line_v"] > 4.5
+
+
+def tripped_in_capture(plan):
+    """A knock whose peak (58 bar) passes the plan's p2V limit: the interlock trips in
+    its capture, the knock line high."""
+    return replace(plan, interlocks=replace(plan.interlocks, p2v_max_bar=45.0))
+
+
+def test_a_stop_in_a_knock_never_calls_a_knock_output_still_on_safe(tmp_path):
+    r = run(tripped_in_capture(first_case(1)), rig_config(STUCK_ON, "t_knock_trip"),
+            tmp_path / "stuck", report=False, rrd=False, catalogue=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "over_pressure", r.message
+    assert r.safe_state_error is not None and "the knock output is still on" in \
+        r.safe_state_error
+    assert outputs_line(r).startswith("the outputs could NOT be put in the safe state")
+    assert events(r.recordings[-1], "safe_state_failed")
+
+
+def test_the_same_stop_with_a_healthy_knock_output_is_safe(tmp_path):
+    """The control: the same trip in the same capture; the safe state releases the knock
+    and its loop-back reads low."""
+    r = run(tripped_in_capture(first_case(1)), rig_config(channel="t_knock_ok"),
+            tmp_path, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "over_pressure", r.message
+    assert r.safe_state_error is None
+    assert outputs_line(r).startswith(SAFE_STATE_SAID)
+    assert not events(r.recordings[-1], "safe_state_failed")
+    with recordings.open(r.recordings[-1]) as rec:
+        safe = next(e for e in rec.events if e.kind == "safe_state")
+        window = rec.read_window(safe.t_s + 0.05, safe.t_s + 0.2)
+    line = window["daq/knock_line_v"].values
+    assert len(line) and line.max() < 0.5       # read after the stop, and low
