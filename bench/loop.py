@@ -25,17 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
+from bench import safe_stop
+from bench.case_errors import CaseRefusedError, RunAbortedError, RunFailedError
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
 from bench.plan_on_rig import FLOW, KNOCK_LINE, reading_label, reading_source
 from bench.prompts import PromptDeclinedError, Prompter
-from bench.relief import (
-    pressures_read,
-    read_until_relieved,
-    relief_limits,
-    still_under_pressure,
-)
+from bench.safe_stop import KNOCK_THRESHOLD_V, PUMP_DROP_OUT_S, SafeStop
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
 from drivers.config import RigConfig
@@ -55,7 +52,6 @@ from recordings.schemas import (
 from sim import Parameters, load_parameters
 from sim.fluid import REFERENCE_DEGC, in_oil
 
-KNOCK_THRESHOLD_V = 2.5
 KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5
 # at most one "can_path" event this often: the counts lost or garbled since the last
@@ -64,30 +60,6 @@ OIL_NOTE_EVERY_S = 30.0      # a line while the bench waits for the oil's temper
 OIL_FIRST_READING_S = 1.0    # a case's first reading may take this long (GW_Aux: 10 Hz)
 # a question asked while the rig is armed (--force) is declined when nobody answers
 LIVE_ANSWER_TIMEOUT_S = 120.0
-# a contactor drops out in tens of ms; its feedback may say "running" this long after
-# pump off, plus its message's data timeout (assumed, with margin)
-PUMP_DROP_OUT_S = 0.5
-
-
-class RunAbortedError(RuntimeError):
-    """Stopped by a signal (SIGINT/SIGTERM) or the operator."""
-
-    def __init__(self, reason: str, code: int):
-        self.code = code
-        super().__init__(reason)
-
-
-class RunFailedError(RuntimeError):
-    """The procedure could not go on (no steady state, no knock, consumer failure)."""
-
-
-class CaseRefusedError(RuntimeError):
-    """The predictive interlock did not fire the knock: the twin's predicted peak plus
-    its margin exceeds what the plan says the clamped part or the cylinder can take."""
-
-    def __init__(self, message: str, prediction):
-        self.prediction = prediction
-        super().__init__(message)
 
 
 def end_status(error: BaseException | None) -> tuple[str, str]:
@@ -137,7 +109,7 @@ class LoopStats:
                 "dropped_samples": self.dropped_samples, "twin_lag_s": self.twin_lag_max_s}
 
 
-class CaseRun:
+class CaseRun(SafeStop):
     """One case of a plan on one rig session."""
 
     def __init__(self, rig: RigConfig, plan: Plan, pcase: PlanCase, out_dir: Path,
@@ -198,11 +170,9 @@ class CaseRun:
         self.t_det: float | None = None
         self.clock_map: ClockMap | None = None
         self._pump_on_t: float | None = None   # pump on written (host clock)
-        self._pump_checked = False     # its stop confirmed (or not) once a case
-        self.pump_stop_seen = False    # ... and confirmed by the pump's feedback
-        self._relief_checked = False   # the circuit's pressures read after the stop, once
-        self._knock_checked = False    # the knock output read low after the stop, once
-        self.relieved: str | None = None   # ... and what they read, relieved
+        self._stop_checked: set = set()    # the stop's checks run (each once a case)
+        self.pump_stop_seen = False    # the pump's stop confirmed by its feedback
+        self.relieved: str | None = None   # what the pressures read, relieved
         self._pump_feedback_wrong: str | None = None   # why its feedback is not believed
         self._faults_reported = False
 
@@ -239,9 +209,7 @@ class CaseRun:
                         self._repetition(rep)
                     self._go_safe("case done")
                     # the case's last recording holds the stop, and what the pump did
-                    self._confirm_pump_stopped()
-                    self._confirm_relieved()
-                    self._confirm_knock_released()
+                    self._confirm_stop()
                     self._report_faults(completed=True)
                     self._finish_recording()
                 except BaseException as e:
@@ -249,9 +217,7 @@ class CaseRun:
                     # out of this block); the error goes on as it came
                     with contextlib.suppress(Exception):
                         self._go_safe(f"{type(e).__name__}: {e}")
-                    self._confirm_pump_stopped(after_abort=True)
-                    self._confirm_relieved(after_abort=True)
-                    self._confirm_knock_released(after_abort=True)
+                    self._confirm_stop(after_abort=True)
                     raise
         except BaseException as e:
             with contextlib.suppress(Exception):    # a failure is in daq.safe_state_error
@@ -563,24 +529,13 @@ class CaseRun:
             "feedback that confirms the pump's stop cannot be believed; check the pump "
             f"contactor's auxiliary contact and the gateway's input (case {self.pcase.id})")
 
-    def _pump_stop_seen(self, limit_s: float, read: Callable[[], object],
-                        silent_after_s: float | None = None) -> bool | None:
-        """With pump off written (after the stop, or before pump on): ``read`` on, a
-        chunk a call, until the pump's feedback says stopped (True), says running in a
-        frame after PUMP_DROP_OUT_S when ``limit_s`` is up (False), or neither (None;
-        at once when no frame came within ``silent_after_s``)."""
-        gw, daq = self.gw, self.daq
-        t_off = daq.host_time()
-        while True:
-            seen, waited = gw.pump_running_since(t_off), daq.host_time() - t_off
-            if seen is False:
-                return True
-            if seen is None and silent_after_s is not None and waited > silent_after_s:
-                return None
-            if waited > limit_s:
-                late = gw.pump_running_since(t_off + PUMP_DROP_OUT_S)
-                return None if late is None else False
-            read()
+    def _confirm_stop(self, after_abort: bool = False) -> None:
+        """The stop confirmed on the plant (bench.safe_stop): each check in its order,
+        once a case (a check that fails the case is not run again by its abort)."""
+        for check in safe_stop.STOP_CHECKS:
+            if check not in self._stop_checked:
+                self._stop_checked.add(check)
+                check(self, after_abort)
 
     def _read_after_stop(self) -> Chunk:
         """One chunk read and recorded, nothing else: the outputs are safe, and no
@@ -595,150 +550,6 @@ class CaseRun:
             self._record(c)
         self._show_live(c)             # the viewer sees the stop's run-down too
         return c
-
-    def _confirm_pump_stopped(self, after_abort: bool = False) -> None:
-        """Pump off is written on both paths; the gateway's pump feedback says whether
-        the plant obeyed (welded contactor contacts do not). Still running: the outputs
-        are not called safe, the case fails. No feedback: a case fails, an aborted one is
-        warned; never "stopped" unread."""
-        gw, daq = self.gw, self.daq
-        if self._pump_checked or daq is None or daq.closed or self._pump_on_t is None:
-            return
-        self._pump_checked = True
-        if gw is None:
-            unread = "the rig has no CAN gateway to read the pump's feedback from"
-        elif gw.pump_feedback_timeout_s is None:
-            unread = f"the CAN database has no {gw.pump_feedback_name} (the pump's feedback)"
-        elif gw.bus is None:
-            unread = "the CAN bus is closed"
-        else:
-            unread = None
-        if unread is not None:
-            self._say_once(f"the pump's stop is not confirmed: {unread}")
-            return
-        name = gw.pump_feedback_name
-        limit = PUMP_DROP_OUT_S + gw.pump_feedback_timeout_s
-        why = f"no {name} came within {limit:g} s of pump off"
-        fb = gw.state.pump_running
-        silent_s = None if fb is None else daq.host_time() - fb.host_t_s
-        try:
-            if self._pump_feedback_wrong is not None:    # it would confirm any stop
-                seen, why = None, f"its feedback is wrong ({self._pump_feedback_wrong})"
-            elif after_abort and (silent_s is None or silent_s > gw.pump_feedback_timeout_s):
-                # stopping on a silent message: not waited for (a trip on it, often)
-                seen, why = None, (f"no {name} came in the case" if silent_s is None else
-                                   f"{name} silent for {silent_s:.2f} s")
-            else:
-                seen = self._pump_stop_seen(limit, self._read_after_stop)
-        except BaseException as e:      # a stopping run: a second Ctrl-C, a DAQ gone
-            if not after_abort:
-                raise
-            seen, why = None, f"it could not be read ({type(e).__name__}: {e})"
-        if seen is True:
-            self.pump_stop_seen = True
-            with contextlib.suppress(RecordingError):
-                self._event("pump_stopped", f"{name} says stopped after pump off")
-            return
-        if seen is False:
-            msg = (f"the pump still runs: {name} says running {limit:g} s after pump off "
-                   "was written (DO line pump, BENCH_Command PumpEnable 0): welded "
-                   "contactor contacts or a bridged output; isolate the pump at its "
-                   "supply")
-            self.safe_state_error = msg
-            with contextlib.suppress(RecordingError):
-                self._event("safe_state_failed", msg)
-        else:
-            msg = (f"the pump's stop is not confirmed: {why}; see that the pump has "
-                   "stopped before touching the bench")
-        if not after_abort:
-            raise RunFailedError(msg)
-        if seen is None:
-            self.warnings.append(f"case {self.pcase.id}: {msg}")
-
-    def _confirm_relieved(self, after_abort: bool = False) -> None:
-        """After the stop every pressure the rig reads must fall below the plan's
-        ``relieved_bar`` within ``relieve_within_s`` (bench.relief). Still above it: the
-        outputs are not called safe and the case fails, an aborted run says it too. Not
-        readable (a DAQ that stopped, a transducer that faulted): said, never relieved."""
-        daq, lim = self.daq, self.plan.interlocks
-        if self._relief_checked or daq is None or daq.closed or self._pump_on_t is None \
-                or self.safe_index is None or self.buf is None:
-            return
-        self._relief_checked = True
-        faulty = {self.trip.channel} if self.trip is not None and \
-            self.trip.cause == "sensor_fault" else set()
-        present = pressures_read(self.buf.names)   # a railed wire reads no pressure
-        names = [n for n in present if n not in faulty]
-        unread = [n for n in present if n in faulty]
-        limits = relief_limits(self.rig, names, lim.relieved_bar)
-        try:
-            relief = None if not names else read_until_relieved(
-                self.buf, self._read_after_stop, limits, self.safe_index / daq.rate_hz,
-                lim.relieve_within_s)
-        except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
-            if not after_abort:
-                raise
-            relief, unread = None, [f"{', '.join(names)} could not be read "
-                                    f"({type(e).__name__}: {e})"]
-        why = "; ".join(f"{n}: its transducer faulted" if n in faulty else n
-                        for n in unread) or "the rig reads no pressure"
-        if unread or relief is None:
-            self._say_once(f"case {self.pcase.id}: the circuit's relief after the stop is "
-                           f"not read on every pressure ({why}); see that it reads 0 "
-                           "before opening it")
-        if relief is None:
-            return
-        if relief.relieved:     # what it was not read on is said with it
-            self.relieved = relief.readings() + (f"; not read on {why}" if unread else "")
-            with contextlib.suppress(RecordingError):
-                self._event("relieved", f"the circuit reads relieved: {self.relieved} "
-                            f"{relief.after_s:.2f} s after the safe state",
-                            **relief.peak_bar)
-            return
-        msg = still_under_pressure(relief, lim.relieved_bar, limits,
-                                   pump_said=self.safe_state_error is not None)
-        self.safe_state_error = msg if self.safe_state_error is None else \
-            f"{self.safe_state_error}; and {msg}"
-        with contextlib.suppress(RecordingError):
-            self._event("safe_state_failed", msg, **relief.peak_bar)
-        if not after_abort:
-            raise RunFailedError(msg)
-
-    def _confirm_knock_released(self, after_abort: bool = False) -> None:
-        """The safe state writes the knock output low; its loop-back says whether the
-        output obeyed (a welded relay does not, and holds the directional valve closed).
-        Read on a chunk that began after the safe state; still high: the outputs are not
-        called safe and the case fails, an aborted run says it too."""
-        daq = self.daq
-        if self._knock_checked or daq is None or daq.closed or self.buf is None or \
-                KNOCK_LINE not in self.buf.names or self.safe_index is None:
-            return
-        self._knock_checked = True
-        try:
-            # its last sample two chunks after the safe state: the write has acted (the
-            # relief's reading has read that far already, as a rule)
-            while self._last_line is None or \
-                    self._last_line[0] < self.safe_index + 2 * self.rig.chunk_samples:
-                self._read_after_stop()
-        except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
-            if not after_abort:
-                raise
-            self._say_once(f"case {self.pcase.id}: the knock output's release after the "
-                           f"stop is not read ({type(e).__name__}: {e})")
-            return
-        v = self._last_line[1]
-        if v <= KNOCK_THRESHOLD_V:
-            return
-        msg = (f"the knock output is still on: {KNOCK_LINE} reads {v:.2f} V after the safe "
-               "state wrote it low (a welded relay, a shorted driver): the directional "
-               "valve may be held closed; cut the knock actuator's supply before opening "
-               "the circuit")
-        self.safe_state_error = msg if self.safe_state_error is None else \
-            f"{self.safe_state_error}; and {msg}"
-        with contextlib.suppress(RecordingError):
-            self._event("safe_state_failed", msg, knock_line_v=v)
-        if not after_abort:
-            raise RunFailedError(msg)
 
     @property
     def oil_temp_degc(self) -> float | None:

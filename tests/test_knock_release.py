@@ -73,3 +73,27 @@ def test_the_same_stop_with_a_healthy_knock_output_is_safe(tmp_path):
         window = rec.read_window(safe.t_s + 0.05, safe.t_s + 0.2)
     line = window["daq/knock_line_v"].values
     assert len(line) and line.max() < 0.5       # read after the stop, and low
+
+
+def test_a_stop_check_is_one_function_in_the_list(tmp_path, monkeypatch):
+    """The stop's confirmations are a list (bench.safe_stop.STOP_CHECKS): one added there
+    runs after the stop, after the shipped ones, and what it finds unsafe is never
+    called safe."""
+    import bench.safe_stop as ss
+    from bench.case_errors import RunFailedError
+
+    seen = []
+
+    def clamp_released(case, after_abort):      # a check the bench does not have
+        seen.append((case.pump_stop_seen, case.relieved is not None, after_abort))
+        case.safe_state_error = "the clamp is still closed (a test's check)"
+        raise RunFailedError(case.safe_state_error)
+
+    monkeypatch.setattr(ss, "STOP_CHECKS", (*ss.STOP_CHECKS, clamp_released))
+    r = run(first_case(1), rig_config(channel="t_stop_check"), tmp_path, report=False,
+            rrd=False, catalogue=False)
+    assert seen == [(True, True, False)]       # after the pump's and the relief's
+    assert r.outcome == "failed" and r.exit_code == 4
+    assert outputs_line(r) == ("the outputs could NOT be put in the safe state: the clamp "
+                               "is still closed (a test's check); check the bench before "
+                               "touching it")
