@@ -14,6 +14,21 @@ import math
 CONDITIONS_METADATA = "prvbench.conditions"
 OIL = "oil_temp_degc"          # the rig's channel (DAQ) or can.map name of the reading
 OIL_U95 = "oil_temp_u95_degc"  # its expanded uncertainty (95 %), K, as the rig states it
+# A temperature the tank's mineral oil can have on a test bench (assumed: HLP oils pour
+# near -30 C and are not run above ~100 C; a margin each side). A reading outside it is
+# the sensor's, not the oil's: an open Pt100 or a broken wire reads far above, a short
+# far below, and no waiting for the oil to warm or cool brings it into a band.
+OIL_PLAUSIBLE_DEGC = (-40.0, 150.0)
+
+
+def oil_implausible(value_degc: float | None) -> str | None:
+    """Why a reading is no temperature the oil can have (None: it may be, or none came)."""
+    lo, hi = OIL_PLAUSIBLE_DEGC
+    if value_degc is None or lo <= value_degc <= hi:
+        return None
+    return (f"{value_degc:.1f} C is no temperature the tank's oil can have ({lo:g} .. "
+            f"{hi:g} C): the sensor or its wiring has failed (an open Pt100 reads far above "
+            "its range, a short far below)")
 
 
 def oil_band(conditions: dict | None) -> tuple[float, float] | None:
@@ -75,5 +90,5 @@ def oil_problem(conditions: dict | None, measured: dict | None) -> str | None:
     return f"test condition not met at the knock: {why}"
 
 
-__all__ = ["CONDITIONS_METADATA", "OIL", "OIL_U95", "oil_at_arm", "oil_band", "oil_outside",
-           "oil_problem", "oil_u95"]
+__all__ = ["CONDITIONS_METADATA", "OIL", "OIL_PLAUSIBLE_DEGC", "OIL_U95", "oil_at_arm",
+           "oil_band", "oil_implausible", "oil_outside", "oil_problem", "oil_u95"]

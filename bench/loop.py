@@ -24,7 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.conditions import CONDITIONS_METADATA, OIL, OIL_U95, oil_outside
+from analysis.conditions import (
+    CONDITIONS_METADATA,
+    OIL,
+    OIL_U95,
+    oil_implausible,
+    oil_outside,
+)
 from bench import safe_stop
 from bench.case_errors import CaseRefusedError, RunAbortedError, RunFailedError
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
@@ -49,7 +55,7 @@ from recordings.schemas import (
     RUN_METADATA,
     TWIN_PARAMETERS_METADATA,
 )
-from sim import Parameters, load_parameters
+from sim import ParameterError, Parameters, load_parameters
 from sim.fluid import REFERENCE_DEGC, in_oil
 
 KNOCK_HIGH_V = 5.0
@@ -606,6 +612,11 @@ class CaseRun(SafeStop):
                 flow = self._flow = self._reading(c, FLOW)
                 means[FLOW] = math.nan if flow[0] is None else flow[0]
             self._oil = self._reading(c, OIL)
+            if (bad := oil_implausible(self._oil[0])) is not None:
+                # the twin is set up in this reading too, condition or none: not waited on
+                raise RunFailedError(f"the oil temperature reading from {self._oil[1]}: "
+                                     f"{bad}; check the tank's temperature sensor (case "
+                                     f"{self.pcase.id})")
             oil_why = None if oil_band is None else oil_outside(self._oil[0], oil_band,
                                                                 self._oil[2])
             if oil_why is not None:
@@ -794,7 +805,20 @@ class CaseRun(SafeStop):
         p2v = float(np.mean(vals[names.index("p2v_bar")]))
         # the twin in the oil the knock is fired in (its file holds the values at 40 C)
         oil, where, oil_u95 = self._oil
-        self._twin_params = self.params if oil is None else in_oil(self.params, oil)
+        from sim import SteadyStateError, prepare
+
+        try:
+            self._twin_params = self.params if oil is None else in_oil(self.params, oil)
+            prepare(self.pcase.case(), self._twin_params)   # its operating point there
+        except (ParameterError, SteadyStateError) as e:
+            if oil is None:
+                raise
+            # oil too cold (or hot) for the twin: its viscous losses leave no reference
+            # point, or the viscosity its own plausible range
+            raise RunFailedError(f"the twin cannot be set up in the oil the knock would be "
+                                 f"fired in ({oil:.1f} C, {where}): {e}; warm or cool the "
+                                 "oil, or give the plan an oil condition the twin can "
+                                 f"model (case {self.pcase.id})") from None
         self.twin = LiveTwin(self._twin_params, self.daq.rate_hz, self.rec,
                              self.rig.knock_delay_s,
                              sink=self.live.twin if self.live is not None else None,

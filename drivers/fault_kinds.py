@@ -133,6 +133,11 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
     FaultKind("can_unplugged", False, "adapter",
               "every receive fails (network down): can_receive trip after "
               "can.max_receive_errors in a row"),
+    FaultKind("oil_sensor_open", False, "gateway",
+              "the tank's temperature sensor is open (a broken Pt100 or its wire): "
+              "GW_Aux.OilTemp reads its DBC maximum (6513.5 C): refused at its first "
+              "reading as no temperature the oil can have, never waited on as oil too hot, "
+              "and the twin is never set up in it"),
     FaultKind("pump_welded", False, "actuator",
               "the pump contactor's contacts weld: pump off is written (DO line, CAN "
               "PumpEnable) and the motor runs on, GW_Aux.PumpRunning 1: the case stops as "

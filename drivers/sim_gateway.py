@@ -111,6 +111,9 @@ class SimGateway:
         self.config = config
         self.model = model
         self.db = load_dbc(config.can.dbc)
+        # an open Pt100: the gateway's input at the top of its range, the signal's maximum
+        self._open_sensor_degc = float(self.db.get_message_by_name("GW_Aux")
+                                       .get_signal_by_name("OilTemp").maximum)
         # each message, its id and its signals' ranges from the DBC (what a value
         # saturates to), looked up once: a frame costs tens of microseconds in all
         self._messages = {m.name: (m, m.frame_id, tuple(
@@ -325,6 +328,8 @@ class SimGateway:
         running = self.model.mode in ("starting", "running")
         # the motor's contactor, energised or not, whatever the dump does with its flow
         motor = self.model.pump_on and not self.model.fault_active("pump_feedback_lost", t)
-        return {"OilTemp": self._reads("oil_temp_degc", self.model.oil_temp_degc),
+        oil = self._open_sensor_degc if self.model.fault_active("oil_sensor_open", t) else \
+            self._reads("oil_temp_degc", self.model.oil_temp_degc)
+        return {"OilTemp": oil,
                 "Flow": float(true["q2_lpm"][i]) if running else 0.0,
                 "PumpRunning": int(motor)}
