@@ -38,9 +38,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from drivers.config import FaultConfig, RigConfig
+from drivers.errors import ConfigError
 from drivers.fault_kinds import FAULT_KINDS, Wire
 from drivers.transducer_response import respond, settled_state, transducer_filter
-from sim import Case, FastSolver, Parameters, load_parameters, prepare
+from sim import Case, FastSolver, ParameterError, Parameters, load_parameters, prepare
 from sim.simulation import signals_from
 from sim.solvers.fast import PRECISE
 
@@ -189,8 +190,15 @@ class RigModel:
     def _prepare(self, oil_temp_degc: float) -> None:
         """The rig's true parameters and operating point in oil at ``oil_temp_degc``."""
         self._params_oil_degc = oil_temp_degc
-        self.true_params = true_world(self.nominal, self.config, oil_temp_degc)
-        self.derived, self.steady, self._p, self._u = prepare(self.case, self.true_params)
+        try:
+            self.true_params = true_world(self.nominal, self.config, oil_temp_degc)
+            self.derived, self.steady, self._p, self._u = prepare(self.case,
+                                                                  self.true_params)
+        except ParameterError as e:     # cold oil: the PRV's losses leave no operating point
+            raise ConfigError(f"{self.config.origin}: sim.oil_temp_degc: the simulated valve "
+                              f"cannot be modelled in oil at {oil_temp_degc:.1f} C ({e}); "
+                              "start the simulated rig's oil warmer (about 20 C or more "
+                              "for the shipped valve)") from None
         first = signals_from(self.steady.y[None, :], np.zeros((1, 4)), self._p)
         self.op_point = {k: float(v[0]) for k, v in first.items()}
         self.op_point["q2_lpm"] = self.derived.q20 * 6e4

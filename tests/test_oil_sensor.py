@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pytest
+
 import recordings
-from bench.run import run
+from bench.run import PreflightError, run
 from drivers.config import FaultConfig
 from sim import load_parameters
 from tests.plan_helpers import first_case
@@ -58,3 +60,16 @@ def test_oil_the_twin_cannot_model_fails_the_case_naming_why(tmp_path):
                                 "knock would be fired in (20."), r.message
     assert "negative jet-force area" in r.message and "case V105_q10" in r.message
     assert r.safe_state_error is None
+
+
+def test_a_simulated_rig_too_cold_for_its_own_valve_is_refused_naming_its_field(tmp_path):
+    """The rig config takes sim.oil_temp_degc from 5 C, and below ~19 C the simulated
+    valve has no operating point: the preflight said only "ParameterError: ... negative
+    jet-force area"."""
+    with pytest.raises(PreflightError) as e:
+        run(first_case(1), rig_config(oil_temp_degc=10.0), tmp_path, report=False,
+            rrd=False, catalogue=False)
+    assert "the rig is not ready: ConfigError: " in str(e.value)
+    assert "sim.oil_temp_degc: the simulated valve cannot be modelled in oil at 10.0 C" in \
+        str(e.value) and "start the simulated rig's oil warmer" in str(e.value)
+    assert not list(tmp_path.rglob("*.mcap"))
