@@ -36,9 +36,16 @@ from bench.case_errors import CaseRefusedError, RunAbortedError, RunFailedError
 from bench.interlocks import InterlockMonitor, InterlockTripError, Trip
 from bench.live_twin import TWIN_SIGNALS, LiveTwin
 from bench.plan import Plan, PlanCase
-from bench.plan_on_rig import FLOW, KNOCK_LINE, reading_label, reading_source
+from bench.plan_on_rig import (
+    FLOW,
+    KNOCK_HIGH_V,
+    KNOCK_LINE,
+    KNOCK_THRESHOLD_V,
+    reading_label,
+    reading_source,
+)
 from bench.prompts import PromptDeclinedError, Prompter
-from bench.safe_stop import KNOCK_THRESHOLD_V, PUMP_DROP_OUT_S, SafeStop
+from bench.safe_stop import PUMP_DROP_OUT_S, SafeStop
 from drivers.can_gateway import CanGateway
 from drivers.clock import ClockMap
 from drivers.config import RigConfig
@@ -58,7 +65,6 @@ from recordings.schemas import (
 from sim import ParameterError, Parameters, load_parameters
 from sim.fluid import REFERENCE_DEGC, in_oil
 
-KNOCK_HIGH_V = 5.0
 STATS_EVERY_S = 0.5
 # at most one "can_path" event this often: the counts lost or garbled since the last
 CAN_PATH_EVENT_EVERY_S = 0.5
@@ -164,6 +170,9 @@ class CaseRun(SafeStop):
         self.phase = "setup"
         self._last_stats_t = 0.0
         self.safe_index: int | None = None
+        # the sample the safe state acts from: the hardware's when it was written, ahead
+        # of what the loop had read by the backlog (the stop's checks time from it)
+        self.safe_acts_index: int | None = None
         self._safe_said = False        # the safe_state event is logged once, however often
         self.safe_state_error: str | None = None   # the outputs could not be made safe
         self.trip: Trip | None = None
@@ -176,7 +185,7 @@ class CaseRun(SafeStop):
         self.t_det: float | None = None
         self.clock_map: ClockMap | None = None
         self._pump_on_t: float | None = None   # pump on written (host clock)
-        self._stop_checked: set = set()    # the stop's checks run (each once a case)
+        self._stop_checked: set[Callable] = set()   # the stop's checks run, once a case
         self.pump_stop_seen = False    # the pump's stop confirmed by its feedback
         self.relieved: str | None = None   # what the pressures read, relieved
         self._pump_feedback_wrong: str | None = None   # why its feedback is not believed
@@ -256,7 +265,10 @@ class CaseRun(SafeStop):
                 self.daq.safe_state()
         finally:
             if self.safe_index is None:
-                self.safe_index = self.daq.read_index
+                self.safe_index = hw = self.daq.read_index
+                with contextlib.suppress(Exception):     # a device gone: what was read
+                    hw = max(hw, self.daq.hardware_index())
+                self.safe_acts_index = hw
             if self.gw is not None and self.gw.bus is not None:
                 # The DO lines are already safe; CAN is the second path and may be down.
                 with contextlib.suppress(Exception):
@@ -889,7 +901,9 @@ class CaseRun(SafeStop):
             self._event("released", "knock line released (no loop-back to time it)")
         else:
             self._watch_release = True       # the twin reopens at the loop-back's edge
-        t_rel = self._now() + w.release_wait_s
+        # from where the release acts (the hardware's sample, ahead of the reads by the
+        # backlog): a loop behind its DAQ still reads release_wait_s of the valve reopened
+        t_rel = max(self._now(), self._k_release / self.daq.rate_hz) + w.release_wait_s
         while self._now() < t_rel:
             self._step()
         self._set_phase("finalise")

@@ -14,8 +14,11 @@ from bench.relief import check_relief_readable
 from drivers.config import RigConfig
 from drivers.errors import ConfigError
 
-# the DO line's loop-back on an analog input: the knock is detected and timed on it
+# the DO line's loop-back on an analog input: the knock is detected and timed on it (a
+# 5 V line, high above the threshold), and read released after it and after every stop
 KNOCK_LINE = "knock_line_v"
+KNOCK_THRESHOLD_V = 2.5
+KNOCK_HIGH_V = 5.0
 # read on every chunk: the over-pressure interlocks' channels, the twin alongside's and
 # the knock line
 BENCH_READS = tuple(dict.fromkeys([name for name, _ in PRESSURE_LIMITS] + list(TWIN_SIGNALS)
@@ -156,6 +159,9 @@ def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
 __all__ = [
     "BENCH_READS",
     "FLOW",
+    "KNOCK_HIGH_V",
+    "KNOCK_LINE",
+    "KNOCK_THRESHOLD_V",
     "check_conditions_measured",
     "check_plan_on_rig",
     "check_signals_measured",

@@ -15,7 +15,7 @@ import contextlib
 from collections.abc import Callable
 
 from bench.case_errors import RunFailedError
-from bench.plan_on_rig import KNOCK_LINE
+from bench.plan_on_rig import KNOCK_LINE, KNOCK_THRESHOLD_V
 from bench.relief import (
     pressures_read,
     read_until_relieved,
@@ -24,7 +24,6 @@ from bench.relief import (
 )
 from recordings import RecordingError
 
-KNOCK_THRESHOLD_V = 2.5
 # a contactor drops out in tens of ms; its feedback may say "running" this long after
 # pump off, plus its message's data timeout (assumed, with margin)
 PUMP_DROP_OUT_S = 0.5
@@ -32,7 +31,7 @@ PUMP_DROP_OUT_S = 0.5
 
 class SafeStop:
     """The stop's confirmations of :class:`bench.loop.CaseRun` (its state: ``daq``,
-    ``gw``, ``buf``, ``plan``, ``pcase``, ``safe_index``, ``trip``, ``warnings``;
+    ``gw``, ``buf``, ``plan``, ``pcase``, ``safe_acts_index``, ``trip``, ``warnings``;
     what they found: ``safe_state_error``, ``pump_stop_seen``, ``relieved``). Each runs
     once a case (``CaseRun._confirm_stop``)."""
 
@@ -119,8 +118,8 @@ class SafeStop:
         outputs are not called safe and the case fails, an aborted run says it too. Not
         readable (a DAQ that stopped, a transducer that faulted): said, never relieved."""
         daq, lim = self.daq, self.plan.interlocks
-        if daq is None or daq.closed or self._pump_on_t is None or self.safe_index is None \
-                or self.buf is None:
+        if daq is None or daq.closed or self._pump_on_t is None or \
+                self.safe_acts_index is None or self.buf is None:
             return
         faulty = {self.trip.channel} if self.trip is not None and \
             self.trip.cause == "sensor_fault" else set()
@@ -130,7 +129,7 @@ class SafeStop:
         limits = relief_limits(self.rig, names, lim.relieved_bar)
         try:
             relief = None if not names else read_until_relieved(
-                self.buf, self._read_after_stop, limits, self.safe_index / daq.rate_hz,
+                self.buf, self._read_after_stop, limits, self.safe_acts_index / daq.rate_hz,
                 lim.relieve_within_s)
         except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
             if not after_abort:
@@ -168,13 +167,14 @@ class SafeStop:
         called safe and the case fails, an aborted run says it too."""
         daq = self.daq
         if daq is None or daq.closed or self.buf is None or KNOCK_LINE not in \
-                self.buf.names or self.safe_index is None:
+                self.buf.names or self.safe_acts_index is None:
             return
         try:
-            # its last sample two chunks after the safe state: the write has acted (the
-            # relief's reading has read that far already, as a rule)
+            # its last sample two chunks after the safe state acted (the hardware's sample
+            # when it was written): the write has reached the line (the relief's reading
+            # has read that far already, as a rule)
             while self._last_line is None or \
-                    self._last_line[0] < self.safe_index + 2 * self.rig.chunk_samples:
+                    self._last_line[0] < self.safe_acts_index + 2 * self.rig.chunk_samples:
                 self._read_after_stop()
         except BaseException as e:     # a stopping run: a second Ctrl-C, a DAQ gone
             if not after_abort:
@@ -204,4 +204,4 @@ STOP_CHECKS: tuple[Callable[[SafeStop, bool], None], ...] = (
     SafeStop._confirm_knock_released)
 
 
-__all__ = ["KNOCK_THRESHOLD_V", "PUMP_DROP_OUT_S", "STOP_CHECKS", "SafeStop"]
+__all__ = ["PUMP_DROP_OUT_S", "STOP_CHECKS", "SafeStop"]

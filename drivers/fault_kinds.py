@@ -80,6 +80,13 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "DaqOverflowError with the exact samples lost: daq_overflow trip"),
     FaultKind("daq_fifo_overflow", False, "daq",
               "device FIFO overflow (DAQmx -200361, common on USB): daq_overflow trip"),
+    FaultKind("daq_backlog", False, "daq",
+              "the loop reads ``magnitude`` s (default 0.5) behind what the device has "
+              "acquired (a host that fell behind; the buffer holds the backlog): every "
+              "output it writes acts that far ahead of the samples it is reading; nothing "
+              "it times from its reads may ignore that (a backlog longer than the buffer "
+              "is an overflow: daq_overflow trip)", magnitude=(0.0, 60.0),
+              default_magnitude=0.5),
     FaultKind("daq_unplugged", False, "daq",
               "the USB device is gone (DAQmx -201003): reads and line writes fail; the run "
               "stops as a procedure failure saying the outputs could not be written (the "

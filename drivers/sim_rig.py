@@ -35,6 +35,7 @@ import numpy as np
 from drivers.config import RigConfig
 from drivers.daq import DAQBackend
 from drivers.errors import DaqError, DaqOverflowError
+from drivers.fault_kinds import magnitude_of
 from drivers.rig_model import RigModel
 from sim import Case
 
@@ -217,6 +218,13 @@ class SimRigBackend(DAQBackend):
         self._produced = end
         # at full speed, how far the (simulated) hardware runs ahead of this read
         self._lag = int(self._io_rng.integers(0, 2 * self.config.chunk_samples))
+        if (f := self.model.fault_active("daq_backlog", t)) is not None:
+            self._lag = max(self._lag, round(magnitude_of(f) * self.rate_hz))
+            if self._lag > self.buffer_samples:
+                raise DaqOverflowError(self._lag - self.buffer_samples, (
+                    f"DAQ buffer overflow: the loop fell {magnitude_of(f):g} s behind the "
+                    f"device, beyond its buffer of {self.buffer_samples} samples; the task "
+                    "must be restarted"))
         if self.gateway is not None:
             self.gateway.after_chunk(first_index, n)
 

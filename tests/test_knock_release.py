@@ -97,3 +97,35 @@ def test_a_stop_check_is_one_function_in_the_list(tmp_path, monkeypatch):
     assert outputs_line(r) == ("the outputs could NOT be put in the safe state: the clamp "
                                "is still closed (a test's check); check the bench before "
                                "touching it")
+
+
+BEHIND = [FaultConfig("daq_backlog", start_s=0.0, magnitude=0.5)]
+
+
+def test_a_loop_behind_its_daq_reads_the_release_where_it_acts(tmp_path):
+    """A host 0.5 s behind its device (a slow machine at the rig's pace: the suite saw
+    it) wrote the release 0.5 s of samples ahead of its reads; the release check read
+    0.3 s from its reads, saw the line high and failed a healthy knock output."""
+    r = run(first_case(2), rig_config(BEHIND, "t_knock_behind"), tmp_path, rrd=False,
+            catalogue=False)
+    assert r.verdict.verdict is Verdict.PASS, r.message
+    assert all(len(events(p, "released")) == 1 for p in r.recordings)
+    assert r.relieved is not None and r.safe_state_error is None
+
+
+def test_a_stop_behind_the_daq_is_read_from_where_it_acted(tmp_path):
+    """The same trip in a capture, the loop 0.5 s behind: the relief and the knock line
+    are read from the sample the safe state acted at, not from the reads' position."""
+    r = run(tripped_in_capture(first_case(1)), rig_config(BEHIND, "t_knock_behind_trip"),
+            tmp_path, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "over_pressure", r.message
+    assert r.safe_state_error is None and r.relieved is not None
+    assert outputs_line(r).startswith(SAFE_STATE_SAID)
+
+
+def test_a_backlog_longer_than_the_buffer_is_an_overflow(tmp_path):
+    r = run(first_case(1), rig_config([FaultConfig("daq_backlog", start_s=0.5,
+                                                   magnitude=2.0)], "t_knock_overflow"),
+            tmp_path, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "interlock" and r.trip["cause"] == "daq_overflow", r.message
+    assert "the loop fell 2 s behind the device" in r.message
