@@ -35,6 +35,9 @@ def run_check(args: argparse.Namespace) -> int:
         params = load_parameters(args.params)
     for line in plan.describe():
         print(line)
+    from bench.run import check_twin_in_conditions
+
+    check_twin_in_conditions(plan, params)      # the twin in the plan's oil
     delay_s = DEFAULT_KNOCK_DELAY_S
     if args.rig:
         from bench.plan_on_rig import check_plan_on_rig, conditions_on_rig

@@ -126,9 +126,10 @@ def run_cli(args: argparse.Namespace) -> int:
     # a valve's own twin, checked before the output folder is touched: on a real rig it
     # needs --valve (the serial asked at the prompt comes after the folder is cleared,
     # and a refusal then left an --overwrite folder emptied)
-    from bench.run import check_twin_for_valve, run_valve
+    from bench.run import check_twin_for_valve, check_twin_in_conditions, run_valve
 
     check_twin_for_valve(params, run_valve(rig, args.valve or ""), rig)
+    check_twin_in_conditions(plan, params)
     # the twin ahead of the bench: a case whose predicted peak is over a limit is said
     # before the first prompt (its first knock would trip the run, or be refused)
     from bench.plan_outlook import outlook_warnings

@@ -211,6 +211,32 @@ def run_valve(rig: RigConfig, serial: str) -> str:
     return serial or ("" if BACKENDS[rig.backend].physical else rig.sim.valve_serial)
 
 
+def check_twin_in_conditions(plan: Plan, params: Parameters | None = None) -> None:
+    """The twin alongside runs in the oil measured at arm; a plan's oil condition it
+    cannot be set up in (at either edge of the band: its viscous losses leaving the PRV
+    no operating point, cold) would stop every knock at arm, after the oil was brought
+    there. Refused before any hardware or prompt, naming the edge and the case."""
+    cond = plan.conditions
+    if cond.oil_temp_degc is None:
+        return
+    from sim import ParameterError, SteadyStateError, load_parameters, prepare
+    from sim.fluid import in_oil
+
+    params = params or load_parameters()
+    for t in (cond.oil_temp_degc - cond.oil_temp_band_degc,
+              cond.oil_temp_degc + cond.oil_temp_band_degc):
+        for case in plan.cases:
+            try:
+                prepare(case.case(), in_oil(params, t))
+            except (ParameterError, SteadyStateError) as e:
+                raise ConfigError(
+                    f"{plan.origin}: conditions.oil_temp_degc: the twin ({params.origin}) "
+                    f"cannot be set up in oil at {t:g} C, an edge of the plan's band "
+                    f"({cond.oil_temp_degc:g} +- {cond.oil_temp_band_degc:g} C), for case "
+                    f"{case.id}: {e}; every knock armed there would stop: ask for oil the "
+                    "twin can model") from None
+
+
 def check_twin_for_valve(params: Parameters | None, serial: str, rig: RigConfig) -> None:
     """A twin ``prvbench calibrate`` fitted to one valve's recordings judges that valve
     only: another valve held to it would pass or fail on valve A's orifices and springs
@@ -271,6 +297,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
             rig = rig.with_sim(valve_serial=serial)   # the simulated valve is this one
         serial = run_valve(rig, serial)
         check_twin_for_valve(params, serial, rig)   # before the folder is touched
+        check_twin_in_conditions(plan, params)
         if outlook is None:
             from bench.plan_outlook import outlook_warnings
 

@@ -73,3 +73,30 @@ def test_a_simulated_rig_too_cold_for_its_own_valve_is_refused_naming_its_field(
     assert "sim.oil_temp_degc: the simulated valve cannot be modelled in oil at 10.0 C" in \
         str(e.value) and "start the simulated rig's oil warmer" in str(e.value)
     assert not list(tmp_path.rglob("*.mcap"))
+
+
+def test_a_plan_asking_for_oil_the_twin_cannot_model_is_refused_before_the_run(tmp_path):
+    """`plan check` said "ok" of oil at 15 +- 4 C, and the run warmed (or cooled) the
+    oil to it only to stop at the first arm (the twin has no operating point below ~18
+    C): refused by `plan check` and by `run` before the output folder, naming the edge."""
+    from pathlib import Path
+
+    from bench.plan import load_plan
+    from tests.cli_helpers import cli_in_process
+
+    shipped = Path(load_plan().origin).read_text()
+    assert shipped.count("oil_temp_degc = 40.0") == 1
+    cold = tmp_path / "cold.toml"
+    cold.write_text(shipped.replace("oil_temp_degc = 40.0", "oil_temp_degc = 15.0"))
+    said = (f"{cold}: conditions.oil_temp_degc: the twin ({load_parameters().origin}) "
+            "cannot be set up in oil at 11 C, an edge of the plan's band (15 +- 4 C), for "
+            "case V105_q10: ")
+    r = cli_in_process("plan", "check", cold)
+    assert r.returncode == 2 and said in r.stderr, r.stderr
+    out = tmp_path / "out"
+    r = cli_in_process("run", cold, "--speed", "max", "--yes", "--no-catalogue", "-o", out)
+    assert r.returncode == 2 and said in r.stderr, r.stderr
+    assert not out.exists()
+    with pytest.raises(Exception, match="an edge of the plan's band"):   # the library too
+        run(cold, rig_config(), out, report=False, rrd=False, catalogue=False)
+    assert not out.exists()
