@@ -318,8 +318,7 @@ class CaseRun(SafeStop):
             self._detect_knock(c)
         if self._watch_release:
             self._detect_release(c)
-        if KNOCK_LINE in c.names and c.n:
-            self._last_line = (c.first_index + c.n - 1, float(c[KNOCK_LINE][-1]))
+        self._keep_last_line(c)
         if self.twin is not None:
             if self.twin.error is not None:
                 raise RunFailedError(f"twin failed: {type(self.twin.error).__name__}: "
@@ -555,6 +554,12 @@ class CaseRun(SafeStop):
                 self._stop_checked.add(check)
                 check(self, after_abort)
 
+    def _keep_last_line(self, c: Chunk) -> None:
+        """The knock line's last sample read (an edge across two chunks; the release and
+        the stop's check read it)."""
+        if KNOCK_LINE in c.names and c.n:
+            self._last_line = (c.first_index + c.n - 1, float(c[KNOCK_LINE][-1]))
+
     def _read_after_stop(self) -> Chunk:
         """One chunk read and recorded, nothing else: the outputs are safe, and no
         interlock has anything left to act on."""
@@ -562,8 +567,7 @@ class CaseRun(SafeStop):
         self.daq.toggle_watchdog()     # the process is alive: every chunk read toggles it
         if self.gw is not None:        # (the relief is read on a rig without one too)
             self.daq.sync(lambda: self.gw.counters.frames)
-        if KNOCK_LINE in c.names and c.n:
-            self._last_line = (c.first_index + c.n - 1, float(c[KNOCK_LINE][-1]))
+        self._keep_last_line(c)
         with contextlib.suppress(RunFailedError):   # a failed recorder: said already
             self._record(c)
         self._show_live(c)             # the viewer sees the stop's run-down too

@@ -97,20 +97,16 @@ class SafeStop:
                 self._event("pump_stopped", f"{name} says stopped after pump off")
             return
         if seen is False:
-            msg = (f"the pump still runs: {name} says running {limit:g} s after pump off "
-                   "was written (DO line pump, BENCH_Command PumpEnable 0): welded "
-                   "contactor contacts or a bridged output; isolate the pump at its "
-                   "supply")
-            self.safe_state_error = msg
-            with contextlib.suppress(RecordingError):
-                self._event("safe_state_failed", msg)
-        else:
-            msg = (f"the pump's stop is not confirmed: {why}; see that the pump has "
-                   "stopped before touching the bench")
+            self._not_safe(f"the pump still runs: {name} says running {limit:g} s after "
+                           "pump off was written (DO line pump, BENCH_Command PumpEnable "
+                           "0): welded contactor contacts or a bridged output; isolate the "
+                           "pump at its supply", after_abort)
+            return
+        msg = (f"the pump's stop is not confirmed: {why}; see that the pump has "
+               "stopped before touching the bench")
         if not after_abort:
             raise RunFailedError(msg)
-        if seen is None:
-            self.warnings.append(f"case {self.pcase.id}: {msg}")
+        self.warnings.append(f"case {self.pcase.id}: {msg}")
 
     def _confirm_relieved(self, after_abort: bool = False) -> None:
         """After the stop every pressure the rig reads must fall below the plan's
@@ -151,14 +147,9 @@ class SafeStop:
                             f"{relief.after_s:.2f} s after the safe state",
                             **relief.peak_bar)
             return
-        msg = still_under_pressure(relief, lim.relieved_bar, limits,
-                                   pump_said=self.safe_state_error is not None)
-        self.safe_state_error = msg if self.safe_state_error is None else \
-            f"{self.safe_state_error}; and {msg}"
-        with contextlib.suppress(RecordingError):
-            self._event("safe_state_failed", msg, **relief.peak_bar)
-        if not after_abort:
-            raise RunFailedError(msg)
+        self._not_safe(still_under_pressure(relief, lim.relieved_bar, limits,
+                                            pump_said=self.safe_state_error is not None),
+                       after_abort, **relief.peak_bar)
 
     def _confirm_knock_released(self, after_abort: bool = False) -> None:
         """The safe state writes the knock output low; its loop-back says whether the
@@ -185,14 +176,19 @@ class SafeStop:
         v = self._last_line[1]
         if v <= KNOCK_THRESHOLD_V:
             return
-        msg = (f"the knock output is still on: {KNOCK_LINE} reads {v:.2f} V after the safe "
-               "state wrote it low (a welded relay, a shorted driver): the directional "
-               "valve may be held closed; cut the knock actuator's supply before opening "
-               "the circuit")
+        self._not_safe(f"the knock output is still on: {KNOCK_LINE} reads {v:.2f} V after "
+                       "the safe state wrote it low (a welded relay, a shorted driver): the "
+                       "directional valve may be held closed; cut the knock actuator's "
+                       "supply before opening the circuit", after_abort, knock_line_v=v)
+
+    def _not_safe(self, msg: str, after_abort: bool, **data: float) -> None:
+        """What a check found unsafe: added to the case's ``safe_state_error`` (the
+        outputs are never called safe), recorded as ``safe_state_failed`` with ``data``;
+        the case fails on it, an aborted one goes on stopping."""
         self.safe_state_error = msg if self.safe_state_error is None else \
             f"{self.safe_state_error}; and {msg}"
         with contextlib.suppress(RecordingError):
-            self._event("safe_state_failed", msg, knock_line_v=v)
+            self._event("safe_state_failed", msg, **data)
         if not after_abort:
             raise RunFailedError(msg)
 
