@@ -37,6 +37,7 @@ class SimAdapterBus(can.BusABC):
         self._overrun = False       # inside a burst of lost frames
         self.dropped = 0            # frames the overruns lost
         self.reported = 0           # error frames that said so (each one received)
+        self.down_lost = 0          # frames sent while the interface was down
         self.channel_info = f"simulated adapter on virtual:{cfg.channel}"
         super().__init__(channel=cfg.channel)
 
@@ -50,6 +51,10 @@ class SimAdapterBus(can.BusABC):
 
     def _recv_internal(self, timeout: float | None):
         if self._fault("can_unplugged"):
+            # a downed interface receives nothing: what the bus carried meanwhile is
+            # lost, never delivered late once it is up again
+            while self._bus._recv_internal(0.0)[0] is not None:
+                self.down_lost += 1
             raise can.CanOperationError("Error receiving: [Errno 100] Network is down")
         msg, filtered = self._bus._recv_internal(timeout)
         f = self._fault("can_rx_overrun") if msg is not None else None

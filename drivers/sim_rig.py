@@ -147,7 +147,8 @@ class SimRigBackend(DAQBackend):
         adapter = self._adapter     # frames its overruns lost never arrive
 
         def lost() -> int:
-            return 0 if adapter is None else adapter.dropped - adapter.reported
+            return 0 if adapter is None else \
+                adapter.dropped - adapter.reported + adapter.down_lost
         while frames_received() + lost() < self.gateway.sent and time.monotonic() < deadline:
             time.sleep(0.0002)
 

@@ -366,6 +366,33 @@ def test_adapter_faults_trip_an_interlock_never_an_exception(tmp_path, kind, cau
     assert rec.metadata["prvbench.end"]["status"] == "interlock"
 
 
+def test_a_downed_adapter_loses_what_the_bus_carried_and_never_delivers_it_late():
+    """A downed interface receives nothing. The simulated one kept the frames queued, so
+    the loop, waiting at full speed for the reader to take every frame sent, waited its
+    1 s timeout on each chunk after the trip: a can_unplugged run took 92 s of wall for
+    2 s of sample time, and its trip said 98 errors in a row where 10 trip it."""
+    from drivers.sim_adapter import SimAdapterBus
+
+    down = {"on": True}
+    unplugged = FaultConfig("can_unplugged", start_s=0.0)
+    bus = SimAdapterBus(replace(load_rig_config("sim").can, channel="t_down"),
+                        lambda kind: unplugged if kind == "can_unplugged" and down["on"]
+                        else None)
+    tx = can.Bus(interface="virtual", channel="t_down")
+    for i in range(5):
+        tx.send(can.Message(arbitration_id=0x100, data=[i], is_extended_id=False))
+    with pytest.raises(can.CanOperationError, match="Network is down"):
+        bus.recv(0.01)
+    assert bus.down_lost == 5          # counted lost: nothing waits for them
+    down["on"] = False
+    tx.send(can.Message(arbitration_id=0x100, data=[9], is_extended_id=False))
+    got = bus.recv(0.5)
+    assert got is not None and list(got.data) == [9]
+    assert bus.recv(0.0) is None
+    tx.shutdown()
+    bus.shutdown()
+
+
 def test_error_frames_are_counted_apart_from_unknown_ids():
     cfg = load_rig_config("sim")
     gw = CanGateway(cfg.can, cfg.origin, bus=can.Bus(interface="virtual", channel="t_ef"))
