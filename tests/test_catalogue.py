@@ -193,6 +193,21 @@ def test_ingest_is_idempotent_and_queries_print_json_and_csv(url, tmp_path):
     assert all(line.split(",")[-1] for line in r.stdout.splitlines()[1:])
 
 
+def start_of_knock_chunk(path) -> int:
+    """The byte offset of the MCAP chunk holding the knock: a copy cut there misses the
+    knock's window. (Half the file, as this test cut before, held the whole window when
+    a case's stop read a few chunks more: a copy that was no cut-off knock at all.)"""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        fired = next(m.log_time for _, ch, m in reader.iter_messages(topics=["/events"])
+                     if b'"kind": "knock_fired"' in m.data)
+        chunks = reader.get_summary().chunk_indexes
+    return next(c.chunk_start_offset for c in chunks
+                if c.message_start_time <= fired <= c.message_end_time)
+
+
 def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
     """The catalogue kept the first file of a knock: a recording ingested while it was
     still being copied (or its recovered, cut-off copy) stayed an INCOMPLETE knock
@@ -208,7 +223,8 @@ def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
     sync.mkdir()
     shutil.copy(tmp_path / "a" / "run.json", sync)
     data = whole.read_bytes()
-    (sync / whole.name).write_bytes(data[: len(data) // 2])
+    cut_at = start_of_knock_chunk(whole)
+    (sync / whole.name).write_bytes(data[:cut_at])
     recovered = tmp_path / "recovered" / "r.mcap"
     recovered.parent.mkdir()
     recover(sync / whole.name, recovered)
@@ -235,12 +251,12 @@ def test_a_whole_knock_replaces_what_a_cut_off_copy_of_it_left(url, tmp_path):
             with cat.engine.begin() as conn:
                 for table in ("events", "features", "knocks"):
                     conn.execute(metadata.tables[table].delete())
-        (sync / whole.name).write_bytes(data[: len(data) // 2])
+        (sync / whole.name).write_bytes(data[:cut_at])
     # ... and without run.json beside it (a sync that copies it last): the half file is
     # an unreadable INCOMPLETE entry of its folder's run, replaced when it reads whole
     bare = tmp_path / "bare"
     bare.mkdir()
-    (bare / whole.name).write_bytes(data[: len(data) // 2])
+    (bare / whole.name).write_bytes(data[:cut_at])
 
     def every():
         from analysis.catalogue.schema import metadata
