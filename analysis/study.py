@@ -95,15 +95,39 @@ class Study:
 
 def _check_values(name: str, values, origin: str, where: str) -> None:
     """A case key inside the bench's range (sim.case.CASE_RANGES); a twin parameter's
-    factor above 0. A value outside is a typo or a sampled tail no valve has, refused
-    before the study runs rather than simulated or counted as a failed case."""
-    lo, hi, unit = CASE_RANGES.get(name, (0.0, math.inf, "(factor)"))
-    bad = [float(v) for v in values if not (lo <= v <= hi and (name in CASE_RANGES or v > 0))]
+    factor above 0 that keeps the parameter inside its plausible range
+    (sim.parameters.SCHEMA). A value outside is a typo or a sampled tail no valve has,
+    refused before the study runs rather than simulated or counted as a failed case
+    (whose message named the twin's parameter file, not the study)."""
+    if name in CASE_RANGES:
+        lo, hi, unit = CASE_RANGES[name]
+        bad = [float(v) for v in values if not lo <= v <= hi]
+        what = f"from {lo:g} to {hi:g} {unit}"
+    else:
+        lo, hi, what = _factor_range(name)
+        bad = [float(v) for v in values if not (v > 0 and lo <= v <= hi)]
     if bad:
-        what = f"from {lo:g} to {hi:g} {unit}" if name in CASE_RANGES else \
-            "a factor above 0 on the file's value"
         raise StudyError(f"{origin}: {where}: must be {what}; {len(bad)} of {len(values)} "
                          f"value(s) are not (first: {bad[0]:g})")
+
+
+def _factor_range(name: str) -> tuple[float, float, str]:
+    """The factors on the shipped file's value of a twin parameter that keep it inside
+    its plausible range, and how to say it."""
+    from sim.parameters import SCHEMA
+    from sim.units import from_si
+
+    p, spec = _params()[name], SCHEMA[name]
+    if p.value > 0:
+        lo, hi = spec.lo / p.value, spec.hi / p.value
+    elif p.value < 0:
+        lo, hi = spec.hi / p.value, spec.lo / p.value
+    else:                          # 0 stays 0 whatever the factor
+        return 0.0, math.inf, "a factor above 0 on the file's value"
+    return lo, hi, (f"a factor above 0 on the file's value that keeps it plausible "
+                    f"({max(lo, 0.0):.4g} .. {hi:.4g}: {name} is {p.file_value:g} {p.unit}, "
+                    f"plausible {from_si(spec.lo, p.unit):g} .. "
+                    f"{from_si(spec.hi, p.unit):g} {p.unit})")
 
 
 def _check_name(name: str, origin: str, where: str) -> None:

@@ -12,7 +12,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("study", help="run the twin over a grid or sample of cases and valves",
                        description="Run a design study (a shipped one: fig4-remedies, "
                                    "tolerance; or a spec TOML) and write DIR/study.parquet "
-                                   "and DIR/index.html. An interrupted study resumes.")
+                                   "and DIR/index.html. An interrupted study resumes. "
+                                   "Exit 1 when a case failed or diverged.")
     s.add_argument("spec", help="shipped study name or a study TOML")
     add_output(s, "DIR", "output folder", required=True)
     s.add_argument("--workers", type=int_in(1, 256), default=1, metavar="N",
@@ -44,4 +45,5 @@ def run_study_cli(args: argparse.Namespace) -> int:
     print(f"\r{study.name}: {len(rows)} cases ({ok} ok, {len(rows) - ok} failed or diverged) "
           f"in {time.perf_counter() - t:.1f} s -> {args.out / 'study.parquet'}, "
           f"{args.out / 'index.html'}")
-    return 0
+    # automation reads the exit: a study whose cases did not all run is not a clean one
+    return 0 if ok == len(rows) else 1

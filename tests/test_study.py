@@ -113,6 +113,14 @@ def test_an_edited_spec_in_the_same_folder_recomputes_what_changed(tmp_path, mon
      "grid[0].volume_cm3: must be from 10 to 5000 cm3; 1 of 2 value(s) are not (first: 1e+09)"),
     (lambda d: (d["study"].update(method="grid"), d.update(grid=[{"prv.r_d": [0.0, 1.0]}])),
      "grid[0].prv.r_d: must be a factor above 0 on the file's value"),
+    # a factor taking a parameter out of its plausible range failed every case with a
+    # message naming the twin's parameter file (prv.c: 0.8365 N/mm is outside ...)
+    (lambda d: (d["study"].update(method="grid"), d.update(grid=[{"prv.c": [0.01, 1.0]}])),
+     "grid[0].prv.c: must be a factor above 0 on the file's value that keeps it plausible "
+     "(0.01195 .. 11.95: prv.c is 83.65 N/mm, plausible 1 .. 1000 N/mm); 1 of 2 value(s) "
+     "are not (first: 0.01)"),
+    (lambda d: (d["vary"][0].pop("normal"), d["vary"][0].update(range=[0.5, 20.0])),
+     "vary[0].range: must be a factor above 0 on the file's value that keeps it plausible"),
 ])
 def test_bad_specs_are_refused_with_file_key_and_reason(edit, expected):
     import copy
@@ -132,6 +140,14 @@ def test_cli_runs_a_shipped_study_and_refuses_a_bad_one(tmp_path):
     bad.write_text('[study]\nname = "x"\nmethod = "grid"\n[[grid]]\nvolume = [1.0]\n')
     r = cli_in_process("study", str(bad), "-o", str(tmp_path / "b"))
     assert r.returncode == 2 and "grid[0].volume: 'volume' is not a case key" in r.stderr
+    # a study whose cases did not all run exited 0 (here one of two failed)
+    failing = tmp_path / "failing.toml"
+    failing.write_text('[study]\nname = "f"\nmethod = "grid"\nduration_s = 0.05\n'
+                       '[[grid]]\np20_bar = [20.0, 95.0]\n')      # 95 bar: no operating point
+    r = cli_in_process("study", str(failing), "-o", str(tmp_path / "f"))
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "f: 2 cases (1 ok, 1 failed or diverged)" in r.stdout
+    assert (tmp_path / "f" / "study.parquet").exists()
 
 
 def test_fig4_remedies_shows_the_papers_conclusion():
