@@ -12,33 +12,73 @@ import math
 from dataclasses import dataclass
 
 from drivers.config import NOMINAL_KNOCK_DELAY_S as DEFAULT_KNOCK_DELAY_S
+from sim.fluid import REFERENCE_DEGC
 
 
 @dataclass(frozen=True)
 class CaseOutlook:
     case_id: str
-    p2v_max_bar: float
+    p2v_max_bar: float            # the highest over the plan's oil band
     p1_max_bar: float
     warnings: tuple[str, ...]
+    # each peak at each oil the twin predicted in (the band's edges; one: the file's own)
+    p2v_bar: tuple[float, ...] = ()
+    p1_bar: tuple[float, ...] = ()
+    oil_degc: tuple[float, ...] = ()
 
     def line(self) -> str:
         if not (math.isfinite(self.p2v_max_bar) and math.isfinite(self.p1_max_bar)):
             return f"case {self.case_id}: the twin gives no prediction (see its warning)"
-        return (f"case {self.case_id}: the twin predicts p2V,max {self.p2v_max_bar:.1f} bar, "
-                f"p1 max {self.p1_max_bar:.1f} bar")
+        if len(self.oil_degc) < 2:
+            return (f"case {self.case_id}: the twin predicts p2V,max {self.p2v_max_bar:.1f} "
+                    f"bar, p1 max {self.p1_max_bar:.1f} bar (in its parameter file's oil, "
+                    f"{REFERENCE_DEGC:g} C: the plan asks for none)")
+        return (f"case {self.case_id}: the twin predicts p2V,max {_span(self.p2v_bar)} bar, "
+                f"p1 max {_span(self.p1_bar)} bar in the plan's oil "
+                f"({min(self.oil_degc):g} .. {max(self.oil_degc):g} C)")
+
+
+def _span(values: tuple[float, ...]) -> str:
+    return f"{min(values):.1f} .. {max(values):.1f}"
+
+
+def outlook_oils(plan) -> tuple[float, ...]:
+    """The oil the twin predicts a plan's knocks in: its band's edges, where the knocks
+    may arm (the peaks move monotonically with the oil's viscosity: at V = 105 cm3 the
+    twin's p2V,max is 62.0 bar at 36 C and 57.1 at 44 C, 59.4 at 40; p1's rises with the
+    heat); none asked, the parameter file's own oil (REFERENCE_DEGC)."""
+    cond = plan.conditions
+    if cond.oil_temp_degc is None:
+        return ()
+    return (cond.oil_temp_degc - cond.oil_temp_band_degc,
+            cond.oil_temp_degc + cond.oil_temp_band_degc)
+
+
+def _highest(values: list[float], oils: tuple[float, ...]) -> tuple[float, str]:
+    """The highest peak and where ("in oil at 36 C"); NaN if any is not finite (a NaN
+    compares as under every limit)."""
+    if not all(math.isfinite(v) for v in values):
+        return math.nan, ""
+    i = max(range(len(values)), key=values.__getitem__)
+    return values[i], (f" in oil at {oils[i]:g} C" if oils else "")
 
 
 def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
                  ) -> list[CaseOutlook]:
-    """Each case's predicted peaks (the twin from the case's nominal p10 and p20) and
-    what they mean for the plan's limits: an interlock limit below a predicted peak by
-    more than the prediction margin (the twin's known peak error) trips the run at that
-    case's first knock; within the margin it may; a
-    predictive peak limit under the peak plus the margin refuses the case."""
+    """Each case's predicted peaks (the twin from the case's nominal p10 and p20, at each
+    edge of the plan's oil band: the 40 C of the file alone said "ok" for a plan at
+    28 +- 4 C whose knocks at 24 C peak 13 bar higher) and what the highest mean for the
+    plan's limits: an interlock limit below a predicted peak by more than the
+    prediction margin (the twin's known peak error) trips the run at that case's first
+    knock; within the margin it may; a predictive peak limit under the peak plus the
+    margin refuses the case."""
     from sim import load_parameters
+    from sim.fluid import in_oil
     from sim.predict import predict
 
     params = params or load_parameters()
+    oils = outlook_oils(plan)
+    twins = [in_oil(params, t) for t in oils] or [params]
     lim = plan.interlocks
     m = lim.prediction_margin_bar
     out = []
@@ -48,13 +88,18 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
         if limited else ""
     for c in plan.cases:
         try:
-            pred = predict(c.case(), params, c.p10_bar, c.p20_bar, knock_delay_s)
+            preds = [predict(c.case(), p, c.p10_bar, c.p20_bar, knock_delay_s)
+                     for p in twins]
         except Exception as e:   # a case the twin cannot run: said, never a crash
             out.append(CaseOutlook(c.id, math.nan, math.nan, (
                 f"case {c.id}: the twin could not predict its knocks ({type(e).__name__}: "
                 f"{e}): nothing says how they compare with the limits{refused}",)))
             continue
-        peaks = {"p2V": pred.p2v_max_bar, "p1": pred.p1_max_bar}
+        p2v = tuple(float(r.p2v_max_bar) for r in preds)
+        p1 = tuple(float(r.p1_max_bar) for r in preds)
+        (p2v_hi, p2v_at), (p1_hi, p1_at) = _highest(list(p2v), oils), _highest(list(p1), oils)
+        peaks = {"p2V": p2v_hi, "p1": p1_hi}
+        where = {"p2V": p2v_at, "p1": p1_at}
         warn = []
         blind = [n for n, v in peaks.items() if not math.isfinite(v)]
         if blind:        # a NaN compares as under every limit: never a silent "ok"
@@ -63,22 +108,24 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
                         + refused)
         for name, key in (("p2V", "p2v_max_bar"), ("p1", "p1_max_bar")):
             limit = getattr(lim, key)
+            said = f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar{where[name]}"
             if peaks[name] - m > limit:
-                warn.append(f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar is "
+                warn.append(f"{said} is "
                             f"over the interlock's {name} limit {limit:g} bar by more than the "
                             f"twin's {m:g} bar margin (interlocks.{key}): its first knock "
                             "will trip the run")
             elif peaks[name] + m > limit:
-                warn.append(f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar is "
+                warn.append(f"{said} is "
                             f"within the twin's {m:g} bar margin of the interlock's {name} "
                             f"limit {limit:g} bar (interlocks.{key}): a knock may trip the run")
         for name, key in (("p2V", "p2v_peak_limit_bar"), ("p1", "p1_peak_limit_bar")):
             limit = getattr(lim, key)
+            said = f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar{where[name]}"
             if limit is not None and peaks[name] + m > limit:
-                warn.append(f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar plus "
+                warn.append(f"{said} plus "
                             f"the {m:g} bar margin exceeds the peak limit {limit:g} bar "
                             f"(interlocks.{key}): its knocks will be refused (REFUSED)")
-        out.append(CaseOutlook(c.id, pred.p2v_max_bar, pred.p1_max_bar, tuple(warn)))
+        out.append(CaseOutlook(c.id, p2v_hi, p1_hi, tuple(warn), p2v, p1, oils))
     return out
 
 

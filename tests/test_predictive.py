@@ -103,6 +103,43 @@ def test_plan_check_says_beforehand_which_cases_the_bench_refuses_or_trips_on(re
     assert [w for w in kept if "the predicted" in w] == said      # once each, in order
 
 
+def test_the_outlook_predicts_in_the_plans_oil_not_the_files(tmp_path):
+    """The outlook predicted every case in the parameter file's 40 C oil: a plan at
+    28 +- 4 C with its over-pressure interlock at 68 bar was "ok", while its knocks may
+    arm in oil at 24 C, where the twin's p2V,max is ~72 bar (and the valve's too: the run
+    trips at its first knock). Each edge of the band is predicted; the highest peak
+    decides, and its oil is said."""
+    from bench.plan_outlook import plan_outlook
+    from tests.cli_helpers import cli_in_process
+
+    plan = load_plan()
+    plan = replace(plan, conditions=replace(plan.conditions, oil_temp_degc=28.0),
+                   interlocks=replace(plan.interlocks, p2v_max_bar=68.0))
+    v105 = plan_outlook(plan)[0]
+    assert v105.oil_degc == (24.0, 32.0)
+    assert v105.p2v_bar[0] > v105.p2v_bar[1]         # colder oil, higher spike
+    assert v105.p2v_max_bar == max(v105.p2v_bar) > 70.0
+    assert v105.p1_max_bar == max(v105.p1_bar)
+    assert any(w.startswith("case V105_q10: the predicted p2V peak") and
+               " bar in oil at 24 C is over the interlock's p2V limit 68 bar" in w and
+               w.endswith("will trip the run") for w in v105.warnings), v105.warnings
+    at40 = replace(plan, conditions=replace(plan.conditions, oil_temp_degc=40.0))
+    assert plan_outlook(at40)[0].warnings == ()     # what the file's oil alone said
+    toml = tmp_path / "cold.toml"
+    text = Path(load_plan().origin).read_text()
+    toml.write_text(text.replace("oil_temp_degc = 40.0", "oil_temp_degc = 28.0")
+                    .replace("\np2v_max_bar = 90.0", "\np2v_max_bar = 68.0"))
+    c = cli_in_process("plan", "check", str(toml))
+    assert c.returncode == 0, c.stdout + c.stderr
+    line = f"case V105_q10: the twin predicts p2V,max {min(v105.p2v_bar):.1f} .. " \
+           f"{max(v105.p2v_bar):.1f} bar"
+    assert line in c.stdout and "in the plan's oil (24 .. 32 C)" in c.stdout, c.stdout
+    assert "warning: case V105_q10: the predicted p2V peak" in c.stdout
+    free = replace(plan, conditions=replace(plan.conditions, oil_temp_degc=None))
+    assert "(in its parameter file's oil, 40 C: the plan asks for none)" in \
+        plan_outlook(free)[0].line()
+
+
 def test_a_run_keeps_the_plan_outlook_among_its_warnings(refused):
     """The warnings `plan check` and the CLI print before the preflight were in no
     record: run.json (and the API's result) now carry them, once each."""
