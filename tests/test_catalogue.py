@@ -484,6 +484,11 @@ def test_a_catalogue_that_is_not_there_is_said_by_every_reading_command(tmp_path
         assert empty.read_bytes() == b"" and other.read_bytes() == before, command
     with pytest.raises(CatalogueError, match="no catalogue there"):
         Catalogue(f"sqlite:///{missing}", create=False)
+    # another database's URL said "ModuleNotFoundError: No module named 'MySQLdb'"
+    r = cli("catalogue", "runs", "--catalogue", "mysql://127.0.0.1/cat")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "catalogue mysql://127.0.0.1/cat: not a sqlite:/// or postgresql:// URL" in \
+        r.stderr and "ModuleNotFound" not in r.stderr, r.stderr
     Catalogue(f"sqlite:///{missing}").engine.dispose()     # writing creates it
     r = cli("catalogue", "runs", "--catalogue", str(missing))
     assert r.returncode == 0, r.stderr

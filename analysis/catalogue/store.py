@@ -128,6 +128,10 @@ class Catalogue:
             except ImportError:
                 raise CatalogueError("a postgresql:// catalogue needs psycopg 3: pip install "
                                      "'prvbench[postgres]'") from None
+        else:     # another database's URL ended in its missing driver's traceback
+            raise CatalogueError(f"catalogue {self.url}: not a sqlite:/// or postgresql:// "
+                                 "URL (the catalogue is kept in SQLite or PostgreSQL) nor a "
+                                 "file path")
         try:
             self.engine = sa.create_engine(self.url, future=True, **kw)
         except Exception as e:
