@@ -566,6 +566,9 @@ def outputs_line(result: RunResult) -> str:
     if result.safe_state_error:         # never claimed safe when it could not be written
         return (f"the outputs could NOT be put in the safe state: {result.safe_state_error}; "
                 "check the bench before touching it")
+    if not (result.pump_stop_seen or result.relieved):   # written, and nothing read back
+        return (f"{SAFE_STATE_SAID} as written; nothing read back confirms it (the warnings "
+                "say why): check the bench before touching it")
     return SAFE_STATE_SAID + ("; the pump's feedback says it stopped"
                               if result.pump_stop_seen else "") + (
         f"; the circuit reads relieved ({result.relieved})" if result.relieved else "")

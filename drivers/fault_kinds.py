@@ -91,6 +91,13 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in (
               "the USB device is gone (DAQmx -201003): reads and line writes fail; the run "
               "stops as a procedure failure saying the outputs could not be written (the "
               "watchdog relay is the guard then), never that they are safe"),
+    FaultKind("daq_stalled", False, "daq",
+              "the acquisition's sample clock stops (an external clock or its cable lost, "
+              "a hung USB device) while its outputs can still be written: every read times "
+              "out (DAQmx -200284, after the read's timeout in real time): the case stops "
+              "as a procedure failure with the safe state written, and the stop's "
+              "confirmations (the pump's feedback, the relief, the knock's release) said "
+              "unread, never confirmed"),
     FaultKind("can_silence", False, "gateway",
               "no heartbeat arrives within can.heartbeat_timeout_s: heartbeat_lost trip"),
     FaultKind("can_frozen", False, "gateway",

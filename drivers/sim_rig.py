@@ -42,6 +42,8 @@ from sim import Case
 USB_LATENCY_S = 0.001     # a chunk reaches the host this long after its last sample
 FIFO_OVERFLOW = -200361   # DAQmxErrors.DEVICE_FIFO_OVERFLOW (onboard memory overflow)
 DEVICE_NOT_PRESENT = -201003   # DAQmxErrors: the device is not present (USB removed)
+READ_TIMEOUT = -200284   # DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE (the read timed out)
+READ_TIMEOUT_CHUNKS = 5  # as drivers.nidaqmx_backend waits for a chunk
 
 
 class SimRigBackend(DAQBackend):
@@ -186,6 +188,12 @@ class SimRigBackend(DAQBackend):
     def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
         t = first_index / self.rate_hz
         self._unplugged(t)
+        if self.model.fault_active("daq_stalled", t) is not None:
+            if self.speed == "realtime":      # DAQmx waits out the read's timeout first
+                time.sleep(max(0.1, READ_TIMEOUT_CHUNKS * self.config.chunk_s))
+            raise DaqError(f"NI-DAQmx read failed: some or all of the samples requested "
+                           f"have not yet been acquired (error {READ_TIMEOUT}, injected): "
+                           "the sample clock stopped")
         f = self.model.fault_active("daq_overflow", t)
         if f is not None:
             lost = int(f.magnitude) or self.buffer_samples

@@ -303,6 +303,27 @@ def test_a_daq_that_is_gone_is_never_called_safe_and_its_recording_is_finished(t
     assert "safe_state_failed" in kinds and "safe_state" not in kinds   # never "safe"
 
 
+def test_a_stalled_daq_is_a_procedure_failure_whose_safe_state_nothing_confirms(tmp_path):
+    """The sample clock stops (new fault kind daq_stalled; the simulated DAQ never
+    stalled): reads time out while the outputs can be written. The case stops as a
+    procedure failure with the safe state written, and the terminal no longer says the
+    outputs "are in the safe state" as if read back: each confirmation is said unread."""
+    from bench.run import SAFE_STATE_SAID, outputs_line
+
+    r = run(first_case(2), sim_rig([FaultConfig("daq_stalled", start_s=1.0)], "t_stall"),
+            tmp_path, report=False, rrd=False, catalogue=False)
+    assert (r.outcome, r.exit_code) == ("failed", 4), r.message
+    assert r.verdict.verdict.value == "INCOMPLETE" and r.verdict.done == 1
+    assert "(error -200284, injected): the sample clock stopped" in r.verdict.cause
+    assert not r.safe_state_error and not r.pump_stop_seen and not r.relieved
+    assert outputs_line(r) == (f"{SAFE_STATE_SAID} as written; nothing read back confirms "
+                               "it (the warnings say why): check the bench before touching it")
+    unread = [w for w in r.warnings if "could not be read" in w or "is not read" in w]
+    assert len(unread) == 3, r.warnings     # the pump's feedback, the relief, the knock
+    with recordings.open(r.recordings[-1]) as rec:
+        assert rec.metadata["prvbench.end"]["status"] == "failed"
+
+
 # -- knock timing from the hardware ------------------------------------------------------
 def test_knock_detection_is_within_one_sample_over_30_knocks(tmp_path):
     """DO latency (2 ms) and jitter (1 ms) on, and the hardware running ahead of the loop:
