@@ -130,7 +130,9 @@ def test_sigterm_after_the_last_knock_from_the_cli(tmp_path):
     for line in p.stdout:
         if "knock 2/2 | release" in line:
             break
-    deadline = time.monotonic() + 5          # the .rrd's worker runs: the end phase
+    # the .rrd's worker runs: the end phase (5 s were too few on a loaded machine: its
+    # start took longer; waiting longer weakens nothing, the worker must be seen)
+    deadline = time.monotonic() + 60
     while not (workers := _children_running(b"recordings.rrd_parts", p.pid)):
         assert time.monotonic() < deadline and p.poll() is None, "no .rrd worker seen"
         time.sleep(0.01)
