@@ -308,6 +308,19 @@ def tolerance_changes(applied: dict, results: list[KnockAnalysis]) -> list[dict]
     return list(out.values())
 
 
+def cases_not_in_plan(plan, results: list[KnockAnalysis]) -> str:
+    """``report --plan`` brings tolerances and the case order, never the knocks; the
+    recordings of cases it does not have were judged on it in silence (a plan of other
+    cases, a misspelt id: PASS, no word). Said; '' when every recorded case is its."""
+    ids = [c.id for c in plan.cases]
+    outside = sorted({a.case_id for a in results if a.case_id} - set(ids))
+    if not outside:
+        return ""
+    return (f"the recordings' case(s) {', '.join(outside)} are not in this plan (its "
+            f"cases: {', '.join(ids)}): judged on its tolerances all the same; is it their "
+            "plan?")
+
+
 def tolerance_note(changes: list[dict], plan_file: str) -> str:
     """One line naming the changed tolerances, the looser ones first ('' if none)."""
     if not changes:
@@ -428,6 +441,8 @@ def _compose(out: Path, sources, plan, pool, dask, tolerances, end, history) -> 
     # what does not change a verdict but a technician must see (analysis.can_path)
     warnings = [{"recording": a.path, "warning": w} for a in results
                 if (w := can_path_warning(a.can_path))]
+    if plan is not None and (w := cases_not_in_plan(plan, results)):
+        warnings.append({"recording": plan.origin, "warning": w})
 
     # every figure first, drawn together (in parallel when it pays), then the HTML
     drawings: list[tuple] = [(case_figure, (cid, groups[cid], _case_figure(figs, cid)), {})

@@ -318,6 +318,30 @@ def test_a_report_against_looser_tolerances_says_so(tmp_path, fig4_run):
     assert html.escape(s["tolerances_note"]) in (tmp_path / "rep" / "index.html").read_text()
 
 
+def test_a_plan_without_the_recordings_cases_is_said(tmp_path, fig4_run):
+    """`report --plan` of a plan whose case ids are not the recordings' (a plan of other
+    cases, a renamed id) judged them on its tolerances and said nothing; it says so now.
+    The run's own plan, and fig4 for its own run, say nothing."""
+    from bench.plan import load_plan
+
+    shipped = Path(load_plan("fig4").origin).read_text()
+    other = tmp_path / "other.toml"
+    assert 'id = "V105_q10"' in shipped
+    other.write_text(shipped.replace('id = "V105_q10"', 'id = "V105_old"'))
+    r = cli_in_process("report", str(fig4_run.out_dir), "-o", str(tmp_path / "rep"),
+                       "--plan", str(other))
+    said = ("warning: other.toml: the recordings' case(s) V105_q10 are not in this plan (its "
+            "cases: V105_old, V250_q10, V700_q10, V105_q5): judged on its tolerances all the "
+            "same; is it their plan?")
+    assert said in r.stdout, r.stdout
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert [w["warning"] for w in s["warnings"] if "not in this plan" in w["warning"]] == \
+        [said.split("other.toml: ", 1)[1]]
+    r = cli_in_process("report", str(fig4_run.out_dir), "-o", str(tmp_path / "own"),
+                       "--plan", "fig4")
+    assert "not in this plan" not in r.stdout, r.stdout
+
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
