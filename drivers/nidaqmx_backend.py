@@ -33,11 +33,9 @@ import numpy as np
 
 from drivers.config import RigConfig
 from drivers.daq import DAQBackend
+from drivers.daqmx_codes import FIFO_OVERFLOW, OVERWRITE_ERROR, READ_TIMEOUT, read_timeout_s
 from drivers.errors import DaqError, DaqNotAvailableError, DaqOverflowError
 
-OVERWRITE_ERROR = -200279      # DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE
-FIFO_OVERFLOW = -200361        # DAQmxErrors.DEVICE_FIFO_OVERFLOW ("onboard memory overflow")
-READ_TIMEOUT_CHUNKS = 5
 RUNTIME_HINT = ("install the NI-DAQmx runtime from NI (it is not a pip package), or use "
                 "the simulated rig (daq.backend = \"sim\")")
 
@@ -179,7 +177,7 @@ class NidaqmxBackend(DAQBackend):
 
     def _read_volts_impl(self, first_index: int, n: int, out: np.ndarray) -> None:
         dst = out if out.flags.c_contiguous else np.empty(out.shape)
-        timeout = max(0.1, READ_TIMEOUT_CHUNKS * self.config.chunk_s, 2 * n / self.rate_hz)
+        timeout = read_timeout_s(self.config.chunk_s, n, self.rate_hz)
         try:
             self._reader.read_many_sample(dst, number_of_samples_per_channel=n,
                                           timeout=timeout)
@@ -187,7 +185,10 @@ class NidaqmxBackend(DAQBackend):
             if e.error_code in (OVERWRITE_ERROR, FIFO_OVERFLOW):
                 raise DaqOverflowError(self._lost(first_index), self._overflow_text(e)
                                        ) from None
-            raise DaqError(f"NI-DAQmx read failed: {e} (error {e.error_code})") from None
+            stalled = (f": no samples came within the read's {timeout:g} s (has the sample "
+                       "clock stopped?)") if e.error_code == READ_TIMEOUT else ""
+            raise DaqError(f"NI-DAQmx read failed: {e} (error {e.error_code}){stalled}"
+                           ) from None
         if dst is not out:
             out[...] = dst
 

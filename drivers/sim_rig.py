@@ -34,16 +34,13 @@ import numpy as np
 
 from drivers.config import RigConfig
 from drivers.daq import DAQBackend
+from drivers.daqmx_codes import DEVICE_NOT_PRESENT, FIFO_OVERFLOW, READ_TIMEOUT, read_timeout_s
 from drivers.errors import DaqError, DaqOverflowError
 from drivers.fault_kinds import magnitude_of
 from drivers.rig_model import RigModel
 from sim import Case
 
 USB_LATENCY_S = 0.001     # a chunk reaches the host this long after its last sample
-FIFO_OVERFLOW = -200361   # DAQmxErrors.DEVICE_FIFO_OVERFLOW (onboard memory overflow)
-DEVICE_NOT_PRESENT = -201003   # DAQmxErrors: the device is not present (USB removed)
-READ_TIMEOUT = -200284   # DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE (the read timed out)
-READ_TIMEOUT_CHUNKS = 5  # as drivers.nidaqmx_backend waits for a chunk
 
 
 class SimRigBackend(DAQBackend):
@@ -146,7 +143,7 @@ class SimRigBackend(DAQBackend):
         if self.gateway is None or self.speed != "max":
             return
         deadline = time.monotonic() + timeout_s
-        adapter = self._adapter     # frames its overruns lost never arrive
+        adapter = self._adapter     # frames its overruns or a downed link lost never arrive
 
         def lost() -> int:
             return 0 if adapter is None else \
@@ -190,7 +187,7 @@ class SimRigBackend(DAQBackend):
         self._unplugged(t)
         if self.model.fault_active("daq_stalled", t) is not None:
             if self.speed == "realtime":      # DAQmx waits out the read's timeout first
-                time.sleep(max(0.1, READ_TIMEOUT_CHUNKS * self.config.chunk_s))
+                time.sleep(read_timeout_s(self.config.chunk_s, n, self.rate_hz))
             raise DaqError(f"NI-DAQmx read failed: some or all of the samples requested "
                            f"have not yet been acquired (error {READ_TIMEOUT}, injected): "
                            "the sample clock stopped")

@@ -92,6 +92,7 @@ class FakeTask:
     instances: ClassVar[list[FakeTask]] = []
     overflow_at_read: ClassVar[int | None] = None
     overflow_code: ClassVar[int] = -200279
+    stall_at_read: ClassVar[int | None] = None      # from this read on: -200284 (timeout)
     fail_ai_start: ClassVar[bool] = False
     fail_ai_stop: ClassVar[bool] = False
 
@@ -159,6 +160,10 @@ class FakeReader:
         t = self.task
         t.reads += 1
         CALLS.append((t.name, f"read {kwargs.get('timeout')}"))
+        if FakeTask.stall_at_read is not None and t.reads >= FakeTask.stall_at_read:
+            raise nidaqmx.errors.DaqReadError(   # the sample clock stopped: nothing comes
+                "Some or all of the samples requested have not yet been acquired.",
+                -200284, 0)
         if FakeTask.overflow_at_read is not None and t.reads == FakeTask.overflow_at_read:
             # do not overwrite: the device stopped when its buffer filled
             t.in_stream.total_samp_per_chan_acquired += t.in_stream.input_buf_size
@@ -194,6 +199,7 @@ def install(monkeypatch, product_type: str = "USB-6009") -> None:
     FakeTask.instances = []
     FakeTask.overflow_at_read = None
     FakeTask.overflow_code = -200279
+    FakeTask.stall_at_read = None
     FakeTask.fail_ai_start = FakeTask.fail_ai_stop = False
     FakeSystem.devices = [FakeDevice("Dev1", product_type)]
     CALLS.clear()

@@ -160,6 +160,24 @@ def test_overflow_counts_the_samples_the_stopped_acquisition_missed(monkeypatch,
     assert ("FIFO" in str(e.value)) == (code == -200361)
 
 
+def test_a_read_that_times_out_asks_whether_the_sample_clock_stopped(monkeypatch):
+    """DAQmx -200284 (no samples within the read's timeout: a lost external clock, a
+    hung device) is not an overflow and loses nothing counted; it says what to look at."""
+    from drivers.errors import DaqError
+    from tests import nidaqmx_double as dbl
+
+    dbl.install(monkeypatch)
+    dbl.FakeTask.stall_at_read = 2
+    daq = open_daq(load_rig_config("ni"))
+    with daq:
+        daq.read()
+        with pytest.raises(DaqError) as e:
+            daq.read()
+    assert not isinstance(e.value, DaqOverflowError)
+    assert "(error -200284): no samples came within the read's 0.1 s (has the sample " \
+           "clock stopped?)" in str(e.value), str(e.value)
+
+
 def test_probe_reads_the_product_type_and_verifies_the_task(monkeypatch):
     from drivers.devices import check_nidaqmx
     from tests import nidaqmx_double as dbl
