@@ -104,6 +104,15 @@ class Conditions:
     oil_temp_band_degc: number(0.1, 50.0) = 4.0
     oil_temp_timeout_s: number(0.0, 7200.0) = 600.0      # waiting for the band, per knock
 
+    def oil_edges_degc(self) -> tuple[float, ...]:
+        """The band's two edges, where a knock may arm in the coldest or warmest oil it
+        allows (the twin is checked and its peaks predicted there); () with no oil
+        condition."""
+        if self.oil_temp_degc is None:
+            return ()
+        return (self.oil_temp_degc - self.oil_temp_band_degc,
+                self.oil_temp_degc + self.oil_temp_band_degc)
+
 
 @schema
 class Interlocks:

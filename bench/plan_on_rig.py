@@ -12,13 +12,14 @@ from bench.live_twin import TWIN_SIGNALS
 from bench.plan import Plan
 from bench.relief import check_relief_readable
 from drivers.config import RigConfig
+from drivers.daq import DO_HIGH_V
 from drivers.errors import ConfigError
 
 # the DO line's loop-back on an analog input: the knock is detected and timed on it (a
 # 5 V line, high above the threshold), and read released after it and after every stop
 KNOCK_LINE = "knock_line_v"
 KNOCK_THRESHOLD_V = 2.5
-KNOCK_HIGH_V = 5.0
+KNOCK_HIGH_V = DO_HIGH_V
 # read on every chunk: the over-pressure interlocks' channels, the twin alongside's and
 # the knock line
 BENCH_READS = tuple(dict.fromkeys([name for name, _ in PRESSURE_LIMITS] + list(TWIN_SIGNALS)

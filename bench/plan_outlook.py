@@ -42,19 +42,7 @@ def _span(values: tuple[float, ...]) -> str:
     return f"{min(values):.1f} .. {max(values):.1f}"
 
 
-def outlook_oils(plan) -> tuple[float, ...]:
-    """The oil the twin predicts a plan's knocks in: its band's edges, where the knocks
-    may arm (the peaks move monotonically with the oil's viscosity: at V = 105 cm3 the
-    twin's p2V,max is 62.0 bar at 36 C and 57.1 at 44 C, 59.4 at 40; p1's rises with the
-    heat); none asked, the parameter file's own oil (REFERENCE_DEGC)."""
-    cond = plan.conditions
-    if cond.oil_temp_degc is None:
-        return ()
-    return (cond.oil_temp_degc - cond.oil_temp_band_degc,
-            cond.oil_temp_degc + cond.oil_temp_band_degc)
-
-
-def _highest(values: list[float], oils: tuple[float, ...]) -> tuple[float, str]:
+def _highest(values: tuple[float, ...], oils: tuple[float, ...]) -> tuple[float, str]:
     """The highest peak and where ("in oil at 36 C"); NaN if any is not finite (a NaN
     compares as under every limit)."""
     if not all(math.isfinite(v) for v in values):
@@ -77,7 +65,10 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
     from sim.predict import predict
 
     params = params or load_parameters()
-    oils = outlook_oils(plan)
+    # the band's edges, where the knocks may arm: the peaks move monotonically with the
+    # oil's viscosity (at V = 105 cm3 the twin's p2V,max is 62.0 bar at 36 C, 57.1 at 44
+    # C, 59.4 at 40; p1's rises with the heat); none asked, the file's own oil
+    oils = plan.conditions.oil_edges_degc()
     twins = [in_oil(params, t) for t in oils] or [params]
     lim = plan.interlocks
     m = lim.prediction_margin_bar
@@ -97,9 +88,10 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
             continue
         p2v = tuple(float(r.p2v_max_bar) for r in preds)
         p1 = tuple(float(r.p1_max_bar) for r in preds)
-        (p2v_hi, p2v_at), (p1_hi, p1_at) = _highest(list(p2v), oils), _highest(list(p1), oils)
-        peaks = {"p2V": p2v_hi, "p1": p1_hi}
-        where = {"p2V": p2v_at, "p1": p1_at}
+        highest = {"p2V": _highest(p2v, oils), "p1": _highest(p1, oils)}
+        peaks = {n: v for n, (v, _) in highest.items()}
+        said = {n: f"case {c.id}: the predicted {n} peak {v:.1f} bar{at}"
+                for n, (v, at) in highest.items()}
         warn = []
         blind = [n for n, v in peaks.items() if not math.isfinite(v)]
         if blind:        # a NaN compares as under every limit: never a silent "ok"
@@ -108,24 +100,22 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
                         + refused)
         for name, key in (("p2V", "p2v_max_bar"), ("p1", "p1_max_bar")):
             limit = getattr(lim, key)
-            said = f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar{where[name]}"
             if peaks[name] - m > limit:
-                warn.append(f"{said} is "
+                warn.append(f"{said[name]} is "
                             f"over the interlock's {name} limit {limit:g} bar by more than the "
                             f"twin's {m:g} bar margin (interlocks.{key}): its first knock "
                             "will trip the run")
             elif peaks[name] + m > limit:
-                warn.append(f"{said} is "
+                warn.append(f"{said[name]} is "
                             f"within the twin's {m:g} bar margin of the interlock's {name} "
                             f"limit {limit:g} bar (interlocks.{key}): a knock may trip the run")
         for name, key in (("p2V", "p2v_peak_limit_bar"), ("p1", "p1_peak_limit_bar")):
             limit = getattr(lim, key)
-            said = f"case {c.id}: the predicted {name} peak {peaks[name]:.1f} bar{where[name]}"
             if limit is not None and peaks[name] + m > limit:
-                warn.append(f"{said} plus "
+                warn.append(f"{said[name]} plus "
                             f"the {m:g} bar margin exceeds the peak limit {limit:g} bar "
                             f"(interlocks.{key}): its knocks will be refused (REFUSED)")
-        out.append(CaseOutlook(c.id, p2v_hi, p1_hi, tuple(warn), p2v, p1, oils))
+        out.append(CaseOutlook(c.id, peaks["p2V"], peaks["p1"], tuple(warn), p2v, p1, oils))
     return out
 
 

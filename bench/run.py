@@ -223,8 +223,7 @@ def check_twin_in_conditions(plan: Plan, params: Parameters | None = None) -> No
     from sim.fluid import in_oil
 
     params = params or load_parameters()
-    for t in (cond.oil_temp_degc - cond.oil_temp_band_degc,
-              cond.oil_temp_degc + cond.oil_temp_band_degc):
+    for t in cond.oil_edges_degc():
         for case in plan.cases:
             try:
                 prepare(case.case(), in_oil(params, t))

@@ -22,6 +22,11 @@ from drivers.backends import BACKENDS
 from drivers.config import SAFE_STATE, RigConfig
 from drivers.errors import ConfigError, DaqError, DaqOverflowError
 
+# a digital output line's high level as an analog input reads its loop-back (5 V TTL /
+# CMOS: the shipped rigs' USB-6009 DO); the simulated line and the bench's knock
+# detection both take it from here
+DO_HIGH_V = 5.0
+
 
 @dataclass
 class Chunk:

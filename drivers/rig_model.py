@@ -38,6 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from drivers.config import FaultConfig, RigConfig
+from drivers.daq import DO_HIGH_V
 from drivers.errors import ConfigError
 from drivers.fault_kinds import FAULT_KINDS, Wire
 from drivers.transducer_response import respond, settled_state, transducer_filter
@@ -50,7 +51,6 @@ RISE_TAU_S = 0.02
 RISE_SETTLE_S = 10 * RISE_TAU_S   # then the twin takes over (residual rise < 1e-4)
 STOP_TAU_S = 0.1
 REOPEN_RAMP_S = 0.05
-KNOCK_HIGH_V = 5.0
 MAX_TWIN_RATE = 20_000.0
 OIL_STEP_DEGC = 0.5    # the valve's physics are taken again once the oil moved this much
 QUIET_S = 0.25         # ... and the knock line has been low this long (no transient)
@@ -401,7 +401,7 @@ class RigModel:
             b = end if nxt is None else min(nxt, end)
             seg = self._true(a, b - a, keys)
             parts.append(seg)
-            line[a - k0:b - k0] = KNOCK_HIGH_V if self.knock_line else 0.0
+            line[a - k0:b - k0] = DO_HIGH_V if self.knock_line else 0.0
             self.last_true = {k: float(v[-1]) for (k, sh), v in seg.items() if sh == 0.0}
             a = b
         true = parts[0] if len(parts) == 1 else {

@@ -73,6 +73,13 @@ class SimAdapterBus(can.BusABC):
                                channel=msg.channel), filtered
         return None, filtered
 
+    @property
+    def never_delivered(self) -> int:
+        """Frames the bus carried that the host will never receive: those an overrun
+        lost (less the error frames received in their place) and those sent while the
+        interface was down."""
+        return self.dropped - self.reported + self.down_lost
+
     def _lost(self, fraction: float) -> bool:
         """Whether this frame is lost: the Gilbert model's state, its mean loss
         ``fraction`` and mean burst OVERRUN_BURST_FRAMES."""

@@ -143,11 +143,10 @@ class SimRigBackend(DAQBackend):
         if self.gateway is None or self.speed != "max":
             return
         deadline = time.monotonic() + timeout_s
-        adapter = self._adapter     # frames its overruns or a downed link lost never arrive
+        adapter = self._adapter
 
         def lost() -> int:
-            return 0 if adapter is None else \
-                adapter.dropped - adapter.reported + adapter.down_lost
+            return 0 if adapter is None else adapter.never_delivered
         while frames_received() + lost() < self.gateway.sent and time.monotonic() < deadline:
             time.sleep(0.0002)
 
