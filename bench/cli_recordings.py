@@ -82,7 +82,7 @@ def run_info(args: argparse.Namespace) -> int:
         console.print(t)
         console.print(f"events: {len(rec.events)} "
                       f"({', '.join(sorted({e.kind for e in rec.events})) or 'none'}); "
-                      f"CAN frames: {len(rec.can_frames)} raw, {len(rec.can_signals)} decoded; "
+                      f"CAN frames: {_frames_line(rec.can_frames, len(rec.can_signals))}; "
                       f"loop statistics: {len(rec.loop_stats)}")
         if rec.can_frames.size:
             dbc = rec.dbc
@@ -246,4 +246,12 @@ def run_replay(args: argparse.Namespace) -> int:
     except RecordingError as e:
         return error(str(e))
     return 0
+
+
+def _frames_line(frames, decoded: int) -> str:
+    """The raw frames as received and sent ('1738 raw, 1728 decoded' counted the
+    bench's own commands among the raw and none among the decoded)."""
+    rx = int(frames["rx"].sum()) if frames.size else 0
+    return (f"{len(frames)} raw ({rx} received, {len(frames) - rx} sent), "
+            f"{decoded} of those received decoded")
 

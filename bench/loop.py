@@ -148,7 +148,10 @@ class CaseRun(SafeStop):
         self.use_gateway = gateway and rig.can is not None
         self.daq: DAQBackend | None = None
         self.gw: CanGateway | None = None
-        self._can_before: dict[str, int] | None = None   # gateway counters at recording open
+        # the gateway's counters at the last drain, and at the drain before the open
+        # recording's first (the frames after it are the recording's)
+        self._can_drained: dict[str, int] = {}
+        self._can_before: dict[str, int] | None = None
         self._can_seen: dict[str, int] = {}     # counters at the last can_path event
         self._line_offset_s = 0.0      # the knock line's conversion after the sample clock
         self._can_event_t = -math.inf
@@ -211,6 +214,7 @@ class CaseRun(SafeStop):
             if self.use_gateway:
                 self.gw = CanGateway(self.rig.can, self.rig.origin, bus=self.daq.can_bus(),
                                      clock=self.daq.host_time, own_bus=True)
+                self._can_drained = self.gw.counters.as_dict()     # nothing yet
             self.monitor = InterlockMonitor(self.rig, self.plan.interlocks, self.gw)
             with self.daq:
                 if self.gw is not None:
@@ -454,11 +458,12 @@ class CaseRun(SafeStop):
         if self.gw is None:
             return
         m = self.clock_map.to_sample
+        d = self.gw.drain()
+        self._can_drained = d.counters
         self.rec.can_frames([(m(f.host_t_s), f.arbitration_id, f.data, f.direction,
                               f.is_extended_id, f.decoded, f.interface_t_s, f.error_frame)
-                             for f in self.gw.drain_frames()])
-        self.rec.can_signals_many([(m(t), name, sig) for t, name, sig in
-                                   self.gw.drain_decoded()])
+                             for f in d.frames])
+        self.rec.can_signals_many([(m(t), name, sig) for t, name, sig in d.decoded])
 
     def _trip(self, trip: Trip) -> None:
         self._go_safe(trip.message)
@@ -760,7 +765,7 @@ class CaseRun(SafeStop):
             "dbc_sha256": hashlib.sha256(self.gw.dbc_bytes).hexdigest(),
             "interface": cfg.interface, "channel": str(cfg.channel), "bitrate": cfg.bitrate,
             "map": dict(cfg.map), "heartbeat_timeout_s": cfg.heartbeat_timeout_s})
-        self._can_before = self.gw.counters.as_dict()
+        self._can_before = self._can_drained    # the frames since are this recording's
 
     def _burst_event(self, phase: str, w) -> None:
         """A noise burst's start or end as the event the analysis reads
@@ -789,7 +794,8 @@ class CaseRun(SafeStop):
                 "can_interface_timestamp": "the CAN interface's own timestamp, as given",
                 **self.clock_map.as_dict()})
             if self.gw is not None and self._can_before is not None:
-                self.rec.metadata(CAN_PATH_METADATA, self.gw.counters.since(self._can_before))
+                self.rec.metadata(CAN_PATH_METADATA, self.gw.counters.since(
+                    self._can_before, self._can_drained))
             s = self.stats.summary()
             s["queue_depth"] = self.rec.queue_depth
             self.rec.loop_stats(self._now(), **s)

@@ -69,6 +69,15 @@ class RawFrame:
     error_frame: bool = False
 
 
+@dataclass(frozen=True)
+class Drained:
+    """What a drain took (:meth:`CanGateway.drain`)."""
+
+    frames: list[RawFrame]
+    decoded: list[tuple[float, str, dict]]      # (host arrival, message, {signal: value})
+    counters: dict[str, int]                     # the counters after the last of them
+
+
 @dataclass
 class CanCounters:
     frames: int = 0
@@ -232,7 +241,9 @@ class CanGateway:
         self._alive_t: dict[int, float | None] = {}   # adapter time of each id's last one
         self._frames: deque[RawFrame] = deque(maxlen=max_frames)
         self._decoded: deque[tuple[float, str, dict]] = deque(maxlen=max_frames)
-        self._lock = threading.Lock()
+        # the reader thread's frames and counts against the recorder's drains (re-entrant:
+        # an acknowledgement answers commands under it)
+        self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cmd = {"KnockRequest": 0, "PumpEnable": 0, "Dump": 0, "Counter": 0}
@@ -287,7 +298,13 @@ class CanGateway:
                 c.decode_errors += 1
 
     def handle(self, msg: can.Message) -> None:
-        """Decode one frame, update values and counters, keep the raw frame."""
+        """Decode one frame, update values and counters, keep the raw frame: all under
+        the lock a drain takes, so the counters a drain returns count exactly the frames
+        it returns."""
+        with self._lock:
+            self._handle(msg)
+
+    def _handle(self, msg: can.Message) -> None:
         c = self.counters
         arrival = self.clock()
         c.frames += 1
@@ -296,9 +313,8 @@ class CanGateway:
         iface_t = float(msg.timestamp) if msg.timestamp else None
         if msg.is_error_frame:
             self._on_error_frame(msg)
-            with self._lock:
-                self._frames.append(RawFrame(arrival, fid, bool(msg.is_extended_id), data,
-                                             "rx", False, iface_t, True))
+            self._frames.append(RawFrame(arrival, fid, bool(msg.is_extended_id), data,
+                                         "rx", False, iface_t, True))
             return
         ok = False
         m = self._by_id.get(fid) if not msg.is_extended_id else None
@@ -314,11 +330,10 @@ class CanGateway:
                 ok = False
             if not ok:     # undecodable, or a value outside the DBC's range: not state
                 c.decode_errors += 1
-        with self._lock:   # the recorder drains from another thread
-            self._frames.append(RawFrame(arrival, fid, bool(msg.is_extended_id), data, "rx",
-                                         ok, iface_t))
-            if ok:   # numbers only: decoded with decode_choices off
-                self._decoded.append((arrival, m.name, sig))
+        self._frames.append(RawFrame(arrival, fid, bool(msg.is_extended_id), data, "rx",
+                                     ok, iface_t))
+        if ok:   # numbers only: decoded with decode_choices off
+            self._decoded.append((arrival, m.name, sig))
         if ok:
             c.decoded += 1
             self._on_decoded(fid, m.name, sig, arrival, iface_t)
@@ -448,6 +463,17 @@ class CanGateway:
         return {can.BusState.ERROR: "bus_off", can.BusState.PASSIVE: "error_passive"}.get(
             s, "active")
 
+    def drain(self) -> Drained:
+        """Every raw frame and decoded row since the last drain, and the counters as
+        they stood after the last of them, in one step: a recording's CAN counts are
+        the difference of two drains' counters, so they count the frames it holds (its
+        first frames came before it opened; counts taken at its opening missed them)."""
+        with self._lock:
+            out = Drained(list(self._frames), list(self._decoded), self.counters.as_dict())
+            self._frames.clear()
+            self._decoded.clear()
+        return out
+
     def drain_frames(self) -> list[RawFrame]:
         """Every frame since the last drain (for the recording)."""
         with self._lock:
@@ -508,9 +534,9 @@ class CanGateway:
                     c.consecutive_send_failures += 1
                     return False
                 time.sleep(SEND_TIMEOUT_S)
-        c.sent += 1
-        c.consecutive_send_failures = 0
         with self._lock:
+            c.sent += 1
+            c.consecutive_send_failures = 0
             self._frames.append(RawFrame(now, frame.arbitration_id, False, bytes(data), "tx",
                                          True, now))
             self._unanswered[self._cmd["Counter"]] = now

@@ -93,6 +93,35 @@ def test_a_clean_path_is_counted_and_warns_nothing(tmp_path):
     assert s["warnings"] == [] and s["recordings"][0]["can_path"]["frames"] == c["frames"]
 
 
+def _held(rec) -> dict[str, int]:
+    """What a recording holds, counted as the gateway's counters count it."""
+    f = rec.can_frames
+    return {"frames": int(f["rx"].sum()), "sent": int((~f["rx"]).sum()),
+            "decoded": len(rec.can_signals), "error_frames": int(f["error_frame"].sum())}
+
+
+def test_each_recordings_counts_are_of_the_frames_it_holds(lossy, tmp_path):
+    """A case's first recording holds the frames the gateway received before it
+    opened, and its counters were taken at its opening: it said 1,706 frames received,
+    0 lost, over the 1,728 it holds (and 8 of its 10 sent), so a loss among the others
+    was in no recording's count. Clean and lossy, every recording's counts are its own."""
+    r = run(first_case(2), rig_config(), tmp_path / "clean", rrd=False, report=False,
+            catalogue=False)
+    files = [*r.recordings, *sorted(lossy.glob("*.mcap"))]
+    assert len(files) == 4
+    for f in files:
+        with recordings.open(f) as rec:
+            c = {k: int(v) for k, v in rec.metadata[CAN_PATH_METADATA].items()}
+            held = _held(rec)
+        assert held["frames"] > 1000 and held == {k: c[k] for k in held}, (f.name, held, c)
+    # `recordings info` says which of the raw frames were the bench's own commands
+    info = cli_in_process("recordings", "info", str(files[0])).stdout
+    with recordings.open(files[0]) as rec:
+        held, n = _held(rec), len(rec.can_frames)
+    assert f"CAN frames: {n} raw ({held['frames']} received, {held['sent']} sent), " \
+        f"{held['decoded']} of those received decoded;" in info, info
+
+
 def test_an_overrun_the_heartbeat_cannot_outlive_trips(tmp_path):
     r = run(first_case(2), rig_config([FaultConfig("can_rx_overrun", start_s=1.0,
                                                    magnitude=1.0)]), tmp_path / "deaf",
