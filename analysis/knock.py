@@ -24,7 +24,7 @@ from analysis.feature_specs import (
 from analysis.features import knock_features
 from analysis.redundancy import STEADY_BEFORE_S, steady_agreement
 from analysis.uncertainty import features_u95
-from analysis.verdict import Judgement, knock_verdict
+from analysis.verdict import UNREADABLE, Judgement, knock_verdict
 from prvbench.files import file_hash
 from recordings import RecordingError
 from recordings import open as open_recording
@@ -39,8 +39,6 @@ from recordings.schemas import (
 WINDOW = KNOCK_WINDOW_S
 SIGNALS = COMPARED_SIGNALS
 PLOT_POINTS_PER_S = 4000.0  # 2000 min/max bins per second: 0.5 ms, finer than the figures
-# the problem of a file that cannot be read: its knock is INCOMPLETE and records nothing
-UNREADABLE = "cannot read the recording"
 NOTABLE_EVENTS = ("interlock_trip", "fault", "abort", "error", "safe_state", "refused",
                   "prediction_override", "fault_not_fired", "fault_unseen", "sensor_warning",
                   "safe_state_failed")

@@ -106,8 +106,16 @@ def _num(v) -> str:
     return "nan" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4g}"
 
 
+# the problem of a recording the reader refused, in part or whole (analysis.knock): its
+# knock is INCOMPLETE and records nothing (analysis.catalogue)
+UNREADABLE = "cannot read the recording"
+
+
 def knock_verdict(end: dict | None, problems: list[str], checks: dict[str, dict]) -> Judgement:
-    """One recording's knock: how the recording ended, what analysis found, the checks."""
+    """One recording's knock: how the recording ended, what analysis found, the checks.
+    A recording that cannot be read is INCOMPLETE wherever the reader refused it: at
+    its opening (no end record read) or in its samples after an end record that said
+    complete (a channel's samples recorded twice with other values was a FAIL)."""
     end = end or {}
     status = end.get("status")
     if status is None:
@@ -120,6 +128,8 @@ def knock_verdict(end: dict | None, problems: list[str], checks: dict[str, dict]
         if end.get("knock_complete") is True:     # the stop after its knock went wrong
             return Judgement(bad_end, f"recording ended after its knock: {why}", 1)
         return Judgement(bad_end, f"recording ended early: {why}")
+    if unreadable := [p for p in problems if p.startswith(UNREADABLE)]:
+        return Judgement(Verdict.INCOMPLETE, unreadable[0], 1)
     if problems:
         return Judgement(Verdict.FAIL, problems[0], 1)
     evaluated = [c for c in checks.values() if c.get("passed") is not None]

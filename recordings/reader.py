@@ -228,7 +228,7 @@ class Recording:
             except RecordingError as e:
                 raise RecordingError(f"{self.path}: {ch.topic} at log time {msg.log_time}: "
                                      f"{e}") from None
-            parts[ch.topic].append((fields["first_index"], values))
+            parts[ch.topic].append((fields["first_index"], values, msg.log_time))
         out = {}
         for topic, blocks in parts.items():
             meta = self.topics[topic].metadata
@@ -236,14 +236,15 @@ class Recording:
                 rate = float(meta.get("rate_hz", "nan"))
                 if not (math.isfinite(rate) and rate > 0):
                     raise ValueError(f"rate_hz must be a finite number > 0, got {rate!r}")
-            blocks.sort(key=lambda b: b[0])
+            blocks.sort(key=lambda b: (b[0], b[2]))
+            blocks = self._each_sample_once(topic, blocks)
             first = blocks[0][0] if blocks else 0
             idx = None
             if blocks:
-                lens = np.array([len(v) for _, v in blocks])
-                starts = np.array([f for f, _ in blocks], dtype=np.int64)
+                lens = np.array([len(v) for _, v, _ in blocks])
+                starts = np.array([f for f, _, _ in blocks], dtype=np.int64)
                 # float32 as stored (a writable copy of the blocks, no cast to float64)
-                val = np.concatenate([v for _, v in blocks]).astype(np.float32, copy=False)
+                val = np.concatenate([v for _, v, _ in blocks]).astype(np.float32, copy=False)
                 if np.any(starts[1:] != starts[:-1] + lens[:-1]):  # gaps: keep every index
                     offs = np.arange(int(lens.sum()), dtype=np.int64) - np.repeat(
                         np.cumsum(lens) - lens, lens)
@@ -265,6 +266,36 @@ class Recording:
                     sel &= t <= t1_s
                 ch = ch.selected(sel)
             out[topic.lstrip("/")] = ch
+        return out
+
+    def _each_sample_once(self, topic: str, blocks: list[tuple[int, np.ndarray, int]]
+                          ) -> list[tuple[int, np.ndarray, int]]:
+        """Blocks (sorted by first index) with every sample index in one of them. Samples
+        written twice with the same values (a copy or merge tool repeated a message) are
+        kept once; samples recorded twice with other values are a RecordingError naming
+        them: which is the measurement is not known (they were read as a channel whose
+        time ran backwards, and analysed so)."""
+        starts = np.fromiter((b[0] for b in blocks), np.int64, len(blocks))
+        lens = np.fromiter((len(b[1]) for b in blocks), np.int64, len(blocks))
+        if not np.any(starts[1:] < starts[:-1] + lens[:-1]):
+            return blocks           # the writer's own: no index twice
+        out: list[tuple[int, np.ndarray, int]] = []
+        for first, v, log_ns in blocks:
+            if out and first < (end := out[-1][0] + len(out[-1][1])):
+                kf, kv, k_ns = out[-1]      # kept blocks never overlap: only the last can
+                n = min(end, first + len(v)) - first
+                if not np.array_equal(v[:n], kv[first - kf:first - kf + n], equal_nan=True):
+                    raise RecordingError(
+                        f"{self.path}: {topic}: samples {first} .. {first + n - 1} are "
+                        "recorded twice with different values (blocks at log times "
+                        f"{(k_ns - self.start_time_ns) / 1e9:.6f} s and "
+                        f"{(log_ns - self.start_time_ns) / 1e9:.6f} s): the recording is "
+                        "damaged or was merged with another; which is the measurement is "
+                        "not known")
+                first, v = first + n, v[n:]
+                if not len(v):
+                    continue
+            out.append((first, v, log_ns))
         return out
 
     @cached_property

@@ -35,12 +35,16 @@ class CheckReport:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)     # what the file's content says
     intact: bool = False  # the MCAP file itself is whole (footer, summary, CRCs)
+    # its samples read as the reader reads them (a whole file can hold samples recorded
+    # twice with different values: no recovery makes one of them the measurement)
+    readable: bool = True
 
     def text(self) -> str:
         state = "complete" if self.complete else "INCOMPLETE"
         lines = [f"{self.path}: {state}: {self.chunks} chunks, {self.messages} messages"]
         lines += [f"  - {p}" for p in self.problems + self.notes]
-        if not self.complete and self.chunks and sc.RECOVERED_METADATA not in self.metadata:
+        if not self.complete and self.chunks and self.readable and \
+                sc.RECOVERED_METADATA not in self.metadata:
             lines.append(f"  recover with: prvbench recordings recover {self.path} -o OUT.mcap")
         return "\n".join(lines)
 
@@ -150,7 +154,21 @@ def check(path: str | Path) -> CheckReport:
     rep.intact = rep.complete
     if rep.complete:
         _content(rep)
+        _samples(rep)
     return rep
+
+
+def _samples(rep: CheckReport) -> None:
+    """Whether every channel's samples read (each sample index once, as the reader
+    refuses otherwise): a whole file is not a recording the analysis can read."""
+    from recordings.reader import open as open_recording
+
+    try:
+        with open_recording(rep.path) as rec:
+            rec.channels  # noqa: B018 (decodes every sample block)
+    except RecordingError as e:
+        rep.complete = rep.readable = False
+        rep.problems.append(str(e).removeprefix(f"{rep.path}: "))
 
 
 def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> CheckReport:

@@ -48,13 +48,14 @@ def write_synthetic(path: Path, flush_every_s: float = 0.25,
 def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
             end_metadata: dict | None = None, keep: Callable | None = None,
             values: Callable | None = None, without: tuple[str, ...] = (),
-            conditions: dict | None = None) -> Path:
+            conditions: dict | None = None, also: Callable | None = None) -> Path:
     """``src`` written again through the Recorder, every channel, event and metadata as
     recorded but: ``run_metadata`` (prvbench.run) and ``end_metadata`` (prvbench.end) if
-    given; ``keep(key, channel)``: a
-    mask of the samples kept ('twin/p2v_bar', ...); ``values(key, channel)``: the samples
-    written; ``without``: channels ('daq/x_mm', ...) not written at all. Gaps (a twin
-    channel's, between knocks) stay gaps."""
+    given; ``keep(key, channel)``: a mask of the samples kept ('twin/p2v_bar', ...);
+    ``values(key, channel)``: the samples written; ``without``: channels ('daq/x_mm',
+    ...) not written at all; ``also(recorder, handles, channels)`` writes more (handles
+    and channels by key) before the end record. Gaps (a twin channel's, between knocks)
+    stay gaps."""
     with recordings.open(src) as rec:
         md = rec.metadata
         chans = rec.read_window(-1e9, 1e9)
@@ -64,10 +65,11 @@ def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
         out.metadata("prvbench.twin_parameters", md["prvbench.twin_parameters"])
         if conditions is not None or CONDITIONS_METADATA in md:   # the oil at the knock
             out.metadata(CONDITIONS_METADATA, conditions or md[CONDITIONS_METADATA])
+        handles = {}
         for key, ch in chans.items():
             if key in without:
                 continue
-            h = out.add_channel(ch.name, ch.unit, ch.rate_hz, ch.source)
+            h = handles[key] = out.add_channel(ch.name, ch.unit, ch.rate_hz, ch.source)
             v = values(key, ch) if values is not None else ch.values
             idx = ch.index
             if keep is not None:
@@ -78,6 +80,8 @@ def rewrite(src: Path, dst: Path, *, run_metadata: dict | None = None,
                     out.write_block(h, int(idx[run[0]]), v[run])
         for e in events:
             out.event(e.kind, e.t_s, e.message, e.sample_index, **e.data)
+        if also is not None:
+            also(out, handles, chans)
         out.metadata("prvbench.end", end_metadata or md["prvbench.end"])
     return dst
 

@@ -513,3 +513,48 @@ def test_a_damaged_run_record_is_said_and_its_run_never_passes(tmp_path, one_kno
                        f"sqlite:///{tmp_path / 'c2.sqlite'}")
     assert r.returncode == 1 and f"{record}: the run record" in r.stderr, r.stderr
     assert "its run is catalogued INCOMPLETE" in r.stderr
+
+
+def _written_again(offset_bar: float):
+    """``also`` for rewrite: every measured channel around p2V's peak written a second
+    time, ``offset_bar`` added to p2V (0: the same blocks repeated, as a copy or merge
+    tool does; p2V alone written twice was a FAIL: its sample count was not p1's)."""
+    def also(out, handles, chans):
+        at = int(np.argmax(chans["daq/p2v_bar"].values))
+        part = slice(max(at - 40, 0), at + 40)
+        for key, ch in chans.items():
+            if key.startswith("daq/"):
+                out.write_block(handles[key], int(ch.index[part][0]), ch.values[part] +
+                                (offset_bar if key == "daq/p2v_bar" else 0.0))
+    return also
+
+
+def test_samples_recorded_twice_are_read_once_or_refused_never_both(tmp_path, one_knock):
+    """A recording holding some of p2V's samples twice was read with both, its time
+    running backwards in the knock window, and analysed so (a PASS with p2V 3 bar off
+    in its peak's 80 samples, every channel written twice). The same samples
+    repeated are read once (nothing in doubt); other values for the same samples are a
+    RecordingError naming the channel and the samples: the knock is INCOMPLETE in the
+    report, and `recordings check` says so (no recovery can choose the measurement)."""
+    base = analyse(one_knock)
+    same = rewrite(one_knock, tmp_path / "repeat.mcap", also=_written_again(0.0))
+    with recordings.open(same) as a, recordings.open(one_knock) as b:
+        for key, ch in b.channels.items():
+            assert np.array_equal(a.channels[key].index, ch.index), key
+            assert np.array_equal(a.channels[key].values, ch.values), key
+    again = analyse(same)
+    assert again.judgement.verdict is Verdict.PASS
+    assert again.features == base.features
+    other = rewrite(one_knock, tmp_path / "twice.mcap", also=_written_again(3.0))
+    with pytest.raises(recordings.RecordingError, match=r"twice\.mcap: /daq/p2v_bar: samples"
+                       r" \d+ \.\. \d+ are recorded twice with different values"):
+        recordings.open(other).channels  # noqa: B018
+    check = cli_in_process("recordings", "check", str(other))
+    assert check.returncode == 1 and "INCOMPLETE" in check.stdout
+    assert "/daq/p2v_bar: samples " in check.stdout and "recover with" not in check.stdout
+    assert cli_in_process("recordings", "check", str(same)).returncode == 0
+    rep = cli_in_process("report", str(other), "--out", str(tmp_path / "rep"))
+    assert rep.returncode != 0 and "PASS" not in rep.stdout.replace("verdict: ", ""), rep.stdout
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE", s["verdict"]
+    assert "recorded twice with different values" in json.dumps(s)

@@ -277,8 +277,7 @@ class Catalogue:
         not its features: they are not measurements, and drift and history must not
         read them as such."""
         from analysis.catalogue.schema import events, features, knocks
-        from analysis.knock import UNREADABLE
-        from analysis.verdict import Verdict
+        from analysis.verdict import UNREADABLE, Verdict
 
         digest = digest or analysis.sha256 or file_hash(analysis.path)
         j = analysis.judgement
