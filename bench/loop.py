@@ -304,7 +304,9 @@ class CaseRun(SafeStop):
         self.clock_map.update(self.daq.host_time(), c.first_index + c.n)
         self.daq.toggle_watchdog()
         if self.gw is not None:
+            t_sync = time.perf_counter()
             self.daq.sync(lambda: self.gw.counters.frames)
+            t0 += time.perf_counter() - t_sync  # the simulated world's time, not the loop's
         trip = self.monitor.check(c)
         if trip is not None:
             self._trip(trip)

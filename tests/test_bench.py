@@ -332,3 +332,27 @@ def test_bad_plans_and_rig_configs(tmp_path):
                 capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "rig.toml: daq.rate_hz: missing" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_the_loops_load_is_its_own_work_not_the_simulated_worlds(tmp_path, monkeypatch):
+    """At full speed the loop waits, each chunk, for the CAN reader to take what the
+    simulated gateway sent (a stand-in for time passing); that wait was counted as the
+    loop's work: `--speed max` showed 'load 104-110%' where a real-time run of the same
+    plan shows 20-27 %. With each wait made 30 ms (3 chunk periods), the recorded
+    processing time stays the loop's own."""
+    from drivers.sim_rig import SimRigBackend
+    from tests.plan_helpers import first_case
+
+    waited = []
+    slow = SimRigBackend.sync
+
+    def sync(self, frames_received, timeout_s=1.0):
+        time.sleep(0.03)
+        waited.append(1)
+        return slow(self, frames_received, timeout_s)
+    monkeypatch.setattr(SimRigBackend, "sync", sync)
+    r = run(first_case(1), sim_rig(), tmp_path, rrd=False, report=False, catalogue=False)
+    assert waited and r.exit_code == 0
+    with recordings.open(r.recordings[0]) as rec:
+        stats = rec.loop_stats
+    assert stats and all(s["proc_p50_s"] < 0.03 for s in stats), stats
