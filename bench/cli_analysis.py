@@ -16,12 +16,14 @@ from bench.cli_common import (
     label,
     wide_console,
 )
+from bench.exit_codes import EXIT_NOT_PASS, REPORT_EXIT_HELP
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("report", help="model-vs-measurement report of recordings",
                        description="Write OUTDIR/index.html (self-contained), "
-                                   "OUTDIR/summary.json and the figures.")
+                                   "OUTDIR/summary.json and the figures.",
+                       epilog=REPORT_EXIT_HELP)
     r.add_argument("sources", nargs="+", type=Path, metavar="RECORDING_OR_DIR")
     add_output(r, "OUTDIR", "report folder (index.html, summary.json, figures/)",
                required=True)
@@ -101,7 +103,7 @@ def run_report(args: argparse.Namespace) -> int:
     done = f"{s['knocks_done']}/{s['knocks_planned']} knocks"
     print(f"verdict: {s['verdict']}: {done}" + (f"; {s['verdict_cause']}"
                                                  if s["verdict_cause"] else ""))
-    return 0 if s["verdict"] == "PASS" else 1
+    return 0 if s["verdict"] == "PASS" else EXIT_NOT_PASS
 
 
 def run_calibrate(args: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-EXIT_USAGE = 2
+from bench.exit_codes import EXIT_USAGE
 
 
 def error(msg: str, code: int = EXIT_USAGE) -> int:

@@ -9,6 +9,7 @@ from pathlib import Path
 from rich.console import Console
 
 from bench.cli_common import PORT, add_output, label, live_mode, wide_console
+from bench.exit_codes import RUN_EXIT_HELP
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +17,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                        description="Run a test plan on the rig: bring it up, knock, capture, "
                                    "record, run the twin alongside, write the report. Ends "
                                    "with the verdict (PASS only when every planned knock ran "
-                                   "and met its tolerances).")
+                                   "and met its tolerances).", epilog=RUN_EXIT_HELP)
     r.add_argument("plan", nargs="?", default="fig4",
                    help="shipped plan name (fig4) or a plan TOML (default: fig4)")
     r.add_argument("--rig", default="sim", help="shipped rig (sim, ni) or a rig TOML")

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from analysis.verdict import Judgement, Verdict, judge, run_end
+from bench.exit_codes import EXIT, EXIT_NOT_PASS
 from bench.interlocks import InterlockTripError
 from bench.loop import (
     CaseRefusedError,
@@ -42,13 +43,11 @@ from drivers.backends import BACKENDS
 from drivers.config import RigConfig, load_rig_config
 from drivers.errors import ConfigError
 from drivers.rig_lock import holding
-from prvbench.errors import EXIT_INTERNAL, OutputError, PrvbenchError, StopSignal
+from prvbench.errors import OutputError, PrvbenchError, StopSignal
 from prvbench.files import written_then_renamed
 from sim import Parameters, load_parameters
 
 SWITCH_INTERVAL_S = 0.0001
-EXIT = {"done": 0, "interlock": 3, "refused": 3, "failed": 4, "error": EXIT_INTERNAL,
-        "SIGHUP": 129, "SIGINT": 130, "SIGTERM": 143}
 ERROR_LOG = "error.txt"
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 RUN_FILES = ("run.json", "*.mcap", "*.rrd", "report", ERROR_LOG)
@@ -84,7 +83,7 @@ class RunResult:
         if self.stopped_after is not None:
             return EXIT[self.stopped_after]
         if self.outcome == "done":
-            return 0 if self.verdict.passed else 1
+            return EXIT["done"] if self.verdict.passed else EXIT_NOT_PASS
         return EXIT[self.outcome]
 
 

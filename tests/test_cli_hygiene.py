@@ -391,3 +391,24 @@ def test_a_report_of_a_simulated_knock_says_what_it_is_and_never_passes(recordin
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert s["measures_a_valve"] is False and s["data"][0]["data_source"].startswith(
         "the twin alone")
+
+
+def test_run_and_report_help_say_what_each_exit_status_means():
+    """Automation reads the exit status: `--help` gave none (the README did), so a
+    script reading any non-zero as FAIL read a crash (70) or a Ctrl-C (130) as one. The
+    help is written from the table the run's exit code comes from."""
+    import re
+
+    from bench.exit_codes import EXIT, EXIT_NOT_PASS, EXIT_USAGE
+
+    run_help = " ".join(cli_in_process("run", "--help").stdout.split())
+    said = run_help[run_help.index("exit status: "):]
+    codes = {int(c) for c in re.findall(r"\b(\d+)\b", said)}
+    assert codes == {*EXIT.values(), EXIT_NOT_PASS, EXIT_USAGE}, said
+    for words in ("0 PASS", "1 the run ended but is not PASS", "2 bad input",
+                  "3 an interlock stopped it", "4 a procedure failure", "70 an error no",
+                  "130, 143, 129 stopped by SIGINT (Ctrl-C), SIGTERM, SIGHUP (ABORTED)"):
+        assert words in said, (words, said)
+    rep = " ".join(cli_in_process("report", "--help").stdout.split())
+    assert "exit status: 0 PASS; 1 not PASS (FAIL, INCOMPLETE, REFUSED or ABORTED" in rep
+    assert "2 bad input" in rep and "70 an error no check foresaw" in rep
