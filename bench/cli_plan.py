@@ -38,7 +38,7 @@ def run_check(args: argparse.Namespace) -> int:
     from bench.run import check_twin_in_conditions
 
     check_twin_in_conditions(plan, params)      # the twin in the plan's oil
-    delay_s = DEFAULT_KNOCK_DELAY_S
+    delay_s, rig = DEFAULT_KNOCK_DELAY_S, None
     if args.rig:
         from bench.plan_on_rig import check_plan_on_rig, conditions_on_rig
         from drivers.config import load_rig_config
@@ -65,7 +65,7 @@ def run_check(args: argparse.Namespace) -> int:
               f"{len(rig.channels)} channels at {rig.rate_hz:g} S/s, chunk {rig.chunk_s:g} s, "
               f"CAN {rig.can.interface + ':' + str(rig.can.channel) if rig.can else 'none'}")
     # the twin ahead of the bench: a limit a case's peak is over, said before the run
-    outlook = plan_outlook(plan, params, delay_s)
+    outlook = plan_outlook(plan, params, delay_s, rig)
     warnings = [w for o in outlook for w in o.warnings]
     for o in outlook:
         print(f"  {o.line()}")

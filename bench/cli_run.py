@@ -135,7 +135,7 @@ def run_cli(args: argparse.Namespace) -> int:
     # before the first prompt (its first knock would trip the run, or be refused)
     from bench.plan_outlook import outlook_warnings
 
-    outlook = outlook_warnings(plan, params, rig.knock_delay_s)
+    outlook = outlook_warnings(plan, params, rig.knock_delay_s, rig)
     for w in outlook:
         console.print(f"[yellow]warning:[/] {w}", highlight=False)
     # the rig's hardware held from before anything is touched to the run's end: a second

@@ -738,7 +738,7 @@ class CaseRun(SafeStop):
                                        "range_v": [ch.min_v, ch.max_v],
                                        "terminal": ch.terminal}
                              for ch in self.rig.channels},
-            "transducers": {ch.name: asdict(ch.transducer) for ch in self.rig.channels},
+            "transducers": self.rig.datasheets()["transducers"],
             # each channel's conversion after the sample clock (a multiplexed ADC's scan)
             "sample_offsets_s": self.daq.sample_offsets_s(),
             "sample_offsets_source": self.daq.convert_interval_s()[1],

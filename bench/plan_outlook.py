@@ -51,15 +51,16 @@ def _highest(values: tuple[float, ...], oils: tuple[float, ...]) -> tuple[float,
     return values[i], (f" in oil at {oils[i]:g} C" if oils else "")
 
 
-def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
-                 ) -> list[CaseOutlook]:
+def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S,
+                 rig=None) -> list[CaseOutlook]:
     """Each case's predicted peaks (the twin from the case's nominal p10 and p20, at each
     edge of the plan's oil band: the 40 C of the file alone said "ok" for a plan at
     28 +- 4 C whose knocks at 24 C peak 13 bar higher) and what the highest mean for the
     plan's limits: an interlock limit below a predicted peak by more than the
     prediction margin (the twin's known peak error) trips the run at that case's first
     knock; within the margin it may; a predictive peak limit under the peak plus the
-    margin refuses the case."""
+    margin refuses the case. With the ``rig``, a tolerance its transducers cannot prove
+    met (:func:`unprovable_tolerances`) is a warning of the case too."""
     from sim import load_parameters
     from sim.fluid import in_oil
     from sim.predict import predict
@@ -115,17 +116,59 @@ def plan_outlook(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
                 warn.append(f"{said[name]} plus "
                             f"the {m:g} bar margin exceeds the peak limit {limit:g} bar "
                             f"(interlocks.{key}): its knocks will be refused (REFUSED)")
+        if rig is not None:
+            warn += unprovable_tolerances(plan, c, twins, rig, knock_delay_s)
         out.append(CaseOutlook(c.id, peaks["p2V"], peaks["p1"], tuple(warn), p2v, p1, oils))
     return out
 
 
-def outlook_warnings(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S
-                     ) -> list[str]:
+def unprovable_tolerances(plan, case, twins, rig, knock_delay_s: float) -> list[str]:
+    """The plan's feature tolerances no knock of ``case`` can be proven to meet on
+    ``rig``: a knock passes a tolerance only when |error| + U stays inside it (U: the
+    measured feature's expanded uncertainty from its transducer's datasheet,
+    analysis.uncertainty), so a tolerance no wider than U fails every knock, error or
+    none: a campaign that could only end FAIL. U at the twin's predicted knock in each
+    twin (the oil band's edges), the smallest: said only where no knock could pass."""
+    from analysis.feature_specs import FEATURES
+    from analysis.features import knock_features
+    from analysis.uncertainty import feature_u95
+    from sim.predict import RATE_HZ, predicted_traces
+
+    specs = {f.name: f for f in FEATURES}
+    judged = {n: tol for n, tol in plan.tolerances.items() if n in specs}
+    if not judged:
+        return []
+    md = rig.datasheets()
+    u: dict[str, float] = dict.fromkeys(judged, math.inf)
+    values: dict[str, float] = {}
+    for p in twins:
+        t, sig = predicted_traces(case.case(), p, case.p10_bar, case.p20_bar, knock_delay_s)
+        f = knock_features(t, sig["p1_bar"], sig["p2v_bar"], sig["x_mm"], rate_hz=RATE_HZ,
+                           l0_mm=p.si("prv.l0") * 1e3, p20_bar=case.p20_bar,
+                           settle_band=plan.steady.settle_band_fraction)
+        for name in judged:
+            if (ui := feature_u95(name, f, md, rig.rate_hz)) < u[name]:
+                u[name], values[name] = ui, f[name]
+    out = []
+    for name, tol in judged.items():
+        if math.isfinite(u[name]) and u[name] >= tol:
+            s = specs[name]
+            out.append(f"case {case.id}: the tolerance {name} = {tol:g} {s.unit} cannot be "
+                       f"proven met on this rig: the measured {s.description} carries an "
+                       f"expanded uncertainty of {u[name]:.3g} {s.unit} (95 %, the "
+                       f"{s.signal} transducer's datasheet in {rig.origin}, at the twin's "
+                       f"{values[name]:.4g} {s.unit}); a knock passes only when its error "
+                       "plus that stays inside the tolerance, so every knock will FAIL it")
+    return out
+
+
+def outlook_warnings(plan, params=None, knock_delay_s: float = DEFAULT_KNOCK_DELAY_S,
+                     rig=None) -> list[str]:
     """Every case's warnings of :func:`plan_outlook`, in the plan's order: what a run
     says before its preflight and keeps in run.json (the terminal's lines were read by
     no automation). A case the twin cannot predict ahead is a warning too, never a
     reason not to run: each knock's own prediction then says what it says."""
-    return [w for o in plan_outlook(plan, params, knock_delay_s) for w in o.warnings]
+    return [w for o in plan_outlook(plan, params, knock_delay_s, rig) for w in o.warnings]
 
 
-__all__ = ["CaseOutlook", "outlook_warnings", "plan_outlook"]
+__all__ = ["CaseOutlook", "outlook_warnings", "plan_outlook", "unprovable_tolerances"]

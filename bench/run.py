@@ -299,7 +299,7 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         if outlook is None:
             from bench.plan_outlook import outlook_warnings
 
-            outlook = outlook_warnings(plan, params, rig.knock_delay_s)
+            outlook = outlook_warnings(plan, params, rig.knock_delay_s, rig)
         out = prepare_output(Path(out_dir), overwrite)
         auto = "yes (auto: --yes)" if yes else (
             None if BACKENDS[rig.backend].physical else "yes (auto: simulated rig)")

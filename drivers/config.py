@@ -9,7 +9,7 @@ keys, wrong types, non-finite numbers and out-of-range values raise
 from __future__ import annotations
 
 import datetime
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -281,6 +281,15 @@ class RigConfig:
             if c.name == name:
                 return c
         raise KeyError(name)
+
+    def datasheets(self) -> dict[str, dict]:
+        """Each DAQ channel's transducer datasheet and calibration coefficients, as a
+        recording keeps them (metadata prvbench.run: ``transducers``, ``calibrations``'
+        ``coeffs``): what a feature's uncertainty is computed from
+        (analysis.uncertainty)."""
+        return {"transducers": {c.name: asdict(c.transducer) for c in self.channels},
+                "calibrations": {c.name: {"coeffs": list(c.calibration.coeffs)}
+                                 for c in self.channels}}
 
     def reading_u95(self, name: str, value: float, source: str) -> float:
         """The expanded uncertainty (95 %) of reading ``name`` at ``value``, in its unit:

@@ -12,6 +12,8 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 from sim.case import Case
 from sim.features import knock_features
 from sim.parameters import Parameters
@@ -39,21 +41,29 @@ class Prediction:
                 "ms")
 
 
-def predict(case: Case, params: Parameters, p1_bar: float, p2v_bar: float,
-            knock_delay_s: float = 0.0015, horizon_s: float = HORIZON_S) -> Prediction:
-    """The knock's transient from the measured p1 and p2V (t = 0 at the knock line)."""
-    t0 = time.perf_counter()
+def predicted_traces(case: Case, params: Parameters, p1_bar: float, p2v_bar: float,
+                     knock_delay_s: float = 0.0015, horizon_s: float = HORIZON_S
+                     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The knock's transient from the measured p1 and p2V: times (s, 0 at the knock
+    line, at RATE_HZ) and the twin's signals (p1_bar, p2v_bar, x_mm, ...)."""
     c = Case(volume_cm3=case.volume_cm3, q20_lpm=case.q20_lpm, p10_bar=p1_bar,
              p20_bar=p2v_bar, t1_ms=case.t1_ms)
     _, ss, p, u = prepare(c, params)
     s = FastSolver(p, ss.y, u, -0.002, RATE_HZ)
     s.knock(knock_delay_s)
     out = s.advance(round((horizon_s + 0.002) * RATE_HZ))
-    sig = signals_from(out.y, out.aux, p)
-    f = knock_features(out.t, sig["p1_bar"], sig["p2v_bar"], sig["x_mm"],
+    return out.t, signals_from(out.y, out.aux, p)
+
+
+def predict(case: Case, params: Parameters, p1_bar: float, p2v_bar: float,
+            knock_delay_s: float = 0.0015, horizon_s: float = HORIZON_S) -> Prediction:
+    """The knock's transient from the measured p1 and p2V (t = 0 at the knock line)."""
+    t0 = time.perf_counter()
+    t, sig = predicted_traces(case, params, p1_bar, p2v_bar, knock_delay_s, horizon_s)
+    f = knock_features(t, sig["p1_bar"], sig["p2v_bar"], sig["x_mm"],
                        params.si("prv.l0") * 1e3)
     return Prediction(f["p2v_max_bar"], f["t_p2v_max_s"], float(sig["p1_bar"].max()),
                       f["settled_s"], time.perf_counter() - t0)
 
 
-__all__ = ["Prediction", "predict"]
+__all__ = ["RATE_HZ", "Prediction", "predict", "predicted_traces"]

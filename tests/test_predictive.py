@@ -325,3 +325,43 @@ def test_a_forced_knock_nobody_confirms_is_not_fired_and_the_rig_not_left_armed(
     assert answer.message == "(no answer within 0.6 s)"
     safe = [e for e in ev if e.kind == "safe_state"]
     assert safe and safe[-1].data["lines"] == SAFE_STATE
+
+
+def test_a_tolerance_the_rigs_transducers_cannot_prove_met_is_said_before_the_run(tmp_path):
+    """A plan's p2e tolerance of 0.15 bar on a rig whose p2V transducer reads p2e with
+    an expanded uncertainty of ~0.18 bar: every knock FAILs it, error or none (a knock
+    passes only when |error| + U stays inside), found at the report after the campaign.
+    The outlook says so per case before the run (plan check --rig, the run and run.json),
+    with the U the knock's own analysis then uses; a tolerance above it, or no rig to
+    know it by, says nothing."""
+    from analysis.knock import analyse
+    from bench.plan_outlook import outlook_warnings
+    from tests.cli_helpers import cli_in_process
+    from tests.plan_helpers import first_case
+    from tests.rig_helpers import rig_config
+
+    rig, plan = rig_config(), first_case(1)
+    tight = replace(plan, tolerances={**plan.tolerances, "p2e_bar": 0.15})
+    said = [w for w in outlook_warnings(tight, rig=rig) if "cannot be proven met" in w]
+    assert len(said) == 1 and said[0].startswith(
+        "case V105_q10: the tolerance p2e_bar = 0.15 bar cannot be proven met on this rig: "
+        "the measured final reduced pressure p2e carries an expanded uncertainty of "), said
+    assert said[0].endswith("so every knock will FAIL it") and rig.origin in said[0]
+    u_said = float(re.search(r"uncertainty of ([\d.]+) bar", said[0]).group(1))
+    assert not any("cannot be proven" in w for w in outlook_warnings(tight))   # no rig
+    assert not any("cannot be proven" in w for w in outlook_warnings(plan, rig=rig))
+    above = replace(plan, tolerances={**plan.tolerances, "p2e_bar": 1.2 * u_said})
+    assert not any("cannot be proven" in w for w in outlook_warnings(above, rig=rig))
+    r = run(tight, rig, tmp_path / "run", rrd=False, catalogue=False)
+    assert r.verdict.verdict is Verdict.FAIL and "p2e_bar error" in r.verdict.cause, \
+        r.verdict.cause
+    assert said[0] in json.loads((tmp_path / "run" / "run.json").read_text())["warnings"]
+    u_knock = analyse(r.recordings[0]).feature_errors["p2e_bar"]["u95"]
+    assert abs(u_knock - u_said) < 0.01, (u_knock, u_said)
+    toml = tmp_path / "tight.toml"
+    toml.write_text(Path(load_plan().origin).read_text().replace("p2e_bar = 1.5",
+                                                                 "p2e_bar = 0.15"))
+    c = cli_in_process("plan", "check", str(toml), "--rig", "sim")
+    assert c.returncode == 0 and c.stdout.count("cannot be proven met on this rig") == 4, \
+        c.stdout
+    assert "cannot be proven" not in cli_in_process("plan", "check", str(toml)).stdout
