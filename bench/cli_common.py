@@ -109,7 +109,9 @@ def given_recordings(sources: list) -> tuple[list[Path], str | None]:
     if missing:
         return paths, f"not found: {', '.join(missing)}"
     if not paths:
-        return paths, f"no recordings (*.mcap) in {', '.join(map(str, sources))}"
+        return paths, "no recordings (*.mcap) " + (
+            f"in {', '.join(map(str, sources))}" if any(Path(s).is_dir() for s in sources)
+            else f"given: {', '.join(map(str, sources))} (not .mcap recordings)")
     return paths, None
 
 

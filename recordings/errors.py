@@ -24,6 +24,11 @@ def not_a_recording(path: Path) -> bool:
         return False
 
 
+# a Rerun .rrd file's first bytes (its stream header: "RRF" and a version, "RRF2" from
+# the rerun-sdk this project uses)
+RRD_MAGIC = b"RRF"
+
+
 def require_mcap_file(path: Path) -> None:
     """The file exists, is not empty and starts with the MCAP magic, or RecordingError."""
     if path.is_dir():
@@ -37,8 +42,12 @@ def require_mcap_file(path: Path) -> None:
     if size == 0:
         raise RecordingError(f"{path}: empty file, not an MCAP recording")
     with path.open("rb") as fh:
-        if fh.read(len(MAGIC)) != MAGIC:
-            raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
+        head = fh.read(len(MAGIC))
+    if head != MAGIC:
+        raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)" + (
+            ": a Rerun recording (.rrd), not a prvbench one; open it with `rerun "
+            f"{path}` or serve it with `prvbench replay {path} --serve`"
+            if head.startswith(RRD_MAGIC) else ""))
 
 
 def _in_folder(folder: Path) -> str:

@@ -191,3 +191,26 @@ def test_simulate_writes_a_recording(tmp_path):
     assert any(p["name"] == "fluid.K" and p["source"] == "fitted" for p in params)
     info = cli_in_process("recordings", "info", str(out))
     assert info.returncode == 0 and "/twin/p2v_bar" in info.stdout
+
+
+def test_a_rerun_file_given_for_a_recording_says_what_opens_it(tmp_path):
+    """A run leaves fig4.rrd beside its .mcap files: given to `recordings info` (or
+    check, export) it read 'not an MCAP file (bad magic bytes)'. A real .rrd, written by
+    `prvbench replay`, is named as Rerun's, with the commands that open it."""
+    rec = tmp_path / "sim.mcap"
+    assert cli_in_process("simulate", "--duration", "0.05", "--mcap", str(rec)).returncode == 0
+    rrd = tmp_path / "sim.rrd"
+    assert cli_in_process("replay", str(rec), "-o", str(rrd)).returncode == 0
+    for args in (["recordings", "info"], ["recordings", "check"], ["recordings", "export"]):
+        r = cli_in_process(*args, str(rrd))
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert f"{rrd}: not an MCAP file (bad magic bytes): a Rerun recording (.rrd), not a " \
+            f"prvbench one; open it with `rerun {rrd}` or serve it with `prvbench replay " \
+            f"{rrd} --serve`" in r.stderr, r.stderr
+    r = cli_in_process("report", str(rrd), "-o", str(tmp_path / "rep"))
+    assert r.returncode == 2 and f"no recordings (*.mcap) given: {rrd} (not .mcap " \
+        "recordings)" in r.stderr, r.stderr
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"RRX2 not rerun")
+    r = cli_in_process("recordings", "info", str(junk))
+    assert r.returncode == 2 and "Rerun" not in r.stderr
