@@ -142,9 +142,12 @@ class Parameters(Mapping[str, Parameter]):
             name = k.replace("__", ".")
             if name not in items:
                 raise ParameterError(f"{self.origin}: {name}: unknown parameter")
-            items[name] = _validated(self.origin, replace(
-                items[name], value=float(v), file_value=from_si(float(v), items[name].unit),
-                source=source))
+            # the error names the value's source, not only the file it replaced: the
+            # file's own value was fine (an oil's viscosity, a fit's or a study's step)
+            items[name] = _validated(f"{self.origin} ({source} value, not the file's)",
+                                     replace(items[name], value=float(v),
+                                             file_value=from_si(float(v), items[name].unit),
+                                             source=source))
         return Parameters(items, self.origin, self.meta)
 
     def to_table(self) -> list[dict]:

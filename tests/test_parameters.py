@@ -84,7 +84,9 @@ def test_overrides_validate_and_mark_source(params):
     p2 = params.with_values(fluid__K=1.2e9)
     assert p2.si("fluid.K") == 1.2e9 and p2["fluid.K"].source == "override"
     assert params.si("fluid.K") != 1.2e9  # the original is untouched
-    with pytest.raises(ParameterError, match=r"fluid\.K: .* outside"):
+    # named as the value it is, not as the file's (whose own value is fine)
+    with pytest.raises(ParameterError, match=r"fig2_parameters\.toml \(override value, not "
+                       r"the file's\): fluid\.K: 9e\+09 Pa is outside the plausible range"):
         params.with_values(fluid__K=9e9)
     with pytest.raises(ParameterError, match=r"nope\.x: unknown parameter"):
         params.with_values(nope__x=1.0)
