@@ -124,6 +124,10 @@ class Recording:
                                  f"run `prvbench recordings recover {self.path} -o OUT`")
         self.summary = summary
         self.topics = {ch.topic: ch for ch in summary.channels.values()}
+        # samples read in more than one block, the same values each time (kept once):
+        # topic -> how many, counted as read (after ``channels``: the whole file's), for
+        # `recordings check` to say (a merged or copied file)
+        self.repeated_samples: dict[str, int] = {}
         if self.header.profile != sc.PROFILE and not any(
                 t.startswith(("/daq/", "/twin/")) for t in self.topics):
             self._fh.close()
@@ -292,6 +296,7 @@ class Recording:
                         f"{(log_ns - self.start_time_ns) / 1e9:.6f} s): the recording is "
                         "damaged or was merged with another; which is the measurement is "
                         "not known")
+                self.repeated_samples[topic] = self.repeated_samples.get(topic, 0) + n
                 first, v = first + n, v[n:]
                 if not len(v):
                     continue

@@ -166,9 +166,15 @@ def _samples(rep: CheckReport) -> None:
     try:
         with open_recording(rep.path) as rec:
             rec.channels  # noqa: B018 (decodes every sample block)
+            repeated = rec.repeated_samples
     except RecordingError as e:
         rep.complete = rep.readable = False
         rep.problems.append(str(e).removeprefix(f"{rep.path}: "))
+        return
+    if repeated:
+        rep.notes.append("samples written more than once, the same values each time (read "
+                         "once; a copy or merge tool repeated them): " + ", ".join(
+                             f"{topic} {n}" for topic, n in repeated.items()))
 
 
 def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> CheckReport:

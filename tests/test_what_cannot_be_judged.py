@@ -552,7 +552,13 @@ def test_samples_recorded_twice_are_read_once_or_refused_never_both(tmp_path, on
     check = cli_in_process("recordings", "check", str(other))
     assert check.returncode == 1 and "INCOMPLETE" in check.stdout
     assert "/daq/p2v_bar: samples " in check.stdout and "recover with" not in check.stdout
-    assert cli_in_process("recordings", "check", str(same)).returncode == 0
+    said = cli_in_process("recordings", "check", str(same))
+    assert said.returncode == 0 and "complete" in said.stdout
+    assert "samples written more than once, the same values each time (read once; a copy " \
+        "or merge tool repeated them): /daq/" in said.stdout and "/daq/p2v_bar 80" in \
+        said.stdout, said.stdout
+    assert "more than once" not in cli_in_process("recordings", "check",
+                                                  str(one_knock)).stdout
     rep = cli_in_process("report", str(other), "--out", str(tmp_path / "rep"))
     assert rep.returncode != 0 and "PASS" not in rep.stdout.replace("verdict: ", ""), rep.stdout
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
