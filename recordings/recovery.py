@@ -160,9 +160,12 @@ def check(path: str | Path) -> CheckReport:
 
 def _samples(rep: CheckReport) -> None:
     """Whether every channel's samples read (each sample index once, as the reader
-    refuses otherwise): a whole file is not a recording the analysis can read."""
+    refuses otherwise): a whole file is not a recording the analysis can read. Another
+    writer's MCAP file (no prvbench.recording) is checked as an MCAP file only."""
     from recordings.reader import open as open_recording
 
+    if sc.RECORDING_METADATA not in rep.metadata:
+        return
     try:
         with open_recording(rep.path) as rec:
             rec.channels  # noqa: B018 (decodes every sample block)

@@ -239,3 +239,22 @@ def test_fuzz_any_splice_reads_identical_data_or_raises(tmp_path, small, baselin
 def test_the_synthetic_recording_still_reads(tmp_path):
     p = write_synthetic(tmp_path / "s.mcap")
     assert len(recordings.open(p).channels["daq/p2v_bar"]) == 30_000
+
+
+def test_another_writers_whole_mcap_file_is_checked_as_an_mcap_file(tmp_path):
+    """`recordings check` reads a prvbench recording's samples (each index once), and
+    an MCAP file of another writer is no prvbench recording: it is said complete as an
+    MCAP file, as before that check (it read INCOMPLETE: 'MCAP file without prvbench
+    topics')."""
+    f = tmp_path / "foreign.mcap"
+    with f.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="another writer")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        cid = w.register_channel("/other", "json", sid)
+        w.add_message(cid, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    rep = check(f)
+    assert rep.complete and rep.readable and not rep.problems, rep.text()
+    r = cli_in_process("recordings", "check", str(f))
+    assert r.returncode == 0 and "complete: 1 chunks, 1 messages" in r.stdout, r.stdout
