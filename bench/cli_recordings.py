@@ -80,6 +80,10 @@ def run_info(args: argparse.Namespace) -> int:
                 t.add_row(topic, str(counts[topic]), "", "", "", "")
         console = wide_console(120)
         console.print(t)
+        if rec.repeated_samples:
+            from recordings.reader import repeated_note
+
+            console.print(f"note: {repeated_note(rec.repeated_samples)}", highlight=False)
         console.print(f"events: {len(rec.events)} "
                       f"({', '.join(sorted({e.kind for e in rec.events})) or 'none'}); "
                       f"CAN frames: {_frames_line(rec.can_frames, len(rec.can_signals))}; "

@@ -481,6 +481,13 @@ class Recording:
         return max(ends) if ends else 0.0
 
 
+def repeated_note(repeated: dict[str, int]) -> str:
+    """What ``Recording.repeated_samples`` says, for `recordings check` and `info`."""
+    return ("samples written more than once, the same values each time (read once; a copy "
+            "or merge tool repeated them): " + ", ".join(f"{topic} {n}"
+                                                         for topic, n in repeated.items()))
+
+
 def frame_bytes(frame: np.void) -> bytes:
     """One row of :attr:`Recording.can_frames` as the bytes on the bus (``dlc`` of them)."""
     return bytes(frame["data"][: int(frame["dlc"])])

@@ -163,6 +163,7 @@ def _samples(rep: CheckReport) -> None:
     refuses otherwise): a whole file is not a recording the analysis can read. Another
     writer's MCAP file (no prvbench.recording) is checked as an MCAP file only."""
     from recordings.reader import open as open_recording
+    from recordings.reader import repeated_note
 
     if sc.RECORDING_METADATA not in rep.metadata:
         return
@@ -175,9 +176,7 @@ def _samples(rep: CheckReport) -> None:
         rep.problems.append(str(e).removeprefix(f"{rep.path}: "))
         return
     if repeated:
-        rep.notes.append("samples written more than once, the same values each time (read "
-                         "once; a copy or merge tool repeated them): " + ", ".join(
-                             f"{topic} {n}" for topic, n in repeated.items()))
+        rep.notes.append(repeated_note(repeated))
 
 
 def recover(path: str | Path, out: str | Path, *, overwrite: bool = False) -> CheckReport:

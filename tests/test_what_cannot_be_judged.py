@@ -557,8 +557,12 @@ def test_samples_recorded_twice_are_read_once_or_refused_never_both(tmp_path, on
     assert "samples written more than once, the same values each time (read once; a copy " \
         "or merge tool repeated them): /daq/" in said.stdout and "/daq/p2v_bar 80" in \
         said.stdout, said.stdout
-    assert "more than once" not in cli_in_process("recordings", "check",
-                                                  str(one_knock)).stdout
+    info = " ".join(cli_in_process("recordings", "info", str(same)).stdout.split())
+    assert "note: samples written more than once, the same values each time" in info and \
+        "/daq/p2v_bar 80" in info, info
+    for cmd in ("check", "info"):
+        assert "more than once" not in cli_in_process("recordings", cmd,
+                                                      str(one_knock)).stdout
     rep = cli_in_process("report", str(other), "--out", str(tmp_path / "rep"))
     assert rep.returncode != 0 and "PASS" not in rep.stdout.replace("verdict: ", ""), rep.stdout
     s = json.loads((tmp_path / "rep" / "summary.json").read_text())
