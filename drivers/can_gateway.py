@@ -474,21 +474,6 @@ class CanGateway:
             self._decoded.clear()
         return out
 
-    def drain_frames(self) -> list[RawFrame]:
-        """Every frame since the last drain (for the recording)."""
-        with self._lock:
-            out = list(self._frames)
-            self._frames.clear()
-        return out
-
-    def drain_decoded(self) -> list[tuple[float, str, dict]]:
-        """Every decoded frame's signals (host arrival time, message, {signal: value})
-        since the last drain (for the recording's /can/signals)."""
-        with self._lock:
-            out = list(self._decoded)
-            self._decoded.clear()
-        return out
-
     def value(self, channel: str) -> float | None:
         v = self.state.values.get(channel)
         return None if v is None else v.value

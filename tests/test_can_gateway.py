@@ -91,7 +91,8 @@ def test_live_frames_decode_to_the_rigs_values():
 
         # the last 150 frames of each (steady): the readings' mean carries the static
         # error, their scatter the transducer's own noise, each value on the DBC's grid
-        decoded = gw.drain_decoded()
+        drained = gw.drain()
+        decoded = drained.decoded
         for msg, key, ch, lsb in (("GW_Pressures", "p1", "p1_bar", 0.01),
                                   ("GW_Pressures", "p2V", "p2v_bar", 0.01),
                                   ("GW_Displacements", "x_prv", "x_mm", 1e-4)):
@@ -107,7 +108,7 @@ def test_live_frames_decode_to_the_rigs_values():
         assert gw.check_heartbeat()
         c = gw.counters
         assert c.decoded == c.frames and c.counter_gaps == 0 and c.unknown_ids == 0
-        frames = gw.drain_frames()
+        frames = drained.frames
         assert len(frames) == c.frames and all(f.direction == "rx" for f in frames)
 
 
@@ -126,7 +127,7 @@ def test_commands_drive_the_rig_and_are_acknowledged():
         assert daq.model.mode in ("starting", "running")
         assert wait_for(lambda: gw.state.ack.get("PumpEnable") == 1)
         assert gw.counters.sent == 1
-        tx = [f for f in gw.drain_frames() if f.direction == "tx"]
+        tx = [f for f in gw.drain().frames if f.direction == "tx"]
         assert tx and tx[0].arbitration_id == 0x200
 
 
@@ -145,7 +146,7 @@ def test_bad_frames_are_counted_never_fatal(frames):
     known = {0x80: 3, 0x180: 7, 0x181: 5, 0x182: 5, 0x200: 1, 0x201: 1}
     assert c.unknown_ids == sum(fid not in known for fid, _ in frames)
     assert c.wrong_dlc == sum(fid in known and len(d) != known[fid] for fid, d in frames)
-    assert len(gw.drain_frames()) == len(frames)         # every raw frame kept
+    assert len(gw.drain().frames) == len(frames)         # every raw frame kept
     gw.bus.shutdown()
 
 
@@ -261,7 +262,7 @@ def test_a_log_file_drives_the_gateway_as_live_frames_do(tmp_path):
         daq.write_line("knock", True)
         read_for(daq, 0.1)
         time.sleep(0.2)
-    frames = live.drain_frames()
+    frames = live.drain().frames
     log = tmp_path / "gateway.asc"
     w = can.ASCWriter(log)
     for f in frames:
@@ -305,10 +306,12 @@ def test_no_decoded_row_is_lost_while_the_recorder_drains_under_load():
 
     def drain():
         while not done.is_set():
-            drained_rows.extend(gw.drain_decoded())
-            drained_frames.extend(gw.drain_frames())
-        drained_rows.extend(gw.drain_decoded())
-        drained_frames.extend(gw.drain_frames())
+            d = gw.drain()
+            drained_rows.extend(d.decoded)
+            drained_frames.extend(d.frames)
+        d = gw.drain()
+        drained_rows.extend(d.decoded)
+        drained_frames.extend(d.frames)
 
     old = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -341,9 +344,9 @@ def test_values_outside_the_dbc_range_are_decode_errors_not_state():
     assert gw.counters.decode_errors == 1 and gw.counters.decoded == 1
     assert gw.state.gateway_state == 1               # not taken as a gateway state
     assert gw.state.heartbeat_t_s == 1.0             # and no heartbeat refresh either
-    frames = gw.drain_frames()
-    assert [f.decoded for f in frames] == [True, False]
-    assert len(gw.drain_decoded()) == 1
+    d = gw.drain()
+    assert [f.decoded for f in d.frames] == [True, False]
+    assert len(d.decoded) == 1
 
 
 def test_a_sent_frame_arrives_as_a_plain_message_with_data_of_its_own():

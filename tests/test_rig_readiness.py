@@ -423,7 +423,7 @@ def test_error_frames_are_counted_apart_from_unknown_ids():
     assert gw.health().cause == "can_error_passive"
     gw.handle(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
     assert gw.counters.bus_off_events == 1 and gw.health().cause == "can_bus_off"
-    frames = gw.drain_frames()
+    frames = gw.drain().frames
     assert [f.error_frame for f in frames] == [True, True]
     gw.bus.shutdown()
 
