@@ -13,6 +13,12 @@ from pathlib import Path
 from typing import NamedTuple
 
 RUN_RECORD = "run.json"
+# A run writes its record at its start, after each case and at its end (bench.run); until
+# its end the record's outcome is this, and it has no end and no verdict
+RUNNING = "running"
+NOT_ENDED = ("the run record says its run never ended (written at the run's start, it "
+             "is rewritten at its end): the run is still going, or it was killed or lost "
+             "power")
 
 
 def run_record_at(sources: Iterable[str | Path] | str | Path) -> tuple[Path, dict] | None:
@@ -47,11 +53,12 @@ class RunRecords(NamedTuple):
     # of two runs' folders is held to how each run ended and what each planned and
     # recorded, never to the first one's alone
     found: list[tuple[Path, dict]]
-    # (its path, why) of every record that is there but is not one. A run writes its
-    # run.json whole, once, at its end (bench.run), so a record that does not read, or
-    # says no end, was damaged since: how that run ended (a trip after its last knock,
-    # say) is not known, and what reads it must say so, never take the recordings alone
-    # for the whole run
+    # (its path, why) of every record that is there but is not one, or says its run has
+    # not ended (NOT_ENDED). A run writes its run.json whole at its start and again at its
+    # end (bench.run), so a record that does not read, or says no end, was damaged since
+    # or is of a run that never ended (killed after its last knock, say): how that run
+    # ended (a trip after its last knock, a stop never seen safe) is not known, and what
+    # reads it must say so, never take the recordings alone for the whole run
     damaged: list[tuple[Path, str]]
 
 
@@ -105,6 +112,8 @@ def _read(p: Path) -> tuple[dict | None, str | None]:
     if not isinstance(data, dict):
         return None, f"the run record is not a JSON object (a {type(data).__name__})"
     end = data.get("end")
+    if end is None and data.get("outcome") == RUNNING:
+        return data, NOT_ENDED
     if not isinstance(end, dict) or not isinstance(end.get("status"), str):
         return data, "the run record says no end (no end.status)"
     for field, ok, what in FIELDS:
@@ -169,5 +178,5 @@ def resolved(p: str | Path) -> Path:
         return Path(p).absolute()
 
 
-__all__ = ["RUN_RECORD", "RunRecords", "listed_knocks", "read_run_records", "record_folders",
-           "resolved", "run_end_of", "run_record_at"]
+__all__ = ["NOT_ENDED", "RUNNING", "RUN_RECORD", "RunRecords", "listed_knocks",
+           "read_run_records", "record_folders", "resolved", "run_end_of", "run_record_at"]

@@ -197,7 +197,8 @@ def run_ingest(args) -> int:
     if unreadable:
         print(f"{len(unreadable)} recording(s) could not be read (exit 1)", file=sys.stderr)
     if damaged:
-        print(f"{len(damaged)} run record(s) could not be read (exit 1)", file=sys.stderr)
+        print(f"{len(damaged)} run record(s) could not be read or say their run never "
+              "ended (exit 1)", file=sys.stderr)
     return 1 if unreadable or damaged else 0
 
 

@@ -24,6 +24,7 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from analysis.run_record import RUN_RECORD, RUNNING
 from analysis.verdict import Judgement, Verdict, judge, run_end
 from bench.exit_codes import EXIT, EXIT_NOT_PASS
 from bench.interlocks import InterlockTripError
@@ -50,7 +51,7 @@ from sim import Parameters, load_parameters
 SWITCH_INTERVAL_S = 0.0001
 ERROR_LOG = "error.txt"
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
-RUN_FILES = ("run.json", "*.mcap", "*.rrd", "report", ERROR_LOG)
+RUN_FILES = (RUN_RECORD, "*.mcap", "*.rrd", "report", ERROR_LOG)
 
 
 @dataclass
@@ -309,6 +310,9 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
                            catalogue_valve=catalogue_serial(serial, rig.backend),
                            warnings=list(outlook))
         started = time.time()
+        # before the first knock: a run killed (or without power) from here on leaves a
+        # record that says it never ended, never a folder of recordings that reads PASS
+        _write_run_record(plan, rig, result, started, ended=False)
         opened = _catalogue_start(catalogue, plan, rig, result, started, params)
         cat, run_id = opened if opened is not None else (None, 0)
         # The consumers (recorder, twin, CAN reader) are Python threads: with the default
@@ -326,7 +330,8 @@ def run(plan: Plan | str | Path = "fig4", rig: RigConfig | str | Path = "sim",
         flag: list = []
         with _Signals(flag) as signals:
             try:
-                _run_cases(plan, rig, out, auto, params, live, status, result, flag, force)
+                _run_cases(plan, rig, out, auto, params, live, status, result, flag, force,
+                           started)
             finally:
                 sys.setswitchinterval(old_switch)
                 gc.set_threshold(*old_gc)
@@ -471,26 +476,42 @@ def _catalogue_finish(cat, run_id: int, result: RunResult, knocks: list,
         result.catalogue = None
 
 
-def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> None:
+def _write_run_record(plan: Plan, rig: RigConfig, result: RunResult, started: float,
+                      ended: bool = True) -> None:
     """run.json, written whole or not at all (a full disk leaves no half a record that a
-    report would then fail to read)."""
-    with written_then_renamed(result.out_dir / "run.json") as part:
-        part.write_text(_run_record_text(plan, rig, result, started))
+    report would then fail to read). ``ended=False``: the record of a run still going
+    (analysis.run_record.NOT_ENDED), written at its start and after each case; one that
+    cannot be written then stops the run before its next knock (OutputError)."""
+    path = result.out_dir / RUN_RECORD
+    try:
+        with written_then_renamed(path) as part:
+            part.write_text(_run_record_text(plan, rig, result, started, ended))
+    except OSError as e:
+        if ended:
+            raise
+        raise OutputError(f"{path}: the run's record cannot be written ({e.strerror or e}): "
+                          "no knock is fired without it") from e
 
 
-def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: float) -> str:
-    return json.dumps({
+def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: float,
+                     ended: bool = True) -> str:
+    known = {
         "run_uid": result.run_uid,
         "valve": {"serial": result.valve[0], "type": result.valve[1]},
+        "plan": plan.name, "plan_file": plan.origin,
+        "planned": {c.id: c.repetitions for c in plan.cases}, "tolerances": plan.tolerances,
+        "rig": rig.name, "backend": rig.backend, "started": started,
+        "recordings": [str(p) for p in result.recordings],
+        "knocks": [outcome_json(o) for o in result.knocks]}
+    if not ended:      # no verdict, no end: what reads it says how it ended is not known
+        return json.dumps({**known, "outcome": RUNNING, "end": None}, indent=2)
+    return json.dumps({
+        **known,
         "verdict": result.verdict.as_dict(),
         "cases": {cid: j.as_dict() for cid, j in result.cases.items()},
         "outcome": result.outcome, "message": result.message,
         "end": {"status": result.end_status, "cause": result.message},
-        "exit_code": result.exit_code, "plan": plan.name, "plan_file": plan.origin,
-        "planned": {c.id: c.repetitions for c in plan.cases}, "tolerances": plan.tolerances,
-        "rig": rig.name, "backend": rig.backend, "started": started, "ended": time.time(),
-        "recordings": [str(p) for p in result.recordings],
-        "knocks": [outcome_json(o) for o in result.knocks], "trip": result.trip,
+        "exit_code": result.exit_code, "ended": time.time(), "trip": result.trip,
         "warnings": result.warnings, "refused": result.refused,
         "safe_state_error": result.safe_state_error,
         # how the last case's stop was confirmed on the plant: the pump's feedback, and
@@ -501,7 +522,7 @@ def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: flo
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                params: Parameters | None, live, status, result: RunResult, flag: list,
-               force: bool = False) -> None:
+               force: bool = False, started: float = 0.0) -> None:
     plant: dict = {}          # the rig's state from case to case (the oil's temperature)
     for k, pcase in enumerate(plan.cases, 1):
         runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
@@ -554,6 +575,13 @@ def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
         if result.outcome != "done":
             _say_outputs(status, result)
             break
+        if k < len(plan.cases):   # the knocks so far, kept by a record of a run going on
+            try:
+                _write_run_record(plan, rig, result, started, ended=False)
+            except OutputError as e:     # the outputs are safe between cases
+                result.outcome, result.end_status, result.message = "failed", "failed", str(e)
+                _say_outputs(status, result)
+                break
 
 
 SAFE_STATE_SAID = "outputs are in the safe state (knock released, dump open, pump off)"

@@ -376,3 +376,75 @@ def test_each_runs_knocks_are_judged_against_their_own_runs_plan(tmp_path):
     write_report([outs["loose"]], dest)
     s = json.loads((dest / "summary.json").read_text())
     assert s["verdict"] == "PASS" and s["tolerances_note"] == "", s["verdict_cause"]
+
+
+KILLED_AFTER_LAST_KNOCK = """
+import os, signal, sys
+from dataclasses import replace
+import bench.run
+from bench.plan import load_plan
+from tests.rig_helpers import rig_config
+
+def killed(*args, **kwargs):   # after the last knock, before the verdict and run.json
+    os.kill(os.getpid(), signal.SIGKILL)
+
+bench.run._judge = killed
+plan = load_plan()
+plan = replace(plan, cases=tuple(replace(c, repetitions=1) for c in plan.cases[:2]))
+bench.run.run(plan, rig_config(), sys.argv[1], report=False, rrd=False, catalogue=False,
+              yes=True)
+"""
+
+
+def test_a_run_killed_after_its_last_knock_is_never_pass(tmp_path):
+    """Killed (or without power) once its last recording is whole, but before its end:
+    its stop never confirmed safe. Its folder read PASS (run.json was written only at the
+    end); the record written at its start says the run never ended, the report and the
+    catalogue say INCOMPLETE, and the knocks of the cases before the last are listed."""
+    import subprocess
+    import sys
+
+    from analysis.catalogue import Catalogue
+    from analysis.run_record import NOT_ENDED
+
+    out = tmp_path / "killed"
+    p = subprocess.run([sys.executable, "-c", KILLED_AFTER_LAST_KNOCK, str(out)],
+                       capture_output=True, text=True, timeout=300,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert p.returncode == -9, p.stderr
+    assert len(list(out.glob("*.mcap"))) == 2
+    record = json.loads((out / "run.json").read_text())
+    assert record["outcome"] == "running" and record["end"] is None
+    assert "verdict" not in record
+    assert [k["case_id"] for k in record["knocks"]] == ["V105_q10"]   # case 1's, kept
+    assert record["planned"] == {"V105_q10": 1, "V250_q10": 1}
+    s = json.loads((write_report(out, tmp_path / "rep").parent / "summary.json").read_text())
+    assert s["verdict"] == "INCOMPLETE" and s["overall_pass"] is False
+    assert s["knocks_done"] == 2 and s["knocks_planned"] == 2
+    assert NOT_ENDED in s["verdict_cause"]
+    assert "how that run ended is not known" in s["verdict_cause"]
+    url = f"sqlite:///{tmp_path / 'cat.sqlite'}"
+    with Catalogue(url) as cat:
+        got = cat.ingest([out])
+        assert got.damaged_records == [(str(out / "run.json"), NOT_ENDED)]
+        (row,) = cat.runs()
+    assert row["verdict"] == "INCOMPLETE" and NOT_ENDED in row["cause"]
+
+
+def test_a_run_whose_record_cannot_be_written_fires_no_knock(tmp_path, monkeypatch):
+    """The record a killed run leaves is written before the first knock: a run that
+    cannot write it (a full disk) stops there, naming the file, with nothing fired."""
+    import errno
+
+    import bench.run
+    from prvbench.errors import OutputError
+
+    def full(path):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(bench.run, "written_then_renamed", full)
+    out = tmp_path / "full"
+    with pytest.raises(OutputError, match=r"run\.json: the run's record cannot be written "
+                                          r"\(No space left on device\)"):
+        run(two_cases(1), sim_rig(), out, report=False, rrd=False, catalogue=False)
+    assert not list(out.glob("*.mcap"))
