@@ -106,10 +106,12 @@ def test_live_frames_decode_to_the_rigs_values():
         assert abs(p1[-150:].mean() - truth["p1_bar"]) > 0.05   # not the truth itself
         assert gw.state.gateway_state == 1
         assert gw.check_heartbeat()
-        c = gw.counters
-        assert c.decoded == c.frames and c.counter_gaps == 0 and c.unknown_ids == 0
+        # the counters as the drain took them: the reader goes on receiving after it
+        c = drained.counters
+        assert c["decoded"] == c["frames"] and c["counter_gaps"] == 0
+        assert c["unknown_ids"] == 0
         frames = drained.frames
-        assert len(frames) == c.frames and all(f.direction == "rx" for f in frames)
+        assert len(frames) == c["frames"] and all(f.direction == "rx" for f in frames)
 
 
 def test_commands_drive_the_rig_and_are_acknowledged():
