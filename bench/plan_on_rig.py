@@ -6,7 +6,12 @@ with the pump on (a traceback) or at the report (a knock that cannot be judged).
 from __future__ import annotations
 
 from analysis.conditions import OIL
-from analysis.feature_specs import reading_reach, tolerance_signal, unfailable_tolerances
+from analysis.feature_specs import (
+    FEATURES,
+    reading_reach,
+    tolerance_signal,
+    unfailable_tolerances,
+)
 from bench.interlocks import PRESSURE_LIMITS, check_limits_readable
 from bench.live_twin import TWIN_SIGNALS
 from bench.plan import Plan
@@ -144,6 +149,36 @@ def check_tolerances_judge(plan: Plan, rig: RigConfig) -> None:
                                      "narrower than that to judge a knock" for line in wide))
 
 
+def check_tolerances_provable(plan: Plan, rig: RigConfig) -> None:
+    """On a rig that measures a valve, refuse a plan tolerance whose measured feature its
+    transducer's datasheet gives no uncertainty (``[transducer]`` left out, or all
+    zero): no transducer is exact, and a knock judged with none passes on errors the
+    transducer alone could make (a guard band of 0: analysis.uncertainty). The simulated
+    rig and a replay judge software, not a valve; rmse tolerances carry no guard band."""
+    from analysis.uncertainty import feature_u95
+    from drivers.backends import BACKENDS
+
+    if not BACKENDS[rig.backend].physical:
+        return
+    sheets = rig.datasheets()
+    have = {c.name for c in rig.channels}
+    bare: dict[str, list[str]] = {}
+    times = {f.name for f in FEATURES if f.kind == "time"}
+    for f in FEATURES:
+        if f.name in plan.tolerances and f.signal in have:
+            nominal = {f.name: 1.0, **({f.level_of: 1.0} if f.level_of else {})}
+            if feature_u95(f.name, nominal, sheets, rig.rate_hz) == 0.0:
+                bare.setdefault(f.signal, []).append(f.name)
+    if bare:
+        raise ConfigError("\n".join(
+            f"{rig.origin}: daq.channels {sig} [transducer]: no uncertainty stated "
+            f"(gain_u95, offset_u95_v{', bandwidth_hz' if times & set(names) else ''}"
+            f" 0 or not given), so the plan's tolerance{'s' if len(names) > 1 else ''} "
+            f"{', '.join(names)} ({plan.origin}) cannot be proven met: no transducer is "
+            "exact; enter its certificate's and datasheet's uncertainty"
+            for sig, names in bare.items()))
+
+
 def _listed(items: list[str]) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
@@ -152,6 +187,7 @@ def check_plan_on_rig(plan: Plan, rig: RigConfig) -> None:
     """Every check of a plan against a rig: what it measures, and what it can read."""
     check_signals_measured(plan, rig)
     check_tolerances_judge(plan, rig)
+    check_tolerances_provable(plan, rig)
     check_conditions_measured(plan, rig)
     check_limits_readable(plan, rig)
     check_relief_readable(plan, rig)
@@ -167,6 +203,7 @@ __all__ = [
     "check_plan_on_rig",
     "check_signals_measured",
     "check_tolerances_judge",
+    "check_tolerances_provable",
     "conditions_on_rig",
     "reading_label",
     "reading_source",

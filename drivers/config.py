@@ -57,7 +57,9 @@ class TransducerSpec:
     uncertainty left after its calibration and its dynamic response. Calibration
     estimates the gain and offset actually present within these (priors) and filters
     the twin's signal through the response, because a fit that takes the transducer as
-    ideal puts its errors into the valve's parameters. Zero uncertainty: taken as exact."""
+    ideal puts its errors into the valve's parameters. Zero uncertainty: taken as exact
+    (the simulated rig's ideal datasheets; a rig that measures a valve refuses a plan
+    tolerance judged on it: bench.plan_on_rig.check_tolerances_provable)."""
 
     gain_u95: number(0.0, 0.5) = 0.0         # relative, 95 % (k = 2)
     offset_u95_v: number(0.0, 10.0) = 0.0    # V, 95 % (k = 2)

@@ -122,3 +122,70 @@ def test_the_shipped_plan_judges_on_every_tolerance():
     plan = load_plan()
     for rig in ("sim", "ni"):
         check_plan_on_rig(plan, load_rig_config(rig))
+
+
+def _ni_rig_with(tmp_path, channel: str, transducer: str | None):
+    """The shipped NI rig with ``channel``'s [transducer] replaced by ``transducer``
+    (TOML inline table) or left out (None)."""
+    from tests.rig_helpers import ni_rig
+
+    rig = ni_rig(tmp_path)
+    out, current = [], None
+    for line in Path(rig.origin).read_text().splitlines():
+        if line.startswith("name = "):
+            current = line.split('"')[1]
+        if line.startswith("transducer =") and current == channel:
+            if transducer is None:
+                continue
+            line = f"transducer = {transducer}"
+        out.append(line)
+    path = tmp_path / f"{channel}_bare.toml"
+    path.write_text("\n".join(out) + "\n")
+    return load_rig_config(path)
+
+
+@pytest.mark.parametrize(("channel", "transducer", "refused"), [
+    ("p2v_bar", None, "p2v_max_bar, p2e_bar, settled_s"),        # left out
+    ("x_mm", "{ gain_u95 = 0.0, offset_u95_v = 0.0 }", "t_x_zero_s, x_max_mm"),  # zeros
+    # an offset alone: the p1 swing is a span, its offset cancels, its gain is not stated
+    ("p1_bar", "{ offset_u95_v = 0.01 }", "p1_swing_bar"),
+])
+def test_a_real_rig_transducer_taken_as_exact_cannot_judge_a_tolerance(tmp_path, channel,
+                                                                       transducer, refused):
+    """A lab's rig file without a transducer's uncertainty judged its knocks with a guard
+    band of 0: a PASS the transducer alone could have made. Refused on a rig that
+    measures a valve, naming the channel and the tolerances, before anything runs."""
+    rig = _ni_rig_with(tmp_path, channel, transducer)
+    with pytest.raises(ConfigError) as e:
+        check_plan_on_rig(load_plan(), rig)
+    assert str(e.value) == (
+        f"{rig.origin}: daq.channels {channel} [transducer]: no uncertainty stated "
+        f"(gain_u95, offset_u95_v{'' if channel == 'p1_bar' else ', bandwidth_hz'} 0 or not "
+        f"given), so the plan's tolerance{'' if ',' not in refused else 's'} {refused} "
+        f"({load_plan().origin}) cannot be proven met: no transducer is exact; enter its "
+        "certificate's and datasheet's uncertainty")
+    plan = load_plan()                       # without those tolerances: nothing to prove
+    keep = {k: v for k, v in plan.tolerances.items() if k not in refused.split(", ")}
+    from dataclasses import replace
+
+    check_plan_on_rig(replace(plan, tolerances=keep), rig)
+
+
+def test_the_simulated_rig_judges_software_with_exact_transducers_too(tmp_path):
+    """The simulated rig's verdict is about the software and the twin (the calibration
+    tests run it with ideal datasheets): not refused."""
+    from dataclasses import replace
+
+    from drivers.config import TransducerSpec
+
+    sim = load_rig_config("sim")
+    ideal = replace(sim, channels=tuple(replace(c, transducer=TransducerSpec())
+                                        for c in sim.channels))
+    check_plan_on_rig(load_plan(), ideal)
+
+
+def test_the_cli_says_which_transducer_states_no_uncertainty(tmp_path):
+    rig = _ni_rig_with(tmp_path, "p2v_bar", None)
+    r = cli_in_process("plan", "check", "fig4", "--rig", rig.origin)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "daq.channels p2v_bar [transducer]: no uncertainty stated" in r.stderr
