@@ -158,7 +158,7 @@ def check_tolerances_provable(plan: Plan, rig: RigConfig) -> None:
     from analysis.uncertainty import feature_u95
     from drivers.backends import BACKENDS
 
-    if not BACKENDS[rig.backend].physical:
+    if not BACKENDS[rig.backend].measures_a_valve:
         return
     sheets = rig.datasheets()
     have = {c.name for c in rig.channels}

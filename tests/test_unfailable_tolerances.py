@@ -171,9 +171,10 @@ def test_a_real_rig_transducer_taken_as_exact_cannot_judge_a_tolerance(tmp_path,
     check_plan_on_rig(replace(plan, tolerances=keep), rig)
 
 
-def test_the_simulated_rig_judges_software_with_exact_transducers_too(tmp_path):
-    """The simulated rig's verdict is about the software and the twin (the calibration
-    tests run it with ideal datasheets): not refused."""
+def test_the_simulated_rig_and_a_replay_judge_software_with_exact_transducers_too():
+    """The simulated rig's verdict, and a replay's, is about the software and the twin,
+    not a valve (the calibration tests run the rig with ideal datasheets): not refused;
+    the same rig file as a valve's rig is."""
     from dataclasses import replace
 
     from drivers.config import TransducerSpec
@@ -182,6 +183,9 @@ def test_the_simulated_rig_judges_software_with_exact_transducers_too(tmp_path):
     ideal = replace(sim, channels=tuple(replace(c, transducer=TransducerSpec())
                                         for c in sim.channels))
     check_plan_on_rig(load_plan(), ideal)
+    check_plan_on_rig(load_plan(), replace(ideal, backend="replay"))
+    with pytest.raises(ConfigError, match=r"daq\.channels p1_bar \[transducer\]: no "):
+        check_plan_on_rig(load_plan(), replace(ideal, backend="nidaqmx"))
 
 
 def test_the_cli_says_which_transducer_states_no_uncertainty(tmp_path):
