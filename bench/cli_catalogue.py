@@ -186,20 +186,25 @@ def run_ingest(args) -> int:
     if problem:
         return error(problem)
     cat = open_catalogue(args.catalogue, create=True)
-    added, skipped, unreadable, damaged = cat.ingest(args.sources)
+    added, skipped, unreadable, damaged, changing = cat.ingest(args.sources)
     print(f"ingested {added} knock(s) into {cat.display_url} ({skipped} already there)")
+    for path in changing:
+        print(f"warning: {path}: could not be read and changed while it was read (a run "
+              "still writing it?): not catalogued; ingest it again once it is whole",
+              file=sys.stderr)
     for path, why in unreadable:
         print(f"warning: {why if path in why else f'{path}: {why}'}; catalogued as an "
               "INCOMPLETE knock without features", file=sys.stderr)
     for path, why in damaged:
         print(f"warning: {path}: {why}; its run is catalogued INCOMPLETE (how it ended is "
               "not known)", file=sys.stderr)
-    if unreadable:
-        print(f"{len(unreadable)} recording(s) could not be read (exit 1)", file=sys.stderr)
+    if unreadable or changing:
+        print(f"{len(unreadable) + len(changing)} recording(s) could not be read (exit 1)",
+              file=sys.stderr)
     if damaged:
         print(f"{len(damaged)} run record(s) could not be read or say their run never "
               "ended (exit 1)", file=sys.stderr)
-    return 1 if unreadable or damaged else 0
+    return 1 if unreadable or damaged or changing else 0
 
 
 def run_runs(args) -> int:

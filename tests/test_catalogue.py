@@ -343,7 +343,7 @@ def test_only_a_rig_that_measures_a_valve_files_it_under_its_own_serial(tmp_path
     rewrite(rec, tmp_path / "ni" / rec.name, run_metadata={**md, "backend": "nidaqmx",
                                                             "run_uid": "on-the-bench"})
     with Catalogue(f"sqlite:///{tmp_path / 'c.sqlite'}") as cat:
-        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0, [], [])
+        assert cat.ingest([tmp_path / "sim", tmp_path / "ni"]) == (2, 0, [], [], [])
         assert [k["run_uid"] for k in cat.knocks("R900-7")] == ["on-the-bench"]
         assert [k["run_uid"] for k in cat.knocks("sim:R900-7")] == [r.run_uid]
     assert catalogue_serial("R900-7", "replay") == "replay:R900-7"
@@ -389,7 +389,7 @@ def test_an_unreadable_recording_is_its_knock_under_its_runs_valve_and_said(tmp_
                                 [])):
         (only / "run.json").write_text(json.dumps(rec))
         with Catalogue(f"sqlite:///{tmp_path / name}.sqlite") as cat:
-            added, skipped, bad, _ = cat.ingest([only])
+            added, skipped, bad, _, _ = cat.ingest([only])
             assert (added, skipped, [Path(b[0]).name for b in bad]) == (1, 0, [first.name])
             assert [v["serial"] for v in cat.valves()] == serials
             assert cat.knocks("R900-7") == []
@@ -549,6 +549,87 @@ def test_a_killed_run_leaves_the_catalogue_consistent(tmp_path):
     rows = json.loads(r.stdout)
     assert len(rows) == 1 and rows[0]["status"] == "running"
     assert rows[0]["verdict"] == "INCOMPLETE" and "did not finish" in rows[0]["cause"]
+
+
+def _as_if_running(folder: Path, knocks: int = 0) -> dict:
+    """The folder's run.json as its run wrote it before its end (bench.run: after its
+    cases before the last, listing the first ``knocks``); returns the record as it
+    ended."""
+    ended = json.loads((folder / "run.json").read_text())
+    keep = ("run_uid", "valve", "plan", "plan_file", "planned", "tolerances", "rig",
+            "backend", "started")
+    running = {k: ended[k] for k in keep} | {
+        "recordings": ended["recordings"][:knocks], "knocks": ended["knocks"][:knocks],
+        "outcome": "running", "end": None}
+    (folder / "run.json").write_text(json.dumps(running))
+    return ended
+
+
+@pytest.mark.parametrize("the_run_files_it", [True, False])
+def test_an_ingest_beside_a_running_run_counts_each_knock_once(url, tmp_path, monkeypatch,
+                                                               the_run_files_it):
+    """A lab's ingest (a cron job on the share) took the last recording while its run
+    wrote it (cut off), and it was whole by the time the ingest analysed it: filed under
+    a run made up for its folder ("running" for ever), with the cut file's hash, beside
+    the same knock its run then filed (measured: one knock twice, one run that never
+    was). A file that cannot be read and changes while it is read is not catalogued,
+    said; the next ingest takes it whole. A record that says its run never ended does
+    not finish the run's row."""
+    import recordings
+    from analysis.run_record import NOT_ENDED
+
+    plan = load_plan()
+    plan = replace(plan, cases=tuple(replace(c, repetitions=1) for c in plan.cases[:2]))
+    r = run(plan, sim(), tmp_path / "a", report=False, rrd=False, catalogue=False)
+    share = tmp_path / "share"
+    share.mkdir()
+    for f in r.recordings:
+        shutil.copy(f, share / f.name)
+    shutil.copy(tmp_path / "a" / "run.json", share / "run.json")
+    ended = _as_if_running(share, knocks=1)          # the second case was going
+    last = share / r.recordings[1].name
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 2])          # taken half-written
+    real_open = recordings.open
+
+    def open_then_the_run_ends(path, *a, **kw):
+        try:
+            return real_open(path, *a, **kw)
+        finally:
+            if Path(path) == last and len(last.read_bytes()) < len(data):
+                last.write_bytes(data)                # the run writes the rest ...
+                (share / "run.json").write_text(json.dumps(ended))
+                if the_run_files_it:                  # ... and files it, or not yet
+                    with Catalogue(url) as other:
+                        assert other.ingest([share]).added == 2
+
+    monkeypatch.setattr(recordings, "open", open_then_the_run_ends)
+    with Catalogue(url) as cat:
+        got = cat.ingest([share])
+        assert got.changing == [str(last)] and got.unreadable == []
+        assert got.added == (0 if the_run_files_it else 1)
+    monkeypatch.setattr(recordings, "open", real_open)
+    rc = cli("catalogue", "ingest", str(share), "--catalogue", url)   # the next one
+    assert rc.returncode == 0, rc.stdout + rc.stderr
+    with Catalogue(url) as cat:
+        runs, knocks = cat.runs(), cat.knocks("sim:R900-0001")
+    assert [x["run_uid"] for x in runs] == [ended["run_uid"]], runs
+    assert runs[0]["status"] == "complete" and runs[0]["verdict"] == "PASS"
+    assert [(k["case_id"], k["verdict"]) for k in knocks] == [("V105_q10", "PASS"),
+                                                               ("V250_q10", "PASS")]
+    # a record read before the run's end, ingested (with a copy of a knock in other
+    # bytes: the run's row is looked up) after the run filed its end: the row keeps
+    # the end its run filed, and the ingest says the record never ended
+    from recordings.convert import convert
+
+    _as_if_running(share, knocks=1)
+    convert(last, share / "copy.mcap", "f32delta")
+    with Catalogue(url) as cat:
+        got = cat.ingest([share])
+        assert got.added == 0 and got.skipped == 3      # the copy is the same knock
+        assert got.damaged_records == [(str(share / "run.json"), NOT_ENDED)]
+        (row,) = cat.runs()
+    assert row["status"] == "complete" and row["verdict"] == "PASS", row
 
 
 # -- drift and wear -----------------------------------------------------------------------

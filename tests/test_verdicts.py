@@ -428,7 +428,9 @@ def test_a_run_killed_after_its_last_knock_is_never_pass(tmp_path):
         got = cat.ingest([out])
         assert got.damaged_records == [(str(out / "run.json"), NOT_ENDED)]
         (row,) = cat.runs()
-    assert row["verdict"] == "INCOMPLETE" and NOT_ENDED in row["cause"]
+    # listed as a run that never ended, as the run itself leaves its row when killed
+    assert row["status"] == "running" and row["verdict"] == "INCOMPLETE"
+    assert row["cause"] == "the run did not finish (killed or crashed)"
 
 
 def test_a_run_whose_record_cannot_be_written_fires_no_knock(tmp_path, monkeypatch):

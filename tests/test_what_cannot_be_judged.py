@@ -213,7 +213,7 @@ def test_the_catalogue_keeps_a_clipped_knocks_verdict_not_its_features(tmp_path,
     declared_p2v_full_scale(one_knock, folder / "whole.mcap", 100.0, False,
                             run_uid="whole-run")
     with Catalogue(f"sqlite:///{tmp_path / 'cat.sqlite'}") as cat:
-        assert cat.ingest([folder]) == (2, 0, [], [])
+        assert cat.ingest([folder]) == (2, 0, [], [], [])
         rows = {Path(r["recording_path"]).name: r for r in cat.knocks("sim:R900-0001")}
     assert rows["clipped.mcap"]["verdict"] == "FAIL"
     assert rows["clipped.mcap"]["p2v_max_bar"] is None        # not a measurement

@@ -72,9 +72,12 @@ class Ingested(NamedTuple):
     added: int
     skipped: int              # already in the catalogue
     unreadable: list[tuple[str, str]]    # (file, why): catalogued INCOMPLETE, no features
-    # (run record, why): a run.json damaged since its run wrote it; that run is
-    # catalogued INCOMPLETE (how it ended is not known)
+    # (run record, why): a run.json damaged since its run wrote it, or of a run that
+    # never ended; that run is catalogued INCOMPLETE (how it ended is not known)
     damaged_records: list[tuple[str, str]]
+    # files that could not be read and had changed by the time they were catalogued (a
+    # run still writing them): not catalogued; ingested whole next time
+    changing: list[str]
 
 
 @dataclass
@@ -445,7 +448,7 @@ class Catalogue:
         says no end) in ``damaged_records``, and its run is catalogued INCOMPLETE."""
         from analysis.knock import analyse
         from analysis.report import collect
-        from analysis.run_record import listed_knocks, read_run_records, resolved
+        from analysis.run_record import NOT_ENDED, listed_knocks, read_run_records, resolved
         from recordings import RecordingError
         from recordings import open as open_recording
         from recordings.schemas import RUN_METADATA, TWIN_PARAMETERS_METADATA
@@ -453,6 +456,7 @@ class Catalogue:
         added = skipped = 0
         unreadable: list[tuple[str, str]] = []
         damaged: list[tuple[str, str]] = []
+        changing: list[str] = []
         runs_by_uid: dict[str, int] = {}
         folders: dict[Path, tuple] = {}    # each folder's record, read once
         for src in sources:
@@ -462,12 +466,17 @@ class Catalogue:
                 found = next(iter(got.found), None)
                 record = None if found is None else found[1]
                 for path, why in got.damaged:
+                    damaged.append((str(path), why))
+                    if why == NOT_ENDED:
+                        # a run still going, or killed: its row stays (or is made)
+                        # "running", INCOMPLETE; never "complete" from this record, nor
+                        # over the end its run itself catalogued meanwhile
+                        continue
                     # how the run ended is not known: never a verdict the record no
                     # longer vouches for (its readable fields, knocks and plan, still count)
                     record = {**(record or {}), "verdict": {
                         "verdict": "INCOMPLETE", "cause": f"{path}: {why}: how the run "
                                                           "ended is not known"}}
-                    damaged.append((str(path), why))
                 folders[key] = found, record
             found, record = folders[key]
             listed = listed_knocks(found)
@@ -496,6 +505,9 @@ class Catalogue:
                 of = str((record or {}).get("run_uid") or "")    # none: a damaged record's
                 mine = (not uid or not of or of == uid) if why is None else \
                     (not listed or resolved(path) in listed)
+                if why is not None and _changed(path, digest):
+                    changing.append(str(path))
+                    continue
                 info = _run_info(md, record if mine else None, path)
                 if info.run_uid not in runs_by_uid:
                     runs_by_uid[info.run_uid] = self._ingested_run(info, tw)
@@ -511,7 +523,7 @@ class Catalogue:
                     added += 1
                 else:
                     skipped += 1
-        return Ingested(added, skipped, unreadable, damaged)
+        return Ingested(added, skipped, unreadable, damaged, changing)
 
     def _run_serial(self, run_id: int) -> str:
         from analysis.catalogue.schema import runs
@@ -650,6 +662,18 @@ class Catalogue:
 # the run uid ingest makes up for a folder whose files say no run (before run ids, or
 # unreadable without a run record)
 FOLDER_RUN_PREFIX = "folder-"
+
+
+def _changed(path: Path, digest: str) -> bool:
+    """Whether the file at ``path`` no longer has the content ``digest`` it was taken
+    with. A file that could not be read and has changed since is being written (an
+    ingest beside its run, a sync): analysed now it is another file than the one hashed,
+    and filed it was a knock twice, once under a run made up for its folder ('running'
+    for ever) and once under its own run."""
+    try:
+        return file_hash(path) != digest
+    except OSError:
+        return True
 
 
 def _run_info(md: dict, record: dict | None, path: Path) -> RunInfo:
