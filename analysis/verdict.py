@@ -73,15 +73,6 @@ class Judgement:
         return d
 
 
-def worst(judgements: list[Judgement]) -> Judgement | None:
-    """The worst of several (the first of equals keeps its cause)."""
-    out = None
-    for j in judgements:
-        if out is None or j.verdict.rank > out.verdict.rank:
-            out = j
-    return out
-
-
 def tolerance_failures(checks: dict[str, dict]) -> list[str]:
     """One line per failed check, in the unit its name ends with: for a feature, what
     was measured and what the twin predicted, so a technician sees how far off it was
@@ -193,7 +184,7 @@ def run_end(status: str, cause: str = "") -> Judgement | None:
 
 __all__ = ["END_VERDICT", "MEANING", "Judgement", "Verdict", "combine", "copies_of", "judge",
            "knock_judgements", "knock_verdict", "not_evaluated", "run_end",
-           "tolerance_failures", "worst"]
+           "tolerance_failures"]
 
 
 def copies_of(knocks: list) -> list:
