@@ -450,3 +450,33 @@ def test_a_run_whose_record_cannot_be_written_fires_no_knock(tmp_path, monkeypat
                                           r"\(No space left on device\)"):
         run(two_cases(1), sim_rig(), out, report=False, rrd=False, catalogue=False)
     assert not list(out.glob("*.mcap"))
+
+
+def test_a_run_whose_record_cannot_be_rewritten_between_cases_stops_there(tmp_path,
+                                                                          monkeypatch):
+    """After each case the record is rewritten with its knocks (what a killed run
+    leaves): a disk that fills there stops the run before the next case's first knock,
+    a procedure failure (exit 4) with the first case's knock kept, never PASS."""
+    import errno
+
+    import bench.run
+
+    real = bench.run.written_then_renamed
+    calls = []
+
+    def full_after_the_first(path):
+        calls.append(path)
+        if len(calls) == 2:          # the start's record went; the one after case 1 not
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path)
+
+    monkeypatch.setattr(bench.run, "written_then_renamed", full_after_the_first)
+    out = tmp_path / "full"
+    r = run(two_cases(1), sim_rig(), out, report=False, rrd=False, catalogue=False)
+    assert r.outcome == "failed" and r.exit_code == 4 and not r.verdict.passed
+    assert "run.json: the run's record cannot be written (No space left on device)" in \
+        r.message
+    assert [k.case_id for k in r.knocks] == ["V105_q10"]
+    assert len(list(out.glob("*.mcap"))) == 1
+    record = json.loads((out / "run.json").read_text())    # the end's, written again
+    assert record["outcome"] == "failed" and record["verdict"]["verdict"] == "INCOMPLETE"
