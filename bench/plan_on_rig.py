@@ -95,12 +95,27 @@ def _u95_stated_in(name: str, src: str) -> str:
     return f"daq.channels {name} [transducer]" if src == "daq" else f"can.u95.{name}"
 
 
+def _require_stated(rig: RigConfig, name: str, value: float, src: str, judged: str) -> None:
+    """On a rig that measures a valve, refuse a condition's reading that states no
+    uncertainty: taken as exact, a reading at the band's edge shows the condition met
+    where the sensor alone could put it there (the simulated rig's world "twin" reads
+    exactly; a replay judges software)."""
+    from drivers.backends import BACKENDS
+
+    if BACKENDS[rig.backend].measures_a_valve and rig.reading_u95(name, value, src) == 0.0:
+        raise ConfigError(f"{rig.origin}: {_u95_stated_in(name, src)}: the {name} reading "
+                          f"states no uncertainty (0 or not given), so {judged} cannot be "
+                          "shown met: no sensor is exact; enter its datasheet's")
+
+
 def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
     """Refuse a plan whose test conditions the rig cannot read: a knock it could never
     show to have been fired in the plan's oil would wait for ever or never PASS; nor at
     the plan's flow, when the rig reads it with an uncertainty as wide as the band."""
     src = reading_source(rig, FLOW)
     if src is not None:
+        _require_stated(rig, FLOW, plan.cases[0].q20_lpm, src,
+                        "the steady state's flow band (steady_state.band_q20_lpm)")
         for case in plan.cases:
             u95 = rig.reading_u95(FLOW, case.q20_lpm, src)
             if u95 >= plan.steady.band_q20_lpm:
@@ -116,6 +131,8 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
         return
     src = reading_source(rig, OIL)
     if src is not None:
+        _require_stated(rig, OIL, cond.oil_temp_degc, src,
+                        "the plan's oil condition (conditions.oil_temp_band_degc)")
         # the reading must be its uncertainty inside the band: one as wide leaves none
         u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
         if u95 >= cond.oil_temp_band_degc:

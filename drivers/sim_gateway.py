@@ -54,13 +54,16 @@ READING_ERROR_BOUNDS: dict[str, tuple[float, float]] = {
     "p1_bar": (0.0025, 0.05), "p2v_bar": (0.0025, 0.03), "p3_bar": (0.0025, 0.03),
     "x_mm": (0.003, 0.002), "x_rv_mm": (0.003, 0.001),
     # a Pt100 of class B in the tank: +-(0.3 + 0.005 t) C, 0.5 K near 40 C
-    "oil_temp_degc": (0.0, 0.5)}
+    "oil_temp_degc": (0.0, 0.5),
+    # the flow meter behind the PRV (assumed: a gear flow meter of the 0.5 % class, its
+    # zero within 0.03 l/min); drawn last, so the other readings' errors stay the same
+    "q_lpm": (0.005, 0.03)}
 # ... and each reading's white noise, rms in the signal's unit (assumed: no quieter than
 # the DAQ's transducers of the shipped rig, 1.5 mV on 25 and 10 bar/V; an LVDT's
 # demodulated ripple; a Pt100's 4-wire measurement), drawn per frame
 READING_NOISE_RMS: dict[str, float] = {
     "p1_bar": 0.03, "p2v_bar": 0.015, "p3_bar": 0.015, "x_mm": 0.0005, "x_rv_mm": 0.0005,
-    "oil_temp_degc": 0.05}
+    "oil_temp_degc": 0.05, "q_lpm": 0.01}
 NOISE_BLOCK = 4096     # standard normals drawn at a time (a draw a reading costs ~1 us)
 
 
@@ -331,5 +334,7 @@ class SimGateway:
         oil = self._open_sensor_degc if self.model.fault_active("oil_sensor_open", t) else \
             self._reads("oil_temp_degc", self.model.oil_temp_degc)
         return {"OilTemp": oil,
-                "Flow": float(true["q2_lpm"][i]) if running else 0.0,
+                # the flow meter reads as the others do (it read the truth exactly: the
+                # steady state's flow band was never judged through a real reading)
+                "Flow": self._reads("q_lpm", float(true["q2_lpm"][i])) if running else 0.0,
                 "PumpRunning": int(motor)}

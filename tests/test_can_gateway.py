@@ -114,6 +114,39 @@ def test_live_frames_decode_to_the_rigs_values():
         assert len(frames) == c["frames"] and all(f.direction == "rx" for f in frames)
 
 
+def test_the_gateways_flow_meter_reads_as_a_real_one():
+    """GW_Aux.Flow was the true flow, exactly: the steady state's q20 band was only ever
+    judged on the truth. The flow meter reads with its own static error and noise
+    (within its class, drivers.sim_gateway), as the rig's stated U95 (can.u95.q_lpm)
+    covers."""
+    from drivers.sim_gateway import READING_ERROR_BOUNDS
+    from drivers.sim_rig import SimRigBackend
+
+    cfg = fresh_channel("t_flow_meter")
+    daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
+    gw = CanGateway(cfg.can, cfg.origin, clock=daq.host_time)
+    with daq, gw:
+        bring_up(daq)
+        read_for(daq, 1.0)
+        rows: list = []
+
+        def eight_aux_frames() -> bool:
+            rows.extend(sig["Flow"] for _, name, sig in gw.drain().decoded
+                        if name == "GW_Aux")
+            return len(rows) >= 8
+
+        assert wait_for(eight_aux_frames)
+        truth = daq.model.last_true["q2_lpm"]
+        gain, offset = daq.gateway.reading_error["q_lpm"]
+        flows = np.array(rows[-8:])
+    assert (gain, offset) != (0.0, 0.0)
+    assert abs(gain) <= READING_ERROR_BOUNDS["q_lpm"][0]
+    assert flows.mean() == pytest.approx(truth * (1 + gain) + offset,
+                                         abs=4 * READING_NOISE_RMS["q_lpm"] / np.sqrt(8) + 0.01)
+    assert np.ptp(flows) > 0.0                          # noisy, not the truth held
+    assert abs(flows.mean() - truth) <= cfg.can.u95["q_lpm"]   # inside the stated U95
+
+
 def test_commands_drive_the_rig_and_are_acknowledged():
     cfg = fresh_channel("t_cmd")
     from drivers.sim_rig import SimRigBackend

@@ -22,6 +22,7 @@ from bench.run import run
 from drivers.daq import open_daq
 from drivers.errors import ConfigError
 from drivers.rig_model import true_world
+from drivers.sim_gateway import READING_ERROR_BOUNDS, READING_NOISE_RMS
 from sim import load_parameters
 from tests.plan_helpers import first_case
 from tests.recording_helpers import rewrite
@@ -284,6 +285,12 @@ def test_the_twin_runs_in_the_oil_measured_at_arm_and_agrees_better_there(tmp_pa
 
 # -- the flow: the plan's q20, set by the technician on the flow regulator ---------------
 
+# how far the simulated gateway's flow meter may read from the true flow near 10 l/min:
+# its gain and zero bounds and 4 sigma of its noise
+FLOW_METER_BOUND_LPM = (10 * READING_ERROR_BOUNDS["q_lpm"][0] + READING_ERROR_BOUNDS["q_lpm"][1]
+                        + 4 * READING_NOISE_RMS["q_lpm"])
+
+
 def test_a_flow_regulator_set_off_q20_is_no_steady_state(tmp_path):
     """Set 1 l/min low, every case was knocked at the wrong flow and judged against the
     twin at the plan's: a FAIL blamed on the valve's settling (or, nearer, a PASS of
@@ -293,9 +300,13 @@ def test_a_flow_regulator_set_off_q20_is_no_steady_state(tmp_path):
     r = run(plan, rig_config(channel="t_flow_off", q20_error_lpm=-1.0), tmp_path,
             report=False, rrd=False, catalogue=False)
     assert r.outcome == "failed" and not r.knocks, r.message
-    assert r.message == ("procedure failure: no steady state within 1 s: q_lpm = 9.00 "
-                         "l/min, expected 10 +- 0.5 l/min (can GW_Aux.Flow: set the flow "
-                         "regulator) (case V105_q10)"), r.message
+    m = re.fullmatch(r"procedure failure: no steady state within 1 s: q_lpm = (\S+) l/min, "
+                     r"expected 10 \+- 0\.4 l/min \(can GW_Aux\.Flow: set the flow "
+                     r"regulator\) \(the band 0\.5 l/min less the reading's U95 0\.1 "
+                     r"l/min\) \(case V105_q10\)", r.message)
+    assert m, r.message
+    assert float(m[1]) == pytest.approx(9.0, abs=FLOW_METER_BOUND_LPM), m[1]
+
 
 
 def test_a_flow_inside_its_band_is_steady_and_recorded(tmp_path):
@@ -305,8 +316,8 @@ def test_a_flow_inside_its_band_is_steady_and_recorded(tmp_path):
     with recordings.open(r.recordings[0]) as rec:
         steady = next(e for e in rec.events if e.kind == "steady")
         kept = rec.metadata[CONDITIONS_METADATA]
-    assert steady.data["q_lpm"] == pytest.approx(9.7, abs=0.05)
-    assert kept["q_lpm"] == pytest.approx(9.7, abs=0.05) and \
+    assert steady.data["q_lpm"] == pytest.approx(9.7, abs=FLOW_METER_BOUND_LPM)
+    assert kept["q_lpm"] == pytest.approx(9.7, abs=FLOW_METER_BOUND_LPM) and \
         kept["flow_source"] == "can GW_Aux.Flow"
 
 
@@ -332,12 +343,39 @@ def test_the_flows_band_is_guarded_by_its_readings_uncertainty(tmp_path):
     cfg = replace(cfg, can=replace(cfg.can, u95={**cfg.can.u95, "q_lpm": 0.4}))
     r = run(plan, cfg, tmp_path / "a", report=False, rrd=False, catalogue=False)
     assert r.outcome == "failed" and not r.knocks
-    assert r.message.startswith("procedure failure: no steady state within 1 s: q_lpm = "
-                                "9.70 l/min, expected 10 +- 0.1 l/min (can GW_Aux.Flow: set "
-                                "the flow regulator) (the band 0.5 l/min less the reading's "
-                                "U95 0.4 l/min)"), r.message
+    m = re.match(r"procedure failure: no steady state within 1 s: q_lpm = (\S+) l/min, "
+                 r"expected 10 \+- 0\.1 l/min \(can GW_Aux\.Flow: set the flow regulator\) "
+                 r"\(the band 0\.5 l/min less the reading's U95 0\.4 l/min\)", r.message)
+    assert m and float(m[1]) == pytest.approx(9.7, abs=FLOW_METER_BOUND_LPM), r.message
     wide = replace(cfg, can=replace(cfg.can, u95={**cfg.can.u95, "q_lpm": 0.5}))
     with pytest.raises(ConfigError, match=r"can\.u95\.q_lpm: the flow reading's uncertainty "
                                           r"\(0\.5 l/min at q20 = 10 l/min, case V105_q10\) "
                                           r"is no smaller than the plan's band"):
         check_plan_on_rig(plan, wide)
+
+
+@pytest.mark.parametrize(("line", "where", "judged"), [
+    ("q_lpm = 0.1\n", "can.u95.q_lpm", r"the steady state's flow band"),
+    ("oil_temp_degc = 0.5\n", "can.u95.oil_temp_degc", r"the plan's oil condition"),
+])
+def test_a_real_rigs_condition_reading_that_states_no_uncertainty_is_refused(
+        tmp_path, line, where, judged):
+    """A lab's rig file without a sensor's U95 took the oil or the flow reading as exact:
+    a reading at its band's edge showed the condition met where the sensor alone could
+    put it. Refused on a rig that measures a valve, naming the entry; the simulated
+    rig's own readings are not."""
+    from pathlib import Path
+
+    from drivers.config import load_rig_config
+    from tests.rig_helpers import ni_rig
+
+    text = Path(ni_rig(tmp_path).origin).read_text()
+    assert text.count(line) == 1
+    path = tmp_path / "bare.toml"
+    path.write_text(text.replace(line, ""))
+    with pytest.raises(ConfigError, match=rf"bare\.toml: {re.escape(where)}: the \S+ reading "
+                                          rf"states no uncertainty \(0 or not given\), so "
+                                          rf"{judged}"):
+        check_plan_on_rig(load_plan(), load_rig_config(path))
+    sim = rig_config()
+    check_plan_on_rig(load_plan(), replace(sim, can=replace(sim.can, u95={})))
