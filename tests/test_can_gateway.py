@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import replace
 
@@ -72,14 +73,22 @@ def test_the_gateways_readings_are_noisy_anew_each_run_unless_pinned():
     assert set(readings(world="twin")) == {20.0}
 
 
-def test_live_frames_decode_to_the_rigs_values():
-    cfg = fresh_channel("t_live")
+@contextlib.contextmanager
+def gateway_on_rig(channel: str):
+    """(config, the simulated rig with its gateway, the bench's CanGateway on its clock),
+    the rig brought up to its operating point, on a virtual bus of its own."""
     from drivers.sim_rig import SimRigBackend
 
+    cfg = fresh_channel(channel)
     daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
     gw = CanGateway(cfg.can, cfg.origin, clock=daq.host_time)
     with daq, gw:
         bring_up(daq)
+        yield cfg, daq, gw
+
+
+def test_live_frames_decode_to_the_rigs_values():
+    with gateway_on_rig("t_live") as (_cfg, daq, gw):
         read_for(daq, 0.2)
         assert wait_for(lambda: gw.counters.frames >= 0.6 * 2020 * 0.6)
         truth = daq.model.last_true
@@ -120,13 +129,8 @@ def test_the_gateways_flow_meter_reads_as_a_real_one():
     (within its class, drivers.sim_gateway), as the rig's stated U95 (can.u95.q_lpm)
     covers."""
     from drivers.sim_gateway import READING_ERROR_BOUNDS
-    from drivers.sim_rig import SimRigBackend
 
-    cfg = fresh_channel("t_flow_meter")
-    daq = SimRigBackend(cfg.with_sim(speed="max"), gateway=True)
-    gw = CanGateway(cfg.can, cfg.origin, clock=daq.host_time)
-    with daq, gw:
-        bring_up(daq)
+    with gateway_on_rig("t_flow_meter") as (cfg, daq, gw):
         read_for(daq, 1.0)
         rows: list = []
 
