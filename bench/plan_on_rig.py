@@ -95,14 +95,14 @@ def _u95_stated_in(name: str, src: str) -> str:
     return f"daq.channels {name} [transducer]" if src == "daq" else f"can.u95.{name}"
 
 
-def _require_stated(rig: RigConfig, name: str, value: float, src: str, judged: str) -> None:
-    """On a rig that measures a valve, refuse a condition's reading that states no
-    uncertainty: taken as exact, a reading at the band's edge shows the condition met
-    where the sensor alone could put it there (the simulated rig's world "twin" reads
-    exactly; a replay judges software)."""
+def _require_stated(rig: RigConfig, name: str, u95: float, src: str, judged: str) -> None:
+    """On a rig that measures a valve, refuse a condition's reading whose uncertainty
+    ``u95`` (as the rig states it: RigConfig.reading_u95) is none: taken as exact, a
+    reading at the band's edge shows the condition met where the sensor alone could put
+    it there (the simulated rig's world "twin" reads exactly; a replay judges software)."""
     from drivers.backends import BACKENDS
 
-    if BACKENDS[rig.backend].measures_a_valve and rig.reading_u95(name, value, src) == 0.0:
+    if BACKENDS[rig.backend].measures_a_valve and u95 == 0.0:
         raise ConfigError(f"{rig.origin}: {_u95_stated_in(name, src)}: the {name} reading "
                           f"states no uncertainty (0 or not given), so {judged} cannot be "
                           "shown met: no sensor is exact; enter its datasheet's")
@@ -114,10 +114,10 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
     the plan's flow, when the rig reads it with an uncertainty as wide as the band."""
     src = reading_source(rig, FLOW)
     if src is not None:
-        _require_stated(rig, FLOW, plan.cases[0].q20_lpm, src,
-                        "the steady state's flow band (steady_state.band_q20_lpm)")
         for case in plan.cases:
             u95 = rig.reading_u95(FLOW, case.q20_lpm, src)
+            _require_stated(rig, FLOW, u95, src,
+                            "the steady state's flow band (steady_state.band_q20_lpm)")
             if u95 >= plan.steady.band_q20_lpm:
                 raise ConfigError(
                     f"{rig.origin}: {_u95_stated_in(FLOW, src)}: the flow reading's "
@@ -131,10 +131,10 @@ def check_conditions_measured(plan: Plan, rig: RigConfig) -> None:
         return
     src = reading_source(rig, OIL)
     if src is not None:
-        _require_stated(rig, OIL, cond.oil_temp_degc, src,
-                        "the plan's oil condition (conditions.oil_temp_band_degc)")
         # the reading must be its uncertainty inside the band: one as wide leaves none
         u95 = rig.reading_u95(OIL, cond.oil_temp_degc, src)
+        _require_stated(rig, OIL, u95, src,
+                        "the plan's oil condition (conditions.oil_temp_band_degc)")
         if u95 >= cond.oil_temp_band_degc:
             raise ConfigError(
                 f"{rig.origin}: {_u95_stated_in(OIL, src)}: the oil reading's "

@@ -522,7 +522,7 @@ def _run_record_text(plan: Plan, rig: RigConfig, result: RunResult, started: flo
 
 def _run_cases(plan: Plan, rig: RigConfig, out: Path, auto: str | None,
                params: Parameters | None, live, status, result: RunResult, flag: list,
-               force: bool = False, started: float = 0.0) -> None:
+               force: bool, started: float) -> None:
     plant: dict = {}          # the rig's state from case to case (the oil's temperature)
     for k, pcase in enumerate(plan.cases, 1):
         runner = CaseRun(rig, plan, pcase, out, Prompter(auto), stop_flag=flag,
